@@ -1,0 +1,325 @@
+//! The MPPI configuration: plain data with the study's defaults and a validation.
+
+use serde::{Deserialize, Serialize};
+
+use crate::Real;
+
+/// Where the mean control sequence of a planning step comes from, for the built-in
+/// warm starts (a learned one is plugged in with [`crate::Mppi::with_warm_start`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WarmStartKind {
+    /// The last plan as it is (the study's code).
+    #[default]
+    Previous,
+    /// The last plan shifted by one step, the last control repeated.
+    Shift,
+    /// Zeros.
+    Zero,
+}
+
+/// Savitzky–Golay smoothing of the plan.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SmoothingConfig {
+    /// Whether the plan is smoothed (off in the study).
+    pub enabled: bool,
+    /// Window length in control steps (odd).
+    pub window: usize,
+    /// Polynomial order (< window).
+    pub order: usize,
+}
+
+impl Default for SmoothingConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            window: 5,
+            order: 3,
+        }
+    }
+}
+
+/// Settings of the MPPI planner. `Default` gives the study's values for navigation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MppiConfig {
+    /// K: number of sampled control sequences per iteration.
+    pub samples: usize,
+    /// H: planning horizon in control steps.
+    pub horizon: usize,
+    /// λ: temperature of the weights exp(−S/λ) (cost units).
+    pub temperature: Real,
+    /// σ: standard deviation of the sampling noise, one per control dimension
+    /// (control units).
+    pub noise_sigma: Vec<Real>,
+    /// ρ ∈ [0, 1]: share of the samples that are pure noise around zero instead of
+    /// noise around the mean.
+    pub exploration: Real,
+    /// Where the mean comes from before each step.
+    pub warm_start: WarmStartKind,
+    /// Add the control-cost (likelihood-ratio) term λ Σ_t U_tᵀ Σ⁻¹ ε_t to every
+    /// sample's cost (off in the study).
+    pub control_cost: bool,
+    /// Savitzky–Golay smoothing of the plan (off in the study).
+    pub smoothing: SmoothingConfig,
+    /// MPPI iterations per control step (each refines the previous one's plan).
+    pub iterations: usize,
+    /// Samples per parallel work item. Results do not depend on it or on the thread
+    /// count; it only trades scheduling overhead against load balance.
+    pub chunk_size: usize,
+}
+
+impl Default for MppiConfig {
+    fn default() -> Self {
+        Self {
+            samples: 500,
+            horizon: 20,
+            temperature: 1.0,
+            noise_sigma: vec![1.0, 1.0],
+            exploration: 0.2,
+            warm_start: WarmStartKind::Previous,
+            control_cost: false,
+            smoothing: SmoothingConfig::default(),
+            iterations: 1,
+            chunk_size: 64,
+        }
+    }
+}
+
+/// Why a configuration or a problem was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// A field has a value outside its domain.
+    #[error("invalid `{field}`: {reason}")]
+    Invalid {
+        /// The field at fault, e.g. `noise_sigma[1]`.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A field's length does not match the problem.
+    #[error("`{field}` has {found} entries but the problem needs {expected}")]
+    DimensionMismatch {
+        /// The field at fault.
+        field: String,
+        /// What the problem needs.
+        expected: usize,
+        /// What was given.
+        found: usize,
+    },
+}
+
+fn invalid(field: impl Into<String>, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        field: field.into(),
+        reason: reason.into(),
+    }
+}
+
+impl MppiConfig {
+    /// Checks every field on its own, and against a problem with `control_dim` controls.
+    pub fn validate(&self, control_dim: usize) -> Result<(), ConfigError> {
+        if self.samples == 0 {
+            return Err(invalid("samples", "must be at least 1"));
+        }
+        if self.horizon == 0 {
+            return Err(invalid("horizon", "must be at least 1"));
+        }
+        if !(self.temperature.is_finite() && self.temperature > 0.0) {
+            return Err(invalid(
+                "temperature",
+                format!("must be finite and > 0, got {}", self.temperature),
+            ));
+        }
+        if self.noise_sigma.len() != control_dim {
+            return Err(ConfigError::DimensionMismatch {
+                field: "noise_sigma".into(),
+                expected: control_dim,
+                found: self.noise_sigma.len(),
+            });
+        }
+        for (i, &s) in self.noise_sigma.iter().enumerate() {
+            if !(s.is_finite() && s > 0.0) {
+                return Err(invalid(
+                    format!("noise_sigma[{i}]"),
+                    format!("must be finite and > 0, got {s}"),
+                ));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.exploration) {
+            return Err(invalid(
+                "exploration",
+                format!("must lie in [0, 1], got {}", self.exploration),
+            ));
+        }
+        if self.iterations == 0 {
+            return Err(invalid("iterations", "must be at least 1"));
+        }
+        if self.chunk_size == 0 {
+            return Err(invalid("chunk_size", "must be at least 1"));
+        }
+        let sg = &self.smoothing;
+        if sg.enabled {
+            if sg.window < 3 || sg.window % 2 == 0 {
+                return Err(invalid(
+                    "smoothing.window",
+                    format!("must be odd and ≥ 3, got {}", sg.window),
+                ));
+            }
+            if sg.order >= sg.window {
+                return Err(invalid(
+                    "smoothing.order",
+                    format!("must be below the window ({}), got {}", sg.window, sg.order),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of samples drawn around the mean, ⌊(1 − ρ) K⌋; the rest are pure noise.
+    pub fn mean_samples(&self) -> usize {
+        // ρ is an f32, so 0.2 is stored as 0.2000000030; a relative slack of 1e-6 (far
+        // above f32 rounding, far below one sample) makes ρ = 0.2, K = 500 give 400.
+        let k = self.samples as f64;
+        ((1.0 - self.exploration as f64) * k * (1.0 + 1e-6)).floor() as usize
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(e: ConfigError) -> String {
+        match e {
+            ConfigError::Invalid { field, .. } | ConfigError::DimensionMismatch { field, .. } => {
+                field
+            }
+        }
+    }
+
+    #[test]
+    fn defaults_are_valid_and_the_studys() {
+        let c = MppiConfig::default();
+        c.validate(2).unwrap();
+        assert_eq!(c.temperature, 1.0);
+        assert_eq!(c.noise_sigma, vec![1.0, 1.0]);
+        assert_eq!(c.exploration, 0.2);
+        assert_eq!(c.iterations, 1);
+        assert!(!c.control_cost && !c.smoothing.enabled);
+        assert_eq!(c.mean_samples(), 400);
+    }
+
+    #[test]
+    fn each_bad_field_is_named() {
+        let cases: Vec<(MppiConfig, &str)> = vec![
+            (
+                MppiConfig {
+                    samples: 0,
+                    ..Default::default()
+                },
+                "samples",
+            ),
+            (
+                MppiConfig {
+                    horizon: 0,
+                    ..Default::default()
+                },
+                "horizon",
+            ),
+            (
+                MppiConfig {
+                    temperature: 0.0,
+                    ..Default::default()
+                },
+                "temperature",
+            ),
+            (
+                MppiConfig {
+                    temperature: -1.0,
+                    ..Default::default()
+                },
+                "temperature",
+            ),
+            (
+                MppiConfig {
+                    noise_sigma: vec![1.0, 0.0],
+                    ..Default::default()
+                },
+                "noise_sigma[1]",
+            ),
+            (
+                MppiConfig {
+                    noise_sigma: vec![Real::NAN, 1.0],
+                    ..Default::default()
+                },
+                "noise_sigma[0]",
+            ),
+            (
+                MppiConfig {
+                    noise_sigma: vec![1.0, Real::INFINITY],
+                    ..Default::default()
+                },
+                "noise_sigma[1]",
+            ),
+            (
+                MppiConfig {
+                    noise_sigma: vec![1.0],
+                    ..Default::default()
+                },
+                "noise_sigma",
+            ),
+            (
+                MppiConfig {
+                    exploration: 1.5,
+                    ..Default::default()
+                },
+                "exploration",
+            ),
+            (
+                MppiConfig {
+                    exploration: Real::NAN,
+                    ..Default::default()
+                },
+                "exploration",
+            ),
+            (
+                MppiConfig {
+                    iterations: 0,
+                    ..Default::default()
+                },
+                "iterations",
+            ),
+            (
+                MppiConfig {
+                    smoothing: SmoothingConfig {
+                        enabled: true,
+                        window: 4,
+                        order: 2,
+                    },
+                    ..Default::default()
+                },
+                "smoothing.window",
+            ),
+        ];
+        for (config, field) in cases {
+            let err = config.validate(2).unwrap_err();
+            assert!(err.to_string().contains(field), "{err}");
+            assert_eq!(field_of(err), field);
+        }
+    }
+
+    #[test]
+    fn toml_like_json_round_trip_and_unknown_fields_rejected() {
+        let c = MppiConfig::default();
+        let s = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<MppiConfig>(&s).unwrap(), c);
+        let partial: MppiConfig = serde_json::from_str(r#"{"samples": 42}"#).unwrap();
+        assert_eq!(partial.samples, 42);
+        assert_eq!(partial.horizon, 20);
+        let err = serde_json::from_str::<MppiConfig>(r#"{"sampels": 42}"#).unwrap_err();
+        assert!(err.to_string().contains("sampels"));
+        let ws: MppiConfig = serde_json::from_str(r#"{"warm_start": "shift"}"#).unwrap();
+        assert_eq!(ws.warm_start, WarmStartKind::Shift);
+    }
+}

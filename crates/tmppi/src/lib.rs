@@ -1,0 +1,68 @@
+//! # tmppi: model predictive path integral control
+//!
+//! One MPPI planning step from state x₀ with K samples, horizon H, temperature λ and
+//! per-dimension noise σ:
+//!
+//! 1. take the mean control sequence U (H × m) from a [`WarmStart`];
+//! 2. draw ε_k ~ N(0, diag σ²); the first ⌊(1 − ρ)K⌋ samples are V_k = U + ε_k, the
+//!    other ρK are pure noise V_k = ε_k; every V_k is clamped to the control bounds;
+//! 3. roll each out, x_{t+1} = f(x_t, V_{k,t}), with cost
+//!    S_k = Σ_t c(x_{t+1}, V_{k,t}, t) + φ(x_H) (optionally + λ Σ_t U_tᵀ Σ⁻¹ ε_t);
+//! 4. weight w_k = exp(−(S_k − min S)/λ) / Σ_j exp(−(S_j − min S)/λ) (non-finite costs
+//!    get zero weight; if none is finite, the previous plan is kept);
+//! 5. U* = Σ_k w_k V_k, optionally Savitzky–Golay smoothed; apply U*₀.
+//!
+//! The main types: [`Dynamics`] and [`Cost`] describe the problem, [`MppiConfig`] the
+//! planner (its `Default` is the study's setting), [`Mppi`] plans and implements
+//! [`Controller`], and [`Solution`] reports the plan with its diagnostics (status,
+//! min/mean cost, effective sample size, collision share, planning time).
+//!
+//! The planning step allocates nothing, runs the samples in parallel on the current
+//! rayon pool, and gives bit-identical plans for a seed whatever the thread count: each
+//! sample draws from its own counter-based stream keyed by (seed, step, iteration,
+//! sample), and every reduction runs in a fixed order.
+//!
+//! ```
+//! use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Real};
+//!
+//! /// A point on a line: x' = x + u·dt, |u| ≤ 1.
+//! struct Line;
+//! impl Dynamics for Line {
+//!     fn state_dim(&self) -> usize { 1 }
+//!     fn control_dim(&self) -> usize { 1 }
+//!     fn control_bounds(&self) -> ControlBounds { ControlBounds::new(&[(-1.0, 1.0)]) }
+//!     fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) { next[0] = x[0] + 0.1 * u[0]; }
+//! }
+//! /// Reach x = 1.
+//! struct Target;
+//! impl Cost for Target {
+//!     fn stage(&self, x: &[Real], _u: &[Real], _t: usize) -> Real { (x[0] - 1.0).powi(2) }
+//! }
+//!
+//! let config = MppiConfig { samples: 200, horizon: 10, noise_sigma: vec![0.5], ..Default::default() };
+//! let mut mppi = Mppi::new(config, Line, Target)?;
+//! mppi.reset(42);
+//! let mut x = [0.0];
+//! for _ in 0..40 {
+//!     let u = mppi.command(&x)?[0];
+//!     x[0] += 0.1 * u;
+//! }
+//! assert!((x[0] - 1.0).abs() < 0.1);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+mod config;
+mod mppi;
+pub mod noise;
+mod problem;
+pub mod smoothing;
+mod warm_start;
+pub mod weights;
+
+pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
+pub use mppi::{Controller, Mppi, Solution, StateError, Status};
+pub use problem::{ControlBounds, Cost, Dynamics};
+pub use warm_start::{Previous, Shift, WarmStart, Zero};
+
+/// The floating-point type of states, controls and costs.
+pub type Real = f32;

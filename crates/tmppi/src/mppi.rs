@@ -1,0 +1,510 @@
+//! The MPPI controller.
+
+use std::time::{Duration, Instant};
+
+use rayon::prelude::*;
+
+use crate::noise::{Stream, stream_key};
+use crate::smoothing::SavitzkyGolay;
+use crate::weights::softmax_weights;
+use crate::{ConfigError, ControlBounds, Cost, Dynamics, MppiConfig, Real, WarmStart};
+
+/// Samples per block of the weighted-mean reduction (fixed, so results never depend on
+/// the configured chunk size).
+const REDUCTION_BLOCK: usize = 64;
+
+/// A controller in closed loop: MPPI and TransformerMPPI both implement it, so data
+/// collection and evaluation share one episode loop.
+pub trait Controller {
+    /// Starts a new episode: forgets the plan and reseeds the sampling.
+    fn reset(&mut self, seed: u64);
+
+    /// Plans from `state` and returns the control to apply now.
+    ///
+    /// Fails only on bad input (a state of the wrong length or with a non-finite entry);
+    /// what happened while planning is reported in [`Controller::solution`].
+    fn command(&mut self, state: &[Real]) -> Result<&[Real], StateError>;
+
+    /// The outcome of the last planning step.
+    fn solution(&self) -> &Solution;
+}
+
+/// A state the controller cannot plan from.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StateError {
+    /// The state has the wrong length.
+    #[error("state has {found} entries but the dynamics have {expected}")]
+    Dimension {
+        /// The dynamics' state dimension.
+        expected: usize,
+        /// The given length.
+        found: usize,
+    },
+    /// The state contains NaN or ±∞.
+    #[error("state[{index}] is {value}: cannot plan from a non-finite state")]
+    NonFinite {
+        /// Index of the first non-finite entry.
+        index: usize,
+        /// Its value.
+        value: Real,
+    },
+}
+
+/// What happened in the last planning step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    /// No planning step since the last reset.
+    NotPlanned,
+    /// A new plan was computed.
+    Planned,
+    /// The warm start proposed a non-finite mean; the step planned around the previous
+    /// plan instead.
+    WarmStartRejected,
+    /// No sample had a finite cost; the previous plan is kept unchanged.
+    NoFiniteCost,
+}
+
+/// The plan and diagnostics of the last planning step.
+#[derive(Debug, Clone)]
+pub struct Solution {
+    /// U*: the plan, H × m row-major.
+    pub plan: Vec<Real>,
+    /// m: controls per step.
+    pub control_dim: usize,
+    /// What happened.
+    pub status: Status,
+    /// Smallest finite sample cost of the last iteration.
+    pub min_cost: Real,
+    /// Mean finite sample cost of the last iteration.
+    pub mean_cost: Real,
+    /// Effective sample size 1 / Σ w² of the last iteration.
+    pub effective_sample_size: Real,
+    /// Share of the last iteration's samples whose rollout collided.
+    pub collision_share: Real,
+    /// Number of samples with a finite cost in the last iteration.
+    pub finite_samples: usize,
+    /// Wall-clock time of the whole planning step.
+    pub planning_time: Duration,
+}
+
+impl Solution {
+    fn new(horizon: usize, control_dim: usize) -> Self {
+        Self {
+            plan: vec![0.0; horizon * control_dim],
+            control_dim,
+            status: Status::NotPlanned,
+            min_cost: Real::NAN,
+            mean_cost: Real::NAN,
+            effective_sample_size: 0.0,
+            collision_share: 0.0,
+            finite_samples: 0,
+            planning_time: Duration::ZERO,
+        }
+    }
+
+    /// H: steps in the plan.
+    pub fn horizon(&self) -> usize {
+        self.plan.len() / self.control_dim
+    }
+
+    /// The control of the plan at step `t`.
+    pub fn control(&self, t: usize) -> &[Real] {
+        &self.plan[t * self.control_dim..(t + 1) * self.control_dim]
+    }
+}
+
+/// Model predictive path integral control.
+///
+/// Every buffer is allocated in [`Mppi::new`]; a planning step allocates nothing. The
+/// samples are rolled out in parallel on the current rayon pool, in chunks of
+/// `chunk_size`, and every reduction runs in a fixed order, so a seed gives bit-identical
+/// plans for any number of threads.
+pub struct Mppi<D, C> {
+    config: MppiConfig,
+    dynamics: D,
+    cost: C,
+    bounds: ControlBounds,
+    warm_start: Box<dyn WarmStart>,
+    smoother: Option<SavitzkyGolay>,
+    state_dim: usize,
+    control_dim: usize,
+    mean_samples: usize,
+    /// 1/σ² per control dimension, for the control-cost term.
+    inverse_variance: Vec<Real>,
+    seed: u64,
+    step: u64,
+    /// x0 of the current step.
+    state: Vec<Real>,
+    /// U of the current iteration, H × m.
+    mean: Vec<Real>,
+    /// The clamped samples V, K × H × m.
+    samples: Vec<Real>,
+    costs: Vec<Real>,
+    collided: Vec<bool>,
+    weights: Vec<Real>,
+    /// Two state vectors per sample for the rollout.
+    rollout_states: Vec<Real>,
+    /// Weighted sums of each block of `REDUCTION_BLOCK` samples, H × m each.
+    partial_sums: Vec<Real>,
+    /// The last applied controls (oldest first) for smoothing, and how many are valid.
+    applied: Vec<Real>,
+    applied_count: usize,
+    smoothing_input: Vec<Real>,
+    smoothing_output: Vec<Real>,
+    solution: Solution,
+}
+
+impl<D: Dynamics, C: Cost> Mppi<D, C> {
+    /// Builds the controller, validating `config` against `dynamics` and allocating
+    /// every buffer of the planning step. The sampling seed is 0 until [`Controller::reset`].
+    pub fn new(config: MppiConfig, dynamics: D, cost: C) -> Result<Self, ConfigError> {
+        let n = dynamics.state_dim();
+        let m = dynamics.control_dim();
+        config.validate(m)?;
+        let bounds = dynamics.control_bounds();
+        if bounds.lower.len() != m || bounds.upper.len() != m {
+            return Err(ConfigError::DimensionMismatch {
+                field: "control_bounds".into(),
+                expected: m,
+                found: bounds.lower.len().min(bounds.upper.len()),
+            });
+        }
+        for i in 0..m {
+            let (lo, hi) = (bounds.lower[i], bounds.upper[i]);
+            if lo.is_nan() || hi.is_nan() || lo > hi {
+                return Err(ConfigError::Invalid {
+                    field: format!("control_bounds[{i}]"),
+                    reason: format!("lower {lo} must not exceed upper {hi}"),
+                });
+            }
+        }
+        let (k, h) = (config.samples, config.horizon);
+        let hm = h * m;
+        let blocks = k.div_ceil(REDUCTION_BLOCK);
+        let half_window = config.smoothing.window / 2;
+        let smoother = config
+            .smoothing
+            .enabled
+            .then(|| SavitzkyGolay::new(config.smoothing.window, config.smoothing.order));
+        Ok(Self {
+            warm_start: config.warm_start.build(),
+            mean_samples: config.mean_samples(),
+            inverse_variance: config.noise_sigma.iter().map(|s| 1.0 / (s * s)).collect(),
+            smoother,
+            state_dim: n,
+            control_dim: m,
+            seed: 0,
+            step: 0,
+            state: vec![0.0; n],
+            mean: vec![0.0; hm],
+            samples: vec![0.0; k * hm],
+            costs: vec![0.0; k],
+            collided: vec![false; k],
+            weights: vec![0.0; k],
+            rollout_states: vec![0.0; k * 2 * n],
+            partial_sums: vec![0.0; blocks * hm],
+            applied: vec![0.0; half_window * m],
+            applied_count: 0,
+            smoothing_input: vec![0.0; (half_window + h) * m],
+            smoothing_output: vec![0.0; (half_window + h) * m],
+            solution: Solution::new(h, m),
+            bounds,
+            dynamics,
+            cost,
+            config,
+        })
+    }
+
+    /// Replaces the warm start (e.g. with a learned one). The config's `warm_start`
+    /// field is then ignored.
+    pub fn with_warm_start(mut self, warm_start: Box<dyn WarmStart>) -> Self {
+        self.warm_start = warm_start;
+        self
+    }
+
+    /// The validated configuration.
+    pub fn config(&self) -> &MppiConfig {
+        &self.config
+    }
+
+    /// The dynamics.
+    pub fn dynamics(&self) -> &D {
+        &self.dynamics
+    }
+
+    /// The dynamics, for updating them between steps.
+    pub fn dynamics_mut(&mut self) -> &mut D {
+        &mut self.dynamics
+    }
+
+    /// The cost.
+    pub fn cost(&self) -> &C {
+        &self.cost
+    }
+
+    /// The cost, for updating it between steps (moving obstacles, a new reference).
+    pub fn cost_mut(&mut self) -> &mut C {
+        &mut self.cost
+    }
+
+    /// The control bounds every sample is clamped to.
+    pub fn bounds(&self) -> &ControlBounds {
+        &self.bounds
+    }
+
+    /// The mean U of the last iteration (H × m): the warm start's proposal after a
+    /// one-iteration step.
+    pub fn mean(&self) -> &[Real] {
+        &self.mean
+    }
+
+    /// The clamped samples V of the last iteration, K × H × m row-major.
+    pub fn samples(&self) -> &[Real] {
+        &self.samples
+    }
+
+    /// The sample costs S of the last iteration.
+    pub fn costs(&self) -> &[Real] {
+        &self.costs
+    }
+
+    /// The sample weights of the last iteration.
+    pub fn weights(&self) -> &[Real] {
+        &self.weights
+    }
+
+    /// Whether each sample's rollout collided in the last iteration.
+    pub fn collided(&self) -> &[bool] {
+        &self.collided
+    }
+
+    /// Rolls out `controls` (H × m) from `state` and writes the H visited states
+    /// (H × n, after each control) into `states`. For pictures and diagnostics; not on
+    /// the planning path.
+    pub fn rollout_states(&self, state: &[Real], controls: &[Real], states: &mut [Real]) {
+        let n = self.state_dim;
+        let m = self.control_dim;
+        let mut current = state.to_vec();
+        for (u, next) in controls.chunks_exact(m).zip(states.chunks_exact_mut(n)) {
+            self.dynamics.step(&current, u, next);
+            current.copy_from_slice(next);
+        }
+    }
+
+    fn check_state(&self, state: &[Real]) -> Result<(), StateError> {
+        if state.len() != self.state_dim {
+            return Err(StateError::Dimension {
+                expected: self.state_dim,
+                found: state.len(),
+            });
+        }
+        match state.iter().position(|x| !x.is_finite()) {
+            Some(index) => Err(StateError::NonFinite {
+                index,
+                value: state[index],
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// Samples, rolls out and weights once around `self.mean`; returns whether any
+    /// sample had a finite cost (then `solution.plan` holds the new weighted mean).
+    fn iterate(&mut self, iteration: u64) -> bool {
+        let (m, n) = (self.control_dim, self.state_dim);
+        let hm = self.mean.len();
+        let chunk = self.config.chunk_size;
+        let rollout = Rollout {
+            dynamics: &self.dynamics,
+            cost: &self.cost,
+            bounds: &self.bounds,
+            sigma: &self.config.noise_sigma,
+            inverse_variance: &self.inverse_variance,
+            control_cost: self.config.control_cost.then_some(self.config.temperature),
+            mean: &self.mean,
+            state: &self.state,
+            mean_samples: self.mean_samples,
+            seed: self.seed,
+            step: self.step,
+            iteration,
+            control_dim: m,
+        };
+        self.samples
+            .par_chunks_mut(chunk * hm)
+            .zip(self.costs.par_chunks_mut(chunk))
+            .zip(self.collided.par_chunks_mut(chunk))
+            .zip(self.rollout_states.par_chunks_mut(chunk * 2 * n))
+            .enumerate()
+            .for_each(|(c, (((samples, costs), collided), states))| {
+                for (j, ((v, cost), hit)) in samples
+                    .chunks_exact_mut(hm)
+                    .zip(costs.iter_mut())
+                    .zip(collided.iter_mut())
+                    .enumerate()
+                {
+                    let scratch = &mut states[j * 2 * n..(j + 1) * 2 * n];
+                    (*cost, *hit) = rollout.sample(c * chunk + j, v, scratch);
+                }
+            });
+
+        let stats = softmax_weights(&self.costs, self.config.temperature, &mut self.weights);
+        let collisions = self.collided.iter().filter(|&&c| c).count();
+        let s = &mut self.solution;
+        s.finite_samples = stats.finite;
+        s.min_cost = stats.min_cost;
+        s.mean_cost = stats.mean_cost;
+        s.effective_sample_size = stats.effective_sample_size;
+        s.collision_share = collisions as Real / self.costs.len() as Real;
+        if stats.finite == 0 {
+            return false;
+        }
+
+        // U* = Σ_k w_k V_k: partial sums over fixed blocks of samples in parallel, then
+        // the blocks in order. The blocks do not follow `chunk_size`, so neither the
+        // thread count nor the chunking changes a bit of the plan.
+        self.partial_sums
+            .par_chunks_mut(hm)
+            .zip(self.samples.par_chunks(REDUCTION_BLOCK * hm))
+            .zip(self.weights.par_chunks(REDUCTION_BLOCK))
+            .for_each(|((partial, samples), weights)| {
+                partial.fill(0.0);
+                for (v, &w) in samples.chunks_exact(hm).zip(weights) {
+                    if w != 0.0 {
+                        for (p, &x) in partial.iter_mut().zip(v) {
+                            *p += w * x;
+                        }
+                    }
+                }
+            });
+        let plan = &mut self.solution.plan;
+        plan.fill(0.0);
+        for partial in self.partial_sums.chunks_exact(hm) {
+            for (p, &x) in plan.iter_mut().zip(partial) {
+                *p += x;
+            }
+        }
+        if let Some(sg) = &self.smoother {
+            let a = self.applied_count * m;
+            let input = &mut self.smoothing_input[..a + hm];
+            input[..a].copy_from_slice(&self.applied[self.applied.len() - a..]);
+            input[a..].copy_from_slice(plan);
+            let output = &mut self.smoothing_output[..a + hm];
+            sg.smooth(input, m, output);
+            plan.copy_from_slice(&output[a..]);
+        }
+        // A convex combination of clamped samples lies inside the bounds up to rounding
+        // (and smoothing may overshoot): clamp so the plan is always admissible.
+        self.bounds.clamp(plan);
+        true
+    }
+}
+
+/// Everything one sample's rollout reads, shared by the parallel workers.
+struct Rollout<'a, D, C> {
+    dynamics: &'a D,
+    cost: &'a C,
+    bounds: &'a ControlBounds,
+    sigma: &'a [Real],
+    inverse_variance: &'a [Real],
+    /// λ, when the control-cost term is on.
+    control_cost: Option<Real>,
+    mean: &'a [Real],
+    state: &'a [Real],
+    mean_samples: usize,
+    seed: u64,
+    step: u64,
+    iteration: u64,
+    control_dim: usize,
+}
+
+impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
+    /// Draws sample `k` into `v` (clamped), rolls it out and returns (S_k, collided).
+    #[inline]
+    fn sample(&self, k: usize, v: &mut [Real], scratch: &mut [Real]) -> (Real, bool) {
+        let m = self.control_dim;
+        Stream::new(stream_key(self.seed, self.step, self.iteration, k as u64)).fill_normal(v);
+        let around_mean = k < self.mean_samples;
+        for (u_t, mean_t) in v.chunks_exact_mut(m).zip(self.mean.chunks_exact(m)) {
+            for i in 0..m {
+                let centre = if around_mean { mean_t[i] } else { 0.0 };
+                u_t[i] = centre + self.sigma[i] * u_t[i];
+            }
+        }
+        self.bounds.clamp(v);
+
+        let n = self.state.len();
+        let (mut current, mut next) = scratch.split_at_mut(n);
+        current.copy_from_slice(self.state);
+        let mut total = 0.0;
+        let mut collided = false;
+        for (t, u) in v.chunks_exact(m).enumerate() {
+            self.dynamics.step(current, u, next);
+            let (c, hit) = self.cost.stage_with_collision(next, u, t);
+            total += c;
+            collided |= hit;
+            std::mem::swap(&mut current, &mut next);
+        }
+        total += self.cost.terminal(current);
+
+        if let Some(lambda) = self.control_cost {
+            // λ Σ_t U_tᵀ Σ⁻¹ ε_t with ε the effective (post-clamp) noise V − centre.
+            let mut term = 0.0;
+            for (u_t, mean_t) in v.chunks_exact(m).zip(self.mean.chunks_exact(m)) {
+                for i in 0..m {
+                    let centre = if around_mean { mean_t[i] } else { 0.0 };
+                    term += mean_t[i] * self.inverse_variance[i] * (u_t[i] - centre);
+                }
+            }
+            total += lambda * term;
+        }
+        (total, collided)
+    }
+}
+
+impl<D: Dynamics, C: Cost> Controller for Mppi<D, C> {
+    fn reset(&mut self, seed: u64) {
+        self.seed = seed;
+        self.step = 0;
+        self.applied_count = 0;
+        self.warm_start.reset();
+        let h = self.solution.horizon();
+        self.solution = Solution::new(h, self.control_dim);
+    }
+
+    fn command(&mut self, state: &[Real]) -> Result<&[Real], StateError> {
+        self.check_state(state)?;
+        let started = Instant::now();
+        self.state.copy_from_slice(state);
+        let m = self.control_dim;
+        self.warm_start
+            .propose(state, &self.solution.plan, m, &mut self.mean);
+        let mut status = Status::Planned;
+        if self.mean.iter().any(|x| !x.is_finite()) {
+            self.mean.copy_from_slice(&self.solution.plan);
+            status = Status::WarmStartRejected;
+        }
+        for iteration in 0..self.config.iterations {
+            if iteration > 0 {
+                self.mean.copy_from_slice(&self.solution.plan);
+            }
+            if !self.iterate(iteration as u64) {
+                status = Status::NoFiniteCost;
+                break;
+            }
+        }
+        // Remember the applied control for smoothing: shift the history left by one.
+        let a = self.applied.len();
+        if a > 0 {
+            self.applied.copy_within(m.., 0);
+            self.applied[a - m..].copy_from_slice(&self.solution.plan[..m]);
+            self.applied_count = (self.applied_count + 1).min(a / m);
+        }
+        self.step += 1;
+        self.solution.status = status;
+        self.solution.planning_time = started.elapsed();
+        Ok(&self.solution.plan[..m])
+    }
+
+    fn solution(&self) -> &Solution {
+        &self.solution
+    }
+}

@@ -1,0 +1,76 @@
+//! Where the mean control sequence of a planning step comes from.
+
+use crate::{Real, WarmStartKind};
+
+/// A source of the mean control sequence U (H × m, row-major) for the next planning step.
+///
+/// The built-in ones ([`Previous`], [`Shift`], [`Zero`]) look only at the last plan; a
+/// learned one (the transformer of `tmppi-learn`) keeps its own history.
+pub trait WarmStart: Send {
+    /// Writes the mean for planning from `state` into `mean`, given the `previous` plan
+    /// (same shape as `mean`; zeros after a reset). `control_dim` is m.
+    fn propose(&mut self, state: &[Real], previous: &[Real], control_dim: usize, mean: &mut [Real]);
+
+    /// Forgets any episode state (called by the controller's `reset`).
+    fn reset(&mut self) {}
+}
+
+/// The last plan as it is (the study's code).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Previous;
+
+/// The last plan shifted one step earlier, its last control repeated.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Shift;
+
+/// Zeros.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Zero;
+
+impl WarmStart for Previous {
+    fn propose(&mut self, _: &[Real], previous: &[Real], _: usize, mean: &mut [Real]) {
+        mean.copy_from_slice(previous);
+    }
+}
+
+impl WarmStart for Shift {
+    fn propose(&mut self, _: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
+        let n = previous.len();
+        mean[..n - m].copy_from_slice(&previous[m..]);
+        mean[n - m..].copy_from_slice(&previous[n - m..]);
+    }
+}
+
+impl WarmStart for Zero {
+    fn propose(&mut self, _: &[Real], _: &[Real], _: usize, mean: &mut [Real]) {
+        mean.fill(0.0);
+    }
+}
+
+impl WarmStartKind {
+    /// The built-in warm start of this kind.
+    pub fn build(self) -> Box<dyn WarmStart> {
+        match self {
+            WarmStartKind::Previous => Box::new(Previous),
+            WarmStartKind::Shift => Box::new(Shift),
+            WarmStartKind::Zero => Box::new(Zero),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_in_warm_starts() {
+        let prev = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let mut mean = [0.0; 6];
+        Previous.propose(&[], &prev, 2, &mut mean);
+        assert_eq!(mean, prev);
+        Shift.propose(&[], &prev, 2, &mut mean);
+        assert_eq!(mean, [3.0, 4.0, 5.0, 6.0, 5.0, 6.0]);
+        Zero.propose(&[], &prev, 2, &mut mean);
+        assert_eq!(mean, [0.0; 6]);
+    }
+}

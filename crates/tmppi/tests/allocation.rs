@@ -1,0 +1,103 @@
+//! The planning step allocates nothing once the controller is built.
+//!
+//! A counting global allocator is process-wide, so this test has a binary of its own.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use tmppi::{
+    ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Real, SmoothingConfig,
+    WarmStartKind,
+};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator and only counts.
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+struct Unicycle;
+
+impl Dynamics for Unicycle {
+    fn state_dim(&self) -> usize {
+        3
+    }
+    fn control_dim(&self) -> usize {
+        2
+    }
+    fn control_bounds(&self) -> ControlBounds {
+        ControlBounds::new(&[(0.0, 2.0), (-1.0, 1.0)])
+    }
+    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+        let (s, c) = x[2].sin_cos();
+        next[0] = x[0] + u[0] * c * 0.1;
+        next[1] = x[1] + u[0] * s * 0.1;
+        next[2] = x[2] + u[1] * 0.1;
+    }
+}
+
+struct Goal;
+
+impl Cost for Goal {
+    fn stage(&self, x: &[Real], _: &[Real], _: usize) -> Real {
+        ((x[0] - 9.0).powi(2) + (x[1] - 9.0).powi(2)).sqrt()
+    }
+}
+
+#[test]
+fn planning_steps_allocate_nothing() {
+    let config = MppiConfig {
+        samples: 1000,
+        chunk_size: 32,
+        iterations: 2,
+        control_cost: true,
+        warm_start: WarmStartKind::Shift,
+        smoothing: SmoothingConfig {
+            enabled: true,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .expect("thread pool");
+    let mut mppi = Mppi::new(config, Unicycle, Goal).unwrap();
+    mppi.reset(3);
+    let allocated = pool.install(|| {
+        let mut x = [-9.0, -9.0, 0.8];
+        let mut next = [0.0; 3];
+        // Warm up: the pool's deques reach their working size.
+        for _ in 0..20 {
+            let u = mppi.command(&x).unwrap();
+            Unicycle.step(&x, u, &mut next);
+            x = next;
+        }
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        for _ in 0..100 {
+            let u = mppi.command(&x).unwrap();
+            Unicycle.step(&x, u, &mut next);
+            x = next;
+        }
+        ALLOCATIONS.load(Ordering::SeqCst) - before
+    });
+    assert_eq!(
+        allocated, 0,
+        "{allocated} allocations in 100 planning steps"
+    );
+}

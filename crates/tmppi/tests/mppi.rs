@@ -1,0 +1,541 @@
+//! Integration tests of the MPPI controller: invariants (proptest), determinism across
+//! thread counts, statuses on bad input, and a closed loop against the LQR optimum.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use proptest::prelude::*;
+use tmppi::weights::softmax_weights;
+use tmppi::{
+    ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Real, SmoothingConfig, StateError,
+    Status, WarmStart, WarmStartKind,
+};
+
+const DT: Real = 0.1;
+
+/// p' = p + v dt, v' = v + a dt.
+struct DoubleIntegrator {
+    bound: Real,
+}
+
+impl Dynamics for DoubleIntegrator {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn control_dim(&self) -> usize {
+        1
+    }
+    fn control_bounds(&self) -> ControlBounds {
+        ControlBounds::new(&[(-self.bound, self.bound)])
+    }
+    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+        next[0] = x[0] + x[1] * DT;
+        next[1] = x[1] + u[0] * DT;
+    }
+}
+
+/// c = xᵀQx + uᵀRu on the reached state, and terminal xᵀPx.
+struct Quadratic {
+    q: [Real; 2],
+    r: Real,
+    terminal: [[Real; 2]; 2],
+}
+
+impl Cost for Quadratic {
+    fn stage(&self, x: &[Real], u: &[Real], _t: usize) -> Real {
+        self.q[0] * x[0] * x[0] + self.q[1] * x[1] * x[1] + self.r * u[0] * u[0]
+    }
+    fn terminal(&self, x: &[Real]) -> Real {
+        let p = &self.terminal;
+        p[0][0] * x[0] * x[0] + 2.0 * p[0][1] * x[0] * x[1] + p[1][1] * x[1] * x[1]
+    }
+}
+
+/// A unicycle among disc obstacles (the navigation task's shape).
+struct Unicycle;
+
+impl Dynamics for Unicycle {
+    fn state_dim(&self) -> usize {
+        3
+    }
+    fn control_dim(&self) -> usize {
+        2
+    }
+    fn control_bounds(&self) -> ControlBounds {
+        ControlBounds::new(&[(0.0, 2.0), (-1.0, 1.0)])
+    }
+    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+        let (s, c) = x[2].sin_cos();
+        next[0] = x[0] + u[0] * c * DT;
+        next[1] = x[1] + u[0] * s * DT;
+        next[2] = x[2] + u[1] * DT;
+    }
+}
+
+struct Discs {
+    centres: Vec<[Real; 2]>,
+    poisoned: bool,
+}
+
+impl Discs {
+    fn new() -> Self {
+        let centres = (0..15)
+            .map(|i| {
+                let a = i as Real * 0.9;
+                [5.0 * a.cos(), 5.0 * a.sin()]
+            })
+            .collect();
+        Self {
+            centres,
+            poisoned: false,
+        }
+    }
+}
+
+impl Cost for Discs {
+    fn stage(&self, x: &[Real], u: &[Real], t: usize) -> Real {
+        self.stage_with_collision(x, u, t).0
+    }
+    fn stage_with_collision(&self, x: &[Real], _u: &[Real], _t: usize) -> (Real, bool) {
+        if self.poisoned {
+            return (Real::NAN, false);
+        }
+        let hit = self
+            .centres
+            .iter()
+            .any(|o| (x[0] - o[0]).powi(2) + (x[1] - o[1]).powi(2) <= 1.0);
+        let goal = ((x[0] - 9.0).powi(2) + (x[1] - 9.0).powi(2)).sqrt();
+        (goal + if hit { 1.0e4 } else { 0.0 }, hit)
+    }
+}
+
+fn unicycle_step(x: &mut [Real; 3], u: &[Real]) {
+    let mut next = [0.0; 3];
+    Unicycle.step(x, u, &mut next);
+    *x = next;
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool")
+}
+
+/// Runs 25 closed-loop steps and returns every plan, cost and weight as bits.
+fn closed_loop_bits(config: &MppiConfig, threads: usize) -> Vec<u32> {
+    pool(threads).install(|| {
+        let mut mppi = Mppi::new(config.clone(), Unicycle, Discs::new()).unwrap();
+        mppi.reset(1234);
+        let mut x = [-9.0, -9.0, std::f32::consts::FRAC_PI_4];
+        let mut bits = Vec::new();
+        for _ in 0..25 {
+            let u = mppi.command(&x).unwrap().to_vec();
+            unicycle_step(&mut x, &u);
+            let s = mppi.solution();
+            bits.extend(s.plan.iter().map(|v| v.to_bits()));
+            bits.extend(mppi.costs().iter().map(|v| v.to_bits()));
+            bits.extend(mppi.weights().iter().map(|v| v.to_bits()));
+            bits.push(s.effective_sample_size.to_bits());
+        }
+        bits
+    })
+}
+
+#[test]
+fn one_and_two_threads_give_bit_identical_plans() {
+    let base = MppiConfig {
+        samples: 300,
+        chunk_size: 16,
+        ..Default::default()
+    };
+    let variants = [
+        base.clone(),
+        MppiConfig {
+            iterations: 3,
+            control_cost: true,
+            warm_start: WarmStartKind::Shift,
+            smoothing: SmoothingConfig {
+                enabled: true,
+                ..Default::default()
+            },
+            ..base.clone()
+        },
+    ];
+    for config in &variants {
+        let one = closed_loop_bits(config, 1);
+        let two = closed_loop_bits(config, 2);
+        assert_eq!(one.len(), two.len());
+        assert!(one == two, "plans differ between 1 and 2 threads");
+        // The chunking does not change the result either.
+        let rechunked = MppiConfig {
+            chunk_size: 7,
+            ..config.clone()
+        };
+        assert!(closed_loop_bits(&rechunked, 2) == one);
+    }
+}
+
+#[test]
+fn another_seed_gives_another_plan() {
+    let config = MppiConfig {
+        samples: 100,
+        ..Default::default()
+    };
+    let mut a = Mppi::new(config.clone(), Unicycle, Discs::new()).unwrap();
+    let mut b = Mppi::new(config, Unicycle, Discs::new()).unwrap();
+    a.reset(1);
+    b.reset(2);
+    let x = [-9.0, -9.0, 0.8];
+    a.command(&x).unwrap();
+    b.command(&x).unwrap();
+    assert_ne!(a.solution().plan, b.solution().plan);
+}
+
+#[test]
+fn bad_states_are_errors_not_panics() {
+    let mut mppi = Mppi::new(MppiConfig::default(), Unicycle, Discs::new()).unwrap();
+    let err = mppi.command(&[0.0, Real::NAN, 0.0]).unwrap_err();
+    assert!(
+        matches!(err, StateError::NonFinite { index: 1, .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("state[1]"));
+    let err = mppi.command(&[0.0, 0.0]).unwrap_err();
+    assert_eq!(
+        err,
+        StateError::Dimension {
+            expected: 3,
+            found: 2
+        }
+    );
+    assert_eq!(mppi.solution().status, Status::NotPlanned);
+}
+
+#[test]
+fn no_finite_cost_keeps_the_previous_plan() {
+    let mut mppi = Mppi::new(MppiConfig::default(), Unicycle, Discs::new()).unwrap();
+    mppi.reset(0);
+    let x = [-9.0, -9.0, 0.8];
+    mppi.command(&x).unwrap();
+    assert_eq!(mppi.solution().status, Status::Planned);
+    let before = mppi.solution().plan.clone();
+    mppi.cost_mut().poisoned = true;
+    let u = mppi.command(&x).unwrap().to_vec();
+    let s = mppi.solution();
+    assert_eq!(s.status, Status::NoFiniteCost);
+    assert_eq!(s.finite_samples, 0);
+    assert_eq!(s.plan, before);
+    assert_eq!(u, before[..2]);
+}
+
+struct Constant(Vec<Real>);
+
+impl WarmStart for Constant {
+    fn propose(&mut self, _: &[Real], _: &[Real], _: usize, mean: &mut [Real]) {
+        for (i, m) in mean.iter_mut().enumerate() {
+            *m = self.0[i % self.0.len()];
+        }
+    }
+}
+
+#[test]
+fn a_non_finite_warm_start_is_rejected() {
+    let mut mppi = Mppi::new(MppiConfig::default(), Unicycle, Discs::new())
+        .unwrap()
+        .with_warm_start(Box::new(Constant(vec![Real::NAN, 0.0])));
+    mppi.reset(0);
+    mppi.command(&[-9.0, -9.0, 0.8]).unwrap();
+    let s = mppi.solution();
+    assert_eq!(s.status, Status::WarmStartRejected);
+    assert!(s.plan.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn pure_noise_share_is_centred_on_zero() {
+    let config = MppiConfig {
+        samples: 50,
+        exploration: 0.2,
+        noise_sigma: vec![1e-3, 1e-3],
+        ..Default::default()
+    };
+    let mut mppi = Mppi::new(config, Unicycle, Discs::new())
+        .unwrap()
+        .with_warm_start(Box::new(Constant(vec![1.5, 0.5])));
+    mppi.reset(0);
+    mppi.command(&[-9.0, -9.0, 0.8]).unwrap();
+    let hm = 20 * 2;
+    for (k, v) in mppi.samples().chunks_exact(hm).enumerate() {
+        let centre = if k < 40 { [1.5, 0.5] } else { [0.0, 0.0] };
+        for u in v.chunks_exact(2) {
+            assert!((u[0] - centre[0]).abs() < 0.01 && (u[1] - centre[1]).abs() < 0.01);
+        }
+    }
+}
+
+#[test]
+fn collisions_are_reported() {
+    let mut mppi = Mppi::new(MppiConfig::default(), Unicycle, Discs::new()).unwrap();
+    mppi.reset(0);
+    // Start 0.8 m from a disc, heading at it: the faster samples reach it.
+    let c = Discs::new().centres[0];
+    mppi.command(&[c[0] - 1.8, c[1], 0.0]).unwrap();
+    let s = mppi.solution();
+    let share = mppi.collided().iter().filter(|&&h| h).count() as Real / 500.0;
+    assert!(
+        s.collision_share > 0.05 && s.collision_share < 1.0,
+        "{}",
+        s.collision_share
+    );
+    assert_eq!(s.collision_share, share);
+}
+
+#[test]
+fn invalid_bounds_are_named() {
+    struct Inverted;
+    impl Dynamics for Inverted {
+        fn state_dim(&self) -> usize {
+            1
+        }
+        fn control_dim(&self) -> usize {
+            1
+        }
+        fn control_bounds(&self) -> ControlBounds {
+            ControlBounds::new(&[(1.0, -1.0)])
+        }
+        fn step(&self, x: &[Real], _: &[Real], next: &mut [Real]) {
+            next[0] = x[0];
+        }
+    }
+    let config = MppiConfig {
+        noise_sigma: vec![1.0],
+        ..Default::default()
+    };
+    let quadratic = Quadratic {
+        q: [1.0, 0.0],
+        r: 0.0,
+        terminal: [[0.0; 2]; 2],
+    };
+    let err = Mppi::new(config, Inverted, quadratic).err().unwrap();
+    assert!(err.to_string().contains("control_bounds[0]"), "{err}");
+    let err = Mppi::new(
+        MppiConfig::default(),
+        DoubleIntegrator { bound: 1.0 },
+        Discs::new(),
+    )
+    .err()
+    .unwrap();
+    assert!(err.to_string().contains("noise_sigma"), "{err}");
+}
+
+/// Dynamics that record whether they were ever handed a control outside the bounds.
+struct BoundsWatch {
+    bounds: ControlBounds,
+    violated: AtomicBool,
+}
+
+impl Dynamics for BoundsWatch {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn control_dim(&self) -> usize {
+        2
+    }
+    fn control_bounds(&self) -> ControlBounds {
+        self.bounds.clone()
+    }
+    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+        if !self.bounds.contains(u) {
+            self.violated.store(true, Ordering::Relaxed);
+        }
+        next[0] = x[0] + u[0];
+        next[1] = x[1] + u[1];
+    }
+}
+
+struct Origin;
+
+impl Cost for Origin {
+    fn stage(&self, x: &[Real], _: &[Real], _: usize) -> Real {
+        x[0] * x[0] + x[1] * x[1]
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn weights_are_a_distribution(
+        costs in prop::collection::vec(-1.0e5f32..1.0e5, 1..200),
+        temperature in 1.0e-3f32..1.0e3,
+    ) {
+        let mut w = vec![0.0; costs.len()];
+        let stats = softmax_weights(&costs, temperature, &mut w);
+        prop_assert!(w.iter().all(|&x| x >= 0.0 && x.is_finite()));
+        let sum: f64 = w.iter().map(|&x| x as f64).sum();
+        prop_assert!((sum - 1.0).abs() < 1e-5, "sum {}", sum);
+        prop_assert!(stats.effective_sample_size >= 1.0 - 1e-4);
+        prop_assert!(stats.effective_sample_size <= costs.len() as f32 * (1.0 + 1e-4));
+    }
+
+    #[test]
+    fn weights_ignore_a_constant_shift(
+        costs in prop::collection::vec(0u32..100_000, 1..200),
+        shift in -1_000_000i32..1_000_000,
+        temperature in 1.0e-2f32..1.0e3,
+    ) {
+        // Integer costs below 2²⁴ are exact in f32, so the shift must not change a bit.
+        let base: Vec<Real> = costs.iter().map(|&c| c as Real).collect();
+        let shifted: Vec<Real> = costs.iter().map(|&c| (c as i64 + shift as i64) as Real).collect();
+        let (mut a, mut b) = (vec![0.0; base.len()], vec![0.0; base.len()]);
+        softmax_weights(&base, temperature, &mut a);
+        softmax_weights(&shifted, temperature, &mut b);
+        prop_assert_eq!(a, b);
+    }
+
+    #[test]
+    fn weights_concentrate_on_the_best_as_temperature_vanishes(
+        others in prop::collection::vec(0.0f32..1000.0, 1..100),
+        gap in 0.1f32..10.0,
+        best in 0usize..100,
+    ) {
+        let mut costs = others.clone();
+        let best = best % (costs.len() + 1);
+        let min_other = others.iter().cloned().fold(Real::INFINITY, Real::min);
+        costs.insert(best, min_other - gap);
+        let mut w = vec![0.0; costs.len()];
+        let mut last = 0.0;
+        for temperature in [10.0 * gap, gap, gap / 10.0, gap / 100.0] {
+            softmax_weights(&costs, temperature, &mut w);
+            prop_assert!(w[best] >= last - 1e-6, "the best weight fell as λ fell");
+            last = w[best];
+        }
+        prop_assert!(last > 1.0 - 1e-6, "best weight {}", last);
+    }
+
+    #[test]
+    fn every_rolled_out_control_respects_the_bounds(
+        lo in prop::array::uniform2(-3.0f32..0.0),
+        width in prop::array::uniform2(0.0f32..3.0),
+        sigma in prop::array::uniform2(0.01f32..5.0),
+        proposal in prop::array::uniform2(-10.0f32..10.0),
+        exploration in 0.0f32..=1.0,
+        seed in any::<u64>(),
+    ) {
+        let bounds = ControlBounds::new(&[(lo[0], lo[0] + width[0]), (lo[1], lo[1] + width[1])]);
+        let dynamics = BoundsWatch { bounds: bounds.clone(), violated: AtomicBool::new(false) };
+        let config = MppiConfig {
+            samples: 64,
+            horizon: 8,
+            noise_sigma: sigma.to_vec(),
+            exploration,
+            chunk_size: 16,
+            ..Default::default()
+        };
+        let mut mppi = Mppi::new(config, dynamics, Origin)
+            .unwrap()
+            .with_warm_start(Box::new(Constant(proposal.to_vec())));
+        mppi.reset(seed);
+        for _ in 0..3 {
+            mppi.command(&[1.0, -1.0]).unwrap();
+            prop_assert!(bounds.contains(mppi.samples()));
+            prop_assert!(bounds.contains(&mppi.solution().plan));
+        }
+        prop_assert!(!mppi.dynamics().violated.load(Ordering::Relaxed));
+    }
+}
+
+/// The infinite-horizon discrete LQR value matrix P for A, B, Q, R (Riccati iteration).
+fn lqr_value(q: [f64; 2], r: f64) -> [[f64; 2]; 2] {
+    let dt = DT as f64;
+    let a = [[1.0, dt], [0.0, 1.0]];
+    let b = [0.0, dt];
+    let mut p = [[q[0], 0.0], [0.0, q[1]]];
+    for _ in 0..100_000 {
+        // AᵀPA − AᵀPB (R + BᵀPB)⁻¹ BᵀPA + Q
+        let pb = [
+            p[0][0] * b[0] + p[0][1] * b[1],
+            p[1][0] * b[0] + p[1][1] * b[1],
+        ];
+        let bpb = b[0] * pb[0] + b[1] * pb[1];
+        let atpb = [
+            a[0][0] * pb[0] + a[1][0] * pb[1],
+            a[0][1] * pb[0] + a[1][1] * pb[1],
+        ];
+        let mut next = [[0.0; 2]; 2];
+        for i in 0..2 {
+            for j in 0..2 {
+                let mut apa = 0.0;
+                for k in 0..2 {
+                    for l in 0..2 {
+                        apa += a[k][i] * p[k][l] * a[l][j];
+                    }
+                }
+                next[i][j] = apa - atpb[i] * atpb[j] / (r + bpb) + if i == j { q[i] } else { 0.0 };
+            }
+        }
+        p = next;
+    }
+    p
+}
+
+#[test]
+fn closed_loop_double_integrator_is_near_the_lqr_optimum() {
+    // Cost Σ_{t≥0} x_{t+1}ᵀQx_{t+1} + u_tᵀRu_t = Σ_{t≥0} (x_tᵀQx_t + u_tᵀRu_t) − x₀ᵀQx₀,
+    // so the optimum from x₀ is x₀ᵀ(P − Q)x₀ with P the LQR value matrix. With the
+    // terminal cost xᵀPx the finite-horizon problem MPPI solves has the same optimum, so
+    // the only gap left is MPPI's sampling error.
+    let (q, r) = ([1.0, 0.1], 0.1);
+    let p = lqr_value(q, r);
+    let x0 = [2.0f64, 0.0];
+    let optimum = p[0][0] * x0[0] * x0[0] + 2.0 * p[0][1] * x0[0] * x0[1] + p[1][1] * x0[1] * x0[1]
+        - q[0] * x0[0] * x0[0]
+        - q[1] * x0[1] * x0[1];
+
+    let cost = Quadratic {
+        q: [q[0] as Real, q[1] as Real],
+        r: r as Real,
+        terminal: [
+            [p[0][0] as Real, p[0][1] as Real],
+            [p[1][0] as Real, p[1][1] as Real],
+        ],
+    };
+    let config = MppiConfig {
+        samples: 1000,
+        horizon: 20,
+        temperature: 0.5,
+        noise_sigma: vec![1.0],
+        exploration: 0.0,
+        warm_start: WarmStartKind::Shift,
+        iterations: 3,
+        ..Default::default()
+    };
+    let mut mppi = Mppi::new(config, DoubleIntegrator { bound: 100.0 }, cost).unwrap();
+    mppi.reset(7);
+    let mut x = [x0[0] as Real, x0[1] as Real];
+    let mut total = 0.0f64;
+    for _ in 0..150 {
+        let u = mppi.command(&x).unwrap().to_vec();
+        let mut next = [0.0; 2];
+        DoubleIntegrator { bound: 100.0 }.step(&x, &u, &mut next);
+        x = next;
+        total += mppi.cost().stage(&x, &u, 0) as f64;
+    }
+    // The closed loop can never beat the optimum (up to f32 rounding). With K = 1000,
+    // λ = 0.5 and three iterations per step the gap is MPPI's sampling error: measured
+    // 0.8–3.1% over seeds 0..6 (1.6% for this seed). 5% leaves room for that spread and
+    // still fails on any real error (a wrong weight, a lost sample, a biased update:
+    // λ = 0.05 or σ = 2 already give 18% and 110%).
+    let gap = total / optimum - 1.0;
+    assert!(
+        gap > -1e-3,
+        "closed loop {total} beat the optimum {optimum}"
+    );
+    assert!(
+        gap < 0.05,
+        "closed loop {total} vs LQR optimum {optimum}: gap {gap:.4}"
+    );
+    assert!(
+        x[0].abs() < 0.05 && x[1].abs() < 0.05,
+        "did not reach the origin: {x:?}"
+    );
+}

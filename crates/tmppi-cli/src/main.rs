@@ -1,13 +1,93 @@
-//! The `tmppi` command-line tool.
+//! The `tmppi` command-line tool: glue around the tmppi crates.
 
-use clap::Parser;
+mod files;
+mod plot;
+mod run;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
 
 /// Sampling-based model predictive control (MPPI) with a learned warm start.
 #[derive(Parser)]
 #[command(name = "tmppi", version, about)]
-struct Cli {}
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
 
-fn main() -> anyhow::Result<()> {
-    let _cli = Cli::parse();
-    Ok(())
+/// The study's tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Task {
+    /// 2D navigation among 15 discs.
+    Nav2d,
+    /// Racing a lap of a track among 50 discs.
+    Racing,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run one episode of a task with MPPI at the study's settings and write its
+    /// trajectory (CSV), a summary (JSON) and a picture (PNG, SVG).
+    Run(RunArgs),
+}
+
+/// Options of `tmppi run`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunArgs {
+    /// The task.
+    #[arg(long, value_enum)]
+    pub task: Task,
+    /// K, samples per planning step (default: the study's largest, 500 for nav2d,
+    /// 10000 for racing).
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// H, the planning horizon (default: 20 for nav2d, 25 for racing).
+    #[arg(long)]
+    pub horizon: Option<usize>,
+    /// The episode seed: map, obstacle motion and MPPI noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// How many obstacles move.
+    #[arg(long, default_value_t = 0)]
+    pub dynamic: usize,
+    /// Predict moving obstacles at constant velocity inside the rollouts.
+    #[arg(long)]
+    pub predict_motion: bool,
+    /// Racing: a track CSV (`x_m,y_m,w_tr_right_m,w_tr_left_m`) instead of the built-in
+    /// track.
+    #[arg(long)]
+    pub track: Option<PathBuf>,
+    /// Racing: scale the track by this factor (to fit a real circuit into the map).
+    #[arg(long, default_value_t = 1.0)]
+    pub track_scale: f32,
+    /// Racing: add the heading-error indicator to the cost.
+    #[arg(long)]
+    pub heading_indicator: bool,
+    /// Steps at which the picture shows sampled rollouts and the plan (default: five
+    /// evenly spaced over the step budget).
+    #[arg(long, value_delimiter = ',')]
+    pub snapshots: Option<Vec<usize>>,
+    /// Output folder (default: runs/run-TASK-sSEED).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Rayon threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => run::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -43,6 +43,18 @@ impl Stream {
         mix64(self.state)
     }
 
+    /// A uniform draw in [0, 1) with 53 random bits.
+    #[inline]
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// A uniform draw in [low, high).
+    #[inline]
+    pub fn uniform(&mut self, low: f64, high: f64) -> f64 {
+        low + (high - low) * self.next_f64()
+    }
+
     /// Two independent standard normal draws (Box–Muller on two 24-bit uniforms taken
     /// from one 64-bit draw).
     #[inline]
@@ -89,6 +101,15 @@ mod tests {
         assert!((var - 1.0).abs() < 0.01, "variance {var}");
         assert!((kurt - 3.0).abs() < 0.05, "kurtosis {kurt}");
         assert!(buf.iter().all(|x| x.is_finite()));
+    }
+
+    #[test]
+    fn uniforms_cover_the_interval() {
+        let mut s = Stream::new(11);
+        let draws: Vec<f64> = (0..10_000).map(|_| s.uniform(2.0, 5.0)).collect();
+        assert!(draws.iter().all(|&x| (2.0..5.0).contains(&x)));
+        let mean = draws.iter().sum::<f64>() / draws.len() as f64;
+        assert!((mean - 3.5).abs() < 0.05, "mean {mean}");
     }
 
     #[test]

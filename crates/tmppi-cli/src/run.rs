@@ -1,0 +1,352 @@
+//! `tmppi run`: one episode with MPPI, its trajectory, summary and picture.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use tmppi::{Mppi, MppiConfig, Real};
+use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, Policy, StepRecord, run_episode};
+use tmppi_envs::nav2d::{self, NavConfig, NavEnv};
+use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
+use tmppi_envs::track::{LANE_HALF_WIDTH, Track};
+
+use crate::files::{write_atomic, write_json};
+use crate::plot::{Scene, Snapshot, draw_scene};
+use crate::{RunArgs, Task};
+
+/// Rollouts drawn per snapshot.
+const ROLLOUTS_DRAWN: usize = 16;
+
+/// Records what the picture and the files need.
+struct Recorder {
+    snapshot_steps: Vec<usize>,
+    /// The state before each step, then the final state.
+    states: Vec<Vec<Real>>,
+    rows: String,
+    /// Obstacle centres before each step, then the final ones.
+    obstacles: Vec<Vec<[Real; 2]>>,
+    snapshots: Vec<Snapshot>,
+    /// The diagnostics of the last planning step, written with its step.
+    diagnostics: String,
+}
+
+impl Recorder {
+    fn new(snapshot_steps: Vec<usize>) -> Self {
+        Self {
+            snapshot_steps,
+            states: Vec::new(),
+            rows: String::new(),
+            obstacles: Vec::new(),
+            snapshots: Vec::new(),
+            diagnostics: String::new(),
+        }
+    }
+}
+
+fn xy(states: &[Real], n: usize) -> Vec<[Real; 2]> {
+    states.chunks_exact(n).map(|x| [x[0], x[1]]).collect()
+}
+
+impl<E: Env> Observer<E, Mppi<E::Dynamics, E::Cost>> for Recorder {
+    fn on_start(&mut self, env: &E) {
+        self.obstacles.push(env.obstacles().centres().to_vec());
+    }
+
+    fn on_plan(&mut self, index: usize, env: &E, mppi: &Mppi<E::Dynamics, E::Cost>) {
+        let s = Policy::<E>::solution(mppi);
+        self.diagnostics = format!(
+            "{},{},{},{},{:?}",
+            s.min_cost, s.mean_cost, s.effective_sample_size, s.collision_share, s.status
+        );
+        if !self.snapshot_steps.contains(&index) {
+            return;
+        }
+        let state = env.state();
+        let n = state.len();
+        let plan = &Policy::<E>::solution(mppi).plan;
+        let hm = plan.len();
+        let horizon = hm / mppi.bounds().dim();
+        let mut states = vec![0.0; horizon * n];
+        mppi.rollout_states(state, plan, &mut states);
+        let planned = xy(&states, n);
+        let samples = mppi.samples();
+        let k = samples.len() / hm;
+        let stride = (k / ROLLOUTS_DRAWN).max(1);
+        let rollouts = (0..k)
+            .step_by(stride)
+            .take(ROLLOUTS_DRAWN)
+            .map(|s| {
+                mppi.rollout_states(state, &samples[s * hm..(s + 1) * hm], &mut states);
+                xy(&states, n)
+            })
+            .collect();
+        self.snapshots.push(Snapshot {
+            step: index,
+            position: [state[0], state[1]],
+            rollouts,
+            plan: planned,
+        });
+    }
+
+    fn on_step(&mut self, record: &StepRecord<'_>, env: &E) {
+        let row = &mut self.rows;
+        let _ = write!(row, "{}", record.index);
+        for v in record.state.iter().chain(record.control) {
+            let _ = write!(row, ",{v}");
+        }
+        let _ = writeln!(
+            row,
+            ",{},{:.4},{:?},{}",
+            record.result.stage_cost,
+            record.planning_time.as_secs_f64() * 1e3,
+            record.result.progress,
+            self.diagnostics
+        );
+        self.states.push(record.state.to_vec());
+        self.obstacles.push(env.obstacles().centres().to_vec());
+    }
+
+    fn on_end(&mut self, outcome: &EpisodeOutcome, env: &E) {
+        let row = &mut self.rows;
+        let _ = write!(row, "{}", outcome.steps);
+        for v in env.state() {
+            let _ = write!(row, ",{v}");
+        }
+        let _ = writeln!(row, "{}", ",".repeat(env.control_names().len() + 8));
+        self.states.push(env.state().to_vec());
+    }
+}
+
+/// A progress bar over the step budget.
+struct Progressbar(ProgressBar);
+
+impl<E: Env, P> Observer<E, P> for Progressbar {
+    fn on_step(&mut self, record: &StepRecord<'_>, _env: &E) {
+        self.0.inc(1);
+        if record.index % 10 == 0 {
+            self.0.set_message(format!(
+                "{:.2} ms/step",
+                record.planning_time.as_secs_f64() * 1e3
+            ));
+        }
+    }
+    fn on_end(&mut self, outcome: &EpisodeOutcome, _env: &E) {
+        self.0.finish_with_message(format!(
+            "{:?} after {} steps, cost {:.1}",
+            outcome.termination, outcome.steps, outcome.cost
+        ));
+    }
+}
+
+/// What `summary.json` holds.
+#[derive(serde::Serialize)]
+struct Summary<'a, C: serde::Serialize> {
+    task: Task,
+    seed: u64,
+    mppi: &'a MppiConfig,
+    task_config: &'a C,
+    track: Option<TrackInfo>,
+    termination: tmppi_envs::episode::Progress,
+    success: bool,
+    collision: bool,
+    steps: usize,
+    cost: f64,
+    mean_planning_ms: f64,
+    max_planning_ms: f64,
+    files: Vec<&'static str>,
+}
+
+#[derive(serde::Serialize, Clone)]
+struct TrackInfo {
+    source: String,
+    length_m: Real,
+    points: usize,
+}
+
+/// `tmppi run`.
+pub fn run(args: &RunArgs) -> Result<()> {
+    if let Some(threads) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build_global()
+            .context("cannot set up the thread pool")?;
+    }
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!("runs/run-{:?}-s{}", args.task, args.seed).to_lowercase())
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    match args.task {
+        Task::Nav2d => {
+            if args.track.is_some() {
+                bail!("--track applies to --task racing only");
+            }
+            let config = NavConfig {
+                moving_obstacles: args.dynamic,
+                predict_motion: args.predict_motion,
+            };
+            let env = NavEnv::new(config.clone(), args.seed)?;
+            let scene = |env: &NavEnv| {
+                Scene::new(nav2d::MAP_HALF_SIZE, env.obstacles().radius())
+                    .with_goal(nav2d::GOAL, nav2d::GOAL_TOLERANCE)
+            };
+            run_task(args, &out, env, &config, None, scene)
+        }
+        Task::Racing => {
+            let (track, source) = match &args.track {
+                Some(path) => (
+                    Track::from_csv_path(path, args.track_scale)?,
+                    path.display().to_string(),
+                ),
+                None => (Track::builtin(), "built-in".to_string()),
+            };
+            let info = TrackInfo {
+                source,
+                length_m: track.length(),
+                points: track.len(),
+            };
+            let circuit = Arc::new(Circuit::new(track));
+            let config = RacingConfig {
+                moving_obstacles: args.dynamic,
+                predict_motion: args.predict_motion,
+                heading_indicator: args.heading_indicator,
+            };
+            let env = RacingEnv::new(config.clone(), circuit.clone(), args.seed)?;
+            let scene = |env: &RacingEnv| {
+                let centre: Vec<[Real; 3]> = env.circuit().track().points().to_vec();
+                Scene::new(tmppi_envs::track::MAP_HALF_SIZE, env.obstacles().radius())
+                    .with_track(centre, LANE_HALF_WIDTH)
+            };
+            run_task(args, &out, env, &config, Some(info), scene)
+        }
+    }
+}
+
+fn run_task<E: Env, C: serde::Serialize>(
+    args: &RunArgs,
+    out: &Path,
+    mut env: E,
+    task_config: &C,
+    track: Option<TrackInfo>,
+    scene: impl Fn(&E) -> Scene,
+) -> Result<()> {
+    let defaults = env.default_mppi();
+    let config = MppiConfig {
+        samples: args.samples.unwrap_or(defaults.samples),
+        horizon: args.horizon.unwrap_or(defaults.horizon),
+        ..defaults
+    };
+    let mut mppi = Mppi::new(
+        config.clone(),
+        env.dynamics(),
+        env.planning_cost(config.horizon),
+    )
+    .context("invalid MPPI settings")?;
+    write_json(&out.join("config.json"), &(&config, task_config))?;
+    Policy::<E>::reset(&mut mppi, args.seed);
+
+    let budget = env.step_budget();
+    let snapshot_steps = args
+        .snapshots
+        .clone()
+        .unwrap_or_else(|| (0..5).map(|i| i * budget / 5).collect());
+    let mut recorder = Recorder::new(snapshot_steps);
+    let bar = ProgressBar::new(budget as u64).with_style(
+        ProgressStyle::with_template(&format!(
+            "{} seed {} [{{bar:30}}] {{pos}}/{{len}} steps {{msg}}",
+            env.name(),
+            args.seed
+        ))
+        .expect("valid template"),
+    );
+    let mut progress = Progressbar(bar);
+    let initial_scene = scene(&env);
+    let outcome = run_episode(&mut env, &mut mppi, &mut [&mut recorder, &mut progress])
+        .context("the episode could not go on")?;
+
+    // trajectory.csv
+    let mut csv = String::from("step");
+    for name in env.state_names().iter().chain(env.control_names()) {
+        csv.push(',');
+        csv.push_str(name);
+    }
+    csv.push_str(",stage_cost,planning_ms,progress,min_sample_cost,mean_sample_cost,ess,collision_share,status\n");
+    csv.push_str(&recorder.rows);
+    write_atomic(&out.join("trajectory.csv"), csv.as_bytes())?;
+
+    // obstacles.csv: every centre before each step and at the end.
+    let mut obstacles_csv = String::from("step,obstacle,x_m,y_m,moving\n");
+    let moving = env.obstacles().moving();
+    for (step, centres) in recorder.obstacles.iter().enumerate() {
+        for (i, c) in centres.iter().enumerate() {
+            let _ = writeln!(
+                obstacles_csv,
+                "{step},{i},{},{},{}",
+                c[0],
+                c[1],
+                u8::from(i < moving)
+            );
+        }
+    }
+    write_atomic(&out.join("obstacles.csv"), obstacles_csv.as_bytes())?;
+
+    // The picture.
+    let trajectory: Vec<[Real; 2]> = recorder.states.iter().map(|x| [x[0], x[1]]).collect();
+    let start = trajectory[0];
+    let paths: Vec<Vec<[Real; 2]>> = (0..moving)
+        .map(|i| recorder.obstacles.iter().map(|c| c[i]).collect())
+        .collect();
+    let title = format!(
+        "{} seed {}, K = {}: {:?} after {} steps, cost {:.0}",
+        env.name(),
+        args.seed,
+        config.samples,
+        outcome.termination,
+        outcome.steps,
+        outcome.cost
+    );
+    let scene = initial_scene
+        .with_obstacles(recorder.obstacles[0].clone(), paths)
+        .with_start(start)
+        .with_trajectory(trajectory)
+        .with_snapshots(std::mem::take(&mut recorder.snapshots))
+        .with_title(title);
+    draw_scene(&scene, &out.join("picture.png"))?;
+    draw_scene(&scene, &out.join("picture.svg"))?;
+
+    let max_planning_ms = outcome.planning_ms.iter().cloned().fold(0.0, f64::max);
+    let summary = Summary {
+        task: args.task,
+        seed: args.seed,
+        mppi: &config,
+        task_config,
+        track,
+        termination: outcome.termination,
+        success: outcome.success(),
+        collision: outcome.collision(),
+        steps: outcome.steps,
+        cost: outcome.cost,
+        mean_planning_ms: outcome.mean_planning_ms(),
+        max_planning_ms,
+        files: vec![
+            "config.json",
+            "trajectory.csv",
+            "obstacles.csv",
+            "picture.png",
+            "picture.svg",
+            "summary.json",
+        ],
+    };
+    write_json(&out.join("summary.json"), &summary)?;
+    eprintln!(
+        "{}: {:?}, {} steps, cost {:.1}, {:.3} ms per planning step; wrote {}",
+        env.name(),
+        outcome.termination,
+        outcome.steps,
+        outcome.cost,
+        outcome.mean_planning_ms(),
+        out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,219 @@
+//! End-to-end smoke tests of the `tmppi` binary on tiny settings.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn tmppi(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tmppi"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tmppi-cli-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Checks every file of a run folder exists and parses; returns the summary.
+fn check_run_folder(out: &Path, state_dim: usize, control_dim: usize) -> serde_json::Value {
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let steps = summary["steps"].as_u64().unwrap() as usize;
+    assert!(steps >= 1);
+    assert!(summary["cost"].as_f64().unwrap().is_finite());
+    let termination = summary["termination"].as_str().unwrap();
+    assert!(
+        ["success", "collision", "timeout"].contains(&termination),
+        "{termination}"
+    );
+    serde_json::from_str::<serde_json::Value>(
+        &std::fs::read_to_string(out.join("config.json")).unwrap(),
+    )
+    .unwrap();
+
+    let csv = std::fs::read_to_string(out.join("trajectory.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[0], "step");
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(
+        rows.len(),
+        steps + 1,
+        "one row per step and the final state"
+    );
+    for (i, row) in rows.iter().enumerate() {
+        assert_eq!(row.len(), header.len(), "row {i}");
+        assert_eq!(row[0].parse::<usize>().unwrap(), i);
+        for cell in &row[1..=state_dim] {
+            assert!(cell.parse::<f32>().unwrap().is_finite());
+        }
+        if i < steps {
+            for cell in &row[1 + state_dim..1 + state_dim + control_dim + 2] {
+                cell.parse::<f32>().unwrap();
+            }
+        }
+    }
+    let obstacles = std::fs::read_to_string(out.join("obstacles.csv")).unwrap();
+    assert!(obstacles.starts_with("step,obstacle,x_m,y_m,moving"));
+    assert!(obstacles.lines().count() > steps);
+
+    let png = std::fs::read(out.join("picture.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 10_000, "the picture is nearly empty");
+    let svg = std::fs::read_to_string(out.join("picture.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.trim_end().ends_with("</svg>"));
+    assert!(svg.contains("driven trajectory"));
+    // No temporary file is left behind.
+    for entry in std::fs::read_dir(out).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        assert!(!name.contains("tmp"), "left over: {name}");
+    }
+    summary
+}
+
+#[test]
+fn run_nav2d_writes_every_file() {
+    let out = scratch("nav");
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "32",
+        "--horizon",
+        "8",
+        "--seed",
+        "3",
+        "--dynamic",
+        "4",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary = check_run_folder(&out, 3, 2);
+    assert_eq!(summary["mppi"]["samples"], 32);
+    assert_eq!(summary["task_config"]["moving_obstacles"], 4);
+    let obstacles = std::fs::read_to_string(out.join("obstacles.csv")).unwrap();
+    assert!(
+        obstacles.lines().any(|l| l.ends_with(",1")),
+        "moving obstacles are marked"
+    );
+}
+
+#[test]
+fn run_racing_on_a_csv_track_writes_every_file() {
+    let out = scratch("racing");
+    // A circle of radius 20 m as a track file.
+    let mut csv = String::from("# x_m,y_m,w_tr_right_m,w_tr_left_m\n");
+    for i in 0..120 {
+        let a = i as f64 / 120.0 * std::f64::consts::TAU;
+        csv.push_str(&format!("{},{},2.6,2.6\n", 20.0 * a.cos(), 20.0 * a.sin()));
+    }
+    let track = out.join("circle.csv");
+    std::fs::write(&track, csv).unwrap();
+    let run_out = out.join("run");
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "racing",
+        "--samples",
+        "64",
+        "--horizon",
+        "6",
+        "--seed",
+        "1",
+        "--track",
+        track.to_str().unwrap(),
+        "--out",
+        run_out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary = check_run_folder(&run_out, 4, 2);
+    let length = summary["track"]["length_m"].as_f64().unwrap();
+    assert!(
+        (length - 40.0 * std::f64::consts::PI).abs() < 0.5,
+        "length {length}"
+    );
+}
+
+#[test]
+fn run_racing_on_the_built_in_track() {
+    let out = scratch("builtin");
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "racing",
+        "--samples",
+        "64",
+        "--horizon",
+        "6",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary = check_run_folder(&out, 4, 2);
+    assert_eq!(summary["track"]["source"], "built-in");
+}
+
+#[test]
+fn bad_input_gives_a_clear_error() {
+    let out = scratch("errors");
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "racing",
+        "--track",
+        "/no/such/track.csv",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("/no/such/track.csv"), "{err}");
+
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--dynamic",
+        "16",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("moving_obstacles"));
+
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("samples"));
+
+    let bad = out.join("bad.csv");
+    std::fs::write(
+        &bad,
+        "x_m,y_m,w_tr_right_m,w_tr_left_m\n1,2,3,4\n5,oops,1,1\n",
+    )
+    .unwrap();
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "racing",
+        "--track",
+        bad.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(":3") && err.contains("oops"), "{err}");
+}

@@ -1,0 +1,196 @@
+//! A rasterised occupancy grid (0.1 m cells): the O(1) collision test inside rollouts.
+//!
+//! The grid is conservative: a cell is free only when every point in it is free in the
+//! analytic test, so the planner never trusts a state that the true test calls a
+//! collision. It agrees with the analytic test everywhere except within one cell
+//! diagonal (≈ 0.14 m) of a boundary, on the safe side.
+
+use crate::Real;
+
+/// Side of one cell (m).
+pub const CELL: Real = 0.1;
+/// Half the diagonal of a cell (m): the farthest a point of a cell lies from its centre.
+pub const HALF_DIAGONAL: Real = CELL * std::f32::consts::SQRT_2 / 2.0;
+
+/// A square grid over [−half, half]²; points outside it count as blocked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OccupancyGrid {
+    half_size: Real,
+    side: usize,
+    blocked: Vec<bool>,
+}
+
+impl OccupancyGrid {
+    /// An all-free grid over [−half_size, half_size]².
+    pub fn free(half_size: Real) -> Self {
+        let side = (2.0 * half_size / CELL).round() as usize;
+        Self {
+            half_size,
+            side,
+            blocked: vec![false; side * side],
+        }
+    }
+
+    /// Cells per side.
+    pub fn side(&self) -> usize {
+        self.side
+    }
+
+    /// The centre of cell (i, j) (i along x).
+    #[inline]
+    pub fn cell_centre(&self, i: usize, j: usize) -> [Real; 2] {
+        [
+            -self.half_size + (i as Real + 0.5) * CELL,
+            -self.half_size + (j as Real + 0.5) * CELL,
+        ]
+    }
+
+    #[inline]
+    fn index(&self, p: [Real; 2]) -> Option<usize> {
+        let i = ((p[0] + self.half_size) * (1.0 / CELL)).floor();
+        let j = ((p[1] + self.half_size) * (1.0 / CELL)).floor();
+        let side = self.side as Real;
+        // The comparisons are false for NaN, so a NaN point is blocked too.
+        if (0.0..side).contains(&i) && (0.0..side).contains(&j) {
+            Some(j as usize * self.side + i as usize)
+        } else {
+            None
+        }
+    }
+
+    /// Whether `p` is blocked (O(1)); points off the grid are blocked.
+    #[inline]
+    pub fn is_blocked(&self, p: [Real; 2]) -> bool {
+        self.index(p).is_none_or(|k| self.blocked[k])
+    }
+
+    /// Frees every cell.
+    pub fn clear(&mut self) {
+        self.blocked.fill(false);
+    }
+
+    /// Copies the cells of `other` (same size) into this grid.
+    pub fn copy_from(&mut self, other: &OccupancyGrid) {
+        self.blocked.copy_from_slice(&other.blocked);
+    }
+
+    /// Sets every cell whose centre satisfies `predicate` to `value`, visiting only the
+    /// cells of the box [lo, hi].
+    fn set_where(
+        &mut self,
+        lo: [Real; 2],
+        hi: [Real; 2],
+        value: bool,
+        predicate: impl Fn([Real; 2]) -> bool,
+    ) {
+        let to_cell = |v: Real| ((v + self.half_size) / CELL).floor();
+        let max = self.side as Real - 1.0;
+        let (i0, i1) = (
+            to_cell(lo[0]).clamp(0.0, max) as usize,
+            to_cell(hi[0]).clamp(0.0, max) as usize,
+        );
+        let (j0, j1) = (
+            to_cell(lo[1]).clamp(0.0, max) as usize,
+            to_cell(hi[1]).clamp(0.0, max) as usize,
+        );
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                if predicate(self.cell_centre(i, j)) {
+                    self.blocked[j * self.side + i] = value;
+                }
+            }
+        }
+    }
+
+    /// Blocks every cell that reaches into the closed disc (its centre within
+    /// radius + half a diagonal).
+    pub fn block_disc(&mut self, centre: [Real; 2], radius: Real) {
+        self.set_disc(centre, radius + HALF_DIAGONAL, true);
+    }
+
+    /// Frees every cell that lies wholly inside the closed disc (its centre within
+    /// radius − half a diagonal).
+    pub fn free_disc(&mut self, centre: [Real; 2], radius: Real) {
+        self.set_disc(centre, radius - HALF_DIAGONAL, false);
+    }
+
+    /// Sets every cell whose centre lies within `radius` of `centre` to `blocked`.
+    fn set_disc(&mut self, centre: [Real; 2], radius: Real, blocked: bool) {
+        let r2 = radius * radius;
+        self.set_where(
+            [centre[0] - radius, centre[1] - radius],
+            [centre[0] + radius, centre[1] + radius],
+            blocked,
+            |p| (p[0] - centre[0]).powi(2) + (p[1] - centre[1]).powi(2) <= r2,
+        );
+    }
+
+    /// A grid with every cell blocked.
+    pub fn blocked(half_size: Real) -> Self {
+        let mut g = Self::free(half_size);
+        g.blocked.fill(true);
+        g
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tmppi::noise::Stream;
+
+    #[test]
+    fn discs_agree_with_the_analytic_test_and_err_on_the_safe_side() {
+        let mut grid = OccupancyGrid::free(10.0);
+        let discs = [[1.0, 2.0], [-3.3, 4.7], [9.5, -9.5]];
+        for d in discs {
+            grid.block_disc(d, 1.0);
+        }
+        let mut lane = OccupancyGrid::blocked(10.0);
+        lane.free_disc([0.0, 0.0], 5.0);
+        let mut rng = Stream::new(5);
+        let margin = 2.0 * HALF_DIAGONAL + 1e-4;
+        let mut checked = 0;
+        for _ in 0..200_000 {
+            let p = [
+                rng.uniform(-10.0, 10.0) as Real,
+                rng.uniform(-10.0, 10.0) as Real,
+            ];
+            let nearest = discs
+                .iter()
+                .map(|d| ((p[0] - d[0]).powi(2) + (p[1] - d[1]).powi(2)).sqrt())
+                .fold(Real::INFINITY, Real::min);
+            let in_disc = nearest <= 1.0;
+            // Conservative: free in the grid implies free in the analytic test.
+            if !grid.is_blocked(p) {
+                assert!(!in_disc, "{p:?} is inside a disc but its cell is free");
+            }
+            let from_origin = (p[0] * p[0] + p[1] * p[1]).sqrt();
+            if !lane.is_blocked(p) {
+                assert!(
+                    from_origin <= 5.0,
+                    "{p:?} is outside the lane but its cell is free"
+                );
+            }
+            // And exact away from the boundaries.
+            if (nearest - 1.0).abs() > margin && (from_origin - 5.0).abs() > margin {
+                assert_eq!(grid.is_blocked(p), in_disc, "{p:?} at {nearest}");
+                assert_eq!(lane.is_blocked(p), from_origin > 5.0, "{p:?}");
+                checked += 1;
+            }
+        }
+        assert!(checked > 180_000);
+    }
+
+    #[test]
+    fn off_grid_and_nan_points_are_blocked() {
+        let grid = OccupancyGrid::free(10.0);
+        assert!(!grid.is_blocked([0.0, 0.0]));
+        assert!(!grid.is_blocked([-10.0, 9.99]));
+        assert!(grid.is_blocked([10.0, 0.0]));
+        assert!(grid.is_blocked([0.0, -10.01]));
+        assert!(grid.is_blocked([Real::NAN, 0.0]));
+        let mut g = OccupancyGrid::blocked(10.0);
+        g.free_disc([0.0, 0.0], 1.0);
+        assert!(!g.is_blocked([0.5, 0.5]) && g.is_blocked([2.0, 0.0]));
+    }
+}

@@ -1,0 +1,402 @@
+//! Navigation in 2D: a unicycle from (−9, −9) to (9, 9) among 15 discs of radius 1.
+//!
+//! State x = [px, py, θ], control u = [v, ω] with v ∈ [0, 2] m/s, ω ∈ [−1, 1] rad/s;
+//! px' = px + v cos θ dt, py' = py + v sin θ dt, θ' = wrap(θ + ω dt), positions clamped
+//! to the map [−10, 10]². Stage cost c(x) = ‖p − goal‖ + 10000 · collision(x), where a
+//! collision is a point inside a disc or on/outside the map edge. Success: ‖p − goal‖ <
+//! 0.5 within 150 steps.
+
+use serde::{Deserialize, Serialize};
+use tmppi::noise::{Stream, mix64};
+use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Real};
+
+use crate::episode::{Env, Progress, StepResult};
+use crate::grid::OccupancyGrid;
+use crate::obstacles::{Obstacles, Placement, distance};
+use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
+
+/// Half the side of the map (m).
+pub const MAP_HALF_SIZE: Real = 10.0;
+/// Start position.
+pub const START: [Real; 2] = [-9.0, -9.0];
+/// Start heading (facing the goal).
+pub const START_HEADING: Real = std::f32::consts::FRAC_PI_4;
+/// Goal position.
+pub const GOAL: [Real; 2] = [9.0, 9.0];
+/// The goal is reached within this distance (m).
+pub const GOAL_TOLERANCE: Real = 0.5;
+/// Step budget.
+pub const STEP_BUDGET: usize = 150;
+/// Number of obstacles.
+pub const OBSTACLES: usize = 15;
+/// Obstacle radius (m).
+pub const OBSTACLE_RADIUS: Real = 1.0;
+/// Feature size of the learned warm start: the state and the 15 obstacle centres.
+pub const FEATURE_DIM: usize = 3 + 2 * OBSTACLES;
+
+/// Where the obstacles go.
+pub const PLACEMENT: Placement = Placement {
+    count: OBSTACLES,
+    radius: OBSTACLE_RADIUS,
+    region_half_size: 7.5,
+    max_tries: 2000,
+    keep_clear: None,
+};
+
+/// Options of the navigation task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct NavConfig {
+    /// How many of the obstacles move (the first ones placed), 0..=15.
+    pub moving_obstacles: usize,
+    /// Predict moving obstacles at constant velocity inside the rollouts (off: planning
+    /// sees them where they are now, the study's setting).
+    pub predict_motion: bool,
+}
+
+impl NavConfig {
+    /// Checks the fields.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        if self.moving_obstacles > OBSTACLES {
+            return Err(EnvError::InvalidConfig {
+                field: "moving_obstacles".into(),
+                reason: format!("must be at most {OBSTACLES}, got {}", self.moving_obstacles),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The unicycle of the navigation task.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NavDynamics;
+
+impl Dynamics for NavDynamics {
+    fn state_dim(&self) -> usize {
+        3
+    }
+    fn control_dim(&self) -> usize {
+        2
+    }
+    fn control_bounds(&self) -> ControlBounds {
+        ControlBounds::new(&[(0.0, 2.0), (-1.0, 1.0)])
+    }
+    #[inline]
+    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+        let (s, c) = x[2].sin_cos();
+        next[0] = (x[0] + u[0] * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[1] = (x[1] + u[0] * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[2] = wrap_angle(x[2] + u[1] * DT);
+    }
+}
+
+/// Whether `p` collides: inside a disc, or on/outside the map edge (the analytic test).
+pub fn collides(p: [Real; 2], obstacles: &Obstacles) -> bool {
+    p[0].abs() >= MAP_HALF_SIZE || p[1].abs() >= MAP_HALF_SIZE || obstacles.contains(p)
+}
+
+/// The stage cost c(x) = ‖p − goal‖ + 10000 · collision.
+pub fn stage_cost(p: [Real; 2], collision: bool) -> Real {
+    distance(p, GOAL) + if collision { COLLISION_PENALTY } else { 0.0 }
+}
+
+/// The planning cost: discs from an occupancy grid of the obstacles as they are now, or,
+/// with motion prediction, the moving discs at their predicted positions.
+#[derive(Debug, Clone)]
+pub struct NavCost {
+    grid: OccupancyGrid,
+    radius: Real,
+    /// (centre, velocity) of the moving discs, when they are predicted.
+    predicted: Vec<([Real; 2], [Real; 2])>,
+}
+
+impl NavCost {
+    /// Whether `p` collides at horizon step `t` (the state after control t).
+    #[inline]
+    pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
+        if p[0].abs() >= MAP_HALF_SIZE || p[1].abs() >= MAP_HALF_SIZE || self.grid.is_blocked(p) {
+            return true;
+        }
+        let ahead = (t + 1) as Real * DT;
+        self.predicted
+            .iter()
+            .any(|(c, v)| distance(p, [c[0] + v[0] * ahead, c[1] + v[1] * ahead]) <= self.radius)
+    }
+}
+
+impl Cost for NavCost {
+    fn stage(&self, x: &[Real], u: &[Real], t: usize) -> Real {
+        self.stage_with_collision(x, u, t).0
+    }
+
+    #[inline]
+    fn stage_with_collision(&self, x: &[Real], _u: &[Real], t: usize) -> (Real, bool) {
+        let p = [x[0], x[1]];
+        let hit = self.collides(p, t);
+        (stage_cost(p, hit), hit)
+    }
+}
+
+/// One navigation episode.
+#[derive(Debug, Clone)]
+pub struct NavEnv {
+    config: NavConfig,
+    state: [Real; 3],
+    obstacles: Obstacles,
+    steps: usize,
+}
+
+/// The obstacle-placement stream of an episode seed.
+pub(crate) fn placement_stream(seed: u64) -> Stream {
+    Stream::new(mix64(seed ^ 0x6F62_7374_6163_6C65))
+}
+
+impl NavEnv {
+    /// The episode of `seed`: obstacles placed from it, the unicycle at the start.
+    pub fn new(config: NavConfig, seed: u64) -> Result<Self, EnvError> {
+        config.validate()?;
+        let obstacles = Obstacles::place(
+            &PLACEMENT,
+            config.moving_obstacles,
+            MAP_HALF_SIZE,
+            &mut placement_stream(seed),
+        )?;
+        Ok(Self {
+            config,
+            state: [START[0], START[1], START_HEADING],
+            obstacles,
+            steps: 0,
+        })
+    }
+
+    /// The options.
+    pub fn config(&self) -> &NavConfig {
+        &self.config
+    }
+}
+
+impl Env for NavEnv {
+    type Dynamics = NavDynamics;
+    type Cost = NavCost;
+
+    fn name(&self) -> &'static str {
+        "nav2d"
+    }
+    fn state(&self) -> &[Real] {
+        &self.state
+    }
+    fn state_names(&self) -> &'static [&'static str] {
+        &["px_m", "py_m", "theta_rad"]
+    }
+    fn control_names(&self) -> &'static [&'static str] {
+        &["v_mps", "omega_radps"]
+    }
+    fn obstacles(&self) -> &Obstacles {
+        &self.obstacles
+    }
+    fn steps(&self) -> usize {
+        self.steps
+    }
+    fn step_budget(&self) -> usize {
+        STEP_BUDGET
+    }
+    fn dynamics(&self) -> NavDynamics {
+        NavDynamics
+    }
+
+    fn planning_cost(&self, _horizon: usize) -> NavCost {
+        let mut cost = NavCost {
+            grid: OccupancyGrid::free(MAP_HALF_SIZE),
+            radius: OBSTACLE_RADIUS,
+            predicted: Vec::with_capacity(OBSTACLES),
+        };
+        self.update_planning_cost(&mut cost);
+        cost
+    }
+
+    fn update_planning_cost(&self, cost: &mut NavCost) {
+        let o = &self.obstacles;
+        let predicted = if self.config.predict_motion {
+            o.moving()
+        } else {
+            0
+        };
+        cost.grid.clear();
+        for &c in &o.centres()[predicted..] {
+            cost.grid.block_disc(c, o.radius());
+        }
+        cost.predicted.clear();
+        cost.predicted.extend(
+            o.centres()[..predicted]
+                .iter()
+                .copied()
+                .zip(o.velocities().iter().copied()),
+        );
+    }
+
+    fn step(&mut self, control: &[Real]) -> StepResult {
+        let mut u = [control[0], control[1]];
+        NavDynamics.control_bounds().clamp(&mut u);
+        let mut next = [0.0; 3];
+        NavDynamics.step(&self.state, &u, &mut next);
+        self.state = next;
+        self.obstacles.advance(DT);
+        self.steps += 1;
+        let p = [next[0], next[1]];
+        let hit = collides(p, &self.obstacles);
+        let progress = if hit {
+            Progress::Collision
+        } else if distance(p, GOAL) < GOAL_TOLERANCE {
+            Progress::Success
+        } else if self.steps >= STEP_BUDGET {
+            Progress::Timeout
+        } else {
+            Progress::Running
+        };
+        StepResult {
+            stage_cost: stage_cost(p, hit),
+            progress,
+        }
+    }
+
+    fn feature_dim(&self) -> usize {
+        FEATURE_DIM
+    }
+
+    fn features(&self, out: &mut [Real]) {
+        out[..3].copy_from_slice(&self.state);
+        for (dst, c) in out[3..].chunks_exact_mut(2).zip(self.obstacles.centres()) {
+            dst.copy_from_slice(c);
+        }
+    }
+
+    fn default_mppi(&self) -> MppiConfig {
+        MppiConfig {
+            samples: 500,
+            horizon: 20,
+            ..MppiConfig::default()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dynamics_match_a_hand_computed_step() {
+        let mut next = [0.0; 3];
+        NavDynamics.step(&[1.0, 2.0, 0.5], &[1.5, -0.8], &mut next);
+        let (px, py, th) = (
+            1.0 + 1.5 * 0.5f32.cos() * 0.1,
+            2.0 + 1.5 * 0.5f32.sin() * 0.1,
+            0.5 - 0.08,
+        );
+        assert!((next[0] - px).abs() < 1e-6 && (next[1] - py).abs() < 1e-6);
+        assert!((next[2] - th).abs() < 1e-6);
+        // Positions clamp at the map edge; the heading wraps.
+        NavDynamics.step(
+            &[9.95, -9.95, -std::f32::consts::FRAC_PI_4],
+            &[2.0, -1.0],
+            &mut next,
+        );
+        assert_eq!(next[0], 10.0);
+        assert_eq!(next[1], -10.0);
+        NavDynamics.step(&[0.0, 0.0, 3.1], &[0.0, 1.0], &mut next);
+        assert!((next[2] - (3.2 - std::f32::consts::TAU)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn the_planning_grid_agrees_with_the_analytic_collision() {
+        let env = NavEnv::new(NavConfig::default(), 4).unwrap();
+        let cost = env.planning_cost(20);
+        let mut rng = Stream::new(9);
+        let margin = 2.0 * crate::grid::HALF_DIAGONAL + 1e-4;
+        for _ in 0..100_000 {
+            let p = [
+                rng.uniform(-10.5, 10.5) as Real,
+                rng.uniform(-10.5, 10.5) as Real,
+            ];
+            let nearest = env
+                .obstacles()
+                .centres()
+                .iter()
+                .map(|&c| distance(c, p))
+                .fold(Real::INFINITY, Real::min);
+            if collides(p, env.obstacles()) {
+                assert!(
+                    cost.collides(p, 0),
+                    "the planner misses the collision at {p:?}"
+                );
+            }
+            if (nearest - 1.0).abs() > margin {
+                assert_eq!(cost.collides(p, 0), collides(p, env.obstacles()), "{p:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn motion_prediction_moves_the_predicted_discs() {
+        let config = NavConfig {
+            moving_obstacles: 3,
+            predict_motion: true,
+        };
+        let env = NavEnv::new(config, 2).unwrap();
+        let cost = env.planning_cost(20);
+        let c = env.obstacles().centres()[0];
+        let v = env.obstacles().velocities()[0];
+        let later = [c[0] + v[0] * 1.0, c[1] + v[1] * 1.0];
+        assert!(cost.collides(later, 9));
+        // The disc is where it is now at the first step, and has left after 20 s (≥ 2 m).
+        assert!(cost.collides(c, 0));
+        assert!(!cost.collides(c, 199));
+        // Without prediction the planning cost sees it where it is now, at every step.
+        let still = NavEnv::new(
+            NavConfig {
+                moving_obstacles: 3,
+                predict_motion: false,
+            },
+            2,
+        )
+        .unwrap()
+        .planning_cost(20);
+        assert!(still.collides(c, 199));
+    }
+
+    #[test]
+    fn stepping_scores_and_ends_episodes() {
+        let mut env = NavEnv::new(NavConfig::default(), 0).unwrap();
+        let r = env.step(&[1.0, 0.0]);
+        let p = [env.state()[0], env.state()[1]];
+        assert!((r.stage_cost - distance(p, GOAL)).abs() < 1e-5);
+        assert_eq!(r.progress, Progress::Running);
+        // Driving into the map edge is a collision.
+        let mut env = NavEnv::new(NavConfig::default(), 0).unwrap();
+        env.state = [-9.95, 0.0, std::f32::consts::PI];
+        let r = env.step(&[2.0, 0.0]);
+        assert_eq!(r.progress, Progress::Collision);
+        assert!(r.stage_cost > COLLISION_PENALTY);
+        // Next to the goal is a success.
+        let mut env = NavEnv::new(NavConfig::default(), 0).unwrap();
+        env.state = [8.7, 8.7, START_HEADING];
+        assert_eq!(env.step(&[1.0, 0.0]).progress, Progress::Success);
+        // Standing still runs out of time.
+        let mut env = NavEnv::new(NavConfig::default(), 0).unwrap();
+        let mut last = Progress::Running;
+        for _ in 0..STEP_BUDGET {
+            last = env.step(&[0.0, 0.0]).progress;
+        }
+        assert_eq!(last, Progress::Timeout);
+    }
+
+    #[test]
+    fn features_are_state_then_obstacles() {
+        let env = NavEnv::new(NavConfig::default(), 1).unwrap();
+        let mut f = vec![0.0; env.feature_dim()];
+        env.features(&mut f);
+        assert_eq!(f.len(), 33);
+        assert_eq!(&f[..3], env.state());
+        assert_eq!(f[3], env.obstacles().centres()[0][0]);
+        assert_eq!(f[32], env.obstacles().centres()[14][1]);
+    }
+}

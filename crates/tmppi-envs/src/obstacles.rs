@@ -1,0 +1,238 @@
+//! Disc obstacles: seeded placement with the rejection rule, and motion that bounces at
+//! the map edge.
+
+use tmppi::noise::Stream;
+
+use crate::{EnvError, Real};
+
+/// How a task places its discs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    /// Number of discs.
+    pub count: usize,
+    /// Radius of every disc (m).
+    pub radius: Real,
+    /// Centres are uniform in [−half, half]² (m).
+    pub region_half_size: Real,
+    /// Candidates tried per disc before giving up.
+    pub max_tries: usize,
+    /// A candidate whose disc contains this point is rejected (the racing start pose).
+    pub keep_clear: Option<[Real; 2]>,
+}
+
+/// The obstacles of one episode: disc centres in placement order, the first `moving`
+/// of them with a velocity.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Obstacles {
+    radius: Real,
+    map_half_size: Real,
+    centres: Vec<[Real; 2]>,
+    velocities: Vec<[Real; 2]>,
+}
+
+impl Obstacles {
+    /// Places `placement.count` discs from `rng`: a candidate centre is rejected when it
+    /// lies within 2r (inclusive) of an accepted centre, or when its disc contains
+    /// `keep_clear`. Each of the first `moving` discs draws its speed U(0.1, 0.5) m/s
+    /// and heading U(0, 2π) right after it is accepted. Moving discs bounce inside
+    /// [−map_half_size, map_half_size]².
+    pub fn place(
+        placement: &Placement,
+        moving: usize,
+        map_half_size: Real,
+        rng: &mut Stream,
+    ) -> Result<Self, EnvError> {
+        if moving > placement.count {
+            return Err(EnvError::InvalidConfig {
+                field: "moving_obstacles".into(),
+                reason: format!("{moving} requested but the task has {}", placement.count),
+            });
+        }
+        let half = placement.region_half_size as f64;
+        let min_distance = 2.0 * placement.radius;
+        let mut centres: Vec<[Real; 2]> = Vec::with_capacity(placement.count);
+        let mut velocities = Vec::with_capacity(moving);
+        for index in 0..placement.count {
+            let mut accepted = None;
+            for _ in 0..placement.max_tries {
+                let c = [
+                    rng.uniform(-half, half) as Real,
+                    rng.uniform(-half, half) as Real,
+                ];
+                let overlaps = centres.iter().any(|o| distance(*o, c) <= min_distance);
+                let blocks_start = placement
+                    .keep_clear
+                    .is_some_and(|p| distance(p, c) <= placement.radius);
+                if !overlaps && !blocks_start {
+                    accepted = Some(c);
+                    break;
+                }
+            }
+            let Some(c) = accepted else {
+                return Err(EnvError::Placement {
+                    index,
+                    count: placement.count,
+                    tries: placement.max_tries,
+                });
+            };
+            centres.push(c);
+            if index < moving {
+                let speed = rng.uniform(0.1, 0.5);
+                let heading = rng.uniform(0.0, std::f64::consts::TAU);
+                velocities.push([
+                    (speed * heading.cos()) as Real,
+                    (speed * heading.sin()) as Real,
+                ]);
+            }
+        }
+        Ok(Self {
+            radius: placement.radius,
+            map_half_size,
+            centres,
+            velocities,
+        })
+    }
+
+    /// Disc radius (m).
+    pub fn radius(&self) -> Real {
+        self.radius
+    }
+
+    /// Current centres, in placement order.
+    pub fn centres(&self) -> &[[Real; 2]] {
+        &self.centres
+    }
+
+    /// Velocities of the moving discs (the first `velocities().len()` centres), m/s.
+    pub fn velocities(&self) -> &[[Real; 2]] {
+        &self.velocities
+    }
+
+    /// Number of moving discs.
+    pub fn moving(&self) -> usize {
+        self.velocities.len()
+    }
+
+    /// Whether `p` lies inside a disc (distance to a centre ≤ radius).
+    pub fn contains(&self, p: [Real; 2]) -> bool {
+        self.centres.iter().any(|&c| distance(c, p) <= self.radius)
+    }
+
+    /// Advances the moving discs by `dt`: a velocity component flips when the next
+    /// centre would leave the map, and centres are clipped to the map.
+    pub fn advance(&mut self, dt: Real) {
+        let half = self.map_half_size;
+        for (c, v) in self.centres.iter_mut().zip(self.velocities.iter_mut()) {
+            for d in 0..2 {
+                if (c[d] + v[d] * dt).abs() > half {
+                    v[d] = -v[d];
+                }
+                c[d] = (c[d] + v[d] * dt).clamp(-half, half);
+            }
+        }
+    }
+}
+
+/// Euclidean distance between two points.
+#[inline]
+pub fn distance(a: [Real; 2], b: [Real; 2]) -> Real {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn nav_like() -> Placement {
+        Placement {
+            count: 15,
+            radius: 1.0,
+            region_half_size: 7.5,
+            max_tries: 2000,
+            keep_clear: None,
+        }
+    }
+
+    #[test]
+    fn placement_never_overlaps_and_is_reproducible() {
+        for seed in 0..50 {
+            let a = Obstacles::place(&nav_like(), 5, 10.0, &mut Stream::new(seed)).unwrap();
+            let b = Obstacles::place(&nav_like(), 5, 10.0, &mut Stream::new(seed)).unwrap();
+            assert_eq!(a, b);
+            let c = a.centres();
+            assert_eq!(c.len(), 15);
+            for i in 0..c.len() {
+                assert!(c[i][0].abs() <= 7.5 && c[i][1].abs() <= 7.5);
+                for j in 0..i {
+                    assert!(
+                        distance(c[i], c[j]) > 2.0,
+                        "seed {seed}: {i} and {j} overlap"
+                    );
+                }
+            }
+            for v in a.velocities() {
+                let speed = (v[0] * v[0] + v[1] * v[1]).sqrt();
+                assert!((0.1..=0.5).contains(&speed), "speed {speed}");
+            }
+        }
+        let a = Obstacles::place(&nav_like(), 0, 10.0, &mut Stream::new(1)).unwrap();
+        let b = Obstacles::place(&nav_like(), 0, 10.0, &mut Stream::new(2)).unwrap();
+        assert_ne!(a.centres(), b.centres());
+    }
+
+    #[test]
+    fn the_start_is_kept_clear() {
+        let placement = Placement {
+            count: 5,
+            radius: 2.0,
+            region_half_size: 5.0,
+            max_tries: 4000,
+            keep_clear: Some([0.0, 0.0]),
+        };
+        for seed in 0..10 {
+            let o = Obstacles::place(&placement, 0, 40.0, &mut Stream::new(seed)).unwrap();
+            assert!(!o.contains([0.0, 0.0]));
+        }
+    }
+
+    #[test]
+    fn impossible_placement_is_a_clear_error() {
+        let placement = Placement {
+            count: 200,
+            ..nav_like()
+        };
+        let err = Obstacles::place(&placement, 0, 10.0, &mut Stream::new(0)).unwrap_err();
+        assert!(err.to_string().contains("2000 tries"), "{err}");
+        let err = Obstacles::place(&nav_like(), 16, 10.0, &mut Stream::new(0)).unwrap_err();
+        assert!(err.to_string().contains("moving_obstacles"), "{err}");
+    }
+
+    #[test]
+    fn moving_discs_bounce_inside_the_map() {
+        let mut o = Obstacles::place(&nav_like(), 15, 10.0, &mut Stream::new(3)).unwrap();
+        let speeds: Vec<[Real; 2]> = o.velocities().to_vec();
+        for _ in 0..5000 {
+            o.advance(0.1);
+            assert!(
+                o.centres()
+                    .iter()
+                    .all(|c| c[0].abs() <= 10.0 && c[1].abs() <= 10.0)
+            );
+        }
+        // Bouncing flips signs but keeps the speed of each component.
+        for (v, w) in o.velocities().iter().zip(&speeds) {
+            assert_eq!(v[0].abs(), w[0].abs());
+            assert_eq!(v[1].abs(), w[1].abs());
+        }
+        // A disc heading for the edge turns back.
+        let mut one = Obstacles {
+            radius: 1.0,
+            map_half_size: 10.0,
+            centres: vec![[9.98, 0.0]],
+            velocities: vec![[0.5, 0.0]],
+        };
+        one.advance(0.1);
+        assert_eq!(one.velocities()[0], [-0.5, 0.0]);
+        assert!((one.centres()[0][0] - 9.93).abs() < 1e-5);
+    }
+}

@@ -1,0 +1,541 @@
+//! Autonomous racing: a kinematic bicycle laps a closed track among 50 discs.
+//!
+//! State x = [px, py, θ, v], control u = [a, δ] with a ∈ [−2, 2] m/s², δ ∈ [−0.25,
+//! 0.25] rad; px' = px + v cos θ dt, py' = py + v sin θ dt, θ' = wrap(θ + v tan δ / L dt)
+//! with wheelbase L = 1 m, v' = clamp(v + a dt, −8, 8), positions clamped to [−40, 40]².
+//!
+//! The reference of horizon step t is the centre-line point 3.0 + 0.85 (t + 1) m ahead
+//! of the progress index (the nearest centre-line point, searched only up to 20 m ahead
+//! so it never moves backwards). With r = (xr, yr, θr):
+//! e_c = sin θr (px − xr) − cos θr (py − yr), e_l = −cos θr (px − xr) − sin θr (py − yr),
+//! c = 2 e_c² + 3 e_l² + 2 (v − 8)² + 10000 · collision, a collision being a point
+//! inside a disc or more than 2.6 m from the centre-line. Success: one lap (progress ≥
+//! lap − 1.5 m) within 500 steps with no collision.
+//!
+//! The study also names a drift-angle indicator; a kinematic bicycle cannot drift, so
+//! [`RacingConfig::heading_indicator`] offers a heading-error indicator instead
+//! (|wrap(θ − θr)| > 45° costs 5000), off by default.
+
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Real};
+
+use crate::episode::{Env, Progress, StepResult};
+use crate::grid::OccupancyGrid;
+use crate::nav2d::placement_stream;
+use crate::obstacles::{Obstacles, Placement, distance};
+use crate::track::{LANE_HALF_WIDTH, MAP_HALF_SIZE, Track};
+use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
+
+/// Wheelbase (m).
+pub const WHEELBASE: Real = 1.0;
+/// Speed limit (m/s), also the reference speed.
+pub const MAX_SPEED: Real = 8.0;
+/// Step budget.
+pub const STEP_BUDGET: usize = 500;
+/// Number of obstacles.
+pub const OBSTACLES: usize = 50;
+/// Obstacle radius (m).
+pub const OBSTACLE_RADIUS: Real = 0.8;
+/// Distance of reference 1 minus the spacing of references (m): reference i lies
+/// `REFERENCE_OFFSET + REFERENCE_SPACING · i` ahead.
+pub const REFERENCE_OFFSET: Real = 3.0;
+/// Spacing of the references (m).
+pub const REFERENCE_SPACING: Real = 0.85;
+/// How far ahead the progress index is searched (m).
+pub const PROGRESS_WINDOW: Real = 20.0;
+/// A lap counts when progress reaches the lap length minus this (m).
+pub const LAP_TOLERANCE: Real = 1.5;
+/// Centre-line points in the context vector.
+pub const CONTEXT_POINTS: usize = 10;
+/// Feature size: state, 50 obstacle centres, 10 centre-line points (x, y, θ).
+pub const FEATURE_DIM: usize = 4 + 2 * OBSTACLES + 3 * CONTEXT_POINTS;
+/// Weight of the optional heading-error indicator.
+pub const HEADING_PENALTY: Real = 5000.0;
+/// Heading error beyond which the indicator fires (rad).
+pub const HEADING_LIMIT: Real = std::f32::consts::FRAC_PI_4;
+
+/// Options of the racing task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct RacingConfig {
+    /// How many of the obstacles move (the first ones placed), 0..=50.
+    pub moving_obstacles: usize,
+    /// Predict moving obstacles at constant velocity inside the rollouts.
+    pub predict_motion: bool,
+    /// Add the heading-error indicator (5000 when |wrap(θ − θr)| > 45°) to the cost.
+    pub heading_indicator: bool,
+}
+
+impl RacingConfig {
+    /// Checks the fields.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        if self.moving_obstacles > OBSTACLES {
+            return Err(EnvError::InvalidConfig {
+                field: "moving_obstacles".into(),
+                reason: format!("must be at most {OBSTACLES}, got {}", self.moving_obstacles),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A track with its lane raster, built once and shared by every episode on it.
+#[derive(Debug)]
+pub struct Circuit {
+    track: Track,
+    /// Blocked off the lane (centre farther than 2.6 m from the centre-line).
+    off_lane: OccupancyGrid,
+}
+
+impl Circuit {
+    /// Rasterises the lane of `track`.
+    pub fn new(track: Track) -> Self {
+        let mut off_lane = OccupancyGrid::blocked(MAP_HALF_SIZE);
+        // Discs of the lane half-width around points 0.1 m apart: their union lies
+        // inside the exact tube and differs from it by under 1 mm; the grid frees only
+        // cells wholly inside it.
+        for p in track.points() {
+            off_lane.free_disc([p[0], p[1]], LANE_HALF_WIDTH);
+        }
+        Self { track, off_lane }
+    }
+
+    /// The track.
+    pub fn track(&self) -> &Track {
+        &self.track
+    }
+
+    /// Whether `p` is off the lane (exact distance to the centre-line).
+    pub fn off_lane(&self, p: [Real; 2]) -> bool {
+        self.track.distance_to_centreline(p) > LANE_HALF_WIDTH
+    }
+
+    /// The start pose: the first centre-line point, heading along the track.
+    pub fn start(&self) -> [Real; 3] {
+        self.track.point(0)
+    }
+
+    /// Obstacle placement on this circuit: the start point kept clear.
+    pub fn placement(&self) -> Placement {
+        let s = self.start();
+        Placement {
+            count: OBSTACLES,
+            radius: OBSTACLE_RADIUS,
+            region_half_size: 35.0,
+            max_tries: 4000,
+            keep_clear: Some([s[0], s[1]]),
+        }
+    }
+}
+
+/// The kinematic bicycle.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RacingDynamics;
+
+impl Dynamics for RacingDynamics {
+    fn state_dim(&self) -> usize {
+        4
+    }
+    fn control_dim(&self) -> usize {
+        2
+    }
+    fn control_bounds(&self) -> ControlBounds {
+        ControlBounds::new(&[(-2.0, 2.0), (-0.25, 0.25)])
+    }
+    #[inline]
+    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+        let (s, c) = x[2].sin_cos();
+        let v = x[3];
+        next[0] = (x[0] + v * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[1] = (x[1] + v * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[2] = wrap_angle(x[2] + v * u[1].tan() / WHEELBASE * DT);
+        next[3] = (v + u[0] * DT).clamp(-MAX_SPEED, MAX_SPEED);
+    }
+}
+
+/// The contouring/lag stage cost of `x` against reference `r`, without collisions.
+#[inline]
+pub fn tracking_cost(x: &[Real], r: [Real; 3], heading_indicator: bool) -> Real {
+    let (s, c) = r[2].sin_cos();
+    let (dx, dy) = (x[0] - r[0], x[1] - r[1]);
+    let contouring = s * dx - c * dy;
+    let lag = -c * dx - s * dy;
+    let speed = x[3] - MAX_SPEED;
+    let mut cost = 2.0 * contouring * contouring + 3.0 * lag * lag + 2.0 * speed * speed;
+    if heading_indicator && wrap_angle(x[2] - r[2]).abs() > HEADING_LIMIT {
+        cost += HEADING_PENALTY;
+    }
+    cost
+}
+
+/// The planning cost: references for the horizon, and a grid of lane and obstacles.
+#[derive(Debug, Clone)]
+pub struct RacingCost {
+    references: Vec<[Real; 3]>,
+    grid: OccupancyGrid,
+    predicted: Vec<([Real; 2], [Real; 2])>,
+    heading_indicator: bool,
+}
+
+impl RacingCost {
+    /// The reference of horizon step t (reference t + 1).
+    pub fn references(&self) -> &[[Real; 3]] {
+        &self.references
+    }
+
+    /// Whether `p` collides at horizon step `t` in the planner's view (O(1) grid).
+    #[inline]
+    pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
+        if self.grid.is_blocked(p) {
+            return true;
+        }
+        let ahead = (t + 1) as Real * DT;
+        self.predicted.iter().any(|(c, v)| {
+            distance(p, [c[0] + v[0] * ahead, c[1] + v[1] * ahead]) <= OBSTACLE_RADIUS
+        })
+    }
+}
+
+impl Cost for RacingCost {
+    fn stage(&self, x: &[Real], u: &[Real], t: usize) -> Real {
+        self.stage_with_collision(x, u, t).0
+    }
+
+    #[inline]
+    fn stage_with_collision(&self, x: &[Real], _u: &[Real], t: usize) -> (Real, bool) {
+        let r = self.references[t.min(self.references.len() - 1)];
+        let hit = self.collides([x[0], x[1]], t);
+        let cost = tracking_cost(x, r, self.heading_indicator);
+        (cost + if hit { COLLISION_PENALTY } else { 0.0 }, hit)
+    }
+}
+
+/// One racing episode.
+#[derive(Debug, Clone)]
+pub struct RacingEnv {
+    config: RacingConfig,
+    circuit: Arc<Circuit>,
+    state: [Real; 4],
+    obstacles: Obstacles,
+    steps: usize,
+    progress_index: usize,
+    /// Distance driven along the centre-line (m), never decreasing.
+    progress: Real,
+}
+
+impl RacingEnv {
+    /// The episode of `seed` on `circuit`: obstacles placed from seed + 1000.
+    pub fn new(config: RacingConfig, circuit: Arc<Circuit>, seed: u64) -> Result<Self, EnvError> {
+        config.validate()?;
+        let obstacles = Obstacles::place(
+            &circuit.placement(),
+            config.moving_obstacles,
+            MAP_HALF_SIZE,
+            &mut placement_stream(seed.wrapping_add(1000)),
+        )?;
+        let s = circuit.start();
+        Ok(Self {
+            config,
+            state: [s[0], s[1], s[2], 0.0],
+            obstacles,
+            steps: 0,
+            progress_index: 0,
+            progress: 0.0,
+            circuit,
+        })
+    }
+
+    /// The circuit.
+    pub fn circuit(&self) -> &Circuit {
+        &self.circuit
+    }
+
+    /// Index of the nearest centre-line point (the progress index).
+    pub fn progress_index(&self) -> usize {
+        self.progress_index
+    }
+
+    /// Distance driven along the centre-line (m).
+    pub fn progress(&self) -> Real {
+        self.progress
+    }
+
+    /// Reference `i` (i ≥ 1): the centre-line point 3.0 + 0.85 i m ahead of the progress
+    /// index.
+    pub fn reference(&self, i: usize) -> [Real; 3] {
+        let track = self.circuit.track();
+        let ahead = track.index_offset(REFERENCE_OFFSET + REFERENCE_SPACING * i as Real);
+        track.point(self.progress_index + ahead)
+    }
+
+    /// Whether `p` collides (the analytic test: inside a disc or off the lane).
+    pub fn collides(&self, p: [Real; 2]) -> bool {
+        self.obstacles.contains(p) || self.circuit.off_lane(p)
+    }
+}
+
+impl Env for RacingEnv {
+    type Dynamics = RacingDynamics;
+    type Cost = RacingCost;
+
+    fn name(&self) -> &'static str {
+        "racing"
+    }
+    fn state(&self) -> &[Real] {
+        &self.state
+    }
+    fn state_names(&self) -> &'static [&'static str] {
+        &["px_m", "py_m", "theta_rad", "v_mps"]
+    }
+    fn control_names(&self) -> &'static [&'static str] {
+        &["accel_mps2", "steer_rad"]
+    }
+    fn obstacles(&self) -> &Obstacles {
+        &self.obstacles
+    }
+    fn steps(&self) -> usize {
+        self.steps
+    }
+    fn step_budget(&self) -> usize {
+        STEP_BUDGET
+    }
+    fn dynamics(&self) -> RacingDynamics {
+        RacingDynamics
+    }
+
+    fn planning_cost(&self, horizon: usize) -> RacingCost {
+        let mut cost = RacingCost {
+            references: vec![[0.0; 3]; horizon.max(1)],
+            grid: OccupancyGrid::blocked(MAP_HALF_SIZE),
+            predicted: Vec::with_capacity(OBSTACLES),
+            heading_indicator: self.config.heading_indicator,
+        };
+        self.update_planning_cost(&mut cost);
+        cost
+    }
+
+    fn update_planning_cost(&self, cost: &mut RacingCost) {
+        for (t, r) in cost.references.iter_mut().enumerate() {
+            *r = self.reference(t + 1);
+        }
+        let o = &self.obstacles;
+        let predicted = if self.config.predict_motion {
+            o.moving()
+        } else {
+            0
+        };
+        cost.grid.copy_from(&self.circuit.off_lane);
+        for &c in &o.centres()[predicted..] {
+            cost.grid.block_disc(c, o.radius());
+        }
+        cost.predicted.clear();
+        cost.predicted.extend(
+            o.centres()[..predicted]
+                .iter()
+                .copied()
+                .zip(o.velocities().iter().copied()),
+        );
+        cost.heading_indicator = self.config.heading_indicator;
+    }
+
+    fn step(&mut self, control: &[Real]) -> StepResult {
+        let mut u = [control[0], control[1]];
+        RacingDynamics.control_bounds().clamp(&mut u);
+        let mut next = [0.0; 4];
+        RacingDynamics.step(&self.state, &u, &mut next);
+        self.state = next;
+        self.obstacles.advance(DT);
+        self.steps += 1;
+
+        let track = self.circuit.track();
+        let p = [next[0], next[1]];
+        let window = track.index_offset(PROGRESS_WINDOW);
+        let nearest = track.nearest_ahead(p, self.progress_index, window);
+        let advanced = (nearest + track.len() - self.progress_index) % track.len();
+        self.progress += advanced as Real * track.spacing();
+        self.progress_index = nearest;
+
+        let hit = self.collides(p);
+        let stage = tracking_cost(&next, self.reference(1), self.config.heading_indicator)
+            + if hit { COLLISION_PENALTY } else { 0.0 };
+        let progress = if hit {
+            Progress::Collision
+        } else if self.progress >= track.length() - LAP_TOLERANCE {
+            Progress::Success
+        } else if self.steps >= STEP_BUDGET {
+            Progress::Timeout
+        } else {
+            Progress::Running
+        };
+        StepResult {
+            stage_cost: stage,
+            progress,
+        }
+    }
+
+    fn feature_dim(&self) -> usize {
+        FEATURE_DIM
+    }
+
+    fn features(&self, out: &mut [Real]) {
+        out[..4].copy_from_slice(&self.state);
+        let obstacles_end = 4 + 2 * OBSTACLES;
+        for (dst, c) in out[4..obstacles_end]
+            .chunks_exact_mut(2)
+            .zip(self.obstacles.centres())
+        {
+            dst.copy_from_slice(c);
+        }
+        let track = self.circuit.track();
+        for (i, dst) in out[obstacles_end..].chunks_exact_mut(3).enumerate() {
+            dst.copy_from_slice(&track.point(self.progress_index + i));
+        }
+    }
+
+    fn default_mppi(&self) -> MppiConfig {
+        MppiConfig {
+            samples: 10_000,
+            horizon: 25,
+            chunk_size: 256,
+            ..MppiConfig::default()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tmppi::noise::Stream;
+
+    fn circuit() -> Arc<Circuit> {
+        Arc::new(Circuit::new(Track::builtin()))
+    }
+
+    #[test]
+    fn dynamics_match_a_hand_computed_step() {
+        let mut next = [0.0; 4];
+        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[1.0, 0.2], &mut next);
+        assert!((next[0] - (1.0 + 5.0 * 0.3f32.cos() * 0.1)).abs() < 1e-6);
+        assert!((next[1] - (2.0 + 5.0 * 0.3f32.sin() * 0.1)).abs() < 1e-6);
+        assert!((next[2] - (0.3 + 5.0 * 0.2f32.tan() * 0.1)).abs() < 1e-6);
+        assert!((next[3] - 5.1).abs() < 1e-6);
+        RacingDynamics.step(&[39.9, 0.0, 0.0, 8.0], &[2.0, 0.0], &mut next);
+        assert_eq!(next[0], 40.0);
+        assert_eq!(next[3], 8.0);
+    }
+
+    #[test]
+    fn tracking_cost_by_hand() {
+        // Reference heading +x at the origin: contouring error is −dy, lag error −dx.
+        let c = tracking_cost(&[-1.0, 0.5, 0.0, 6.0], [0.0, 0.0, 0.0], false);
+        assert!((c - (2.0 * 0.25 + 3.0 * 1.0 + 2.0 * 4.0)).abs() < 1e-5);
+        let turned = tracking_cost(&[0.0, 0.0, 1.0, 8.0], [0.0, 0.0, 0.0], true);
+        assert_eq!(turned, HEADING_PENALTY);
+    }
+
+    #[test]
+    fn the_lane_raster_agrees_with_the_exact_distance() {
+        let circuit = circuit();
+        let mut rng = Stream::new(3);
+        let margin = 2.0 * crate::grid::HALF_DIAGONAL + 1e-3;
+        let mut near_track = 0;
+        for _ in 0..50_000 {
+            let p = [
+                rng.uniform(-38.0, 38.0) as Real,
+                rng.uniform(-38.0, 38.0) as Real,
+            ];
+            let d = circuit.track().distance_to_centreline(p);
+            if !circuit.off_lane.is_blocked(p) {
+                assert!(
+                    d <= LANE_HALF_WIDTH,
+                    "{p:?} is {d} m off the centre-line in a free cell"
+                );
+            }
+            if (d - LANE_HALF_WIDTH).abs() > margin {
+                assert_eq!(
+                    circuit.off_lane.is_blocked(p),
+                    d > LANE_HALF_WIDTH,
+                    "{p:?} {d}"
+                );
+                near_track += usize::from(d < LANE_HALF_WIDTH);
+            }
+        }
+        assert!(near_track > 1000);
+    }
+
+    #[test]
+    fn the_reference_moves_monotonically_along_a_lap() {
+        let circuit = circuit();
+        let mut env = RacingEnv::new(RacingConfig::default(), circuit.clone(), 0).unwrap();
+        let no_discs = Placement {
+            count: 0,
+            ..circuit.placement()
+        };
+        env.obstacles = Obstacles::place(&no_discs, 0, MAP_HALF_SIZE, &mut Stream::new(0)).unwrap();
+        let track = circuit.track();
+        let mut last_progress = 0.0;
+        // Drive the centre-line by teleporting along it, 1 m a step (the budget of 500
+        // steps covers a lap).
+        for k in 1..track.length() as usize {
+            let p = track.point(track.index_offset(k as Real));
+            env.state = [p[0], p[1], p[2], 8.0];
+            let before = env.reference(1);
+            let r = env.step(&[0.0, 0.0]);
+            assert!(env.progress() >= last_progress);
+            last_progress = env.progress();
+            let after = env.reference(1);
+            let moved = distance([before[0], before[1]], [after[0], after[1]]);
+            // Each step moves the car 1 m (teleport) + 0.8 m (driving at 8 m/s).
+            assert!(moved < 2.0, "reference jumped {moved} m");
+            if r.progress == Progress::Success {
+                assert!(env.progress() >= track.length() - LAP_TOLERANCE);
+                return;
+            }
+            assert_eq!(r.progress, Progress::Running);
+        }
+        panic!("the lap never completed; progress {last_progress}");
+    }
+
+    #[test]
+    fn obstacles_are_seeded_and_keep_the_start_clear() {
+        let circuit = circuit();
+        for seed in 0..10 {
+            let a = RacingEnv::new(RacingConfig::default(), circuit.clone(), seed).unwrap();
+            let b = RacingEnv::new(RacingConfig::default(), circuit.clone(), seed).unwrap();
+            assert_eq!(a.obstacles(), b.obstacles());
+            assert_eq!(a.obstacles().centres().len(), OBSTACLES);
+            let s = circuit.start();
+            assert!(!a.collides([s[0], s[1]]));
+        }
+    }
+
+    #[test]
+    fn features_have_the_documented_layout() {
+        let env = RacingEnv::new(RacingConfig::default(), circuit(), 0).unwrap();
+        let mut f = vec![0.0; env.feature_dim()];
+        env.features(&mut f);
+        assert_eq!(f.len(), 134);
+        assert_eq!(&f[..4], env.state());
+        assert_eq!(f[4], env.obstacles().centres()[0][0]);
+        assert_eq!(&f[104..107], &env.circuit().track().point(0));
+        assert_eq!(&f[131..134], &env.circuit().track().point(9));
+    }
+
+    #[test]
+    fn leaving_the_lane_is_a_collision() {
+        let mut env = RacingEnv::new(RacingConfig::default(), circuit(), 0).unwrap();
+        let s = env.state;
+        // Head perpendicular to the track at top speed: off the lane within a second.
+        env.state = [s[0], s[1], s[2] + std::f32::consts::FRAC_PI_2, 8.0];
+        let mut last = Progress::Running;
+        for _ in 0..10 {
+            last = env.step(&[0.0, 0.0]).progress;
+            if last != Progress::Running {
+                break;
+            }
+        }
+        assert_eq!(last, Progress::Collision);
+    }
+}

@@ -1,0 +1,1046 @@
+//! # The racing track
+//!
+//! The autonomous-racing task drives a car round a closed track on the square map
+//! [−[`MAP_HALF_SIZE`], [`MAP_HALF_SIZE`]]² (metres). A track is its centre-line, a closed
+//! polyline resampled at equal arc length (about [`RESAMPLE_SPACING`] apart); the car is
+//! on the track where its distance to the centre-line is at most [`LANE_HALF_WIDTH`].
+//!
+//! Tracks come from a CSV file in the racetrack-database convention (header
+//! `x_m,y_m,w_tr_right_m,w_tr_left_m`, one point a row; the widths are read but not
+//! used), or from [`Track::builtin`], a serpentine of straights and 8 m arcs generated
+//! in code. Every source goes through the same processing: the points are centred on
+//! their mean, multiplied by a `scale`, checked against the map and resampled.
+//!
+//! ```text
+//! let track = Track::builtin();
+//! let ahead = track.nearest_ahead([x, y], progress, track.index_offset(5.0));
+//! let off_track = track.distance_to_centreline([x, y]) > LANE_HALF_WIDTH;
+//! ```
+
+use std::f64::consts::{FRAC_PI_2, PI};
+use std::path::{Path, PathBuf};
+
+use crate::Real;
+
+/// Half the width of the drivable lane, in metres: a position is on the track where
+/// its distance to the centre-line is at most this.
+pub const LANE_HALF_WIDTH: Real = 2.6;
+
+/// Half the side of the square map, in metres: the map is [−40, 40]².
+pub const MAP_HALF_SIZE: Real = 40.0;
+
+/// The arc length between resampled centre-line points, in metres (the actual spacing
+/// is the track length divided by the nearest whole number of such steps).
+pub const RESAMPLE_SPACING: Real = 0.1;
+
+/// The column names of a track CSV header, in order.
+pub const CSV_HEADER: [&str; 4] = ["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"];
+
+/// The fewest distinct points a track may be given.
+pub const MIN_DISTINCT_POINTS: usize = 4;
+
+/// The fewest points a resampled track may have.
+const MIN_RESAMPLED_POINTS: usize = 4;
+
+/// The step between the points of the generated built-in polyline, in metres.
+const BUILTIN_STEP: f64 = 0.01;
+
+/// Why a track could not be loaded or built.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackError {
+    /// The track file is missing or could not be read.
+    #[error("cannot read the track file `{}`: {error}", .path.display())]
+    Io {
+        /// The file that was asked for.
+        path: PathBuf,
+        /// What the operating system said.
+        error: std::io::Error,
+    },
+    /// The first non-empty line is not the expected header.
+    #[error(
+        "{file}:{line}: bad header `{found}`; expected `{expected}` \
+         (a leading `#` and spaces around the names are allowed)"
+    )]
+    BadHeader {
+        /// The file (or other source) being read.
+        file: String,
+        /// The 1-based line number of the header.
+        line: usize,
+        /// The header line as found.
+        found: String,
+        /// The header that is expected.
+        expected: String,
+    },
+    /// A data row does not have the expected number of cells.
+    #[error("{file}:{line}: expected {expected} comma-separated cells ({}), found {found}", CSV_HEADER.join(","))]
+    WrongCellCount {
+        /// The file (or other source) being read.
+        file: String,
+        /// The 1-based line number of the row.
+        line: usize,
+        /// How many cells the row has.
+        found: usize,
+        /// How many cells a row must have.
+        expected: usize,
+    },
+    /// A cell is not a number, or not a finite one.
+    #[error("{file}:{line}: column `{column}`: `{text}` is not a finite number")]
+    BadCell {
+        /// The file (or other source) being read.
+        file: String,
+        /// The 1-based line number of the row.
+        line: usize,
+        /// The name of the cell's column.
+        column: String,
+        /// The cell's text.
+        text: String,
+    },
+    /// A point of a given polyline is not finite.
+    #[error("{file}: point {index} is not finite: ({x}, {y})")]
+    NonFinitePoint {
+        /// The source of the polyline.
+        file: String,
+        /// The 0-based index of the point.
+        index: usize,
+        /// Its x coordinate.
+        x: f64,
+        /// Its y coordinate.
+        y: f64,
+    },
+    /// The track has too few distinct points to make a closed loop.
+    #[error("{file}: the track has {found} distinct points; at least {min} are needed")]
+    TooFewPoints {
+        /// The source of the track.
+        file: String,
+        /// How many distinct points it has.
+        found: usize,
+        /// How many it needs.
+        min: usize,
+    },
+    /// The track is too short to resample into a handful of points.
+    #[error("{file}: the track is only {length} m long after scaling; it must be at least {min} m")]
+    TooShort {
+        /// The source of the track.
+        file: String,
+        /// Its length after scaling, in metres.
+        length: f64,
+        /// The shortest length accepted, in metres.
+        min: f64,
+    },
+    /// After centring and scaling, the lane does not fit inside the map.
+    #[error(
+        "{file}: the track does not fit the map: after centring and scaling by {scale}, \
+         the centre-line reaches |coordinate| = {max_abs:.3} m, but the centre-line plus the \
+         lane half-width ({} m) must stay within [-{}, {}] m; try `scale = {suggested_scale}`",
+        LANE_HALF_WIDTH,
+        MAP_HALF_SIZE,
+        MAP_HALF_SIZE
+    )]
+    TooLarge {
+        /// The source of the track.
+        file: String,
+        /// The scale that was used.
+        scale: Real,
+        /// The largest |coordinate| of the centred and scaled centre-line, in metres.
+        max_abs: f64,
+        /// A scale with which the track fits.
+        suggested_scale: Real,
+    },
+    /// The scale is not finite and positive.
+    #[error("{file}: invalid scale {scale}: it must be finite and > 0")]
+    InvalidScale {
+        /// The source of the track.
+        file: String,
+        /// The scale that was given.
+        scale: Real,
+    },
+}
+
+/// A closed racing track: its centre-line resampled at equal arc length.
+///
+/// Point `i` is `[x, y, θ]`, at arc length `i · spacing` from point 0 (the start of the
+/// lap), with θ the direction from point `i − 1` to point `i` (point 0 from the last
+/// point). The track runs from point `len() − 1` back to point 0.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Track {
+    points: Vec<[Real; 3]>,
+    spacing: Real,
+    length: Real,
+}
+
+impl Track {
+    /// The built-in track, generated in code: a serpentine of four vertical straights
+    /// joined by 8 m U-turns and closed by a bottom straight with two 8 m quarter turns,
+    /// about 306.5 m long, run clockwise, with turns both ways.
+    pub fn builtin() -> Track {
+        build(&builtin_polyline(), 1.0, "the built-in track").expect("the built-in track is valid")
+    }
+
+    /// Loads a track from a CSV file (see [`Track::from_csv_str`] for the format).
+    pub fn from_csv_path(path: &Path, scale: Real) -> Result<Track, TrackError> {
+        let text = std::fs::read_to_string(path).map_err(|error| TrackError::Io {
+            path: path.to_path_buf(),
+            error,
+        })?;
+        Track::from_csv_str(&text, scale, &path.display().to_string())
+    }
+
+    /// Parses a track CSV: a header `x_m,y_m,w_tr_right_m,w_tr_left_m` (an optional
+    /// leading `#` and spaces around the names are allowed), then one row per
+    /// centre-line point with 4 finite numbers; empty lines are skipped and the widths
+    /// are ignored. The points are then processed as by [`Track::from_polyline`].
+    /// `source` names the text in error messages.
+    pub fn from_csv_str(text: &str, scale: Real, source: &str) -> Result<Track, TrackError> {
+        check_scale(scale, source)?;
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .map(|(i, line)| (i + 1, line))
+            .filter(|(_, line)| !line.trim().is_empty());
+        let expected = CSV_HEADER.join(",");
+        let Some((line, header)) = lines.next() else {
+            return Err(TrackError::BadHeader {
+                file: source.to_owned(),
+                line: 1,
+                found: "(empty file)".to_owned(),
+                expected,
+            });
+        };
+        let header = header.trim_start_matches('\u{feff}').trim();
+        let names = header.strip_prefix('#').unwrap_or(header);
+        if !names.split(',').map(str::trim).eq(CSV_HEADER) {
+            return Err(TrackError::BadHeader {
+                file: source.to_owned(),
+                line,
+                found: header.to_owned(),
+                expected,
+            });
+        }
+        let mut points = Vec::new();
+        for (line, row) in lines {
+            let cells: Vec<&str> = row.split(',').map(str::trim).collect();
+            if cells.len() != CSV_HEADER.len() {
+                return Err(TrackError::WrongCellCount {
+                    file: source.to_owned(),
+                    line,
+                    found: cells.len(),
+                    expected: CSV_HEADER.len(),
+                });
+            }
+            let mut values = [0.0_f64; 4];
+            for ((value, cell), column) in values.iter_mut().zip(&cells).zip(CSV_HEADER) {
+                *value = cell
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| TrackError::BadCell {
+                        file: source.to_owned(),
+                        line,
+                        column: column.to_owned(),
+                        text: (*cell).to_owned(),
+                    })?;
+            }
+            points.push([values[0], values[1]]);
+        }
+        build(&points, scale, source)
+    }
+
+    /// Builds a track from a closed centre-line polyline: drops a last point equal to the
+    /// first, centres the points on their mean, multiplies them by `scale` (which must be
+    /// finite and positive), checks that the lane fits the map, resamples at equal arc length (point 0 is
+    /// the first given point) and computes the headings.
+    pub fn from_polyline(points: &[[f64; 2]], scale: Real) -> Result<Track, TrackError> {
+        build(points, scale, "the given polyline")
+    }
+
+    /// The number of resampled points N.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// Whether the track has no points (never, for a track that was built).
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// The resampled points, `[x, y, θ]`.
+    pub fn points(&self) -> &[[Real; 3]] {
+        &self.points
+    }
+
+    /// Point `i` modulo N, `[x, y, θ]`.
+    pub fn point(&self, i: usize) -> [Real; 3] {
+        self.points[i % self.points.len()]
+    }
+
+    /// The arc length between consecutive points, L / N (≈ [`RESAMPLE_SPACING`]).
+    pub fn spacing(&self) -> Real {
+        self.spacing
+    }
+
+    /// The length of the closed centre-line, L, in metres.
+    pub fn length(&self) -> Real {
+        self.length
+    }
+
+    /// Index offset that corresponds to `distance` metres along the track, rounded.
+    ///
+    /// Not reduced modulo N; a negative or NaN distance gives 0.
+    pub fn index_offset(&self, distance: Real) -> usize {
+        (distance / self.spacing).round() as usize
+    }
+
+    /// Exact Euclidean distance from p to the closed centre-line polyline (all segments).
+    pub fn distance_to_centreline(&self, p: [Real; 2]) -> Real {
+        let n = self.points.len();
+        (0..n)
+            .map(|k| self.segment_distance_sq(p, k))
+            .fold(Real::INFINITY, Real::min)
+            .sqrt()
+    }
+
+    /// The distance from p to the centre-line segments near point `around`: those from
+    /// point `around − window` to point `around + window` (modulo N). A cheaper stand-in
+    /// for [`Track::distance_to_centreline`] when the nearest point is known to be close
+    /// to `around` (e.g. from [`Track::nearest_ahead`]); equal to it when the window
+    /// covers the whole lap.
+    pub fn distance_to_centreline_near(&self, p: [Real; 2], around: usize, window: usize) -> Real {
+        let n = self.points.len();
+        if 2 * window + 1 >= n {
+            return self.distance_to_centreline(p);
+        }
+        let first = around % n + n - window;
+        (first..first + 2 * window)
+            .map(|k| self.segment_distance_sq(p, k % n))
+            .fold(Real::INFINITY, Real::min)
+            .sqrt()
+    }
+
+    /// The index of the nearest centre-line point among `from, from+1, …, from+window` (modulo N): the progress search that never moves backwards.
+    ///
+    /// `from` is taken modulo N and `window` is capped at N − 1; ties go to the point
+    /// nearest `from`, and a NaN position gives `from`.
+    pub fn nearest_ahead(&self, p: [Real; 2], from: usize, window: usize) -> usize {
+        let n = self.points.len();
+        let from = from % n;
+        let mut best = from;
+        let mut best_d = Real::INFINITY;
+        for k in 0..=window.min(n - 1) {
+            let i = (from + k) % n;
+            let q = self.points[i];
+            let d = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2);
+            if d < best_d {
+                best_d = d;
+                best = i;
+            }
+        }
+        best
+    }
+
+    /// Smallest radius of curvature, from the circumradius of points `stride` indices apart (i−stride, i, i+stride), over the whole lap.
+    ///
+    /// `stride` is clamped to [1, (N − 1) / 2]; collinear triples count as infinite
+    /// radius, so a lap without curvature (impossible for a closed track) gives infinity.
+    pub fn min_radius_of_curvature(&self, stride: usize) -> Real {
+        let n = self.points.len();
+        let stride = stride.clamp(1, ((n - 1) / 2).max(1));
+        let xy = |i: usize| {
+            let q = self.points[i % n];
+            [f64::from(q[0]), f64::from(q[1])]
+        };
+        let mut min = f64::INFINITY;
+        for i in 0..n {
+            let a = xy(i + n - stride);
+            let b = xy(i);
+            let c = xy(i + stride);
+            let (abx, aby) = (b[0] - a[0], b[1] - a[1]);
+            let (acx, acy) = (c[0] - a[0], c[1] - a[1]);
+            let cross = abx * acy - aby * acx;
+            if cross != 0.0 {
+                let ab = abx.hypot(aby);
+                let ac = acx.hypot(acy);
+                let bc = (c[0] - b[0]).hypot(c[1] - b[1]);
+                min = min.min(ab * bc * ac / (2.0 * cross.abs()));
+            }
+        }
+        min as Real
+    }
+
+    /// The smallest distance between two centre-line points that are more than `min_arc` metres apart along the track (both ways round): self-avoidance/separation.
+    ///
+    /// Infinity when no two points are that far apart along the track.
+    pub fn min_separation(&self, min_arc: Real) -> Real {
+        let n = self.points.len();
+        let spacing = f64::from(self.spacing);
+        let min_arc = f64::from(min_arc);
+        // The largest index distance that is not more than `min_arc` along the track.
+        let mut k_max = 0;
+        while k_max < n / 2
+            && ((k_max + 1) as f64 * spacing)
+                .partial_cmp(&min_arc)
+                .is_none_or(|o| o.is_le())
+        {
+            k_max += 1;
+        }
+        let mut min = Real::INFINITY;
+        for i in 0..n {
+            let p = self.points[i];
+            for j in (i + k_max + 1)..n {
+                if n - (j - i) <= k_max {
+                    break;
+                }
+                let q = self.points[j];
+                min = min.min((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2));
+            }
+        }
+        min.sqrt()
+    }
+
+    /// The squared distance from p to the segment from point `k` to point `k + 1`.
+    fn segment_distance_sq(&self, p: [Real; 2], k: usize) -> Real {
+        let n = self.points.len();
+        let a = self.points[k];
+        let b = self.points[(k + 1) % n];
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let (px, py) = (p[0] - a[0], p[1] - a[1]);
+        let l2 = dx * dx + dy * dy;
+        let t = if l2 > 0.0 {
+            ((px * dx + py * dy) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let (ex, ey) = (px - t * dx, py - t * dy);
+        ex * ex + ey * ey
+    }
+}
+
+/// Checks that a scale is finite and positive.
+fn check_scale(scale: Real, file: &str) -> Result<(), TrackError> {
+    if scale.is_finite() && scale > 0.0 {
+        Ok(())
+    } else {
+        Err(TrackError::InvalidScale {
+            file: file.to_owned(),
+            scale,
+        })
+    }
+}
+
+/// The number of distinct points (−0 and +0 count as equal).
+fn count_distinct(points: &[[f64; 2]]) -> usize {
+    let mut keys: Vec<[u64; 2]> = points
+        .iter()
+        .map(|p| [(p[0] + 0.0).to_bits(), (p[1] + 0.0).to_bits()])
+        .collect();
+    keys.sort_unstable();
+    keys.dedup();
+    keys.len()
+}
+
+/// `x` rounded down to two significant digits (for suggesting a scale).
+fn floor_two_digits(x: f64) -> f64 {
+    if !(x.is_finite() && x > 0.0) {
+        return x;
+    }
+    let unit = 10_f64.powf(x.log10().floor() - 1.0);
+    (x / unit).floor() * unit
+}
+
+/// The processing every track goes through: drop a closing duplicate, centre, scale,
+/// check the fit, resample at equal arc length and compute headings.
+fn build(input: &[[f64; 2]], scale: Real, file: &str) -> Result<Track, TrackError> {
+    check_scale(scale, file)?;
+    if let Some((index, p)) = input
+        .iter()
+        .enumerate()
+        .find(|(_, p)| !(p[0].is_finite() && p[1].is_finite()))
+    {
+        return Err(TrackError::NonFinitePoint {
+            file: file.to_owned(),
+            index,
+            x: p[0],
+            y: p[1],
+        });
+    }
+    let mut points = input.to_vec();
+    if points.len() >= 2 && points.first() == points.last() {
+        points.pop();
+    }
+    let distinct = count_distinct(&points);
+    if distinct < MIN_DISTINCT_POINTS {
+        return Err(TrackError::TooFewPoints {
+            file: file.to_owned(),
+            found: distinct,
+            min: MIN_DISTINCT_POINTS,
+        });
+    }
+
+    // Centre on the mean, then scale.
+    let m = points.len();
+    let (sx, sy) = points
+        .iter()
+        .fold((0.0, 0.0), |(sx, sy), p| (sx + p[0], sy + p[1]));
+    let (mx, my) = (sx / m as f64, sy / m as f64);
+    let s = f64::from(scale);
+    for p in &mut points {
+        *p = [(p[0] - mx) * s, (p[1] - my) * s];
+    }
+
+    // The polyline's extent is its vertices' extent.
+    let max_abs = points
+        .iter()
+        .map(|p| p[0].abs().max(p[1].abs()))
+        .fold(0.0, f64::max);
+    let room = f64::from(MAP_HALF_SIZE) - f64::from(LANE_HALF_WIDTH);
+    if max_abs > room {
+        return Err(TrackError::TooLarge {
+            file: file.to_owned(),
+            scale,
+            max_abs,
+            suggested_scale: floor_two_digits(s * room / max_abs) as Real,
+        });
+    }
+
+    // Cumulative arc length along the closed polyline.
+    let mut cum = Vec::with_capacity(m + 1);
+    cum.push(0.0);
+    for k in 0..m {
+        let (a, b) = (points[k], points[(k + 1) % m]);
+        cum.push(cum[k] + (b[0] - a[0]).hypot(b[1] - a[1]));
+    }
+    let total = cum[m];
+    let n = (total / f64::from(RESAMPLE_SPACING)).round() as usize;
+    if n < MIN_RESAMPLED_POINTS {
+        return Err(TrackError::TooShort {
+            file: file.to_owned(),
+            length: total,
+            min: (MIN_RESAMPLED_POINTS as f64 - 0.5) * f64::from(RESAMPLE_SPACING),
+        });
+    }
+    let spacing = total / n as f64;
+
+    let mut resampled = Vec::with_capacity(n);
+    let mut seg = 0;
+    for i in 0..n {
+        let at = i as f64 * spacing;
+        while seg + 1 < m && cum[seg + 1] < at {
+            seg += 1;
+        }
+        let (a, b) = (points[seg], points[(seg + 1) % m]);
+        let len = cum[seg + 1] - cum[seg];
+        let t = if len > 0.0 {
+            ((at - cum[seg]) / len).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        resampled.push([a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]);
+    }
+
+    let track_points = (0..n)
+        .map(|i| {
+            let p = resampled[i];
+            let q = resampled[(i + n - 1) % n];
+            let theta = (p[1] - q[1]).atan2(p[0] - q[0]);
+            [p[0] as Real, p[1] as Real, theta as Real]
+        })
+        .collect();
+    Ok(Track {
+        points: track_points,
+        spacing: spacing as Real,
+        length: total as Real,
+    })
+}
+
+/// A piece of the built-in track.
+enum Piece {
+    /// A straight from one point to another.
+    Line([f64; 2], [f64; 2]),
+    /// A circular arc from angle `start` (radians, about `centre`) through `sweep`
+    /// (negative: clockwise).
+    Arc {
+        centre: [f64; 2],
+        radius: f64,
+        start: f64,
+        sweep: f64,
+    },
+}
+
+impl Piece {
+    fn length(&self) -> f64 {
+        match *self {
+            Piece::Line(a, b) => (b[0] - a[0]).hypot(b[1] - a[1]),
+            Piece::Arc { radius, sweep, .. } => radius * sweep.abs(),
+        }
+    }
+
+    /// The point at fraction `t` ∈ [0, 1] of the piece.
+    fn at(&self, t: f64) -> [f64; 2] {
+        match *self {
+            Piece::Line(a, b) => [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])],
+            Piece::Arc {
+                centre,
+                radius,
+                start,
+                sweep,
+            } => {
+                let angle = start + t * sweep;
+                [
+                    centre[0] + radius * angle.cos(),
+                    centre[1] + radius * angle.sin(),
+                ]
+            }
+        }
+    }
+}
+
+/// The pieces of the built-in serpentine, in driving order, starting at (−24, −24)
+/// heading +y.
+fn builtin_pieces() -> [Piece; 10] {
+    const R: f64 = 8.0;
+    let arc = |centre, start, sweep| Piece::Arc {
+        centre,
+        radius: R,
+        start,
+        sweep,
+    };
+    [
+        Piece::Line([-24.0, -24.0], [-24.0, 24.0]),
+        arc([-16.0, 24.0], PI, -PI),
+        Piece::Line([-8.0, 24.0], [-8.0, -15.0]),
+        arc([0.0, -15.0], PI, PI),
+        Piece::Line([8.0, -15.0], [8.0, 24.0]),
+        arc([16.0, 24.0], PI, -PI),
+        Piece::Line([24.0, 24.0], [24.0, -24.0]),
+        arc([16.0, -24.0], 0.0, -FRAC_PI_2),
+        Piece::Line([16.0, -32.0], [-16.0, -32.0]),
+        arc([-16.0, -24.0], -FRAC_PI_2, -FRAC_PI_2),
+    ]
+}
+
+/// The built-in track as a dense closed polyline (no closing duplicate).
+fn builtin_polyline() -> Vec<[f64; 2]> {
+    let mut points = Vec::new();
+    for piece in builtin_pieces() {
+        let steps = (piece.length() / BUILTIN_STEP).ceil() as usize;
+        points.extend((0..steps).map(|k| piece.at(k as f64 / steps as f64)));
+    }
+    points
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TAU: Real = std::f64::consts::TAU as Real;
+
+    fn wrap(a: Real) -> Real {
+        let pi = PI as Real;
+        (a + pi).rem_euclid(2.0 * pi) - pi
+    }
+
+    fn dist(a: [Real; 3], b: [Real; 3]) -> Real {
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    }
+
+    /// A circle CSV: `n` points of radius `r` about (cx, cy), with widths.
+    fn circle_csv(header: &str, r: f64, n: usize, cx: f64, cy: f64) -> String {
+        let mut text = format!("{header}\n");
+        for k in 0..n {
+            let a = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
+            text.push_str(&format!(
+                "{}, {}, 2.5, 2.5\n",
+                cx + r * a.cos(),
+                cy + r * a.sin()
+            ));
+        }
+        text
+    }
+
+    fn unique_temp_path(tag: &str) -> PathBuf {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        std::env::temp_dir().join(format!(
+            "tmppi-track-{tag}-{}-{nanos}.csv",
+            std::process::id()
+        ))
+    }
+
+    #[test]
+    fn builtin_pieces_join_up_smoothly() {
+        let pieces = builtin_pieces();
+        let total: f64 = pieces.iter().map(Piece::length).sum();
+        assert!((total - (206.0 + 32.0 * std::f64::consts::PI)).abs() < 1e-9);
+        for (k, piece) in pieces.iter().enumerate() {
+            let next = &pieces[(k + 1) % pieces.len()];
+            let (end, start) = (piece.at(1.0), next.at(0.0));
+            assert!(
+                (end[0] - start[0]).hypot(end[1] - start[1]) < 1e-9,
+                "piece {k} ends at {end:?}, the next starts at {start:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn builtin_is_closed_and_evenly_spaced() {
+        let track = Track::builtin();
+        let n = track.len();
+        assert!(!track.is_empty());
+        assert!(
+            (300.0..=340.0).contains(&track.length()),
+            "{}",
+            track.length()
+        );
+        assert!((track.spacing() - 0.1).abs() < 1e-3, "{}", track.spacing());
+        assert!((track.spacing() * n as Real - track.length()).abs() < 1e-3);
+        let closing = dist(track.point(n - 1), track.point(0));
+        assert!(
+            (closing - track.spacing()).abs() < 1e-4,
+            "closing gap {closing}"
+        );
+        for i in 1..n {
+            let d = dist(track.point(i - 1), track.point(i));
+            assert!((d - track.spacing()).abs() < 1e-4, "step {i}: {d}");
+        }
+        assert_eq!(track.point(n + 3), track.point(3));
+        assert_eq!(track.points().len(), n);
+    }
+
+    #[test]
+    fn builtin_fits_inside_35() {
+        let track = Track::builtin();
+        for p in track.points() {
+            assert!(p[0].abs() <= 35.0 && p[1].abs() <= 35.0, "{p:?}");
+        }
+        // Point 0 is the start of the lap, (−24, −24) before centring, heading +y.
+        let p0 = track.point(0);
+        // (The chord from the last point, on the closing arc, is 0.1 / 16 rad off +y.)
+        assert!((wrap(p0[2] - std::f64::consts::FRAC_PI_2 as Real)).abs() < 0.01);
+        assert!((p0[0] + 24.0).abs() < 0.5, "{p0:?}");
+    }
+
+    #[test]
+    fn builtin_curvature_and_separation() {
+        let track = Track::builtin();
+        let r = track.min_radius_of_curvature(10);
+        assert!((7.9..8.1).contains(&r), "min radius {r}");
+        let sep = track.min_separation(30.0);
+        assert!(sep >= 8.0, "min separation {sep}");
+        // The tightest gap is the bottom U-turn over the bottom straight: 9 m.
+        assert!((sep - 9.0).abs() < 0.05, "min separation {sep}");
+    }
+
+    #[test]
+    fn builtin_headings() {
+        let track = Track::builtin();
+        let n = track.len();
+        let max_step = track.spacing() / 8.0 * 1.1;
+        let mut total = 0.0;
+        let mut cumulative = 0.0;
+        let (mut lowest, mut highest): (Real, Real) = (0.0, 0.0);
+        let (mut max_rise, mut max_drop): (Real, Real) = (0.0, 0.0);
+        for i in 0..n {
+            let p = track.point(i);
+            let q = track.point(i + n - 1);
+            let expected = (p[1] - q[1]).atan2(p[0] - q[0]);
+            assert!(wrap(p[2] - expected).abs() < 1e-3, "heading {i}");
+            let change = wrap(track.point(i + 1)[2] - p[2]);
+            assert!(change.abs() < max_step, "heading change {change} at {i}");
+            total += change;
+            cumulative += change;
+            max_rise = max_rise.max(cumulative - lowest);
+            max_drop = max_drop.min(cumulative - highest);
+            lowest = lowest.min(cumulative);
+            highest = highest.max(cumulative);
+        }
+        let half_pi = std::f64::consts::FRAC_PI_2 as Real;
+        assert!(max_rise > half_pi, "no left turn: {max_rise}");
+        assert!(max_drop < -half_pi, "no right turn: {max_drop}");
+        assert!((total.abs() - TAU).abs() < 1e-3, "total turning {total}");
+    }
+
+    #[test]
+    fn circle_csv_loads_centred_and_scaled() {
+        let text = circle_csv("# x_m, y_m, w_tr_right_m, w_tr_left_m", 10.0, 50, 3.0, -7.0);
+        let track = Track::from_csv_str(&text, 1.0, "circle.csv").unwrap();
+        let n = track.len();
+        let (mx, my) = track
+            .points()
+            .iter()
+            .fold((0.0, 0.0), |(x, y), p| (x + p[0], y + p[1]));
+        assert!((mx / n as Real).abs() < 1e-3 && (my / n as Real).abs() < 1e-3);
+        let analytic = TAU * 10.0;
+        assert!((track.length() - analytic).abs() < 0.005 * analytic);
+        assert!((track.spacing() - 0.1).abs() < 1e-3);
+        // Point 0 is the first row (radius 10 on the +x side), heading from the last.
+        let p0 = track.point(0);
+        assert!((p0[0] - 10.0).abs() < 1e-4 && p0[1].abs() < 1e-4, "{p0:?}");
+        let last = track.point(n - 1);
+        let expected = (p0[1] - last[1]).atan2(p0[0] - last[0]);
+        assert!(wrap(p0[2] - expected).abs() < 1e-4);
+        // The last point lies on the polygon edge from vertex 49 to vertex 0.
+        let edge = (std::f64::consts::FRAC_PI_2 - std::f64::consts::PI / 50.0) as Real;
+        assert!(wrap(p0[2] - edge).abs() < 1e-3, "{}", p0[2]);
+
+        let half = Track::from_csv_str(&text, 0.5, "circle.csv").unwrap();
+        assert!((half.length() - 0.5 * track.length()).abs() < 1e-3);
+        assert!((half.spacing() - 0.1).abs() < 1e-3);
+        assert!((half.point(0)[0] - 5.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn rectangle_csv_with_plain_header_and_closing_row() {
+        let body = "-10,-5,1,1\n\n10,-5,1,1\r\n10,5,1,1\n-10,5,1,1\n";
+        let text = format!("x_m,y_m,w_tr_right_m,w_tr_left_m\n{body}");
+        let track = Track::from_csv_str(&text, 1.0, "rect.csv").unwrap();
+        assert!((track.length() - 60.0).abs() < 1e-4);
+        assert_eq!(track.len(), 600);
+        let p0 = track.point(0);
+        assert_eq!([p0[0], p0[1]], [-10.0, -5.0]);
+        // The last point is on the left edge, below (−10, 5): point 0 heads −y.
+        assert!(wrap(p0[2] + std::f64::consts::FRAC_PI_2 as Real).abs() < 1e-5);
+        // Point 100 is 10 m along the bottom edge, heading +x.
+        let p = track.point(100);
+        assert!(p[0].abs() < 1e-4 && (p[1] + 5.0).abs() < 1e-4 && p[2].abs() < 1e-5);
+        // At a right-angle corner, the circumradius of points `stride` apart is half the
+        // hypotenuse: √2 · stride · spacing / 2.
+        let r10 = track.min_radius_of_curvature(10);
+        assert!((r10 - Real::sqrt(2.0) / 2.0).abs() < 1e-3, "{r10}");
+        let r1 = track.min_radius_of_curvature(1);
+        assert!((r1 - Real::sqrt(2.0) / 20.0).abs() < 1e-4, "{r1}");
+        // More than 25 m apart along the track, the closest points face each other across
+        // the 10 m gap; more than 12 m apart, they cut a corner: 12.1 / √2.
+        assert!((track.min_separation(25.05) - 10.0).abs() < 1e-3);
+        let cut = track.min_separation(12.05);
+        assert!((cut - 12.1 / Real::sqrt(2.0)).abs() < 1e-3, "{cut}");
+        // No two points are more than 30 m apart both ways round a 60 m lap.
+        assert_eq!(track.min_separation(30.05), Real::INFINITY);
+        // A closing row equal to the first is dropped.
+        let closed = format!("{text}-10,-5,1,1\n");
+        assert_eq!(
+            Track::from_csv_str(&closed, 1.0, "rect.csv").unwrap(),
+            track
+        );
+    }
+
+    #[test]
+    fn csv_from_path() {
+        let path = unique_temp_path("load");
+        let text = circle_csv("#x_m,y_m,w_tr_right_m,w_tr_left_m", 12.0, 80, 0.0, 0.0);
+        std::fs::write(&path, &text).unwrap();
+        let loaded = Track::from_csv_path(&path, 1.0);
+        std::fs::remove_file(&path).unwrap();
+        let track = loaded.unwrap();
+        assert_eq!(track, Track::from_csv_str(&text, 1.0, "x").unwrap());
+        assert!((track.length() - TAU * 12.0).abs() < 0.005 * TAU * 12.0);
+    }
+
+    #[test]
+    fn error_missing_file_names_the_path() {
+        let path = unique_temp_path("missing");
+        let err = Track::from_csv_path(&path, 1.0).unwrap_err();
+        assert!(matches!(err, TrackError::Io { .. }), "{err:?}");
+        assert!(
+            err.to_string().contains(&path.display().to_string()),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn error_bad_header_shows_what_was_found() {
+        let text = "x,y,right,left\n1,2,3,4\n";
+        let err = Track::from_csv_str(text, 1.0, "bad.csv").unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            matches!(err, TrackError::BadHeader { line: 1, .. }),
+            "{err:?}"
+        );
+        assert!(msg.contains("x,y,right,left") && msg.contains("x_m,y_m,w_tr_right_m,w_tr_left_m"));
+        assert!(msg.contains("bad.csv"), "{msg}");
+        let err = Track::from_csv_str("\n\n", 1.0, "empty.csv").unwrap_err();
+        assert!(matches!(err, TrackError::BadHeader { .. }), "{err:?}");
+        // Three of the four names is still a bad header.
+        let err = Track::from_csv_str("# x_m, y_m, w_tr_right_m\n", 1.0, "f").unwrap_err();
+        assert!(matches!(err, TrackError::BadHeader { .. }), "{err:?}");
+    }
+
+    #[test]
+    fn error_bad_cells_name_line_column_and_text() {
+        let header = "# x_m,y_m,w_tr_right_m,w_tr_left_m\n";
+        let text = format!("{header}0,0,1,1\n1,0,1,1\n\n1,1,1,abc\n");
+        let err = Track::from_csv_str(&text, 1.0, "cells.csv").unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            matches!(err, TrackError::BadCell { line: 5, .. }),
+            "{err:?}"
+        );
+        assert!(
+            msg.contains("cells.csv:5") && msg.contains("abc") && msg.contains("w_tr_left_m"),
+            "{msg}"
+        );
+
+        let text = format!("{header}0,0,1,1\n1,inf,1,1\n");
+        let err = Track::from_csv_str(&text, 1.0, "cells.csv").unwrap_err();
+        assert!(
+            matches!(err, TrackError::BadCell { line: 3, .. }),
+            "{err:?}"
+        );
+        assert!(err.to_string().contains("inf"));
+
+        let text = format!("{header}0,0,1,1\n1,0,1\n");
+        let err = Track::from_csv_str(&text, 1.0, "cells.csv").unwrap_err();
+        assert!(
+            matches!(
+                err,
+                TrackError::WrongCellCount {
+                    line: 3,
+                    found: 3,
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+        assert!(err.to_string().contains("cells.csv:3"));
+    }
+
+    #[test]
+    fn error_too_few_points() {
+        let header = "x_m,y_m,w_tr_right_m,w_tr_left_m\n";
+        // Three distinct corners plus a closing duplicate and a repeat.
+        let text = format!("{header}0,0,1,1\n10,0,1,1\n10,0,1,1\n0,10,1,1\n0,0,1,1\n");
+        let err = Track::from_csv_str(&text, 1.0, "few.csv").unwrap_err();
+        assert!(
+            matches!(err, TrackError::TooFewPoints { found: 3, .. }),
+            "{err:?}"
+        );
+        let err = Track::from_polyline(&[], 1.0).unwrap_err();
+        assert!(
+            matches!(err, TrackError::TooFewPoints { found: 0, .. }),
+            "{err:?}"
+        );
+        // Four distinct points are enough.
+        let square = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]];
+        assert!(Track::from_polyline(&square, 1.0).is_ok());
+    }
+
+    #[test]
+    fn error_too_large_suggests_a_scale_that_fits() {
+        let text = circle_csv("x_m,y_m,w_tr_right_m,w_tr_left_m", 50.0, 60, 100.0, 0.0);
+        let err = Track::from_csv_str(&text, 1.0, "big.csv").unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("scale") && msg.contains("big.csv") && msg.contains("50.000"),
+            "{msg}"
+        );
+        let TrackError::TooLarge {
+            suggested_scale,
+            max_abs,
+            ..
+        } = err
+        else {
+            panic!("{err:?}");
+        };
+        assert!((max_abs - 50.0).abs() < 1e-9);
+        assert!(
+            suggested_scale > 0.5 && suggested_scale < 0.75,
+            "{suggested_scale}"
+        );
+        assert!(msg.contains(&suggested_scale.to_string()), "{msg}");
+        let fitted = Track::from_csv_str(&text, suggested_scale, "big.csv").unwrap();
+        assert!(
+            fitted
+                .points()
+                .iter()
+                .all(|p| p[0].abs().max(p[1].abs()) + LANE_HALF_WIDTH <= MAP_HALF_SIZE)
+        );
+        // The lane half-width counts: radius 38 fits the centre-line but not the lane.
+        let text = circle_csv("x_m,y_m,w_tr_right_m,w_tr_left_m", 38.0, 60, 0.0, 0.0);
+        let err = Track::from_csv_str(&text, 1.0, "lane.csv").unwrap_err();
+        assert!(matches!(err, TrackError::TooLarge { .. }), "{err:?}");
+    }
+
+    #[test]
+    fn error_invalid_scale() {
+        let text = circle_csv("x_m,y_m,w_tr_right_m,w_tr_left_m", 10.0, 50, 0.0, 0.0);
+        for scale in [0.0, Real::NAN, -1.0, Real::INFINITY] {
+            let err = Track::from_csv_str(&text, scale, "s.csv").unwrap_err();
+            assert!(
+                matches!(err, TrackError::InvalidScale { .. }),
+                "{scale}: {err:?}"
+            );
+            assert!(err.to_string().contains("scale"));
+            let err =
+                Track::from_polyline(&[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], scale)
+                    .unwrap_err();
+            assert!(
+                matches!(err, TrackError::InvalidScale { .. }),
+                "{scale}: {err:?}"
+            );
+        }
+        let err = Track::from_polyline(&[[0.0, 0.0], [f64::NAN, 0.0]], 1.0).unwrap_err();
+        assert!(
+            matches!(err, TrackError::NonFinitePoint { index: 1, .. }),
+            "{err:?}"
+        );
+    }
+
+    #[test]
+    fn distance_to_centreline_on_and_off_the_line() {
+        let track = Track::builtin();
+        for i in [0, 17, 555, track.len() - 1] {
+            let p = track.point(i);
+            assert!(track.distance_to_centreline([p[0], p[1]]) < 1e-5);
+        }
+        // Midpoints of segments, the closing one (last point to point 0) included, lie on
+        // the centre-line too.
+        let n = track.len();
+        for i in [0, 1000, n - 1] {
+            let (a, b) = (track.point(i), track.point(i + 1));
+            let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+            assert!(track.distance_to_centreline(mid) < 1e-4, "segment {i}");
+        }
+        // 24 m up the first straight (x = −24 before centring), heading +y.
+        let i = track.index_offset(24.0);
+        assert_eq!(i, (24.0 / track.spacing()).round() as usize);
+        let p = track.point(i);
+        assert!(wrap(p[2] - std::f64::consts::FRAC_PI_2 as Real).abs() < 1e-3);
+        let normal = [-p[2].sin(), p[2].cos()];
+        for side in [1.0, -1.0] {
+            let q = [p[0] + side * 2.6 * normal[0], p[1] + side * 2.6 * normal[1]];
+            let d = track.distance_to_centreline(q);
+            assert!((d - 2.6).abs() < 1e-3, "{d}");
+            let near = track.distance_to_centreline_near(q, i, 50);
+            assert!((near - d).abs() < 1e-6, "{near} vs {d}");
+        }
+        // A point between two straights 16 m apart is 8 m from both.
+        let q = [p[0] + 8.0, p[1]];
+        assert!((track.distance_to_centreline(q) - 8.0).abs() < 1e-2);
+    }
+
+    #[test]
+    fn nearest_ahead_never_goes_back() {
+        let track = Track::builtin();
+        let n = track.len();
+        let at = |i: usize| {
+            let p = track.point(i);
+            [p[0], p[1]]
+        };
+        assert_eq!(track.nearest_ahead(at(100), 90, 30), 100);
+        assert_eq!(track.nearest_ahead(at(100), 90 + n, 30), 100);
+        // Wrap-around: from near the end of the lap to just past the start.
+        assert_eq!(track.nearest_ahead(at(3), n - 5, 20), 3);
+        // A point behind `from` gives `from` (the nearest allowed), never an index behind.
+        assert_eq!(track.nearest_ahead(at(n - 20), n - 5, 20), n - 5);
+        assert_eq!(track.nearest_ahead(at(50), 60, 30), 60);
+        // Past the window, the farthest allowed point.
+        assert_eq!(track.nearest_ahead(at(200), 100, 30), 130);
+        for from in [0, 7, n - 3, n - 1] {
+            for target in [0, 5, n / 2, n - 2] {
+                let i = track.nearest_ahead(at(target), from, 40);
+                assert!((i + n - from) % n <= 40, "from {from} to {target}: {i}");
+            }
+        }
+        // A window as long as the lap finds the true nearest point.
+        assert_eq!(track.nearest_ahead(at(1234), 1300, 10 * n), 1234);
+    }
+}

@@ -1,5 +1,6 @@
 //! The `tmppi` command-line tool: glue around the tmppi crates.
 
+mod collect;
 mod files;
 mod plot;
 mod run;
@@ -27,11 +28,36 @@ pub enum Task {
     Racing,
 }
 
+impl Task {
+    /// The task's name in files and manifests.
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Nav2d => "nav2d",
+            Task::Racing => "racing",
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum DatasetCommand {
+    /// Print counts, shapes and per-feature ranges of a dataset folder.
+    Info {
+        /// The dataset folder.
+        dir: PathBuf,
+    },
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run one episode of a task with MPPI at the study's settings and write its
     /// trajectory (CSV), a summary (JSON) and a picture (PNG, SVG).
     Run(RunArgs),
+    /// Collect a dataset: MPPI on many seeded training maps, recording the feature
+    /// history and the plan at every step. Resumes an interrupted collection.
+    Collect(collect::CollectArgs),
+    /// Inspect a dataset.
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
 }
 
 /// Options of `tmppi run`.
@@ -82,6 +108,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => run::run(&args),
+        Command::Collect(args) => collect::run(&args),
+        Command::Dataset(DatasetCommand::Info { dir }) => collect::info(&dir),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -217,3 +217,61 @@ fn bad_input_gives_a_clear_error() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains(":3") && err.contains("oops"), "{err}");
 }
+
+#[test]
+fn collect_then_dataset_info() {
+    let out = scratch("collect");
+    let data = out.join("data");
+    let args = |samples: &str| {
+        vec![
+            "collect".to_string(),
+            "--task".into(),
+            "nav2d".into(),
+            "--profile".into(),
+            "quick".into(),
+            "--maps".into(),
+            "2".into(),
+            "--samples".into(),
+            samples.into(),
+            "--out".into(),
+            data.to_str().unwrap().into(),
+        ]
+    };
+    let run = |a: Vec<String>| {
+        Command::new(env!("CARGO_BIN_EXE_tmppi"))
+            .args(a)
+            .output()
+            .unwrap()
+    };
+    let o = run(args("8"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for file in [
+        "manifest.json",
+        "shard-00000.safetensors",
+        "normaliser.json",
+    ] {
+        assert!(data.join(file).exists(), "{file} is missing");
+    }
+    // The same arguments again: nothing to redo, still fine.
+    assert!(run(args("8")).status.success());
+    // Other arguments for the same folder are refused, naming what differs.
+    let o = run(args("9"));
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("samples: 9") && err.contains("another output folder"),
+        "{err}"
+    );
+
+    let o = tmppi(&["dataset", "info", data.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("× 5 × 33") && text.contains("× 20 × 2"),
+        "{text}"
+    );
+    assert!(text.contains("maps      2"), "{text}");
+    let o = tmppi(&["dataset", "info", out.join("nothing").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("manifest.json"));
+}

@@ -1,8 +1,110 @@
 //! # tmppi-learn: the learned warm start
 //!
-//! The transformer that proposes the MPPI mean from the last k feature vectors, its
-//! quantile normalisation, the dataset format and the training loop. Not written yet:
-//! this crate fixes its place in the workspace, so the ML stack stays out of the core.
+//! TransformerMPPI trains a map Π_θ from the last k = 5 feature vectors
+//! [state ‖ context] of a task to the H × m mean control sequence, on the plans MPPI
+//! produced on many maps, and lets it propose MPPI's mean at run time.
+//!
+//! This crate holds the data side of it:
+//! - [`collect`]: MPPI on seeded training maps, recording (history → U*) examples,
+//!   in parallel, resumable;
+//! - [`dataset`]: the format on disk (safetensors shards + a JSON manifest), the
+//!   reader, and the deterministic split by map;
+//! - [`history`]: the sliding window of feature vectors;
+//! - [`normalise`]: the per-feature quantile transform to [0, 1] and its inverse,
+//!   fitted on the training split ([`dataset::Normalisers`]);
+//! - [`profile`]: the study's `quick` and `paper` settings as data.
+//!
+//! ```
+//! use tmppi_learn::history::FeatureHistory;
+//!
+//! let mut history = FeatureHistory::new(tmppi_learn::HISTORY, 2);
+//! history.push(&[1.0, 2.0]); // the first vector fills the window
+//! history.push(&[3.0, 4.0]);
+//! assert_eq!(&history.window()[6..], &[1.0, 2.0, 3.0, 4.0]);
+//! ```
+
+use std::path::{Path, PathBuf};
+
+pub mod collect;
+pub mod dataset;
+pub mod files;
+pub mod history;
+pub mod normalise;
+pub mod profile;
 
 /// Length of the feature history the transformer reads (the study's k).
 pub const HISTORY: usize = 5;
+
+/// Why a learning job could not go on.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnError {
+    /// A file could not be read or written.
+    #[error("{}: {source}", .path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the system said.
+        source: std::io::Error,
+    },
+    /// A config or manifest does not parse.
+    #[error("{source_name}: {message}")]
+    Parse {
+        /// The file or text at fault.
+        source_name: String,
+        /// What the parser said.
+        message: String,
+    },
+    /// A setting is out of range.
+    #[error("invalid `{field}`: {reason}")]
+    InvalidConfig {
+        /// The field at fault.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// An existing folder was made with other settings.
+    #[error(
+        "{}: `{field}` is {on_disk} on disk but {requested} was asked for; use another output folder or the same arguments",
+        .path.display()
+    )]
+    Mismatch {
+        /// The manifest.
+        path: PathBuf,
+        /// The first field that differs.
+        field: String,
+        /// Its value on disk.
+        on_disk: String,
+        /// The value asked for.
+        requested: String,
+    },
+    /// A file is damaged or inconsistent with its manifest.
+    #[error("{}: {reason}", .path.display())]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The task could not be set up.
+    #[error(transparent)]
+    Env(#[from] tmppi_envs::EnvError),
+    /// The MPPI settings are invalid.
+    #[error("invalid MPPI settings: {0}")]
+    Mppi(#[from] tmppi::ConfigError),
+    /// A normaliser could not be fitted, read or written.
+    #[error(transparent)]
+    Normalise(#[from] normalise::NormaliseError),
+    /// A state the planner cannot plan from.
+    #[error(transparent)]
+    State(#[from] tmppi::StateError),
+}
+
+impl LearnError {
+    /// An I/O error on `path`.
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+}

@@ -1,0 +1,222 @@
+//! `tmppi collect` and `tmppi dataset info`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use tmppi::Real;
+use tmppi_envs::episode::Env;
+use tmppi_envs::nav2d::{NavConfig, NavEnv};
+use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
+use tmppi_envs::track::Track;
+use tmppi_learn::collect::{CollectProgress, CollectRequest, collect};
+use tmppi_learn::dataset::Dataset;
+use tmppi_learn::profile::Profile;
+
+use crate::Task;
+
+/// Prints to stdout; a closed pipe (`| head`) ends quietly.
+pub fn print_stdout(text: &str) -> Result<()> {
+    use std::io::Write as _;
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => Ok(other?),
+    }
+}
+
+/// Options of `tmppi collect`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CollectArgs {
+    /// The task.
+    #[arg(long, value_enum)]
+    pub task: Task,
+    /// `quick`, `paper`, or a profile TOML file.
+    #[arg(long, default_value = "quick")]
+    pub profile: String,
+    /// Number of training maps (default: the profile's).
+    #[arg(long)]
+    pub maps: Option<usize>,
+    /// K, MPPI samples per step (default: the profile's).
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// Output folder (default: runs/data-TASK-PROFILE). An existing one is resumed.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Stop after this many new shards (for testing resumption).
+    #[arg(long, hide = true)]
+    pub stop_after_shards: Option<usize>,
+}
+
+fn progress_bar(maps: usize, what: &str) -> ProgressBar {
+    ProgressBar::new(maps as u64).with_style(
+        ProgressStyle::with_template(&format!(
+            "{what} [{{bar:30}}] {{pos}}/{{len}} maps, {{msg}} examples, {{elapsed}} elapsed, ETA {{eta}}"
+        ))
+        .expect("valid template"),
+    )
+}
+
+/// `tmppi collect`.
+pub fn run(args: &CollectArgs) -> Result<()> {
+    let profile = Profile::resolve(&args.profile)?;
+    let task_name = args.task.name();
+    let mut settings = profile.task(task_name).collect.clone();
+    settings.maps = args.maps.unwrap_or(settings.maps);
+    settings.samples = args.samples.unwrap_or(settings.samples);
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/data-{task_name}-{}", profile.name)));
+    let bar = progress_bar(settings.maps, &format!("collect {task_name}"));
+    let show = |p: CollectProgress| {
+        bar.set_position(p.maps_done as u64);
+        bar.set_message(p.examples.to_string());
+    };
+    let request = |mppi, task_config| CollectRequest {
+        task: task_name.into(),
+        profile: profile.name.clone(),
+        settings: settings.clone(),
+        mppi,
+        task_config,
+        stop_after_shards: args.stop_after_shards,
+    };
+    let started = std::time::Instant::now();
+    let manifest = match args.task {
+        Task::Nav2d => {
+            let config = NavConfig::default();
+            let probe = NavEnv::new(config.clone(), 0)?;
+            let mppi = tmppi::MppiConfig {
+                samples: settings.samples,
+                ..probe.default_mppi()
+            };
+            let req = request(mppi, serde_json::to_value(&config)?);
+            collect(&req, &out, |seed| NavEnv::new(config.clone(), seed), &show)?
+        }
+        Task::Racing => {
+            let config = RacingConfig::default();
+            let track = Track::builtin();
+            let task_config = serde_json::json!({
+                "config": config,
+                "track": "built-in",
+                "track_length_m": track.length(),
+            });
+            let circuit = Arc::new(Circuit::new(track));
+            let probe = RacingEnv::new(config.clone(), circuit.clone(), 0)?;
+            let mppi = tmppi::MppiConfig {
+                samples: settings.samples,
+                ..probe.default_mppi()
+            };
+            let req = request(mppi, task_config);
+            collect(
+                &req,
+                &out,
+                |seed| RacingEnv::new(config.clone(), circuit.clone(), seed),
+                &show,
+            )?
+        }
+    };
+    bar.finish();
+    let successes: usize = manifest.shards.iter().map(|s| s.successes).sum();
+    let maps: usize = manifest.shards.iter().map(|s| s.map_seeds.len()).sum();
+    eprintln!(
+        "{}: {} of {} shards, {maps} maps ({successes} successful episodes), {} examples in {:.1} s; {}",
+        out.display(),
+        manifest.shards.len(),
+        manifest.shard_count(),
+        manifest.examples(),
+        started.elapsed().as_secs_f64(),
+        if manifest.complete {
+            "complete"
+        } else {
+            "stopped early: run again to resume"
+        }
+    );
+    Ok(())
+}
+
+/// Min, max and mean of each column of a row-major table.
+fn column_stats(data: &[Real], columns: usize) -> Vec<(Real, Real, f64)> {
+    let mut stats = vec![(Real::INFINITY, Real::NEG_INFINITY, 0.0f64); columns];
+    let rows = data.len() / columns.max(1);
+    for row in data.chunks_exact(columns) {
+        for (s, &v) in stats.iter_mut().zip(row) {
+            s.0 = s.0.min(v);
+            s.1 = s.1.max(v);
+            s.2 += v as f64;
+        }
+    }
+    for s in &mut stats {
+        s.2 /= rows.max(1) as f64;
+    }
+    stats
+}
+
+/// `tmppi dataset info DIR`.
+pub fn info(dir: &Path) -> Result<()> {
+    let data =
+        Dataset::open(dir).with_context(|| format!("cannot open the dataset {}", dir.display()))?;
+    let m = &data.manifest;
+    let n = data.examples.len();
+    let (train, val) = data.split(tmppi_learn::dataset::VALIDATION_SHARE);
+    let successes: usize = m.shards.iter().map(|s| s.successes).sum();
+    let bytes: u64 = m
+        .shards
+        .iter()
+        .filter_map(|s| std::fs::metadata(dir.join(&s.file)).ok())
+        .map(|md| md.len())
+        .sum();
+    let mut text = String::new();
+    macro_rules! line {
+        ($($arg:tt)*) => {{
+            let _ = writeln!(text, $($arg)*);
+        }};
+    }
+    line!("dataset   {}", dir.display());
+    line!(
+        "task      {} (profile {}), MPPI K = {}, H = {}",
+        m.task,
+        m.profile,
+        m.mppi.samples,
+        m.horizon
+    );
+    line!(
+        "maps      {} ({} successful episodes), seeds {}..={}",
+        m.map_seeds.len(),
+        successes,
+        m.map_seeds.first().copied().unwrap_or(0),
+        m.map_seeds.last().copied().unwrap_or(0)
+    );
+    line!(
+        "shards    {} ({:.1} MiB)",
+        m.shards.len(),
+        bytes as f64 / (1 << 20) as f64
+    );
+    line!(
+        "examples  {n} (training {}, validation {} by map)",
+        train.len(),
+        val.len()
+    );
+    line!("features  {n} × {} × {} (k × F)", m.history, m.feature_dim);
+    line!("plans     {n} × {} × {} (H × m)", m.horizon, m.control_dim);
+    // Ranges of the newest feature vector of each example, and of every planned control.
+    let newest: Vec<Real> = data
+        .examples
+        .features
+        .chunks_exact(m.history * m.feature_dim)
+        .flat_map(|e| e[(m.history - 1) * m.feature_dim..].to_vec())
+        .collect();
+    line!("\nfeature      min        max        mean");
+    for (j, (lo, hi, mean)) in column_stats(&newest, m.feature_dim).into_iter().enumerate() {
+        line!("{j:7} {lo:10.4} {hi:10.4} {mean:10.4}");
+    }
+    line!("\ncontrol      min        max        mean");
+    for (j, (lo, hi, mean)) in column_stats(&data.examples.plans, m.control_dim)
+        .into_iter()
+        .enumerate()
+    {
+        line!("{j:7} {lo:10.4} {hi:10.4} {mean:10.4}");
+    }
+    print_stdout(&text)
+}

@@ -1,0 +1,481 @@
+//! The dataset on disk: safetensors shards plus a JSON manifest.
+//!
+//! A dataset folder holds `manifest.json` and `shard-NNNNN.safetensors` files. Each
+//! shard holds the examples of a few maps:
+//!
+//! | tensor | dtype | shape | what |
+//! |---|---|---|---|
+//! | `features` | F32 | N × k × F | the feature history, oldest first |
+//! | `plans` | F32 | N × H × m | the plan U* MPPI produced |
+//! | `map_seed` | I64 | N | the map (episode seed) of each example |
+//! | `step` | I64 | N | the control step of each example |
+//!
+//! numpy reads a shard with the `safetensors` package:
+//! `safetensors.numpy.load_file("shard-00000.safetensors")`.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+use tmppi::noise::mix64;
+use tmppi::{MppiConfig, Real};
+
+use crate::LearnError;
+use crate::files::write_atomic;
+use crate::normalise::QuantileNormaliser;
+
+/// Version of the on-disk format; a folder of another version is refused.
+pub const FORMAT_VERSION: u32 = 1;
+/// File name of the manifest.
+pub const MANIFEST: &str = "manifest.json";
+/// File name of the normalisers fitted on the training split.
+pub const NORMALISERS: &str = "normaliser.json";
+/// Seed of training map i: `TRAINING_SEED_BASE + i`.
+pub const TRAINING_SEED_BASE: u64 = 100_000;
+/// Seed of evaluation map i: `EVALUATION_SEED_BASE + i` (disjoint from training).
+pub const EVALUATION_SEED_BASE: u64 = 1_000_000;
+/// Share of the maps held out for validation (the study's 10%).
+pub const VALIDATION_SHARE: f64 = 0.1;
+/// The most training maps, so the two seed ranges never meet.
+pub const MAX_TRAINING_MAPS: usize = (EVALUATION_SEED_BASE - TRAINING_SEED_BASE) as usize;
+
+/// One finished shard, as the manifest lists it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShardEntry {
+    /// Position of the shard (shard i holds maps i·s .. (i+1)·s).
+    pub index: usize,
+    /// File name inside the dataset folder.
+    pub file: String,
+    /// The maps it holds.
+    pub map_seeds: Vec<u64>,
+    /// Examples in it.
+    pub examples: usize,
+    /// Maps whose episode succeeded.
+    pub successes: usize,
+}
+
+/// What a dataset folder holds and how it was made.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// `nav2d` or `racing`.
+    pub task: String,
+    /// The profile the settings came from.
+    pub profile: String,
+    /// F: length of one feature vector.
+    pub feature_dim: usize,
+    /// k: feature vectors per example.
+    pub history: usize,
+    /// H: steps of a plan.
+    pub horizon: usize,
+    /// m: controls per step.
+    pub control_dim: usize,
+    /// The MPPI settings of the collection.
+    pub mppi: MppiConfig,
+    /// The task's settings.
+    pub task_config: serde_json::Value,
+    /// The training maps, in order.
+    pub map_seeds: Vec<u64>,
+    /// Maps per shard.
+    pub maps_per_shard: usize,
+    /// The finished shards.
+    pub shards: Vec<ShardEntry>,
+    /// Whether every shard is finished.
+    pub complete: bool,
+}
+
+impl Manifest {
+    /// Number of shards when complete.
+    pub fn shard_count(&self) -> usize {
+        self.map_seeds.len().div_ceil(self.maps_per_shard)
+    }
+
+    /// The maps of shard `index`.
+    pub fn shard_maps(&self, index: usize) -> &[u64] {
+        let start = index * self.maps_per_shard;
+        let end = (start + self.maps_per_shard).min(self.map_seeds.len());
+        &self.map_seeds[start..end]
+    }
+
+    /// Examples in the finished shards.
+    pub fn examples(&self) -> usize {
+        self.shards.iter().map(|s| s.examples).sum()
+    }
+
+    /// The file name of shard `index`.
+    pub fn shard_file(index: usize) -> String {
+        format!("shard-{index:05}.safetensors")
+    }
+
+    /// Checks that an existing folder's manifest was made with the same settings as
+    /// `requested`; names the first field that differs.
+    pub fn check_same_settings(&self, requested: &Manifest, path: &Path) -> Result<(), LearnError> {
+        let mismatch = |field: &str, on_disk: String, wanted: String| {
+            Err(LearnError::Mismatch {
+                path: path.to_path_buf(),
+                field: field.into(),
+                on_disk,
+                requested: wanted,
+            })
+        };
+        if self.format_version != requested.format_version {
+            return mismatch(
+                "format_version",
+                self.format_version.to_string(),
+                requested.format_version.to_string(),
+            );
+        }
+        macro_rules! same {
+            ($($field:ident),*) => {$(
+                if self.$field != requested.$field {
+                    return mismatch(
+                        stringify!($field),
+                        format!("{:?}", self.$field),
+                        format!("{:?}", requested.$field),
+                    );
+                }
+            )*};
+        }
+        same!(
+            task,
+            profile,
+            feature_dim,
+            history,
+            horizon,
+            control_dim,
+            mppi,
+            task_config,
+            maps_per_shard
+        );
+        if self.map_seeds != requested.map_seeds {
+            return mismatch(
+                "map_seeds",
+                format!(
+                    "{} maps from {:?}",
+                    self.map_seeds.len(),
+                    self.map_seeds.first()
+                ),
+                format!(
+                    "{} maps from {:?}",
+                    requested.map_seeds.len(),
+                    requested.map_seeds.first()
+                ),
+            );
+        }
+        Ok(())
+    }
+
+    /// Reads and checks `DIR/manifest.json`.
+    pub fn load(dir: &Path) -> Result<Self, LearnError> {
+        let path = dir.join(MANIFEST);
+        let text = std::fs::read_to_string(&path).map_err(|e| LearnError::io(&path, e))?;
+        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
+            source_name: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        if manifest.format_version != FORMAT_VERSION {
+            return Err(LearnError::Corrupt {
+                path,
+                reason: format!(
+                    "format version {} but this build reads version {FORMAT_VERSION}",
+                    manifest.format_version
+                ),
+            });
+        }
+        if manifest.maps_per_shard == 0 || manifest.history == 0 || manifest.horizon == 0 {
+            return Err(LearnError::Corrupt {
+                path,
+                reason: "maps_per_shard, history and horizon must be at least 1".into(),
+            });
+        }
+        Ok(manifest)
+    }
+
+    /// Writes `DIR/manifest.json` atomically.
+    pub fn save(&self, dir: &Path) -> Result<(), LearnError> {
+        let mut text = serde_json::to_string_pretty(self).expect("a manifest serialises");
+        text.push('\n');
+        write_atomic(&dir.join(MANIFEST), text.as_bytes())
+    }
+}
+
+/// The examples of some maps, in memory.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Examples {
+    /// N × k × F.
+    pub features: Vec<Real>,
+    /// N × H × m.
+    pub plans: Vec<Real>,
+    /// N map seeds.
+    pub map_seed: Vec<i64>,
+    /// N control steps.
+    pub step: Vec<i64>,
+}
+
+impl Examples {
+    /// Number of examples.
+    pub fn len(&self) -> usize {
+        self.map_seed.len()
+    }
+
+    /// Whether there is none.
+    pub fn is_empty(&self) -> bool {
+        self.map_seed.is_empty()
+    }
+
+    /// Appends `other`.
+    pub fn extend(&mut self, other: &Examples) {
+        self.features.extend_from_slice(&other.features);
+        self.plans.extend_from_slice(&other.plans);
+        self.map_seed.extend_from_slice(&other.map_seed);
+        self.step.extend_from_slice(&other.step);
+    }
+}
+
+fn view(dtype: Dtype, shape: Vec<usize>, data: &[u8]) -> TensorView<'_> {
+    TensorView::new(dtype, shape, data).expect("shape and data agree")
+}
+
+fn bytes_of_f32(v: &[Real]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn bytes_of_i64(v: &[i64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// Writes the examples of one shard to `path` atomically.
+pub fn write_shard(
+    path: &Path,
+    examples: &Examples,
+    manifest: &Manifest,
+) -> Result<(), LearnError> {
+    let n = examples.len();
+    let (k, f, h, m) = (
+        manifest.history,
+        manifest.feature_dim,
+        manifest.horizon,
+        manifest.control_dim,
+    );
+    assert_eq!(
+        examples.features.len(),
+        n * k * f,
+        "features of the wrong size"
+    );
+    assert_eq!(examples.plans.len(), n * h * m, "plans of the wrong size");
+    let features = bytes_of_f32(&examples.features);
+    let plans = bytes_of_f32(&examples.plans);
+    let seeds = bytes_of_i64(&examples.map_seed);
+    let steps = bytes_of_i64(&examples.step);
+    let tensors = vec![
+        ("features", view(Dtype::F32, vec![n, k, f], &features)),
+        ("plans", view(Dtype::F32, vec![n, h, m], &plans)),
+        ("map_seed", view(Dtype::I64, vec![n], &seeds)),
+        ("step", view(Dtype::I64, vec![n], &steps)),
+    ];
+    let bytes = safetensors::serialize(tensors, None).map_err(|e| LearnError::Corrupt {
+        path: path.to_path_buf(),
+        reason: format!("cannot serialise: {e}"),
+    })?;
+    write_atomic(path, &bytes)
+}
+
+/// Reads one shard and checks it against the manifest.
+pub fn read_shard(
+    path: &Path,
+    manifest: &Manifest,
+    expected: usize,
+) -> Result<Examples, LearnError> {
+    let bytes = std::fs::read(path).map_err(|e| LearnError::io(path, e))?;
+    let corrupt = |reason: String| LearnError::Corrupt {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let tensors = SafeTensors::deserialize(&bytes)
+        .map_err(|e| corrupt(format!("not a readable safetensors file: {e}")))?;
+    let (k, f, h, m) = (
+        manifest.history,
+        manifest.feature_dim,
+        manifest.horizon,
+        manifest.control_dim,
+    );
+    let get = |name: &str, dtype: Dtype, shape: Vec<usize>| -> Result<Vec<u8>, LearnError> {
+        let t = tensors
+            .tensor(name)
+            .map_err(|_| corrupt(format!("tensor `{name}` is missing")))?;
+        if t.dtype() != dtype || t.shape() != shape.as_slice() {
+            return Err(corrupt(format!(
+                "tensor `{name}` is {:?} {:?}, the manifest says {dtype:?} {shape:?}",
+                t.dtype(),
+                t.shape()
+            )));
+        }
+        Ok(t.data().to_vec())
+    };
+    let n = expected;
+    let to_f32 = |b: Vec<u8>| -> Vec<Real> {
+        b.chunks_exact(4)
+            .map(|c| Real::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect()
+    };
+    let to_i64 = |b: Vec<u8>| -> Vec<i64> {
+        b.chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect()
+    };
+    let examples = Examples {
+        features: to_f32(get("features", Dtype::F32, vec![n, k, f])?),
+        plans: to_f32(get("plans", Dtype::F32, vec![n, h, m])?),
+        map_seed: to_i64(get("map_seed", Dtype::I64, vec![n])?),
+        step: to_i64(get("step", Dtype::I64, vec![n])?),
+    };
+    if let Some(bad) = examples
+        .features
+        .iter()
+        .chain(&examples.plans)
+        .find(|x| !x.is_finite())
+    {
+        return Err(corrupt(format!("holds a non-finite value {bad}")));
+    }
+    Ok(examples)
+}
+
+/// A whole dataset in memory.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    /// The manifest.
+    pub manifest: Manifest,
+    /// Every example, shard by shard.
+    pub examples: Examples,
+    /// The folder.
+    pub dir: PathBuf,
+}
+
+impl Dataset {
+    /// Opens a complete dataset folder: the manifest and every shard it lists.
+    pub fn open(dir: &Path) -> Result<Self, LearnError> {
+        let manifest = Manifest::load(dir)?;
+        if !manifest.complete {
+            return Err(LearnError::Corrupt {
+                path: dir.join(MANIFEST),
+                reason: format!(
+                    "the collection is not finished ({} of {} shards): run `tmppi collect` again with the same arguments to resume",
+                    manifest.shards.len(),
+                    manifest.shard_count()
+                ),
+            });
+        }
+        let mut examples = Examples::default();
+        for shard in &manifest.shards {
+            let part = read_shard(&dir.join(&shard.file), &manifest, shard.examples)?;
+            let listed: BTreeSet<u64> = shard.map_seeds.iter().copied().collect();
+            if let Some(s) = part
+                .map_seed
+                .iter()
+                .find(|&&s| !listed.contains(&(s as u64)))
+            {
+                return Err(LearnError::Corrupt {
+                    path: dir.join(&shard.file),
+                    reason: format!("holds map {s}, which the manifest does not list for it"),
+                });
+            }
+            examples.extend(&part);
+        }
+        Ok(Self {
+            manifest,
+            examples,
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// The deterministic split by map: `(training, validation)` example indices. A
+    /// share `validation` of the maps (at least one when there are two or more), chosen
+    /// by a hash of their seeds, goes to validation; no map is in both.
+    pub fn split(&self, validation: f64) -> (Vec<usize>, Vec<usize>) {
+        let held_out = validation_maps(&self.manifest.map_seeds, validation);
+        let (mut train, mut val) = (Vec::new(), Vec::new());
+        for (i, &s) in self.examples.map_seed.iter().enumerate() {
+            if held_out.contains(&(s as u64)) {
+                val.push(i);
+            } else {
+                train.push(i);
+            }
+        }
+        (train, val)
+    }
+}
+
+/// The quantile normalisers of a dataset: one for the features (per feature) and one
+/// for the controls (per control dimension, pooled over the horizon).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Normalisers {
+    /// Per feature of the F-vector.
+    pub features: QuantileNormaliser,
+    /// Per control dimension.
+    pub controls: QuantileNormaliser,
+}
+
+impl Normalisers {
+    /// Fits both on the examples `rows` of `data` (the training split): the features on
+    /// the newest feature vector of each example, the controls on every planned step.
+    pub fn fit(data: &Dataset, rows: &[usize]) -> Result<Self, LearnError> {
+        let m = &data.manifest;
+        let (k, f, hm) = (m.history, m.feature_dim, m.horizon * m.control_dim);
+        let mut features = Vec::with_capacity(rows.len() * f);
+        let mut controls = Vec::with_capacity(rows.len() * hm);
+        for &i in rows {
+            let example = &data.examples.features[i * k * f..(i + 1) * k * f];
+            features.extend_from_slice(&example[(k - 1) * f..]);
+            controls.extend_from_slice(&data.examples.plans[i * hm..(i + 1) * hm]);
+        }
+        let q = QuantileNormaliser::MAX_QUANTILES;
+        Ok(Self {
+            features: QuantileNormaliser::fit(&features, f, q)?,
+            controls: QuantileNormaliser::fit(&controls, m.control_dim, q)?,
+        })
+    }
+
+    /// Writes them as JSON to `path` atomically.
+    pub fn save(&self, path: &Path) -> Result<(), LearnError> {
+        let text = serde_json::to_string(self).expect("normalisers serialise");
+        write_atomic(path, text.as_bytes())
+    }
+
+    /// Reads them from `path`, checking their sizes against `feature_dim` and `control_dim`.
+    pub fn load(path: &Path, feature_dim: usize, control_dim: usize) -> Result<Self, LearnError> {
+        let text = std::fs::read_to_string(path).map_err(|e| LearnError::io(path, e))?;
+        let n: Normalisers = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
+            source_name: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        if n.features.dim() != feature_dim || n.controls.dim() != control_dim {
+            return Err(LearnError::Corrupt {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "normalises {} features and {} controls, but {feature_dim} and {control_dim} are needed",
+                    n.features.dim(),
+                    n.controls.dim()
+                ),
+            });
+        }
+        Ok(n)
+    }
+}
+
+/// The maps of `seeds` held out for validation (a share `validation` of them).
+pub fn validation_maps(seeds: &[u64], validation: f64) -> BTreeSet<u64> {
+    let mut order: Vec<u64> = seeds.to_vec();
+    order.sort_by_key(|&s| (mix64(s ^ 0x7661_6C69_6461_7465), s));
+    let mut count = (validation * seeds.len() as f64).round() as usize;
+    if seeds.len() >= 2 {
+        count = count.clamp(1, seeds.len() - 1);
+    } else {
+        count = 0;
+    }
+    order.into_iter().take(count).collect()
+}

@@ -1,0 +1,197 @@
+//! Data collection end to end on tiny settings: resuming, and damaged folders.
+
+use std::path::{Path, PathBuf};
+
+use tmppi::MppiConfig;
+use tmppi_envs::episode::Env;
+use tmppi_envs::nav2d::{NavConfig, NavEnv};
+use tmppi_learn::LearnError;
+use tmppi_learn::collect::{CollectRequest, collect};
+use tmppi_learn::dataset::{
+    Dataset, Manifest, NORMALISERS, Normalisers, VALIDATION_SHARE, validation_maps,
+};
+use tmppi_learn::profile::CollectSettings;
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tmppi-learn-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn request(stop_after_shards: Option<usize>) -> CollectRequest {
+    let mppi = MppiConfig {
+        samples: 16,
+        horizon: 6,
+        ..NavEnv::new(NavConfig::default(), 0).unwrap().default_mppi()
+    };
+    CollectRequest {
+        task: "nav2d".into(),
+        profile: "test".into(),
+        settings: CollectSettings {
+            maps: 5,
+            samples: 16,
+            maps_per_shard: 2,
+        },
+        mppi,
+        task_config: serde_json::to_value(NavConfig::default()).unwrap(),
+        stop_after_shards,
+    }
+}
+
+fn run(out: &Path, request: &CollectRequest) -> Result<Manifest, LearnError> {
+    collect(
+        request,
+        out,
+        |seed| NavEnv::new(NavConfig::default(), seed),
+        &|_| {},
+    )
+}
+
+fn shard_bytes(dir: &Path, manifest: &Manifest) -> Vec<Vec<u8>> {
+    manifest
+        .shards
+        .iter()
+        .map(|s| std::fs::read(dir.join(&s.file)).unwrap())
+        .collect()
+}
+
+#[test]
+fn a_resumed_collection_equals_an_uninterrupted_one() {
+    let whole = scratch("whole");
+    let full = run(&whole, &request(None)).unwrap();
+    assert!(full.complete);
+    assert_eq!(full.shards.len(), 3);
+
+    let parts = scratch("parts");
+    let first = run(&parts, &request(Some(1))).unwrap();
+    assert!(!first.complete);
+    assert_eq!(first.shards.len(), 1);
+    assert!(
+        Dataset::open(&parts).is_err(),
+        "an unfinished dataset must not open"
+    );
+    // A half-written file of the next shard, as a kill would leave it, is ignored.
+    std::fs::write(parts.join("shard-00001.safetensors.tmp"), b"half").unwrap();
+    let second = run(&parts, &request(Some(1))).unwrap();
+    assert_eq!(second.shards.len(), 2);
+    let done = run(&parts, &request(None)).unwrap();
+
+    assert_eq!(done, full);
+    assert_eq!(shard_bytes(&parts, &done), shard_bytes(&whole, &full));
+    let (a, b) = (
+        Dataset::open(&whole).unwrap(),
+        Dataset::open(&parts).unwrap(),
+    );
+    assert_eq!(a.examples, b.examples);
+
+    // The examples are what the manifest says: k × F features, H × m plans, steps in order.
+    let m = &a.manifest;
+    assert_eq!(
+        (m.history, m.feature_dim, m.horizon, m.control_dim),
+        (5, 33, 6, 2)
+    );
+    assert_eq!(a.examples.len(), full.examples());
+    assert_eq!(a.examples.features.len(), a.examples.len() * 5 * 33);
+    assert_eq!(a.examples.step[0], 0);
+    // The first example's history is five copies of the first feature vector.
+    let first_example = &a.examples.features[..5 * 33];
+    assert!(
+        first_example
+            .chunks_exact(33)
+            .all(|f| f == &first_example[..33])
+    );
+
+    // The split is by map: no map on both sides.
+    let (train, val) = a.split(0.4);
+    assert!(!train.is_empty() && !val.is_empty());
+    let held = validation_maps(&m.map_seeds, 0.4);
+    assert_eq!(held.len(), 2);
+    for &i in &train {
+        assert!(!held.contains(&(a.examples.map_seed[i] as u64)));
+    }
+    for &i in &val {
+        assert!(held.contains(&(a.examples.map_seed[i] as u64)));
+    }
+
+    // The normalisers were fitted on the training split and saved beside the shards.
+    let n = Normalisers::load(&whole.join(NORMALISERS), 33, 2).unwrap();
+    assert_eq!(
+        n,
+        Normalisers::load(&parts.join(NORMALISERS), 33, 2).unwrap()
+    );
+    let (train, _) = a.split(VALIDATION_SHARE);
+    assert_eq!(n, Normalisers::fit(&a, &train).unwrap());
+    let mut plans: Vec<f32> = train
+        .iter()
+        .flat_map(|&i| a.examples.plans[i * 12..(i + 1) * 12].to_vec())
+        .collect();
+    n.controls.transform_rows(&mut plans);
+    let mean = plans.iter().map(|&u| u as f64).sum::<f64>() / plans.len() as f64;
+    assert!(plans.iter().all(|u| (0.0..=1.0).contains(u)));
+    assert!(
+        (mean - 0.5).abs() < 0.05,
+        "normalised controls average {mean}"
+    );
+    let err = Normalisers::load(&whole.join(NORMALISERS), 134, 2)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("134"), "{err}");
+    std::fs::remove_dir_all(&whole).unwrap();
+    std::fs::remove_dir_all(&parts).unwrap();
+}
+
+#[test]
+fn other_arguments_for_an_existing_folder_are_refused() {
+    let out = scratch("mismatch");
+    run(&out, &request(Some(1))).unwrap();
+    let mut other = request(None);
+    other.mppi.samples = 32;
+    let err = run(&out, &other).unwrap_err().to_string();
+    assert!(err.contains("mppi") && err.contains("samples: 32"), "{err}");
+    let mut other = request(None);
+    other.settings.maps = 7;
+    let err = run(&out, &other).unwrap_err().to_string();
+    assert!(err.contains("map_seeds"), "{err}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn damaged_folders_give_clear_errors() {
+    let out = scratch("damaged");
+    let manifest = run(&out, &request(None)).unwrap();
+    let shard = out.join(&manifest.shards[1].file);
+
+    // A truncated shard.
+    let bytes = std::fs::read(&shard).unwrap();
+    std::fs::write(&shard, &bytes[..bytes.len() / 2]).unwrap();
+    let err = Dataset::open(&out).unwrap_err().to_string();
+    assert!(
+        err.contains("shard-00001.safetensors") && err.contains("safetensors"),
+        "{err}"
+    );
+
+    // A shard whose shapes disagree with the manifest.
+    std::fs::write(&shard, &bytes).unwrap();
+    let mut wrong = manifest.clone();
+    wrong.feature_dim = 34;
+    wrong.save(&out).unwrap();
+    let err = Dataset::open(&out).unwrap_err().to_string();
+    assert!(err.contains("features") && err.contains("34"), "{err}");
+
+    // A manifest of another format version, and one that is not JSON.
+    let mut wrong = manifest.clone();
+    wrong.format_version = 99;
+    wrong.save(&out).unwrap();
+    let err = Dataset::open(&out).unwrap_err().to_string();
+    assert!(err.contains("format version 99"), "{err}");
+    std::fs::write(out.join("manifest.json"), "{ not json").unwrap();
+    let err = Dataset::open(&out).unwrap_err().to_string();
+    assert!(err.contains("manifest.json"), "{err}");
+
+    // A missing shard.
+    manifest.save(&out).unwrap();
+    std::fs::remove_file(&shard).unwrap();
+    let err = Dataset::open(&out).unwrap_err().to_string();
+    assert!(err.contains("shard-00001.safetensors"), "{err}");
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -29,8 +29,11 @@ pub mod collect;
 pub mod dataset;
 pub mod files;
 pub mod history;
+pub mod infer;
+pub mod model;
 pub mod normalise;
 pub mod profile;
+pub mod train;
 
 /// Length of the feature history the transformer reads (the study's k).
 pub const HISTORY: usize = 5;
@@ -94,6 +97,9 @@ pub enum LearnError {
     /// A normaliser could not be fitted, read or written.
     #[error(transparent)]
     Normalise(#[from] normalise::NormaliseError),
+    /// A tensor computation failed.
+    #[error("tensor computation failed: {0}")]
+    Compute(String),
     /// A state the planner cannot plan from.
     #[error(transparent)]
     State(#[from] tmppi::StateError),

@@ -8,6 +8,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::LearnError;
+use crate::train::TrainSettings;
 
 /// Settings of data collection for one task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -59,6 +60,8 @@ impl CollectSettings {
 pub struct TaskProfile {
     /// Data collection.
     pub collect: CollectSettings,
+    /// The model and its training.
+    pub train: TrainSettings,
 }
 
 /// An experiment profile: settings per task.
@@ -105,8 +108,10 @@ impl Profile {
             source_name: source.into(),
             message: e.to_string(),
         })?;
-        profile.nav2d.collect.validate()?;
-        profile.racing.collect.validate()?;
+        for task in [&profile.nav2d, &profile.racing] {
+            task.collect.validate()?;
+            task.train.validate()?;
+        }
         Ok(profile)
     }
 
@@ -136,6 +141,22 @@ mod tests {
         assert_eq!(paper.nav2d.collect.samples, 1000);
         assert_eq!(paper.racing.collect.maps, 300);
         assert_eq!(paper.racing.collect.samples, 10_000);
+        let (q, p) = (&quick.nav2d.train, &paper.nav2d.train);
+        assert_eq!(
+            (q.d_model, q.encoder_layers, q.decoder_layers, q.batch_size),
+            (128, 2, 2, 128)
+        );
+        assert_eq!((q.epochs, q.patience), (80, 15));
+        assert_eq!(quick.racing.train.batch_size, 64);
+        assert_eq!(
+            (p.d_model, p.heads, p.encoder_layers, p.decoder_layers),
+            (256, 8, 3, 3)
+        );
+        assert_eq!(
+            (p.feed_forward, p.batch_size, p.epochs, p.patience),
+            (512, 256, 2000, 50)
+        );
+        assert_eq!((p.dropout, p.learning_rate), (0.1, 5e-4));
     }
 
     #[test]

@@ -1,4 +1,4 @@
-//! Data collection end to end on tiny settings: resuming, and damaged folders.
+// Data collection end to end on tiny settings: resuming, and damaged folders.
 
 use std::path::{Path, PathBuf};
 

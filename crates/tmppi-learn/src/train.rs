@@ -1,0 +1,646 @@
+//! Teacher-forced training with the Huber loss (δ = 1), Adam, early stopping on the
+//! validation loss, best weights kept, and resumption from the last checkpoint.
+//!
+//! The model folder holds `model.safetensors` (the best weights), `config.json` (sizes,
+//! task, training settings, results), `normaliser.json`, `history.csv`, and while
+//! training `checkpoint.safetensors` + `train_state.json` (weights, Adam moments and
+//! the loop's state after the last finished epoch).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use serde::{Deserialize, Serialize};
+use tmppi::noise::Stream;
+
+use crate::LearnError;
+use crate::dataset::{Dataset, Normalisers, VALIDATION_SHARE};
+use crate::files::{temporary_path, write_atomic};
+use crate::model::{Transformer, TransformerConfig, huber_loss, shift_right};
+
+/// Version of the model folder's format.
+pub const MODEL_FORMAT_VERSION: u32 = 1;
+/// The best weights.
+pub const WEIGHTS: &str = "model.safetensors";
+/// The model's config and results.
+pub const CONFIG: &str = "config.json";
+/// The normalisers the model was trained with.
+pub const NORMALISER: &str = "normaliser.json";
+/// Per-epoch losses.
+pub const HISTORY_CSV: &str = "history.csv";
+const CHECKPOINT: &str = "checkpoint.safetensors";
+const STATE: &str = "train_state.json";
+
+/// Model sizes and optimisation settings (a profile's `train` section).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainSettings {
+    /// d_model.
+    pub d_model: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Encoder layers.
+    pub encoder_layers: usize,
+    /// Decoder layers.
+    pub decoder_layers: usize,
+    /// Feed-forward width.
+    pub feed_forward: usize,
+    /// Dropout probability.
+    pub dropout: f32,
+    /// Examples per batch.
+    pub batch_size: usize,
+    /// Adam's learning rate.
+    pub learning_rate: f64,
+    /// The most epochs.
+    pub epochs: usize,
+    /// Stop after this many epochs without a better validation loss.
+    pub patience: usize,
+    /// Seed of the initial weights, the shuffling and the dropout masks.
+    pub seed: u64,
+}
+
+impl Default for TrainSettings {
+    /// The study's `quick` navigation settings.
+    fn default() -> Self {
+        Self {
+            d_model: 128,
+            heads: 8,
+            encoder_layers: 2,
+            decoder_layers: 2,
+            feed_forward: 512,
+            dropout: 0.1,
+            batch_size: 128,
+            learning_rate: 5e-4,
+            epochs: 80,
+            patience: 15,
+            seed: 0,
+        }
+    }
+}
+
+impl TrainSettings {
+    /// Checks the optimisation fields (the sizes are checked with the model).
+    pub fn validate(&self) -> Result<(), LearnError> {
+        let bad = |field: &str, reason: String| {
+            Err(LearnError::InvalidConfig {
+                field: format!("train.{field}"),
+                reason,
+            })
+        };
+        if self.batch_size == 0 {
+            return bad("batch_size", "must be at least 1".into());
+        }
+        if self.epochs == 0 {
+            return bad("epochs", "must be at least 1".into());
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad(
+                "learning_rate",
+                format!("must be finite and > 0, got {}", self.learning_rate),
+            );
+        }
+        Ok(())
+    }
+
+    /// The model these settings build for a dataset's dimensions.
+    pub fn model(
+        &self,
+        feature_dim: usize,
+        history: usize,
+        horizon: usize,
+        control_dim: usize,
+    ) -> TransformerConfig {
+        TransformerConfig {
+            d_model: self.d_model,
+            heads: self.heads,
+            encoder_layers: self.encoder_layers,
+            decoder_layers: self.decoder_layers,
+            feed_forward: self.feed_forward,
+            dropout: self.dropout,
+            feature_dim,
+            history,
+            horizon,
+            control_dim,
+        }
+    }
+}
+
+/// What `config.json` of a model folder holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelCard {
+    /// [`MODEL_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The task it was trained for.
+    pub task: String,
+    /// Sizes and dimensions.
+    pub model: TransformerConfig,
+    /// How it was trained.
+    pub training: TrainSettings,
+    /// The dataset folder it was trained on.
+    pub dataset: String,
+    /// Training and validation examples.
+    pub examples: [usize; 2],
+    /// Epoch of the kept weights (1-based).
+    pub best_epoch: usize,
+    /// Their validation loss (normalised space).
+    pub best_validation_loss: f64,
+    /// Validation loss of predicting the training mean of every output.
+    pub mean_baseline_loss: f64,
+    /// Epochs run.
+    pub epochs_run: usize,
+    /// Mean seconds per epoch.
+    pub seconds_per_epoch: f64,
+}
+
+/// One finished epoch, for progress displays.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpochReport {
+    /// 1-based epoch.
+    pub epoch: usize,
+    /// Mean training loss (with dropout).
+    pub train_loss: f64,
+    /// Validation loss (no dropout).
+    pub validation_loss: f64,
+    /// Seconds the epoch took.
+    pub seconds: f64,
+}
+
+/// The training loop's state after an epoch, for resumption.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrainState {
+    model: TransformerConfig,
+    training: TrainSettings,
+    dataset_examples: [usize; 2],
+    history: Vec<EpochReport>,
+    best_epoch: usize,
+    best_validation_loss: f64,
+    adam_step: u64,
+    rng: u64,
+    finished: bool,
+}
+
+/// Adam (β = 0.9, 0.999, ε = 1e-8) whose moments can be saved and restored.
+struct Adam {
+    learning_rate: f64,
+    step: u64,
+    vars: Vec<(String, Var)>,
+    first: Vec<Tensor>,
+    second: Vec<Tensor>,
+}
+
+impl Adam {
+    const BETA1: f64 = 0.9;
+    const BETA2: f64 = 0.999;
+    const EPS: f64 = 1e-8;
+
+    fn new(varmap: &VarMap, learning_rate: f64) -> candle_core::Result<Self> {
+        let mut vars: Vec<(String, Var)> = varmap
+            .data()
+            .lock()
+            .expect("the var map lock")
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let zeros = |v: &Var| v.as_tensor().zeros_like();
+        Ok(Self {
+            first: vars
+                .iter()
+                .map(|(_, v)| zeros(v))
+                .collect::<candle_core::Result<_>>()?,
+            second: vars
+                .iter()
+                .map(|(_, v)| zeros(v))
+                .collect::<candle_core::Result<_>>()?,
+            vars,
+            learning_rate,
+            step: 0,
+        })
+    }
+
+    fn update(&mut self, loss: &Tensor) -> candle_core::Result<()> {
+        let grads = loss.backward()?;
+        self.step += 1;
+        let t = self.step as i32;
+        let (c1, c2) = (1.0 - Self::BETA1.powi(t), 1.0 - Self::BETA2.powi(t));
+        for (i, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(var) else { continue };
+            self.first[i] = ((&self.first[i] * Self::BETA1)? + (g * (1.0 - Self::BETA1))?)?;
+            self.second[i] =
+                ((&self.second[i] * Self::BETA2)? + (g.sqr()? * (1.0 - Self::BETA2))?)?;
+            let step = ((&self.first[i] / c1)? / ((&self.second[i] / c2)?.sqrt()? + Self::EPS)?)?;
+            var.set(&(var.as_tensor() - (step * self.learning_rate)?)?)?;
+        }
+        Ok(())
+    }
+
+    fn tensors(&self) -> HashMap<String, Tensor> {
+        let mut out = HashMap::new();
+        for (i, (name, var)) in self.vars.iter().enumerate() {
+            out.insert(format!("param.{name}"), var.as_tensor().clone());
+            out.insert(format!("adam_m.{name}"), self.first[i].clone());
+            out.insert(format!("adam_v.{name}"), self.second[i].clone());
+        }
+        out
+    }
+
+    fn restore(
+        &mut self,
+        tensors: &HashMap<String, Tensor>,
+        path: &Path,
+    ) -> Result<(), LearnError> {
+        let get = |key: String| {
+            tensors
+                .get(&key)
+                .cloned()
+                .ok_or_else(|| LearnError::Corrupt {
+                    path: path.to_path_buf(),
+                    reason: format!("tensor `{key}` is missing"),
+                })
+        };
+        for (i, (name, var)) in self.vars.iter().enumerate() {
+            var.set(&get(format!("param.{name}"))?)
+                .map_err(|e| candle(path, e))?;
+            self.first[i] = get(format!("adam_m.{name}"))?;
+            self.second[i] = get(format!("adam_v.{name}"))?;
+        }
+        Ok(())
+    }
+}
+
+/// A candle error about `path`.
+pub(crate) fn candle(path: &Path, e: candle_core::Error) -> LearnError {
+    LearnError::Corrupt {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    }
+}
+
+fn compute(e: candle_core::Error) -> LearnError {
+    LearnError::Compute(e.to_string())
+}
+
+/// Saves named tensors to `path` atomically.
+pub(crate) fn save_tensors(
+    tensors: &HashMap<String, Tensor>,
+    path: &Path,
+) -> Result<(), LearnError> {
+    let tmp = temporary_path(path);
+    candle_core::safetensors::save(tensors, &tmp).map_err(|e| candle(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| LearnError::io(path, e))
+}
+
+/// Sets every weight from a seeded stream, as PyTorch initialises `nn.Linear`
+/// (U(−1/√in, 1/√in) for weights and biases) and `nn.LayerNorm` (ones, zeros).
+fn initialise(varmap: &VarMap, seed: u64) -> candle_core::Result<()> {
+    let data = varmap.data().lock().expect("the var map lock");
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let mut rng = Stream::new(seed ^ 0x696E_6974);
+    // Linear biases are bounded by their weight's fan-in.
+    let fan_in = |name: &str| -> Option<usize> {
+        let prefix = name.strip_suffix(".bias")?;
+        data.get(&format!("{prefix}.weight"))
+            .map(|w| w.as_tensor().dims()[1])
+    };
+    for name in names {
+        let var = &data[name];
+        let dims = var.as_tensor().dims().to_vec();
+        let n: usize = dims.iter().product();
+        let is_norm = name.contains("norm");
+        let values: Vec<f32> = if is_norm {
+            vec![if name.ends_with(".weight") { 1.0 } else { 0.0 }; n]
+        } else {
+            let fan = if dims.len() == 2 {
+                dims[1]
+            } else {
+                fan_in(name).unwrap_or(1)
+            };
+            let bound = 1.0 / (fan as f64).sqrt();
+            (0..n).map(|_| rng.uniform(-bound, bound) as f32).collect()
+        };
+        var.set(&Tensor::from_vec(values, dims.as_slice(), &Device::Cpu)?)?;
+    }
+    Ok(())
+}
+
+/// Normalised inputs and targets of some examples, as tensors.
+struct Split {
+    src: Tensor,
+    tgt: Tensor,
+}
+
+fn normalised_split(data: &Dataset, rows: &[usize], n: &Normalisers) -> candle_core::Result<Split> {
+    let m = &data.manifest;
+    let (k, f, h, c) = (m.history, m.feature_dim, m.horizon, m.control_dim);
+    let mut src = Vec::with_capacity(rows.len() * k * f);
+    let mut tgt = Vec::with_capacity(rows.len() * h * c);
+    for &i in rows {
+        src.extend_from_slice(&data.examples.features[i * k * f..(i + 1) * k * f]);
+        tgt.extend_from_slice(&data.examples.plans[i * h * c..(i + 1) * h * c]);
+    }
+    n.features.transform_rows(&mut src);
+    n.controls.transform_rows(&mut tgt);
+    Ok(Split {
+        src: Tensor::from_vec(src, (rows.len(), k, f), &Device::Cpu)?,
+        tgt: Tensor::from_vec(tgt, (rows.len(), h, c), &Device::Cpu)?,
+    })
+}
+
+/// Mean loss over `split` in evaluation mode, in batches.
+fn evaluate(model: &Transformer, split: &Split, batch: usize) -> candle_core::Result<f64> {
+    let n = split.src.dim(0)?;
+    let mut total = 0.0;
+    for start in (0..n).step_by(batch) {
+        let len = batch.min(n - start);
+        let src = split.src.narrow(0, start, len)?;
+        let tgt = split.tgt.narrow(0, start, len)?;
+        let out = model.forward(&src, &shift_right(&tgt)?, &mut None)?;
+        total += huber_loss(&out, &tgt)?.to_scalar::<f32>()? as f64 * len as f64;
+    }
+    Ok(total / n.max(1) as f64)
+}
+
+/// Validation loss of predicting, for every output element, its training mean.
+fn mean_baseline(train: &Split, validation: &Split) -> candle_core::Result<f64> {
+    let mean = train.tgt.mean_keepdim(0)?;
+    let prediction = mean.broadcast_as(validation.tgt.shape())?.contiguous()?;
+    Ok(huber_loss(&prediction, &validation.tgt)?.to_scalar::<f32>()? as f64)
+}
+
+fn write_history(out: &Path, history: &[EpochReport]) -> Result<(), LearnError> {
+    let mut csv = String::from("epoch,train_loss,validation_loss,seconds\n");
+    for r in history {
+        csv.push_str(&format!(
+            "{},{},{},{:.3}\n",
+            r.epoch, r.train_loss, r.validation_loss, r.seconds
+        ));
+    }
+    write_atomic(&out.join(HISTORY_CSV), csv.as_bytes())
+}
+
+/// The result of a training run.
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    /// The model card written to `config.json`.
+    pub card: ModelCard,
+    /// Every epoch's losses.
+    pub history: Vec<EpochReport>,
+    /// Whether this call resumed from a checkpoint.
+    pub resumed: bool,
+}
+
+/// Trains a model on `data` into the folder `out`, resuming from its checkpoint if it
+/// holds one made with the same settings. `progress` sees every finished epoch.
+pub fn train(
+    data: &Dataset,
+    settings: &TrainSettings,
+    out: &Path,
+    progress: &mut dyn FnMut(&EpochReport),
+) -> Result<TrainOutcome, LearnError> {
+    settings.validate()?;
+    let m = &data.manifest;
+    let config = settings.model(m.feature_dim, m.history, m.horizon, m.control_dim);
+    config.validate()?;
+    std::fs::create_dir_all(out).map_err(|e| LearnError::io(out, e))?;
+    let normalisers = Normalisers::load(
+        &data.dir.join(crate::dataset::NORMALISERS),
+        m.feature_dim,
+        m.control_dim,
+    )?;
+    let (train_rows, validation_rows) = data.split(VALIDATION_SHARE);
+    if train_rows.is_empty() || validation_rows.is_empty() {
+        return Err(LearnError::InvalidConfig {
+            field: "dataset".into(),
+            reason: "training needs examples on both sides of the split (at least two maps)".into(),
+        });
+    }
+    let train_split = normalised_split(data, &train_rows, &normalisers).map_err(compute)?;
+    let validation_split =
+        normalised_split(data, &validation_rows, &normalisers).map_err(compute)?;
+    let baseline = mean_baseline(&train_split, &validation_split).map_err(compute)?;
+
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let model = Transformer::new(&config, vb).map_err(compute)?;
+    initialise(&varmap, settings.seed).map_err(compute)?;
+    let mut adam = Adam::new(&varmap, settings.learning_rate).map_err(compute)?;
+
+    let examples = [train_rows.len(), validation_rows.len()];
+    let mut state = TrainState {
+        model: config.clone(),
+        training: settings.clone(),
+        dataset_examples: examples,
+        history: Vec::new(),
+        best_epoch: 0,
+        best_validation_loss: f64::INFINITY,
+        adam_step: 0,
+        rng: settings.seed,
+        finished: false,
+    };
+    let state_path = out.join(STATE);
+    let mut resumed = false;
+    if state_path.exists() {
+        let text =
+            std::fs::read_to_string(&state_path).map_err(|e| LearnError::io(&state_path, e))?;
+        let old: TrainState = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
+            source_name: state_path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        if old.model != config || old.training != *settings || old.dataset_examples != examples {
+            return Err(LearnError::Mismatch {
+                path: state_path,
+                field: "model, training settings or dataset".into(),
+                on_disk: format!(
+                    "{:?} / {:?} / {:?}",
+                    old.model, old.training, old.dataset_examples
+                ),
+                requested: format!("{config:?} / {settings:?} / {examples:?}"),
+            });
+        }
+        let checkpoint = out.join(CHECKPOINT);
+        let tensors = candle_core::safetensors::load(&checkpoint, &Device::Cpu)
+            .map_err(|e| candle(&checkpoint, e))?;
+        adam.restore(&tensors, &checkpoint)?;
+        adam.step = old.adam_step;
+        state = old;
+        resumed = true;
+    }
+
+    let mut rng = Stream::new(state.rng);
+    let n = train_rows.len();
+    while !state.finished {
+        let epoch = state.history.len() + 1;
+        let started = Instant::now();
+        // Fisher–Yates shuffle of the training examples.
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        for i in (1..n).rev() {
+            let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+            order.swap(i, j);
+        }
+        let mut dropout_rng = Some(Stream::new(rng.next_u64()));
+        let mut total = 0.0;
+        for chunk in order.chunks(settings.batch_size) {
+            let index = Tensor::from_slice(chunk, chunk.len(), &Device::Cpu).map_err(compute)?;
+            let mut step = || -> candle_core::Result<f64> {
+                let src = train_split.src.index_select(&index, 0)?;
+                let tgt = train_split.tgt.index_select(&index, 0)?;
+                let out = model.forward(&src, &shift_right(&tgt)?, &mut dropout_rng)?;
+                let loss = huber_loss(&out, &tgt)?;
+                adam.update(&loss)?;
+                Ok(loss.to_scalar::<f32>()? as f64)
+            };
+            total += step().map_err(compute)? * chunk.len() as f64;
+        }
+        let validation_loss = evaluate(&model, &validation_split, 512).map_err(compute)?;
+        let report = EpochReport {
+            epoch,
+            train_loss: total / n as f64,
+            validation_loss,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        if validation_loss < state.best_validation_loss {
+            state.best_validation_loss = validation_loss;
+            state.best_epoch = epoch;
+            save_tensors(
+                &varmap
+                    .data()
+                    .lock()
+                    .expect("lock")
+                    .iter()
+                    .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+                    .collect(),
+                &out.join(WEIGHTS),
+            )?;
+        }
+        state.history.push(report);
+        state.finished = epoch >= settings.epochs || epoch - state.best_epoch >= settings.patience;
+        state.adam_step = adam.step;
+        state.rng = rng.next_u64();
+        rng = Stream::new(state.rng);
+        save_tensors(&adam.tensors(), &out.join(CHECKPOINT))?;
+        let mut text = serde_json::to_string_pretty(&state).expect("state serialises");
+        text.push('\n');
+        write_atomic(&state_path, text.as_bytes())?;
+        write_history(out, &state.history)?;
+        progress(&report);
+    }
+
+    let card = ModelCard {
+        format_version: MODEL_FORMAT_VERSION,
+        task: m.task.clone(),
+        model: config,
+        training: settings.clone(),
+        dataset: data.dir.display().to_string(),
+        examples,
+        best_epoch: state.best_epoch,
+        best_validation_loss: state.best_validation_loss,
+        mean_baseline_loss: baseline,
+        epochs_run: state.history.len(),
+        seconds_per_epoch: state.history.iter().map(|r| r.seconds).sum::<f64>()
+            / state.history.len().max(1) as f64,
+    };
+    normalisers.save(&out.join(NORMALISER))?;
+    let mut text = serde_json::to_string_pretty(&card).expect("card serialises");
+    text.push('\n');
+    write_atomic(&out.join(CONFIG), text.as_bytes())?;
+    write_history(out, &state.history)?;
+    Ok(TrainOutcome {
+        card,
+        history: state.history,
+        resumed,
+    })
+}
+
+/// A trained model loaded from its folder.
+#[derive(Debug, Clone)]
+pub struct TrainedModel {
+    /// What `config.json` says.
+    pub card: ModelCard,
+    /// The network with the best weights.
+    pub transformer: Transformer,
+    /// The normalisers it was trained with.
+    pub normalisers: Normalisers,
+    /// The folder.
+    pub dir: PathBuf,
+}
+
+impl TrainedModel {
+    /// Loads a model folder, checking every file.
+    pub fn load(dir: &Path) -> Result<Self, LearnError> {
+        let config_path = dir.join(CONFIG);
+        let text =
+            std::fs::read_to_string(&config_path).map_err(|e| LearnError::io(&config_path, e))?;
+        let card: ModelCard = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
+            source_name: config_path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        if card.format_version != MODEL_FORMAT_VERSION {
+            return Err(LearnError::Corrupt {
+                path: config_path,
+                reason: format!(
+                    "model format version {} but this build reads version {MODEL_FORMAT_VERSION}",
+                    card.format_version
+                ),
+            });
+        }
+        card.model.validate()?;
+        let weights = dir.join(WEIGHTS);
+        let tensors = candle_core::safetensors::load(&weights, &Device::Cpu)
+            .map_err(|e| candle(&weights, e))?;
+        let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
+        let transformer = Transformer::new(&card.model, vb).map_err(|e| candle(&weights, e))?;
+        let normalisers = Normalisers::load(
+            &dir.join(NORMALISER),
+            card.model.feature_dim,
+            card.model.control_dim,
+        )?;
+        Ok(Self {
+            card,
+            transformer,
+            normalisers,
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// Checks that the model fits a task: its name and the feature, control and
+    /// horizon sizes; says what does not match.
+    pub fn check_fits(
+        &self,
+        task: &str,
+        feature_dim: usize,
+        control_dim: usize,
+        horizon: usize,
+    ) -> Result<(), LearnError> {
+        let c = &self.card.model;
+        let checks = [
+            ("task", self.card.task.clone(), task.to_string()),
+            (
+                "feature_dim",
+                c.feature_dim.to_string(),
+                feature_dim.to_string(),
+            ),
+            (
+                "control_dim",
+                c.control_dim.to_string(),
+                control_dim.to_string(),
+            ),
+            ("horizon", c.horizon.to_string(), horizon.to_string()),
+        ];
+        for (field, model, wanted) in checks {
+            if model != wanted {
+                return Err(LearnError::Mismatch {
+                    path: self.dir.join(CONFIG),
+                    field: field.into(),
+                    on_disk: model,
+                    requested: wanted,
+                });
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,288 @@
+// The transformer and its training: shapes, the causal mask, save/load, learning,
+// resumption, and damaged model folders.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use tmppi::MppiConfig;
+use tmppi_learn::dataset::{
+    Dataset, Examples, FORMAT_VERSION, Manifest, NORMALISERS, Normalisers, ShardEntry,
+    VALIDATION_SHARE, write_shard,
+};
+use tmppi_learn::model::{Transformer, TransformerConfig, huber_loss, shift_right};
+use tmppi_learn::train::{EpochReport, TrainSettings, TrainedModel, train};
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tmppi-model-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn small_config() -> TransformerConfig {
+    TransformerConfig {
+        d_model: 16,
+        heads: 2,
+        encoder_layers: 1,
+        decoder_layers: 2,
+        feed_forward: 32,
+        dropout: 0.1,
+        feature_dim: 5,
+        history: 3,
+        horizon: 4,
+        control_dim: 2,
+    }
+}
+
+fn random(shape: (usize, usize, usize), seed: u64) -> Tensor {
+    let mut s = tmppi::noise::Stream::new(seed);
+    let n = shape.0 * shape.1 * shape.2;
+    let v: Vec<f32> = (0..n).map(|_| s.uniform(0.0, 1.0) as f32).collect();
+    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+}
+
+fn fresh_model(config: &TransformerConfig) -> (VarMap, Transformer) {
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let model = Transformer::new(config, vb).unwrap();
+    (varmap, model)
+}
+
+#[test]
+fn shapes_and_parameter_count() {
+    let config = small_config();
+    let (varmap, model) = fresh_model(&config);
+    let src = random((3, 3, 5), 1);
+    let tgt = random((3, 4, 2), 2);
+    let out = model.forward(&src, &tgt, &mut None).unwrap();
+    assert_eq!(out.dims(), &[3, 4, 2]);
+    assert_eq!(model.predict(&src).unwrap().dims(), &[3, 4, 2]);
+    let counted: usize = varmap.all_vars().iter().map(|v| v.elem_count()).sum();
+    assert_eq!(counted, config.parameters());
+    assert_eq!(shift_right(&tgt).unwrap().dims(), &[3, 4, 2]);
+    let shifted = shift_right(&tgt).unwrap().to_vec3::<f32>().unwrap();
+    let original = tgt.to_vec3::<f32>().unwrap();
+    assert_eq!(shifted[1][0], vec![0.0, 0.0]);
+    assert_eq!(shifted[1][2], original[1][1]);
+}
+
+#[test]
+fn a_later_decoder_input_never_changes_an_earlier_output() {
+    let (_, model) = fresh_model(&small_config());
+    let src = random((1, 3, 5), 3);
+    let tgt = random((1, 4, 2), 4);
+    let base = model
+        .forward(&src, &tgt, &mut None)
+        .unwrap()
+        .to_vec3::<f32>()
+        .unwrap();
+    for changed in 1..4 {
+        let mut values = tgt.to_vec3::<f32>().unwrap();
+        values[0][changed] = vec![5.0, -3.0];
+        let flat: Vec<f32> = values.concat().concat();
+        let other = Tensor::from_vec(flat, (1, 4, 2), &Device::Cpu).unwrap();
+        let out = model
+            .forward(&src, &other, &mut None)
+            .unwrap()
+            .to_vec3::<f32>()
+            .unwrap();
+        for t in 0..changed {
+            assert_eq!(
+                out[0][t], base[0][t],
+                "output {t} changed with input {changed}"
+            );
+        }
+        assert_ne!(
+            out[0][changed], base[0][changed],
+            "input {changed} must matter"
+        );
+    }
+}
+
+#[test]
+fn huber_loss_by_hand() {
+    let p = Tensor::from_vec(vec![0.0f32, 0.5, 3.0, -2.0], (1, 2, 2), &Device::Cpu).unwrap();
+    let t = Tensor::zeros((1, 2, 2), DType::F32, &Device::Cpu).unwrap();
+    let l = huber_loss(&p, &t).unwrap().to_scalar::<f32>().unwrap();
+    // 0, 0.125, 2.5, 1.5 → mean 1.03125
+    assert!((l - 1.03125).abs() < 1e-6, "{l}");
+}
+
+/// A fixed synthetic dataset with a learnable map: 20 "maps" of 60 examples, k = 3
+/// feature vectors of F = 5, plans of H = 6 steps × m = 2 that are smooth functions of
+/// the newest feature vector.
+fn tiny_dataset(dir: &Path) -> Dataset {
+    let (k, f, h, m) = (3, 5, 6, 2);
+    std::fs::create_dir_all(dir).unwrap();
+    let seeds: Vec<u64> = (0..20).collect();
+    let mut manifest = Manifest {
+        format_version: FORMAT_VERSION,
+        task: "synthetic".into(),
+        profile: "test".into(),
+        feature_dim: f,
+        history: k,
+        horizon: h,
+        control_dim: m,
+        mppi: MppiConfig::default(),
+        task_config: serde_json::Value::Null,
+        map_seeds: seeds.clone(),
+        maps_per_shard: 10,
+        shards: Vec::new(),
+        complete: true,
+    };
+    let mut rng = tmppi::noise::Stream::new(42);
+    for shard in 0..2 {
+        let mut ex = Examples::default();
+        for &seed in &seeds[shard * 10..(shard + 1) * 10] {
+            for step in 0..60 {
+                let newest: Vec<f32> = (0..f).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+                for _ in 0..k {
+                    ex.features.extend_from_slice(&newest);
+                }
+                for t in 0..h {
+                    let t = t as f32;
+                    ex.plans
+                        .push((newest[0] + 0.2 * t).tanh() + 0.5 * newest[3]);
+                    ex.plans.push(newest[1] * newest[2] - 0.1 * t * newest[4]);
+                }
+                ex.map_seed.push(seed as i64);
+                ex.step.push(step);
+            }
+        }
+        let file = Manifest::shard_file(shard);
+        write_shard(&dir.join(&file), &ex, &manifest).unwrap();
+        manifest.shards.push(ShardEntry {
+            index: shard,
+            file,
+            map_seeds: seeds[shard * 10..(shard + 1) * 10].to_vec(),
+            examples: ex.len(),
+            successes: 0,
+        });
+    }
+    manifest.save(dir).unwrap();
+    let data = Dataset::open(dir).unwrap();
+    let (train_rows, _) = data.split(VALIDATION_SHARE);
+    Normalisers::fit(&data, &train_rows)
+        .unwrap()
+        .save(&dir.join(NORMALISERS))
+        .unwrap();
+    data
+}
+
+fn tiny_settings(epochs: usize) -> TrainSettings {
+    TrainSettings {
+        d_model: 32,
+        heads: 4,
+        encoder_layers: 1,
+        decoder_layers: 1,
+        feed_forward: 64,
+        dropout: 0.0,
+        batch_size: 64,
+        learning_rate: 2e-3,
+        epochs,
+        patience: 100,
+        seed: 5,
+    }
+}
+
+#[test]
+fn training_learns_resumes_and_round_trips() {
+    let root = scratch("train");
+    let data = tiny_dataset(&root.join("data"));
+
+    // Learning: after 30 epochs the validation loss is below 0.3 × that of predicting the
+    // training mean (measured: 0.0098 against 0.0417, a factor of 4.3).
+    let out = root.join("model");
+    let mut seen = Vec::new();
+    let outcome = train(&data, &tiny_settings(30), &out, &mut |r: &EpochReport| {
+        seen.push(*r)
+    })
+    .unwrap();
+    assert_eq!(seen.len(), 30);
+    let card = &outcome.card;
+    assert!(
+        card.best_validation_loss < 0.3 * card.mean_baseline_loss,
+        "validation {} vs mean baseline {}",
+        card.best_validation_loss,
+        card.mean_baseline_loss
+    );
+    assert!(seen[29].train_loss < 0.5 * seen[0].train_loss);
+    let history = std::fs::read_to_string(out.join("history.csv")).unwrap();
+    assert_eq!(history.lines().count(), 31);
+
+    // Save/load: the loaded model gives bit-identical predictions, twice.
+    let a = TrainedModel::load(&out).unwrap();
+    let b = TrainedModel::load(&out).unwrap();
+    let src = random((2, 3, 5), 9);
+    let pa = a
+        .transformer
+        .predict(&src)
+        .unwrap()
+        .to_vec3::<f32>()
+        .unwrap();
+    let pb = b
+        .transformer
+        .predict(&src)
+        .unwrap()
+        .to_vec3::<f32>()
+        .unwrap();
+    assert_eq!(pa, pb);
+    a.check_fits("synthetic", 5, 2, 6).unwrap();
+    let err = a.check_fits("racing", 134, 2, 25).unwrap_err().to_string();
+    assert!(err.contains("task") && err.contains("racing"), "{err}");
+    let err = a.check_fits("synthetic", 5, 2, 20).unwrap_err().to_string();
+    assert!(err.contains("horizon") && err.contains("20"), "{err}");
+
+    // Resumption: a run killed after 3 of 6 epochs and run again equals an unbroken one.
+    let whole = root.join("whole");
+    let full = train(&data, &tiny_settings(6), &whole, &mut |_| {}).unwrap();
+    let broken = root.join("broken");
+    let killed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let _ = train(&data, &tiny_settings(6), &broken, &mut |r: &EpochReport| {
+            if r.epoch == 3 {
+                panic!("killed");
+            }
+        });
+    }));
+    assert!(killed.is_err());
+    let resumed = train(&data, &tiny_settings(6), &broken, &mut |_| {}).unwrap();
+    assert!(resumed.resumed);
+    let losses = |h: &[EpochReport]| {
+        h.iter()
+            .map(|r| (r.train_loss, r.validation_loss))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(losses(&resumed.history), losses(&full.history));
+    assert_eq!(
+        std::fs::read(broken.join("model.safetensors")).unwrap(),
+        std::fs::read(whole.join("model.safetensors")).unwrap()
+    );
+    // Other settings for the same folder are refused.
+    let err = train(&data, &tiny_settings(7), &broken, &mut |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("train_state.json"), "{err}");
+
+    // Damaged model folders.
+    let weights = whole.join("model.safetensors");
+    let bytes = std::fs::read(&weights).unwrap();
+    std::fs::write(&weights, &bytes[..bytes.len() - 100]).unwrap();
+    let err = TrainedModel::load(&whole).unwrap_err().to_string();
+    assert!(err.contains("model.safetensors"), "{err}");
+    std::fs::write(&weights, &bytes).unwrap();
+    let config = whole.join("config.json");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, text.replace("\"d_model\": 32", "\"d_model\": 48")).unwrap();
+    let err = TrainedModel::load(&whole).unwrap_err().to_string();
+    assert!(
+        err.contains("model.safetensors") && err.contains("shape"),
+        "{err}"
+    );
+    std::fs::write(&config, "{}").unwrap();
+    let err = TrainedModel::load(&whole).unwrap_err().to_string();
+    assert!(err.contains("config.json"), "{err}");
+    std::fs::remove_file(&config).unwrap();
+    let err = TrainedModel::load(&whole).unwrap_err().to_string();
+    assert!(err.contains("config.json"), "{err}");
+    std::fs::remove_dir_all(&root).unwrap();
+}

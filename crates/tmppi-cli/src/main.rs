@@ -4,6 +4,7 @@ mod collect;
 mod files;
 mod plot;
 mod run;
+mod train;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -55,6 +56,9 @@ enum Command {
     /// Collect a dataset: MPPI on many seeded training maps, recording the feature
     /// history and the plan at every step. Resumes an interrupted collection.
     Collect(collect::CollectArgs),
+    /// Train the transformer on a dataset: teacher forcing, Huber loss, Adam, early
+    /// stopping on the validation loss. Resumes an interrupted run.
+    Train(train::TrainArgs),
     /// Inspect a dataset.
     #[command(subcommand)]
     Dataset(DatasetCommand),
@@ -109,6 +113,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run(args) => run::run(&args),
         Command::Collect(args) => collect::run(&args),
+        Command::Train(args) => train::run(&args),
         Command::Dataset(DatasetCommand::Info { dir }) => collect::info(&dir),
     };
     match result {

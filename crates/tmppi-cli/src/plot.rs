@@ -368,3 +368,124 @@ where
     area.present().map_err(err)?;
     Ok(())
 }
+
+/// Draws training and validation loss per epoch, the predict-the-mean baseline and the
+/// kept epoch, to `path` (`.png` or `.svg`).
+pub fn draw_loss_curve(
+    history: &[tmppi_learn::train::EpochReport],
+    baseline: f64,
+    best_epoch: usize,
+    path: &Path,
+) -> Result<()> {
+    register_font();
+    let size = (900, 600);
+    let tmp = path.with_extension(format!(
+        "tmp.{}",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("svg") => draw_losses(
+            &SVGBackend::new(&tmp, size).into_drawing_area(),
+            history,
+            baseline,
+            best_epoch,
+        )?,
+        Some("png") => draw_losses(
+            &BitMapBackend::new(&tmp, size).into_drawing_area(),
+            history,
+            baseline,
+            best_epoch,
+        )?,
+        other => {
+            return Err(anyhow!(
+                "unknown picture format {other:?} for {}",
+                path.display()
+            ));
+        }
+    }
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
+fn draw_losses<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    history: &[tmppi_learn::train::EpochReport],
+    baseline: f64,
+    best_epoch: usize,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e}");
+    area.fill(&WHITE).map_err(err)?;
+    let epochs = history.len().max(1) as f64;
+    let top = history
+        .iter()
+        .flat_map(|r| [r.train_loss, r.validation_loss])
+        .chain([baseline])
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max)
+        * 1.1;
+    let mut chart = ChartBuilder::on(area)
+        .caption("Training (Huber loss, normalised controls)", (FAMILY, 22))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.5..epochs + 0.5, 0.0..top.max(1e-6))
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("epoch")
+        .y_desc("loss")
+        .label_style((FAMILY, 15))
+        .draw()
+        .map_err(err)?;
+    let blue = RGBColor(20, 60, 200);
+    let red = RGBColor(210, 30, 30);
+    let grey = RGBColor(120, 120, 120);
+    chart
+        .draw_series(LineSeries::new(
+            history.iter().map(|r| (r.epoch as f64, r.train_loss)),
+            blue.stroke_width(2),
+        ))
+        .map_err(err)?
+        .label("training (with dropout)")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
+    chart
+        .draw_series(LineSeries::new(
+            history.iter().map(|r| (r.epoch as f64, r.validation_loss)),
+            red.stroke_width(2),
+        ))
+        .map_err(err)?
+        .label("validation")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], red.stroke_width(2)));
+    chart
+        .draw_series(LineSeries::new(
+            vec![(0.5, baseline), (epochs + 0.5, baseline)],
+            grey.stroke_width(1),
+        ))
+        .map_err(err)?
+        .label("validation loss of predicting the mean")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], grey));
+    if let Some(best) = history.iter().find(|r| r.epoch == best_epoch) {
+        chart
+            .draw_series(std::iter::once(Circle::new(
+                (best.epoch as f64, best.validation_loss),
+                6,
+                red.filled(),
+            )))
+            .map_err(err)?
+            .label(format!("kept weights (epoch {best_epoch})"))
+            .legend(move |(x, y)| Circle::new((x + 10, y), 5, red.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(err)?;
+    area.present().map_err(err)?;
+    Ok(())
+}

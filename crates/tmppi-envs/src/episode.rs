@@ -6,7 +6,7 @@
 use std::time::Duration;
 
 use crate::obstacles::Obstacles;
-use tmppi::{Controller, Cost, Dynamics, Mppi, MppiConfig, Real, Solution, StateError};
+use tmppi::{Controller, Cost, Dynamics, Mppi, MppiConfig, Real, Solution, StateError, WarmStart};
 
 /// How a step left the episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -81,7 +81,7 @@ pub trait Policy<E: Env> {
     fn solution(&self) -> &Solution;
 }
 
-impl<E: Env> Policy<E> for Mppi<E::Dynamics, E::Cost> {
+impl<E: Env, W: WarmStart> Policy<E> for Mppi<E::Dynamics, E::Cost, W> {
     fn reset(&mut self, seed: u64) {
         Controller::reset(self, seed);
     }

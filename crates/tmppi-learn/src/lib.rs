@@ -42,12 +42,12 @@ pub const HISTORY: usize = 5;
 #[derive(Debug, thiserror::Error)]
 pub enum LearnError {
     /// A file could not be read or written.
-    #[error("{}: {source}", .path.display())]
+    #[error("{}: {error}", .path.display())]
     Io {
         /// The file.
         path: PathBuf,
-        /// What the system said.
-        source: std::io::Error,
+        /// What the system said (in the message, not chained, so it prints once).
+        error: std::io::Error,
     },
     /// A config or manifest does not parse.
     #[error("{source_name}: {message}")]
@@ -107,10 +107,10 @@ pub enum LearnError {
 
 impl LearnError {
     /// An I/O error on `path`.
-    pub fn io(path: &Path, source: std::io::Error) -> Self {
+    pub fn io(path: &Path, error: std::io::Error) -> Self {
         Self::Io {
             path: path.to_path_buf(),
-            source,
+            error,
         }
     }
 }

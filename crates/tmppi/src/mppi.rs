@@ -119,12 +119,12 @@ impl Solution {
 /// samples are rolled out in parallel on the current rayon pool, in chunks of
 /// `chunk_size`, and every reduction runs in a fixed order, so a seed gives bit-identical
 /// plans for any number of threads.
-pub struct Mppi<D, C> {
+pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     config: MppiConfig,
     dynamics: D,
     cost: C,
     bounds: ControlBounds,
-    warm_start: Box<dyn WarmStart>,
+    warm_start: W,
     smoother: Option<SavitzkyGolay>,
     state_dim: usize,
     control_dim: usize,
@@ -155,8 +155,9 @@ pub struct Mppi<D, C> {
 }
 
 impl<D: Dynamics, C: Cost> Mppi<D, C> {
-    /// Builds the controller, validating `config` against `dynamics` and allocating
-    /// every buffer of the planning step. The sampling seed is 0 until [`Controller::reset`].
+    /// Builds the controller with the config's built-in warm start, validating `config`
+    /// against `dynamics` and allocating every buffer of the planning step. The sampling
+    /// seed is 0 until [`Controller::reset`].
     pub fn new(config: MppiConfig, dynamics: D, cost: C) -> Result<Self, ConfigError> {
         let n = dynamics.state_dim();
         let m = dynamics.control_dim();
@@ -214,12 +215,49 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             config,
         })
     }
+}
 
+impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     /// Replaces the warm start (e.g. with a learned one). The config's `warm_start`
     /// field is then ignored.
-    pub fn with_warm_start(mut self, warm_start: Box<dyn WarmStart>) -> Self {
-        self.warm_start = warm_start;
-        self
+    pub fn with_warm_start<V: WarmStart>(self, warm_start: V) -> Mppi<D, C, V> {
+        Mppi {
+            config: self.config,
+            dynamics: self.dynamics,
+            cost: self.cost,
+            bounds: self.bounds,
+            warm_start,
+            smoother: self.smoother,
+            state_dim: self.state_dim,
+            control_dim: self.control_dim,
+            mean_samples: self.mean_samples,
+            inverse_variance: self.inverse_variance,
+            seed: self.seed,
+            step: self.step,
+            state: self.state,
+            mean: self.mean,
+            samples: self.samples,
+            costs: self.costs,
+            collided: self.collided,
+            weights: self.weights,
+            rollout_states: self.rollout_states,
+            partial_sums: self.partial_sums,
+            applied: self.applied,
+            applied_count: self.applied_count,
+            smoothing_input: self.smoothing_input,
+            smoothing_output: self.smoothing_output,
+            solution: self.solution,
+        }
+    }
+
+    /// The warm start.
+    pub fn warm_start(&self) -> &W {
+        &self.warm_start
+    }
+
+    /// The warm start, e.g. to feed a learned one its context before a step.
+    pub fn warm_start_mut(&mut self) -> &mut W {
+        &mut self.warm_start
     }
 
     /// The validated configuration.
@@ -460,7 +498,7 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
     }
 }
 
-impl<D: Dynamics, C: Cost> Controller for Mppi<D, C> {
+impl<D: Dynamics, C: Cost, W: WarmStart> Controller for Mppi<D, C, W> {
     fn reset(&mut self, seed: u64) {
         self.seed = seed;
         self.step = 0;

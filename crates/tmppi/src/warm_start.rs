@@ -15,6 +15,15 @@ pub trait WarmStart: Send {
     fn reset(&mut self) {}
 }
 
+impl<W: WarmStart + ?Sized> WarmStart for Box<W> {
+    fn propose(&mut self, state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
+        (**self).propose(state, previous, m, mean);
+    }
+    fn reset(&mut self) {
+        (**self).reset();
+    }
+}
+
 /// The last plan as it is (the study's code).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Previous;

@@ -1,6 +1,8 @@
 //! The `tmppi` command-line tool: glue around the tmppi crates.
 
+mod charts;
 mod collect;
+mod eval;
 mod files;
 mod plot;
 mod run;
@@ -59,6 +61,9 @@ enum Command {
     /// Train the transformer on a dataset: teacher forcing, Huber loss, Adam, early
     /// stopping on the validation loss. Resumes an interrupted run.
     Train(train::TrainArgs),
+    /// Evaluate TransformerMPPI against MPPI on held-out maps: CSVs, the study's
+    /// pictures and a report.
+    Eval(eval::EvalArgs),
     /// Inspect a dataset.
     #[command(subcommand)]
     Dataset(DatasetCommand),
@@ -114,6 +119,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run::run(&args),
         Command::Collect(args) => collect::run(&args),
         Command::Train(args) => train::run(&args),
+        Command::Eval(args) => eval::run(&args),
         Command::Dataset(DatasetCommand::Info { dir }) => collect::info(&dir),
     };
     match result {

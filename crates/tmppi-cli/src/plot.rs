@@ -57,6 +57,8 @@ pub struct Scene {
     /// Centre-line (x, y, θ) and lane half-width.
     track: Option<(Vec<[Real; 3]>, Real)>,
     trajectory: Vec<[Real; 2]>,
+    /// Further labelled paths (e.g. one per method).
+    paths: Vec<(String, Vec<[Real; 2]>)>,
     snapshots: Vec<Snapshot>,
     title: String,
 }
@@ -94,6 +96,11 @@ impl Scene {
     /// Sets the driven trajectory.
     pub fn with_trajectory(mut self, trajectory: Vec<[Real; 2]>) -> Self {
         self.trajectory = trajectory;
+        self
+    }
+    /// Adds a labelled path.
+    pub fn with_path(mut self, label: String, path: Vec<[Real; 2]>) -> Self {
+        self.paths.push((label, path));
         self
     }
     /// Sets the snapshots.
@@ -337,14 +344,33 @@ where
     }
 
     let blue = RGBColor(20, 60, 200);
-    chart
-        .draw_series(LineSeries::new(
-            points(&scene.trajectory),
-            blue.stroke_width(2),
-        ))
-        .map_err(err)?
-        .label("driven trajectory")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
+    if !scene.trajectory.is_empty() {
+        chart
+            .draw_series(LineSeries::new(
+                points(&scene.trajectory),
+                blue.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label("driven trajectory")
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2))
+            });
+    }
+    let path_colours = [
+        RGBColor(40, 90, 200),
+        RGBColor(230, 120, 20),
+        RGBColor(40, 160, 70),
+    ];
+    for (i, (label, path)) in scene.paths.iter().enumerate() {
+        let colour = path_colours[i % path_colours.len()];
+        chart
+            .draw_series(LineSeries::new(points(path), colour.stroke_width(2)))
+            .map_err(err)?
+            .label(label.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+    }
     if let Some(s) = scene.start {
         chart
             .draw_series(std::iter::once(TriangleMarker::new(

@@ -72,8 +72,9 @@ impl<E: Env, P: Policy<E>> Observer<E, P> for Recorder {
     }
 }
 
-/// Runs MPPI on one map and returns its examples and whether the episode succeeded.
-fn collect_map<E: Env>(
+/// Runs MPPI on one map and returns its examples (feature history → plan, at every
+/// step) and whether the episode succeeded.
+pub fn collect_map<E: Env>(
     seed: u64,
     mppi: &MppiConfig,
     make_env: &(impl Fn(u64) -> Result<E, EnvError> + Sync),

@@ -27,13 +27,16 @@ use std::path::{Path, PathBuf};
 
 pub mod collect;
 pub mod dataset;
+pub mod eval;
 pub mod files;
 pub mod history;
 pub mod infer;
 pub mod model;
 pub mod normalise;
 pub mod profile;
+pub mod stats;
 pub mod train;
+pub mod warm_start;
 
 /// Length of the feature history the transformer reads (the study's k).
 pub const HISTORY: usize = 5;

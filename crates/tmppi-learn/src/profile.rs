@@ -8,6 +8,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::LearnError;
+use crate::eval::EvalSettings;
 use crate::train::TrainSettings;
 
 /// Settings of data collection for one task.
@@ -62,6 +63,8 @@ pub struct TaskProfile {
     pub collect: CollectSettings,
     /// The model and its training.
     pub train: TrainSettings,
+    /// The evaluation.
+    pub eval: EvalSettings,
 }
 
 /// An experiment profile: settings per task.
@@ -111,6 +114,7 @@ impl Profile {
         for task in [&profile.nav2d, &profile.racing] {
             task.collect.validate()?;
             task.train.validate()?;
+            task.eval.validate()?;
         }
         Ok(profile)
     }
@@ -157,6 +161,17 @@ mod tests {
             (512, 256, 2000, 50)
         );
         assert_eq!((p.dropout, p.learning_rate), (0.1, 5e-4));
+        assert_eq!(quick.nav2d.eval.samples, vec![50, 100, 200, 300, 400, 500]);
+        assert_eq!(quick.nav2d.eval.moving_obstacles, vec![0, 3, 6, 9, 12, 15]);
+        assert_eq!(
+            paper.racing.eval.samples,
+            vec![5000, 6000, 7000, 8000, 9000, 10000]
+        );
+        assert_eq!(
+            paper.racing.eval.moving_obstacles,
+            vec![0, 10, 20, 30, 40, 50]
+        );
+        assert_eq!(paper.racing.eval.episodes, 10);
     }
 
     #[test]

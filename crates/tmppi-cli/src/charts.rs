@@ -1,0 +1,376 @@
+//! The evaluation's charts: grouped bars with error bars, box plots, and lines, for two
+//! methods side by side. Each is written as PNG and SVG.
+
+use std::path::Path;
+
+use anyhow::{Result, anyhow};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::plot::{FAMILY, register_font};
+
+/// Colours of the series, in order (MPPI blue, TransformerMPPI orange).
+const COLOURS: [RGBColor; 4] = [
+    RGBColor(40, 90, 200),
+    RGBColor(230, 120, 20),
+    RGBColor(40, 160, 70),
+    RGBColor(180, 40, 40),
+];
+
+/// Axis titles and the chart's title.
+pub struct Labels<'a> {
+    /// Title.
+    pub title: &'a str,
+    /// x axis.
+    pub x: &'a str,
+    /// y axis.
+    pub y: &'a str,
+}
+
+/// One series of a grouped chart: a value (with a 95% half-width) per category, or
+/// none.
+pub struct BarSeries {
+    /// Legend name.
+    pub name: String,
+    /// Per category.
+    pub values: Vec<Option<(f64, f64)>>,
+}
+
+/// One series of a box plot: the values per category.
+pub struct BoxSeries {
+    /// Legend name.
+    pub name: String,
+    /// Per category.
+    pub values: Vec<Vec<f64>>,
+}
+
+/// One series of a line chart: (x, y) points, and points to mark as failures.
+pub struct LineSeriesData {
+    /// Legend name.
+    pub name: String,
+    /// The points.
+    pub points: Vec<(f64, f64)>,
+    /// Points drawn as crosses (e.g. failed episodes).
+    pub marked: Vec<(f64, f64)>,
+}
+
+/// Writes `path.png` and `path.svg` with `draw`.
+macro_rules! render {
+    ($stem:expr, $size:expr, $draw:ident ( $($arg:expr),* )) => {{
+        register_font();
+        for extension in ["png", "svg"] {
+            let path = $stem.with_extension(extension);
+            let tmp = $stem.with_extension(format!("tmp.{extension}"));
+            if extension == "svg" {
+                $draw(&SVGBackend::new(&tmp, $size).into_drawing_area(), $($arg),*)?;
+            } else {
+                $draw(&BitMapBackend::new(&tmp, $size).into_drawing_area(), $($arg),*)?;
+            }
+            std::fs::rename(&tmp, &path)?;
+        }
+        Ok(())
+    }};
+}
+
+fn error<E: std::error::Error + Send + Sync + 'static>(
+    e: DrawingAreaErrorKind<E>,
+) -> anyhow::Error {
+    anyhow!("drawing failed: {e}")
+}
+
+fn top_of(values: impl Iterator<Item = f64>) -> f64 {
+    let top = values.filter(|v| v.is_finite()).fold(0.0f64, f64::max);
+    if top > 0.0 { top * 1.15 } else { 1.0 }
+}
+
+/// Grouped bars with 95% error bars, one group per category.
+pub fn bars(
+    stem: &Path,
+    labels: &Labels,
+    categories: &[String],
+    series: &[BarSeries],
+) -> Result<()> {
+    render!(stem, (900, 560), draw_bars(labels, categories, series))
+}
+
+fn draw_bars<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    labels: &Labels,
+    categories: &[String],
+    series: &[BarSeries],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    area.fill(&WHITE).map_err(error)?;
+    let top = top_of(
+        series
+            .iter()
+            .flat_map(|s| s.values.iter().flatten().map(|(v, h)| v + h.max(0.0))),
+    );
+    let n = categories.len() as f64;
+    let mut chart = ChartBuilder::on(area)
+        .caption(labels.title, (FAMILY, 20))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(-0.5..n - 0.5, 0.0..top)
+        .map_err(error)?;
+    let cats = categories.to_vec();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(categories.len())
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < cats.len() {
+                cats[i as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .x_desc(labels.x)
+        .y_desc(labels.y)
+        .label_style((FAMILY, 15))
+        .draw()
+        .map_err(error)?;
+    let width = 0.8 / series.len().max(1) as f64;
+    for (s_index, s) in series.iter().enumerate() {
+        let colour = COLOURS[s_index % COLOURS.len()];
+        let offset = -0.4 + width * (s_index as f64 + 0.5);
+        let bars = s.values.iter().enumerate().filter_map(|(i, v)| {
+            let (value, _) = (*v)?;
+            let x = i as f64 + offset;
+            Some(Rectangle::new(
+                [(x - width * 0.45, 0.0), (x + width * 0.45, value)],
+                colour.mix(0.8).filled(),
+            ))
+        });
+        chart
+            .draw_series(bars)
+            .map_err(error)?
+            .label(s.name.clone())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], colour.filled()));
+        let whiskers = s.values.iter().enumerate().filter_map(|(i, v)| {
+            let (value, half) = (*v)?;
+            if !half.is_finite() {
+                return None;
+            }
+            let x = i as f64 + offset;
+            Some(PathElement::new(
+                vec![(x, value - half), (x, value + half)],
+                BLACK.stroke_width(2),
+            ))
+        });
+        chart.draw_series(whiskers).map_err(error)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(error)?;
+    area.present().map_err(error)?;
+    Ok(())
+}
+
+/// Box plots (quartiles, whiskers at the extremes, every value as a dot), one group
+/// per category.
+pub fn boxes(
+    stem: &Path,
+    labels: &Labels,
+    categories: &[String],
+    series: &[BoxSeries],
+) -> Result<()> {
+    render!(stem, (900, 560), draw_boxes(labels, categories, series))
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+fn draw_boxes<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    labels: &Labels,
+    categories: &[String],
+    series: &[BoxSeries],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    area.fill(&WHITE).map_err(error)?;
+    let all: Vec<f64> = series
+        .iter()
+        .flat_map(|s| s.values.iter().flatten().copied())
+        .collect();
+    let (lo, hi) = all
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
+    let pad = ((hi - lo) * 0.1).max(1.0);
+    let n = categories.len() as f64;
+    let mut chart = ChartBuilder::on(area)
+        .caption(labels.title, (FAMILY, 20))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(-0.5..n - 0.5, (lo - pad)..(hi + pad))
+        .map_err(error)?;
+    let cats = categories.to_vec();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(categories.len())
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < cats.len() {
+                cats[i as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .x_desc(labels.x)
+        .y_desc(labels.y)
+        .label_style((FAMILY, 15))
+        .draw()
+        .map_err(error)?;
+    let width = 0.8 / series.len().max(1) as f64;
+    for (s_index, s) in series.iter().enumerate() {
+        let colour = COLOURS[s_index % COLOURS.len()];
+        let offset = -0.4 + width * (s_index as f64 + 0.5);
+        let mut elements: Vec<DynElement<'static, DB, (f64, f64)>> = Vec::new();
+        for (i, values) in s.values.iter().enumerate() {
+            if values.is_empty() {
+                continue;
+            }
+            let mut sorted = values.clone();
+            sorted.sort_by(f64::total_cmp);
+            let (q1, q2, q3) = (
+                quantile(&sorted, 0.25),
+                quantile(&sorted, 0.5),
+                quantile(&sorted, 0.75),
+            );
+            let x = i as f64 + offset;
+            let half = width * 0.4;
+            elements.push(
+                Rectangle::new([(x - half, q1), (x + half, q3)], colour.mix(0.35).filled())
+                    .into_dyn(),
+            );
+            elements.push(
+                Rectangle::new([(x - half, q1), (x + half, q3)], colour.stroke_width(2)).into_dyn(),
+            );
+            elements.push(
+                PathElement::new(vec![(x - half, q2), (x + half, q2)], BLACK.stroke_width(2))
+                    .into_dyn(),
+            );
+            elements.push(
+                PathElement::new(vec![(x, sorted[0]), (x, q1)], colour.stroke_width(1)).into_dyn(),
+            );
+            elements.push(
+                PathElement::new(
+                    vec![(x, q3), (x, sorted[sorted.len() - 1])],
+                    colour.stroke_width(1),
+                )
+                .into_dyn(),
+            );
+            for &v in &sorted {
+                elements.push(Circle::new((x, v), 2, colour.filled()).into_dyn());
+            }
+        }
+        chart
+            .draw_series(elements)
+            .map_err(error)?
+            .label(s.name.clone())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], colour.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(error)?;
+    area.present().map_err(error)?;
+    Ok(())
+}
+
+/// Lines with dots, and crosses at the marked points.
+pub fn lines(stem: &Path, labels: &Labels, series: &[LineSeriesData]) -> Result<()> {
+    render!(stem, (900, 560), draw_lines(labels, series))
+}
+
+fn draw_lines<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    labels: &Labels,
+    series: &[LineSeriesData],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    area.fill(&WHITE).map_err(error)?;
+    let points = || series.iter().flat_map(|s| s.points.iter().chain(&s.marked));
+    let (x0, x1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+        (a.min(p.0), b.max(p.0))
+    });
+    let (y0, y1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+        (a.min(p.1), b.max(p.1))
+    });
+    let (x0, x1) = if x0.is_finite() {
+        (x0, x1.max(x0 + 1.0))
+    } else {
+        (0.0, 1.0)
+    };
+    let (y0, y1) = if y0.is_finite() { (y0, y1) } else { (0.0, 1.0) };
+    let pad = ((y1 - y0) * 0.1).max(1e-3);
+    let mut chart = ChartBuilder::on(area)
+        .caption(labels.title, (FAMILY, 20))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0 - 0.5..x1 + 0.5, (y0 - pad)..(y1 + pad))
+        .map_err(error)?;
+    chart
+        .configure_mesh()
+        .x_desc(labels.x)
+        .y_desc(labels.y)
+        .label_style((FAMILY, 15))
+        .draw()
+        .map_err(error)?;
+    for (i, s) in series.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        chart
+            .draw_series(LineSeries::new(s.points.clone(), colour.stroke_width(2)))
+            .map_err(error)?
+            .label(s.name.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+        chart
+            .draw_series(s.points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+            .map_err(error)?;
+        chart
+            .draw_series(
+                s.marked
+                    .iter()
+                    .map(|&p| Cross::new(p, 6, colour.stroke_width(2))),
+            )
+            .map_err(error)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(error)?;
+    area.present().map_err(error)?;
+    Ok(())
+}

@@ -1,0 +1,143 @@
+//! The learned warm start and TransformerMPPI.
+//!
+//! At each control step: append the task's feature vector to the history, normalise
+//! it, predict the H × m mean autoregressively, map it back with the inverse quantile
+//! transform, clamp it to the control bounds, and let one MPPI iteration refine it.
+
+use std::time::{Duration, Instant};
+
+use tmppi::{
+    ControlBounds, Controller, Dynamics, Mppi, MppiConfig, Real, Solution, StateError, WarmStart,
+};
+use tmppi_envs::episode::{Env, Policy};
+
+use crate::LearnError;
+use crate::dataset::Normalisers;
+use crate::history::FeatureHistory;
+use crate::infer::FastPredictor;
+use crate::train::TrainedModel;
+
+/// The transformer as a [`WarmStart`]: features → normalise → predict →
+/// inverse-normalise → clamp to the bounds.
+pub struct TransformerWarmStart {
+    predictor: FastPredictor,
+    normalisers: Normalisers,
+    history: FeatureHistory,
+    bounds: ControlBounds,
+    source: Vec<Real>,
+    prediction: Vec<Real>,
+    last_inference: Duration,
+}
+
+impl TransformerWarmStart {
+    /// The warm start of a trained model for controls within `bounds`.
+    pub fn new(model: &TrainedModel, bounds: ControlBounds) -> Result<Self, LearnError> {
+        let c = &model.card.model;
+        if bounds.dim() != c.control_dim {
+            return Err(LearnError::Mismatch {
+                path: model.dir.clone(),
+                field: "control_dim".into(),
+                on_disk: c.control_dim.to_string(),
+                requested: bounds.dim().to_string(),
+            });
+        }
+        Ok(Self {
+            predictor: FastPredictor::new(&model.transformer)?,
+            normalisers: model.normalisers.clone(),
+            history: FeatureHistory::new(c.history, c.feature_dim),
+            bounds,
+            source: vec![0.0; c.history * c.feature_dim],
+            prediction: vec![0.0; c.horizon * c.control_dim],
+            last_inference: Duration::ZERO,
+        })
+    }
+
+    /// Appends the feature vector of the current instant to the history.
+    pub fn observe(&mut self, features: &[Real]) {
+        self.history.push(features);
+    }
+
+    /// Time the last proposal took (normalising, predicting, mapping back).
+    pub fn last_inference(&self) -> Duration {
+        self.last_inference
+    }
+
+    /// The last proposal (H × m, in control units).
+    pub fn last_proposal(&self) -> &[Real] {
+        &self.prediction
+    }
+}
+
+impl WarmStart for TransformerWarmStart {
+    fn propose(&mut self, _state: &[Real], _previous: &[Real], m: usize, mean: &mut [Real]) {
+        let started = Instant::now();
+        self.source.copy_from_slice(self.history.window());
+        for row in self.source.chunks_exact_mut(self.history.dim()) {
+            self.normalisers.features.transform(row);
+        }
+        self.predictor.predict(&self.source, &mut self.prediction);
+        for step in self.prediction.chunks_exact_mut(m) {
+            self.normalisers.controls.inverse(step);
+        }
+        self.bounds.clamp(&mut self.prediction);
+        mean.copy_from_slice(&self.prediction);
+        self.last_inference = started.elapsed();
+    }
+
+    fn reset(&mut self) {
+        self.history.reset();
+    }
+}
+
+/// TransformerMPPI: the transformer proposes the mean, one MPPI iteration refines it.
+pub struct TransformerMppi<E: Env> {
+    mppi: Mppi<E::Dynamics, E::Cost, TransformerWarmStart>,
+    features: Vec<Real>,
+}
+
+impl<E: Env> TransformerMppi<E> {
+    /// TransformerMPPI for `env` with MPPI settings `config` (one iteration, as in the
+    /// study) and a trained model that must fit the task.
+    pub fn new(env: &E, config: MppiConfig, model: &TrainedModel) -> Result<Self, LearnError> {
+        let dynamics = env.dynamics();
+        model.check_fits(
+            env.name(),
+            env.feature_dim(),
+            dynamics.control_dim(),
+            config.horizon,
+        )?;
+        let warm_start = TransformerWarmStart::new(model, dynamics.control_bounds())?;
+        let mppi = Mppi::new(
+            config,
+            dynamics,
+            env.planning_cost(model.card.model.horizon),
+        )?
+        .with_warm_start(warm_start);
+        Ok(Self {
+            mppi,
+            features: vec![0.0; env.feature_dim()],
+        })
+    }
+
+    /// The MPPI solver inside.
+    pub fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, TransformerWarmStart> {
+        &self.mppi
+    }
+}
+
+impl<E: Env> Policy<E> for TransformerMppi<E> {
+    fn reset(&mut self, seed: u64) {
+        Controller::reset(&mut self.mppi, seed);
+    }
+
+    fn act(&mut self, env: &E) -> Result<&[Real], StateError> {
+        env.features(&mut self.features);
+        self.mppi.warm_start_mut().observe(&self.features);
+        env.update_planning_cost(self.mppi.cost_mut());
+        self.mppi.command(env.state())
+    }
+
+    fn solution(&self) -> &Solution {
+        Controller::solution(&self.mppi)
+    }
+}

@@ -5,6 +5,7 @@ mod collect;
 mod eval;
 mod files;
 mod plot;
+mod reproduce;
 mod run;
 mod train;
 
@@ -64,6 +65,9 @@ enum Command {
     /// Evaluate TransformerMPPI against MPPI on held-out maps: CSVs, the study's
     /// pictures and a report.
     Eval(eval::EvalArgs),
+    /// The whole study for a task: collect → train → eval → report, resuming finished
+    /// stages.
+    Reproduce(reproduce::ReproduceArgs),
     /// Inspect a dataset.
     #[command(subcommand)]
     Dataset(DatasetCommand),
@@ -120,6 +124,7 @@ fn main() -> ExitCode {
         Command::Collect(args) => collect::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Reproduce(args) => reproduce::run(&args),
         Command::Dataset(DatasetCommand::Info { dir }) => collect::info(&dir),
     };
     match result {

@@ -275,3 +275,163 @@ fn collect_then_dataset_info() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("manifest.json"));
 }
+
+const TINY_PROFILE: &str = r#"
+name = "tiny"
+
+[nav2d.collect]
+maps = 3
+samples = 16
+maps_per_shard = 2
+
+[nav2d.train]
+d_model = 16
+heads = 2
+encoder_layers = 1
+decoder_layers = 1
+feed_forward = 32
+dropout = 0.1
+batch_size = 64
+learning_rate = 1e-3
+epochs = 2
+patience = 5
+seed = 0
+
+[nav2d.eval]
+episodes = 2
+samples = [16, 32]
+moving_obstacles = [0, 3]
+"#;
+
+fn csv_rows(path: &Path, header: &str) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    assert_eq!(lines.next().unwrap(), header, "{}", path.display());
+    let width = header.split(',').count();
+    lines
+        .map(|l| {
+            let row: Vec<String> = l.split(',').map(String::from).collect();
+            assert_eq!(row.len(), width, "{}: {l}", path.display());
+            row
+        })
+        .collect()
+}
+
+#[test]
+fn reproduce_runs_every_stage_and_resumes() {
+    let out = scratch("reproduce");
+    let profile = out.join("tiny.toml");
+    std::fs::write(&profile, TINY_PROFILE).unwrap();
+    let run_dir = out.join("run");
+    let args = [
+        "reproduce",
+        "--task",
+        "nav2d",
+        "--profile",
+        profile.to_str().unwrap(),
+        "--out",
+        run_dir.to_str().unwrap(),
+    ];
+    let o = tmppi(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let task = run_dir.join("nav2d");
+    for f in [
+        "data/manifest.json",
+        "data/normaliser.json",
+        "model/model.safetensors",
+        "model/config.json",
+        "model/normaliser.json",
+        "model/history.csv",
+        "model/loss.png",
+        "model/loss.svg",
+    ] {
+        assert!(task.join(f).exists(), "{f} is missing");
+    }
+    let eval = task.join("eval");
+    let episodes = csv_rows(
+        &eval.join("episodes.csv"),
+        "seed,episode,method,samples,moving_obstacles,success,collision,steps,cost,inference_ms,mppi_ms",
+    );
+    // 2 maps × 2 methods × {K 16, K 32, K 16 with 3 moving obstacles}.
+    assert_eq!(episodes.len(), 12);
+    for row in &episodes {
+        assert!(["MPPI", "TransformerMPPI"].contains(&row[2].as_str()));
+        assert!(row[8].parse::<f64>().unwrap().is_finite());
+        let inference: f64 = row[9].parse().unwrap();
+        assert_eq!(inference > 0.0, row[2] == "TransformerMPPI", "{row:?}");
+    }
+    let summary_header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms";
+    assert_eq!(
+        csv_rows(&eval.join("by_samples.csv"), summary_header).len(),
+        4
+    );
+    assert_eq!(
+        csv_rows(&eval.join("by_moving.csv"), summary_header).len(),
+        4
+    );
+    csv_rows(
+        &eval.join("paired.csv"),
+        "samples,moving_obstacles,quantity,pairs,mean_transformer_mppi,mean_mppi,difference,ci_half,verdict",
+    );
+    assert_eq!(
+        csv_rows(
+            &eval.join("per_episode.csv"),
+            "episode,method,success,steps,cost"
+        )
+        .len(),
+        4
+    );
+    assert_eq!(
+        csv_rows(
+            &eval.join("predicted_vs_mppi.csv"),
+            "horizon_step,control,predicted,mppi"
+        )
+        .len(),
+        40
+    );
+    assert!(csv_rows(&eval.join("trajectories.csv"), "method,step,x_m,y_m").len() > 2);
+    let report = std::fs::read_to_string(eval.join("report.md")).unwrap();
+    assert!(report.contains("Against the number of samples") && report.contains("Paired"));
+    let images: Vec<&str> = report
+        .split("](")
+        .skip(1)
+        .map(|s| s.split(')').next().unwrap())
+        .collect();
+    assert_eq!(images.len(), 9);
+    for image in images {
+        let png = std::fs::read(eval.join(image)).unwrap_or_else(|_| panic!("{image} is missing"));
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{image}");
+        assert!(
+            eval.join(image).with_extension("svg").exists(),
+            "{image} has no SVG"
+        );
+    }
+    assert!(run_dir.join("report.md").exists());
+
+    // Run again: every stage is kept.
+    let o = tmppi(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let times: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("stage_times.json")).unwrap())
+            .unwrap();
+    let skipped: Vec<bool> = times
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["skipped"].as_bool().unwrap())
+        .collect();
+    assert_eq!(skipped, vec![true, true, true]);
+
+    // A model for another task is refused with a clear message.
+    let o = tmppi(&[
+        "eval",
+        "--task",
+        "racing",
+        "--model",
+        task.join("model").to_str().unwrap(),
+        "--out",
+        out.join("e").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("trained for `nav2d`"));
+}

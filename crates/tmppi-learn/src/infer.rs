@@ -320,48 +320,47 @@ fn attend(q: &[f32], kv: &KeyValues, heads: usize, scores: &mut [f32], ctx: &mut
 /// A[i, hj] = Σ_{c∈h} W_q[c, i] K[j, c] / √dh and β[hj] = Σ_{c∈h} b_q[c] K[j, c] / √dh.
 /// With the weights w_{hj} (softmax over j per head), the output is
 /// W_o ctx + b_o = Σ_{hj} w_{hj} B[hj, ·] + b_o, with B[hj, r] = Σ_{c∈h} W_o[r, c] V[j, c].
-/// Writes A (`score_wt`, d × heads·k), β (`score_b`) and B (`out_wt`, heads·k × d),
-/// with hj = h·k + j.
+/// Writes A (`scores`, d → heads·k), β (`score_b`) and B (`out`, heads·k → d), with
+/// hj = h·k + j; `row` is scratch of length d.
 fn fold_cross_attention(
     layer: &DecoderLayer,
     kv: &[f32],
     heads: usize,
-    score_wt: &mut [f32],
+    scores: &mut Panels,
     score_b: &mut [f32],
-    out_wt: &mut [f32],
+    out: &mut Panels,
+    row: &mut [f32],
 ) {
-    let d = layer.cross_q.inp;
+    let d = row.len();
     let dh = d / heads;
     let k = kv.len() / (2 * d);
-    let hk = heads * k;
     let scale = 1.0 / (dh as f32).sqrt();
     let key = |j: usize, h: usize| &kv[j * 2 * d + h * dh..j * 2 * d + (h + 1) * dh];
-    for (wq, a) in layer
-        .cross_q
-        .wt
-        .chunks_exact(d)
-        .zip(score_wt.chunks_exact_mut(hk))
-    {
+    for (i, wq) in layer.cross_q_wt.chunks_exact(d).enumerate() {
         for h in 0..heads {
             for j in 0..k {
-                a[h * k + j] = dot(&wq[h * dh..(h + 1) * dh], key(j, h)) * scale;
+                scores.set(
+                    i,
+                    h * k + j,
+                    dot(&wq[h * dh..(h + 1) * dh], key(j, h)) * scale,
+                );
             }
         }
     }
-    let bq = &layer.cross_q.b;
+    let bq = &layer.cross_q_b;
     for h in 0..heads {
         for j in 0..k {
             score_b[h * k + j] = dot(&bq[h * dh..(h + 1) * dh], key(j, h)) * scale;
         }
     }
-    let wo = &layer.cross_o.wt;
+    let wo = &layer.cross_o_wt;
     for h in 0..heads {
         for j in 0..k {
-            let row = &mut out_wt[(h * k + j) * d..(h * k + j + 1) * d];
             row.fill(0.0);
             for c in h * dh..(h + 1) * dh {
                 axpy(row, kv[j * 2 * d + d + c], &wo[c * d..(c + 1) * d]);
             }
+            out.set_column(h * k + j, row);
         }
     }
 }
@@ -383,12 +382,16 @@ struct DecoderLayer {
     /// Key and value projections stacked: d → 2d, written straight into the cache.
     self_kv: Dense,
     self_o: Dense,
-    /// Cross-attention query projection (folded into the scores in each call).
-    cross_q: Dense,
+    /// Cross-attention query projection, transposed (d × d, folded into the scores in
+    /// each call).
+    cross_q_wt: Vec<f32>,
+    cross_q_b: Vec<f32>,
     /// Key and value projections of the encoder output, stacked: d → 2d.
     cross_kv: Dense,
-    /// Cross-attention output projection (folded into the values in each call).
-    cross_o: Dense,
+    /// Cross-attention output projection, transposed (d × d, folded into the values in
+    /// each call).
+    cross_o_wt: Vec<f32>,
+    cross_o_b: Vec<f32>,
     up: Dense,
     down: Dense,
     norm1: Norm,
@@ -412,13 +415,14 @@ struct Scratch {
     /// The encoder output's keys | values for one decoder layer, k × 2d.
     cross_kv: Vec<f32>,
     /// Per decoder layer, the map from the decoder activation to the cross-attention
-    /// scores, transposed: d × (heads·k), see [`fold_cross_attention`].
-    cross_score_wt: Vec<f32>,
+    /// scores, d → heads·k, see [`fold_cross_attention`].
+    cross_scores: Vec<Panels>,
     /// Per decoder layer, the scores' constant part, heads·k.
     cross_score_b: Vec<f32>,
-    /// Per decoder layer, the map from the attention weights to the output, transposed:
-    /// (heads·k) × d.
-    cross_out_wt: Vec<f32>,
+    /// Per decoder layer, the map from the attention weights to the output, heads·k → d.
+    cross_out: Vec<Panels>,
+    /// Scratch for the fold, d.
+    row: Vec<f32>,
     /// Cross-attention weights, heads·k (head-major).
     cross_weights: Vec<f32>,
     /// Per decoder layer, the decoder's keys | values so far, H × 2d.
@@ -467,13 +471,14 @@ impl FastPredictor {
         let dense = |l: &candle_nn::Linear, inp: usize, out: usize, what: String| {
             Dense::from(l, inp, out, &what)
         };
+        type Parts = (Vec<f32>, Vec<f32>);
         let attention =
-            |a: &crate::model::Attention, what: &str| -> Result<[Dense; 4], LearnError> {
+            |a: &crate::model::Attention, what: &str| -> Result<[Parts; 4], LearnError> {
                 Ok([
-                    dense(&a.q, d, d, format!("{what}.q"))?,
-                    dense(&a.k, d, d, format!("{what}.k"))?,
-                    dense(&a.v, d, d, format!("{what}.v"))?,
-                    dense(&a.o, d, d, format!("{what}.o"))?,
+                    Dense::parts(&a.q, d, d, &format!("{what}.q"))?,
+                    Dense::parts(&a.k, d, d, &format!("{what}.k"))?,
+                    Dense::parts(&a.v, d, d, &format!("{what}.v"))?,
+                    Dense::parts(&a.o, d, d, &format!("{what}.o"))?,
                 ])
             };
         let encoder = model
@@ -483,8 +488,8 @@ impl FastPredictor {
             .map(|(i, l)| {
                 let [q, k, v, o] = attention(&l.attention, &format!("encoder.{i}.attention"))?;
                 Ok(EncoderLayer {
-                    qkv: Dense::stack(&[q, k, v]),
-                    o,
+                    qkv: Dense::stack(&[q, k, v], d),
+                    o: Dense::stack(&[o], d),
                     up: dense(&l.feed_forward.up, d, f, format!("encoder.{i}.up"))?,
                     down: dense(&l.feed_forward.down, f, d, format!("encoder.{i}.down"))?,
                     norm1: Norm::from(&l.norm1, d, &format!("encoder.{i}.norm1"))?,
@@ -502,12 +507,14 @@ impl FastPredictor {
                 let [cq, ck, cv, co] =
                     attention(&l.cross_attention, &format!("decoder.{i}.cross_attention"))?;
                 Ok(DecoderLayer {
-                    self_q: sq,
-                    self_kv: Dense::stack(&[sk, sv]),
-                    self_o: so,
-                    cross_q: cq,
-                    cross_kv: Dense::stack(&[ck, cv]),
-                    cross_o: co,
+                    self_q: Dense::stack(&[sq], d),
+                    self_kv: Dense::stack(&[sk, sv], d),
+                    self_o: Dense::stack(&[so], d),
+                    cross_q_wt: transpose(&cq.0, d, d),
+                    cross_q_b: cq.1,
+                    cross_kv: Dense::stack(&[ck, cv], d),
+                    cross_o_wt: transpose(&co.0, d, d),
+                    cross_o_b: co.1,
                     up: dense(&l.feed_forward.up, d, f, format!("decoder.{i}.up"))?,
                     down: dense(&l.feed_forward.down, f, d, format!("decoder.{i}.down"))?,
                     norm1: Norm::from(&l.norm1, d, &format!("decoder.{i}.norm1"))?,
@@ -525,9 +532,10 @@ impl FastPredictor {
             enc_tmp: vec![0.0; k * d],
             enc_hidden: vec![0.0; k * f],
             cross_kv: vec![0.0; k * 2 * d],
-            cross_score_wt: vec![0.0; c.decoder_layers * d * heads * k],
+            cross_scores: vec![Panels::zeros(d, heads * k); c.decoder_layers],
             cross_score_b: vec![0.0; c.decoder_layers * heads * k],
-            cross_out_wt: vec![0.0; c.decoder_layers * heads * k * d],
+            cross_out: vec![Panels::zeros(heads * k, d); c.decoder_layers],
+            row: vec![0.0; d],
             cross_weights: vec![0.0; heads * k],
             self_kv: vec![0.0; c.decoder_layers * h * 2 * d],
             x: vec![0.0; d],
@@ -630,12 +638,12 @@ impl FastPredictor {
         let folds = self
             .decoder
             .iter()
-            .zip(s.cross_score_wt.chunks_exact_mut(d * hk))
+            .zip(&mut s.cross_scores)
             .zip(s.cross_score_b.chunks_exact_mut(hk))
-            .zip(s.cross_out_wt.chunks_exact_mut(hk * d));
-        for (((layer, score_wt), score_b), out_wt) in folds {
+            .zip(&mut s.cross_out);
+        for (((layer, scores), score_b), out) in folds {
             layer.cross_kv.apply(&s.enc_x, &mut s.cross_kv);
-            fold_cross_attention(layer, &s.cross_kv, heads, score_wt, score_b, out_wt);
+            fold_cross_attention(layer, &s.cross_kv, heads, scores, score_b, out, &mut s.row);
         }
 
         // The decoder, one token at a time.
@@ -649,10 +657,10 @@ impl FastPredictor {
                 .decoder
                 .iter()
                 .zip(s.self_kv.chunks_exact_mut(h * 2 * d))
-                .zip(s.cross_score_wt.chunks_exact(d * hk))
+                .zip(&s.cross_scores)
                 .zip(s.cross_score_b.chunks_exact(hk))
-                .zip(s.cross_out_wt.chunks_exact(hk * d));
-            for ((((layer, cache), score_wt), score_b), out_wt) in layers {
+                .zip(&s.cross_out);
+            for ((((layer, cache), scores), score_b), cross_out) in layers {
                 // Causal self-attention over tokens 0..=t.
                 layer.self_q.apply(&s.x, &mut s.q);
                 layer
@@ -670,11 +678,11 @@ impl FastPredictor {
                 add(&mut s.x, &s.tmp);
                 layer.norm1.apply(&mut s.x);
                 // Cross-attention over the encoder output.
-                affine(score_wt, score_b, d, &s.x, &mut s.cross_weights);
+                scores.apply(score_b, &s.x, &mut s.cross_weights);
                 for w in s.cross_weights.chunks_exact_mut(k) {
                     softmax(w);
                 }
-                affine(out_wt, &layer.cross_o.b, hk, &s.cross_weights, &mut s.tmp);
+                cross_out.apply(&layer.cross_o_b, &s.cross_weights, &mut s.tmp);
                 add(&mut s.x, &s.tmp);
                 layer.norm2.apply(&mut s.x);
                 // Feed-forward.
@@ -918,45 +926,5 @@ mod tests {
         assert!(ms.is_finite() && ms > 0.0, "{ms}");
         assert!(benchmark(&small(), 0).is_err());
         Ok(())
-    }
-}
-#[cfg(test)]
-mod scratch_micro {
-    #[test]
-    #[ignore]
-    fn micro() {
-        for (inp, out, copies) in [
-            (128usize, 512usize, 1usize),
-            (128, 512, 4),
-            (128, 512, 8),
-            (128, 512, 16),
-            (128, 512, 24),
-            (128, 512, 32),
-            (128, 512, 64),
-        ] {
-            let mats: Vec<Vec<f32>> = (0..copies)
-                .map(|c| {
-                    (0..inp * out)
-                        .map(|i| ((i + c) % 7) as f32 * 0.01)
-                        .collect()
-                })
-                .collect();
-            let b = vec![0.1f32; out];
-            let x: Vec<f32> = (0..inp).map(|i| (i % 5) as f32 * 0.1).collect();
-            let mut y = vec![0.0f32; out];
-            let reps = 40000 / copies * copies;
-            let t = std::time::Instant::now();
-            for r in 0..reps {
-                super::affine(&mats[r % copies], &b, inp, std::hint::black_box(&x), &mut y);
-                std::hint::black_box(&mut y);
-            }
-            let s = t.elapsed().as_secs_f64();
-            println!(
-                "{inp}x{out} x{copies} ({} KB): {:.2} GMAC/s, {:.1} GB/s",
-                inp * out * copies * 4 / 1024,
-                (inp * out * reps) as f64 / s / 1e9,
-                (inp * out * reps * 4) as f64 / s / 1e9
-            );
-        }
     }
 }

@@ -154,12 +154,12 @@ pub fn evaluate_task(
     Ok(())
 }
 
-fn select<'a>(
-    e: &'a [EpisodeResult],
+fn select(
+    e: &[EpisodeResult],
     method: Method,
     samples: usize,
     moving: usize,
-) -> Vec<&'a EpisodeResult> {
+) -> Vec<&EpisodeResult> {
     let mut v: Vec<&EpisodeResult> = e
         .iter()
         .filter(|r| r.method == method && r.samples == samples && r.moving_obstacles == moving)

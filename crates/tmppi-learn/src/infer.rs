@@ -1,7 +1,7 @@
 //! A lean batch-1 inference path for the [`Transformer`]: the weights copied into plain
-//! row-major `f32` buffers, hand-written matrix–vector products, and a key/value cache
-//! for the decoder's self-attention, so that each autoregressive step costs one pass
-//! over the decoder's weights instead of a recomputation of the whole prefix.
+//! `f32` buffers, hand-written matrix–vector products, and a key/value cache for the
+//! decoder's self-attention, so that each autoregressive step costs one pass over the
+//! decoder's weights instead of a recomputation of the whole prefix.
 //!
 //! [`FastPredictor::predict`] computes what [`Transformer::predict`] computes for one
 //! history (evaluation mode): the encoder over the k feature vectors, then H decoder
@@ -9,6 +9,15 @@
 //! The encoder output's keys and values are computed once per call for every decoder
 //! layer; the decoder's own keys and values are appended to the cache step by step.
 //! Every buffer is allocated in [`FastPredictor::new`]; `predict` allocates nothing.
+//!
+//! A step is bound by the memory traffic of the decoder's weights, so the path reads
+//! as few of them as it can, exactly (up to rounding):
+//! - the matrices are stored transposed, so a product is a sum of scaled contiguous
+//!   rows that the loop vectoriser packs along the outputs;
+//! - each call folds the cross-attention's query and output projections into the
+//!   encoder output's keys and values, so a step reads
+//!   2·heads·k·d numbers for the cross-attention instead of 2·d²;
+//! - the second feed-forward product skips the rows of hidden units the ReLU zeroed.
 
 use std::time::Instant;
 
@@ -38,31 +47,24 @@ fn values(t: &Tensor, len: usize, what: &str) -> Result<Vec<f32>, LearnError> {
     Ok(v)
 }
 
-/// Input rows per panel in [`Panels`].
+/// Input rows taken together in [`Transposed::apply`].
 const BLOCK: usize = 8;
 
-/// Four lanes, 16-byte aligned, so that the vectoriser may fold a weight load into its
-/// multiply.
-#[derive(Debug, Clone, Copy, Default)]
-#[repr(C, align(16))]
-struct Quad([f32; 4]);
-
-/// The weights of a map `y = W x` (W: `out × inp`) in panels: for each block of
-/// `BLOCK` inputs (the last one padded with zero rows) and each group of four outputs
-/// (the last one padded with zero columns), the `BLOCK` quads W[o..o+4, i] of the
-/// block's inputs i. A product then streams through one contiguous buffer, and each
-/// group of outputs is a sum of `BLOCK` scaled quads, vectorised along the outputs.
+/// The weights of a map `y = W x` (W: `out × inp`) stored transposed: row-major
+/// `inp × out`, row i being W's column i. A product is then a sum of scaled contiguous
+/// rows, which the loop vectoriser turns into packed multiply–adds along the outputs
+/// without reassociating any reduction.
 #[derive(Debug, Clone)]
-struct Panels {
-    quads: Vec<Quad>,
+struct Transposed {
+    wt: Vec<f32>,
     inp: usize,
     out: usize,
 }
 
-impl Panels {
+impl Transposed {
     fn zeros(inp: usize, out: usize) -> Self {
         Self {
-            quads: vec![Quad::default(); inp.div_ceil(BLOCK) * out.div_ceil(4) * BLOCK],
+            wt: vec![0.0; inp * out],
             inp,
             out,
         }
@@ -70,30 +72,26 @@ impl Panels {
 
     /// From W row-major (`out × inp`).
     fn from_rows(w: &[f32], inp: usize, out: usize) -> Self {
-        let mut p = Self::zeros(inp, out);
-        for (o, row) in w.chunks_exact(inp).enumerate() {
-            for (i, &v) in row.iter().enumerate() {
-                p.set(i, o, v);
-            }
+        Self {
+            wt: transpose(w, inp, out),
+            inp,
+            out,
         }
-        p
     }
 
     #[inline]
     fn set(&mut self, i: usize, o: usize, v: f32) {
-        let groups = self.out.div_ceil(4);
-        self.quads[((i / BLOCK) * groups + o / 4) * BLOCK + i % BLOCK].0[o % 4] = v;
+        self.wt[i * self.out + o] = v;
     }
 
     /// Sets W[·, i], the weights from input `i` to every output.
     fn set_column(&mut self, i: usize, column: &[f32]) {
-        for (o, &v) in column.iter().enumerate() {
-            self.set(i, o, v);
-        }
+        self.wt[i * self.out..(i + 1) * self.out].copy_from_slice(column);
     }
 
     /// `ys[j] = W xs[j] + b` for the tokens `xs[j]` (rows of `inp`) into `ys` (rows of
-    /// `out`). Each panel is applied to every token while it is in cache.
+    /// `out`). Each block of `BLOCK` rows of Wᵀ is applied to every token while it is in
+    /// cache.
     fn apply(&self, b: &[f32], xs: &[f32], ys: &mut [f32]) {
         let (inp, out) = (self.inp, self.out);
         debug_assert_eq!(b.len(), out);
@@ -102,57 +100,89 @@ impl Panels {
         for y in ys.chunks_exact_mut(out) {
             y.copy_from_slice(b);
         }
-        let per_block = out.div_ceil(4) * BLOCK;
-        for (blk, panel) in self.quads.chunks_exact(per_block).enumerate() {
-            let lo = blk * BLOCK;
-            let hi = (lo + BLOCK).min(inp);
+        let blocks = inp / BLOCK;
+        for (i, wb) in self.wt.chunks_exact(BLOCK * out).enumerate() {
             for (x, y) in xs.chunks_exact(inp).zip(ys.chunks_exact_mut(out)) {
-                let mut xb = [0.0f32; BLOCK];
-                xb[..hi - lo].copy_from_slice(&x[lo..hi]);
-                panel_axpy(y, &xb, panel);
+                let xb: &[f32; BLOCK] = x[i * BLOCK..(i + 1) * BLOCK]
+                    .try_into()
+                    .expect("a block of BLOCK inputs");
+                axpy_block(y, xb, wb);
+            }
+        }
+        for (i, w) in self.wt.chunks_exact(out).enumerate().skip(blocks * BLOCK) {
+            for (x, y) in xs.chunks_exact(inp).zip(ys.chunks_exact_mut(out)) {
+                axpy(y, x[i], w);
             }
         }
     }
+
+    /// `y = W x + b` for one token, reading only the rows of Wᵀ whose input is not zero
+    /// (after a ReLU, about half of them), so the skipped rows cost no memory traffic.
+    /// `nonzero` is scratch of length `inp`.
+    fn apply_sparse(&self, b: &[f32], x: &[f32], y: &mut [f32], nonzero: &mut [usize]) {
+        let out = self.out;
+        debug_assert_eq!(x.len(), self.inp);
+        debug_assert_eq!(y.len(), out);
+        let mut n = 0;
+        for (i, &v) in x.iter().enumerate() {
+            nonzero[n] = i;
+            n += usize::from(v != 0.0);
+        }
+        y.copy_from_slice(b);
+        let row = |i: usize| &self.wt[i * out..(i + 1) * out];
+        let mut blocks = nonzero[..n].chunks_exact(BLOCK);
+        for idx in &mut blocks {
+            let idx: &[usize; BLOCK] = idx.try_into().expect("a block of BLOCK indices");
+            axpy_rows(y, &idx.map(|i| x[i]), idx.map(row));
+        }
+        for &i in blocks.remainder() {
+            axpy(y, x[i], row(i));
+        }
+    }
 }
 
-/// `y += Σ_r x[r] W_r` over one panel (`BLOCK` quads per group of four outputs).
+/// `y += Σ_r x[r] w_r` for the `BLOCK` consecutive rows `w_r` of `w` (each `y.len()`
+/// long).
 #[inline]
-fn panel_axpy(y: &mut [f32], x: &[f32; BLOCK], panel: &[Quad]) {
-    let full = y.len() / 4;
-    let (head, tail) = y.split_at_mut(full * 4);
-    for (y4, w) in head.chunks_exact_mut(4).zip(panel.chunks_exact(BLOCK)) {
-        let s = quad_sum(x, w.try_into().expect("a group of BLOCK quads"));
-        for (y, s) in y4.iter_mut().zip(s) {
-            *y += s;
-        }
-    }
-    if !tail.is_empty() {
-        let w = &panel[full * BLOCK..(full + 1) * BLOCK];
-        let s = quad_sum(x, w.try_into().expect("a group of BLOCK quads"));
-        for (y, s) in tail.iter_mut().zip(s) {
-            *y += s;
-        }
-    }
+fn axpy_block(y: &mut [f32], x: &[f32; BLOCK], w: &[f32]) {
+    let n = y.len();
+    let (w0, w) = w.split_at(n);
+    let (w1, w) = w.split_at(n);
+    let (w2, w) = w.split_at(n);
+    let (w3, w) = w.split_at(n);
+    let (w4, w) = w.split_at(n);
+    let (w5, w) = w.split_at(n);
+    let (w6, w7) = w.split_at(n);
+    axpy_rows(y, x, [w0, w1, w2, w3, w4, w5, w6, w7]);
 }
 
-/// `Σ_r x[r] w[r]`, lane by lane, as a balanced tree.
-#[inline(always)]
-fn quad_sum(x: &[f32; BLOCK], w: &[Quad; BLOCK]) -> [f32; 4] {
-    let term = |r: usize| {
-        let q = w[r].0;
-        [x[r] * q[0], x[r] * q[1], x[r] * q[2], x[r] * q[3]]
-    };
-    let add = |a: [f32; 4], b: [f32; 4]| [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3]];
-    add(
-        add(add(term(0), term(1)), add(term(2), term(3))),
-        add(add(term(4), term(5)), add(term(6), term(7))),
-    )
+/// `y += Σ_r x[r] w[r]` for `BLOCK` rows `w[r]` (each at least `y.len()` long), summed
+/// as a balanced tree.
+#[inline]
+fn axpy_rows(y: &mut [f32], x: &[f32; BLOCK], w: [&[f32]; BLOCK]) {
+    let n = y.len();
+    let [w0, w1, w2, w3, w4, w5, w6, w7] = w;
+    let [x0, x1, x2, x3, x4, x5, x6, x7] = *x;
+    let rows = y
+        .iter_mut()
+        .zip(&w0[..n])
+        .zip(&w1[..n])
+        .zip(&w2[..n])
+        .zip(&w3[..n])
+        .zip(&w4[..n])
+        .zip(&w5[..n])
+        .zip(&w6[..n])
+        .zip(&w7[..n]);
+    for ((((((((y, a0), a1), a2), a3), a4), a5), a6), a7) in rows {
+        *y += ((x0 * a0 + x1 * a1) + (x2 * a2 + x3 * a3))
+            + ((x4 * a4 + x5 * a5) + (x6 * a6 + x7 * a7));
+    }
 }
 
 /// A dense layer `y = W x + b`.
 #[derive(Debug, Clone)]
 struct Dense {
-    w: Panels,
+    w: Transposed,
     b: Vec<f32>,
 }
 
@@ -177,7 +207,7 @@ impl Dense {
         let w: Vec<f32> = parts.iter().flat_map(|p| p.0.iter().copied()).collect();
         let b: Vec<f32> = parts.iter().flat_map(|p| p.1.iter().copied()).collect();
         Self {
-            w: Panels::from_rows(&w, inp, b.len()),
+            w: Transposed::from_rows(&w, inp, b.len()),
             b,
         }
     }
@@ -212,10 +242,19 @@ fn transpose(w: &[f32], inp: usize, out: usize) -> Vec<f32> {
     t
 }
 
-/// `a · b`.
+/// `a · b`, with four partial sums.
 #[inline]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    debug_assert_eq!(a.len(), b.len());
+    let n = a.len() / 4 * 4;
+    let mut acc = [0.0f32; 4];
+    for (x, y) in a[..n].chunks_exact(4).zip(b[..n].chunks_exact(4)) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let tail: f32 = a[n..].iter().zip(&b[n..]).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
 }
 
 fn relu(x: &mut [f32]) {
@@ -326,9 +365,9 @@ fn fold_cross_attention(
     layer: &DecoderLayer,
     kv: &[f32],
     heads: usize,
-    scores: &mut Panels,
+    scores: &mut Transposed,
     score_b: &mut [f32],
-    out: &mut Panels,
+    out: &mut Transposed,
     row: &mut [f32],
 ) {
     let d = row.len();
@@ -336,14 +375,16 @@ fn fold_cross_attention(
     let k = kv.len() / (2 * d);
     let scale = 1.0 / (dh as f32).sqrt();
     let key = |j: usize, h: usize| &kv[j * 2 * d + h * dh..j * 2 * d + (h + 1) * dh];
-    for (i, wq) in layer.cross_q_wt.chunks_exact(d).enumerate() {
-        for h in 0..heads {
-            for j in 0..k {
-                scores.set(
-                    i,
-                    h * k + j,
-                    dot(&wq[h * dh..(h + 1) * dh], key(j, h)) * scale,
-                );
+    let wq = &layer.cross_q_w;
+    for h in 0..heads {
+        for j in 0..k {
+            // A[·, hj] = Σ_{c∈h} K[j, c] W_q[c, ·] / √dh.
+            row.fill(0.0);
+            for (c, &kc) in (h * dh..(h + 1) * dh).zip(key(j, h)) {
+                axpy(row, kc * scale, &wq[c * d..(c + 1) * d]);
+            }
+            for (i, &v) in row.iter().enumerate() {
+                scores.set(i, h * k + j, v);
             }
         }
     }
@@ -382,9 +423,9 @@ struct DecoderLayer {
     /// Key and value projections stacked: d → 2d, written straight into the cache.
     self_kv: Dense,
     self_o: Dense,
-    /// Cross-attention query projection, transposed (d × d, folded into the scores in
+    /// Cross-attention query projection, row-major (d × d, folded into the scores in
     /// each call).
-    cross_q_wt: Vec<f32>,
+    cross_q_w: Vec<f32>,
     cross_q_b: Vec<f32>,
     /// Key and value projections of the encoder output, stacked: d → 2d.
     cross_kv: Dense,
@@ -416,11 +457,11 @@ struct Scratch {
     cross_kv: Vec<f32>,
     /// Per decoder layer, the map from the decoder activation to the cross-attention
     /// scores, d → heads·k, see [`fold_cross_attention`].
-    cross_scores: Vec<Panels>,
+    cross_scores: Vec<Transposed>,
     /// Per decoder layer, the scores' constant part, heads·k.
     cross_score_b: Vec<f32>,
     /// Per decoder layer, the map from the attention weights to the output, heads·k → d.
-    cross_out: Vec<Panels>,
+    cross_out: Vec<Transposed>,
     /// Scratch for the fold, d.
     row: Vec<f32>,
     /// Cross-attention weights, heads·k (head-major).
@@ -437,6 +478,8 @@ struct Scratch {
     tmp: Vec<f32>,
     /// Feed-forward hidden layer, ff.
     hidden: Vec<f32>,
+    /// Indices of the hidden layer's nonzero entries, ff.
+    nonzero: Vec<usize>,
     /// Attention scores, max(k, H).
     scores: Vec<f32>,
     /// Decoder input token, m.
@@ -510,7 +553,7 @@ impl FastPredictor {
                     self_q: Dense::stack(&[sq], d),
                     self_kv: Dense::stack(&[sk, sv], d),
                     self_o: Dense::stack(&[so], d),
-                    cross_q_wt: transpose(&cq.0, d, d),
+                    cross_q_w: cq.0,
                     cross_q_b: cq.1,
                     cross_kv: Dense::stack(&[ck, cv], d),
                     cross_o_wt: transpose(&co.0, d, d),
@@ -532,9 +575,9 @@ impl FastPredictor {
             enc_tmp: vec![0.0; k * d],
             enc_hidden: vec![0.0; k * f],
             cross_kv: vec![0.0; k * 2 * d],
-            cross_scores: vec![Panels::zeros(d, heads * k); c.decoder_layers],
+            cross_scores: vec![Transposed::zeros(d, heads * k); c.decoder_layers],
             cross_score_b: vec![0.0; c.decoder_layers * heads * k],
-            cross_out: vec![Panels::zeros(heads * k, d); c.decoder_layers],
+            cross_out: vec![Transposed::zeros(heads * k, d); c.decoder_layers],
             row: vec![0.0; d],
             cross_weights: vec![0.0; heads * k],
             self_kv: vec![0.0; c.decoder_layers * h * 2 * d],
@@ -543,6 +586,7 @@ impl FastPredictor {
             ctx: vec![0.0; d],
             tmp: vec![0.0; d],
             hidden: vec![0.0; f],
+            nonzero: vec![0; f],
             scores: vec![0.0; len],
             token: vec![0.0; c.control_dim],
         };
@@ -688,7 +732,9 @@ impl FastPredictor {
                 // Feed-forward.
                 layer.up.apply(&s.x, &mut s.hidden);
                 relu(&mut s.hidden);
-                layer.down.apply(&s.hidden, &mut s.tmp);
+                let down = &layer.down;
+                down.w
+                    .apply_sparse(&down.b, &s.hidden, &mut s.tmp, &mut s.nonzero);
                 add(&mut s.x, &s.tmp);
                 layer.norm3.apply(&mut s.x);
             }
@@ -765,7 +811,11 @@ mod tests {
     }
 
     fn odd() -> TransformerConfig {
-        config(24, 3, 1, 3, 40)
+        TransformerConfig {
+            feature_dim: 11,
+            horizon: 7,
+            ..config(24, 3, 1, 3, 40)
+        }
     }
 
     fn single_head() -> TransformerConfig {

@@ -182,8 +182,9 @@ mod tests {
         for (df, t) in [(40, 2.0211), (60, 2.0003), (120, 1.9799)] {
             assert!((t_975(df) - t).abs() < 2e-4, "df {df}: {}", t_975(df));
         }
-        // Continuous across the table's end, and decreasing.
-        assert!(t_975(31) < t_975(30) && t_975(30) - t_975(31) < 0.002);
+        // Continuous across the table's end (t(31) = 2.0395), and decreasing.
+        assert!((t_975(31) - 2.0395).abs() < 2e-4, "{}", t_975(31));
+        assert!(t_975(31) < t_975(30));
     }
 
     #[test]
@@ -194,7 +195,7 @@ mod tests {
         assert!((r.high - 0.9433).abs() < 1e-3, "{}", r.high);
         assert_eq!(r.value(), 0.8);
         let all = Rate::of(10, 10);
-        assert_eq!(all.high, 1.0);
+        assert!((all.high - 1.0).abs() < 1e-12);
         assert!(all.low > 0.69 && all.low < 0.73);
     }
 

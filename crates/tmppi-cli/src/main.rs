@@ -1,5 +1,6 @@
 //! The `tmppi` command-line tool: glue around the tmppi crates.
 
+mod bench;
 mod charts;
 mod collect;
 mod eval;
@@ -68,6 +69,9 @@ enum Command {
     /// The whole study for a task: collect → train → eval → report, resuming finished
     /// stages.
     Reproduce(reproduce::ReproduceArgs),
+    /// Time planning steps (navigation, racing; 1 and 2 threads) and the transformer's
+    /// batch-1 inference.
+    Bench(bench::BenchArgs),
     /// Inspect a dataset.
     #[command(subcommand)]
     Dataset(DatasetCommand),
@@ -125,6 +129,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Reproduce(args) => reproduce::run(&args),
+        Command::Bench(args) => bench::run(&args),
         Command::Dataset(DatasetCommand::Info { dir }) => collect::info(&dir),
     };
     match result {

@@ -1,0 +1,203 @@
+//! `tmppi bench`: planning time per control step on fixed seeded maps, and the
+//! transformer's batch-1 inference time.
+
+use std::fmt::Write as _;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::ValueEnum;
+use tmppi::{Mppi, MppiConfig};
+use tmppi_envs::episode::{Env, Policy, Progress};
+use tmppi_envs::nav2d::{NavConfig, NavEnv};
+use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
+use tmppi_envs::track::Track;
+use tmppi_learn::dataset::EVALUATION_SEED_BASE;
+use tmppi_learn::infer::benchmark;
+use tmppi_learn::model::TransformerConfig;
+
+use crate::collect::print_stdout;
+
+/// Which problems to time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BenchTask {
+    /// Navigation, H = 20, K = 50 … 500.
+    Nav2d,
+    /// Racing, H = 25, K = 5000 … 10000.
+    Racing,
+    /// Both, and the transformer.
+    All,
+}
+
+/// Options of `tmppi bench`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// The problems.
+    #[arg(long, value_enum, default_value = "all")]
+    pub task: BenchTask,
+    /// Thread counts to time (default: 1 and 2).
+    #[arg(long, value_delimiter = ',')]
+    pub threads: Option<Vec<usize>>,
+    /// Timed planning steps per setting (after 10 warm-up steps).
+    #[arg(long, default_value_t = 60)]
+    pub steps: usize,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(serde::Serialize)]
+struct Row {
+    problem: &'static str,
+    samples: usize,
+    horizon: usize,
+    threads: usize,
+    median_ms: f64,
+    p90_ms: f64,
+    ns_per_sample_step: f64,
+    core_ns_per_sample_step: f64,
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Times `steps` planning steps of MPPI with `samples` on the env `make()` builds, in
+/// closed loop (a finished episode starts again), after 10 warm-up steps.
+fn time_planning<E: Env>(
+    make: &dyn Fn() -> Result<E>,
+    samples: usize,
+    steps: usize,
+) -> Result<(f64, f64, usize)> {
+    let mut env = make()?;
+    let config = MppiConfig {
+        samples,
+        ..env.default_mppi()
+    };
+    let horizon = config.horizon;
+    let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(horizon))?;
+    Policy::<E>::reset(&mut mppi, 0);
+    let mut times = Vec::with_capacity(steps);
+    for i in 0..steps + 10 {
+        let u = Policy::<E>::act(&mut mppi, &env)?.to_vec();
+        if i >= 10 {
+            times.push(Policy::<E>::solution(&mppi).planning_time.as_secs_f64() * 1e3);
+        }
+        if env.step(&u).progress != Progress::Running {
+            env = make()?;
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    Ok((quantile(&times, 0.5), quantile(&times, 0.9), horizon))
+}
+
+/// `tmppi bench`.
+pub fn run(args: &BenchArgs) -> Result<()> {
+    let threads = args.threads.clone().unwrap_or_else(|| vec![1, 2]);
+    let mut rows = Vec::new();
+    let circuit = Arc::new(Circuit::new(Track::builtin()));
+    let seed = EVALUATION_SEED_BASE;
+    let nav = || Ok(NavEnv::new(NavConfig::default(), seed)?);
+    let racing = || {
+        Ok(RacingEnv::new(
+            RacingConfig::default(),
+            circuit.clone(),
+            seed,
+        )?)
+    };
+    for &t in &threads {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()
+            .context("thread pool")?;
+        let mut time = |problem: &'static str, samples: usize| -> Result<()> {
+            let (median, p90, horizon) = pool.install(|| match problem {
+                "nav2d" => time_planning(&nav, samples, args.steps),
+                _ => time_planning(&racing, samples, args.steps),
+            })?;
+            let per = median * 1e6 / (samples * horizon) as f64;
+            rows.push(Row {
+                problem,
+                samples,
+                horizon,
+                threads: t,
+                median_ms: median,
+                p90_ms: p90,
+                ns_per_sample_step: per,
+                core_ns_per_sample_step: per * t as f64,
+            });
+            Ok(())
+        };
+        if args.task != BenchTask::Racing {
+            for k in [50, 100, 200, 300, 400, 500] {
+                time("nav2d", k)?;
+            }
+        }
+        if args.task != BenchTask::Nav2d {
+            for k in [5000, 6000, 7000, 8000, 9000, 10_000] {
+                time("racing", k)?;
+            }
+        }
+    }
+
+    // The transformer, batch 1, the hand-written path (single-threaded by design).
+    let mut inference = Vec::new();
+    if args.task == BenchTask::All {
+        for (name, d, layers, feature_dim, horizon) in [
+            ("quick nav2d", 128, 2, 33, 20),
+            ("quick racing", 128, 2, 134, 25),
+            ("study nav2d", 256, 3, 33, 20),
+            ("study racing", 256, 3, 134, 25),
+        ] {
+            let config = TransformerConfig {
+                d_model: d,
+                heads: 8,
+                encoder_layers: layers,
+                decoder_layers: layers,
+                feed_forward: 512,
+                dropout: 0.1,
+                feature_dim,
+                history: tmppi_learn::HISTORY,
+                horizon,
+                control_dim: 2,
+            };
+            inference
+                .push(serde_json::json!({ "model": name, "median_ms": benchmark(&config, 50)? }));
+        }
+    }
+
+    if args.json {
+        let text = serde_json::to_string_pretty(
+            &serde_json::json!({ "planning": rows, "inference": inference }),
+        )?;
+        return print_stdout(&(text + "\n"));
+    }
+    let mut out = String::from(
+        "| problem | K | H | threads | median ms | p90 ms | ns per sample-step | per-core ns |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in &rows {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.1} | {:.1} |",
+            r.problem,
+            r.samples,
+            r.horizon,
+            r.threads,
+            r.median_ms,
+            r.p90_ms,
+            r.ns_per_sample_step,
+            r.core_ns_per_sample_step
+        );
+    }
+    if !inference.is_empty() {
+        out.push_str("\n| transformer (batch 1, H steps) | median ms |\n|---|---|\n");
+        for i in &inference {
+            let _ = writeln!(
+                out,
+                "| {} | {:.3} |",
+                i["model"].as_str().unwrap_or(""),
+                i["median_ms"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+    }
+    print_stdout(&out)
+}

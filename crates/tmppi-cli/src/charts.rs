@@ -78,6 +78,56 @@ fn error<E: std::error::Error + Send + Sync + 'static>(
     anyhow!("drawing failed: {e}")
 }
 
+type Chart<'a, DB> = ChartContext<
+    'a,
+    DB,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The mesh of a chart whose x axis has one category per integer position.
+fn category_axis<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    categories: &[String],
+    labels: &Labels,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let cats = categories.to_vec();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(categories.len())
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < cats.len() {
+                cats[i as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .x_desc(labels.x)
+        .y_desc(labels.y)
+        .label_style((FAMILY, 15))
+        .draw()
+        .map_err(error)
+}
+
+/// The legend, upper right.
+fn legend<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(error)
+}
+
 fn top_of(values: impl Iterator<Item = f64>) -> f64 {
     let top = values.filter(|v| v.is_finite()).fold(0.0f64, f64::max);
     if top > 0.0 { top * 1.15 } else { 1.0 }
@@ -116,24 +166,7 @@ where
         .y_label_area_size(70)
         .build_cartesian_2d(-0.5..n - 0.5, 0.0..top)
         .map_err(error)?;
-    let cats = categories.to_vec();
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(categories.len())
-        .x_label_formatter(&|x| {
-            let i = x.round();
-            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < cats.len() {
-                cats[i as usize].clone()
-            } else {
-                String::new()
-            }
-        })
-        .x_desc(labels.x)
-        .y_desc(labels.y)
-        .label_style((FAMILY, 15))
-        .draw()
-        .map_err(error)?;
+    category_axis(&mut chart, categories, labels)?;
     let width = 0.8 / series.len().max(1) as f64;
     for (s_index, s) in series.iter().enumerate() {
         let colour = COLOURS[s_index % COLOURS.len()];
@@ -164,14 +197,7 @@ where
         });
         chart.draw_series(whiskers).map_err(error)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FAMILY, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(error)?;
+    legend(&mut chart)?;
     area.present().map_err(error)?;
     Ok(())
 }
@@ -222,24 +248,7 @@ where
         .y_label_area_size(70)
         .build_cartesian_2d(-0.5..n - 0.5, (lo - pad)..(hi + pad))
         .map_err(error)?;
-    let cats = categories.to_vec();
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(categories.len())
-        .x_label_formatter(&|x| {
-            let i = x.round();
-            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < cats.len() {
-                cats[i as usize].clone()
-            } else {
-                String::new()
-            }
-        })
-        .x_desc(labels.x)
-        .y_desc(labels.y)
-        .label_style((FAMILY, 15))
-        .draw()
-        .map_err(error)?;
+    category_axis(&mut chart, categories, labels)?;
     let width = 0.8 / series.len().max(1) as f64;
     for (s_index, s) in series.iter().enumerate() {
         let colour = COLOURS[s_index % COLOURS.len()];
@@ -289,14 +298,7 @@ where
             .label(s.name.clone())
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], colour.filled()));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FAMILY, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(error)?;
+    legend(&mut chart)?;
     area.present().map_err(error)?;
     Ok(())
 }
@@ -363,14 +365,7 @@ where
             )
             .map_err(error)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FAMILY, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(error)?;
+    legend(&mut chart)?;
     area.present().map_err(error)?;
     Ok(())
 }

@@ -8,7 +8,7 @@ use tmppi_learn::dataset::Dataset;
 use tmppi_learn::profile::Profile;
 use tmppi_learn::train::{EpochReport, train};
 
-use crate::plot::draw_loss_curve;
+use crate::charts::{Labels, LineSeriesData, lines};
 
 /// Options of `tmppi train`.
 #[derive(clap::Args, Debug, Clone)]
@@ -57,17 +57,42 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     })?;
     bar.finish();
     let card = &outcome.card;
-    draw_loss_curve(
-        &outcome.history,
-        card.mean_baseline_loss,
-        card.best_epoch,
-        &out.join("loss.png"),
-    )?;
-    draw_loss_curve(
-        &outcome.history,
-        card.mean_baseline_loss,
-        card.best_epoch,
-        &out.join("loss.svg"),
+    let h = &outcome.history;
+    let epoch_points =
+        |f: fn(&EpochReport) -> f64| h.iter().map(|r| (r.epoch as f64, f(r))).collect::<Vec<_>>();
+    let kept: Vec<(f64, f64)> = h
+        .iter()
+        .filter(|r| r.epoch == card.best_epoch)
+        .map(|r| (r.epoch as f64, r.validation_loss))
+        .collect();
+    let last = h.len().max(1) as f64;
+    lines(
+        &out.join("loss"),
+        &Labels {
+            title: "Training: Huber loss on normalised controls (× = kept weights)",
+            x: "epoch",
+            y: "loss",
+        },
+        &[
+            LineSeriesData {
+                name: "training (with dropout)".into(),
+                points: epoch_points(|r| r.train_loss),
+                marked: Vec::new(),
+            },
+            LineSeriesData {
+                name: "validation".into(),
+                points: epoch_points(|r| r.validation_loss),
+                marked: kept,
+            },
+            LineSeriesData {
+                name: "validation, predicting the mean".into(),
+                points: vec![
+                    (1.0, card.mean_baseline_loss),
+                    (last, card.mean_baseline_loss),
+                ],
+                marked: Vec::new(),
+            },
+        ],
     )?;
     eprintln!(
         "{}: {} epochs{} ({:.1} s each), best validation loss {:.5} at epoch {} vs {:.5} for predicting the mean ({:.1}× lower); {} training and {} validation examples",

@@ -4,29 +4,12 @@
 // criterion_group! generates an undocumented public function.
 #![allow(missing_docs)]
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::Unicycle;
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Real};
-
-struct Unicycle;
-
-impl Dynamics for Unicycle {
-    fn state_dim(&self) -> usize {
-        3
-    }
-    fn control_dim(&self) -> usize {
-        2
-    }
-    fn control_bounds(&self) -> ControlBounds {
-        ControlBounds::new(&[(0.0, 2.0), (-1.0, 1.0)])
-    }
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
-        let dt = 0.1;
-        let (s, c) = x[2].sin_cos();
-        next[0] = x[0] + u[0] * c * dt;
-        next[1] = x[1] + u[0] * s * dt;
-        next[2] = x[2] + u[1] * dt;
-    }
-}
+use tmppi::{Controller, Cost, Mppi, MppiConfig, Real};
 
 struct Discs(Vec<[Real; 2]>);
 

@@ -2,13 +2,13 @@
 //!
 //! A counting global allocator is process-wide, so this test has a binary of its own.
 
+mod common;
+
+use common::Unicycle;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use tmppi::{
-    ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Real, SmoothingConfig,
-    WarmStartKind,
-};
+use tmppi::{Controller, Cost, Dynamics, Mppi, MppiConfig, Real, SmoothingConfig, WarmStartKind};
 
 struct Counting;
 
@@ -30,26 +30,6 @@ unsafe impl GlobalAlloc for Counting {
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
-
-struct Unicycle;
-
-impl Dynamics for Unicycle {
-    fn state_dim(&self) -> usize {
-        3
-    }
-    fn control_dim(&self) -> usize {
-        2
-    }
-    fn control_bounds(&self) -> ControlBounds {
-        ControlBounds::new(&[(0.0, 2.0), (-1.0, 1.0)])
-    }
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
-        let (s, c) = x[2].sin_cos();
-        next[0] = x[0] + u[0] * c * 0.1;
-        next[1] = x[1] + u[0] * s * 0.1;
-        next[2] = x[2] + u[1] * 0.1;
-    }
-}
 
 struct Goal;
 

@@ -1,6 +1,9 @@
 //! Integration tests of the MPPI controller: invariants (proptest), determinism across
 //! thread counts, statuses on bad input, and a closed loop against the LQR optimum.
 
+mod common;
+
+use common::Unicycle;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use proptest::prelude::*;
@@ -47,27 +50,6 @@ impl Cost for Quadratic {
     fn terminal(&self, x: &[Real]) -> Real {
         let p = &self.terminal;
         p[0][0] * x[0] * x[0] + 2.0 * p[0][1] * x[0] * x[1] + p[1][1] * x[1] * x[1]
-    }
-}
-
-/// A unicycle among disc obstacles (the navigation task's shape).
-struct Unicycle;
-
-impl Dynamics for Unicycle {
-    fn state_dim(&self) -> usize {
-        3
-    }
-    fn control_dim(&self) -> usize {
-        2
-    }
-    fn control_bounds(&self) -> ControlBounds {
-        ControlBounds::new(&[(0.0, 2.0), (-1.0, 1.0)])
-    }
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
-        let (s, c) = x[2].sin_cos();
-        next[0] = x[0] + u[0] * c * DT;
-        next[1] = x[1] + u[0] * s * DT;
-        next[2] = x[2] + u[1] * DT;
     }
 }
 

@@ -631,12 +631,39 @@ fn write_outputs(
         let _ = writeln!(r);
     };
     let sweep: Vec<(usize, usize)> = samples.iter().map(|&k| (k, 0)).collect();
+    let moving: Vec<(usize, usize)> = s.moving_obstacles.iter().map(|&n| (smallest, n)).collect();
+    // The plain verdict per setting: success rate, then paired cost and steps.
+    let _ = writeln!(r, "## Summary: TransformerMPPI against MPPI\n");
+    let mut all = sweep.clone();
+    all.extend(moving.iter().filter(|m| m.1 != 0));
+    for &(k, n) in &all {
+        let a = summarise(&select(e, Method::TransformerMppi, k, n)).rate;
+        let b = summarise(&select(e, Method::Mppi, k, n)).rate;
+        let success = match a.successes.cmp(&b.successes) {
+            std::cmp::Ordering::Greater => "more successes",
+            std::cmp::Ordering::Less => "fewer successes",
+            std::cmp::Ordering::Equal => "as many successes",
+        };
+        let _ = writeln!(
+            r,
+            "- K = {k}, {n} moving: {success} ({}/{} vs {}/{}); cost {}; steps {}.",
+            a.successes,
+            a.n,
+            b.successes,
+            b.n,
+            paired(e, k, n, |x| x.cost).verdict(),
+            paired(e, k, n, |x| x.steps as f64).verdict()
+        );
+    }
+    let _ = writeln!(
+        r,
+        "\n(\"Lower\"/\"higher\" need the paired 95% interval to exclude zero; with few pairs most differences are not significant.)\n"
+    );
     table(
         &mut r,
         "Against the number of samples (no moving obstacles)",
         &sweep,
     );
-    let moving: Vec<(usize, usize)> = s.moving_obstacles.iter().map(|&n| (smallest, n)).collect();
     table(
         &mut r,
         &format!("Against the number of moving obstacles (K = {smallest})"),

@@ -5,13 +5,15 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use tmppi::MppiConfig;
+use tmppi::{ControlBounds, MppiConfig, WarmStart};
 use tmppi_learn::dataset::{
     Dataset, Examples, FORMAT_VERSION, Manifest, NORMALISERS, Normalisers, ShardEntry,
     VALIDATION_SHARE, write_shard,
 };
+use tmppi_learn::infer::FastPredictor;
 use tmppi_learn::model::{Transformer, TransformerConfig, huber_loss, shift_right};
 use tmppi_learn::train::{EpochReport, TrainSettings, TrainedModel, train};
+use tmppi_learn::warm_start::TransformerWarmStart;
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("tmppi-model-{}-{name}", std::process::id()));
@@ -232,6 +234,29 @@ fn training_learns_resumes_and_round_trips() {
     assert!(err.contains("task") && err.contains("racing"), "{err}");
     let err = a.check_fits("synthetic", 5, 2, 20).unwrap_err().to_string();
     assert!(err.contains("horizon") && err.contains("20"), "{err}");
+
+    // The warm start: history → normalise → predict → inverse → clamp, as by hand.
+    let bounds = ControlBounds::new(&[(-0.2, 0.9), (-0.5, 0.3)]);
+    let mut warm = TransformerWarmStart::new(&a, bounds.clone()).unwrap();
+    let features = [0.3, -0.2, 0.5, 0.1, -0.7];
+    warm.observe(&features);
+    let mut mean = vec![0.0; 12];
+    warm.propose(&[], &[0.0; 12], 2, &mut mean);
+    assert!(bounds.contains(&mean) && mean.iter().all(|v| v.is_finite()));
+    let mut source: Vec<f32> = features.repeat(3);
+    for row in source.chunks_exact_mut(5) {
+        a.normalisers.features.transform(row);
+    }
+    let mut expected = vec![0.0; 12];
+    FastPredictor::new(&a.transformer)
+        .unwrap()
+        .predict(&source, &mut expected);
+    for u in expected.chunks_exact_mut(2) {
+        a.normalisers.controls.inverse(u);
+    }
+    bounds.clamp(&mut expected);
+    assert_eq!(mean, expected);
+    assert!(TransformerWarmStart::new(&a, ControlBounds::unbounded(3)).is_err());
 
     // Resumption: a run killed after 3 of 6 epochs and run again equals an unbroken one.
     let whole = root.join("whole");

@@ -47,10 +47,12 @@ impl OccupancyGrid {
 
     #[inline]
     fn index(&self, p: [Real; 2]) -> Option<usize> {
-        let i = ((p[0] + self.half_size) * (1.0 / CELL)).floor();
-        let j = ((p[1] + self.half_size) * (1.0 / CELL)).floor();
+        let i = (p[0] + self.half_size) * (1.0 / CELL);
+        let j = (p[1] + self.half_size) * (1.0 / CELL);
         let side = self.side as Real;
-        // The comparisons are false for NaN, so a NaN point is blocked too.
+        // The comparisons are false for NaN, so a NaN point is blocked too. Inside the
+        // range the values are non-negative, so truncating is flooring (without a call
+        // to `floorf`, which baseline x86-64 has no instruction for).
         if (0.0..side).contains(&i) && (0.0..side).contains(&j) {
             Some(j as usize * self.side + i as usize)
         } else {

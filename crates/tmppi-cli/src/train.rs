@@ -95,7 +95,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         ],
     )?;
     eprintln!(
-        "{}: {} epochs{} ({:.1} s each), best validation loss {:.5} at epoch {} vs {:.5} for predicting the mean ({:.1}× lower); {} training and {} validation examples",
+        "{}: {} epochs{} ({:.1} s each), best validation loss {:.5} at epoch {} vs {:.5} for predicting the mean ({}); {} training and {} validation examples",
         out.display(),
         card.epochs_run,
         if outcome.resumed { " (resumed)" } else { "" },
@@ -103,7 +103,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         card.best_validation_loss,
         card.best_epoch,
         card.mean_baseline_loss,
-        card.mean_baseline_loss / card.best_validation_loss,
+        if card.best_validation_loss < card.mean_baseline_loss {
+            format!("{:.2}× lower", card.mean_baseline_loss / card.best_validation_loss)
+        } else {
+            "not better than the mean".to_string()
+        },
         card.examples[0],
         card.examples[1]
     );

@@ -104,7 +104,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         card.best_epoch,
         card.mean_baseline_loss,
         if card.best_validation_loss < card.mean_baseline_loss {
-            format!("{:.2}× lower", card.mean_baseline_loss / card.best_validation_loss)
+            format!(
+                "{:.2}× lower",
+                card.mean_baseline_loss / card.best_validation_loss
+            )
         } else {
             "not better than the mean".to_string()
         },

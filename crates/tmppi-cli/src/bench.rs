@@ -94,15 +94,13 @@ fn time_planning<E: Env>(
 pub fn run(args: &BenchArgs) -> Result<()> {
     let threads = args.threads.clone().unwrap_or_else(|| vec![1, 2]);
     let mut rows = Vec::new();
-    let circuit = Arc::new(Circuit::new(Track::builtin()));
+    // The lane raster takes a while to build: only when racing is timed.
+    let circuit = (args.task != BenchTask::Nav2d).then(|| Arc::new(Circuit::new(Track::builtin())));
     let seed = EVALUATION_SEED_BASE;
     let nav = || Ok(NavEnv::new(NavConfig::default(), seed)?);
     let racing = || {
-        Ok(RacingEnv::new(
-            RacingConfig::default(),
-            circuit.clone(),
-            seed,
-        )?)
+        let circuit = circuit.clone().expect("built when racing is timed");
+        Ok(RacingEnv::new(RacingConfig::default(), circuit, seed)?)
     };
     for &t in &threads {
         let pool = rayon::ThreadPoolBuilder::new()

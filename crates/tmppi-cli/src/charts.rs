@@ -54,7 +54,7 @@ pub struct LineSeriesData {
     pub marked: Vec<(f64, f64)>,
 }
 
-/// Writes `path.png` and `path.svg` with `draw`.
+/// Writes `stem.png` and `stem.svg` with `draw(area, args…)` (also used by `plot.rs`).
 macro_rules! render {
     ($stem:expr, $size:expr, $draw:ident ( $($arg:expr),* )) => {{
         register_font();

@@ -564,8 +564,7 @@ fn write_outputs(
     for (m, path) in &ev.trajectories {
         map = map.with_path(m.name().into(), path.clone());
     }
-    draw_scene(&map, &out.join("trajectories.png"))?;
-    draw_scene(&map, &out.join("trajectories.svg"))?;
+    draw_scene(&map, &out.join("trajectories"))?;
 
     // The report.
     let mut r = String::new();

@@ -1,6 +1,7 @@
 //! The `tmppi` command-line tool: glue around the tmppi crates.
 
 mod bench;
+#[macro_use]
 mod charts;
 mod collect;
 mod eval;

@@ -143,28 +143,12 @@ fn points(p: &[[Real; 2]]) -> Vec<(f64, f64)> {
     p.iter().map(|q| (q[0] as f64, q[1] as f64)).collect()
 }
 
-/// Draws `scene` to `path`; the extension picks the format (`.png` or `.svg`).
-pub fn draw_scene(scene: &Scene, path: &Path) -> Result<()> {
-    register_font();
+/// Draws `scene` to `stem.png` and `stem.svg`.
+pub fn draw_scene(scene: &Scene, stem: &Path) -> Result<()> {
     // A strip above the map holds the legend, so it never hides part of the map; the
     // canvas is taller by that much so the map keeps its aspect ratio.
     let size = (1000, (1000.0 + 915.0 * LEGEND_STRIP / 2.0) as u32);
-    let tmp = path.with_extension(format!(
-        "tmp.{}",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("svg") => draw_on(&SVGBackend::new(&tmp, size).into_drawing_area(), scene)?,
-        Some("png") => draw_on(&BitMapBackend::new(&tmp, size).into_drawing_area(), scene)?,
-        other => {
-            return Err(anyhow!(
-                "unknown picture format {other:?} for {}",
-                path.display()
-            ));
-        }
-    }
-    std::fs::rename(&tmp, path)?;
-    Ok(())
+    render!(stem, size, draw_on(scene))
 }
 
 fn draw_on<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, scene: &Scene) -> Result<()>

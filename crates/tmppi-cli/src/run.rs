@@ -312,8 +312,7 @@ fn run_task<E: Env, C: serde::Serialize>(
         .with_trajectory(trajectory)
         .with_snapshots(std::mem::take(&mut recorder.snapshots))
         .with_title(title);
-    draw_scene(&scene, &out.join("picture.png"))?;
-    draw_scene(&scene, &out.join("picture.svg"))?;
+    draw_scene(&scene, &out.join("picture"))?;
 
     let max_planning_ms = outcome.planning_ms.iter().cloned().fold(0.0, f64::max);
     let summary = Summary {

@@ -2,20 +2,26 @@
 //! transformer's batch-1 inference time.
 
 use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use clap::ValueEnum;
 use tmppi::{Mppi, MppiConfig};
 use tmppi_envs::episode::{Env, Policy, Progress};
-use tmppi_envs::nav2d::{NavConfig, NavEnv};
-use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
+use tmppi_envs::grid::OccupancyGrid;
+use tmppi_envs::nav2d::{self, NavConfig, NavCost, NavEnv};
+use tmppi_envs::racing::{self, Circuit, RacingConfig, RacingCost, RacingEnv};
 use tmppi_envs::track::Track;
 use tmppi_learn::dataset::EVALUATION_SEED_BASE;
 use tmppi_learn::infer::benchmark;
 use tmppi_learn::model::TransformerConfig;
 
 use crate::collect::print_stdout;
+use crate::files::{write_atomic, write_json};
+
+/// Samples in the exported planning step.
+const EXPORT_SAMPLES: usize = 256;
 
 /// Which problems to time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -43,6 +49,10 @@ pub struct BenchArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Also write one planning step of each task (problem, fixed samples, our costs and
+    /// plan) to this folder, for the peers' same-computation check (bench/peers).
+    #[arg(long)]
+    pub export: Option<PathBuf>,
 }
 
 #[derive(serde::Serialize)]
@@ -90,6 +100,94 @@ fn time_planning<E: Env>(
     Ok((quantile(&times, 0.5), quantile(&times, 0.9), horizon))
 }
 
+/// Plans a few steps of `env` with K = [`EXPORT_SAMPLES`], then writes the last planning
+/// step to `dir`: `T.json` (the problem, our costs and plan), `T-samples.f32` (the clamped
+/// samples V, K × H × m little-endian) and `T-grid.u8` (the planner's grid).
+/// `describe` gives the planning cost's grid and the task's own fields.
+fn export_step<E: Env>(
+    mut env: E,
+    describe: impl Fn(&E::Cost) -> (&OccupancyGrid, serde_json::Value),
+    dir: &Path,
+) -> Result<()> {
+    let config = MppiConfig {
+        samples: EXPORT_SAMPLES,
+        ..env.default_mppi()
+    };
+    let (k, h) = (config.samples, config.horizon);
+    let mut mppi = Mppi::new(config.clone(), env.dynamics(), env.planning_cost(h))?;
+    Policy::<E>::reset(&mut mppi, 0);
+    for _ in 0..4 {
+        let u = Policy::<E>::act(&mut mppi, &env)?.to_vec();
+        env.step(&u);
+    }
+    let state = env.state().to_vec();
+    Policy::<E>::act(&mut mppi, &env)?;
+    let m = mppi.bounds().dim();
+    let mut samples = Vec::with_capacity(k * h * m * 4);
+    let mut v = vec![0.0; h * m];
+    for s in 0..k {
+        mppi.sample(s, &mut v);
+        samples.extend(v.iter().flat_map(|x| x.to_le_bytes()));
+    }
+    let (grid, task_fields) = describe(mppi.cost());
+    let name = env.name();
+    let bounds = mppi.bounds();
+    let mut fields = serde_json::json!({
+        "task": name,
+        "samples": k,
+        "horizon": h,
+        "state_dim": state.len(),
+        "control_dim": m,
+        "dt": tmppi_envs::DT,
+        "temperature": config.temperature,
+        "noise_sigma": config.noise_sigma,
+        "exploration": config.exploration,
+        "bounds": bounds.lower.iter().zip(&bounds.upper).map(|(l, u)| [l, u]).collect::<Vec<_>>(),
+        "state": state,
+        "mean": mppi.mean(),
+        "costs": mppi.costs(),
+        "collided": mppi.collided(),
+        "plan": Policy::<E>::solution(&mppi).plan,
+        "grid": {
+            "half_size": grid.half_size(),
+            "cell": tmppi_envs::grid::CELL,
+            "side": grid.side(),
+            "file": format!("{name}-grid.u8"),
+        },
+        "samples_file": format!("{name}-samples.f32"),
+    });
+    if let (Some(all), serde_json::Value::Object(extra)) = (fields.as_object_mut(), task_fields) {
+        all.extend(extra);
+    }
+    let cells: Vec<u8> = grid.cells().iter().map(|&b| u8::from(b)).collect();
+    write_atomic(&dir.join(format!("{name}-grid.u8")), &cells)?;
+    write_atomic(&dir.join(format!("{name}-samples.f32")), &samples)?;
+    write_json(&dir.join(format!("{name}.json")), &fields)
+}
+
+/// The navigation cost's grid and fields for [`export_step`].
+fn describe_nav(cost: &NavCost) -> (&OccupancyGrid, serde_json::Value) {
+    let fields = serde_json::json!({
+        "goal": nav2d::GOAL,
+        "map_half_size": nav2d::MAP_HALF_SIZE,
+        "collision_penalty": tmppi_envs::COLLISION_PENALTY,
+    });
+    (cost.grid(), fields)
+}
+
+/// The racing cost's grid and fields (the horizon's references) for [`export_step`].
+fn describe_racing(cost: &RacingCost) -> (&OccupancyGrid, serde_json::Value) {
+    let fields = serde_json::json!({
+        "references": cost.references(),
+        "max_speed": racing::MAX_SPEED,
+        "wheelbase": racing::WHEELBASE,
+        "map_half_size": tmppi_envs::track::MAP_HALF_SIZE,
+        "collision_penalty": tmppi_envs::COLLISION_PENALTY,
+        "heading_indicator": false,
+    });
+    (cost.grid(), fields)
+}
+
 /// `tmppi bench`.
 pub fn run(args: &BenchArgs) -> Result<()> {
     let threads = args.threads.clone().unwrap_or_else(|| vec![1, 2]);
@@ -102,6 +200,15 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         let circuit = circuit.clone().expect("built when racing is timed");
         Ok(RacingEnv::new(RacingConfig::default(), circuit, seed)?)
     };
+    if let Some(dir) = &args.export {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        if args.task != BenchTask::Racing {
+            export_step(nav()?, describe_nav, dir)?;
+        }
+        if args.task != BenchTask::Nav2d {
+            export_step(racing()?, describe_racing, dir)?;
+        }
+    }
     for &t in &threads {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(t)

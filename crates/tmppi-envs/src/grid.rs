@@ -36,6 +36,16 @@ impl OccupancyGrid {
         self.side
     }
 
+    /// Half the side of the covered square (m).
+    pub fn half_size(&self) -> Real {
+        self.half_size
+    }
+
+    /// Whether each cell is blocked, row by row: cell (i, j) is `cells()[j * side + i]`.
+    pub fn cells(&self) -> &[bool] {
+        &self.blocked
+    }
+
     /// The centre of cell (i, j) (i along x).
     #[inline]
     pub fn cell_centre(&self, i: usize, j: usize) -> [Real; 2] {

@@ -111,6 +111,11 @@ pub struct NavCost {
 }
 
 impl NavCost {
+    /// The occupancy grid of the obstacles the planner sees as static.
+    pub fn grid(&self) -> &OccupancyGrid {
+        &self.grid
+    }
+
     /// Whether `p` collides at horizon step `t` (the state after control t).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {

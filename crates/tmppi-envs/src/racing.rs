@@ -185,6 +185,11 @@ impl RacingCost {
         &self.references
     }
 
+    /// The grid of the lane and the obstacles the planner sees as static.
+    pub fn grid(&self) -> &OccupancyGrid {
+        &self.grid
+    }
+
     /// Whether `p` collides at horizon step `t` in the planner's view (O(1) grid).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {

@@ -301,6 +301,12 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         &self.samples
     }
 
+    /// Copies the clamped sample V_k of the last iteration (H × m) into `out`.
+    pub fn sample(&self, k: usize, out: &mut [Real]) {
+        let hm = self.mean.len();
+        out.copy_from_slice(&self.samples[k * hm..(k + 1) * hm]);
+    }
+
     /// The sample costs S of the last iteration.
     pub fn costs(&self) -> &[Real] {
         &self.costs

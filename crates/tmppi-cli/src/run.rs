@@ -71,14 +71,15 @@ impl<E: Env> Observer<E, Mppi<E::Dynamics, E::Cost>> for Recorder {
         let mut states = vec![0.0; horizon * n];
         mppi.rollout_states(state, plan, &mut states);
         let planned = xy(&states, n);
-        let samples = mppi.samples();
-        let k = samples.len() / hm;
+        let k = mppi.sample_count();
         let stride = (k / ROLLOUTS_DRAWN).max(1);
+        let mut sample = vec![0.0; hm];
         let rollouts = (0..k)
             .step_by(stride)
             .take(ROLLOUTS_DRAWN)
             .map(|s| {
-                mppi.rollout_states(state, &samples[s * hm..(s + 1) * hm], &mut states);
+                mppi.sample(s, &mut sample);
+                mppi.rollout_states(state, &sample, &mut states);
                 xy(&states, n)
             })
             .collect();
@@ -125,7 +126,7 @@ struct Progressbar(ProgressBar);
 impl<E: Env, P> Observer<E, P> for Progressbar {
     fn on_step(&mut self, record: &StepRecord<'_>, _env: &E) {
         self.0.inc(1);
-        if record.index % 10 == 0 {
+        if record.index.is_multiple_of(10) {
             self.0.set_message(format!(
                 "{:.2} ms/step",
                 record.planning_time.as_secs_f64() * 1e3

@@ -6,6 +6,8 @@
 //! diagonal (≈ 0.14 m) of a boundary, on the safe side.
 
 use crate::Real;
+use tmppi::fastmath::floor;
+use tmppi::{LANES, Lanes};
 
 /// Side of one cell (m).
 pub const CELL: Real = 0.1;
@@ -24,6 +26,11 @@ impl OccupancyGrid {
     /// An all-free grid over [−half_size, half_size]².
     pub fn free(half_size: Real) -> Self {
         let side = (2.0 * half_size / CELL).round() as usize;
+        // Cell indices are computed in f32, exact below 2²³.
+        assert!(
+            side * side <= 1 << 23,
+            "a grid of {side}² cells is too large"
+        );
         Self {
             half_size,
             side,
@@ -55,25 +62,49 @@ impl OccupancyGrid {
         ]
     }
 
-    #[inline]
-    fn index(&self, p: [Real; 2]) -> Option<usize> {
-        let i = (p[0] + self.half_size) * (1.0 / CELL);
-        let j = (p[1] + self.half_size) * (1.0 / CELL);
+    /// The cell index of (x, y), or −1 off the grid, branch-free.
+    #[inline(always)]
+    fn cell_index(&self, x: Real, y: Real) -> i32 {
+        let i = (x + self.half_size) * (1.0 / CELL);
+        let j = (y + self.half_size) * (1.0 / CELL);
         let side = self.side as Real;
-        // The comparisons are false for NaN, so a NaN point is blocked too. Inside the
-        // range the values are non-negative, so truncating is flooring (without a call
-        // to `floorf`, which baseline x86-64 has no instruction for).
-        if (0.0..side).contains(&i) && (0.0..side).contains(&j) {
-            Some(j as usize * self.side + i as usize)
-        } else {
-            None
-        }
+        // The comparisons are false for NaN, so a NaN point is off the grid.
+        let inside = (i >= 0.0) & (i < side) & (j >= 0.0) & (j < side);
+        // On the grid, k = ⌊j⌋·side + ⌊i⌋ < side² ≤ 2²³ is exact in f32, and k + 2²³ has
+        // k in its mantissa bits (an `as` cast would not vectorise).
+        let k = floor(j) * side + floor(i);
+        let k = (k + 8_388_608.0).to_bits() as i32 - 0x4B00_0000;
+        if inside { k } else { -1 }
+    }
+
+    /// [`Self::cell_index`] of each lane. Not inlined: on its own it vectorises, while
+    /// inlined next to the per-lane lookups it is scalarised.
+    #[inline(never)]
+    fn cell_lanes(&self, x: &Lanes, y: &Lanes) -> [i32; LANES] {
+        std::array::from_fn(|l| self.cell_index(x[l], y[l]))
+    }
+
+    /// Whether the cell `k` (from `cell_index`) is blocked; off the grid is.
+    #[inline(always)]
+    fn cell_blocked(&self, k: i32) -> bool {
+        // −1 wraps to a huge index: off the grid.
+        self.blocked.get(k as usize).copied().unwrap_or(true)
     }
 
     /// Whether `p` is blocked (O(1)); points off the grid are blocked.
     #[inline]
     pub fn is_blocked(&self, p: [Real; 2]) -> bool {
-        self.index(p).is_none_or(|k| self.blocked[k])
+        self.cell_blocked(self.cell_index(p[0], p[1]))
+    }
+
+    /// [`OccupancyGrid::is_blocked`] for [`LANES`] points at once: 1 where point
+    /// (x[l], y[l]) is blocked, else 0 (integers rather than `bool`s, which the compiler
+    /// moves between vector and scalar registers one byte at a time). The index arithmetic
+    /// vectorises; the lookups are one load per lane.
+    #[inline(always)]
+    pub fn blocked_lanes(&self, x: &Lanes, y: &Lanes) -> [u32; LANES] {
+        let cells = self.cell_lanes(x, y);
+        std::array::from_fn(|l| u32::from(self.cell_blocked(cells[l])))
     }
 
     /// Frees every cell.
@@ -105,11 +136,16 @@ impl OccupancyGrid {
             to_cell(lo[1]).clamp(0.0, max) as usize,
             to_cell(hi[1]).clamp(0.0, max) as usize,
         );
+        let half = self.half_size;
         for j in j0..=j1 {
-            for i in i0..=i1 {
-                if predicate(self.cell_centre(i, j)) {
-                    self.blocked[j * self.side + i] = value;
-                }
+            let y = self.cell_centre(0, j)[1];
+            let row = &mut self.blocked[j * self.side..(j + 1) * self.side];
+            // Branch-free with i32 indices (which convert to f32 in SIMD), so the row
+            // vectorises. The sides are at most 2¹², so the casts are exact.
+            for (i, cell) in (i0 as i32..).zip(&mut row[i0..=i1]) {
+                let x = -half + (i as Real + 0.5) * CELL;
+                let hit = predicate([x, y]);
+                *cell = (*cell & !hit) | (value & hit);
             }
         }
     }

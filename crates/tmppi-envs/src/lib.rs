@@ -42,13 +42,16 @@ pub const DT: Real = 0.1;
 /// The stage-cost penalty of a colliding state.
 pub const COLLISION_PENALTY: Real = 10_000.0;
 
-/// wrap(a) = ((a + π) mod 2π) − π, in [−π, π).
-#[inline]
+/// wrap(a) = ((a + π) mod 2π) − π, in [−π, π); branch-free, so loops over lanes
+/// vectorise.
+#[inline(always)]
 pub fn wrap_angle(a: Real) -> Real {
     use std::f32::consts::{PI, TAU};
-    let w = (a + PI).rem_euclid(TAU) - PI;
-    // rem_euclid can round up to 2π exactly for a tiny negative a + π.
-    if w >= PI { w - TAU } else { w }
+    let turns = tmppi::fastmath::floor((a + PI) * (1.0 / TAU));
+    let w = a - turns * TAU;
+    // Rounding can leave w a hair outside [−π, π).
+    let w = if w >= PI { w - TAU } else { w };
+    if w < -PI { w + TAU } else { w }
 }
 
 /// Why a task could not be set up.

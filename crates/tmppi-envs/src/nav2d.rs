@@ -7,8 +7,9 @@
 //! 0.5 within 150 steps.
 
 use serde::{Deserialize, Serialize};
+use tmppi::fastmath::sin_cos;
 use tmppi::noise::{Stream, mix64};
-use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Real};
+use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, MppiConfig, Real};
 
 use crate::episode::{Env, Progress, StepResult};
 use crate::grid::OccupancyGrid;
@@ -83,11 +84,30 @@ impl Dynamics for NavDynamics {
     }
     #[inline]
     fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
-        let (s, c) = x[2].sin_cos();
-        next[0] = (x[0] + u[0] * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
-        next[1] = (x[1] + u[0] * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
-        next[2] = wrap_angle(x[2] + u[1] * DT);
+        next[..3].copy_from_slice(&unicycle([x[0], x[1], x[2]], [u[0], u[1]]));
     }
+
+    #[inline]
+    fn step_lanes(&self, x: &[Lanes], u: &[Lanes], next: &mut [Lanes]) {
+        let ([px, py, th], [v, w], [nx, ny, nth]) = (&x[..3], &u[..2], &mut next[..3]) else {
+            unreachable!("three states, two controls");
+        };
+        for l in 0..LANES {
+            [nx[l], ny[l], nth[l]] = unicycle([px[l], py[l], th[l]], [v[l], w[l]]);
+        }
+    }
+}
+
+/// One unicycle step, branch-free (shared by the scalar and the lane-wise dynamics, so
+/// they agree bit for bit).
+#[inline(always)]
+fn unicycle([px, py, th]: [Real; 3], [v, w]: [Real; 2]) -> [Real; 3] {
+    let (s, c) = sin_cos(th);
+    [
+        (px + v * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
+        (py + v * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
+        wrap_angle(th + w * DT),
+    ]
 }
 
 /// Whether `p` collides: inside a disc, or on/outside the map edge (the analytic test).
@@ -96,6 +116,7 @@ pub fn collides(p: [Real; 2], obstacles: &Obstacles) -> bool {
 }
 
 /// The stage cost c(x) = ‖p − goal‖ + 10000 · collision.
+#[inline(always)]
 pub fn stage_cost(p: [Real; 2], collision: bool) -> Real {
     distance(p, GOAL) + if collision { COLLISION_PENALTY } else { 0.0 }
 }
@@ -105,6 +126,8 @@ pub fn stage_cost(p: [Real; 2], collision: bool) -> Real {
 #[derive(Debug, Clone)]
 pub struct NavCost {
     grid: OccupancyGrid,
+    /// The disc centres rasterised into `grid` (it is redrawn only when they change).
+    rasterised: Vec<[Real; 2]>,
     radius: Real,
     /// (centre, velocity) of the moving discs, when they are predicted.
     predicted: Vec<([Real; 2], [Real; 2])>,
@@ -119,13 +142,25 @@ impl NavCost {
     /// Whether `p` collides at horizon step `t` (the state after control t).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
-        if p[0].abs() >= MAP_HALF_SIZE || p[1].abs() >= MAP_HALF_SIZE || self.grid.is_blocked(p) {
-            return true;
+        self.collide_lanes(&[p[0]; LANES], &[p[1]; LANES], t)[0] != 0
+    }
+
+    /// [`NavCost::collides`] for [`LANES`] points at once: 1 for a collision, else 0.
+    #[inline(always)]
+    fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> [u32; LANES] {
+        let mut hit = self.grid.blocked_lanes(px, py);
+        for l in 0..LANES {
+            hit[l] |=
+                u32::from(px[l].abs() >= MAP_HALF_SIZE) | u32::from(py[l].abs() >= MAP_HALF_SIZE);
         }
         let ahead = (t + 1) as Real * DT;
-        self.predicted
-            .iter()
-            .any(|(c, v)| distance(p, [c[0] + v[0] * ahead, c[1] + v[1] * ahead]) <= self.radius)
+        for (c, v) in &self.predicted {
+            let centre = [c[0] + v[0] * ahead, c[1] + v[1] * ahead];
+            for l in 0..LANES {
+                hit[l] |= u32::from(distance([px[l], py[l]], centre) <= self.radius);
+            }
+        }
+        hit
     }
 }
 
@@ -139,6 +174,25 @@ impl Cost for NavCost {
         let p = [x[0], x[1]];
         let hit = self.collides(p, t);
         (stage_cost(p, hit), hit)
+    }
+
+    #[inline]
+    fn stage_lanes(
+        &self,
+        next: &[Lanes],
+        _control: &[Lanes],
+        t: usize,
+        cost: &mut Lanes,
+        collided: &mut [bool; LANES],
+    ) {
+        let (px, py) = (&next[0], &next[1]);
+        let hit = self.collide_lanes(px, py, t);
+        for l in 0..LANES {
+            cost[l] += stage_cost([px[l], py[l]], hit[l] != 0);
+        }
+        for l in 0..LANES {
+            collided[l] |= hit[l] != 0;
+        }
     }
 }
 
@@ -212,6 +266,8 @@ impl Env for NavEnv {
     fn planning_cost(&self, _horizon: usize) -> NavCost {
         let mut cost = NavCost {
             grid: OccupancyGrid::free(MAP_HALF_SIZE),
+            // NaN equals nothing, so the first update always draws.
+            rasterised: vec![[Real::NAN; 2]],
             radius: OBSTACLE_RADIUS,
             predicted: Vec::with_capacity(OBSTACLES),
         };
@@ -226,9 +282,14 @@ impl Env for NavEnv {
         } else {
             0
         };
-        cost.grid.clear();
-        for &c in &o.centres()[predicted..] {
-            cost.grid.block_disc(c, o.radius());
+        let statics = &o.centres()[predicted..];
+        if cost.rasterised != statics {
+            cost.grid.clear();
+            for &c in statics {
+                cost.grid.block_disc(c, o.radius());
+            }
+            cost.rasterised.clear();
+            cost.rasterised.extend_from_slice(statics);
         }
         cost.predicted.clear();
         cost.predicted.extend(
@@ -309,6 +370,41 @@ mod tests {
         assert_eq!(next[1], -10.0);
         NavDynamics.step(&[0.0, 0.0, 3.1], &[0.0, 1.0], &mut next);
         assert!((next[2] - (3.2 - std::f32::consts::TAU)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn lanes_equal_the_scalar_step_and_cost() {
+        let config = NavConfig {
+            moving_obstacles: 4,
+            predict_motion: true,
+        };
+        let env = NavEnv::new(config, 3).unwrap();
+        let cost = env.planning_cost(20);
+        let mut rng = Stream::new(1);
+        let mut draw =
+            |lo: f64, hi: f64| -> Lanes { std::array::from_fn(|_| rng.uniform(lo, hi) as Real) };
+        for round in 0..2000 {
+            let x = [draw(-10.5, 10.5), draw(-10.5, 10.5), draw(-4.0, 4.0)];
+            let u = [draw(0.0, 2.0), draw(-1.0, 1.0)];
+            let mut next = [[0.0; LANES]; 3];
+            NavDynamics.step_lanes(&x, &u, &mut next);
+            let t = round % 20;
+            let (mut total, mut hit) = ([0.0; LANES], [false; LANES]);
+            cost.stage_lanes(&next, &u, t, &mut total, &mut hit);
+            for l in 0..LANES {
+                let mut scalar = [0.0; 3];
+                NavDynamics.step(
+                    &[x[0][l], x[1][l], x[2][l]],
+                    &[u[0][l], u[1][l]],
+                    &mut scalar,
+                );
+                for i in 0..3 {
+                    assert_eq!(next[i][l].to_bits(), scalar[i].to_bits(), "state {i}");
+                }
+                let (c, h) = cost.stage_with_collision(&scalar, &[u[0][l], u[1][l]], t);
+                assert_eq!((total[l].to_bits(), hit[l]), (c.to_bits(), h));
+            }
+        }
     }
 
     #[test]

@@ -19,7 +19,8 @@
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
-use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Real};
+use tmppi::fastmath::sin_cos;
+use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, MppiConfig, Real};
 
 use crate::episode::{Env, Progress, StepResult};
 use crate::grid::OccupancyGrid;
@@ -146,35 +147,86 @@ impl Dynamics for RacingDynamics {
     }
     #[inline]
     fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
-        let (s, c) = x[2].sin_cos();
-        let v = x[3];
-        next[0] = (x[0] + v * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
-        next[1] = (x[1] + v * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
-        next[2] = wrap_angle(x[2] + v * u[1].tan() / WHEELBASE * DT);
-        next[3] = (v + u[0] * DT).clamp(-MAX_SPEED, MAX_SPEED);
+        next[..4].copy_from_slice(&bicycle([x[0], x[1], x[2], x[3]], [u[0], u[1]]));
+    }
+
+    #[inline]
+    fn step_lanes(&self, x: &[Lanes], u: &[Lanes], next: &mut [Lanes]) {
+        let ([px, py, th, v], [a, delta], [nx, ny, nth, nv]) = (&x[..4], &u[..2], &mut next[..4])
+        else {
+            unreachable!("four states, two controls");
+        };
+        for l in 0..LANES {
+            [nx[l], ny[l], nth[l], nv[l]] = bicycle([px[l], py[l], th[l], v[l]], [a[l], delta[l]]);
+        }
+    }
+}
+
+/// One bicycle step, branch-free (shared by the scalar and the lane-wise dynamics, so
+/// they agree bit for bit).
+#[inline(always)]
+fn bicycle([px, py, th, v]: [Real; 4], [a, delta]: [Real; 2]) -> [Real; 4] {
+    let (s, c) = sin_cos(th);
+    let (sd, cd) = sin_cos(delta);
+    [
+        (px + v * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
+        (py + v * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
+        wrap_angle(th + v * (sd / cd) / WHEELBASE * DT),
+        (v + a * DT).clamp(-MAX_SPEED, MAX_SPEED),
+    ]
+}
+
+/// A reference pose with its heading's sine and cosine, computed once per planning step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Frame {
+    x: Real,
+    y: Real,
+    heading: Real,
+    sin: Real,
+    cos: Real,
+}
+
+impl Frame {
+    #[inline(always)]
+    fn new(r: [Real; 3]) -> Self {
+        let (sin, cos) = sin_cos(r[2]);
+        Self {
+            x: r[0],
+            y: r[1],
+            heading: r[2],
+            sin,
+            cos,
+        }
+    }
+
+    /// The contouring/lag stage cost of state (px, py, θ, v), without collisions.
+    #[inline(always)]
+    fn tracking_cost(&self, [px, py, th, v]: [Real; 4], heading_indicator: bool) -> Real {
+        let (dx, dy) = (px - self.x, py - self.y);
+        let contouring = self.sin * dx - self.cos * dy;
+        let lag = -self.cos * dx - self.sin * dy;
+        let speed = v - MAX_SPEED;
+        let cost = 2.0 * contouring * contouring + 3.0 * lag * lag + 2.0 * speed * speed;
+        let off_heading = heading_indicator & (wrap_angle(th - self.heading).abs() > HEADING_LIMIT);
+        cost + if off_heading { HEADING_PENALTY } else { 0.0 }
     }
 }
 
 /// The contouring/lag stage cost of `x` against reference `r`, without collisions.
 #[inline]
 pub fn tracking_cost(x: &[Real], r: [Real; 3], heading_indicator: bool) -> Real {
-    let (s, c) = r[2].sin_cos();
-    let (dx, dy) = (x[0] - r[0], x[1] - r[1]);
-    let contouring = s * dx - c * dy;
-    let lag = -c * dx - s * dy;
-    let speed = x[3] - MAX_SPEED;
-    let mut cost = 2.0 * contouring * contouring + 3.0 * lag * lag + 2.0 * speed * speed;
-    if heading_indicator && wrap_angle(x[2] - r[2]).abs() > HEADING_LIMIT {
-        cost += HEADING_PENALTY;
-    }
-    cost
+    Frame::new(r).tracking_cost([x[0], x[1], x[2], x[3]], heading_indicator)
 }
 
 /// The planning cost: references for the horizon, and a grid of lane and obstacles.
 #[derive(Debug, Clone)]
 pub struct RacingCost {
     references: Vec<[Real; 3]>,
+    frames: Vec<Frame>,
     grid: OccupancyGrid,
+    /// The disc centres rasterised into `grid` (it is redrawn only when they change; the
+    /// lane, for racing, depends only on the circuit).
+    rasterised: Vec<[Real; 2]>,
     predicted: Vec<([Real; 2], [Real; 2])>,
     heading_indicator: bool,
 }
@@ -193,13 +245,27 @@ impl RacingCost {
     /// Whether `p` collides at horizon step `t` in the planner's view (O(1) grid).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
-        if self.grid.is_blocked(p) {
-            return true;
-        }
+        self.collide_lanes(&[p[0]; LANES], &[p[1]; LANES], t)[0] != 0
+    }
+
+    /// [`RacingCost::collides`] for [`LANES`] points at once: 1 for a collision, else 0.
+    #[inline(always)]
+    fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> [u32; LANES] {
+        let mut hit = self.grid.blocked_lanes(px, py);
         let ahead = (t + 1) as Real * DT;
-        self.predicted.iter().any(|(c, v)| {
-            distance(p, [c[0] + v[0] * ahead, c[1] + v[1] * ahead]) <= OBSTACLE_RADIUS
-        })
+        for (c, v) in &self.predicted {
+            let centre = [c[0] + v[0] * ahead, c[1] + v[1] * ahead];
+            for l in 0..LANES {
+                hit[l] |= u32::from(distance([px[l], py[l]], centre) <= OBSTACLE_RADIUS);
+            }
+        }
+        hit
+    }
+
+    /// The reference frame of horizon step t (the last one beyond the horizon).
+    #[inline(always)]
+    fn frame(&self, t: usize) -> &Frame {
+        &self.frames[t.min(self.frames.len() - 1)]
     }
 }
 
@@ -210,10 +276,34 @@ impl Cost for RacingCost {
 
     #[inline]
     fn stage_with_collision(&self, x: &[Real], _u: &[Real], t: usize) -> (Real, bool) {
-        let r = self.references[t.min(self.references.len() - 1)];
         let hit = self.collides([x[0], x[1]], t);
-        let cost = tracking_cost(x, r, self.heading_indicator);
+        let cost = self
+            .frame(t)
+            .tracking_cost([x[0], x[1], x[2], x[3]], self.heading_indicator);
         (cost + if hit { COLLISION_PENALTY } else { 0.0 }, hit)
+    }
+
+    #[inline]
+    fn stage_lanes(
+        &self,
+        next: &[Lanes],
+        _control: &[Lanes],
+        t: usize,
+        cost: &mut Lanes,
+        collided: &mut [bool; LANES],
+    ) {
+        let [px, py, th, v] = &next[..4] else {
+            unreachable!("four states");
+        };
+        let hit = self.collide_lanes(px, py, t);
+        let frame = self.frame(t);
+        for l in 0..LANES {
+            let tracking = frame.tracking_cost([px[l], py[l], th[l], v[l]], self.heading_indicator);
+            cost[l] += tracking + if hit[l] != 0 { COLLISION_PENALTY } else { 0.0 };
+        }
+        for l in 0..LANES {
+            collided[l] |= hit[l] != 0;
+        }
     }
 }
 
@@ -313,7 +403,10 @@ impl Env for RacingEnv {
     fn planning_cost(&self, horizon: usize) -> RacingCost {
         let mut cost = RacingCost {
             references: vec![[0.0; 3]; horizon.max(1)],
+            frames: vec![Frame::default(); horizon.max(1)],
             grid: OccupancyGrid::blocked(MAP_HALF_SIZE),
+            // NaN equals nothing, so the first update always draws.
+            rasterised: vec![[Real::NAN; 2]],
             predicted: Vec::with_capacity(OBSTACLES),
             heading_indicator: self.config.heading_indicator,
         };
@@ -322,8 +415,9 @@ impl Env for RacingEnv {
     }
 
     fn update_planning_cost(&self, cost: &mut RacingCost) {
-        for (t, r) in cost.references.iter_mut().enumerate() {
+        for (t, (r, frame)) in cost.references.iter_mut().zip(&mut cost.frames).enumerate() {
             *r = self.reference(t + 1);
+            *frame = Frame::new(*r);
         }
         let o = &self.obstacles;
         let predicted = if self.config.predict_motion {
@@ -331,9 +425,14 @@ impl Env for RacingEnv {
         } else {
             0
         };
-        cost.grid.copy_from(&self.circuit.off_lane);
-        for &c in &o.centres()[predicted..] {
-            cost.grid.block_disc(c, o.radius());
+        let statics = &o.centres()[predicted..];
+        if cost.rasterised != statics {
+            cost.grid.copy_from(&self.circuit.off_lane);
+            for &c in statics {
+                cost.grid.block_disc(c, o.radius());
+            }
+            cost.rasterised.clear();
+            cost.rasterised.extend_from_slice(statics);
         }
         cost.predicted.clear();
         cost.predicted.extend(
@@ -429,6 +528,45 @@ mod tests {
         RacingDynamics.step(&[39.9, 0.0, 0.0, 8.0], &[2.0, 0.0], &mut next);
         assert_eq!(next[0], 40.0);
         assert_eq!(next[3], 8.0);
+    }
+
+    #[test]
+    fn lanes_equal_the_scalar_step_and_cost() {
+        let config = RacingConfig {
+            moving_obstacles: 10,
+            predict_motion: true,
+            heading_indicator: true,
+        };
+        let env = RacingEnv::new(config, circuit(), 2).unwrap();
+        let cost = env.planning_cost(25);
+        let mut rng = Stream::new(4);
+        let mut draw =
+            |lo: f64, hi: f64| -> Lanes { std::array::from_fn(|_| rng.uniform(lo, hi) as Real) };
+        let s = env.state();
+        for round in 0..2000 {
+            let x = [
+                draw(f64::from(s[0]) - 15.0, f64::from(s[0]) + 15.0),
+                draw(f64::from(s[1]) - 15.0, f64::from(s[1]) + 15.0),
+                draw(-4.0, 4.0),
+                draw(-9.0, 9.0),
+            ];
+            let u = [draw(-2.0, 2.0), draw(-0.25, 0.25)];
+            let mut next = [[0.0; LANES]; 4];
+            RacingDynamics.step_lanes(&x, &u, &mut next);
+            let t = round % 25;
+            let (mut total, mut hit) = ([0.0; LANES], [false; LANES]);
+            cost.stage_lanes(&next, &u, t, &mut total, &mut hit);
+            for l in 0..LANES {
+                let mut scalar = [0.0; 4];
+                let xl = [x[0][l], x[1][l], x[2][l], x[3][l]];
+                RacingDynamics.step(&xl, &[u[0][l], u[1][l]], &mut scalar);
+                for i in 0..4 {
+                    assert_eq!(next[i][l].to_bits(), scalar[i].to_bits(), "state {i}");
+                }
+                let (c, h) = cost.stage_with_collision(&scalar, &[u[0][l], u[1][l]], t);
+                assert_eq!((total[l].to_bits(), hit[l]), (c.to_bits(), h));
+            }
+        }
     }
 
     #[test]

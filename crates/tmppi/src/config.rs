@@ -161,7 +161,7 @@ impl MppiConfig {
         }
         let sg = &self.smoothing;
         if sg.enabled {
-            if sg.window < 3 || sg.window % 2 == 0 {
+            if sg.window < 3 || sg.window.is_multiple_of(2) {
                 return Err(invalid(
                     "smoothing.window",
                     format!("must be odd and ≥ 3, got {}", sg.window),

@@ -52,6 +52,7 @@
 //! ```
 
 mod config;
+pub mod fastmath;
 mod mppi;
 pub mod noise;
 mod problem;
@@ -61,7 +62,7 @@ pub mod weights;
 
 pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
 pub use mppi::{Controller, Mppi, Solution, StateError, Status};
-pub use problem::{ControlBounds, Cost, Dynamics};
+pub use problem::{ControlBounds, Cost, Dynamics, LANES, Lanes, MAX_DIM};
 pub use warm_start::{Previous, Shift, WarmStart, Zero};
 
 /// The floating-point type of states, controls and costs.

@@ -4,13 +4,15 @@ use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
 
-use crate::noise::{Stream, stream_key};
+use crate::noise::{fill_normal_lanes, stream_key};
 use crate::smoothing::SavitzkyGolay;
 use crate::weights::softmax_weights;
-use crate::{ConfigError, ControlBounds, Cost, Dynamics, MppiConfig, Real, WarmStart};
+use crate::{
+    ConfigError, ControlBounds, Cost, Dynamics, LANES, Lanes, MAX_DIM, MppiConfig, Real, WarmStart,
+};
 
 /// Samples per block of the weighted-mean reduction (fixed, so results never depend on
-/// the configured chunk size).
+/// the configured chunk size; a multiple of [`LANES`]).
 const REDUCTION_BLOCK: usize = 64;
 
 /// A controller in closed loop: MPPI and TransformerMPPI both implement it, so data
@@ -116,9 +118,11 @@ impl Solution {
 /// Model predictive path integral control.
 ///
 /// Every buffer is allocated in [`Mppi::new`]; a planning step allocates nothing. The
-/// samples are rolled out in parallel on the current rayon pool, in chunks of
-/// `chunk_size`, and every reduction runs in a fixed order, so a seed gives bit-identical
-/// plans for any number of threads.
+/// samples live in blocks of [`LANES`] in structure-of-arrays layout; each block is drawn,
+/// clamped, rolled out ([`Dynamics::step_lanes`]) and scored ([`Cost::stage_lanes`]) in
+/// one pass. Blocks run in parallel on the current rayon pool, in chunks of `chunk_size`
+/// samples (rounded up to whole blocks), and every reduction runs in a fixed order, so a
+/// seed gives bit-identical plans for any number of threads.
 pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     config: MppiConfig,
     dynamics: D,
@@ -137,15 +141,18 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     state: Vec<Real>,
     /// U of the current iteration, H × m.
     mean: Vec<Real>,
-    /// The clamped samples V, K × H × m.
-    samples: Vec<Real>,
+    /// The clamped samples V in blocks of `LANES`: block b holds H × m lane vectors, entry
+    /// (b, t·m + i, l) being control i at step t of sample b·LANES + l.
+    samples: Vec<Lanes>,
+    /// Sample costs, collision flags and weights, padded to whole blocks (the padding
+    /// lanes are rolled out but never weighted).
     costs: Vec<Real>,
     collided: Vec<bool>,
     weights: Vec<Real>,
-    /// Two state vectors per sample for the rollout.
-    rollout_states: Vec<Real>,
-    /// Weighted sums of each block of `REDUCTION_BLOCK` samples, H × m each.
-    partial_sums: Vec<Real>,
+    /// Two lane states (n lane vectors each) per block for the rollout.
+    rollout_states: Vec<Lanes>,
+    /// Per-lane weighted sums of each block of `REDUCTION_BLOCK` samples, H × m each.
+    partial_sums: Vec<Lanes>,
     /// The last applied controls (oldest first) for smoothing, and how many are valid.
     applied: Vec<Real>,
     applied_count: usize,
@@ -179,8 +186,18 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
                 });
             }
         }
+        for (field, dim) in [("state_dim", n), ("control_dim", m)] {
+            if dim > MAX_DIM {
+                return Err(ConfigError::Invalid {
+                    field: field.into(),
+                    reason: format!("the planner supports at most {MAX_DIM}, got {dim}"),
+                });
+            }
+        }
         let (k, h) = (config.samples, config.horizon);
         let hm = h * m;
+        let lane_blocks = k.div_ceil(LANES);
+        let padded = lane_blocks * LANES;
         let blocks = k.div_ceil(REDUCTION_BLOCK);
         let half_window = config.smoothing.window / 2;
         let smoother = config
@@ -198,12 +215,12 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             step: 0,
             state: vec![0.0; n],
             mean: vec![0.0; hm],
-            samples: vec![0.0; k * hm],
-            costs: vec![0.0; k],
-            collided: vec![false; k],
-            weights: vec![0.0; k],
-            rollout_states: vec![0.0; k * 2 * n],
-            partial_sums: vec![0.0; blocks * hm],
+            samples: vec![[0.0; LANES]; lane_blocks * hm],
+            costs: vec![0.0; padded],
+            collided: vec![false; padded],
+            weights: vec![0.0; padded],
+            rollout_states: vec![[0.0; LANES]; lane_blocks * 2 * n],
+            partial_sums: vec![[0.0; LANES]; blocks * hm],
             applied: vec![0.0; half_window * m],
             applied_count: 0,
             smoothing_input: vec![0.0; (half_window + h) * m],
@@ -296,30 +313,33 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         &self.mean
     }
 
-    /// The clamped samples V of the last iteration, K × H × m row-major.
-    pub fn samples(&self) -> &[Real] {
-        &self.samples
+    /// K: samples per iteration.
+    pub fn sample_count(&self) -> usize {
+        self.config.samples
     }
 
-    /// Copies the clamped sample V_k of the last iteration (H × m) into `out`.
+    /// Copies the clamped sample V_k of the last iteration (H × m row-major) into `out`.
     pub fn sample(&self, k: usize, out: &mut [Real]) {
         let hm = self.mean.len();
-        out.copy_from_slice(&self.samples[k * hm..(k + 1) * hm]);
+        let block = &self.samples[k / LANES * hm..(k / LANES + 1) * hm];
+        for (o, lanes) in out.iter_mut().zip(block) {
+            *o = lanes[k % LANES];
+        }
     }
 
     /// The sample costs S of the last iteration.
     pub fn costs(&self) -> &[Real] {
-        &self.costs
+        &self.costs[..self.config.samples]
     }
 
     /// The sample weights of the last iteration.
     pub fn weights(&self) -> &[Real] {
-        &self.weights
+        &self.weights[..self.config.samples]
     }
 
     /// Whether each sample's rollout collided in the last iteration.
     pub fn collided(&self) -> &[bool] {
-        &self.collided
+        &self.collided[..self.config.samples]
     }
 
     /// Rolls out `controls` (H × m) from `state` and writes the H visited states
@@ -356,7 +376,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     fn iterate(&mut self, iteration: u64) -> bool {
         let (m, n) = (self.control_dim, self.state_dim);
         let hm = self.mean.len();
-        let chunk = self.config.chunk_size;
+        let blocks_per_chunk = self.config.chunk_size.div_ceil(LANES);
         let rollout = Rollout {
             dynamics: &self.dynamics,
             cost: &self.cost,
@@ -373,57 +393,76 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             control_dim: m,
         };
         self.samples
-            .par_chunks_mut(chunk * hm)
-            .zip(self.costs.par_chunks_mut(chunk))
-            .zip(self.collided.par_chunks_mut(chunk))
-            .zip(self.rollout_states.par_chunks_mut(chunk * 2 * n))
+            .par_chunks_mut(blocks_per_chunk * hm)
+            .zip(self.costs.par_chunks_mut(blocks_per_chunk * LANES))
+            .zip(self.collided.par_chunks_mut(blocks_per_chunk * LANES))
+            .zip(self.rollout_states.par_chunks_mut(blocks_per_chunk * 2 * n))
             .enumerate()
             .for_each(|(c, (((samples, costs), collided), states))| {
-                for (j, ((v, cost), hit)) in samples
+                for (b, (((v, cost), hit), scratch)) in samples
                     .chunks_exact_mut(hm)
-                    .zip(costs.iter_mut())
-                    .zip(collided.iter_mut())
+                    .zip(costs.as_chunks_mut().0)
+                    .zip(collided.as_chunks_mut().0)
+                    .zip(states.chunks_exact_mut(2 * n))
                     .enumerate()
                 {
-                    let scratch = &mut states[j * 2 * n..(j + 1) * 2 * n];
-                    (*cost, *hit) = rollout.sample(c * chunk + j, v, scratch);
+                    (*cost, *hit) = rollout.block((c * blocks_per_chunk + b) * LANES, v, scratch);
                 }
             });
 
-        let stats = softmax_weights(&self.costs, self.config.temperature, &mut self.weights);
-        let collisions = self.collided.iter().filter(|&&c| c).count();
+        let k = self.config.samples;
+        let stats = softmax_weights(
+            &self.costs[..k],
+            self.config.temperature,
+            &mut self.weights[..k],
+        );
+        let collisions = self.collided[..k].iter().filter(|&&c| c).count();
         let s = &mut self.solution;
         s.finite_samples = stats.finite;
         s.min_cost = stats.min_cost;
         s.mean_cost = stats.mean_cost;
         s.effective_sample_size = stats.effective_sample_size;
-        s.collision_share = collisions as Real / self.costs.len() as Real;
+        s.collision_share = collisions as Real / k as Real;
         if stats.finite == 0 {
             return false;
         }
 
-        // U* = Σ_k w_k V_k: partial sums over fixed blocks of samples in parallel, then
-        // the blocks in order. The blocks do not follow `chunk_size`, so neither the
-        // thread count nor the chunking changes a bit of the plan.
+        // U* = Σ_k w_k V_k: per-lane partial sums over fixed blocks of samples in
+        // parallel, then the blocks and lanes in order. The blocks do not follow
+        // `chunk_size`, so neither the thread count nor the chunking changes a bit of the
+        // plan. Lane blocks whose weights are all zero add nothing and are skipped.
         self.partial_sums
             .par_chunks_mut(hm)
-            .zip(self.samples.par_chunks(REDUCTION_BLOCK * hm))
+            .zip(self.samples.par_chunks(REDUCTION_BLOCK / LANES * hm))
             .zip(self.weights.par_chunks(REDUCTION_BLOCK))
             .for_each(|((partial, samples), weights)| {
-                partial.fill(0.0);
-                for (v, &w) in samples.chunks_exact(hm).zip(weights) {
-                    if w != 0.0 {
-                        for (p, &x) in partial.iter_mut().zip(v) {
-                            *p += w * x;
-                        }
+                // The lane blocks with a non-zero weight, in order.
+                let mut active = [(&[0.0; LANES], &samples[..0]); REDUCTION_BLOCK / LANES];
+                let mut count = 0;
+                for (v, w) in samples.chunks_exact(hm).zip(weights.as_chunks::<LANES>().0) {
+                    if w.iter().any(|&x| x != 0.0) {
+                        active[count] = (w, v);
+                        count += 1;
                     }
+                }
+                // Entry by entry, accumulating over the blocks in order: the inner loop
+                // carries the sum, so the compiler vectorises across the lanes (not
+                // across entries, which would need transposes).
+                for (j, p) in partial.iter_mut().enumerate() {
+                    let mut sum = [0.0; LANES];
+                    for (w, v) in &active[..count] {
+                        sum = std::array::from_fn(|l| sum[l] + w[l] * v[j][l]);
+                    }
+                    *p = sum;
                 }
             });
         let plan = &mut self.solution.plan;
         plan.fill(0.0);
         for partial in self.partial_sums.chunks_exact(hm) {
-            for (p, &x) in plan.iter_mut().zip(partial) {
-                *p += x;
+            for (p, x) in plan.iter_mut().zip(partial) {
+                for &lane in x {
+                    *p += lane;
+                }
             }
         }
         if let Some(sg) = &self.smoother {
@@ -461,44 +500,68 @@ struct Rollout<'a, D, C> {
 }
 
 impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
-    /// Draws sample `k` into `v` (clamped), rolls it out and returns (S_k, collided).
+    /// Draws the block of samples `first ..= first + LANES − 1` into `v` (clamped), rolls
+    /// them out and returns their costs S and collision flags.
     #[inline]
-    fn sample(&self, k: usize, v: &mut [Real], scratch: &mut [Real]) -> (Real, bool) {
+    fn block(
+        &self,
+        first: usize,
+        v: &mut [Lanes],
+        scratch: &mut [Lanes],
+    ) -> (Lanes, [bool; LANES]) {
         let m = self.control_dim;
-        Stream::new(stream_key(self.seed, self.step, self.iteration, k as u64)).fill_normal(v);
-        let around_mean = k < self.mean_samples;
+        let keys = std::array::from_fn(|l| {
+            stream_key(self.seed, self.step, self.iteration, (first + l) as u64)
+        });
+        fill_normal_lanes(&keys, v);
+        // 1 for the lanes sampled around the mean, 0 for the pure-noise ones.
+        let around_mean: Lanes = std::array::from_fn(|l| {
+            if first + l < self.mean_samples {
+                1.0
+            } else {
+                0.0
+            }
+        });
         for (u_t, mean_t) in v.chunks_exact_mut(m).zip(self.mean.chunks_exact(m)) {
             for i in 0..m {
-                let centre = if around_mean { mean_t[i] } else { 0.0 };
-                u_t[i] = centre + self.sigma[i] * u_t[i];
+                let (lo, hi, sigma) = (self.bounds.lower[i], self.bounds.upper[i], self.sigma[i]);
+                for l in 0..LANES {
+                    // (The mean is finite, so 0 · mean = 0.) `clamp` compiles to one
+                    // min and one max per lane.
+                    let centre = around_mean[l] * mean_t[i];
+                    u_t[i][l] = (centre + sigma * u_t[i][l]).clamp(lo, hi);
+                }
             }
         }
-        self.bounds.clamp(v);
 
         let n = self.state.len();
         let (mut current, mut next) = scratch.split_at_mut(n);
-        current.copy_from_slice(self.state);
-        let mut total = 0.0;
-        let mut collided = false;
+        for (lanes, &x) in current.iter_mut().zip(self.state) {
+            *lanes = [x; LANES];
+        }
+        let mut total = [0.0; LANES];
+        let mut collided = [false; LANES];
         for (t, u) in v.chunks_exact(m).enumerate() {
-            self.dynamics.step(current, u, next);
-            let (c, hit) = self.cost.stage_with_collision(next, u, t);
-            total += c;
-            collided |= hit;
+            self.dynamics.step_lanes(current, u, next);
+            self.cost.stage_lanes(next, u, t, &mut total, &mut collided);
             std::mem::swap(&mut current, &mut next);
         }
-        total += self.cost.terminal(current);
+        self.cost.terminal_lanes(current, &mut total);
 
         if let Some(lambda) = self.control_cost {
             // λ Σ_t U_tᵀ Σ⁻¹ ε_t with ε the effective (post-clamp) noise V − centre.
-            let mut term = 0.0;
+            let mut term = [0.0; LANES];
             for (u_t, mean_t) in v.chunks_exact(m).zip(self.mean.chunks_exact(m)) {
                 for i in 0..m {
-                    let centre = if around_mean { mean_t[i] } else { 0.0 };
-                    term += mean_t[i] * self.inverse_variance[i] * (u_t[i] - centre);
+                    let scale = mean_t[i] * self.inverse_variance[i];
+                    for l in 0..LANES {
+                        term[l] += scale * (u_t[i][l] - around_mean[l] * mean_t[i]);
+                    }
                 }
             }
-            total += lambda * term;
+            for l in 0..LANES {
+                total[l] += lambda * term[l];
+            }
         }
         (total, collided)
     }

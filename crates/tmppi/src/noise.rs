@@ -1,7 +1,14 @@
 //! Counter-based Gaussian noise: every sample has its own random stream, derived from
 //! (seed, step, iteration, sample), so the noise never depends on the thread that draws it.
+//!
+//! Draw i of the stream with key k is the 64-bit word mix64(k + (i + 1)γ) (SplitMix64 in
+//! counter mode). Each word gives one standard normal pair by Box–Muller on two 24-bit
+//! uniforms, evaluated with branch-free polynomials (no libm), so
+//! [`fill_normal_lanes`] draws [`LANES`] streams at once in SIMD and equals
+//! [`Stream::fill_normal`] lane by lane, bit for bit.
 
-use crate::Real;
+use crate::fastmath::{rotate_quadrant, sin_cos_reduced};
+use crate::{LANES, Lanes, Real};
 
 const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 
@@ -55,18 +62,10 @@ impl Stream {
         low + (high - low) * self.next_f64()
     }
 
-    /// Two independent standard normal draws (Box–Muller on two 24-bit uniforms taken
-    /// from one 64-bit draw).
+    /// Two independent standard normal draws (Box–Muller on one 64-bit draw).
     #[inline]
     pub fn normal_pair(&mut self) -> (Real, Real) {
-        const SCALE: Real = 1.0 / (1u32 << 24) as Real;
-        let bits = self.next_u64();
-        // u1 in (0, 1] so that ln(u1) is finite; u2 in [0, 1).
-        let u1 = ((bits >> 40) as Real + 1.0) * SCALE;
-        let u2 = ((bits >> 16) & 0xFF_FFFF) as Real * SCALE;
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (std::f32::consts::TAU * u2).sin_cos();
-        (r * c, r * s)
+        normal_pair(self.next_u64())
     }
 
     /// Fills `out` with standard normal draws.
@@ -81,6 +80,94 @@ impl Stream {
         if let [last] = pairs.into_remainder() {
             *last = self.normal_pair().0;
         }
+    }
+}
+
+/// ln x for positive normal x: x = 2^e·m with m in [√½, √2), and ln m = y·P(y) for
+/// y = m − 1 with P of degree 7, least-squares fitted on Chebyshev nodes (absolute error
+/// below 10⁻⁷ in f32; no division).
+#[inline(always)]
+fn ln_unit(x: Real) -> Real {
+    const P: [Real; 8] = [
+        0.999_999_94,
+        -0.500_003_6,
+        0.333_351_14,
+        -0.249_700_71,
+        0.198_985_65,
+        -0.172_470_14,
+        0.162_341_9,
+        -0.101_340_57,
+    ];
+    let bits = x.to_bits();
+    let exponent = ((bits >> 23) as i32 - 127) as Real;
+    let m = Real::from_bits((bits & 0x007F_FFFF) | 0x3F80_0000);
+    let high = m > std::f32::consts::SQRT_2;
+    let m = if high { 0.5 * m } else { m };
+    let exponent = if high { exponent + 1.0 } else { exponent };
+    let y = m - 1.0;
+    let mut p = P[7];
+    for &c in P[..7].iter().rev() {
+        p = p * y + c;
+    }
+    exponent * std::f32::consts::LN_2 + y * p
+}
+
+/// The standard normal pair of one random 64-bit word: Box–Muller on u₁ ∈ (0, 1] from
+/// the top 24 bits and an angle from the next 24 (2 bits pick the quadrant, 22 the angle
+/// inside it).
+#[inline(always)]
+pub fn normal_pair(bits: u64) -> (Real, Real) {
+    let (radial, angular) = split_bits(bits);
+    box_muller(radial, angular)
+}
+
+/// The two 24-bit halves of a draw that Box–Muller uses (the top 48 bits).
+#[inline(always)]
+fn split_bits(bits: u64) -> (u32, u32) {
+    ((bits >> 40) as u32, ((bits >> 16) & 0xFF_FFFF) as u32)
+}
+
+/// Box–Muller on the radial and angular 24-bit integers of one draw.
+#[inline(always)]
+fn box_muller(radial: u32, angular: u32) -> (Real, Real) {
+    const SCALE_24: Real = 1.0 / (1u32 << 24) as Real;
+    const SCALE_22: Real = 1.0 / (1u32 << 22) as Real;
+    let u1 = (radial as i32 as Real + 1.0) * SCALE_24;
+    let r = (-2.0 * ln_unit(u1)).sqrt();
+    // θ uniform in [−π/4, π/4) and a quarter turn q: φ = θ + qπ/2 is uniform on the circle.
+    let theta =
+        ((angular & 0x3F_FFFF) as i32 as Real * SCALE_22 - 0.5) * std::f32::consts::FRAC_PI_2;
+    let (s, c) = sin_cos_reduced(theta);
+    let (s, c) = rotate_quadrant(s, c, angular >> 22);
+    (r * c, r * s)
+}
+
+/// Fills `out[j][l]` with draw j of the stream `keys[l]`: lane l of the result equals
+/// `Stream::new(keys[l]).fill_normal(..)` bit for bit, computed for all lanes at once.
+#[inline]
+pub fn fill_normal_lanes(keys: &[u64; LANES], out: &mut [Lanes]) {
+    let mut counters = *keys;
+    let (pairs, rest) = out.as_chunks_mut::<2>();
+    for [first, second] in pairs.iter_mut() {
+        draw_lanes(&mut counters, first, second);
+    }
+    if let [last] = rest {
+        draw_lanes(&mut counters, last, &mut [0.0; LANES]);
+    }
+}
+
+/// The next normal pair of each lane's stream. The integer hashing (4 lanes of u64 per
+/// vector) and the float Box–Muller (8 lanes of f32) run as separate loops, so each gets
+/// its own vector width.
+#[inline(always)]
+fn draw_lanes(counters: &mut [u64; LANES], first: &mut Lanes, second: &mut Lanes) {
+    let (mut radial, mut angular) = ([0u32; LANES], [0u32; LANES]);
+    for l in 0..LANES {
+        counters[l] = counters[l].wrapping_add(GOLDEN_GAMMA);
+        (radial[l], angular[l]) = split_bits(mix64(counters[l]));
+    }
+    for l in 0..LANES {
+        (first[l], second[l]) = box_muller(radial[l], angular[l]);
     }
 }
 
@@ -101,6 +188,56 @@ mod tests {
         assert!((var - 1.0).abs() < 0.01, "variance {var}");
         assert!((kurt - 3.0).abs() < 0.05, "kurtosis {kurt}");
         assert!(buf.iter().all(|x| x.is_finite()));
+    }
+
+    #[test]
+    fn lanes_equal_scalar_streams() {
+        let keys: [u64; LANES] = std::array::from_fn(|l| stream_key(1, 2, 0, l as u64));
+        for len in [1, 2, 7, 40] {
+            let mut lanes = vec![[0.0; LANES]; len];
+            fill_normal_lanes(&keys, &mut lanes);
+            for (l, &key) in keys.iter().enumerate() {
+                let mut scalar = vec![0.0; len];
+                Stream::new(key).fill_normal(&mut scalar);
+                for j in 0..len {
+                    assert_eq!(
+                        lanes[j][l].to_bits(),
+                        scalar[j].to_bits(),
+                        "draw {j} lane {l}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn ln_is_accurate_on_the_grid_of_uniforms() {
+        let mut worst: f64 = 0.0;
+        for i in (1..=1u32 << 24)
+            .step_by(97)
+            .chain([1, 2, (1 << 24) - 1, 1 << 24])
+        {
+            let x = i as Real / (1u32 << 24) as Real;
+            let exact = f64::from(x).ln();
+            worst = worst.max((f64::from(ln_unit(x)) - exact).abs() / exact.abs().max(1e-3));
+        }
+        assert!(worst < 3e-7, "worst error {worst}");
+        assert!(ln_unit(1.0).abs() < 1e-7);
+    }
+
+    #[test]
+    fn the_angles_cover_the_circle_uniformly() {
+        // Each quarter of the circle gets a quarter of the draws.
+        let mut s = Stream::new(3);
+        let mut quarters = [0usize; 4];
+        let n = 100_000;
+        for _ in 0..n {
+            let (x, y) = s.normal_pair();
+            quarters[usize::from(x < 0.0) * 2 + usize::from(y < 0.0)] += 1;
+        }
+        for q in quarters {
+            assert!((q as f64 / n as f64 - 0.25).abs() < 0.01, "{quarters:?}");
+        }
     }
 
     #[test]

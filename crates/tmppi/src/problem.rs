@@ -2,6 +2,25 @@
 
 use crate::Real;
 
+/// Samples rolled out together: the planner keeps them in structure-of-arrays layout,
+/// `x[i][l]` being entry i of lane l, so a loop over lanes vectorises.
+pub const LANES: usize = 8;
+
+/// One value per lane.
+pub type Lanes = [Real; LANES];
+
+/// The largest state and control dimension the default lane-wise methods support (they
+/// copy one lane at a time into buffers on the stack); [`crate::Mppi::new`] checks it.
+pub const MAX_DIM: usize = 64;
+
+/// Copies lane `l` of `lanes` into `out`.
+#[inline(always)]
+fn gather(lanes: &[Lanes], l: usize, out: &mut [Real]) {
+    for (o, x) in out.iter_mut().zip(lanes) {
+        *o = x[l];
+    }
+}
+
 /// Lower and upper bounds of each control dimension (inclusive).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControlBounds {
@@ -73,6 +92,26 @@ pub trait Dynamics: Sync {
 
     /// Writes f(state, control) into `next`. `next` never aliases `state`.
     fn step(&self, state: &[Real], control: &[Real], next: &mut [Real]);
+
+    /// [`Dynamics::step`] for [`LANES`] samples at once, in structure-of-arrays layout:
+    /// `state[i][l]` is entry i of lane l (`state.len()` = n, `control.len()` = m).
+    ///
+    /// The planner only calls this one. The default steps lane by lane; override it with
+    /// a branch-free loop over the lanes (the same arithmetic as `step`) so the compiler
+    /// vectorises it.
+    #[inline]
+    fn step_lanes(&self, state: &[Lanes], control: &[Lanes], next: &mut [Lanes]) {
+        let (n, m) = (state.len(), control.len());
+        let (mut x, mut u, mut y) = ([0.0; MAX_DIM], [0.0; MAX_DIM], [0.0; MAX_DIM]);
+        for l in 0..LANES {
+            gather(state, l, &mut x[..n]);
+            gather(control, l, &mut u[..m]);
+            self.step(&x[..n], &u[..m], &mut y[..n]);
+            for (lanes, &v) in next.iter_mut().zip(&y[..n]) {
+                lanes[l] = v;
+            }
+        }
+    }
 }
 
 /// The cost of one rolled-out sample: S = Σ_t c(x_{t+1}, u_t, t) + terminal(x_H).
@@ -93,6 +132,42 @@ pub trait Cost: Sync {
     fn stage_with_collision(&self, next: &[Real], control: &[Real], t: usize) -> (Real, bool) {
         (self.stage(next, control, t), false)
     }
+
+    /// [`Cost::stage_with_collision`] for [`LANES`] samples at once (layout as in
+    /// [`Dynamics::step_lanes`]): adds each lane's stage cost to `cost[l]` and sets
+    /// `collided[l]` when its state collides.
+    ///
+    /// The planner only calls this one. The default works lane by lane; override it with
+    /// a branch-free loop over the lanes so the compiler vectorises it.
+    #[inline]
+    fn stage_lanes(
+        &self,
+        next: &[Lanes],
+        control: &[Lanes],
+        t: usize,
+        cost: &mut Lanes,
+        collided: &mut [bool; LANES],
+    ) {
+        let (n, m) = (next.len(), control.len());
+        let (mut x, mut u) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
+        for l in 0..LANES {
+            gather(next, l, &mut x[..n]);
+            gather(control, l, &mut u[..m]);
+            let (c, hit) = self.stage_with_collision(&x[..n], &u[..m], t);
+            cost[l] += c;
+            collided[l] |= hit;
+        }
+    }
+
+    /// Adds [`Cost::terminal`] of each lane's last state to `cost[l]`.
+    #[inline]
+    fn terminal_lanes(&self, last: &[Lanes], cost: &mut Lanes) {
+        let mut x = [0.0; MAX_DIM];
+        for (l, c) in cost.iter_mut().enumerate() {
+            gather(last, l, &mut x[..last.len()]);
+            *c += self.terminal(&x[..last.len()]);
+        }
+    }
 }
 
 impl<T: Dynamics + ?Sized> Dynamics for &T {
@@ -108,6 +183,10 @@ impl<T: Dynamics + ?Sized> Dynamics for &T {
     fn step(&self, state: &[Real], control: &[Real], next: &mut [Real]) {
         (**self).step(state, control, next)
     }
+    #[inline]
+    fn step_lanes(&self, state: &[Lanes], control: &[Lanes], next: &mut [Lanes]) {
+        (**self).step_lanes(state, control, next)
+    }
 }
 
 impl<T: Cost + ?Sized> Cost for &T {
@@ -119,5 +198,20 @@ impl<T: Cost + ?Sized> Cost for &T {
     }
     fn stage_with_collision(&self, next: &[Real], control: &[Real], t: usize) -> (Real, bool) {
         (**self).stage_with_collision(next, control, t)
+    }
+    #[inline]
+    fn stage_lanes(
+        &self,
+        next: &[Lanes],
+        control: &[Lanes],
+        t: usize,
+        cost: &mut Lanes,
+        collided: &mut [bool; LANES],
+    ) {
+        (**self).stage_lanes(next, control, t, cost, collided)
+    }
+    #[inline]
+    fn terminal_lanes(&self, last: &[Lanes], cost: &mut Lanes) {
+        (**self).terminal_lanes(last, cost)
     }
 }

@@ -246,7 +246,9 @@ fn pure_noise_share_is_centred_on_zero() {
     mppi.reset(0);
     mppi.command(&[-9.0, -9.0, 0.8]).unwrap();
     let hm = 20 * 2;
-    for (k, v) in mppi.samples().chunks_exact(hm).enumerate() {
+    let mut v = vec![0.0; hm];
+    for k in 0..mppi.sample_count() {
+        mppi.sample(k, &mut v);
         let centre = if k < 40 { [1.5, 0.5] } else { [0.0, 0.0] };
         for u in v.chunks_exact(2) {
             assert!((u[0] - centre[0]).abs() < 0.01 && (u[1] - centre[1]).abs() < 0.01);
@@ -419,7 +421,11 @@ proptest! {
         mppi.reset(seed);
         for _ in 0..3 {
             mppi.command(&[1.0, -1.0]).unwrap();
-            prop_assert!(bounds.contains(mppi.samples()));
+            let mut v = vec![0.0; 8 * 2];
+            for k in 0..mppi.sample_count() {
+                mppi.sample(k, &mut v);
+                prop_assert!(bounds.contains(&v));
+            }
             prop_assert!(bounds.contains(&mppi.solution().plan));
         }
         prop_assert!(!mppi.dynamics().violated.load(Ordering::Relaxed));

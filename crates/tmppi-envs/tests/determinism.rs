@@ -1,0 +1,72 @@
+//! The tasks' vectorised planning is deterministic: 1 and 2 threads, and any chunk size,
+//! give bit-identical plans, costs and weights.
+
+use std::sync::Arc;
+
+use tmppi::{Mppi, MppiConfig};
+use tmppi_envs::episode::{Env, Policy};
+use tmppi_envs::nav2d::{NavConfig, NavEnv};
+use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
+use tmppi_envs::track::Track;
+
+/// The bits of every plan, cost and weight over `steps` closed-loop steps.
+fn trace<E>(mut env: E, samples: usize, chunk_size: usize, threads: usize) -> Vec<u32>
+where
+    E: Env + Send,
+    E::Dynamics: Send,
+    E::Cost: Send,
+{
+    let config = MppiConfig {
+        samples,
+        chunk_size,
+        ..env.default_mppi()
+    };
+    let horizon = config.horizon;
+    let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(horizon)).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    Policy::<E>::reset(&mut mppi, 7);
+    let mut bits = Vec::new();
+    pool.install(|| {
+        for _ in 0..6 {
+            let u = Policy::<E>::act(&mut mppi, &env).unwrap().to_vec();
+            bits.extend(
+                Policy::<E>::solution(&mppi)
+                    .plan
+                    .iter()
+                    .map(|x| x.to_bits()),
+            );
+            bits.extend(mppi.costs().iter().map(|x| x.to_bits()));
+            bits.extend(mppi.weights().iter().map(|x| x.to_bits()));
+            env.step(&u);
+        }
+    });
+    bits
+}
+
+#[test]
+fn navigation_plans_do_not_depend_on_threads_or_chunks() {
+    let env = || {
+        let config = NavConfig {
+            moving_obstacles: 3,
+            predict_motion: true,
+        };
+        NavEnv::new(config, 5).unwrap()
+    };
+    // 203 samples: a partial last block of lanes.
+    let reference = trace(env(), 203, 64, 1);
+    assert_eq!(trace(env(), 203, 64, 2), reference);
+    assert_eq!(trace(env(), 203, 13, 2), reference);
+    assert_eq!(trace(env(), 203, 1, 2), reference);
+}
+
+#[test]
+fn racing_plans_do_not_depend_on_threads_or_chunks() {
+    let circuit = Arc::new(Circuit::new(Track::builtin()));
+    let env = || RacingEnv::new(RacingConfig::default(), circuit.clone(), 2).unwrap();
+    let reference = trace(env(), 517, 256, 1);
+    assert_eq!(trace(env(), 517, 256, 2), reference);
+    assert_eq!(trace(env(), 517, 40, 2), reference);
+}

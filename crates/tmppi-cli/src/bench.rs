@@ -22,6 +22,8 @@ use crate::files::{write_atomic, write_json};
 
 /// Samples in the exported planning step.
 const EXPORT_SAMPLES: usize = 256;
+/// The last closed-loop step that may be exported.
+const EXPORT_STEPS: usize = 60;
 
 /// Which problems to time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -100,8 +102,8 @@ fn time_planning<E: Env>(
     Ok((quantile(&times, 0.5), quantile(&times, 0.9), horizon))
 }
 
-/// Plans a few steps of `env` with K = [`EXPORT_SAMPLES`], then writes the last planning
-/// step to `dir`: `T.json` (the problem, our costs and plan), `T-samples.f32` (the clamped
+/// Plans `env` in closed loop with K = [`EXPORT_SAMPLES`] until a step where samples
+/// collide, then writes that planning step to `dir`: `T.json` (the problem, our costs and plan), `T-samples.f32` (the clamped
 /// samples V, K × H × m little-endian) and `T-grid.u8` (the planner's grid).
 /// `describe` gives the planning cost's grid and the task's own fields.
 fn export_step<E: Env>(
@@ -116,12 +118,20 @@ fn export_step<E: Env>(
     let (k, h) = (config.samples, config.horizon);
     let mut mppi = Mppi::new(config.clone(), env.dynamics(), env.planning_cost(h))?;
     Policy::<E>::reset(&mut mppi, 0);
-    for _ in 0..4 {
+    // The first step from step 4 on where at least 5% of the samples collide, so the
+    // check covers the collision test too (or step 60).
+    let mut state = env.state().to_vec();
+    for step in 0..=EXPORT_STEPS {
+        state.copy_from_slice(env.state());
         let u = Policy::<E>::act(&mut mppi, &env)?.to_vec();
-        env.step(&u);
+        let collisions = Policy::<E>::solution(&mppi).collision_share;
+        if step == EXPORT_STEPS || (step >= 4 && collisions >= 0.05) {
+            break;
+        }
+        if env.step(&u).progress != Progress::Running {
+            anyhow::bail!("the {} episode ended before the exported step", env.name());
+        }
     }
-    let state = env.state().to_vec();
-    Policy::<E>::act(&mut mppi, &env)?;
     let m = mppi.bounds().dim();
     let mut samples = Vec::with_capacity(k * h * m * 4);
     let mut v = vec![0.0; h * m];

@@ -9,7 +9,7 @@
 use serde::{Deserialize, Serialize};
 use tmppi::fastmath::sin_cos;
 use tmppi::noise::{Stream, mix64};
-use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, MppiConfig, Real};
+use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, Mask, MppiConfig, Real};
 
 use crate::episode::{Env, Progress, StepResult};
 use crate::grid::OccupancyGrid;
@@ -183,7 +183,7 @@ impl Cost for NavCost {
         _control: &[Lanes],
         t: usize,
         cost: &mut Lanes,
-        collided: &mut [bool; LANES],
+        collided: &mut Mask,
     ) {
         let (px, py) = (&next[0], &next[1]);
         let hit = self.collide_lanes(px, py, t);
@@ -191,7 +191,7 @@ impl Cost for NavCost {
             cost[l] += stage_cost([px[l], py[l]], hit[l] != 0);
         }
         for l in 0..LANES {
-            collided[l] |= hit[l] != 0;
+            collided[l] |= hit[l];
         }
     }
 }
@@ -389,7 +389,7 @@ mod tests {
             let mut next = [[0.0; LANES]; 3];
             NavDynamics.step_lanes(&x, &u, &mut next);
             let t = round % 20;
-            let (mut total, mut hit) = ([0.0; LANES], [false; LANES]);
+            let (mut total, mut hit) = ([0.0; LANES], [0; LANES]);
             cost.stage_lanes(&next, &u, t, &mut total, &mut hit);
             for l in 0..LANES {
                 let mut scalar = [0.0; 3];
@@ -402,7 +402,7 @@ mod tests {
                     assert_eq!(next[i][l].to_bits(), scalar[i].to_bits(), "state {i}");
                 }
                 let (c, h) = cost.stage_with_collision(&scalar, &[u[0][l], u[1][l]], t);
-                assert_eq!((total[l].to_bits(), hit[l]), (c.to_bits(), h));
+                assert_eq!((total[l].to_bits(), hit[l] != 0), (c.to_bits(), h));
             }
         }
     }

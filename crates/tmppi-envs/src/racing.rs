@@ -20,7 +20,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 use tmppi::fastmath::sin_cos;
-use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, MppiConfig, Real};
+use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, Mask, MppiConfig, Real};
 
 use crate::episode::{Env, Progress, StepResult};
 use crate::grid::OccupancyGrid;
@@ -31,6 +31,8 @@ use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
 
 /// Wheelbase (m).
 pub const WHEELBASE: Real = 1.0;
+/// Steering limit (rad); the dynamics clamp δ to it.
+pub const MAX_STEER: Real = 0.25;
 /// Speed limit (m/s), also the reference speed.
 pub const MAX_SPEED: Real = 8.0;
 /// Step budget.
@@ -143,7 +145,7 @@ impl Dynamics for RacingDynamics {
         2
     }
     fn control_bounds(&self) -> ControlBounds {
-        ControlBounds::new(&[(-2.0, 2.0), (-0.25, 0.25)])
+        ControlBounds::new(&[(-2.0, 2.0), (-MAX_STEER, MAX_STEER)])
     }
     #[inline]
     fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
@@ -163,15 +165,19 @@ impl Dynamics for RacingDynamics {
 }
 
 /// One bicycle step, branch-free (shared by the scalar and the lane-wise dynamics, so
-/// they agree bit for bit).
+/// they agree bit for bit). The steering angle is limited to ±[`MAX_STEER`] (as the
+/// control bounds are), so tan δ is its Taylor series to δ⁹ (error below 3·10⁻⁹).
 #[inline(always)]
 fn bicycle([px, py, th, v]: [Real; 4], [a, delta]: [Real; 2]) -> [Real; 4] {
     let (s, c) = sin_cos(th);
-    let (sd, cd) = sin_cos(delta);
+    let d = delta.clamp(-MAX_STEER, MAX_STEER);
+    let d2 = d * d;
+    let tan =
+        d + d * d2 * (1.0 / 3.0 + d2 * (2.0 / 15.0 + d2 * (17.0 / 315.0 + d2 * (62.0 / 2835.0))));
     [
         (px + v * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
         (py + v * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
-        wrap_angle(th + v * (sd / cd) / WHEELBASE * DT),
+        wrap_angle(th + v * tan / WHEELBASE * DT),
         (v + a * DT).clamp(-MAX_SPEED, MAX_SPEED),
     ]
 }
@@ -290,7 +296,7 @@ impl Cost for RacingCost {
         _control: &[Lanes],
         t: usize,
         cost: &mut Lanes,
-        collided: &mut [bool; LANES],
+        collided: &mut Mask,
     ) {
         let [px, py, th, v] = &next[..4] else {
             unreachable!("four states");
@@ -302,7 +308,7 @@ impl Cost for RacingCost {
             cost[l] += tracking + if hit[l] != 0 { COLLISION_PENALTY } else { 0.0 };
         }
         for l in 0..LANES {
-            collided[l] |= hit[l] != 0;
+            collided[l] |= hit[l];
         }
     }
 }
@@ -525,6 +531,17 @@ mod tests {
         assert!((next[1] - (2.0 + 5.0 * 0.3f32.sin() * 0.1)).abs() < 1e-6);
         assert!((next[2] - (0.3 + 5.0 * 0.2f32.tan() * 0.1)).abs() < 1e-6);
         assert!((next[3] - 5.1).abs() < 1e-6);
+        for i in -25..=25 {
+            let delta = i as Real * 0.01;
+            RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, delta], &mut next);
+            let exact = 0.3 + 5.0 * f64::from(delta).tan() * 0.1;
+            assert!((f64::from(next[2]) - exact).abs() < 1e-6, "δ = {delta}");
+        }
+        // Steering beyond the limit is clamped to it.
+        let mut limited = [0.0; 4];
+        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, 0.4], &mut next);
+        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, MAX_STEER], &mut limited);
+        assert_eq!(next, limited);
         RacingDynamics.step(&[39.9, 0.0, 0.0, 8.0], &[2.0, 0.0], &mut next);
         assert_eq!(next[0], 40.0);
         assert_eq!(next[3], 8.0);
@@ -554,7 +571,7 @@ mod tests {
             let mut next = [[0.0; LANES]; 4];
             RacingDynamics.step_lanes(&x, &u, &mut next);
             let t = round % 25;
-            let (mut total, mut hit) = ([0.0; LANES], [false; LANES]);
+            let (mut total, mut hit) = ([0.0; LANES], [0; LANES]);
             cost.stage_lanes(&next, &u, t, &mut total, &mut hit);
             for l in 0..LANES {
                 let mut scalar = [0.0; 4];
@@ -564,7 +581,7 @@ mod tests {
                     assert_eq!(next[i][l].to_bits(), scalar[i].to_bits(), "state {i}");
                 }
                 let (c, h) = cost.stage_with_collision(&scalar, &[u[0][l], u[1][l]], t);
-                assert_eq!((total[l].to_bits(), hit[l]), (c.to_bits(), h));
+                assert_eq!((total[l].to_bits(), hit[l] != 0), (c.to_bits(), h));
             }
         }
     }

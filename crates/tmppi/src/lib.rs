@@ -62,7 +62,7 @@ pub mod weights;
 
 pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
 pub use mppi::{Controller, Mppi, Solution, StateError, Status};
-pub use problem::{ControlBounds, Cost, Dynamics, LANES, Lanes, MAX_DIM};
+pub use problem::{ControlBounds, Cost, Dynamics, LANES, Lanes, MAX_DIM, Mask};
 pub use warm_start::{Previous, Shift, WarmStart, Zero};
 
 /// The floating-point type of states, controls and costs.

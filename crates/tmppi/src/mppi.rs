@@ -522,14 +522,18 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
                 0.0
             }
         });
+        let per_control = || {
+            let bounds = self.bounds.lower.iter().zip(&self.bounds.upper);
+            bounds.zip(self.sigma)
+        };
         for (u_t, mean_t) in v.chunks_exact_mut(m).zip(self.mean.chunks_exact(m)) {
-            for i in 0..m {
-                let (lo, hi, sigma) = (self.bounds.lower[i], self.bounds.upper[i], self.sigma[i]);
+            for ((u, &mean), ((&lo, &hi), &sigma)) in u_t.iter_mut().zip(mean_t).zip(per_control())
+            {
                 for l in 0..LANES {
                     // (The mean is finite, so 0 · mean = 0.) `clamp` compiles to one
                     // min and one max per lane.
-                    let centre = around_mean[l] * mean_t[i];
-                    u_t[i][l] = (centre + sigma * u_t[i][l]).clamp(lo, hi);
+                    let centre = around_mean[l] * mean;
+                    u[l] = (centre + sigma * u[l]).clamp(lo, hi);
                 }
             }
         }
@@ -540,7 +544,7 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
             *lanes = [x; LANES];
         }
         let mut total = [0.0; LANES];
-        let mut collided = [false; LANES];
+        let mut collided = [0; LANES];
         for (t, u) in v.chunks_exact(m).enumerate() {
             self.dynamics.step_lanes(current, u, next);
             self.cost.stage_lanes(next, u, t, &mut total, &mut collided);
@@ -563,7 +567,7 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
                 total[l] += lambda * term[l];
             }
         }
-        (total, collided)
+        (total, collided.map(|c| c != 0))
     }
 }
 

@@ -9,6 +9,10 @@ pub const LANES: usize = 8;
 /// One value per lane.
 pub type Lanes = [Real; LANES];
 
+/// One flag per lane: 0 is false, anything else true. (Integers rather than `bool`s,
+/// which the compiler moves between vector and scalar registers one byte at a time.)
+pub type Mask = [u32; LANES];
+
 /// The largest state and control dimension the default lane-wise methods support (they
 /// copy one lane at a time into buffers on the stack); [`crate::Mppi::new`] checks it.
 pub const MAX_DIM: usize = 64;
@@ -134,8 +138,8 @@ pub trait Cost: Sync {
     }
 
     /// [`Cost::stage_with_collision`] for [`LANES`] samples at once (layout as in
-    /// [`Dynamics::step_lanes`]): adds each lane's stage cost to `cost[l]` and sets
-    /// `collided[l]` when its state collides.
+    /// [`Dynamics::step_lanes`]): adds each lane's stage cost to `cost[l]` and makes
+    /// `collided[l]` non-zero when its state collides (never clearing it).
     ///
     /// The planner only calls this one. The default works lane by lane; override it with
     /// a branch-free loop over the lanes so the compiler vectorises it.
@@ -146,7 +150,7 @@ pub trait Cost: Sync {
         control: &[Lanes],
         t: usize,
         cost: &mut Lanes,
-        collided: &mut [bool; LANES],
+        collided: &mut Mask,
     ) {
         let (n, m) = (next.len(), control.len());
         let (mut x, mut u) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
@@ -155,7 +159,7 @@ pub trait Cost: Sync {
             gather(control, l, &mut u[..m]);
             let (c, hit) = self.stage_with_collision(&x[..n], &u[..m], t);
             cost[l] += c;
-            collided[l] |= hit;
+            collided[l] |= u32::from(hit);
         }
     }
 
@@ -206,7 +210,7 @@ impl<T: Cost + ?Sized> Cost for &T {
         control: &[Lanes],
         t: usize,
         cost: &mut Lanes,
-        collided: &mut [bool; LANES],
+        collided: &mut Mask,
     ) {
         (**self).stage_lanes(next, control, t, cost, collided)
     }

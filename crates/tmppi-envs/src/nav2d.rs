@@ -13,7 +13,7 @@ use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, Mask, MppiConfig, Real}
 
 use crate::episode::{Env, Progress, StepResult};
 use crate::grid::OccupancyGrid;
-use crate::obstacles::{Obstacles, Placement, distance};
+use crate::obstacles::{Obstacles, Placement, distance, mark_predicted_hits};
 use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
 
 /// Half the side of the map (m).
@@ -153,13 +153,7 @@ impl NavCost {
             hit[l] |=
                 u32::from(px[l].abs() >= MAP_HALF_SIZE) | u32::from(py[l].abs() >= MAP_HALF_SIZE);
         }
-        let ahead = (t + 1) as Real * DT;
-        for (c, v) in &self.predicted {
-            let centre = [c[0] + v[0] * ahead, c[1] + v[1] * ahead];
-            for l in 0..LANES {
-                hit[l] |= u32::from(distance([px[l], py[l]], centre) <= self.radius);
-            }
-        }
+        mark_predicted_hits(&self.predicted, self.radius, px, py, t, &mut hit);
         hit
     }
 }

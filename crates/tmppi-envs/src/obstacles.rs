@@ -3,7 +3,8 @@
 
 use tmppi::noise::Stream;
 
-use crate::{EnvError, Real};
+use crate::{DT, EnvError, Real};
+use tmppi::{LANES, Lanes, Mask};
 
 /// How a task places its discs.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -129,6 +130,27 @@ impl Obstacles {
                 }
                 c[d] = (c[d] + v[d] * dt).clamp(-half, half);
             }
+        }
+    }
+}
+
+/// Marks `hit[l]` for the lanes (px[l], py[l]) within `radius` of a disc moving at
+/// constant velocity, at horizon step `t` (the state after control t): `predicted`
+/// holds (centre now, velocity) per disc.
+#[inline(always)]
+pub(crate) fn mark_predicted_hits(
+    predicted: &[([Real; 2], [Real; 2])],
+    radius: Real,
+    px: &Lanes,
+    py: &Lanes,
+    t: usize,
+    hit: &mut Mask,
+) {
+    let ahead = (t + 1) as Real * DT;
+    for (c, v) in predicted {
+        let centre = [c[0] + v[0] * ahead, c[1] + v[1] * ahead];
+        for l in 0..LANES {
+            hit[l] |= u32::from(distance([px[l], py[l]], centre) <= radius);
         }
     }
 }

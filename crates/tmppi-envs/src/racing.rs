@@ -25,7 +25,7 @@ use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, Mask, MppiConfig, Real}
 use crate::episode::{Env, Progress, StepResult};
 use crate::grid::OccupancyGrid;
 use crate::nav2d::placement_stream;
-use crate::obstacles::{Obstacles, Placement, distance};
+use crate::obstacles::{Obstacles, Placement, mark_predicted_hits};
 use crate::track::{LANE_HALF_WIDTH, MAP_HALF_SIZE, Track};
 use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
 
@@ -258,13 +258,7 @@ impl RacingCost {
     #[inline(always)]
     fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> [u32; LANES] {
         let mut hit = self.grid.blocked_lanes(px, py);
-        let ahead = (t + 1) as Real * DT;
-        for (c, v) in &self.predicted {
-            let centre = [c[0] + v[0] * ahead, c[1] + v[1] * ahead];
-            for l in 0..LANES {
-                hit[l] |= u32::from(distance([px[l], py[l]], centre) <= OBSTACLE_RADIUS);
-            }
-        }
+        mark_predicted_hits(&self.predicted, OBSTACLE_RADIUS, px, py, t, &mut hit);
         hit
     }
 
@@ -517,6 +511,7 @@ impl Env for RacingEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::obstacles::distance;
     use tmppi::noise::Stream;
 
     fn circuit() -> Arc<Circuit> {

@@ -22,6 +22,11 @@
 //! sample draws from its own counter-based stream keyed by (seed, step, iteration,
 //! sample), and every reduction runs in a fixed order.
 //!
+//! Samples are rolled out [`LANES`] = 8 at a time in structure-of-arrays layout through
+//! [`Dynamics::step_lanes`] and [`Cost::stage_lanes`]. Their defaults call the scalar
+//! `step` and `stage_with_collision` lane by lane; a problem that overrides them with a
+//! branch-free loop over the lanes (see [`fastmath`]) gets SIMD rollouts.
+//!
 //! ```
 //! use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Real};
 //!

@@ -1,0 +1,99 @@
+//! The tasks' planning steps (updating the planning cost, then planning with the
+//! vectorised kernels) allocate nothing once the controller is built.
+//!
+//! A counting global allocator is process-wide, so this test has a binary of its own.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use tmppi::{Mppi, MppiConfig};
+use tmppi_envs::episode::{Env, Policy, Progress};
+use tmppi_envs::nav2d::{NavConfig, NavEnv};
+use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
+use tmppi_envs::track::Track;
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator and only counts.
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations counted inside `Policy::act` over 40 closed-loop steps, after 10 to warm
+/// up (the episode restarts on the same map if it ends).
+fn allocations_while_planning<E>(make: impl Fn() -> E + Sync, samples: usize) -> usize
+where
+    E: Env + Send,
+    E::Dynamics: Send,
+    E::Cost: Send,
+{
+    let mut env = make();
+    let config = MppiConfig {
+        samples,
+        chunk_size: 24,
+        ..env.default_mppi()
+    };
+    let horizon = config.horizon;
+    let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(horizon)).unwrap();
+    Policy::<E>::reset(&mut mppi, 1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut counted = 0;
+        let mut u = Vec::with_capacity(2);
+        for step in 0..50 {
+            let before = ALLOCATIONS.load(Ordering::SeqCst);
+            let command = Policy::<E>::act(&mut mppi, &env).unwrap();
+            let after = ALLOCATIONS.load(Ordering::SeqCst);
+            if step >= 10 {
+                counted += after - before;
+            }
+            u.clear();
+            u.extend_from_slice(command);
+            if env.step(&u).progress != Progress::Running {
+                env = make();
+            }
+        }
+        counted
+    })
+}
+
+// One test: the allocator counts every thread of the process, so a second test running
+// beside it would count its allocations here.
+#[test]
+fn planning_allocates_nothing() {
+    let nav = || {
+        let config = NavConfig {
+            moving_obstacles: 4,
+            predict_motion: true,
+        };
+        NavEnv::new(config, 3).unwrap()
+    };
+    assert_eq!(allocations_while_planning(nav, 300), 0, "navigation");
+    let circuit = Arc::new(Circuit::new(Track::builtin()));
+    let racing = || {
+        let config = RacingConfig {
+            moving_obstacles: 5,
+            ..Default::default()
+        };
+        RacingEnv::new(config, circuit.clone(), 4).unwrap()
+    };
+    assert_eq!(allocations_while_planning(racing, 1000), 0, "racing");
+}

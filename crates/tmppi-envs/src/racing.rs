@@ -297,9 +297,17 @@ impl Cost for RacingCost {
         };
         let hit = self.collide_lanes(px, py, t);
         let frame = self.frame(t);
-        for l in 0..LANES {
-            let tracking = frame.tracking_cost([px[l], py[l], th[l], v[l]], self.heading_indicator);
-            cost[l] += tracking + if hit[l] != 0 { COLLISION_PENALTY } else { 0.0 };
+        let mut add = |heading_indicator: bool| {
+            for l in 0..LANES {
+                let tracking = frame.tracking_cost([px[l], py[l], th[l], v[l]], heading_indicator);
+                cost[l] += tracking + if hit[l] != 0 { COLLISION_PENALTY } else { 0.0 };
+            }
+        };
+        // A constant flag in each loop: without the indicator, no angle is wrapped.
+        if self.heading_indicator {
+            add(true);
+        } else {
+            add(false);
         }
         for l in 0..LANES {
             collided[l] |= hit[l];

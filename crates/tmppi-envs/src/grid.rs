@@ -7,7 +7,7 @@
 
 use crate::Real;
 use tmppi::fastmath::floor;
-use tmppi::{LANES, Lanes};
+use tmppi::{LANES, Lanes, Mask};
 
 /// Side of one cell (m).
 pub const CELL: Real = 0.1;
@@ -98,11 +98,10 @@ impl OccupancyGrid {
     }
 
     /// [`OccupancyGrid::is_blocked`] for [`LANES`] points at once: 1 where point
-    /// (x[l], y[l]) is blocked, else 0 (integers rather than `bool`s, which the compiler
-    /// moves between vector and scalar registers one byte at a time). The index arithmetic
-    /// vectorises; the lookups are one load per lane.
+    /// (x[l], y[l]) is blocked, else 0. The index arithmetic vectorises; the lookups are
+    /// one load per lane.
     #[inline(always)]
-    pub fn blocked_lanes(&self, x: &Lanes, y: &Lanes) -> [u32; LANES] {
+    pub fn blocked_lanes(&self, x: &Lanes, y: &Lanes) -> Mask {
         let cells = self.cell_lanes(x, y);
         std::array::from_fn(|l| u32::from(self.cell_blocked(cells[l])))
     }

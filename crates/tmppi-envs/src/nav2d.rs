@@ -142,12 +142,13 @@ impl NavCost {
     /// Whether `p` collides at horizon step `t` (the state after control t).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
+        // The lane test on a broadcast point, so the two agree by construction.
         self.collide_lanes(&[p[0]; LANES], &[p[1]; LANES], t)[0] != 0
     }
 
     /// [`NavCost::collides`] for [`LANES`] points at once: 1 for a collision, else 0.
     #[inline(always)]
-    fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> [u32; LANES] {
+    fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> Mask {
         let mut hit = self.grid.blocked_lanes(px, py);
         for l in 0..LANES {
             hit[l] |=

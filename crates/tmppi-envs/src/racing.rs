@@ -251,12 +251,13 @@ impl RacingCost {
     /// Whether `p` collides at horizon step `t` in the planner's view (O(1) grid).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
+        // The lane test on a broadcast point, so the two agree by construction.
         self.collide_lanes(&[p[0]; LANES], &[p[1]; LANES], t)[0] != 0
     }
 
     /// [`RacingCost::collides`] for [`LANES`] points at once: 1 for a collision, else 0.
     #[inline(always)]
-    fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> [u32; LANES] {
+    fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> Mask {
         let mut hit = self.grid.blocked_lanes(px, py);
         mark_predicted_hits(&self.predicted, OBSTACLE_RADIUS, px, py, t, &mut hit);
         hit

@@ -3,9 +3,7 @@
 //!
 //! A counting global allocator is process-wide, so this test has a binary of its own.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use tmppi::{Mppi, MppiConfig};
 use tmppi_envs::episode::{Env, Policy, Progress};
@@ -13,23 +11,10 @@ use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
 use tmppi_envs::track::Track;
 
-struct Counting;
+#[path = "../../tmppi/tests/support/counting.rs"]
+mod counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator and only counts.
-#[allow(unsafe_code)]
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use counting::{Counting, allocations};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -59,9 +44,9 @@ where
         let mut counted = 0;
         let mut u = Vec::with_capacity(2);
         for step in 0..50 {
-            let before = ALLOCATIONS.load(Ordering::SeqCst);
+            let before = allocations();
             let command = Policy::<E>::act(&mut mppi, &env).unwrap();
-            let after = ALLOCATIONS.load(Ordering::SeqCst);
+            let after = allocations();
             if step >= 10 {
                 counted += after - before;
             }

@@ -5,28 +5,13 @@
 mod common;
 
 use common::Unicycle;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use tmppi::{Controller, Cost, Dynamics, Mppi, MppiConfig, Real, SmoothingConfig, WarmStartKind};
 
-struct Counting;
+#[path = "support/counting.rs"]
+mod counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator and only counts.
-#[allow(unsafe_code)]
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use counting::{Counting, allocations};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -68,13 +53,13 @@ fn planning_steps_allocate_nothing() {
             Unicycle.step(&x, u, &mut next);
             x = next;
         }
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        let before = allocations();
         for _ in 0..100 {
             let u = mppi.command(&x).unwrap();
             Unicycle.step(&x, u, &mut next);
             x = next;
         }
-        ALLOCATIONS.load(Ordering::SeqCst) - before
+        allocations() - before
     });
     assert_eq!(
         allocated, 0,

@@ -9,8 +9,8 @@ use anyhow::{Context, Result};
 use clap::ValueEnum;
 use tmppi::{Mppi, MppiConfig};
 use tmppi_envs::episode::{Env, Policy, Progress};
-use tmppi_envs::grid::OccupancyGrid;
 use tmppi_envs::nav2d::{self, NavConfig, NavCost, NavEnv};
+use tmppi_envs::obstacles::ReachableDiscs;
 use tmppi_envs::racing::{self, Circuit, RacingConfig, RacingCost, RacingEnv};
 use tmppi_envs::track::Track;
 use tmppi_learn::dataset::EVALUATION_SEED_BASE;
@@ -103,12 +103,14 @@ fn time_planning<E: Env>(
 }
 
 /// Plans `env` in closed loop with K = [`EXPORT_SAMPLES`] until a step where samples
-/// collide, then writes that planning step to `dir`: `T.json` (the problem, our costs and plan), `T-samples.f32` (the clamped
-/// samples V, K × H × m little-endian) and `T-grid.u8` (the planner's grid).
-/// `describe` gives the planning cost's grid and the task's own fields.
+/// collide, then writes that planning step to `dir`: `T.json` (the problem, our costs
+/// and plan, the discs the rollouts test), `T-samples.f32` (the clamped samples V,
+/// K × H × m little-endian) and, for racing, `T-lane.i8` (the lane's clearance
+/// field, quantised).
+/// `describe` gives the task's own fields and files.
 fn export_step<E: Env>(
     mut env: E,
-    describe: impl Fn(&E::Cost) -> (&OccupancyGrid, serde_json::Value),
+    describe: impl Fn(&E::Cost, &str, usize) -> (serde_json::Value, Vec<(String, Vec<u8>)>),
     dir: &Path,
 ) -> Result<()> {
     let config = MppiConfig {
@@ -139,8 +141,8 @@ fn export_step<E: Env>(
         mppi.sample(s, &mut v);
         samples.extend(v.iter().flat_map(|x| x.to_le_bytes()));
     }
-    let (grid, task_fields) = describe(mppi.cost());
     let name = env.name();
+    let (task_fields, files) = describe(mppi.cost(), name, h);
     let bounds = mppi.bounds();
     let mut fields = serde_json::json!({
         "task": name,
@@ -158,35 +160,55 @@ fn export_step<E: Env>(
         "costs": mppi.costs(),
         "collided": mppi.collided(),
         "plan": Policy::<E>::solution(&mppi).plan,
-        "grid": {
-            "half_size": grid.half_size(),
-            "cell": tmppi_envs::grid::CELL,
-            "side": grid.side(),
-            "file": format!("{name}-grid.u8"),
-        },
         "samples_file": format!("{name}-samples.f32"),
     });
     if let (Some(all), serde_json::Value::Object(extra)) = (fields.as_object_mut(), task_fields) {
         all.extend(extra);
     }
-    let cells: Vec<u8> = grid.cells().iter().map(|&b| u8::from(b)).collect();
-    write_atomic(&dir.join(format!("{name}-grid.u8")), &cells)?;
+    for (file, bytes) in files {
+        write_atomic(&dir.join(file), &bytes)?;
+    }
     write_atomic(&dir.join(format!("{name}-samples.f32")), &samples)?;
     write_json(&dir.join(format!("{name}.json")), &fields)
 }
 
-/// The navigation cost's grid and fields for [`export_step`].
-fn describe_nav(cost: &NavCost) -> (&OccupancyGrid, serde_json::Value) {
+/// The discs a planning cost tests exactly: their centres, the margin-inflated radius,
+/// and per horizon step the reach beyond which points count as collisions. (The cost
+/// tests at step t only the discs step t can reach; testing all of them at every step
+/// gives the same result.)
+fn describe_discs(discs: &ReachableDiscs, radius: f32, horizon: usize) -> serde_json::Value {
+    serde_json::json!({
+        "centres": discs.centres().collect::<Vec<_>>(),
+        "radius": radius + tmppi_envs::obstacles::DISC_MARGIN,
+        "origin": discs.origin(),
+        "reach": (0..horizon).map(|t| discs.reach_at(t)).collect::<Vec<_>>(),
+    })
+}
+
+/// The navigation cost's fields for [`export_step`].
+fn describe_nav(
+    cost: &NavCost,
+    _name: &str,
+    horizon: usize,
+) -> (serde_json::Value, Vec<(String, Vec<u8>)>) {
     let fields = serde_json::json!({
         "goal": nav2d::GOAL,
         "map_half_size": nav2d::MAP_HALF_SIZE,
         "collision_penalty": tmppi_envs::COLLISION_PENALTY,
+        "discs": describe_discs(cost.discs(), nav2d::OBSTACLE_RADIUS, horizon),
     });
-    (cost.grid(), fields)
+    (fields, Vec::new())
 }
 
-/// The racing cost's grid and fields (the horizon's references) for [`export_step`].
-fn describe_racing(cost: &RacingCost) -> (&OccupancyGrid, serde_json::Value) {
+/// The racing cost's fields (the horizon's references, the discs) and its lane field
+/// for [`export_step`].
+fn describe_racing(
+    cost: &RacingCost,
+    name: &str,
+    horizon: usize,
+) -> (serde_json::Value, Vec<(String, Vec<u8>)>) {
+    let lane = cost.circuit().lane();
+    let file = format!("{name}-lane.i8");
     let fields = serde_json::json!({
         "references": cost.references(),
         "max_speed": racing::MAX_SPEED,
@@ -194,15 +216,28 @@ fn describe_racing(cost: &RacingCost) -> (&OccupancyGrid, serde_json::Value) {
         "map_half_size": tmppi_envs::track::MAP_HALF_SIZE,
         "collision_penalty": tmppi_envs::COLLISION_PENALTY,
         "heading_indicator": false,
+        "discs": describe_discs(cost.discs(), racing::OBSTACLE_RADIUS, horizon),
+        "lane": {
+            "half_size": lane.half_size(),
+            "cell": tmppi_envs::field::CELL,
+            "nodes": lane.nodes(),
+            "step": tmppi_envs::field::STEP,
+            "margin": tmppi_envs::field::MARGIN,
+            "file": file,
+        },
     });
-    (cost.grid(), fields)
+    let n = lane.nodes();
+    let bytes = (0..n * n)
+        .map(|k| lane.quantised(k % n, k / n) as u8)
+        .collect();
+    (fields, vec![(file, bytes)])
 }
 
 /// `tmppi bench`.
 pub fn run(args: &BenchArgs) -> Result<()> {
     let threads = args.threads.clone().unwrap_or_else(|| vec![1, 2]);
     let mut rows = Vec::new();
-    // The lane raster takes a while to build: only when racing is timed.
+    // The lane field takes a while to build: only when racing is timed.
     let circuit = (args.task != BenchTask::Nav2d).then(|| Arc::new(Circuit::new(Track::builtin())));
     let seed = EVALUATION_SEED_BASE;
     let nav = || Ok(NavEnv::new(NavConfig::default(), seed)?);

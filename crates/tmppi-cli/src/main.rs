@@ -56,7 +56,8 @@ enum DatasetCommand {
 #[derive(Subcommand)]
 enum Command {
     /// Run one episode of a task with MPPI at the study's settings and write its
-    /// trajectory (CSV), a summary (JSON) and a picture (PNG, SVG).
+    /// trajectory (CSV), a summary (JSON) and a picture (PNG, SVG); or, with --seeds, a
+    /// set of episodes in parallel with a table of success rates.
     Run(RunArgs),
     /// Collect a dataset: MPPI on many seeded training maps, recording the feature
     /// history and the plan at every step. Resumes an interrupted collection.
@@ -92,8 +93,13 @@ pub struct RunArgs {
     #[arg(long)]
     pub horizon: Option<usize>,
     /// The episode seed: map, obstacle motion and MPPI noise.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, conflicts_with = "seeds")]
     pub seed: u64,
+    /// Run a set of episodes in parallel instead of one: a range `A-B` (inclusive), a
+    /// list `1,5,9`, or both (`0-9,20`). Each episode gets its folder `seed-N` in the
+    /// output folder, with `summary.csv` / `summary.json` of the set beside them.
+    #[arg(long, value_parser = run::parse_seeds)]
+    pub seeds: Option<run::Seeds>,
     /// How many obstacles move.
     #[arg(long, default_value_t = 0)]
     pub dynamic: usize,
@@ -114,7 +120,7 @@ pub struct RunArgs {
     /// evenly spaced over the step budget).
     #[arg(long, value_delimiter = ',')]
     pub snapshots: Option<Vec<usize>>,
-    /// Output folder (default: runs/run-TASK-sSEED).
+    /// Output folder (default: runs/run-TASK-sSEED, or runs/run-TASK-sA-B for a set).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Rayon threads (default: all cores).

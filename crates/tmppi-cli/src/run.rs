@@ -6,12 +6,15 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
 use tmppi::{Mppi, MppiConfig, Real};
 use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, Policy, StepRecord, run_episode};
 use tmppi_envs::nav2d::{self, NavConfig, NavEnv};
 use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
 use tmppi_envs::track::{LANE_HALF_WIDTH, Track};
+use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 
+use crate::collect::print_stdout;
 use crate::files::{write_atomic, write_json};
 use crate::plot::{Scene, Snapshot, draw_scene};
 use crate::{RunArgs, Task};
@@ -166,6 +169,42 @@ struct TrackInfo {
     points: usize,
 }
 
+/// The seeds of `--seeds`, in the order given.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Seeds(pub Vec<u64>);
+
+/// The most episodes one `--seeds` may ask for.
+const MAX_SEEDS: u64 = 100_000;
+
+/// Parses `A-B`, `1,5,9` or a mix (`0-9,20`) into distinct seeds.
+pub fn parse_seeds(text: &str) -> Result<Seeds, String> {
+    let number = |t: &str| {
+        t.trim()
+            .parse::<u64>()
+            .map_err(|_| format!("`{t}` is not a seed (a whole number ≥ 0)"))
+    };
+    let mut seeds = Vec::new();
+    for part in text.split(',') {
+        let (first, last) = match part.split_once('-') {
+            Some((a, b)) => (number(a)?, number(b)?),
+            None => (number(part)?, number(part)?),
+        };
+        if first > last {
+            return Err(format!("the range `{part}` runs backwards"));
+        }
+        if last - first >= MAX_SEEDS || seeds.len() as u64 + last - first >= MAX_SEEDS {
+            return Err(format!("more than {MAX_SEEDS} seeds"));
+        }
+        seeds.extend(first..=last);
+    }
+    let mut sorted = seeds.clone();
+    sorted.sort_unstable();
+    if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+        return Err(format!("seed {} is listed twice", w[0]));
+    }
+    Ok(Seeds(seeds))
+}
+
 /// `tmppi run`.
 pub fn run(args: &RunArgs) -> Result<()> {
     if let Some(threads) = args.threads {
@@ -174,8 +213,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
             .build_global()
             .context("cannot set up the thread pool")?;
     }
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from(format!("runs/run-{:?}-s{}", args.task, args.seed).to_lowercase())
+    let task = format!("{:?}", args.task).to_lowercase();
+    let out = args.out.clone().unwrap_or_else(|| match &args.seeds {
+        Some(Seeds(s)) => PathBuf::from(format!("runs/run-{task}-s{}-{}", s[0], s[s.len() - 1])),
+        None => PathBuf::from(format!("runs/run-{task}-s{}", args.seed)),
     });
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     match args.task {
@@ -187,12 +228,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 moving_obstacles: args.dynamic,
                 predict_motion: args.predict_motion,
             };
-            let env = NavEnv::new(config.clone(), args.seed)?;
+            let make = |seed| Ok(NavEnv::new(config.clone(), seed)?);
             let scene = |env: &NavEnv| {
                 Scene::new(nav2d::MAP_HALF_SIZE, env.obstacles().radius())
                     .with_goal(nav2d::GOAL, nav2d::GOAL_TOLERANCE)
             };
-            run_task(args, &out, env, &config, None, scene)
+            run_set(args, &out, make, &config, None, scene)
         }
         Task::Racing => {
             let (track, source) = match &args.track {
@@ -213,25 +254,210 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 predict_motion: args.predict_motion,
                 heading_indicator: args.heading_indicator,
             };
-            let env = RacingEnv::new(config.clone(), circuit.clone(), args.seed)?;
+            let make = |seed| Ok(RacingEnv::new(config.clone(), circuit.clone(), seed)?);
             let scene = |env: &RacingEnv| {
                 let centre: Vec<[Real; 3]> = env.circuit().track().points().to_vec();
                 Scene::new(tmppi_envs::track::MAP_HALF_SIZE, env.obstacles().radius())
                     .with_track(centre, LANE_HALF_WIDTH)
             };
-            run_task(args, &out, env, &config, Some(info), scene)
+            run_set(args, &out, make, &config, Some(info), scene)
         }
     }
 }
 
+/// One episode of a set, as `summary.csv` lists it.
+#[derive(serde::Serialize)]
+struct EpisodeRow {
+    seed: u64,
+    termination: tmppi_envs::episode::Progress,
+    steps: usize,
+    cost: f64,
+    mean_planning_ms: f64,
+    folder: String,
+}
+
+impl EpisodeRow {
+    /// The columns, named: header and row come from this one list.
+    fn columns(&self) -> [(&'static str, String); 6] {
+        [
+            ("seed", self.seed.to_string()),
+            (
+                "termination",
+                format!("{:?}", self.termination).to_lowercase(),
+            ),
+            ("steps", self.steps.to_string()),
+            ("cost", self.cost.to_string()),
+            ("mean_planning_ms", format!("{:.4}", self.mean_planning_ms)),
+            ("folder", self.folder.clone()),
+        ]
+    }
+}
+
+/// Runs the episode of `args.seed`, or with `--seeds` every episode of the set in
+/// parallel (a progress bar over episodes), then writes and prints the set's summary.
+fn run_set<E, C>(
+    args: &RunArgs,
+    out: &Path,
+    make: impl Fn(u64) -> Result<E> + Sync,
+    task_config: &C,
+    track: Option<TrackInfo>,
+    scene: impl Fn(&E) -> Scene + Sync,
+) -> Result<()>
+where
+    E: Env + Send,
+    C: serde::Serialize + Sync,
+{
+    let Some(Seeds(seeds)) = &args.seeds else {
+        let outcome = run_task(
+            args,
+            out,
+            args.seed,
+            make(args.seed)?,
+            task_config,
+            track,
+            &scene,
+            true,
+        )?;
+        eprintln!(
+            "{}: {:?}, {} steps, cost {:.1}, {:.3} ms per planning step; wrote {}",
+            args.task.name(),
+            outcome.termination,
+            outcome.steps,
+            outcome.cost,
+            outcome.mean_planning_ms(),
+            out.display()
+        );
+        return Ok(());
+    };
+    let bar = ProgressBar::new(seeds.len() as u64).with_style(
+        ProgressStyle::with_template(&format!(
+            "{} {{bar:30}} {{pos}}/{{len}} episodes, {{elapsed}} (ETA {{eta}}) {{msg}}",
+            args.task.name()
+        ))
+        .expect("valid template"),
+    );
+    let outcomes: Vec<(u64, EpisodeOutcome)> = seeds
+        .par_iter()
+        .map(|&seed| {
+            let folder = out.join(format!("seed-{seed}"));
+            std::fs::create_dir_all(&folder)
+                .with_context(|| format!("cannot create {}", folder.display()))?;
+            let env = make(seed)?;
+            let outcome = run_task(
+                args,
+                &folder,
+                seed,
+                env,
+                task_config,
+                track.clone(),
+                &scene,
+                false,
+            )
+            .with_context(|| format!("episode {seed}"))?;
+            bar.inc(1);
+            Ok((seed, outcome))
+        })
+        .collect::<Result<_>>()?;
+    bar.finish_and_clear();
+
+    let summary = OutcomeSummary::of(outcomes.iter().map(|(_, o)| o));
+    let rows: Vec<EpisodeRow> = outcomes
+        .iter()
+        .map(|(seed, o)| EpisodeRow {
+            seed: *seed,
+            termination: o.termination,
+            steps: o.steps,
+            cost: o.cost,
+            mean_planning_ms: o.mean_planning_ms(),
+            folder: format!("seed-{seed}"),
+        })
+        .collect();
+    let mut csv = String::new();
+    for (i, row) in rows.iter().enumerate() {
+        let columns = row.columns();
+        if i == 0 {
+            let names: Vec<&str> = columns.iter().map(|c| c.0).collect();
+            csv.push_str(&names.join(","));
+            csv.push('\n');
+        }
+        let values: Vec<&str> = columns.iter().map(|c| c.1.as_str()).collect();
+        csv.push_str(&values.join(","));
+        csv.push('\n');
+    }
+    write_atomic(&out.join("summary.csv"), csv.as_bytes())?;
+    let samples = args
+        .samples
+        .unwrap_or(make(seeds[0])?.default_mppi().samples);
+    let table = set_table(args.task.name(), samples, seeds.len(), &summary);
+    write_json(
+        &out.join("summary.json"),
+        &serde_json::json!({
+            "task": args.task,
+            "samples": samples,
+            "task_config": task_config,
+            "track": track,
+            "summary": summary,
+            "episodes": rows,
+        }),
+    )?;
+    print_stdout(&table)?;
+    eprintln!(
+        "wrote {} episode folders, summary.csv and summary.json to {}",
+        rows.len(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// The printed table of a set of episodes.
+fn set_table(task: &str, samples: usize, n: usize, s: &OutcomeSummary) -> String {
+    let rate = |r: &Rate| {
+        format!(
+            "{} / {} | {:.0}% ({:.0}–{:.0}%)",
+            r.successes,
+            r.n,
+            100.0 * r.value(),
+            100.0 * r.low,
+            100.0 * r.high
+        )
+    };
+    let mean = |m: &MeanCi, digits: usize| match (m.n, m.half_width.is_nan()) {
+        (0, _) => "—".to_string(),
+        (_, true) => format!("{:.*} (n = {})", digits, m.mean, m.n),
+        _ => format!(
+            "{:.*} ± {:.*} (n = {})",
+            digits, m.mean, digits, m.half_width, m.n
+        ),
+    };
+    format!(
+        "{task}, K = {samples}, {n} episodes\n\n\
+         | outcome | episodes | share (95% Wilson interval) |\n|---|---|---|\n\
+         | success | {} |\n| collision | {} |\n| timeout | {} |\n\n\
+         | of the successes | mean ± 95% t interval |\n|---|---|\n\
+         | episode cost | {} |\n| steps | {} |\n\n\
+         planning: {} ms per step (mean over episodes)\n",
+        rate(&s.successes),
+        rate(&s.collisions),
+        rate(&s.timeouts),
+        mean(&s.cost, 1),
+        mean(&s.steps, 1),
+        mean(&s.planning_ms, 3),
+    )
+}
+
+/// Runs the episode of `seed` in `env` and writes its files to `out`; `show_steps`
+/// draws a progress bar over its steps.
+#[allow(clippy::too_many_arguments)]
 fn run_task<E: Env, C: serde::Serialize>(
     args: &RunArgs,
     out: &Path,
+    seed: u64,
     mut env: E,
     task_config: &C,
     track: Option<TrackInfo>,
-    scene: impl Fn(&E) -> Scene,
-) -> Result<()> {
+    scene: &impl Fn(&E) -> Scene,
+    show_steps: bool,
+) -> Result<EpisodeOutcome> {
     let defaults = env.default_mppi();
     let config = MppiConfig {
         samples: args.samples.unwrap_or(defaults.samples),
@@ -245,7 +471,7 @@ fn run_task<E: Env, C: serde::Serialize>(
     )
     .context("invalid MPPI settings")?;
     write_json(&out.join("config.json"), &(&config, task_config))?;
-    Policy::<E>::reset(&mut mppi, args.seed);
+    Policy::<E>::reset(&mut mppi, seed);
 
     let budget = env.step_budget();
     let snapshot_steps = args
@@ -253,14 +479,17 @@ fn run_task<E: Env, C: serde::Serialize>(
         .clone()
         .unwrap_or_else(|| (0..5).map(|i| i * budget / 5).collect());
     let mut recorder = Recorder::new(snapshot_steps);
-    let bar = ProgressBar::new(budget as u64).with_style(
-        ProgressStyle::with_template(&format!(
-            "{} seed {} [{{bar:30}}] {{pos}}/{{len}} steps {{msg}}",
-            env.name(),
-            args.seed
-        ))
-        .expect("valid template"),
-    );
+    let bar = if show_steps {
+        ProgressBar::new(budget as u64).with_style(
+            ProgressStyle::with_template(&format!(
+                "{} seed {seed} [{{bar:30}}] {{pos}}/{{len}} steps {{msg}}",
+                env.name(),
+            ))
+            .expect("valid template"),
+        )
+    } else {
+        ProgressBar::hidden()
+    };
     let mut progress = Progressbar(bar);
     let initial_scene = scene(&env);
     let outcome = run_episode(&mut env, &mut mppi, &mut [&mut recorder, &mut progress])
@@ -301,7 +530,7 @@ fn run_task<E: Env, C: serde::Serialize>(
     let title = format!(
         "{} seed {}, K = {}: {:?} after {} steps, cost {:.0}",
         env.name(),
-        args.seed,
+        seed,
         config.samples,
         outcome.termination,
         outcome.steps,
@@ -318,7 +547,7 @@ fn run_task<E: Env, C: serde::Serialize>(
     let max_planning_ms = outcome.planning_ms.iter().cloned().fold(0.0, f64::max);
     let summary = Summary {
         task: args.task,
-        seed: args.seed,
+        seed,
         mppi: &config,
         task_config,
         track,
@@ -339,14 +568,5 @@ fn run_task<E: Env, C: serde::Serialize>(
         ],
     };
     write_json(&out.join("summary.json"), &summary)?;
-    eprintln!(
-        "{}: {:?}, {} steps, cost {:.1}, {:.3} ms per planning step; wrote {}",
-        env.name(),
-        outcome.termination,
-        outcome.steps,
-        outcome.cost,
-        outcome.mean_planning_ms(),
-        out.display()
-    );
-    Ok(())
+    Ok(outcome)
 }

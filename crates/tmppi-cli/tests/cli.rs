@@ -104,6 +104,94 @@ fn run_nav2d_writes_every_file() {
 }
 
 #[test]
+fn run_a_set_of_seeds_writes_each_episode_and_the_summary() {
+    let out = scratch("seeds");
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "16",
+        "--horizon",
+        "6",
+        "--seeds",
+        "2-4,9",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        table.contains("| success |") && table.contains("95% Wilson"),
+        "{table}"
+    );
+    let mut terminations = Vec::new();
+    for seed in [2, 3, 4, 9] {
+        let summary = check_run_folder(&out.join(format!("seed-{seed}")), 3, 2);
+        assert_eq!(summary["seed"], seed);
+        terminations.push(summary["termination"].as_str().unwrap().to_string());
+    }
+    let csv = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("seed,termination,steps,cost,mean_planning_ms,folder")
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(
+        rows.iter().map(|r| r[0]).collect::<Vec<_>>(),
+        ["2", "3", "4", "9"]
+    );
+    assert_eq!(rows.iter().map(|r| r[1]).collect::<Vec<_>>(), terminations);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let s = &summary["summary"];
+    let count = |name: &str| s[name]["successes"].as_u64().unwrap();
+    assert_eq!(
+        count("successes") + count("collisions") + count("timeouts"),
+        4
+    );
+    // The same seed alone gives the same episode as in the set.
+    let alone = out.join("alone");
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "16",
+        "--horizon",
+        "6",
+        "--seed",
+        "3",
+        "--out",
+        alone.to_str().unwrap(),
+    ]);
+    assert!(o.status.success());
+    assert_eq!(
+        std::fs::read_to_string(alone.join("obstacles.csv")).unwrap(),
+        std::fs::read_to_string(out.join("seed-3/obstacles.csv")).unwrap()
+    );
+}
+
+#[test]
+fn bad_seed_sets_are_clear_errors() {
+    for (seeds, says) in [
+        ("5-2", "runs backwards"),
+        ("1,x", "`x` is not a seed"),
+        ("1,2,1", "seed 1 is listed twice"),
+        ("0-200000", "more than 100000 seeds"),
+        ("-1", "is not a seed"),
+    ] {
+        let o = tmppi(&["run", "--task", "nav2d", &format!("--seeds={seeds}")]);
+        assert_eq!(o.status.code(), Some(2), "{seeds}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(says), "{seeds}: {err}");
+    }
+    let o = tmppi(&["run", "--task", "nav2d", "--seed", "1", "--seeds", "1-2"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
 fn run_racing_on_a_csv_track_writes_every_file() {
     let out = scratch("racing");
     // A circle of radius 20 m as a track file.

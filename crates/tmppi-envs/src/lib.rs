@@ -28,7 +28,7 @@
 //! ```
 
 pub mod episode;
-pub mod grid;
+pub mod field;
 pub mod nav2d;
 pub mod obstacles;
 pub mod racing;

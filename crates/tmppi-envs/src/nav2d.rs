@@ -12,8 +12,7 @@ use tmppi::noise::{Stream, mix64};
 use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, Mask, MppiConfig, Real};
 
 use crate::episode::{Env, Progress, StepResult};
-use crate::grid::OccupancyGrid;
-use crate::obstacles::{Obstacles, Placement, distance, mark_predicted_hits};
+use crate::obstacles::{Obstacles, Placement, ReachableDiscs, distance, mark_predicted_hits};
 use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
 
 /// Half the side of the map (m).
@@ -32,6 +31,8 @@ pub const STEP_BUDGET: usize = 150;
 pub const OBSTACLES: usize = 15;
 /// Obstacle radius (m).
 pub const OBSTACLE_RADIUS: Real = 1.0;
+/// The speed limit (m/s): the upper bound of v.
+pub const MAX_SPEED: Real = 2.0;
 /// Feature size of the learned warm start: the state and the 15 obstacle centres.
 pub const FEATURE_DIM: usize = 3 + 2 * OBSTACLES;
 
@@ -80,7 +81,7 @@ impl Dynamics for NavDynamics {
         2
     }
     fn control_bounds(&self) -> ControlBounds {
-        ControlBounds::new(&[(0.0, 2.0), (-1.0, 1.0)])
+        ControlBounds::new(&[(0.0, MAX_SPEED), (-1.0, 1.0)])
     }
     #[inline]
     fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
@@ -121,25 +122,25 @@ pub fn stage_cost(p: [Real; 2], collision: bool) -> Real {
     distance(p, GOAL) + if collision { COLLISION_PENALTY } else { 0.0 }
 }
 
-/// The planning cost: discs from an occupancy grid of the obstacles as they are now, or,
-/// with motion prediction, the moving discs at their predicted positions.
+/// The planning cost: the analytic collision test of the spec on the discs a rollout
+/// can reach (the static ones where they are now; with motion prediction, the moving
+/// ones at their predicted positions) and the map edge.
 #[derive(Debug, Clone)]
 pub struct NavCost {
-    grid: OccupancyGrid,
-    /// The disc centres rasterised into `grid` (it is redrawn only when they change).
-    rasterised: Vec<[Real; 2]>,
+    discs: ReachableDiscs,
     radius: Real,
     /// (centre, velocity) of the moving discs, when they are predicted.
     predicted: Vec<([Real; 2], [Real; 2])>,
 }
 
 impl NavCost {
-    /// The occupancy grid of the obstacles the planner sees as static.
-    pub fn grid(&self) -> &OccupancyGrid {
-        &self.grid
+    /// The static discs within reach of the rollouts, tested exactly.
+    pub fn discs(&self) -> &ReachableDiscs {
+        &self.discs
     }
 
-    /// Whether `p` collides at horizon step `t` (the state after control t).
+    /// Whether `p` collides at horizon step `t` (the state after control t). A point
+    /// beyond the rollouts' reach counts as a collision (see [`ReachableDiscs`]).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
         // The lane test on a broadcast point, so the two agree by construction.
@@ -149,11 +150,12 @@ impl NavCost {
     /// [`NavCost::collides`] for [`LANES`] points at once: 1 for a collision, else 0.
     #[inline(always)]
     fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> Mask {
-        let mut hit = self.grid.blocked_lanes(px, py);
+        let mut hit = [0; LANES];
         for l in 0..LANES {
-            hit[l] |=
+            hit[l] =
                 u32::from(px[l].abs() >= MAP_HALF_SIZE) | u32::from(py[l].abs() >= MAP_HALF_SIZE);
         }
+        self.discs.mark_hits(px, py, t, &mut hit);
         mark_predicted_hits(&self.predicted, self.radius, px, py, t, &mut hit);
         hit
     }
@@ -258,11 +260,9 @@ impl Env for NavEnv {
         NavDynamics
     }
 
-    fn planning_cost(&self, _horizon: usize) -> NavCost {
+    fn planning_cost(&self, horizon: usize) -> NavCost {
         let mut cost = NavCost {
-            grid: OccupancyGrid::free(MAP_HALF_SIZE),
-            // NaN equals nothing, so the first update always draws.
-            rasterised: vec![[Real::NAN; 2]],
+            discs: ReachableDiscs::new(OBSTACLE_RADIUS, OBSTACLES, horizon, MAX_SPEED),
             radius: OBSTACLE_RADIUS,
             predicted: Vec::with_capacity(OBSTACLES),
         };
@@ -277,15 +277,9 @@ impl Env for NavEnv {
         } else {
             0
         };
-        let statics = &o.centres()[predicted..];
-        if cost.rasterised != statics {
-            cost.grid.clear();
-            for &c in statics {
-                cost.grid.block_disc(c, o.radius());
-            }
-            cost.rasterised.clear();
-            cost.rasterised.extend_from_slice(statics);
-        }
+        let origin = [self.state[0], self.state[1]];
+        let statics = o.centres()[predicted..].iter().copied();
+        cost.discs.update(origin, statics);
         cost.predicted.clear();
         cost.predicted.extend(
             o.centres()[..predicted]
@@ -402,33 +396,84 @@ mod tests {
         }
     }
 
+    /// The tolerance of the planner's collision test: it may call a free point blocked
+    /// only this close to a boundary (m), and never a colliding point free.
+    const TOLERANCE: Real = 0.02;
+
     #[test]
-    fn the_planning_grid_agrees_with_the_analytic_collision() {
-        let env = NavEnv::new(NavConfig::default(), 4).unwrap();
-        let cost = env.planning_cost(20);
+    fn the_planning_test_is_the_analytic_one_within_reach() {
         let mut rng = Stream::new(9);
-        let margin = 2.0 * crate::grid::HALF_DIAGONAL + 1e-4;
-        for _ in 0..100_000 {
-            let p = [
-                rng.uniform(-10.5, 10.5) as Real,
-                rng.uniform(-10.5, 10.5) as Real,
-            ];
-            let nearest = env
-                .obstacles()
-                .centres()
-                .iter()
-                .map(|&c| distance(c, p))
-                .fold(Real::INFINITY, Real::min);
-            if collides(p, env.obstacles()) {
-                assert!(
-                    cost.collides(p, 0),
-                    "the planner misses the collision at {p:?}"
-                );
-            }
-            if (nearest - 1.0).abs() > margin {
-                assert_eq!(cost.collides(p, 0), collides(p, env.obstacles()), "{p:?}");
+        let mut near_boundary = 0;
+        for seed in 0..40 {
+            let mut env = NavEnv::new(NavConfig::default(), seed).unwrap();
+            // Plan from somewhere on the map, so the rollouts can reach several discs.
+            let centres = env.obstacles().centres().to_vec();
+            let c = centres[seed as usize % OBSTACLES];
+            env.state = [c[0] + 1.5, c[1] - 1.2, 0.0];
+            let cost = env.planning_cost(20);
+            let reach = cost.discs().reach();
+            assert!(reach >= 20.0 * DT * MAX_SPEED);
+            for _ in 0..20_000 {
+                // Half the points near a disc's edge, the rest anywhere within reach.
+                let p = if rng.uniform(0.0, 1.0) < 0.5 {
+                    let d = centres[(rng.uniform(0.0, 15.0) as usize).min(14)];
+                    let (r, a) = (rng.uniform(0.95, 1.05), rng.uniform(0.0, 6.3));
+                    [d[0] + (r * a.cos()) as Real, d[1] + (r * a.sin()) as Real]
+                } else {
+                    let (r, a) = (rng.uniform(0.0, f64::from(reach)), rng.uniform(0.0, 6.3));
+                    [
+                        env.state[0] + (r * a.cos()) as Real,
+                        env.state[1] + (r * a.sin()) as Real,
+                    ]
+                };
+                // The last horizon step, whose reach is the whole of it.
+                let last = 19;
+                if distance(p, [env.state[0], env.state[1]]) > reach {
+                    assert!(cost.collides(p, last), "{p:?} is beyond reach");
+                    continue;
+                }
+                let truth = collides(p, env.obstacles());
+                let planner = cost.collides(p, last);
+                if truth {
+                    assert!(
+                        planner,
+                        "seed {seed}: the planner misses the collision at {p:?}"
+                    );
+                } else if planner {
+                    let nearest = centres
+                        .iter()
+                        .map(|&c| distance(c, p))
+                        .fold(Real::INFINITY, Real::min);
+                    let edge = MAP_HALF_SIZE - p[0].abs().max(p[1].abs());
+                    assert!(
+                        nearest - OBSTACLE_RADIUS <= TOLERANCE || edge <= TOLERANCE,
+                        "seed {seed}: {p:?} is {} m from a disc and {edge} m from the edge",
+                        nearest - OBSTACLE_RADIUS
+                    );
+                    near_boundary += 1;
+                }
             }
         }
+        // The margin is tiny: hardly any free point is called blocked.
+        assert!(
+            near_boundary < 100,
+            "{near_boundary} free points called blocked"
+        );
+    }
+
+    #[test]
+    fn nan_points_and_the_map_edge_collide_in_the_planner() {
+        let env = NavEnv::new(NavConfig::default(), 0).unwrap();
+        let cost = env.planning_cost(20);
+        assert!(cost.collides([Real::NAN, -9.0], 19));
+        assert!(cost.collides([-9.0, Real::NAN], 19));
+        assert!(cost.collides([-10.0, -9.0], 19));
+        assert!(!cost.collides([-9.99, -9.0], 19));
+        assert!(!cost.collides(START, 0));
+        // Each step's reach: 0.2 m more per step at 2 m/s.
+        let (d, t) = (0.2 * 5.0 - 0.01, 4);
+        assert!(!cost.collides([START[0] + d, START[1]], t));
+        assert!(cost.collides([START[0] + d + 0.02, START[1]], t));
     }
 
     #[test]
@@ -437,25 +482,24 @@ mod tests {
             moving_obstacles: 3,
             predict_motion: true,
         };
-        let env = NavEnv::new(config, 2).unwrap();
-        let cost = env.planning_cost(20);
-        let c = env.obstacles().centres()[0];
-        let v = env.obstacles().velocities()[0];
+        // The robot next to the first disc, so the rollouts reach it.
+        let near_first = |config: NavConfig| {
+            let mut env = NavEnv::new(config, 2).unwrap();
+            let c = env.obstacles().centres()[0];
+            env.state = [c[0] + 1.5, c[1], 0.0];
+            (env.planning_cost(20), c, env.obstacles().velocities()[0])
+        };
+        let (cost, c, v) = near_first(config);
         let later = [c[0] + v[0] * 1.0, c[1] + v[1] * 1.0];
         assert!(cost.collides(later, 9));
         // The disc is where it is now at the first step, and has left after 20 s (≥ 2 m).
         assert!(cost.collides(c, 0));
         assert!(!cost.collides(c, 199));
         // Without prediction the planning cost sees it where it is now, at every step.
-        let still = NavEnv::new(
-            NavConfig {
-                moving_obstacles: 3,
-                predict_motion: false,
-            },
-            2,
-        )
-        .unwrap()
-        .planning_cost(20);
+        let (still, _, _) = near_first(NavConfig {
+            moving_obstacles: 3,
+            predict_motion: false,
+        });
         assert!(still.collides(c, 199));
     }
 

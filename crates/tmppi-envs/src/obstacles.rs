@@ -134,6 +134,139 @@ impl Obstacles {
     }
 }
 
+/// The planner's discs are this much larger than the true ones (m), so float rounding of `distance ≤ radius`
+/// (the analytic test) can never make the planner call a colliding point free.
+pub const DISC_MARGIN: Real = 1e-4;
+
+/// The static discs a planning step's rollouts can reach, tested exactly.
+///
+/// Every rollout starts at `origin` and, after control t, lies within
+/// reach_t = (t + 1) · v_max · dt of it; only the discs within reach_t + radius can be
+/// hit at step t. The discs are kept nearest first, so step t tests a prefix of them:
+/// a handful at most, none at the first steps. A point farther than reach_t counts as
+/// a collision: it cannot come from a rollout of this step, and counting it blocked
+/// keeps the test safe should one be planned from elsewhere.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReachableDiscs {
+    origin: [Real; 2],
+    /// (radius + [`DISC_MARGIN`])².
+    radius_sq: Real,
+    /// Per horizon step t, reach_t².
+    reach_sq: Vec<Real>,
+    /// Per horizon step t, how many of the kept discs (nearest first) it can reach.
+    counts: Vec<usize>,
+    xs: Vec<Real>,
+    ys: Vec<Real>,
+    /// (distance, centre) of the discs being sorted.
+    sorting: Vec<(Real, [Real; 2])>,
+}
+
+impl ReachableDiscs {
+    /// An empty set for discs of `radius` and rollouts of `horizon` steps at speeds up
+    /// to `max_speed`, with room for `capacity` discs (the updates allocate nothing).
+    pub fn new(radius: Real, capacity: usize, horizon: usize, max_speed: Real) -> Self {
+        let horizon = horizon.max(1);
+        let step_reach = max_speed * DT * 1.001;
+        Self {
+            origin: [0.0; 2],
+            radius_sq: (radius + DISC_MARGIN).powi(2),
+            reach_sq: (1..=horizon)
+                .map(|t| (t as Real * step_reach + 1e-3).powi(2))
+                .collect(),
+            counts: vec![0; horizon],
+            xs: Vec::with_capacity(capacity),
+            ys: Vec::with_capacity(capacity),
+            sorting: Vec::with_capacity(capacity),
+        }
+    }
+
+    /// Keeps those of `centres` that some step can reach from `origin`, nearest first.
+    pub fn update(&mut self, origin: [Real; 2], centres: impl IntoIterator<Item = [Real; 2]>) {
+        self.origin = origin;
+        let radius = self.radius_sq.sqrt();
+        let farthest = self.reach() + radius;
+        self.sorting.clear();
+        self.sorting.extend(
+            centres
+                .into_iter()
+                .map(|c| (distance(c, origin), c))
+                .filter(|&(d, _)| d <= farthest),
+        );
+        // Insertion sort: a few dozen discs at most, and certain not to allocate.
+        for i in 1..self.sorting.len() {
+            let mut j = i;
+            while j > 0 && self.sorting[j - 1].0 > self.sorting[j].0 {
+                self.sorting.swap(j - 1, j);
+                j -= 1;
+            }
+        }
+        self.xs.clear();
+        self.ys.clear();
+        for &(_, c) in &self.sorting {
+            self.xs.push(c[0]);
+            self.ys.push(c[1]);
+        }
+        for (count, reach_sq) in self.counts.iter_mut().zip(&self.reach_sq) {
+            let within = reach_sq.sqrt() + radius;
+            *count = self.sorting.partition_point(|&(d, _)| d <= within);
+        }
+    }
+
+    /// The discs kept, nearest first.
+    pub fn centres(&self) -> impl Iterator<Item = [Real; 2]> + '_ {
+        self.xs.iter().zip(&self.ys).map(|(&x, &y)| [x, y])
+    }
+
+    /// The rollouts' start.
+    pub fn origin(&self) -> [Real; 2] {
+        self.origin
+    }
+
+    /// How far a rollout can move from the origin by the end of the horizon (m).
+    pub fn reach(&self) -> Real {
+        self.reach_sq.last().copied().unwrap_or(0.0).sqrt()
+    }
+
+    /// How far a rollout can move from the origin after control t (m).
+    pub fn reach_at(&self, t: usize) -> Real {
+        self.reach_sq[t.min(self.reach_sq.len() - 1)].sqrt()
+    }
+
+    /// Marks `hit[l]` for the lanes (`px[l]`, `py[l]`) at horizon step `t` inside a kept
+    /// disc (exact, with the [`DISC_MARGIN`]), beyond reach of the origin, or NaN.
+    ///
+    /// Not inlined: on its own the loops vectorise at full width, while inlined into
+    /// the rollout they are split into half-width pieces.
+    #[inline(never)]
+    #[allow(
+        clippy::neg_cmp_op_on_partial_ord,
+        reason = "NaN must compare as a hit"
+    )]
+    pub fn mark_hits(&self, px: &Lanes, py: &Lanes, t: usize, hit: &mut Mask) {
+        let t = t.min(self.counts.len() - 1);
+        let n = self.counts[t];
+        // The nearest squared distance to a disc, then one comparison: the minimum
+        // stays in float registers, where a mask per disc would be converted each time.
+        let mut nearest = [Real::INFINITY; LANES];
+        for (&cx, &cy) in self.xs[..n].iter().zip(&self.ys[..n]) {
+            for l in 0..LANES {
+                let (dx, dy) = (px[l] - cx, py[l] - cy);
+                let d2 = dx * dx + dy * dy;
+                // Not `f32::min`, whose NaN rule costs a compare and a blend per lane.
+                nearest[l] = if d2 < nearest[l] { d2 } else { nearest[l] };
+            }
+        }
+        let [ox, oy] = self.origin;
+        let reach_sq = self.reach_sq[t];
+        for l in 0..LANES {
+            let (dx, dy) = (px[l] - ox, py[l] - oy);
+            // "Not within reach", so that a NaN point counts as a collision.
+            let far = !(dx * dx + dy * dy <= reach_sq);
+            hit[l] |= u32::from(far) | u32::from(nearest[l] <= self.radius_sq);
+        }
+    }
+}
+
 /// Marks `hit[l]` for the lanes (px[l], py[l]) within `radius` of a disc moving at
 /// constant velocity, at horizon step `t` (the state after control t): `predicted`
 /// holds (centre now, velocity) per disc.

@@ -23,9 +23,9 @@ use tmppi::fastmath::sin_cos;
 use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, Mask, MppiConfig, Real};
 
 use crate::episode::{Env, Progress, StepResult};
-use crate::grid::OccupancyGrid;
+use crate::field::ClearanceField;
 use crate::nav2d::placement_stream;
-use crate::obstacles::{Obstacles, Placement, mark_predicted_hits};
+use crate::obstacles::{DISC_MARGIN, Obstacles, Placement, ReachableDiscs, mark_predicted_hits};
 use crate::track::{LANE_HALF_WIDTH, MAP_HALF_SIZE, Track};
 use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
 
@@ -84,25 +84,33 @@ impl RacingConfig {
     }
 }
 
-/// A track with its lane raster, built once and shared by every episode on it.
+/// A track with its lane's clearance field, built once and shared by every episode on
+/// it.
 #[derive(Debug)]
 pub struct Circuit {
     track: Track,
-    /// Blocked off the lane (centre farther than 2.6 m from the centre-line).
-    off_lane: OccupancyGrid,
+    /// 2.6 m minus the distance to the centre-line, clamped (see [`crate::field`]). It
+    /// covers the map and a cell beyond, so positions clamped to the map edge are on it.
+    lane: ClearanceField,
 }
 
 impl Circuit {
-    /// Rasterises the lane of `track`.
+    /// Builds the lane's clearance field of `track`: the union of the capsules of
+    /// half-width 2.6 m around its segments.
     pub fn new(track: Track) -> Self {
-        let mut off_lane = OccupancyGrid::blocked(MAP_HALF_SIZE);
-        // Discs of the lane half-width around points 0.1 m apart: their union lies
-        // inside the exact tube and differs from it by under 1 mm; the grid frees only
-        // cells wholly inside it.
-        for p in track.points() {
-            off_lane.free_disc([p[0], p[1]], LANE_HALF_WIDTH);
-        }
-        Self { track, off_lane }
+        let points = track.points();
+        let segments = (0..points.len()).map(|i| {
+            let (a, b) = (points[i], points[(i + 1) % points.len()]);
+            ([a[0], a[1]], [b[0], b[1]])
+        });
+        let half_size = MAP_HALF_SIZE + crate::field::CELL;
+        let lane = ClearanceField::of_capsules(half_size, LANE_HALF_WIDTH, segments);
+        Self { track, lane }
+    }
+
+    /// The lane's clearance field, the planner's lane test.
+    pub fn lane(&self) -> &ClearanceField {
+        &self.lane
     }
 
     /// The track.
@@ -224,15 +232,16 @@ pub fn tracking_cost(x: &[Real], r: [Real; 3], heading_indicator: bool) -> Real 
     Frame::new(r).tracking_cost([x[0], x[1], x[2], x[3]], heading_indicator)
 }
 
-/// The planning cost: references for the horizon, and a grid of lane and obstacles.
+/// The planning cost: references for the horizon; the lane from the circuit's clearance
+/// field; the static discs that a rollout can reach and that touch the lane, tested
+/// exactly (a point inside a disc that does not touch the lane is off the lane anyway);
+/// with motion prediction, the moving discs at their predicted positions.
 #[derive(Debug, Clone)]
 pub struct RacingCost {
+    circuit: Arc<Circuit>,
     references: Vec<[Real; 3]>,
     frames: Vec<Frame>,
-    grid: OccupancyGrid,
-    /// The disc centres rasterised into `grid` (it is redrawn only when they change; the
-    /// lane, for racing, depends only on the circuit).
-    rasterised: Vec<[Real; 2]>,
+    discs: ReachableDiscs,
     predicted: Vec<([Real; 2], [Real; 2])>,
     heading_indicator: bool,
 }
@@ -243,12 +252,18 @@ impl RacingCost {
         &self.references
     }
 
-    /// The grid of the lane and the obstacles the planner sees as static.
-    pub fn grid(&self) -> &OccupancyGrid {
-        &self.grid
+    /// The static discs tested in the rollouts.
+    pub fn discs(&self) -> &ReachableDiscs {
+        &self.discs
     }
 
-    /// Whether `p` collides at horizon step `t` in the planner's view (O(1) grid).
+    /// The circuit, whose lane field the cost tests.
+    pub fn circuit(&self) -> &Circuit {
+        &self.circuit
+    }
+
+    /// Whether `p` collides at horizon step `t` in the planner's view. A point beyond
+    /// the rollouts' reach counts as a collision (see [`ReachableDiscs`]).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
         // The lane test on a broadcast point, so the two agree by construction.
@@ -258,7 +273,8 @@ impl RacingCost {
     /// [`RacingCost::collides`] for [`LANES`] points at once: 1 for a collision, else 0.
     #[inline(always)]
     fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> Mask {
-        let mut hit = self.grid.blocked_lanes(px, py);
+        let mut hit = self.circuit.lane.blocked_lanes(px, py);
+        self.discs.mark_hits(px, py, t, &mut hit);
         mark_predicted_hits(&self.predicted, OBSTACLE_RADIUS, px, py, t, &mut hit);
         hit
     }
@@ -327,6 +343,8 @@ pub struct RacingEnv {
     progress_index: usize,
     /// Distance driven along the centre-line (m), never decreasing.
     progress: Real,
+    /// Per obstacle, whether its disc touches the lane (kept up to date as it moves).
+    touches_lane: Vec<bool>,
 }
 
 impl RacingEnv {
@@ -340,7 +358,7 @@ impl RacingEnv {
             &mut placement_stream(seed.wrapping_add(1000)),
         )?;
         let s = circuit.start();
-        Ok(Self {
+        let mut env = Self {
             config,
             state: [s[0], s[1], s[2], 0.0],
             obstacles,
@@ -348,7 +366,19 @@ impl RacingEnv {
             progress_index: 0,
             progress: 0.0,
             circuit,
-        })
+            touches_lane: Vec::with_capacity(OBSTACLES),
+        };
+        let count = env.obstacles.centres().len();
+        env.touches_lane = (0..count).map(|i| env.disc_touches_lane(i)).collect();
+        Ok(env)
+    }
+
+    /// Whether disc `i` reaches onto the lane (exact distance of its centre to the
+    /// centre-line, with the planner's disc margin).
+    fn disc_touches_lane(&self, i: usize) -> bool {
+        let c = self.obstacles.centres()[i];
+        let d = self.circuit.track().distance_to_centreline(c);
+        d <= LANE_HALF_WIDTH + self.obstacles.radius() + DISC_MARGIN
     }
 
     /// The circuit.
@@ -411,11 +441,10 @@ impl Env for RacingEnv {
 
     fn planning_cost(&self, horizon: usize) -> RacingCost {
         let mut cost = RacingCost {
+            circuit: self.circuit.clone(),
             references: vec![[0.0; 3]; horizon.max(1)],
             frames: vec![Frame::default(); horizon.max(1)],
-            grid: OccupancyGrid::blocked(MAP_HALF_SIZE),
-            // NaN equals nothing, so the first update always draws.
-            rasterised: vec![[Real::NAN; 2]],
+            discs: ReachableDiscs::new(OBSTACLE_RADIUS, OBSTACLES, horizon, MAX_SPEED),
             predicted: Vec::with_capacity(OBSTACLES),
             heading_indicator: self.config.heading_indicator,
         };
@@ -434,15 +463,12 @@ impl Env for RacingEnv {
         } else {
             0
         };
-        let statics = &o.centres()[predicted..];
-        if cost.rasterised != statics {
-            cost.grid.copy_from(&self.circuit.off_lane);
-            for &c in statics {
-                cost.grid.block_disc(c, o.radius());
-            }
-            cost.rasterised.clear();
-            cost.rasterised.extend_from_slice(statics);
-        }
+        // A disc that does not touch the lane holds only points off it: left out.
+        let statics = (o.centres().iter().zip(&self.touches_lane))
+            .skip(predicted)
+            .filter_map(|(&c, &touches)| touches.then_some(c));
+        let origin = [self.state[0], self.state[1]];
+        cost.discs.update(origin, statics);
         cost.predicted.clear();
         cost.predicted.extend(
             o.centres()[..predicted]
@@ -460,6 +486,9 @@ impl Env for RacingEnv {
         RacingDynamics.step(&self.state, &u, &mut next);
         self.state = next;
         self.obstacles.advance(DT);
+        for i in 0..self.obstacles.moving() {
+            self.touches_lane[i] = self.disc_touches_lane(i);
+        }
         self.steps += 1;
 
         let track = self.circuit.track();
@@ -599,34 +628,77 @@ mod tests {
         assert_eq!(turned, HEADING_PENALTY);
     }
 
+    /// The tolerance of the planner's collision test: it may call a free point blocked
+    /// only this close to a boundary (m), and never a colliding point free.
+    const TOLERANCE: Real = 0.02;
+
     #[test]
-    fn the_lane_raster_agrees_with_the_exact_distance() {
+    fn the_planning_test_is_the_analytic_one_within_reach() {
         let circuit = circuit();
+        let track = circuit.track();
         let mut rng = Stream::new(3);
-        let margin = 2.0 * crate::grid::HALF_DIAGONAL + 1e-3;
-        let mut near_track = 0;
-        for _ in 0..50_000 {
-            let p = [
-                rng.uniform(-38.0, 38.0) as Real,
-                rng.uniform(-38.0, 38.0) as Real,
-            ];
-            let d = circuit.track().distance_to_centreline(p);
-            if !circuit.off_lane.is_blocked(p) {
-                assert!(
-                    d <= LANE_HALF_WIDTH,
-                    "{p:?} is {d} m off the centre-line in a free cell"
-                );
-            }
-            if (d - LANE_HALF_WIDTH).abs() > margin {
-                assert_eq!(
-                    circuit.off_lane.is_blocked(p),
-                    d > LANE_HALF_WIDTH,
-                    "{p:?} {d}"
-                );
-                near_track += usize::from(d < LANE_HALF_WIDTH);
+        let (mut on_lane, mut in_disc, mut near_boundary) = (0, 0, 0);
+        for seed in 0..12 {
+            let mut env = RacingEnv::new(RacingConfig::default(), circuit.clone(), seed).unwrap();
+            // The car somewhere along the lap.
+            let s = track.point(seed as usize * track.len() / 12);
+            env.state = [s[0], s[1], s[2], 8.0];
+            let cost = env.planning_cost(25);
+            let centres = env.obstacles().centres().to_vec();
+            for _ in 0..25_000 {
+                // A third near the lane's edges, a third near a disc's edge, the rest
+                // anywhere within reach.
+                let kind = rng.uniform(0.0, 3.0);
+                let p = if kind < 1.0 {
+                    let q = track.point(rng.uniform(0.0, track.len() as f64) as usize);
+                    let side = if rng.uniform(0.0, 1.0) < 0.5 {
+                        1.0
+                    } else {
+                        -1.0
+                    };
+                    let r = side * (2.6 + rng.uniform(-0.05, 0.05)) as Real;
+                    [q[0] - r * q[2].sin(), q[1] + r * q[2].cos()]
+                } else if kind < 2.0 {
+                    let d = centres[(rng.uniform(0.0, 50.0) as usize).min(49)];
+                    let (r, a) = (rng.uniform(0.75, 0.85), rng.uniform(0.0, 6.3));
+                    [d[0] + (r * a.cos()) as Real, d[1] + (r * a.sin()) as Real]
+                } else {
+                    let (r, a) = (rng.uniform(0.0, 20.0), rng.uniform(0.0, 6.3));
+                    [s[0] + (r * a.cos()) as Real, s[1] + (r * a.sin()) as Real]
+                };
+                // The last horizon step, whose reach is the whole of it.
+                let last = 24;
+                if distance(p, [s[0], s[1]]) > cost.discs().reach() {
+                    assert!(cost.collides(p, last), "{p:?} is beyond reach");
+                    continue;
+                }
+                let truth = env.collides(p);
+                let planner = cost.collides(p, last);
+                let lane_edge = (track.distance_to_centreline(p) - LANE_HALF_WIDTH).abs();
+                let disc_edge = centres
+                    .iter()
+                    .map(|&c| (distance(c, p) - OBSTACLE_RADIUS).abs())
+                    .fold(Real::INFINITY, Real::min);
+                if truth {
+                    assert!(
+                        planner,
+                        "seed {seed}: the planner misses the collision at {p:?}"
+                    );
+                } else if planner {
+                    assert!(
+                        lane_edge.min(disc_edge) <= TOLERANCE,
+                        "seed {seed}: {p:?} is blocked {lane_edge} m from the lane's edge and \
+                         {disc_edge} m from a disc's"
+                    );
+                    near_boundary += 1;
+                }
+                on_lane += usize::from(!truth && lane_edge < 0.05);
+                in_disc += usize::from(truth && disc_edge < 0.05);
             }
         }
-        assert!(near_track > 1000);
+        assert!(on_lane > 10_000 && in_disc > 1_000, "{on_lane} {in_disc}");
+        // Free points near an edge are blocked only within the margin: a small share.
+        assert!(near_boundary < on_lane / 4, "{near_boundary} of {on_lane}");
     }
 
     #[test]

@@ -36,10 +36,7 @@ where
     let horizon = config.horizon;
     let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(horizon)).unwrap();
     Policy::<E>::reset(&mut mppi, 1);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
+    let pool = counting::counted_pool(2);
     pool.install(|| {
         let mut counted = 0;
         let mut u = Vec::with_capacity(2);

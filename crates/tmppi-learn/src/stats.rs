@@ -1,7 +1,9 @@
 //! The statistics of the evaluation: means with Student-t 95% confidence intervals,
-//! Wilson intervals for success rates, and paired comparisons.
+//! Wilson intervals for success rates, paired comparisons, and the summary of a set of
+//! episodes.
 
 use serde::{Deserialize, Serialize};
+use tmppi_envs::episode::{EpisodeOutcome, Progress};
 
 /// A mean with its 95% confidence interval.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -158,9 +160,73 @@ impl Paired {
     }
 }
 
+/// A set of episodes in numbers: how they ended (with Wilson intervals), the cost and
+/// steps of the successful ones and the planning time per step (with t intervals).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OutcomeSummary {
+    /// Episodes that reached the goal or completed the lap.
+    pub successes: Rate,
+    /// Episodes that ended in a collision.
+    pub collisions: Rate,
+    /// Episodes that ran out of steps.
+    pub timeouts: Rate,
+    /// Episode cost of the successful episodes.
+    pub cost: MeanCi,
+    /// Steps of the successful episodes.
+    pub steps: MeanCi,
+    /// Each episode's mean planning time per step (ms), over all episodes.
+    pub planning_ms: MeanCi,
+}
+
+impl OutcomeSummary {
+    /// Summarises `outcomes`.
+    pub fn of<'a>(outcomes: impl IntoIterator<Item = &'a EpisodeOutcome>) -> Self {
+        let outcomes: Vec<&EpisodeOutcome> = outcomes.into_iter().collect();
+        let n = outcomes.len();
+        let count = |p: Progress| outcomes.iter().filter(|o| o.termination == p).count();
+        let successes: Vec<&&EpisodeOutcome> = outcomes.iter().filter(|o| o.success()).collect();
+        Self {
+            successes: Rate::of(successes.len(), n),
+            collisions: Rate::of(count(Progress::Collision), n),
+            timeouts: Rate::of(count(Progress::Timeout), n),
+            cost: MeanCi::of(&successes.iter().map(|o| o.cost).collect::<Vec<_>>()),
+            steps: MeanCi::of(&successes.iter().map(|o| o.steps as f64).collect::<Vec<_>>()),
+            planning_ms: MeanCi::of(
+                &outcomes
+                    .iter()
+                    .map(|o| o.mean_planning_ms())
+                    .collect::<Vec<_>>(),
+            ),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn outcome_summary_by_hand() {
+        let episode = |termination, steps, cost| EpisodeOutcome {
+            termination,
+            steps,
+            cost,
+            planning_ms: vec![0.5, 1.5],
+        };
+        let set = [
+            episode(Progress::Success, 140, 1800.0),
+            episode(Progress::Success, 150, 2000.0),
+            episode(Progress::Collision, 20, 10_500.0),
+            episode(Progress::Timeout, 150, 3000.0),
+        ];
+        let s = OutcomeSummary::of(&set);
+        assert_eq!(s.successes, Rate::of(2, 4));
+        assert_eq!(s.collisions, Rate::of(1, 4));
+        assert_eq!(s.timeouts, Rate::of(1, 4));
+        assert_eq!((s.cost.n, s.cost.mean), (2, 1900.0));
+        assert_eq!(s.steps.mean, 145.0);
+        assert_eq!((s.planning_ms.n, s.planning_ms.mean), (4, 1.0));
+    }
 
     #[test]
     fn mean_and_interval_by_hand() {

@@ -38,10 +38,7 @@ fn planning_steps_allocate_nothing() {
         },
         ..Default::default()
     };
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .expect("thread pool");
+    let pool = counting::counted_pool(2);
     let mut mppi = Mppi::new(config, Unicycle, Goal).unwrap();
     mppi.reset(3);
     let allocated = pool.install(|| {

@@ -112,7 +112,8 @@ def compare_costs(task, peer_costs, peer_plan):
 
     A sample passes when |S_peer − S_tmppi| ≤ 1e-3 · max(|S_tmppi|, 1). A sample that
     fails by at least half the collision penalty counts as a collision flip (a state
-    within float rounding of a grid cell edge); up to 2% of K may flip.
+    within float rounding of a collision test's edge: a disc's radius, the reach, the
+    lane's margin); up to 2% of K may flip.
     """
     ours = task.costs.astype(np.float64)
     peer = peer_costs.astype(np.float64)

@@ -43,10 +43,10 @@ pub struct BenchArgs {
     #[arg(long, value_enum, default_value = "all")]
     pub task: BenchTask,
     /// Thread counts to time (default: 1 and 2).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_parser = crate::parse_threads)]
     pub threads: Option<Vec<usize>>,
-    /// Timed planning steps per setting (after 10 warm-up steps).
-    #[arg(long, default_value_t = 60)]
+    /// Timed planning steps per setting (after 10 warm-up steps), at least 1.
+    #[arg(long, default_value_t = 60, value_parser = crate::parse_positive)]
     pub steps: usize,
     /// Print JSON instead of a table.
     #[arg(long)]

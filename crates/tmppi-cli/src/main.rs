@@ -93,7 +93,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub horizon: Option<usize>,
     /// The episode seed: map, obstacle motion and MPPI noise.
-    #[arg(long, default_value_t = 0, conflicts_with = "seeds")]
+    #[arg(long, default_value_t = 0, conflicts_with = "seeds", allow_hyphen_values = true, value_parser = parse_seed)]
     pub seed: u64,
     /// Run a set of episodes in parallel instead of one: a range `A-B` (inclusive), a
     /// list `1,5,9`, or both (`0-9,20`). Each episode gets its folder `seed-N` in the
@@ -110,9 +110,10 @@ pub struct RunArgs {
     /// track.
     #[arg(long)]
     pub track: Option<PathBuf>,
-    /// Racing: scale the track by this factor (to fit a real circuit into the map).
-    #[arg(long, default_value_t = 1.0)]
-    pub track_scale: f32,
+    /// Racing: scale the track by this factor (to fit a real circuit into the map;
+    /// needs --track).
+    #[arg(long, requires = "track")]
+    pub track_scale: Option<f32>,
     /// Racing: add the heading-error indicator to the cost.
     #[arg(long)]
     pub heading_indicator: bool,
@@ -123,9 +124,38 @@ pub struct RunArgs {
     /// Output folder (default: runs/run-TASK-sSEED, or runs/run-TASK-sA-B for a set).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Rayon threads (default: all cores).
-    #[arg(long)]
+    /// Rayon threads, 1 to 4 × the cores (default: all cores).
+    #[arg(long, value_parser = parse_threads)]
     pub threads: Option<usize>,
+}
+
+/// A seed: a whole number ≥ 0 (negative numbers reach the parser, not the flag
+/// parser, so `--seed -1` says what is wrong).
+pub fn parse_seed(text: &str) -> Result<u64, String> {
+    text.trim()
+        .parse()
+        .map_err(|_| format!("`{text}` is not a seed (a whole number ≥ 0)"))
+}
+
+/// A thread count: 1 to 4 × the machine's cores (more only oversubscribes, and far
+/// more exhausts the machine before any work is done).
+pub fn parse_threads(text: &str) -> Result<usize, String> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    match text.trim().parse::<usize>() {
+        Ok(t) if (1..=4 * cores).contains(&t) => Ok(t),
+        _ => Err(format!(
+            "`{text}` is not a thread count from 1 to {} (4 × the {cores} cores)",
+            4 * cores
+        )),
+    }
+}
+
+/// A count of at least 1.
+pub fn parse_positive(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("`{text}` is not a whole number ≥ 1")),
+    }
 }
 
 fn main() -> ExitCode {

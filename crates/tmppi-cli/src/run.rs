@@ -224,6 +224,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
             if args.track.is_some() {
                 bail!("--track applies to --task racing only");
             }
+            if args.heading_indicator {
+                bail!("--heading-indicator applies to --task racing only");
+            }
             let config = NavConfig {
                 moving_obstacles: args.dynamic,
                 predict_motion: args.predict_motion,
@@ -238,7 +241,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         Task::Racing => {
             let (track, source) = match &args.track {
                 Some(path) => (
-                    Track::from_csv_path(path, args.track_scale)?,
+                    Track::from_csv_path(path, args.track_scale.unwrap_or(1.0))?,
                     path.display().to_string(),
                 ),
                 None => (Track::builtin(), "built-in".to_string()),

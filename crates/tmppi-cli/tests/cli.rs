@@ -306,6 +306,71 @@ fn bad_input_gives_a_clear_error() {
     assert!(err.contains(":3") && err.contains("oops"), "{err}");
 }
 
+/// Options out of range or for the other task end in a usage error (exit 2) or an
+/// error (exit 1) that names the option, and write nothing.
+#[test]
+fn hostile_options_are_named_errors() {
+    let out = scratch("hostile");
+    let run_out = out.join("run");
+    let out_arg = run_out.to_str().unwrap();
+    for (args, code, says) in [
+        (
+            vec!["run", "--task", "nav2d", "--seed", "-1"],
+            2,
+            "is not a seed",
+        ),
+        (
+            vec!["run", "--task", "nav2d", "--threads", "0"],
+            2,
+            "thread count",
+        ),
+        (
+            vec!["run", "--task", "nav2d", "--threads", "100000"],
+            2,
+            "thread count",
+        ),
+        (
+            vec!["run", "--task", "racing", "--track-scale", "2"],
+            2,
+            "--track",
+        ),
+        (
+            vec!["run", "--task", "nav2d", "--heading-indicator"],
+            1,
+            "--heading-indicator",
+        ),
+        (
+            vec![
+                "run",
+                "--task",
+                "nav2d",
+                "--samples",
+                "10000000",
+                "--horizon",
+                "100000",
+            ],
+            1,
+            "GiB",
+        ),
+        (vec!["bench", "--steps", "0"], 2, "--steps"),
+        (vec!["bench", "--threads", "0"], 2, "thread count"),
+    ] {
+        let mut all = args.clone();
+        if all[0] == "run" {
+            all.extend(["--out", out_arg]);
+        }
+        let o = tmppi(&all);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(code), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(
+            !run_out.join("config.json").exists(),
+            "{args:?} wrote a config"
+        );
+    }
+}
+
 #[test]
 fn collect_then_dataset_info() {
     let out = scratch("collect");

@@ -62,6 +62,11 @@ impl TransformerConfig {
             if v == 0 {
                 return bad(field, "must be at least 1".into());
             }
+            // Far beyond any model this crate trains; keeps the counts below from
+            // overflowing.
+            if v > 1 << 20 {
+                return bad(field, format!("must be at most {}, got {v}", 1 << 20));
+            }
         }
         if !self.d_model.is_multiple_of(self.heads) {
             return bad(
@@ -76,6 +81,22 @@ impl TransformerConfig {
             return bad(
                 "dropout",
                 format!("must lie in [0, 1), got {}", self.dropout),
+            );
+        }
+        // Training holds the weights, their gradients and Adam's two moments: 16 bytes
+        // a parameter, before any activation.
+        let need = self.parameters() as f64 * 16.0;
+        if let Some(have) = tmppi::available_memory()
+            && need > have as f64
+        {
+            return bad(
+                "d_model",
+                format!(
+                    "the model has {:.3e} parameters, {:.1} GiB to train; the machine has {:.1} GiB available",
+                    self.parameters() as f64,
+                    need / f64::from(1u32 << 30),
+                    have as f64 / f64::from(1u32 << 30)
+                ),
             );
         }
         Ok(())

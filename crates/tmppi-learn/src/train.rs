@@ -95,6 +95,13 @@ impl TrainSettings {
         if self.epochs == 0 {
             return bad("epochs", "must be at least 1".into());
         }
+        if self.patience == 0 {
+            return bad(
+                "patience",
+                "must be at least 1 (epochs without a better validation loss before stopping)"
+                    .into(),
+            );
+        }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return bad(
                 "learning_rate",

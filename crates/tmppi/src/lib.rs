@@ -66,7 +66,7 @@ mod warm_start;
 pub mod weights;
 
 pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
-pub use mppi::{Controller, Mppi, Solution, StateError, Status};
+pub use mppi::{Controller, Mppi, Solution, StateError, Status, available_memory, planning_memory};
 pub use problem::{ControlBounds, Cost, Dynamics, LANES, Lanes, MAX_DIM, Mask};
 pub use warm_start::{Previous, Shift, WarmStart, Zero};
 

@@ -187,14 +187,15 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             }
         }
         for (field, dim) in [("state_dim", n), ("control_dim", m)] {
-            if dim > MAX_DIM {
+            if dim == 0 || dim > MAX_DIM {
                 return Err(ConfigError::Invalid {
                     field: field.into(),
-                    reason: format!("the planner supports at most {MAX_DIM}, got {dim}"),
+                    reason: format!("the planner supports 1 to {MAX_DIM}, got {dim}"),
                 });
             }
         }
         let (k, h) = (config.samples, config.horizon);
+        check_memory(k, h, m, n)?;
         let hm = h * m;
         let lane_blocks = k.div_ceil(LANES);
         let padded = lane_blocks * LANES;
@@ -231,6 +232,53 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             cost,
             config,
         })
+    }
+}
+
+/// The bytes the planning step's buffers take for K samples, horizon H and dimensions
+/// m, n (None when the count overflows).
+pub fn planning_memory(k: usize, h: usize, m: usize, n: usize) -> Option<u64> {
+    let lanes = k.div_ceil(LANES).checked_mul(LANES)? as u64;
+    let real = std::mem::size_of::<Real>() as u64;
+    // Samples (K × H × m), costs, flags and weights (K each), rollout states (2 n per
+    // sample) and the partial sums (H × m per block of samples).
+    let per_sample = (h as u64)
+        .checked_mul(m as u64)?
+        .checked_add(3 + 2 * n as u64)?;
+    let sums = (k.div_ceil(REDUCTION_BLOCK) as u64).checked_mul((h * m) as u64)?;
+    lanes
+        .checked_mul(per_sample)?
+        .checked_add(sums)?
+        .checked_mul(real)
+}
+
+/// The machine's available memory in bytes (Linux: `MemAvailable` in /proc/meminfo),
+/// or None where it cannot be read.
+pub fn available_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kib.checked_mul(1024)
+}
+
+/// Refuses K × H × m buffers larger than the machine's available memory, with the
+/// numbers, before anything is allocated.
+fn check_memory(k: usize, h: usize, m: usize, n: usize) -> Result<(), ConfigError> {
+    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+    match (planning_memory(k, h, m, n), available_memory()) {
+        (None, _) => Err(ConfigError::Invalid {
+            field: "samples".into(),
+            reason: format!("K = {k} and H = {h} give buffers too large to count"),
+        }),
+        (Some(need), Some(have)) if need > have => Err(ConfigError::Invalid {
+            field: "samples".into(),
+            reason: format!(
+                "K = {k}, H = {h}, m = {m} need {:.1} GiB of planning buffers; the machine has {:.1} GiB available",
+                gib(need),
+                gib(have)
+            ),
+        }),
+        _ => Ok(()),
     }
 }
 

@@ -311,6 +311,97 @@ fn invalid_bounds_are_named() {
     assert!(err.to_string().contains("noise_sigma"), "{err}");
 }
 
+/// Dynamics of `state_dim` states and one control that return NaN from `nan_from`
+/// on (x' = NaN once x ≥ nan_from), else x' = x + u dt.
+struct Breaking {
+    state_dim: usize,
+    nan_from: Real,
+}
+
+impl Dynamics for Breaking {
+    fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+    fn control_dim(&self) -> usize {
+        1
+    }
+    fn control_bounds(&self) -> ControlBounds {
+        ControlBounds::new(&[(-1.0, 1.0)])
+    }
+    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+        for (n, x) in next.iter_mut().zip(x) {
+            *n = if *x >= self.nan_from {
+                Real::NAN
+            } else {
+                x + u[0] * DT
+            };
+        }
+    }
+}
+
+#[test]
+fn zero_dimensions_and_oversized_buffers_are_refused() {
+    let config = MppiConfig {
+        noise_sigma: vec![1.0],
+        ..Default::default()
+    };
+    let quadratic = || Quadratic {
+        q: [1.0, 0.0],
+        r: 0.0,
+        terminal: [[0.0; 2]; 2],
+    };
+    let none = Breaking {
+        state_dim: 0,
+        nan_from: 1.0,
+    };
+    let err = Mppi::new(config.clone(), none, quadratic()).err().unwrap();
+    assert!(err.to_string().contains("`state_dim`"), "{err}");
+    // 10⁷ samples × 10⁵ steps: terabytes of buffers, refused before allocating.
+    let huge = MppiConfig {
+        samples: 10_000_000,
+        horizon: 100_000,
+        ..config
+    };
+    let err = Mppi::new(huge, DoubleIntegrator { bound: 1.0 }, quadratic())
+        .err()
+        .unwrap();
+    let text = err.to_string();
+    assert!(text.contains("`samples`") && text.contains("GiB"), "{text}");
+}
+
+#[test]
+fn dynamics_that_return_nan_leave_a_finite_plan_and_say_so() {
+    let config = MppiConfig {
+        noise_sigma: vec![0.5],
+        samples: 64,
+        horizon: 10,
+        ..Default::default()
+    };
+    let cost = Quadratic {
+        q: [1.0, 0.0],
+        r: 0.0,
+        terminal: [[0.0; 2]; 2],
+    };
+    // Every rollout from x = 0 stays below 0.5, so all is well at first …
+    let dynamics = Breaking {
+        state_dim: 2,
+        nan_from: 0.5,
+    };
+    let mut mppi = Mppi::new(config, dynamics, cost).unwrap();
+    mppi.reset(1);
+    mppi.command(&[0.0, 0.0]).unwrap();
+    assert_eq!(mppi.solution().status, Status::Planned);
+    let before = mppi.solution().plan.clone();
+    // … and from x = 0.6 every rollout turns NaN at its first step.
+    let u = mppi.command(&[0.6, 0.6]).unwrap().to_vec();
+    let s = mppi.solution();
+    assert_eq!(s.status, Status::NoFiniteCost);
+    assert_eq!(s.finite_samples, 0);
+    assert!(s.plan.iter().all(|v| v.is_finite()));
+    assert_eq!(s.plan, before);
+    assert!(u.iter().all(|v| v.is_finite()));
+}
+
 /// Dynamics that record whether they were ever handed a control outside the bounds.
 struct BoundsWatch {
     bounds: ControlBounds,

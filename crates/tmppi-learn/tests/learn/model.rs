@@ -102,6 +102,34 @@ fn a_later_decoder_input_never_changes_an_earlier_output() {
 }
 
 #[test]
+fn oversized_models_and_zero_patience_are_refused() {
+    let huge = TransformerConfig {
+        d_model: 100_000_000,
+        ..small_config()
+    };
+    let err = huge.validate().unwrap_err().to_string();
+    assert!(
+        err.contains("model.d_model") && err.contains("at most"),
+        "{err}"
+    );
+    // Within the size caps but beyond the machine's memory: the estimate names it.
+    let large = TransformerConfig {
+        d_model: 1 << 20,
+        heads: 1,
+        feed_forward: 1 << 20,
+        ..small_config()
+    };
+    let err = large.validate().unwrap_err().to_string();
+    assert!(err.contains("GiB to train"), "{err}");
+    let settings = TrainSettings {
+        patience: 0,
+        ..TrainSettings::default()
+    };
+    let err = settings.validate().unwrap_err().to_string();
+    assert!(err.contains("train.patience"), "{err}");
+}
+
+#[test]
 fn huber_loss_by_hand() {
     let p = Tensor::from_vec(vec![0.0f32, 0.5, 3.0, -2.0], (1, 2, 2), &Device::Cpu).unwrap();
     let t = Tensor::zeros((1, 2, 2), DType::F32, &Device::Cpu).unwrap();

@@ -19,6 +19,7 @@ use tmppi_learn::model::TransformerConfig;
 
 use crate::collect::print_stdout;
 use crate::files::{write_atomic, write_json};
+use tmppi_learn::files::{FolderKind, claim_folder};
 
 /// Samples in the exported planning step.
 const EXPORT_SAMPLES: usize = 256;
@@ -246,7 +247,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         Ok(RacingEnv::new(RacingConfig::default(), circuit, seed)?)
     };
     if let Some(dir) = &args.export {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        claim_folder(dir, FolderKind::BenchExport)?;
         if args.task != BenchTask::Racing {
             export_step(nav()?, describe_nav, dir)?;
         }

@@ -62,7 +62,7 @@ fn progress_bar(maps: usize, what: &str) -> ProgressBar {
 pub fn run(args: &CollectArgs) -> Result<()> {
     let profile = Profile::resolve(&args.profile)?;
     let task_name = args.task.name();
-    let mut settings = profile.task(task_name).collect.clone();
+    let mut settings = profile.task(task_name)?.collect.clone();
     settings.maps = args.maps.unwrap_or(settings.maps);
     settings.samples = args.samples.unwrap_or(settings.samples);
     let out = args
@@ -71,6 +71,10 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         .unwrap_or_else(|| PathBuf::from(format!("runs/data-{task_name}-{}", profile.name)));
     let bar = progress_bar(settings.maps, &format!("collect {task_name}"));
     let show = |p: CollectProgress| {
+        if let Some(notice) = &p.notice {
+            bar.println(notice);
+            return;
+        }
         bar.set_position(p.maps_done as u64);
         bar.set_message(p.examples.to_string());
     };

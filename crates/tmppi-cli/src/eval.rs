@@ -22,6 +22,7 @@ use crate::Task;
 use crate::charts::{BarSeries, BoxSeries, Labels, LineSeriesData, bars, boxes, lines};
 use crate::files::{write_atomic, write_json};
 use crate::plot::{Scene, draw_scene};
+use tmppi_learn::files::{FolderKind, claim_folder};
 
 /// Options of `tmppi eval`.
 #[derive(clap::Args, Debug, Clone)]
@@ -51,8 +52,8 @@ pub struct EvalArgs {
 }
 
 /// The evaluation settings `args` ask for.
-pub fn settings(args: &EvalArgs, profile: &Profile) -> EvalSettings {
-    let mut s = profile.task(args.task.name()).eval.clone();
+pub fn settings(args: &EvalArgs, profile: &Profile) -> Result<EvalSettings> {
+    let mut s = profile.task(args.task.name())?.eval.clone();
     if let Some(e) = args.episodes {
         s.episodes = e;
     }
@@ -62,13 +63,13 @@ pub fn settings(args: &EvalArgs, profile: &Profile) -> EvalSettings {
     if let Some(m) = &args.moving {
         s.moving_obstacles = m.clone();
     }
-    s
+    Ok(s)
 }
 
 /// `tmppi eval`.
 pub fn run(args: &EvalArgs) -> Result<()> {
     let profile = Profile::resolve(&args.profile)?;
-    let settings = settings(args, &profile);
+    let settings = settings(args, &profile)?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from(format!("runs/eval-{}-{}", args.task.name(), profile.name))
     });
@@ -93,7 +94,9 @@ pub fn evaluate_task(
             task.name()
         );
     }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // Everything is checked before the folder is touched.
+    settings.validate()?;
+    claim_folder(out, FolderKind::Evaluation)?;
     write_json(&out.join("settings.json"), settings)?;
     let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template(&format!(
@@ -176,6 +179,8 @@ struct Summary {
     steps: MeanCi,
     inference_ms: f64,
     mppi_ms: f64,
+    /// Rejected learned proposals, summed over the episodes.
+    rejected: usize,
 }
 
 fn summarise(runs: &[&EpisodeResult]) -> Summary {
@@ -188,6 +193,7 @@ fn summarise(runs: &[&EpisodeResult]) -> Summary {
         steps: MeanCi::of(&ok.iter().map(|r| r.steps as f64).collect::<Vec<_>>()),
         inference_ms: runs.iter().map(|r| r.inference_ms).sum::<f64>() / n,
         mppi_ms: runs.iter().map(|r| r.mppi_ms).sum::<f64>() / n,
+        rejected: runs.iter().map(|r| r.rejected_proposals).sum(),
     }
 }
 
@@ -272,12 +278,12 @@ fn write_outputs(
 
     // episodes.csv: the raw results.
     let mut csv = String::from(
-        "seed,episode,method,samples,moving_obstacles,success,collision,steps,cost,inference_ms,mppi_ms\n",
+        "seed,episode,method,samples,moving_obstacles,success,collision,steps,cost,inference_ms,mppi_ms,rejected_proposals\n",
     );
     for r in e {
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{},{},{},{:.3},{:.4},{:.4}",
+            "{},{},{},{},{},{},{},{},{:.3},{:.4},{:.4},{}",
             r.seed,
             r.episode,
             r.method.name(),
@@ -288,18 +294,19 @@ fn write_outputs(
             r.steps,
             r.cost,
             r.inference_ms,
-            r.mppi_ms
+            r.mppi_ms,
+            r.rejected_proposals
         );
     }
     write_atomic(&out.join("episodes.csv"), csv.as_bytes())?;
 
     // by_samples.csv and by_moving.csv: one row per method and setting.
-    let header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms\n";
+    let header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms,rejected_proposals\n";
     let row = |csv: &mut String, m: Method, k: usize, moving: usize| {
         let x = summarise(&select(e, m, k, moving));
         let _ = writeln!(
             csv,
-            "{},{k},{moving},{},{},{:.4},{:.4},{:.4},{},{:.3},{:.3},{},{:.2},{:.2},{:.4},{:.4}",
+            "{},{k},{moving},{},{},{:.4},{:.4},{:.4},{},{:.3},{:.3},{},{:.2},{:.2},{:.4},{:.4},{}",
             m.name(),
             x.rate.n,
             x.rate.successes,
@@ -313,7 +320,8 @@ fn write_outputs(
             x.steps.mean,
             x.steps.half_width,
             x.inference_ms,
-            x.mppi_ms
+            x.mppi_ms,
+            x.rejected
         );
     };
     let mut by_samples = header.to_string();
@@ -569,6 +577,30 @@ fn write_outputs(
     // The report.
     let mut r = String::new();
     let _ = writeln!(r, "# TransformerMPPI against MPPI: {t}\n");
+    let learned: Vec<&EpisodeResult> = e
+        .iter()
+        .filter(|x| x.method == Method::TransformerMppi)
+        .collect();
+    let proposals: usize = learned.iter().map(|x| x.steps).sum();
+    let rejected: usize = learned.iter().map(|x| x.rejected_proposals).sum();
+    if rejected > 0 {
+        let share = rejected as f64 / proposals.max(1) as f64;
+        let _ = writeln!(
+            r,
+            "**{}: {rejected} of the transformer's {proposals} proposals ({:.1}%) were not finite and were replaced by MPPI's previous plan{}.**\n",
+            if 2 * rejected > proposals {
+                "Warning, this is not TransformerMPPI"
+            } else {
+                "Note"
+            },
+            100.0 * share,
+            if 2 * rejected > proposals {
+                ": most steps ran plain MPPI, so the TransformerMPPI rows below are MPPI's"
+            } else {
+                ""
+            }
+        );
+    }
     let _ = writeln!(
         r,
         "Model `{}` ({} encoder + {} decoder layers, d = {}, trained {} epochs, best validation loss {:.5} vs {:.5} for predicting the mean). \
@@ -595,22 +627,23 @@ fn write_outputs(
         let _ = writeln!(r, "## {title}\n");
         let _ = writeln!(
             r,
-            "| K | moving | method | success | collisions | cost (successful) | steps (successful) | inference ms/step | MPPI ms/step |"
+            "| K | moving | method | success | collisions | cost (successful) | steps (successful) | inference ms/step | MPPI ms/step | rejected proposals |"
         );
-        let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|");
         for &(k, n) in rows {
             for m in Method::BOTH {
                 let x = summarise(&select(e, m, k, n));
                 let _ = writeln!(
                     r,
-                    "| {k} | {n} | {} | {} | {} | {} | {} | {:.3} | {:.3} |",
+                    "| {k} | {n} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {} |",
                     m.name(),
                     fmt_rate(&x.rate),
                     x.collisions,
                     fmt_ci(&x.cost, 1),
                     fmt_ci(&x.steps, 1),
                     x.inference_ms,
-                    x.mppi_ms
+                    x.mppi_ms,
+                    x.rejected
                 );
             }
         }

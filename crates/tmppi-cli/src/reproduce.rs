@@ -12,6 +12,7 @@ use crate::collect::CollectArgs;
 use crate::eval::{EvalArgs, evaluate_task, settings};
 use crate::files::{write_atomic, write_json};
 use crate::train::TrainArgs;
+use tmppi_learn::files::{FolderKind, claim_folder, sha256_hex, sha256_of_file};
 use tmppi_learn::profile::Profile;
 
 /// Which tasks to reproduce.
@@ -54,7 +55,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/reproduce-{}", profile.name)));
-    std::fs::create_dir_all(&out)?;
+    claim_folder(&out, FolderKind::Reproduction)?;
     let tasks: &[Task] = match args.task {
         Which::Nav2d => &[Task::Nav2d],
         Which::Racing => &[Task::Racing],
@@ -105,6 +106,45 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     Ok(())
 }
 
+/// Each stage folder's `fingerprint.json`: the hash of what the stage was run from (its
+/// resolved settings and its inputs' checksums) and whether it finished.
+const FINGERPRINT: &str = "fingerprint.json";
+
+#[derive(serde::Serialize, serde::Deserialize, PartialEq)]
+struct Fingerprint {
+    sha256: String,
+    finished: bool,
+}
+
+/// The SHA-256 of the JSON of `parts`: the fingerprint of a stage made from them.
+fn fingerprint(parts: &impl serde::Serialize) -> Result<String> {
+    Ok(sha256_hex(&serde_json::to_vec(parts)?))
+}
+
+/// Where a stage folder stands against the fingerprint it should have.
+enum StageState {
+    /// Finished with these settings and inputs.
+    Done,
+    /// Started with them (a killed run): the stage resumes.
+    Started,
+    /// Absent, or made from something else.
+    Stale(String),
+}
+
+fn stage_state(folder: &Path, sha256: &str) -> StageState {
+    let path = folder.join(FINGERPRINT);
+    let recorded = std::fs::read_to_string(&path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<Fingerprint>(&t).ok());
+    match recorded {
+        Some(f) if f.sha256 == sha256 && f.finished => StageState::Done,
+        Some(f) if f.sha256 == sha256 => StageState::Started,
+        Some(_) => StageState::Stale("was made from other settings or inputs".into()),
+        None if folder.exists() => StageState::Stale(format!("has no {FINGERPRINT}")),
+        None => StageState::Stale(String::new()),
+    }
+}
+
 fn reproduce_task(
     task: Task,
     profile_arg: &str,
@@ -115,35 +155,92 @@ fn reproduce_task(
     let data = dir.join("data");
     let model = dir.join("model");
     let eval = dir.join("eval");
-    let mut stage =
-        |name: &'static str, done: bool, work: &mut dyn FnMut() -> Result<()>| -> Result<()> {
-            let started = Instant::now();
-            if !done {
-                eprintln!("== {} {name}", task.name());
-                work()?;
+    let settings_of = profile.task(task.name())?;
+    // Runs a stage unless its folder holds its fingerprint, finished. A folder made from
+    // other settings or inputs is moved aside to `NAME.old` (never deleted), with a word
+    // on why, and the stage runs again; the fingerprints chain, so every later stage
+    // follows.
+    let mut stage = |name: &'static str,
+                     kind: FolderKind,
+                     folder: &Path,
+                     sha256: &str,
+                     work: &mut dyn FnMut() -> Result<()>|
+     -> Result<()> {
+        let started = Instant::now();
+        let state = stage_state(folder, sha256);
+        let done = matches!(state, StageState::Done);
+        if let StageState::Stale(why) = &state
+            && folder.exists()
+        {
+            let aside = folder.with_extension("old");
+            if aside.exists() {
+                std::fs::remove_dir_all(&aside)?;
             }
-            times.push(StageTime {
-                task: task.name(),
-                stage: name,
-                seconds: started.elapsed().as_secs_f64(),
-                skipped: done,
-            });
-            Ok(())
-        };
-    let collected = tmppi_learn::dataset::Manifest::load(&data).is_ok_and(|m| m.complete)
-        && data.join(tmppi_learn::dataset::NORMALISERS).exists();
-    stage("collect", collected, &mut || {
-        crate::collect::run(&CollectArgs {
-            task,
-            profile: profile_arg.into(),
-            maps: None,
-            samples: None,
-            out: Some(data.clone()),
-            stop_after_shards: None,
-        })
-    })?;
-    let trained = model.join(tmppi_learn::train::CONFIG).exists();
-    stage("train", trained, &mut || {
+            std::fs::rename(folder, &aside)?;
+            eprintln!(
+                "== {} {name}: {} {why}; moved to {} and run again",
+                task.name(),
+                folder.display(),
+                aside.display()
+            );
+        }
+        if !done {
+            eprintln!("== {} {name}", task.name());
+            let mut record = Fingerprint {
+                sha256: sha256.to_string(),
+                finished: false,
+            };
+            // The folder is the stage command's, marked as such before the
+            // fingerprint goes in.
+            claim_folder(folder, kind)?;
+            write_json(&folder.join(FINGERPRINT), &record)?;
+            work()?;
+            record.finished = true;
+            write_json(&folder.join(FINGERPRINT), &record)?;
+        }
+        times.push(StageTime {
+            task: task.name(),
+            stage: name,
+            seconds: started.elapsed().as_secs_f64(),
+            skipped: done,
+        });
+        Ok(())
+    };
+    let collect_sha = fingerprint(&("collect", task.name(), &settings_of.collect))?;
+    stage(
+        "collect",
+        FolderKind::Dataset,
+        &data,
+        &collect_sha,
+        &mut || {
+            crate::collect::run(&CollectArgs {
+                task,
+                profile: profile_arg.into(),
+                maps: None,
+                samples: None,
+                out: Some(data.clone()),
+                stop_after_shards: None,
+            })
+        },
+    )?;
+    // The next stage reads the dataset: its task first, then its checksums.
+    let manifest = tmppi_learn::dataset::Manifest::load(&data)?;
+    if manifest.task != task.name() {
+        anyhow::bail!(
+            "{} holds a `{}` dataset, not `{}`",
+            data.display(),
+            manifest.task,
+            task.name()
+        );
+    }
+    let train_sha = fingerprint(&(
+        "train",
+        &collect_sha,
+        &settings_of.train,
+        sha256_of_file(&data.join(tmppi_learn::dataset::MANIFEST))?,
+        sha256_of_file(&data.join(tmppi_learn::dataset::NORMALISERS))?,
+    ))?;
+    stage("train", FolderKind::Model, &model, &train_sha, &mut || {
         crate::train::run(&TrainArgs {
             data: data.clone(),
             profile: profile_arg.into(),
@@ -151,7 +248,6 @@ fn reproduce_task(
             out: Some(model.clone()),
         })
     })?;
-    let evaluated = eval.join("report.md").exists();
     let eval_args = EvalArgs {
         task,
         model: model.clone(),
@@ -161,9 +257,19 @@ fn reproduce_task(
         moving: None,
         out: Some(eval.clone()),
     };
-    let eval_settings = settings(&eval_args, profile);
-    stage("eval", evaluated, &mut || {
-        evaluate_task(task, &model, &eval_settings, &eval)
-    })?;
+    let eval_settings = settings(&eval_args, profile)?;
+    let eval_sha = fingerprint(&(
+        "eval",
+        &train_sha,
+        &eval_settings,
+        sha256_of_file(&model.join(tmppi_learn::train::CONFIG))?,
+    ))?;
+    stage(
+        "eval",
+        FolderKind::Evaluation,
+        &eval,
+        &eval_sha,
+        &mut || evaluate_task(task, &model, &eval_settings, &eval),
+    )?;
     Ok(())
 }

@@ -14,6 +14,8 @@ use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
 use tmppi_envs::track::{LANE_HALF_WIDTH, Track};
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 
+use tmppi_learn::files::{FolderKind, claim_folder};
+
 use crate::collect::print_stdout;
 use crate::files::{write_atomic, write_json};
 use crate::plot::{Scene, Snapshot, draw_scene};
@@ -218,7 +220,6 @@ pub fn run(args: &RunArgs) -> Result<()> {
         Some(Seeds(s)) => PathBuf::from(format!("runs/run-{task}-s{}-{}", s[0], s[s.len() - 1])),
         None => PathBuf::from(format!("runs/run-{task}-s{}", args.seed)),
     });
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     match args.task {
         Task::Nav2d => {
             if args.track.is_some() {
@@ -310,6 +311,22 @@ where
     E: Env + Send,
     C: serde::Serialize + Sync,
 {
+    // Everything is checked before the folder is touched: the first episode's env and
+    // the MPPI settings (buffer sizes included).
+    let probe = make(args.seeds.as_ref().map_or(args.seed, |s| s.0[0]))?;
+    let config = mppi_config(args, &probe);
+    Mppi::new(
+        config.clone(),
+        probe.dynamics(),
+        probe.planning_cost(config.horizon),
+    )
+    .context("invalid MPPI settings")?;
+    let kind = if args.seeds.is_some() {
+        FolderKind::RunSet
+    } else {
+        FolderKind::Run
+    };
+    claim_folder(out, kind)?;
     let Some(Seeds(seeds)) = &args.seeds else {
         let outcome = run_task(
             args,
@@ -343,8 +360,7 @@ where
         .par_iter()
         .map(|&seed| {
             let folder = out.join(format!("seed-{seed}"));
-            std::fs::create_dir_all(&folder)
-                .with_context(|| format!("cannot create {}", folder.display()))?;
+            claim_folder(&folder, FolderKind::Run)?;
             let env = make(seed)?;
             let outcome = run_task(
                 args,
@@ -388,9 +404,7 @@ where
         csv.push('\n');
     }
     write_atomic(&out.join("summary.csv"), csv.as_bytes())?;
-    let samples = args
-        .samples
-        .unwrap_or(make(seeds[0])?.default_mppi().samples);
+    let samples = config.samples;
     let table = set_table(args.task.name(), samples, seeds.len(), &summary);
     write_json(
         &out.join("summary.json"),
@@ -448,6 +462,16 @@ fn set_table(task: &str, samples: usize, n: usize, s: &OutcomeSummary) -> String
     )
 }
 
+/// The task's MPPI settings with `--samples` and `--horizon` applied.
+fn mppi_config<E: Env>(args: &RunArgs, env: &E) -> MppiConfig {
+    let defaults = env.default_mppi();
+    MppiConfig {
+        samples: args.samples.unwrap_or(defaults.samples),
+        horizon: args.horizon.unwrap_or(defaults.horizon),
+        ..defaults
+    }
+}
+
 /// Runs the episode of `seed` in `env` and writes its files to `out`; `show_steps`
 /// draws a progress bar over its steps.
 #[allow(clippy::too_many_arguments)]
@@ -461,12 +485,7 @@ fn run_task<E: Env, C: serde::Serialize>(
     scene: &impl Fn(&E) -> Scene,
     show_steps: bool,
 ) -> Result<EpisodeOutcome> {
-    let defaults = env.default_mppi();
-    let config = MppiConfig {
-        samples: args.samples.unwrap_or(defaults.samples),
-        horizon: args.horizon.unwrap_or(defaults.horizon),
-        ..defaults
-    };
+    let config = mppi_config(args, &env);
     let mut mppi = Mppi::new(
         config.clone(),
         env.dynamics(),

@@ -33,7 +33,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let data = Dataset::open(&args.data)
         .with_context(|| format!("cannot open the dataset {}", args.data.display()))?;
     let task = data.manifest.task.clone();
-    let mut settings = profile.task(&task).train.clone();
+    let mut settings = profile.task(&task)?.train.clone();
     settings.epochs = args.epochs.unwrap_or(settings.epochs);
     let out = args
         .out

@@ -456,6 +456,28 @@ samples = [16, 32]
 moving_obstacles = [0, 3]
 "#;
 
+/// The model folder still loads: its files are as `train` left them.
+fn tmppi_learn_loads(model: &Path) {
+    let card = std::fs::read_to_string(model.join("config.json")).unwrap();
+    assert!(card.contains("\"files\""), "{card}");
+    let o = tmppi(&[
+        "eval",
+        "--task",
+        "nav2d",
+        "--model",
+        model.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--samples",
+        "8",
+        "--moving",
+        "0",
+        "--out",
+        model.with_extension("check").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 fn csv_rows(path: &Path, header: &str) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut lines = text.lines();
@@ -503,7 +525,7 @@ fn reproduce_runs_every_stage_and_resumes() {
     let eval = task.join("eval");
     let episodes = csv_rows(
         &eval.join("episodes.csv"),
-        "seed,episode,method,samples,moving_obstacles,success,collision,steps,cost,inference_ms,mppi_ms",
+        "seed,episode,method,samples,moving_obstacles,success,collision,steps,cost,inference_ms,mppi_ms,rejected_proposals",
     );
     // 2 maps × 2 methods × {K 16, K 32, K 16 with 3 moving obstacles}.
     assert_eq!(episodes.len(), 12);
@@ -513,7 +535,7 @@ fn reproduce_runs_every_stage_and_resumes() {
         let inference: f64 = row[9].parse().unwrap();
         assert_eq!(inference > 0.0, row[2] == "TransformerMPPI", "{row:?}");
     }
-    let summary_header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms";
+    let summary_header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms,rejected_proposals";
     assert_eq!(
         csv_rows(&eval.join("by_samples.csv"), summary_header).len(),
         4
@@ -574,6 +596,68 @@ fn reproduce_runs_every_stage_and_resumes() {
         .map(|t| t["skipped"].as_bool().unwrap())
         .collect();
     assert_eq!(skipped, vec![true, true, true]);
+
+    // An edited profile makes every stage stale from the first changed one on: the old
+    // folders are moved aside, not deleted, and the stages run again.
+    std::fs::write(&profile, TINY_PROFILE.replacen("maps = 3", "maps = 4", 1)).unwrap();
+    let o = tmppi(&args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("collect") && err.contains("moved to"), "{err}");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(task.join("data/manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(manifest["map_seeds"].as_array().unwrap().len(), 4);
+    assert!(task.join("data.old/manifest.json").exists());
+    assert!(task.join("model.old/config.json").exists());
+    assert!(task.join("eval.old/report.md").exists());
+    // Only the eval settings changed: collect and train are kept.
+    std::fs::write(
+        &profile,
+        TINY_PROFILE.replacen("maps = 3", "maps = 4", 1).replacen(
+            "episodes = 2",
+            "episodes = 1",
+            1,
+        ),
+    )
+    .unwrap();
+    let o = tmppi(&args);
+    assert!(o.status.success());
+    let times: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("stage_times.json")).unwrap())
+            .unwrap();
+    let skipped: Vec<bool> = times
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["skipped"].as_bool().unwrap())
+        .collect();
+    assert_eq!(skipped, vec![true, true, false]);
+
+    // Commands never write into each other's folders.
+    for (command, more) in [
+        (
+            "run",
+            vec!["--task", "nav2d", "--samples", "8", "--horizon", "4"],
+        ),
+        (
+            "collect",
+            vec!["--task", "nav2d", "--profile", profile.to_str().unwrap()],
+        ),
+    ] {
+        let mut all = vec![command];
+        all.extend(more);
+        let model = task.join("model");
+        all.extend(["--out", model.to_str().unwrap()]);
+        let o = tmppi(&all);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{command}");
+        assert!(
+            err.contains("is a model folder (`tmppi train`)"),
+            "{command}: {err}"
+        );
+    }
+    tmppi_learn_loads(&task.join("model"));
 
     // A model for another task is refused with a clear message.
     let o = tmppi(&[

@@ -42,6 +42,13 @@ pub const MIN_DISTINCT_POINTS: usize = 4;
 /// The fewest points a resampled track may have.
 const MIN_RESAMPLED_POINTS: usize = 4;
 
+/// The most bytes read from a track file.
+pub const MAX_FILE_BYTES: u64 = 64 << 20;
+/// The most centre-line points a track file may give.
+pub const MAX_INPUT_POINTS: usize = 1_000_000;
+/// The longest lap the map can hold (m): its area over the lane's width is about 1.1 km.
+pub const MAX_LENGTH: f64 = 2000.0;
+
 /// The step between the points of the generated built-in polyline, in metres.
 const BUILTIN_STEP: f64 = 0.01;
 
@@ -146,6 +153,66 @@ pub enum TrackError {
         /// A scale with which the track fits.
         suggested_scale: Real,
     },
+    /// The track file is larger than any track this map can hold.
+    #[error("the track file `{}` is larger than {limit} bytes; a track CSV for this map is far smaller", .path.display())]
+    FileTooLarge {
+        /// The file.
+        path: PathBuf,
+        /// The most bytes read.
+        limit: u64,
+    },
+    /// The track has more points or length than the map can hold.
+    #[error("{file}: {what}")]
+    TooMuch {
+        /// The source of the track.
+        file: String,
+        /// What is too large, with the numbers.
+        what: String,
+    },
+    /// The centre-line turns more tightly than the lane allows.
+    #[error(
+        "{file}: the centre-line turns with a radius of {radius:.2} m at {at_m:.1} m along the \
+         track ({x:.2}, {y:.2}); it must be at least the lane's half-width, {} m",
+        LANE_HALF_WIDTH
+    )]
+    TooTight {
+        /// The source of the track.
+        file: String,
+        /// The radius of curvature there (m).
+        radius: Real,
+        /// Where, as arc length from the start (m).
+        at_m: Real,
+        /// The point's x (m).
+        x: Real,
+        /// The point's y (m).
+        y: Real,
+    },
+    /// Two stretches of the centre-line that are not neighbours along the track come
+    /// closer than two lane half-widths, so their lanes touch.
+    #[error(
+        "{file}: the centre-line at {a_m:.1} m ({ax:.2}, {ay:.2}) and at {b_m:.1} m ({bx:.2}, \
+         {by:.2}) along the track are {distance:.2} m apart; stretches that are not \
+         neighbours must stay at least {} m apart (two lane half-widths), or the lanes join",
+        2.0 * LANE_HALF_WIDTH
+    )]
+    LanesTouch {
+        /// The source of the track.
+        file: String,
+        /// Their distance (m).
+        distance: Real,
+        /// Arc length of the first point (m).
+        a_m: Real,
+        /// The first point's x.
+        ax: Real,
+        /// The first point's y.
+        ay: Real,
+        /// Arc length of the second point (m).
+        b_m: Real,
+        /// The second point's x.
+        bx: Real,
+        /// The second point's y.
+        by: Real,
+    },
     /// The scale is not finite and positive.
     #[error("{file}: invalid scale {scale}: it must be finite and > 0")]
     InvalidScale {
@@ -173,14 +240,33 @@ impl Track {
     /// joined by 8 m U-turns and closed by a bottom straight with two 8 m quarter turns,
     /// about 306.5 m long, run clockwise, with turns both ways.
     pub fn builtin() -> Track {
-        build(&builtin_polyline(), 1.0, "the built-in track").expect("the built-in track is valid")
+        checked(&builtin_polyline(), 1.0, "the built-in track")
+            .expect("the built-in track is valid")
     }
 
-    /// Loads a track from a CSV file (see [`Track::from_csv_str`] for the format).
+    /// Loads a track from a CSV file (see [`Track::from_csv_str`] for the format), of
+    /// at most [`MAX_FILE_BYTES`].
     pub fn from_csv_path(path: &Path, scale: Real) -> Result<Track, TrackError> {
-        let text = std::fs::read_to_string(path).map_err(|error| TrackError::Io {
+        use std::io::Read;
+        let io = |error| TrackError::Io {
             path: path.to_path_buf(),
             error,
+        };
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_FILE_BYTES + 1).read_to_end(&mut bytes))
+            .map_err(io)?;
+        if bytes.len() as u64 > MAX_FILE_BYTES {
+            return Err(TrackError::FileTooLarge {
+                path: path.to_path_buf(),
+                limit: MAX_FILE_BYTES,
+            });
+        }
+        let text = String::from_utf8(bytes).map_err(|e| {
+            io(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("not UTF-8 text: {e}"),
+            ))
         })?;
         Track::from_csv_str(&text, scale, &path.display().to_string())
     }
@@ -192,65 +278,17 @@ impl Track {
     /// `source` names the text in error messages.
     pub fn from_csv_str(text: &str, scale: Real, source: &str) -> Result<Track, TrackError> {
         check_scale(scale, source)?;
-        let mut lines = text
-            .lines()
-            .enumerate()
-            .map(|(i, line)| (i + 1, line))
-            .filter(|(_, line)| !line.trim().is_empty());
-        let expected = CSV_HEADER.join(",");
-        let Some((line, header)) = lines.next() else {
-            return Err(TrackError::BadHeader {
-                file: source.to_owned(),
-                line: 1,
-                found: "(empty file)".to_owned(),
-                expected,
-            });
-        };
-        let header = header.trim_start_matches('\u{feff}').trim();
-        let names = header.strip_prefix('#').unwrap_or(header);
-        if !names.split(',').map(str::trim).eq(CSV_HEADER) {
-            return Err(TrackError::BadHeader {
-                file: source.to_owned(),
-                line,
-                found: header.to_owned(),
-                expected,
-            });
-        }
-        let mut points = Vec::new();
-        for (line, row) in lines {
-            let cells: Vec<&str> = row.split(',').map(str::trim).collect();
-            if cells.len() != CSV_HEADER.len() {
-                return Err(TrackError::WrongCellCount {
-                    file: source.to_owned(),
-                    line,
-                    found: cells.len(),
-                    expected: CSV_HEADER.len(),
-                });
-            }
-            let mut values = [0.0_f64; 4];
-            for ((value, cell), column) in values.iter_mut().zip(&cells).zip(CSV_HEADER) {
-                *value = cell
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|v| v.is_finite())
-                    .ok_or_else(|| TrackError::BadCell {
-                        file: source.to_owned(),
-                        line,
-                        column: column.to_owned(),
-                        text: (*cell).to_owned(),
-                    })?;
-            }
-            points.push([values[0], values[1]]);
-        }
-        build(&points, scale, source)
+        checked(&parse_csv(text, source)?, scale, source)
     }
 
     /// Builds a track from a closed centre-line polyline: drops a last point equal to the
     /// first, centres the points on their mean, multiplies them by `scale` (which must be
-    /// finite and positive), checks that the lane fits the map, resamples at equal arc length (point 0 is
-    /// the first given point) and computes the headings.
+    /// finite and positive), checks that the lane fits the map, resamples at equal arc
+    /// length (point 0 is the first given point), computes the headings, and checks
+    /// that the car can follow it: every radius of curvature at least the lane's
+    /// half-width, stretches that are not neighbours at least two half-widths apart.
     pub fn from_polyline(points: &[[f64; 2]], scale: Real) -> Result<Track, TrackError> {
-        build(points, scale, "the given polyline")
+        checked(points, scale, "the given polyline")
     }
 
     /// The number of resampled points N.
@@ -342,13 +380,18 @@ impl Track {
     /// `stride` is clamped to [1, (N − 1) / 2]; collinear triples count as infinite
     /// radius, so a lap without curvature (impossible for a closed track) gives infinity.
     pub fn min_radius_of_curvature(&self, stride: usize) -> Real {
+        self.tightest_turn(stride).0
+    }
+
+    /// [`Track::min_radius_of_curvature`] and the index of the point where it is.
+    fn tightest_turn(&self, stride: usize) -> (Real, usize) {
         let n = self.points.len();
         let stride = stride.clamp(1, ((n - 1) / 2).max(1));
         let xy = |i: usize| {
             let q = self.points[i % n];
             [f64::from(q[0]), f64::from(q[1])]
         };
-        let mut min = f64::INFINITY;
+        let (mut min, mut at) = (f64::INFINITY, 0);
         for i in 0..n {
             let a = xy(i + n - stride);
             let b = xy(i);
@@ -360,10 +403,13 @@ impl Track {
                 let ab = abx.hypot(aby);
                 let ac = acx.hypot(acy);
                 let bc = (c[0] - b[0]).hypot(c[1] - b[1]);
-                min = min.min(ab * bc * ac / (2.0 * cross.abs()));
+                let radius = ab * bc * ac / (2.0 * cross.abs());
+                if radius < min {
+                    (min, at) = (radius, i);
+                }
             }
         }
-        min as Real
+        (min as Real, at)
     }
 
     /// The smallest distance between two centre-line points that are more than `min_arc` metres apart along the track (both ways round): self-avoidance/separation.
@@ -412,6 +458,68 @@ impl Track {
         let (ex, ey) = (px - t * dx, py - t * dy);
         ex * ex + ey * ey
     }
+}
+
+/// The centre-line points of a track CSV, checked row by row (see
+/// [`Track::from_csv_str`]).
+fn parse_csv(text: &str, source: &str) -> Result<Vec<[f64; 2]>, TrackError> {
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, line)| (i + 1, line))
+        .filter(|(_, line)| !line.trim().is_empty());
+    let expected = CSV_HEADER.join(",");
+    let Some((line, header)) = lines.next() else {
+        return Err(TrackError::BadHeader {
+            file: source.to_owned(),
+            line: 1,
+            found: "(empty file)".to_owned(),
+            expected,
+        });
+    };
+    let header = header.trim_start_matches('\u{feff}').trim();
+    let names = header.strip_prefix('#').unwrap_or(header);
+    if !names.split(',').map(str::trim).eq(CSV_HEADER) {
+        return Err(TrackError::BadHeader {
+            file: source.to_owned(),
+            line,
+            found: header.to_owned(),
+            expected,
+        });
+    }
+    let mut points = Vec::new();
+    for (line, row) in lines {
+        let cells: Vec<&str> = row.split(',').map(str::trim).collect();
+        if cells.len() != CSV_HEADER.len() {
+            return Err(TrackError::WrongCellCount {
+                file: source.to_owned(),
+                line,
+                found: cells.len(),
+                expected: CSV_HEADER.len(),
+            });
+        }
+        let mut values = [0.0_f64; 4];
+        for ((value, cell), column) in values.iter_mut().zip(&cells).zip(CSV_HEADER) {
+            *value = cell
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| TrackError::BadCell {
+                    file: source.to_owned(),
+                    line,
+                    column: column.to_owned(),
+                    text: (*cell).to_owned(),
+                })?;
+        }
+        points.push([values[0], values[1]]);
+        if points.len() > MAX_INPUT_POINTS {
+            return Err(TrackError::TooMuch {
+                file: source.to_owned(),
+                what: format!("more than {MAX_INPUT_POINTS} points (line {line})"),
+            });
+        }
+    }
+    Ok(points)
 }
 
 /// Checks that a scale is finite and positive.
@@ -509,6 +617,14 @@ fn build(input: &[[f64; 2]], scale: Real, file: &str) -> Result<Track, TrackErro
         cum.push(cum[k] + (b[0] - a[0]).hypot(b[1] - a[1]));
     }
     let total = cum[m];
+    if total > MAX_LENGTH {
+        return Err(TrackError::TooMuch {
+            file: file.to_owned(),
+            what: format!(
+                "the lap is {total:.0} m long after scaling; the map holds at most {MAX_LENGTH} m"
+            ),
+        });
+    }
     let n = (total / f64::from(RESAMPLE_SPACING)).round() as usize;
     if n < MIN_RESAMPLED_POINTS {
         return Err(TrackError::TooShort {
@@ -549,6 +665,92 @@ fn build(input: &[[f64; 2]], scale: Real, file: &str) -> Result<Track, TrackErro
         spacing: spacing as Real,
         length: total as Real,
     })
+}
+
+/// [`build`], then the checks that the car can follow the track ([`check_drivable`]).
+fn checked(points: &[[f64; 2]], scale: Real, file: &str) -> Result<Track, TrackError> {
+    let track = build(points, scale, file)?;
+    check_drivable(&track, file)?;
+    Ok(track)
+}
+
+/// Checks that the lane is a lane: every radius of curvature at the lane's scale (the
+/// circumradius of points a half-width apart along the track) at least the half-width
+/// w, and centre-line points more than π w apart along the track (both ways round) at
+/// least 2 w apart, so the lanes of different stretches never join. (A U-turn of
+/// radius w brings its legs exactly 2 w apart, π w along the track.) Both allow 0.1%
+/// for rounding.
+fn check_drivable(track: &Track, file: &str) -> Result<(), TrackError> {
+    let w = LANE_HALF_WIDTH;
+    let arc = |i: usize| i as Real * track.spacing;
+    let stride = (w / track.spacing).round() as usize;
+    let (radius, i) = track.tightest_turn(stride);
+    if radius < w * 0.999 {
+        let p = track.point(i);
+        return Err(TrackError::TooTight {
+            file: file.to_owned(),
+            radius,
+            at_m: arc(i),
+            x: p[0],
+            y: p[1],
+        });
+    }
+    if let Some((distance, i, j)) = closest_non_neighbours(track, std::f32::consts::PI * w, 2.0 * w)
+        && distance < 2.0 * w * 0.999
+    {
+        let (a, b) = (track.point(i), track.point(j));
+        return Err(TrackError::LanesTouch {
+            file: file.to_owned(),
+            distance,
+            a_m: arc(i),
+            ax: a[0],
+            ay: a[1],
+            b_m: arc(j),
+            bx: b[0],
+            by: b[1],
+        });
+    }
+    Ok(())
+}
+
+/// The closest pair of centre-line points (distance, i, j) more than `min_arc` apart
+/// along the track both ways round, among the pairs closer than `within`; points are
+/// bucketed in cells of side `within`, so only neighbouring cells are compared.
+fn closest_non_neighbours(
+    track: &Track,
+    min_arc: Real,
+    within: Real,
+) -> Option<(Real, usize, usize)> {
+    let n = track.len();
+    let min_steps = (min_arc / track.spacing).ceil() as usize;
+    let cell = |p: [Real; 3]| {
+        (
+            (p[0] / within).floor() as i32,
+            (p[1] / within).floor() as i32,
+        )
+    };
+    let mut cells: std::collections::HashMap<(i32, i32), Vec<usize>> = Default::default();
+    for (i, &p) in track.points().iter().enumerate() {
+        cells.entry(cell(p)).or_default().push(i);
+    }
+    let mut best: Option<(Real, usize, usize)> = None;
+    for (i, &p) in track.points().iter().enumerate() {
+        let (cx, cy) = cell(p);
+        for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))) {
+            for &j in cells.get(&(cx + dx, cy + dy)).into_iter().flatten() {
+                let steps = j.abs_diff(i);
+                if j <= i || steps.min(n - steps) <= min_steps {
+                    continue;
+                }
+                let q = track.points()[j];
+                let d = ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2)).sqrt();
+                if d < within && best.is_none_or(|b| d < b.0) {
+                    best = Some((d, i, j));
+                }
+            }
+        }
+    }
+    best
 }
 
 /// A piece of the built-in track.
@@ -759,6 +961,72 @@ mod tests {
         assert!((total.abs() - TAU).abs() < 1e-3, "total turning {total}");
     }
 
+    /// Tracks a car cannot drive, and files no track could be, are errors that say what
+    /// and where.
+    #[test]
+    fn undrivable_tracks_are_named_errors() {
+        let header = "x_m,y_m,w_tr_right_m,w_tr_left_m";
+        let csv = |points: &[[f64; 2]]| {
+            let mut text = format!("{header}\n");
+            for p in points {
+                text.push_str(&format!("{},{},1,1\n", p[0], p[1]));
+            }
+            text
+        };
+        let err = |text: &str| {
+            Track::from_csv_str(text, 1.0, "t.csv")
+                .unwrap_err()
+                .to_string()
+        };
+        // A there-and-back line: it turns on the spot.
+        let back = csv(&[[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [10.0, 0.1]]);
+        assert!(
+            err(&back).contains("turns with a radius of"),
+            "{}",
+            err(&back)
+        );
+        // A circle of radius 2 m, tighter than the lane's half-width.
+        let small = err(&circle_csv(header, 2.0, 60, 0.0, 0.0));
+        assert!(small.contains("turns with a radius of 2.0"), "{small}");
+        // A circle of radius 3 m is drivable.
+        Track::from_csv_str(&circle_csv(header, 3.0, 200, 0.0, 0.0), 1.0, "t.csv").unwrap();
+        // A hairpin whose legs are 1 m apart: its turn is too tight, and its legs …
+        let mut hairpin: Vec<[f64; 2]> = (0..=30).map(|i| [i as f64, 0.0]).collect();
+        hairpin.extend((0..=30).rev().map(|i| [i as f64, 1.0]));
+        assert!(err(&csv(&hairpin)).contains("radius"));
+        // … and a figure eight (a lemniscate, radii ≥ 6.7 m) crosses itself: the lanes
+        // join.
+        let eight: Vec<[f64; 2]> = (0..400)
+            .map(|k| {
+                let t = std::f64::consts::TAU * k as f64 / 400.0;
+                let d = 1.0 + t.sin().powi(2);
+                [20.0 * t.cos() / d, 20.0 * t.sin() * t.cos() / d]
+            })
+            .collect();
+        let joined = err(&csv(&eight));
+        assert!(
+            joined.contains("apart") && joined.contains("lanes join"),
+            "{joined}"
+        );
+        // A megabyte of random numbers: a lap far longer than the map holds.
+        let mut rng = tmppi::noise::Stream::new(1);
+        let mut random = format!("{header}\n");
+        while random.len() < 1 << 20 {
+            let (x, y) = (rng.uniform(-30.0, 30.0), rng.uniform(-30.0, 30.0));
+            random.push_str(&format!("{x},{y},1,1\n"));
+        }
+        let long = err(&random);
+        assert!(
+            long.contains("m long after scaling; the map holds at most"),
+            "{long}"
+        );
+        // A file that never ends is read up to the cap.
+        if Path::new("/dev/zero").exists() {
+            let e = Track::from_csv_path(Path::new("/dev/zero"), 1.0).unwrap_err();
+            assert!(e.to_string().contains("larger than"), "{e}");
+        }
+    }
+
     #[test]
     fn circle_csv_loads_centred_and_scaled() {
         let text = circle_csv("# x_m, y_m, w_tr_right_m, w_tr_left_m", 10.0, 50, 3.0, -7.0);
@@ -792,7 +1060,8 @@ mod tests {
     fn rectangle_csv_with_plain_header_and_closing_row() {
         let body = "-10,-5,1,1\n\n10,-5,1,1\r\n10,5,1,1\n-10,5,1,1\n";
         let text = format!("x_m,y_m,w_tr_right_m,w_tr_left_m\n{body}");
-        let track = Track::from_csv_str(&text, 1.0, "rect.csv").unwrap();
+        // Its right-angle corners are too sharp to drive: processed, not checked.
+        let track = build(&parse_csv(&text, "rect.csv").unwrap(), 1.0, "rect.csv").unwrap();
         assert!((track.length() - 60.0).abs() < 1e-4);
         assert_eq!(track.len(), 600);
         let p0 = track.point(0);
@@ -817,10 +1086,10 @@ mod tests {
         assert_eq!(track.min_separation(30.05), Real::INFINITY);
         // A closing row equal to the first is dropped.
         let closed = format!("{text}-10,-5,1,1\n");
-        assert_eq!(
-            Track::from_csv_str(&closed, 1.0, "rect.csv").unwrap(),
-            track
-        );
+        let parsed = parse_csv(&closed, "rect.csv").unwrap();
+        assert_eq!(build(&parsed, 1.0, "rect.csv").unwrap(), track);
+        let err = Track::from_csv_str(&text, 1.0, "rect.csv").unwrap_err();
+        assert!(err.to_string().contains("turns with a radius of"), "{err}");
     }
 
     #[test]
@@ -918,9 +1187,10 @@ mod tests {
             matches!(err, TrackError::TooFewPoints { found: 0, .. }),
             "{err:?}"
         );
-        // Four distinct points are enough.
+        // Four distinct points are enough to process (the square's sharp corners are
+        // then refused as undrivable, see `undrivable_tracks_are_named_errors`).
         let square = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]];
-        assert!(Track::from_polyline(&square, 1.0).is_ok());
+        assert!(build(&square, 1.0, "square").is_ok());
     }
 
     #[test]

@@ -17,6 +17,7 @@ use crate::dataset::{
     Dataset, Examples, FORMAT_VERSION, MANIFEST, MAX_TRAINING_MAPS, Manifest, NORMALISERS,
     Normalisers, ShardEntry, TRAINING_SEED_BASE, VALIDATION_SHARE, write_shard,
 };
+use crate::files::{FolderKind, claim_folder, read_verified};
 use crate::history::FeatureHistory;
 use crate::profile::CollectSettings;
 use crate::{HISTORY, LearnError};
@@ -39,7 +40,7 @@ pub struct CollectRequest {
 }
 
 /// Where a collection stands, for progress displays.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CollectProgress {
     /// Maps finished, the resumed ones included.
     pub maps_done: usize,
@@ -47,6 +48,8 @@ pub struct CollectProgress {
     pub maps_total: usize,
     /// Examples recorded so far.
     pub examples: usize,
+    /// Something to tell the user, e.g. that a damaged shard is collected again.
+    pub notice: Option<String>,
 }
 
 /// Records the feature history and MPPI's plan at every step of an episode.
@@ -117,6 +120,39 @@ fn requested_manifest<E: Env>(request: &CollectRequest, probe: &E) -> Manifest {
     }
 }
 
+/// Takes the listed shards whose file is missing or fails its checksum off the manifest
+/// (and saves it), so that they are collected again; says which through `progress`.
+fn drop_damaged_shards(
+    manifest: &mut Manifest,
+    out: &Path,
+    progress: &(dyn Fn(CollectProgress) + Sync),
+) -> Result<(), LearnError> {
+    let mut damaged = Vec::new();
+    manifest.shards.retain(
+        |entry| match read_verified(&out.join(&entry.file), &entry.sha256) {
+            Ok(_) => true,
+            Err(e) => {
+                damaged.push(e.to_string());
+                false
+            }
+        },
+    );
+    if damaged.is_empty() {
+        return Ok(());
+    }
+    manifest.complete = false;
+    manifest.save(out)?;
+    for note in damaged {
+        progress(CollectProgress {
+            maps_done: 0,
+            maps_total: manifest.map_seeds.len(),
+            examples: 0,
+            notice: Some(format!("{note}; collecting that shard again")),
+        });
+    }
+    Ok(())
+}
+
 /// Collects (or resumes collecting) a dataset into `out`; `make_env(seed)` builds the
 /// episode of a map. Returns the manifest as it stands when it stops.
 pub fn collect<E: Env>(
@@ -133,10 +169,11 @@ pub fn collect<E: Env>(
         });
     }
     let requested = requested_manifest(request, &make_env(TRAINING_SEED_BASE)?);
-    std::fs::create_dir_all(out).map_err(|e| LearnError::io(out, e))?;
+    claim_folder(out, FolderKind::Dataset)?;
     let mut manifest = if out.join(MANIFEST).exists() {
-        let on_disk = Manifest::load(out)?;
+        let mut on_disk = Manifest::load(out)?;
         on_disk.check_same_settings(&requested, &out.join(MANIFEST))?;
+        drop_damaged_shards(&mut on_disk, out, progress)?;
         on_disk
     } else {
         requested.save(out)?;
@@ -151,6 +188,7 @@ pub fn collect<E: Env>(
             maps_done: maps_done.load(Ordering::Relaxed),
             maps_total,
             examples: examples_done.load(Ordering::Relaxed),
+            notice: None,
         })
     };
     report();
@@ -180,13 +218,14 @@ pub fn collect<E: Env>(
             shard.extend(examples);
         }
         let file = Manifest::shard_file(index);
-        write_shard(&out.join(&file), &shard, &manifest)?;
+        let sha256 = write_shard(&out.join(&file), &shard, &manifest)?;
         manifest.shards.push(ShardEntry {
             index,
             file,
             map_seeds: seeds,
             examples: shard.len(),
             successes: results.iter().filter(|r| r.1).count(),
+            sha256,
         });
         manifest.shards.sort_by_key(|s| s.index);
         manifest.save(out)?;

@@ -22,11 +22,11 @@ use tmppi::noise::mix64;
 use tmppi::{MppiConfig, Real};
 
 use crate::LearnError;
-use crate::files::write_atomic;
+use crate::files::{read_verified, sha256_hex, write_atomic};
 use crate::normalise::QuantileNormaliser;
 
 /// Version of the on-disk format; a folder of another version is refused.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// File name of the manifest.
 pub const MANIFEST: &str = "manifest.json";
 /// File name of the normalisers fitted on the training split.
@@ -54,6 +54,8 @@ pub struct ShardEntry {
     pub examples: usize,
     /// Maps whose episode succeeded.
     pub successes: usize,
+    /// The SHA-256 of the file as written (64 hex digits), checked whenever it is read.
+    pub sha256: String,
 }
 
 /// What a dataset folder holds and how it was made.
@@ -192,7 +194,43 @@ impl Manifest {
                 reason: "maps_per_shard, history and horizon must be at least 1".into(),
             });
         }
+        manifest
+            .check_shard_list()
+            .map_err(|reason| LearnError::Corrupt { path, reason })?;
         Ok(manifest)
+    }
+
+    /// Checks the listed shards: each names its own file in this folder (nothing outside
+    /// it), for a shard the manifest has, once; a complete manifest lists every shard.
+    fn check_shard_list(&self) -> Result<(), String> {
+        let count = self.shard_count();
+        let mut seen = BTreeSet::new();
+        for entry in &self.shards {
+            if entry.index >= count {
+                return Err(format!(
+                    "lists shard {} but the dataset has {count} shards",
+                    entry.index
+                ));
+            }
+            if entry.file != Self::shard_file(entry.index) {
+                return Err(format!(
+                    "shard {} is listed as `{}`; its file is `{}` in the dataset folder",
+                    entry.index,
+                    entry.file,
+                    Self::shard_file(entry.index)
+                ));
+            }
+            if !seen.insert(entry.index) {
+                return Err(format!("lists shard {} twice", entry.index));
+            }
+        }
+        if self.complete && seen.len() != count {
+            return Err(format!(
+                "is marked complete but lists {} of its {count} shards",
+                seen.len()
+            ));
+        }
+        Ok(())
     }
 
     /// Writes `DIR/manifest.json` atomically.
@@ -248,12 +286,13 @@ fn bytes_of_i64(v: &[i64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-/// Writes the examples of one shard to `path` atomically.
+/// Writes the examples of one shard to `path` atomically; returns the file's SHA-256
+/// for the manifest.
 pub fn write_shard(
     path: &Path,
     examples: &Examples,
     manifest: &Manifest,
-) -> Result<(), LearnError> {
+) -> Result<String, LearnError> {
     let n = examples.len();
     let (k, f, h, m) = (
         manifest.history,
@@ -281,16 +320,20 @@ pub fn write_shard(
         path: path.to_path_buf(),
         reason: format!("cannot serialise: {e}"),
     })?;
-    write_atomic(path, &bytes)
+    write_atomic(path, &bytes)?;
+    Ok(sha256_hex(&bytes))
 }
 
-/// Reads one shard and checks it against the manifest.
+/// Reads the shard `entry` of the dataset in `dir`, checks its SHA-256 and its contents
+/// against the manifest.
 pub fn read_shard(
-    path: &Path,
+    dir: &Path,
     manifest: &Manifest,
-    expected: usize,
+    entry: &ShardEntry,
 ) -> Result<Examples, LearnError> {
-    let bytes = std::fs::read(path).map_err(|e| LearnError::io(path, e))?;
+    let path = &dir.join(&entry.file);
+    let expected = entry.examples;
+    let bytes = read_verified(path, &entry.sha256)?;
     let corrupt = |reason: String| LearnError::Corrupt {
         path: path.to_path_buf(),
         reason,
@@ -371,7 +414,7 @@ impl Dataset {
         }
         let mut examples = Examples::default();
         for shard in &manifest.shards {
-            let part = read_shard(&dir.join(&shard.file), &manifest, shard.examples)?;
+            let part = read_shard(dir, &manifest, shard)?;
             let listed: BTreeSet<u64> = shard.map_seeds.iter().copied().collect();
             if let Some(s) = part
                 .map_seed

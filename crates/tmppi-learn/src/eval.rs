@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use tmppi::{Mppi, MppiConfig, Real, WarmStart};
+use tmppi::{Mppi, MppiConfig, Real, Status, WarmStart};
 use tmppi_envs::EnvError;
 use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, Policy, StepRecord, run_episode};
 
@@ -41,9 +41,9 @@ impl Method {
     }
 }
 
-/// What an evaluation runs (a profile's `eval` section).
+/// What an evaluation runs (a profile's `eval` section; every field is required there).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct EvalSettings {
     /// Episodes (held-out maps) per setting.
     pub episodes: usize,
@@ -115,6 +115,9 @@ pub struct EpisodeResult {
     pub inference_ms: f64,
     /// Mean MPPI time per step, inference excluded (ms).
     pub mppi_ms: f64,
+    /// Steps whose learned proposal was not finite and was replaced by the previous
+    /// plan ([`tmppi::Status::WarmStartRejected`]; always 0 for MPPI).
+    pub rejected_proposals: usize,
 }
 
 /// Something that knows how long its last model inference took.
@@ -135,10 +138,11 @@ impl<E: Env> InferenceTime for TransformerMppi<E> {
     }
 }
 
-/// Sums inference time and records positions per step.
+/// Sums inference time, counts rejected proposals and records positions per step.
 #[derive(Default)]
 struct Timer {
     inference: Duration,
+    rejected: usize,
     path: Vec<[Real; 2]>,
 }
 
@@ -148,6 +152,7 @@ impl<E: Env, P: Policy<E> + InferenceTime> Observer<E, P> for Timer {
     }
     fn on_plan(&mut self, _index: usize, _env: &E, policy: &P) {
         self.inference += policy.inference_time();
+        self.rejected += usize::from(policy.solution().status == Status::WarmStartRejected);
     }
     fn on_step(&mut self, _record: &StepRecord<'_>, env: &E) {
         self.path.push([env.state()[0], env.state()[1]]);
@@ -211,6 +216,7 @@ fn run_job<E: Env>(
             cost: outcome.cost,
             inference_ms,
             mppi_ms: (outcome.mean_planning_ms() - inference_ms).max(0.0),
+            rejected_proposals: timer.rejected,
         },
         timer.path,
     ))

@@ -41,6 +41,46 @@ pub mod warm_start;
 /// Length of the feature history the transformer reads (the study's k).
 pub const HISTORY: usize = 5;
 
+/// The first field where `a` and `b` differ, as (path, value in a, value in b), their
+/// JSON forms compared key by key: `training.epochs`, `mppi.noise_sigma[1]`.
+pub(crate) fn first_difference(
+    a: &impl serde::Serialize,
+    b: &impl serde::Serialize,
+) -> Option<(String, String, String)> {
+    use serde_json::Value;
+    fn walk(path: &str, a: &Value, b: &Value) -> Option<(String, String, String)> {
+        let join = |key: &str| {
+            if path.is_empty() {
+                key.to_string()
+            } else {
+                format!("{path}.{key}")
+            }
+        };
+        match (a, b) {
+            (Value::Object(x), Value::Object(y)) => {
+                let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+                keys.into_iter().find_map(|k| {
+                    let null = Value::Null;
+                    walk(
+                        &join(k),
+                        x.get(k).unwrap_or(&null),
+                        y.get(k).unwrap_or(&null),
+                    )
+                })
+            }
+            (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
+                .iter()
+                .zip(y)
+                .enumerate()
+                .find_map(|(i, (p, q))| walk(&format!("{path}[{i}]"), p, q)),
+            _ if a == b => None,
+            _ => Some((path.to_string(), a.to_string(), b.to_string())),
+        }
+    }
+    let (a, b) = (serde_json::to_value(a).ok()?, serde_json::to_value(b).ok()?);
+    walk("", &a, &b)
+}
+
 /// Why a learning job could not go on.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnError {
@@ -89,6 +129,14 @@ pub enum LearnError {
         /// The file.
         path: PathBuf,
         /// What is wrong.
+        reason: String,
+    },
+    /// An output folder belongs to another command (or to none).
+    #[error("{}: {reason}", .path.display())]
+    Folder {
+        /// The folder.
+        path: PathBuf,
+        /// Whose it is and what was asked.
         reason: String,
     },
     /// The task could not be set up.

@@ -909,7 +909,8 @@ mod tests {
             (r#"{"version":1,"quantiles":[[0,1],[3]]}"#, false),
             (r#"{"version":1,"quantiles":[[0,1],[]]}"#, false),
             (r#"{"version":1,"quantiles":[[0,2,1]]}"#, false),
-            (r#"{"version":1,"quantiles":[[0,1e39]]}"#, false),
+            // Beyond f32: the exact parser says so (a parse error naming the file).
+            (r#"{"version":1,"quantiles":[[0,1e39]]}"#, true),
         ];
         for (text, is_parse) in cases {
             let err = QuantileNormaliser::from_json(text, "model-42.json").unwrap_err();

@@ -11,9 +11,9 @@ use crate::LearnError;
 use crate::eval::EvalSettings;
 use crate::train::TrainSettings;
 
-/// Settings of data collection for one task.
+/// Settings of data collection for one task (every field is required in a profile).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct CollectSettings {
     /// Number of training maps (episodes), each with its own seed.
     pub maps: usize,
@@ -55,9 +55,9 @@ impl CollectSettings {
     }
 }
 
-/// A profile's settings for one task.
+/// A profile's settings for one task: all three sections are required.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct TaskProfile {
     /// Data collection.
     pub collect: CollectSettings,
@@ -67,16 +67,19 @@ pub struct TaskProfile {
     pub eval: EvalSettings,
 }
 
-/// An experiment profile: settings per task.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(default, deny_unknown_fields)]
+/// An experiment profile: settings per task. A task a profile leaves out cannot be run
+/// with it (nothing falls back to another task's or built-in values).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Profile {
     /// The profile's name.
     pub name: String,
     /// Navigation.
-    pub nav2d: TaskProfile,
+    #[serde(default)]
+    pub nav2d: Option<TaskProfile>,
     /// Racing.
-    pub racing: TaskProfile,
+    #[serde(default)]
+    pub racing: Option<TaskProfile>,
 }
 
 /// The built-in profiles, by name.
@@ -111,7 +114,13 @@ impl Profile {
             source_name: source.into(),
             message: e.to_string(),
         })?;
-        for task in [&profile.nav2d, &profile.racing] {
+        if profile.nav2d.is_none() && profile.racing.is_none() {
+            return Err(LearnError::Parse {
+                source_name: source.into(),
+                message: "defines no task: it needs a `[nav2d.*]` or `[racing.*]` section".into(),
+            });
+        }
+        for task in profile.nav2d.iter().chain(&profile.racing) {
             task.collect.validate()?;
             task.train.validate()?;
             task.eval.validate()?;
@@ -119,13 +128,25 @@ impl Profile {
         Ok(profile)
     }
 
-    /// The settings of task `task` (`nav2d` or `racing`).
-    pub fn task(&self, task: &str) -> &TaskProfile {
-        if task == "racing" {
-            &self.racing
-        } else {
-            &self.nav2d
-        }
+    /// The settings of task `task` (`nav2d` or `racing`); an unknown task, or one the
+    /// profile leaves out, is an error.
+    pub fn task(&self, task: &str) -> Result<&TaskProfile, LearnError> {
+        let settings = match task {
+            "nav2d" => &self.nav2d,
+            "racing" => &self.racing,
+            other => {
+                return Err(LearnError::InvalidConfig {
+                    field: "task".into(),
+                    reason: format!("`{other}` is not a task (nav2d, racing)"),
+                });
+            }
+        };
+        settings.as_ref().ok_or_else(|| LearnError::InvalidConfig {
+            field: format!("profile `{}`", self.name),
+            reason: format!(
+                "defines no `[{task}.collect]`, `[{task}.train]`, `[{task}.eval]` settings"
+            ),
+        })
     }
 }
 
@@ -136,22 +157,29 @@ mod tests {
     #[test]
     fn built_in_profiles_have_the_studys_values() {
         let quick = Profile::resolve("quick").unwrap();
-        assert_eq!(quick.nav2d.collect.maps, 40);
-        assert_eq!(quick.nav2d.collect.samples, 300);
-        assert_eq!(quick.racing.collect.maps, 30);
-        assert_eq!(quick.racing.collect.samples, 2500);
         let paper = Profile::resolve("paper").unwrap();
-        assert_eq!(paper.nav2d.collect.maps, 1000);
-        assert_eq!(paper.nav2d.collect.samples, 1000);
-        assert_eq!(paper.racing.collect.maps, 300);
-        assert_eq!(paper.racing.collect.samples, 10_000);
-        let (q, p) = (&quick.nav2d.train, &paper.nav2d.train);
+        let [quick_nav, quick_racing, paper_nav, paper_racing] = [
+            (&quick, "nav2d"),
+            (&quick, "racing"),
+            (&paper, "nav2d"),
+            (&paper, "racing"),
+        ]
+        .map(|(p, t)| p.task(t).unwrap().clone());
+        assert_eq!(quick_nav.collect.maps, 40);
+        assert_eq!(quick_nav.collect.samples, 300);
+        assert_eq!(quick_racing.collect.maps, 30);
+        assert_eq!(quick_racing.collect.samples, 2500);
+        assert_eq!(paper_nav.collect.maps, 1000);
+        assert_eq!(paper_nav.collect.samples, 1000);
+        assert_eq!(paper_racing.collect.maps, 300);
+        assert_eq!(paper_racing.collect.samples, 10_000);
+        let (q, p) = (&quick_nav.train, &paper_nav.train);
         assert_eq!(
             (q.d_model, q.encoder_layers, q.decoder_layers, q.batch_size),
             (128, 2, 2, 128)
         );
         assert_eq!((q.epochs, q.patience), (80, 15));
-        assert_eq!(quick.racing.train.batch_size, 64);
+        assert_eq!(quick_racing.train.batch_size, 64);
         assert_eq!(
             (p.d_model, p.heads, p.encoder_layers, p.decoder_layers),
             (256, 8, 3, 3)
@@ -161,25 +189,49 @@ mod tests {
             (512, 256, 2000, 50)
         );
         assert_eq!((p.dropout, p.learning_rate), (0.1, 5e-4));
-        assert_eq!(quick.nav2d.eval.samples, vec![50, 100, 200, 300, 400, 500]);
-        assert_eq!(quick.nav2d.eval.moving_obstacles, vec![0, 3, 6, 9, 12, 15]);
+        assert_eq!(quick_nav.eval.samples, vec![50, 100, 200, 300, 400, 500]);
+        assert_eq!(quick_nav.eval.moving_obstacles, vec![0, 3, 6, 9, 12, 15]);
         assert_eq!(
-            paper.racing.eval.samples,
+            paper_racing.eval.samples,
             vec![5000, 6000, 7000, 8000, 9000, 10000]
         );
         assert_eq!(
-            paper.racing.eval.moving_obstacles,
+            paper_racing.eval.moving_obstacles,
             vec![0, 10, 20, 30, 40, 50]
         );
-        assert_eq!(paper.racing.eval.episodes, 10);
+        assert_eq!(paper_racing.eval.episodes, 10);
     }
 
     #[test]
     fn bad_profiles_are_named() {
         let err = Profile::resolve("quik").unwrap_err();
         assert!(err.to_string().contains("quik"), "{err}");
-        let err = Profile::parse("[nav2d.collect]\nmaps = 0\n", "mine.toml").unwrap_err();
+        // A value out of range names its field.
+        let quick = include_str!("../../../experiments/quick.toml");
+        let zero = quick.replacen("maps = 40", "maps = 0", 1);
+        let err = Profile::parse(&zero, "mine.toml").unwrap_err();
         assert!(err.to_string().contains("collect.maps"), "{err}");
+        // A partial section, an empty profile and a missing task are errors, never
+        // another task's or built-in values.
+        let partial = quick.replacen("samples = 300\n", "", 1);
+        let err = Profile::parse(&partial, "mine.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("mine.toml") && err.contains("samples"),
+            "{err}"
+        );
+        let err = Profile::parse("name = \"empty\"\n", "mine.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("defines no task"), "{err}");
+        let nav_only = &quick[..quick.find("[racing.collect]").unwrap()];
+        let profile = Profile::parse(nav_only, "mine.toml").unwrap();
+        profile.task("nav2d").unwrap();
+        let err = profile.task("racing").unwrap_err().to_string();
+        assert!(err.contains("defines no `[racing.collect]`"), "{err}");
+        let err = profile.task("boat").unwrap_err().to_string();
+        assert!(err.contains("`boat` is not a task"), "{err}");
         let err = Profile::parse("[nav2d.collect]\nmapz = 3\n", "mine.toml").unwrap_err();
         assert!(
             err.to_string().contains("mine.toml") && err.to_string().contains("mapz"),

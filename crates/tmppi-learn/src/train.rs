@@ -6,7 +6,7 @@
 //! training `checkpoint.safetensors` + `train_state.json` (weights, Adam moments and
 //! the loop's state after the last finished epoch).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -17,11 +17,14 @@ use tmppi::noise::Stream;
 
 use crate::LearnError;
 use crate::dataset::{Dataset, Normalisers, VALIDATION_SHARE};
-use crate::files::{temporary_path, write_atomic};
+use crate::files::{
+    FolderKind, claim_folder, read_verified, rename_durably, sha256_of_file, temporary_path,
+    write_atomic, write_json,
+};
 use crate::model::{Transformer, TransformerConfig, huber_loss, shift_right};
 
 /// Version of the model folder's format.
-pub const MODEL_FORMAT_VERSION: u32 = 1;
+pub const MODEL_FORMAT_VERSION: u32 = 2;
 /// The best weights.
 pub const WEIGHTS: &str = "model.safetensors";
 /// The model's config and results.
@@ -30,12 +33,38 @@ pub const CONFIG: &str = "config.json";
 pub const NORMALISER: &str = "normaliser.json";
 /// Per-epoch losses.
 pub const HISTORY_CSV: &str = "history.csv";
-const CHECKPOINT: &str = "checkpoint.safetensors";
+/// Checkpoints are named by their epoch, `checkpoint-00007.safetensors`: the training
+/// state names the one it belongs to, so the two never disagree (see [`WritePoint`]).
+const CHECKPOINT_PREFIX: &str = "checkpoint-";
 const STATE: &str = "train_state.json";
 
-/// Model sizes and optimisation settings (a profile's `train` section).
+/// The checkpoint file of `epoch`.
+fn checkpoint_file(epoch: usize) -> String {
+    format!("{CHECKPOINT_PREFIX}{epoch:05}.safetensors")
+}
+
+/// The writes that end an epoch, in order. A run killed after any of them resumes
+/// exactly: the state names its checkpoint (with its SHA-256), the previous checkpoint
+/// is removed only after the new state is in place, and a killed epoch is run again
+/// from the state before it, deterministically, rewriting the same files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WritePoint {
+    /// The best weights so far (only in an epoch that improved).
+    BestWeights,
+    /// The new checkpoint (weights and Adam's moments).
+    Checkpoint,
+    /// The training state, naming the new checkpoint.
+    State,
+    /// The previous checkpoint removed.
+    OldCheckpointRemoved,
+    /// `history.csv`.
+    History,
+}
+
+/// Model sizes and optimisation settings (a profile's `train` section; every field is
+/// required there).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct TrainSettings {
     /// d_model.
     pub d_model: usize,
@@ -160,6 +189,9 @@ pub struct ModelCard {
     pub epochs_run: usize,
     /// Mean seconds per epoch.
     pub seconds_per_epoch: f64,
+    /// The SHA-256 of each file of the model (the weights, the normalisers), checked
+    /// when it is loaded.
+    pub files: BTreeMap<String, String>,
 }
 
 /// One finished epoch, for progress displays.
@@ -188,6 +220,9 @@ struct TrainState {
     adam_step: u64,
     rng: u64,
     finished: bool,
+    /// The checkpoint this state belongs to (none before the first epoch) and its
+    /// SHA-256.
+    checkpoint: Option<(String, String)>,
 }
 
 /// Adam (β = 0.9, 0.999, ε = 1e-8) whose moments can be saved and restored.
@@ -291,6 +326,30 @@ fn compute(e: candle_core::Error) -> LearnError {
     LearnError::Compute(e.to_string())
 }
 
+/// Removes `path`; one already gone is fine.
+fn remove_file(path: &Path) -> Result<(), LearnError> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(LearnError::io(path, e)),
+        _ => Ok(()),
+    }
+}
+
+/// Removes every checkpoint file in `out` but `keep`.
+fn remove_checkpoints_except(out: &Path, keep: Option<&str>) -> Result<(), LearnError> {
+    let entries = std::fs::read_dir(out).map_err(|e| LearnError::io(out, e))?;
+    for entry in entries {
+        let name = entry.map_err(|e| LearnError::io(out, e))?.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with(CHECKPOINT_PREFIX)
+            && name.ends_with(".safetensors")
+            && Some(&*name) != keep
+        {
+            remove_file(&out.join(&*name))?;
+        }
+    }
+    Ok(())
+}
+
 /// Saves named tensors to `path` atomically.
 pub(crate) fn save_tensors(
     tensors: &HashMap<String, Tensor>,
@@ -298,7 +357,7 @@ pub(crate) fn save_tensors(
 ) -> Result<(), LearnError> {
     let tmp = temporary_path(path);
     candle_core::safetensors::save(tensors, &tmp).map_err(|e| candle(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| LearnError::io(path, e))
+    rename_durably(&tmp, path)
 }
 
 /// Sets every weight from a seeded stream, as PyTorch initialises `nn.Linear`
@@ -409,11 +468,23 @@ pub fn train(
     out: &Path,
     progress: &mut dyn FnMut(&EpochReport),
 ) -> Result<TrainOutcome, LearnError> {
+    train_with_hook(data, settings, out, progress, &mut |_, _| {})
+}
+
+/// [`train`], calling `after_write(epoch, point)` after each write of an epoch's write
+/// sequence: the tests kill a run there and check that it resumes exactly.
+pub fn train_with_hook(
+    data: &Dataset,
+    settings: &TrainSettings,
+    out: &Path,
+    progress: &mut dyn FnMut(&EpochReport),
+    after_write: &mut dyn FnMut(usize, WritePoint),
+) -> Result<TrainOutcome, LearnError> {
     settings.validate()?;
     let m = &data.manifest;
     let config = settings.model(m.feature_dim, m.history, m.horizon, m.control_dim);
     config.validate()?;
-    std::fs::create_dir_all(out).map_err(|e| LearnError::io(out, e))?;
+    claim_folder(out, FolderKind::Model)?;
     let normalisers = Normalisers::load(
         &data.dir.join(crate::dataset::NORMALISERS),
         m.feature_dim,
@@ -448,6 +519,7 @@ pub fn train(
         adam_step: 0,
         rng: settings.seed,
         finished: false,
+        checkpoint: None,
     };
     let state_path = out.join(STATE);
     let mut resumed = false;
@@ -458,25 +530,32 @@ pub fn train(
             source_name: state_path.display().to_string(),
             message: e.to_string(),
         })?;
-        if old.model != config || old.training != *settings || old.dataset_examples != examples {
+        let made = |m: &TransformerConfig, t: &TrainSettings, e: [usize; 2]| serde_json::json!({ "model": m, "training": t, "dataset_examples": e });
+        if let Some((field, on_disk, requested)) = crate::first_difference(
+            &made(&old.model, &old.training, old.dataset_examples),
+            &made(&config, settings, examples),
+        ) {
             return Err(LearnError::Mismatch {
                 path: state_path,
-                field: "model, training settings or dataset".into(),
-                on_disk: format!(
-                    "{:?} / {:?} / {:?}",
-                    old.model, old.training, old.dataset_examples
-                ),
-                requested: format!("{config:?} / {settings:?} / {examples:?}"),
+                field,
+                on_disk,
+                requested,
             });
         }
-        let checkpoint = out.join(CHECKPOINT);
-        let tensors = candle_core::safetensors::load(&checkpoint, &Device::Cpu)
-            .map_err(|e| candle(&checkpoint, e))?;
-        adam.restore(&tensors, &checkpoint)?;
+        if let Some((file, sha256)) = &old.checkpoint {
+            let checkpoint = out.join(file);
+            let bytes = read_verified(&checkpoint, sha256)?;
+            let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
+                .map_err(|e| candle(&checkpoint, e))?;
+            adam.restore(&tensors, &checkpoint)?;
+        }
         adam.step = old.adam_step;
         state = old;
         resumed = true;
     }
+    // A run killed between writing a checkpoint and the state that names it leaves a
+    // checkpoint no state names: removed (the epoch runs again and rewrites it).
+    remove_checkpoints_except(out, state.checkpoint.as_ref().map(|c| c.0.as_str()))?;
 
     let mut rng = Stream::new(state.rng);
     let n = train_rows.len();
@@ -523,20 +602,34 @@ pub fn train(
                     .collect(),
                 &out.join(WEIGHTS),
             )?;
+            after_write(epoch, WritePoint::BestWeights);
         }
         state.history.push(report);
         state.finished = epoch >= settings.epochs || epoch - state.best_epoch >= settings.patience;
         state.adam_step = adam.step;
         state.rng = rng.next_u64();
         rng = Stream::new(state.rng);
-        save_tensors(&adam.tensors(), &out.join(CHECKPOINT))?;
-        let mut text = serde_json::to_string_pretty(&state).expect("state serialises");
-        text.push('\n');
-        write_atomic(&state_path, text.as_bytes())?;
+        let file = checkpoint_file(epoch);
+        save_tensors(&adam.tensors(), &out.join(&file))?;
+        let sha256 = sha256_of_file(&out.join(&file))?;
+        after_write(epoch, WritePoint::Checkpoint);
+        let previous = state.checkpoint.replace((file, sha256));
+        write_json(&state_path, &state)?;
+        after_write(epoch, WritePoint::State);
+        if let Some((old, _)) = previous {
+            remove_file(&out.join(old))?;
+        }
+        after_write(epoch, WritePoint::OldCheckpointRemoved);
         write_history(out, &state.history)?;
+        after_write(epoch, WritePoint::History);
         progress(&report);
     }
 
+    normalisers.save(&out.join(NORMALISER))?;
+    let mut files = BTreeMap::new();
+    for name in [WEIGHTS, NORMALISER] {
+        files.insert(name.to_string(), sha256_of_file(&out.join(name))?);
+    }
     let card = ModelCard {
         format_version: MODEL_FORMAT_VERSION,
         task: m.task.clone(),
@@ -550,8 +643,8 @@ pub fn train(
         epochs_run: state.history.len(),
         seconds_per_epoch: state.history.iter().map(|r| r.seconds).sum::<f64>()
             / state.history.len().max(1) as f64,
+        files,
     };
-    normalisers.save(&out.join(NORMALISER))?;
     let mut text = serde_json::to_string_pretty(&card).expect("card serialises");
     text.push('\n');
     write_atomic(&out.join(CONFIG), text.as_bytes())?;
@@ -596,9 +689,29 @@ impl TrainedModel {
             });
         }
         card.model.validate()?;
+        let recorded = |name: &str| {
+            card.files.get(name).ok_or_else(|| LearnError::Corrupt {
+                path: config_path.clone(),
+                reason: format!("lists no checksum for `{name}`"),
+            })
+        };
         let weights = dir.join(WEIGHTS);
-        let tensors = candle_core::safetensors::load(&weights, &Device::Cpu)
+        let bytes = read_verified(&weights, recorded(WEIGHTS)?)?;
+        read_verified(&dir.join(NORMALISER), recorded(NORMALISER)?)?;
+        let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
             .map_err(|e| candle(&weights, e))?;
+        for (name, tensor) in &tensors {
+            let values = tensor
+                .flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .map_err(|e| candle(&weights, e))?;
+            if let Some(bad) = values.iter().find(|v| !v.is_finite()) {
+                return Err(LearnError::Corrupt {
+                    path: weights,
+                    reason: format!("tensor `{name}` holds the non-finite weight {bad}"),
+                });
+            }
+        }
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
         let transformer = Transformer::new(&card.model, vb).map_err(|e| candle(&weights, e))?;
         let normalisers = Normalisers::load(

@@ -161,12 +161,64 @@ fn damaged_folders_give_clear_errors() {
     let manifest = run(&out, &request(None)).unwrap();
     let shard = out.join(&manifest.shards[1].file);
 
-    // A truncated shard.
+    // A truncated shard, and one with a byte flipped inside a tensor: both parse as far
+    // as safetensors goes, or not, but neither matches its recorded SHA-256.
     let bytes = std::fs::read(&shard).unwrap();
     std::fs::write(&shard, &bytes[..bytes.len() / 2]).unwrap();
     let err = Dataset::open(&out).unwrap_err().to_string();
     assert!(
-        err.contains("shard-00001.safetensors") && err.contains("safetensors"),
+        err.contains("shard-00001.safetensors") && err.contains("SHA-256"),
+        "{err}"
+    );
+    let mut flipped = bytes.clone();
+    let last = flipped.len() - 5;
+    flipped[last] ^= 0x01;
+    std::fs::write(&shard, &flipped).unwrap();
+    let err = Dataset::open(&out).unwrap_err().to_string();
+    assert!(
+        err.contains("shard-00001.safetensors") && err.contains("SHA-256"),
+        "{err}"
+    );
+    // `collect` takes the damaged shard off the manifest, says so, and collects it
+    // again: the folder is as an uninterrupted run left it.
+    let notices = std::sync::Mutex::new(Vec::new());
+    let repaired = collect(
+        &request(None),
+        &out,
+        |seed| NavEnv::new(NavConfig::default(), seed),
+        &|p| {
+            if let Some(n) = p.notice {
+                notices.lock().unwrap().push(n);
+            }
+        },
+    )
+    .unwrap();
+    let notices = notices.into_inner().unwrap();
+    assert_eq!(notices.len(), 1, "{notices:?}");
+    assert!(notices[0].contains("shard-00001.safetensors") && notices[0].contains("again"));
+    assert_eq!(repaired, manifest);
+    assert_eq!(std::fs::read(&shard).unwrap(), bytes);
+    // A missing listed shard is collected again too.
+    std::fs::remove_file(&shard).unwrap();
+    assert_eq!(run(&out, &request(None)).unwrap(), manifest);
+    assert_eq!(std::fs::read(&shard).unwrap(), bytes);
+
+    // Manifest entries that name a file outside the folder, or leave shards out of a
+    // complete manifest.
+    let mut outside = manifest.clone();
+    outside.shards[0].file = "../other/shard-00000.safetensors".into();
+    outside.save(&out).unwrap();
+    let err = Dataset::open(&out).unwrap_err().to_string();
+    assert!(
+        err.contains("../other") && err.contains("its file is"),
+        "{err}"
+    );
+    let mut short = manifest.clone();
+    short.shards.pop();
+    short.save(&out).unwrap();
+    let err = Dataset::open(&out).unwrap_err().to_string();
+    assert!(
+        err.contains("marked complete but lists 2 of its 3 shards"),
         "{err}"
     );
 

@@ -12,7 +12,9 @@ use tmppi_learn::dataset::{
 };
 use tmppi_learn::infer::FastPredictor;
 use tmppi_learn::model::{Transformer, TransformerConfig, huber_loss, shift_right};
-use tmppi_learn::train::{EpochReport, TrainSettings, TrainedModel, train};
+use tmppi_learn::train::{
+    EpochReport, TrainSettings, TrainedModel, WritePoint, train, train_with_hook,
+};
 use tmppi_learn::warm_start::TransformerWarmStart;
 
 fn scratch(name: &str) -> PathBuf {
@@ -180,13 +182,14 @@ fn tiny_dataset(dir: &Path) -> Dataset {
             }
         }
         let file = Manifest::shard_file(shard);
-        write_shard(&dir.join(&file), &ex, &manifest).unwrap();
+        let sha256 = write_shard(&dir.join(&file), &ex, &manifest).unwrap();
         manifest.shards.push(ShardEntry {
             index: shard,
             file,
             map_seeds: seeds[shard * 10..(shard + 1) * 10].to_vec(),
             examples: ex.len(),
             successes: 0,
+            sha256,
         });
     }
     manifest.save(dir).unwrap();
@@ -286,35 +289,61 @@ fn training_learns_resumes_and_round_trips() {
     assert_eq!(mean, expected);
     assert!(TransformerWarmStart::new(&a, ControlBounds::unbounded(3)).is_err());
 
-    // Resumption: a run killed after 3 of 6 epochs and run again equals an unbroken one.
+    // Resumption: a run killed after any write of an epoch's write sequence (epoch 2
+    // improves, so every point is reached) and run again equals an unbroken one, bit
+    // for bit: losses (f64, through the JSON state), weights, and one checkpoint left.
     let whole = root.join("whole");
     let full = train(&data, &tiny_settings(6), &whole, &mut |_| {}).unwrap();
-    let broken = root.join("broken");
-    let killed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        let _ = train(&data, &tiny_settings(6), &broken, &mut |r: &EpochReport| {
-            if r.epoch == 3 {
-                panic!("killed");
-            }
-        });
-    }));
-    assert!(killed.is_err());
-    let resumed = train(&data, &tiny_settings(6), &broken, &mut |_| {}).unwrap();
-    assert!(resumed.resumed);
     let losses = |h: &[EpochReport]| {
         h.iter()
-            .map(|r| (r.train_loss, r.validation_loss))
+            .map(|r| (r.train_loss.to_bits(), r.validation_loss.to_bits()))
             .collect::<Vec<_>>()
     };
-    assert_eq!(losses(&resumed.history), losses(&full.history));
-    assert_eq!(
-        std::fs::read(broken.join("model.safetensors")).unwrap(),
-        std::fs::read(whole.join("model.safetensors")).unwrap()
-    );
+    let checkpoints = |dir: &Path| {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .filter(|e| {
+                let name = e.as_ref().unwrap().file_name();
+                name.to_string_lossy().starts_with("checkpoint")
+            })
+            .count()
+    };
+    let broken = root.join("broken");
+    for point in [
+        WritePoint::BestWeights,
+        WritePoint::Checkpoint,
+        WritePoint::State,
+        WritePoint::OldCheckpointRemoved,
+        WritePoint::History,
+    ] {
+        let _ = std::fs::remove_dir_all(&broken);
+        let killed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let mut hook = |epoch: usize, at: WritePoint| {
+                if (epoch, at) == (2, point) {
+                    panic!("killed");
+                }
+            };
+            let _ = train_with_hook(&data, &tiny_settings(6), &broken, &mut |_| {}, &mut hook);
+        }));
+        assert!(killed.is_err(), "{point:?} was never reached");
+        let resumed = train(&data, &tiny_settings(6), &broken, &mut |_| {}).unwrap();
+        assert!(resumed.resumed, "{point:?}");
+        assert_eq!(losses(&resumed.history), losses(&full.history), "{point:?}");
+        assert_eq!(
+            std::fs::read(broken.join("model.safetensors")).unwrap(),
+            std::fs::read(whole.join("model.safetensors")).unwrap(),
+            "{point:?}"
+        );
+        assert_eq!(checkpoints(&broken), 1, "{point:?}");
+    }
     // Other settings for the same folder are refused.
     let err = train(&data, &tiny_settings(7), &broken, &mut |_| {})
         .unwrap_err()
         .to_string();
-    assert!(err.contains("train_state.json"), "{err}");
+    assert!(
+        err.contains("train_state.json") && err.contains("`training.epochs` is 6 on disk but 7"),
+        "{err}"
+    );
 
     // Damaged model folders.
     let weights = whole.join("model.safetensors");
@@ -322,7 +351,27 @@ fn training_learns_resumes_and_round_trips() {
     std::fs::write(&weights, &bytes[..bytes.len() - 100]).unwrap();
     let err = TrainedModel::load(&whole).unwrap_err().to_string();
     assert!(err.contains("model.safetensors"), "{err}");
+    // A flipped byte inside a weight: the file still parses, the checksum catches it.
+    let mut flipped = bytes.clone();
+    let last = flipped.len() - 3;
+    flipped[last] ^= 0x10;
+    std::fs::write(&weights, &flipped).unwrap();
+    let err = TrainedModel::load(&whole).unwrap_err().to_string();
+    assert!(
+        err.contains("model.safetensors") && err.contains("SHA-256"),
+        "{err}"
+    );
     std::fs::write(&weights, &bytes).unwrap();
+    let normaliser = whole.join("normaliser.json");
+    let text = std::fs::read_to_string(&normaliser).unwrap();
+    std::fs::write(&normaliser, text.replacen('1', "2", 1)).unwrap();
+    let err = TrainedModel::load(&whole).unwrap_err().to_string();
+    assert!(
+        err.contains("normaliser.json") && err.contains("SHA-256"),
+        "{err}"
+    );
+    std::fs::write(&normaliser, text).unwrap();
+    TrainedModel::load(&whole).unwrap();
     let config = whole.join("config.json");
     let text = std::fs::read_to_string(&config).unwrap();
     std::fs::write(&config, text.replace("\"d_model\": 32", "\"d_model\": 48")).unwrap();

@@ -170,7 +170,7 @@ fn export_step<E: Env>(
         write_atomic(&dir.join(file), &bytes)?;
     }
     write_atomic(&dir.join(format!("{name}-samples.f32")), &samples)?;
-    write_json(&dir.join(format!("{name}.json")), &fields)
+    Ok(write_json(&dir.join(format!("{name}.json")), &fields)?)
 }
 
 /// The discs a planning cost tests exactly: their centres, the margin-inflated radius,

@@ -22,7 +22,7 @@ use crate::Task;
 use crate::charts::{BarSeries, BoxSeries, Labels, LineSeriesData, bars, boxes, lines};
 use crate::files::{write_atomic, write_json};
 use crate::plot::{Scene, draw_scene};
-use tmppi_learn::files::{FolderKind, claim_folder};
+use tmppi_learn::files::{FolderKind, FolderLock, claim_folder};
 
 /// Options of `tmppi eval`.
 #[derive(clap::Args, Debug, Clone)]
@@ -97,6 +97,7 @@ pub fn evaluate_task(
     // Everything is checked before the folder is touched.
     settings.validate()?;
     claim_folder(out, FolderKind::Evaluation)?;
+    let _lock = FolderLock::acquire(out)?;
     write_json(&out.join("settings.json"), settings)?;
     let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template(&format!(

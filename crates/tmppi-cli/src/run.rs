@@ -14,7 +14,7 @@ use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
 use tmppi_envs::track::{LANE_HALF_WIDTH, Track};
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 
-use tmppi_learn::files::{FolderKind, claim_folder};
+use tmppi_learn::files::{FolderKind, FolderLock, claim_folder};
 
 use crate::collect::print_stdout;
 use crate::files::{write_atomic, write_json};
@@ -327,6 +327,7 @@ where
         FolderKind::Run
     };
     claim_folder(out, kind)?;
+    let _lock = FolderLock::acquire(out)?;
     let Some(Seeds(seeds)) = &args.seeds else {
         let outcome = run_task(
             args,

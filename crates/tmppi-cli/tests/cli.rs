@@ -412,7 +412,7 @@ fn collect_then_dataset_info() {
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("samples: 9") && err.contains("another output folder"),
+        err.contains("`mppi.samples` is 8 on disk but 9") && err.contains("another output folder"),
         "{err}"
     );
 

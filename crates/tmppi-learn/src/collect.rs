@@ -17,7 +17,7 @@ use crate::dataset::{
     Dataset, Examples, FORMAT_VERSION, MANIFEST, MAX_TRAINING_MAPS, Manifest, NORMALISERS,
     Normalisers, ShardEntry, TRAINING_SEED_BASE, VALIDATION_SHARE, write_shard,
 };
-use crate::files::{FolderKind, claim_folder, read_verified};
+use crate::files::{FolderKind, FolderLock, claim_folder, read_verified};
 use crate::history::FeatureHistory;
 use crate::profile::CollectSettings;
 use crate::{HISTORY, LearnError};
@@ -170,6 +170,7 @@ pub fn collect<E: Env>(
     }
     let requested = requested_manifest(request, &make_env(TRAINING_SEED_BASE)?);
     claim_folder(out, FolderKind::Dataset)?;
+    let _lock = FolderLock::acquire(out)?;
     let mut manifest = if out.join(MANIFEST).exists() {
         let mut on_disk = Manifest::load(out)?;
         on_disk.check_same_settings(&requested, &out.join(MANIFEST))?;

@@ -124,35 +124,6 @@ impl Manifest {
                 requested: wanted,
             })
         };
-        if self.format_version != requested.format_version {
-            return mismatch(
-                "format_version",
-                self.format_version.to_string(),
-                requested.format_version.to_string(),
-            );
-        }
-        macro_rules! same {
-            ($($field:ident),*) => {$(
-                if self.$field != requested.$field {
-                    return mismatch(
-                        stringify!($field),
-                        format!("{:?}", self.$field),
-                        format!("{:?}", requested.$field),
-                    );
-                }
-            )*};
-        }
-        same!(
-            task,
-            profile,
-            feature_dim,
-            history,
-            horizon,
-            control_dim,
-            mppi,
-            task_config,
-            maps_per_shard
-        );
         if self.map_seeds != requested.map_seeds {
             return mismatch(
                 "map_seeds",
@@ -168,7 +139,17 @@ impl Manifest {
                 ),
             );
         }
-        Ok(())
+        // Everything else but the progress, field by field (`mppi.samples`, …).
+        let settings = |m: &Manifest| Manifest {
+            map_seeds: Vec::new(),
+            shards: Vec::new(),
+            complete: false,
+            ..m.clone()
+        };
+        match crate::first_difference(&settings(self), &settings(requested)) {
+            Some((field, on_disk, wanted)) => mismatch(&field, on_disk, wanted),
+            None => Ok(()),
+        }
     }
 
     /// Reads and checks `DIR/manifest.json`.

@@ -151,6 +151,68 @@ pub fn claim_folder(dir: &Path, kind: FolderKind) -> Result<(), LearnError> {
     write_json(&marker, &Marker { kind })
 }
 
+/// The lock file of an output folder.
+pub const LOCK: &str = ".lock";
+
+/// One writer at a time for an output folder: `DIR/.lock` holds the writer's process
+/// id while it works and is removed when the lock is dropped (also when a run
+/// unwinds). A lock left by a process that is gone (a killed run) is taken over; where
+/// that cannot be told (no `/proc`), the message says how to remove it.
+#[derive(Debug)]
+pub struct FolderLock {
+    path: PathBuf,
+}
+
+impl FolderLock {
+    /// Locks `dir` (which must exist) for this process.
+    pub fn acquire(dir: &Path) -> Result<Self, LearnError> {
+        let path = dir.join(LOCK);
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut file) => {
+                    write!(file, "{}", std::process::id()).map_err(|e| LearnError::io(&path, e))?;
+                    return Ok(Self { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                    let holder = holder.trim().to_string();
+                    let can_tell = Path::new("/proc/self").exists();
+                    let gone = can_tell
+                        && holder.parse::<u32>().is_ok()
+                        && !Path::new(&format!("/proc/{holder}")).exists();
+                    if !gone {
+                        return Err(LearnError::Folder {
+                            path: dir.to_path_buf(),
+                            reason: format!(
+                                "another tmppi process (pid {holder}) is writing this folder; \
+                                 wait for it to finish, or remove `{}` if it is gone",
+                                path.display()
+                            ),
+                        });
+                    }
+                    // The holder was killed: its lock is stale.
+                    let _ = std::fs::remove_file(&path);
+                }
+                Err(e) => return Err(LearnError::io(&path, e)),
+            }
+        }
+        Err(LearnError::Folder {
+            path: dir.to_path_buf(),
+            reason: format!("could not take `{}`", path.display()),
+        })
+    }
+}
+
+impl Drop for FolderLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
 /// The SHA-256 of `bytes`, as 64 lowercase hex digits.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     format!("{:x}", Sha256::digest(bytes))
@@ -233,6 +295,28 @@ mod tests {
             "mine"
         );
         std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn one_writer_at_a_time_and_stale_locks_are_taken_over() {
+        let dir = std::env::temp_dir().join(format!("tmppi-lock-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let lock = FolderLock::acquire(&dir).unwrap();
+        let err = FolderLock::acquire(&dir).unwrap_err().to_string();
+        assert!(
+            err.contains("another tmppi process") && err.contains(".lock"),
+            "{err}"
+        );
+        drop(lock);
+        assert!(!dir.join(LOCK).exists());
+        if Path::new("/proc/self").exists() {
+            // A lock of a process that no longer runs (pid 2³¹ − 2 never does).
+            std::fs::write(dir.join(LOCK), "2147483646").unwrap();
+            let again = FolderLock::acquire(&dir).unwrap();
+            drop(again);
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

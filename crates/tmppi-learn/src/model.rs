@@ -6,7 +6,7 @@
 //! P[pos, 2i+1] = cos(pos / 10000^(2i/d)). The decoder's self-attention is causal; a
 //! final linear layer maps d → m.
 
-use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::{LayerNorm, Linear, VarBuilder, layer_norm, linear};
 use serde::{Deserialize, Serialize};
 use tmppi::noise::Stream;
@@ -434,14 +434,4 @@ pub fn shift_right(plans: &Tensor) -> Result<Tensor> {
     let (b, h, m) = plans.dims3()?;
     let zero = Tensor::zeros((b, 1, m), plans.dtype(), plans.device())?;
     Tensor::cat(&[zero, plans.narrow(1, 0, h - 1)?], 1)
-}
-
-/// The CPU device.
-pub fn cpu() -> Device {
-    Device::Cpu
-}
-
-/// Softmax along the last dimension (re-exported for the inference path's tests).
-pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
-    candle_nn::ops::softmax(x, D::Minus1)
 }

@@ -16,10 +16,10 @@ use serde::{Deserialize, Serialize};
 use tmppi::noise::Stream;
 
 use crate::LearnError;
-use crate::dataset::{Dataset, Normalisers, VALIDATION_SHARE};
+use crate::dataset::{Dataset, NORMALISERS, Normalisers, VALIDATION_SHARE};
 use crate::files::{
-    FolderKind, claim_folder, read_verified, rename_durably, sha256_of_file, temporary_path,
-    write_atomic, write_json,
+    FolderKind, FolderLock, claim_folder, read_verified, rename_durably, sha256_of_file,
+    temporary_path, write_atomic, write_json,
 };
 use crate::model::{Transformer, TransformerConfig, huber_loss, shift_right};
 
@@ -29,8 +29,6 @@ pub const MODEL_FORMAT_VERSION: u32 = 2;
 pub const WEIGHTS: &str = "model.safetensors";
 /// The model's config and results.
 pub const CONFIG: &str = "config.json";
-/// The normalisers the model was trained with.
-pub const NORMALISER: &str = "normaliser.json";
 /// Per-epoch losses.
 pub const HISTORY_CSV: &str = "history.csv";
 /// Checkpoints are named by their epoch, `checkpoint-00007.safetensors`: the training
@@ -485,11 +483,8 @@ pub fn train_with_hook(
     let config = settings.model(m.feature_dim, m.history, m.horizon, m.control_dim);
     config.validate()?;
     claim_folder(out, FolderKind::Model)?;
-    let normalisers = Normalisers::load(
-        &data.dir.join(crate::dataset::NORMALISERS),
-        m.feature_dim,
-        m.control_dim,
-    )?;
+    let _lock = FolderLock::acquire(out)?;
+    let normalisers = Normalisers::load(&data.dir.join(NORMALISERS), m.feature_dim, m.control_dim)?;
     let (train_rows, validation_rows) = data.split(VALIDATION_SHARE);
     if train_rows.is_empty() || validation_rows.is_empty() {
         return Err(LearnError::InvalidConfig {
@@ -625,9 +620,9 @@ pub fn train_with_hook(
         progress(&report);
     }
 
-    normalisers.save(&out.join(NORMALISER))?;
+    normalisers.save(&out.join(NORMALISERS))?;
     let mut files = BTreeMap::new();
-    for name in [WEIGHTS, NORMALISER] {
+    for name in [WEIGHTS, NORMALISERS] {
         files.insert(name.to_string(), sha256_of_file(&out.join(name))?);
     }
     let card = ModelCard {
@@ -697,7 +692,7 @@ impl TrainedModel {
         };
         let weights = dir.join(WEIGHTS);
         let bytes = read_verified(&weights, recorded(WEIGHTS)?)?;
-        read_verified(&dir.join(NORMALISER), recorded(NORMALISER)?)?;
+        read_verified(&dir.join(NORMALISERS), recorded(NORMALISERS)?)?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
             .map_err(|e| candle(&weights, e))?;
         for (name, tensor) in &tensors {
@@ -715,7 +710,7 @@ impl TrainedModel {
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
         let transformer = Transformer::new(&card.model, vb).map_err(|e| candle(&weights, e))?;
         let normalisers = Normalisers::load(
-            &dir.join(NORMALISER),
+            &dir.join(NORMALISERS),
             card.model.feature_dim,
             card.model.control_dim,
         )?;

@@ -147,7 +147,7 @@ fn other_arguments_for_an_existing_folder_are_refused() {
     let mut other = request(None);
     other.mppi.samples = 32;
     let err = run(&out, &other).unwrap_err().to_string();
-    assert!(err.contains("mppi") && err.contains("samples: 32"), "{err}");
+    assert!(err.contains("`mppi.samples` is 16 on disk but 32"), "{err}");
     let mut other = request(None);
     other.settings.maps = 7;
     let err = run(&out, &other).unwrap_err().to_string();

@@ -262,6 +262,7 @@ fn fmt_paired(p: &Paired, digits: usize) -> String {
     )
 }
 
+/// Writes everything an evaluation produced: the CSVs, the pictures, the report.
 fn write_outputs(
     task: Task,
     model: &TrainedModel,
@@ -270,12 +271,26 @@ fn write_outputs(
     out: &Path,
     seconds: f64,
 ) -> Result<()> {
-    let e = &ev.episodes;
-    let s = &ev.settings;
-    let smallest = s.smallest_samples();
+    write_csvs(ev, out)?;
+    draw_figures(task, ev, scene, out)?;
+    write_report(task, model, ev, out, seconds)
+}
+
+/// The sample counts of the sweep, sorted, each once.
+fn sweep_samples(s: &EvalSettings) -> Vec<usize> {
     let mut samples = s.samples.clone();
     samples.sort_unstable();
     samples.dedup();
+    samples
+}
+
+/// episodes.csv, by_samples.csv, by_moving.csv, paired.csv, per_episode.csv,
+/// predicted_vs_mppi.csv and trajectories.csv.
+fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
+    let e = &ev.episodes;
+    let s = &ev.settings;
+    let smallest = s.smallest_samples();
+    let samples = sweep_samples(s);
 
     // episodes.csv: the raw results.
     let mut csv = String::from(
@@ -406,6 +421,15 @@ fn write_outputs(
         }
     }
     write_atomic(&out.join("trajectories.csv"), traj.as_bytes())?;
+    Ok(())
+}
+
+/// The study's pictures, PNG and SVG.
+fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result<()> {
+    let e = &ev.episodes;
+    let s = &ev.settings;
+    let smallest = s.smallest_samples();
+    let samples = sweep_samples(s);
 
     // The pictures.
     let cats: Vec<String> = samples.iter().map(|k| k.to_string()).collect();
@@ -529,6 +553,15 @@ fn write_outputs(
         },
         &moving_series,
     )?;
+    draw_example_figures(task, ev, scene, out)
+}
+
+/// The held-out example (predicted against MPPI's controls) and both methods' paths on
+/// the first evaluation map.
+fn draw_example_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result<()> {
+    let t = task.name();
+    let smallest = ev.settings.smallest_samples();
+    let mdim = ev.control_dim;
     for d in 0..mdim {
         let name = ["first control", "second control", "third control"]
             .get(d)
@@ -574,7 +607,103 @@ fn write_outputs(
         map = map.with_path(m.name().into(), path.clone());
     }
     draw_scene(&map, &out.join("trajectories"))?;
+    Ok(())
+}
 
+/// report.md: the verdicts, the tables, the figures and the files.
+/// One section of the report: per setting and method the outcomes, then the paired
+/// comparison.
+fn report_table(r: &mut String, e: &[EpisodeResult], title: &str, rows: &[(usize, usize)]) {
+    let _ = writeln!(r, "## {title}\n");
+    let _ = writeln!(
+        r,
+        "| K | moving | method | success | collisions | cost (successful) | steps (successful) | inference ms/step | MPPI ms/step | rejected proposals |"
+    );
+    let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|");
+    for &(k, n) in rows {
+        for m in Method::BOTH {
+            let x = summarise(&select(e, m, k, n));
+            let _ = writeln!(
+                r,
+                "| {k} | {n} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {} |",
+                m.name(),
+                fmt_rate(&x.rate),
+                x.collisions,
+                fmt_ci(&x.cost, 1),
+                fmt_ci(&x.steps, 1),
+                x.inference_ms,
+                x.mppi_ms,
+                x.rejected
+            );
+        }
+    }
+    let _ = writeln!(r, "\nPaired, TransformerMPPI − MPPI:\n");
+    let _ = writeln!(r, "| K | moving | cost | steps |");
+    let _ = writeln!(r, "|---|---|---|---|");
+    for &(k, n) in rows {
+        let c = paired(e, k, n, |x| x.cost);
+        let st = paired(e, k, n, |x| x.steps as f64);
+        let _ = writeln!(
+            r,
+            "| {k} | {n} | {} | {} |",
+            fmt_paired(&c, 1),
+            fmt_paired(&st, 1)
+        );
+    }
+    let _ = writeln!(r);
+}
+
+/// The report's figures, with their captions.
+fn report_figures(r: &mut String) {
+    let _ = writeln!(r, "## Figures\n");
+    for (file, caption) in [
+        (
+            "cost_vs_samples_box.png",
+            "Cost of successful episodes against K (box plot)",
+        ),
+        (
+            "cost_vs_samples_bars.png",
+            "Average cost of successful episodes against K",
+        ),
+        (
+            "steps_vs_samples_bars.png",
+            "Average steps of successful episodes against K",
+        ),
+        ("cost_per_episode.png", "Cost per episode at the smallest K"),
+        (
+            "steps_per_episode.png",
+            "Steps per episode at the smallest K",
+        ),
+        (
+            "cost_vs_moving_obstacles.png",
+            "Average cost against the number of moving obstacles",
+        ),
+        (
+            "predicted_vs_mppi_u0.png",
+            "Predicted against MPPI controls, first control",
+        ),
+        (
+            "predicted_vs_mppi_u1.png",
+            "Predicted against MPPI controls, second control",
+        ),
+        ("trajectories.png", "Both methods on one held-out map"),
+    ] {
+        let _ = writeln!(r, "### {caption}\n\n![{caption}]({file})\n");
+    }
+}
+
+fn write_report(
+    task: Task,
+    model: &TrainedModel,
+    ev: &Evaluation,
+    out: &Path,
+    seconds: f64,
+) -> Result<()> {
+    let e = &ev.episodes;
+    let s = &ev.settings;
+    let smallest = s.smallest_samples();
+    let samples = sweep_samples(s);
+    let t = task.name();
     // The report.
     let mut r = String::new();
     let _ = writeln!(r, "# TransformerMPPI against MPPI: {t}\n");
@@ -624,45 +753,6 @@ fn write_outputs(
         r,
         "Costs and steps are averaged over successful episodes (the study's convention) with 95% Student-t intervals; success rates carry Wilson 95% intervals; the paired column compares TransformerMPPI − MPPI over the episodes where both succeeded (negative: TransformerMPPI is lower).\n"
     );
-    let table = |r: &mut String, title: &str, rows: &[(usize, usize)]| {
-        let _ = writeln!(r, "## {title}\n");
-        let _ = writeln!(
-            r,
-            "| K | moving | method | success | collisions | cost (successful) | steps (successful) | inference ms/step | MPPI ms/step | rejected proposals |"
-        );
-        let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|");
-        for &(k, n) in rows {
-            for m in Method::BOTH {
-                let x = summarise(&select(e, m, k, n));
-                let _ = writeln!(
-                    r,
-                    "| {k} | {n} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {} |",
-                    m.name(),
-                    fmt_rate(&x.rate),
-                    x.collisions,
-                    fmt_ci(&x.cost, 1),
-                    fmt_ci(&x.steps, 1),
-                    x.inference_ms,
-                    x.mppi_ms,
-                    x.rejected
-                );
-            }
-        }
-        let _ = writeln!(r, "\nPaired, TransformerMPPI − MPPI:\n");
-        let _ = writeln!(r, "| K | moving | cost | steps |");
-        let _ = writeln!(r, "|---|---|---|---|");
-        for &(k, n) in rows {
-            let c = paired(e, k, n, |x| x.cost);
-            let st = paired(e, k, n, |x| x.steps as f64);
-            let _ = writeln!(
-                r,
-                "| {k} | {n} | {} | {} |",
-                fmt_paired(&c, 1),
-                fmt_paired(&st, 1)
-            );
-        }
-        let _ = writeln!(r);
-    };
     let sweep: Vec<(usize, usize)> = samples.iter().map(|&k| (k, 0)).collect();
     let moving: Vec<(usize, usize)> = s.moving_obstacles.iter().map(|&n| (smallest, n)).collect();
     // The plain verdict per setting: success rate, then paired cost and steps.
@@ -692,51 +782,19 @@ fn write_outputs(
         r,
         "\n(\"Lower\"/\"higher\" need the paired 95% interval to exclude zero; with few pairs most differences are not significant.)\n"
     );
-    table(
+    report_table(
         &mut r,
+        e,
         "Against the number of samples (no moving obstacles)",
         &sweep,
     );
-    table(
+    report_table(
         &mut r,
+        e,
         &format!("Against the number of moving obstacles (K = {smallest})"),
         &moving,
     );
-    let _ = writeln!(r, "## Figures\n");
-    for (file, caption) in [
-        (
-            "cost_vs_samples_box.png",
-            "Cost of successful episodes against K (box plot)",
-        ),
-        (
-            "cost_vs_samples_bars.png",
-            "Average cost of successful episodes against K",
-        ),
-        (
-            "steps_vs_samples_bars.png",
-            "Average steps of successful episodes against K",
-        ),
-        ("cost_per_episode.png", "Cost per episode at the smallest K"),
-        (
-            "steps_per_episode.png",
-            "Steps per episode at the smallest K",
-        ),
-        (
-            "cost_vs_moving_obstacles.png",
-            "Average cost against the number of moving obstacles",
-        ),
-        (
-            "predicted_vs_mppi_u0.png",
-            "Predicted against MPPI controls, first control",
-        ),
-        (
-            "predicted_vs_mppi_u1.png",
-            "Predicted against MPPI controls, second control",
-        ),
-        ("trajectories.png", "Both methods on one held-out map"),
-    ] {
-        let _ = writeln!(r, "### {caption}\n\n![{caption}]({file})\n");
-    }
+    report_figures(&mut r);
     let _ = writeln!(
         r,
         "## Files\n\n`episodes.csv` (every episode), `by_samples.csv`, `by_moving.csv`, `paired.csv`, `per_episode.csv`, `predicted_vs_mppi.csv`, `trajectories.csv`, `settings.json`."

@@ -151,6 +151,122 @@ pub fn draw_scene(scene: &Scene, stem: &Path) -> Result<()> {
     render!(stem, size, draw_on(scene))
 }
 
+/// The map's chart: metres on both axes.
+type MapChart<'a, DB> = ChartContext<
+    'a,
+    DB,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The racing lane: grey between its two boundaries, and the centre-line.
+fn draw_lane<DB: DrawingBackend>(
+    chart: &mut MapChart<'_, DB>,
+    centre: &[[Real; 3]],
+    half_width: Real,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e}");
+    let grey = RGBColor(120, 120, 120);
+    let offset = |side: f64| -> Vec<(f64, f64)> {
+        let mut line: Vec<(f64, f64)> = centre
+            .iter()
+            .map(|p| {
+                let (s, c) = (p[2] as f64).sin_cos();
+                let w = side * half_width as f64;
+                (p[0] as f64 - s * w, p[1] as f64 + c * w)
+            })
+            .collect();
+        line.push(line[0]);
+        line
+    };
+    // The lane is the region between the two boundaries: fill the outer one grey,
+    // then the inner one white.
+    let (mut outer, mut inner) = (offset(1.0), offset(-1.0));
+    if area_of(&outer) < area_of(&inner) {
+        std::mem::swap(&mut outer, &mut inner);
+    }
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            outer,
+            RGBColor(232, 232, 232).filled(),
+        )))
+        .map_err(err)?;
+    chart
+        .draw_series(std::iter::once(Polygon::new(inner, WHITE.filled())))
+        .map_err(err)?;
+    for side in [1.0, -1.0] {
+        chart
+            .draw_series(LineSeries::new(offset(side), grey.stroke_width(1)))
+            .map_err(err)?;
+    }
+    let mut centre_line: Vec<(f64, f64)> =
+        centre.iter().map(|p| (p[0] as f64, p[1] as f64)).collect();
+    centre_line.push(centre_line[0]);
+    chart
+        .draw_series(LineSeries::new(
+            centre_line,
+            RGBColor(200, 200, 200).stroke_width(1),
+        ))
+        .map_err(err)?
+        .label("centre-line and lane")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], grey));
+    Ok(())
+}
+
+/// The sampled rollouts and the plan at each snapshot step, labelled with the step;
+/// `h` is the map's half-size (for the label offset).
+fn draw_snapshots<DB: DrawingBackend>(
+    chart: &mut MapChart<'_, DB>,
+    snapshots: &[Snapshot],
+    h: f64,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e}");
+    let light_blue = RGBColor(100, 150, 230);
+    let red = RGBColor(210, 30, 30);
+    for (i, snap) in snapshots.iter().enumerate() {
+        for rollout in &snap.rollouts {
+            let mut line = vec![(snap.position[0] as f64, snap.position[1] as f64)];
+            line.extend(points(rollout));
+            let series = chart
+                .draw_series(LineSeries::new(line, light_blue.mix(0.5).stroke_width(1)))
+                .map_err(err)?;
+            if i == 0 && std::ptr::eq(rollout, &snap.rollouts[0]) {
+                series
+                    .label("sampled rollouts (at snapshot steps)")
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], light_blue));
+            }
+        }
+        let mut line = vec![(snap.position[0] as f64, snap.position[1] as f64)];
+        line.extend(points(&snap.plan));
+        let series = chart
+            .draw_series(LineSeries::new(line, red.stroke_width(2)))
+            .map_err(err)?;
+        if i == 0 {
+            series
+                .label("MPPI plan (at snapshot steps)")
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], red.stroke_width(2))
+                });
+        }
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("t={}", snap.step),
+                (
+                    snap.position[0] as f64 + 0.02 * h,
+                    snap.position[1] as f64 - 0.02 * h,
+                ),
+                (FAMILY, 14),
+            )))
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
 fn draw_on<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, scene: &Scene) -> Result<()>
 where
     DB::ErrorType: 'static,
@@ -197,49 +313,7 @@ where
         )))
         .map_err(err)?;
     if let Some((centre, half_width)) = &scene.track {
-        let offset = |side: f64| -> Vec<(f64, f64)> {
-            let mut line: Vec<(f64, f64)> = centre
-                .iter()
-                .map(|p| {
-                    let (s, c) = (p[2] as f64).sin_cos();
-                    let w = side * *half_width as f64;
-                    (p[0] as f64 - s * w, p[1] as f64 + c * w)
-                })
-                .collect();
-            line.push(line[0]);
-            line
-        };
-        // The lane is the region between the two boundaries: fill the outer one grey,
-        // then the inner one white.
-        let (mut outer, mut inner) = (offset(1.0), offset(-1.0));
-        if area_of(&outer) < area_of(&inner) {
-            std::mem::swap(&mut outer, &mut inner);
-        }
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                outer,
-                RGBColor(232, 232, 232).filled(),
-            )))
-            .map_err(err)?;
-        chart
-            .draw_series(std::iter::once(Polygon::new(inner, WHITE.filled())))
-            .map_err(err)?;
-        for side in [1.0, -1.0] {
-            chart
-                .draw_series(LineSeries::new(offset(side), grey.stroke_width(1)))
-                .map_err(err)?;
-        }
-        let mut centre_line: Vec<(f64, f64)> =
-            centre.iter().map(|p| (p[0] as f64, p[1] as f64)).collect();
-        centre_line.push(centre_line[0]);
-        chart
-            .draw_series(LineSeries::new(
-                centre_line,
-                RGBColor(200, 200, 200).stroke_width(1),
-            ))
-            .map_err(err)?
-            .label("centre-line and lane")
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], grey));
+        draw_lane(&mut chart, centre, *half_width)?;
     }
 
     let moving = scene.obstacle_paths.len();
@@ -288,44 +362,7 @@ where
             .legend(move |(x, y)| Circle::new((x + 10, y), 5, green.filled()));
     }
 
-    let light_blue = RGBColor(100, 150, 230);
-    let red = RGBColor(210, 30, 30);
-    for (i, snap) in scene.snapshots.iter().enumerate() {
-        for rollout in &snap.rollouts {
-            let mut line = vec![(snap.position[0] as f64, snap.position[1] as f64)];
-            line.extend(points(rollout));
-            let series = chart
-                .draw_series(LineSeries::new(line, light_blue.mix(0.5).stroke_width(1)))
-                .map_err(err)?;
-            if i == 0 && std::ptr::eq(rollout, &snap.rollouts[0]) {
-                series
-                    .label("sampled rollouts (at snapshot steps)")
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], light_blue));
-            }
-        }
-        let mut line = vec![(snap.position[0] as f64, snap.position[1] as f64)];
-        line.extend(points(&snap.plan));
-        let series = chart
-            .draw_series(LineSeries::new(line, red.stroke_width(2)))
-            .map_err(err)?;
-        if i == 0 {
-            series
-                .label("MPPI plan (at snapshot steps)")
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], red.stroke_width(2))
-                });
-        }
-        chart
-            .draw_series(std::iter::once(Text::new(
-                format!("t={}", snap.step),
-                (
-                    snap.position[0] as f64 + 0.02 * h,
-                    snap.position[1] as f64 - 0.02 * h,
-                ),
-                (FAMILY, 14),
-            )))
-            .map_err(err)?;
-    }
+    draw_snapshots(&mut chart, &scene.snapshots, h)?;
 
     let blue = RGBColor(20, 60, 200);
     if !scene.trajectory.is_empty() {

@@ -6,16 +6,15 @@ use std::time::Duration;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use tmppi::{Mppi, MppiConfig, Real, Status, WarmStart};
+use tmppi::{Dynamics, Mppi, MppiConfig, Real, Status, WarmStart};
 use tmppi_envs::EnvError;
 use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, Policy, StepRecord, run_episode};
 
 use crate::LearnError;
 use crate::collect::collect_map;
 use crate::dataset::EVALUATION_SEED_BASE;
-use crate::infer::FastPredictor;
 use crate::train::TrainedModel;
-use crate::warm_start::TransformerMppi;
+use crate::warm_start::{TransformerMppi, TransformerWarmStart};
 
 /// The two methods compared.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -314,15 +313,12 @@ pub fn evaluate<E: Env>(
     let c = &model.card.model;
     let step = 20.min(examples.len().saturating_sub(1));
     let (kf, hm) = (c.history * c.feature_dim, c.horizon * c.control_dim);
-    let mut source = examples.features[step * kf..(step + 1) * kf].to_vec();
-    for row in source.chunks_exact_mut(c.feature_dim) {
-        model.normalisers.features.transform(row);
-    }
-    let mut predicted = vec![0.0; hm];
-    FastPredictor::new(&model.transformer)?.predict(&source, &mut predicted);
-    for u in predicted.chunks_exact_mut(c.control_dim) {
-        model.normalisers.controls.inverse(u);
-    }
+    let bounds = make_env(EVALUATION_SEED_BASE, 0)?
+        .dynamics()
+        .control_bounds();
+    let predicted = TransformerWarmStart::new(model, bounds)?
+        .plan_for(&examples.features[step * kf..(step + 1) * kf])
+        .to_vec();
     let mut episodes: Vec<EpisodeResult> = results.into_iter().map(|(r, _)| r).collect();
     episodes.sort_by_key(|r| (r.samples, r.moving_obstacles, r.episode, r.method));
     Ok(Evaluation {

@@ -4,15 +4,22 @@
 //! [state ‖ context] of a task to the H × m mean control sequence, on the plans MPPI
 //! produced on many maps, and lets it propose MPPI's mean at run time.
 //!
-//! This crate holds the data side of it:
+//! The modules, in the order of the pipeline:
 //! - [`collect`]: MPPI on seeded training maps, recording (history → U*) examples,
 //!   in parallel, resumable;
-//! - [`dataset`]: the format on disk (safetensors shards + a JSON manifest), the
-//!   reader, and the deterministic split by map;
+//! - [`dataset`]: the format on disk (safetensors shards + a JSON manifest with their
+//!   checksums), the reader, and the deterministic split by map;
 //! - [`history`]: the sliding window of feature vectors;
 //! - [`normalise`]: the per-feature quantile transform to [0, 1] and its inverse,
 //!   fitted on the training split ([`dataset::Normalisers`]);
-//! - [`profile`]: the study's `quick` and `paper` settings as data.
+//! - [`model`]: the encoder–decoder transformer (candle), [`train`]: teacher-forced
+//!   training with exact resumption, [`infer`]: the batch-1 inference path with a
+//!   key/value cache;
+//! - [`warm_start`]: the learned warm start (the one normalise → predict → inverse →
+//!   clamp pipeline) and TransformerMPPI;
+//! - [`eval`] and [`stats`]: the evaluation jobs and their statistics;
+//! - [`profile`]: the study's `quick` and `paper` settings as data; [`files`]: the
+//!   atomic writer, checksums, folder markers and locks.
 //!
 //! ```
 //! use tmppi_learn::history::FeatureHistory;

@@ -458,6 +458,74 @@ pub struct TrainOutcome {
     pub resumed: bool,
 }
 
+/// The training state of an interrupted run in `out`, if there is one, with Adam (and
+/// the weights) restored from the checkpoint it names; other settings than the
+/// requested ones are an error naming the first field that differs.
+fn load_state(
+    state_path: &Path,
+    out: &Path,
+    config: &TransformerConfig,
+    settings: &TrainSettings,
+    examples: [usize; 2],
+    adam: &mut Adam,
+) -> Result<Option<TrainState>, LearnError> {
+    if !state_path.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(state_path).map_err(|e| LearnError::io(state_path, e))?;
+    let old: TrainState = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
+        source_name: state_path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    let made = |m: &TransformerConfig, t: &TrainSettings, e: [usize; 2]| serde_json::json!({ "model": m, "training": t, "dataset_examples": e });
+    if let Some((field, on_disk, requested)) = crate::first_difference(
+        &made(&old.model, &old.training, old.dataset_examples),
+        &made(config, settings, examples),
+    ) {
+        return Err(LearnError::Mismatch {
+            path: state_path.to_path_buf(),
+            field,
+            on_disk,
+            requested,
+        });
+    }
+    if let Some((file, sha256)) = &old.checkpoint {
+        let checkpoint = out.join(file);
+        let bytes = read_verified(&checkpoint, sha256)?;
+        let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
+            .map_err(|e| candle(&checkpoint, e))?;
+        adam.restore(&tensors, &checkpoint)?;
+    }
+    adam.step = old.adam_step;
+    Ok(Some(old))
+}
+
+/// One pass over the training examples in a shuffled `order`, in batches: the mean
+/// training loss.
+fn train_pass(
+    model: &Transformer,
+    adam: &mut Adam,
+    split: &Split,
+    order: &[u32],
+    batch_size: usize,
+    dropout_rng: &mut Option<Stream>,
+) -> Result<f64, LearnError> {
+    let mut total = 0.0;
+    for chunk in order.chunks(batch_size) {
+        let index = Tensor::from_slice(chunk, chunk.len(), &Device::Cpu).map_err(compute)?;
+        let mut step = || -> candle_core::Result<f64> {
+            let src = split.src.index_select(&index, 0)?;
+            let tgt = split.tgt.index_select(&index, 0)?;
+            let out = model.forward(&src, &shift_right(&tgt)?, dropout_rng)?;
+            let loss = huber_loss(&out, &tgt)?;
+            adam.update(&loss)?;
+            Ok(loss.to_scalar::<f32>()? as f64)
+        };
+        total += step().map_err(compute)? * chunk.len() as f64;
+    }
+    Ok(total / order.len().max(1) as f64)
+}
+
 /// Trains a model on `data` into the folder `out`, resuming from its checkpoint if it
 /// holds one made with the same settings. `progress` sees every finished epoch.
 pub fn train(
@@ -517,37 +585,13 @@ pub fn train_with_hook(
         checkpoint: None,
     };
     let state_path = out.join(STATE);
-    let mut resumed = false;
-    if state_path.exists() {
-        let text =
-            std::fs::read_to_string(&state_path).map_err(|e| LearnError::io(&state_path, e))?;
-        let old: TrainState = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
-            source_name: state_path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        let made = |m: &TransformerConfig, t: &TrainSettings, e: [usize; 2]| serde_json::json!({ "model": m, "training": t, "dataset_examples": e });
-        if let Some((field, on_disk, requested)) = crate::first_difference(
-            &made(&old.model, &old.training, old.dataset_examples),
-            &made(&config, settings, examples),
-        ) {
-            return Err(LearnError::Mismatch {
-                path: state_path,
-                field,
-                on_disk,
-                requested,
-            });
+    let resumed = match load_state(&state_path, out, &config, settings, examples, &mut adam)? {
+        Some(old) => {
+            state = old;
+            true
         }
-        if let Some((file, sha256)) = &old.checkpoint {
-            let checkpoint = out.join(file);
-            let bytes = read_verified(&checkpoint, sha256)?;
-            let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
-                .map_err(|e| candle(&checkpoint, e))?;
-            adam.restore(&tensors, &checkpoint)?;
-        }
-        adam.step = old.adam_step;
-        state = old;
-        resumed = true;
-    }
+        None => false,
+    };
     // A run killed between writing a checkpoint and the state that names it leaves a
     // checkpoint no state names: removed (the epoch runs again and rewrites it).
     remove_checkpoints_except(out, state.checkpoint.as_ref().map(|c| c.0.as_str()))?;
@@ -564,23 +608,18 @@ pub fn train_with_hook(
             order.swap(i, j);
         }
         let mut dropout_rng = Some(Stream::new(rng.next_u64()));
-        let mut total = 0.0;
-        for chunk in order.chunks(settings.batch_size) {
-            let index = Tensor::from_slice(chunk, chunk.len(), &Device::Cpu).map_err(compute)?;
-            let mut step = || -> candle_core::Result<f64> {
-                let src = train_split.src.index_select(&index, 0)?;
-                let tgt = train_split.tgt.index_select(&index, 0)?;
-                let out = model.forward(&src, &shift_right(&tgt)?, &mut dropout_rng)?;
-                let loss = huber_loss(&out, &tgt)?;
-                adam.update(&loss)?;
-                Ok(loss.to_scalar::<f32>()? as f64)
-            };
-            total += step().map_err(compute)? * chunk.len() as f64;
-        }
+        let train_loss = train_pass(
+            &model,
+            &mut adam,
+            &train_split,
+            &order,
+            settings.batch_size,
+            &mut dropout_rng,
+        )?;
         let validation_loss = evaluate(&model, &validation_split, 512).map_err(compute)?;
         let report = EpochReport {
             epoch,
-            train_loss: total / n as f64,
+            train_loss,
             validation_loss,
             seconds: started.elapsed().as_secs_f64(),
         };

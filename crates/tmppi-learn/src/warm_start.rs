@@ -66,21 +66,35 @@ impl TransformerWarmStart {
     pub fn last_proposal(&self) -> &[Real] {
         &self.prediction
     }
-}
 
-impl WarmStart for TransformerWarmStart {
-    fn propose(&mut self, _state: &[Real], _previous: &[Real], m: usize, mean: &mut [Real]) {
-        let started = Instant::now();
-        self.source.copy_from_slice(self.history.window());
+    /// The pipeline, the one place it is written: a window of k feature vectors
+    /// (oldest first, k × F) → normalise → predict autoregressively → inverse-normalise
+    /// → clamp to the bounds; returns the H × m plan. The controller runs it on its
+    /// history, the evaluation on a recorded example.
+    pub fn plan_for(&mut self, window: &[Real]) -> &[Real] {
+        self.source.copy_from_slice(window);
+        self.run_pipeline()
+    }
+
+    /// [`Self::plan_for`] on the window already in `source`.
+    fn run_pipeline(&mut self) -> &[Real] {
         for row in self.source.chunks_exact_mut(self.history.dim()) {
             self.normalisers.features.transform(row);
         }
         self.predictor.predict(&self.source, &mut self.prediction);
-        for step in self.prediction.chunks_exact_mut(m) {
+        for step in self.prediction.chunks_exact_mut(self.bounds.dim()) {
             self.normalisers.controls.inverse(step);
         }
         self.bounds.clamp(&mut self.prediction);
-        mean.copy_from_slice(&self.prediction);
+        &self.prediction
+    }
+}
+
+impl WarmStart for TransformerWarmStart {
+    fn propose(&mut self, _state: &[Real], _previous: &[Real], _m: usize, mean: &mut [Real]) {
+        let started = Instant::now();
+        self.source.copy_from_slice(self.history.window());
+        mean.copy_from_slice(self.run_pipeline());
         self.last_inference = started.elapsed();
     }
 

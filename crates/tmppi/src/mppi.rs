@@ -15,8 +15,9 @@ use crate::{
 /// the configured chunk size; a multiple of [`LANES`]).
 const REDUCTION_BLOCK: usize = 64;
 
-/// A controller in closed loop: MPPI and TransformerMPPI both implement it, so data
-/// collection and evaluation share one episode loop.
+/// A controller in closed loop: reset with a seed, then a command per state, with the
+/// last step's solution. [`Mppi`] implements it, whatever its warm start (so
+/// TransformerMPPI, an `Mppi` with a learned warm start, does too).
 pub trait Controller {
     /// Starts a new episode: forgets the plan and reseeds the sampling.
     fn reset(&mut self, seed: u64);

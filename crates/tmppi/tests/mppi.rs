@@ -264,13 +264,35 @@ fn collisions_are_reported() {
     let c = Discs::new().centres[0];
     mppi.command(&[c[0] - 1.8, c[1], 0.0]).unwrap();
     let s = mppi.solution();
-    let share = mppi.collided().iter().filter(|&&h| h).count() as Real / 500.0;
     assert!(
         s.collision_share > 0.05 && s.collision_share < 1.0,
         "{}",
         s.collision_share
     );
-    assert_eq!(s.collision_share, share);
+    // Each sample's flag against its own rollout, re-simulated from its controls and
+    // tested against the discs independently of the planner.
+    let start = [c[0] - 1.8, c[1], 0.0];
+    let discs = Discs::new();
+    let (h, m) = (20, 2);
+    let mut controls = vec![0.0; h * m];
+    let mut states = vec![0.0; h * 3];
+    let mut hits = 0;
+    for k in 0..mppi.sample_count() {
+        mppi.sample(k, &mut controls);
+        mppi.rollout_states(&start, &controls, &mut states);
+        let hit = states.chunks_exact(3).any(|x| {
+            discs
+                .centres
+                .iter()
+                .any(|o| (x[0] - o[0]).powi(2) + (x[1] - o[1]).powi(2) <= 1.0)
+        });
+        assert_eq!(mppi.collided()[k], hit, "sample {k}");
+        hits += usize::from(hit);
+    }
+    assert_eq!(
+        s.collision_share,
+        hits as Real / mppi.sample_count() as Real
+    );
 }
 
 #[test]

@@ -1,6 +1,8 @@
 // Data collection end to end on tiny settings: resuming, and damaged folders.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
+
+use crate::scratch;
 
 use tmppi::MppiConfig;
 use tmppi_envs::episode::Env;
@@ -11,12 +13,6 @@ use tmppi_learn::dataset::{
     Dataset, Manifest, NORMALISERS, Normalisers, VALIDATION_SHARE, validation_maps,
 };
 use tmppi_learn::profile::CollectSettings;
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tmppi-learn-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
 
 fn request(stop_after_shards: Option<usize>) -> CollectRequest {
     let mppi = MppiConfig {

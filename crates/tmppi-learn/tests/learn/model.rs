@@ -1,7 +1,9 @@
 // The transformer and its training: shapes, the causal mask, save/load, learning,
 // resumption, and damaged model folders.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
+
+use crate::scratch;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -16,12 +18,6 @@ use tmppi_learn::train::{
     EpochReport, TrainSettings, TrainedModel, WritePoint, train, train_with_hook,
 };
 use tmppi_learn::warm_start::TransformerWarmStart;
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tmppi-model-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
 
 fn small_config() -> TransformerConfig {
     TransformerConfig {

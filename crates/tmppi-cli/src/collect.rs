@@ -91,11 +91,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         Task::Nav2d => {
             let config = NavConfig::default();
             let probe = NavEnv::new(config.clone(), 0)?;
-            let mppi = tmppi::MppiConfig {
-                samples: settings.samples,
-                ..probe.default_mppi()
-            };
-            let req = request(mppi, serde_json::to_value(&config)?);
+            let req = request(probe.default_mppi(), serde_json::to_value(&config)?);
             collect(&req, &out, |seed| NavEnv::new(config.clone(), seed), &show)?
         }
         Task::Racing => {
@@ -108,11 +104,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
             });
             let circuit = Arc::new(Circuit::new(track));
             let probe = RacingEnv::new(config.clone(), circuit.clone(), 0)?;
-            let mppi = tmppi::MppiConfig {
-                samples: settings.samples,
-                ..probe.default_mppi()
-            };
-            let req = request(mppi, task_config);
+            let req = request(probe.default_mppi(), task_config);
             collect(
                 &req,
                 &out,

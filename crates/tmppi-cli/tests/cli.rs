@@ -456,6 +456,19 @@ samples = [16, 32]
 moving_obstacles = [0, 3]
 "#;
 
+/// Which stages the last `reproduce` into `run_dir` skipped, from its stage_times.json.
+fn stages_skipped(run_dir: &Path) -> Vec<bool> {
+    let times: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("stage_times.json")).unwrap())
+            .unwrap();
+    times
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["skipped"].as_bool().unwrap())
+        .collect()
+}
+
 /// The model folder still loads: its files are as `train` left them.
 fn tmppi_learn_loads(model: &Path) {
     let card = std::fs::read_to_string(model.join("config.json")).unwrap();
@@ -586,16 +599,7 @@ fn reproduce_runs_every_stage_and_resumes() {
     // Run again: every stage is kept.
     let o = tmppi(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let times: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("stage_times.json")).unwrap())
-            .unwrap();
-    let skipped: Vec<bool> = times
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t["skipped"].as_bool().unwrap())
-        .collect();
-    assert_eq!(skipped, vec![true, true, true]);
+    assert_eq!(stages_skipped(&run_dir), [true, true, true]);
 
     // An edited profile makes every stage stale from the first changed one on: the old
     // folders are moved aside, not deleted, and the stages run again.
@@ -623,16 +627,7 @@ fn reproduce_runs_every_stage_and_resumes() {
     .unwrap();
     let o = tmppi(&args);
     assert!(o.status.success());
-    let times: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("stage_times.json")).unwrap())
-            .unwrap();
-    let skipped: Vec<bool> = times
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t["skipped"].as_bool().unwrap())
-        .collect();
-    assert_eq!(skipped, vec![true, true, false]);
+    assert_eq!(stages_skipped(&run_dir), [true, true, false]);
 
     // Commands never write into each other's folders.
     for (command, more) in [

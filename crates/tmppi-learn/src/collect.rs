@@ -9,6 +9,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 use tmppi::{Dynamics, Mppi, MppiConfig, Real};
 use tmppi_envs::EnvError;
 use tmppi_envs::episode::{Env, Observer, Policy, run_episode};
@@ -19,8 +20,51 @@ use crate::dataset::{
 };
 use crate::files::{FolderKind, FolderLock, claim_folder, read_verified};
 use crate::history::FeatureHistory;
-use crate::profile::CollectSettings;
 use crate::{HISTORY, LearnError};
+
+/// Settings of data collection for one task (every field is required in a profile).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CollectSettings {
+    /// Number of training maps (episodes), each with its own seed.
+    pub maps: usize,
+    /// K, MPPI samples per planning step while collecting.
+    pub samples: usize,
+    /// Maps per dataset shard: a killed collection loses at most one shard.
+    pub maps_per_shard: usize,
+}
+
+impl Default for CollectSettings {
+    fn default() -> Self {
+        Self {
+            maps: 40,
+            samples: 300,
+            maps_per_shard: 4,
+        }
+    }
+}
+
+impl CollectSettings {
+    /// Checks the fields.
+    pub fn validate(&self) -> Result<(), LearnError> {
+        let bad = |field: &str, reason: &str| {
+            Err(LearnError::InvalidConfig {
+                field: field.into(),
+                reason: reason.into(),
+            })
+        };
+        if self.maps == 0 {
+            return bad("collect.maps", "must be at least 1");
+        }
+        if self.samples == 0 {
+            return bad("collect.samples", "must be at least 1");
+        }
+        if self.maps_per_shard == 0 {
+            return bad("collect.maps_per_shard", "must be at least 1");
+        }
+        Ok(())
+    }
+}
 
 /// What to collect.
 #[derive(Debug, Clone)]
@@ -31,7 +75,8 @@ pub struct CollectRequest {
     pub profile: String,
     /// Maps, samples, shard size.
     pub settings: CollectSettings,
-    /// MPPI settings (the task's defaults with the profile's K).
+    /// MPPI settings (the task's defaults) but for K, which is `settings.samples`: the
+    /// one place it is set.
     pub mppi: MppiConfig,
     /// The task's settings, recorded in the manifest.
     pub task_config: serde_json::Value,
@@ -109,7 +154,10 @@ fn requested_manifest<E: Env>(request: &CollectRequest, probe: &E) -> Manifest {
         history: HISTORY,
         horizon: request.mppi.horizon,
         control_dim: probe.dynamics().control_dim(),
-        mppi: request.mppi.clone(),
+        mppi: MppiConfig {
+            samples: request.settings.samples,
+            ..request.mppi.clone()
+        },
         task_config: request.task_config.clone(),
         map_seeds: (0..request.settings.maps as u64)
             .map(|i| TRAINING_SEED_BASE + i)

@@ -40,10 +40,6 @@
 //! through serde by any other route (for instance inside a larger model file) runs the same
 //! validation.
 
-use std::fs;
-use std::io::Write;
-use std::path::{Path, PathBuf};
-
 /// Version of the JSON format written by [`QuantileNormaliser::to_json`].
 const FORMAT_VERSION: u32 = 1;
 
@@ -77,7 +73,8 @@ impl TryFrom<NormaliserFile> for QuantileNormaliser {
     }
 }
 
-/// What can go wrong when fitting, saving or loading a [`QuantileNormaliser`].
+/// What can go wrong when fitting or reading a [`QuantileNormaliser`] (the model and the
+/// dataset keep theirs in one `Normalisers` file, `dataset::NORMALISERS`).
 #[derive(Debug, thiserror::Error)]
 pub enum NormaliseError {
     /// `fit` got no rows.
@@ -112,14 +109,6 @@ pub enum NormaliseError {
     BadQuantileCount {
         /// The count that was asked for.
         requested: usize,
-    },
-    /// Reading or writing a file failed.
-    #[error("I/O error on {}: {source}", path.display())]
-    Io {
-        /// The file concerned.
-        path: PathBuf,
-        /// The underlying error.
-        source: std::io::Error,
     },
     /// The text is not JSON of the normaliser's shape.
     #[error("cannot parse quantile normaliser from {path}: {message}")]
@@ -181,13 +170,6 @@ fn validate(file: NormaliserFile, source: &str) -> Result<QuantileNormaliser, No
         version: file.version,
         quantiles: file.quantiles,
     })
-}
-
-/// Writes `bytes` to a new file at `path` and syncs it to disk.
-fn write_synced(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let mut file = fs::File::create(path)?;
-    file.write_all(bytes)?;
-    file.sync_all()
 }
 
 /// The `h`-th order statistic of `sorted` with linear interpolation, `h` in `[0, len - 1]`.
@@ -444,56 +426,6 @@ impl QuantileNormaliser {
                 message: e.to_string(),
             })?;
         validate(file, source)
-    }
-
-    /// Saves the normaliser as JSON at `path`, atomically: it writes `path` + `".tmp"` in the
-    /// same folder, syncs it to disk and renames it over `path`.
-    ///
-    /// # Errors
-    ///
-    /// [`NormaliseError::Io`], naming the file, if writing, syncing or renaming fails (the
-    /// temporary file is then removed, if it can be).
-    pub fn save(&self, path: &Path) -> Result<(), NormaliseError> {
-        let mut tmp_name = path.as_os_str().to_owned();
-        tmp_name.push(".tmp");
-        let tmp = PathBuf::from(tmp_name);
-        if let Err(source) = write_synced(&tmp, self.to_json().as_bytes()) {
-            let _ = fs::remove_file(&tmp);
-            return Err(NormaliseError::Io { path: tmp, source });
-        }
-        if let Err(source) = fs::rename(&tmp, path) {
-            let _ = fs::remove_file(&tmp);
-            return Err(NormaliseError::Io {
-                path: path.to_owned(),
-                source,
-            });
-        }
-        // Make the rename itself durable where the platform allows syncing a folder.
-        if let Some(parent) = path.parent() {
-            let parent = if parent.as_os_str().is_empty() {
-                Path::new(".")
-            } else {
-                parent
-            };
-            if let Ok(dir) = fs::File::open(parent) {
-                let _ = dir.sync_all();
-            }
-        }
-        Ok(())
-    }
-
-    /// Loads a normaliser saved by [`save`](Self::save).
-    ///
-    /// # Errors
-    ///
-    /// [`NormaliseError::Io`] if the file cannot be read, [`NormaliseError::Parse`] or
-    /// [`NormaliseError::Corrupt`] as in [`from_json`](Self::from_json); all name the path.
-    pub fn load(path: &Path) -> Result<Self, NormaliseError> {
-        let text = fs::read_to_string(path).map_err(|source| NormaliseError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::from_json(&text, &path.display().to_string())
     }
 }
 
@@ -937,68 +869,5 @@ mod tests {
         let tied =
             QuantileNormaliser::from_json(r#"{"version":1,"quantiles":[[2,2,2]]}"#, "x").unwrap();
         assert_eq!(tied.transform_value(0, 2.0), 0.5);
-    }
-
-    fn unique_temp_path(tag: &str) -> PathBuf {
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0);
-        std::env::temp_dir().join(format!(
-            "tmppi-normalise-{tag}-{}-{nanos}.json",
-            std::process::id()
-        ))
-    }
-
-    #[test]
-    fn save_load_round_trip_and_file_errors() {
-        let mut rng = SplitMix(7);
-        let data: Vec<f32> = (0..3000).map(|_| rng.exponential() as f32 - 0.3).collect();
-        let norm = QuantileNormaliser::fit(&data, 3, 1000).unwrap();
-        let path = unique_temp_path("roundtrip");
-        norm.save(&path).unwrap();
-        let mut tmp = path.as_os_str().to_owned();
-        tmp.push(".tmp");
-        assert!(
-            !Path::new(&tmp).exists(),
-            "the temporary file was left behind"
-        );
-        let loaded = QuantileNormaliser::load(&path).unwrap();
-        assert_eq!(loaded, norm);
-        // Saving again replaces the file.
-        let other = QuantileNormaliser::fit(&[1.0, 2.0], 1, 2).unwrap();
-        other.save(&path).unwrap();
-        assert_eq!(QuantileNormaliser::load(&path).unwrap(), other);
-
-        // A corrupt file: the error names the path.
-        fs::write(&path, r#"{"version":1,"quantiles":[[3,1]]}"#).unwrap();
-        let err = QuantileNormaliser::load(&path).unwrap_err();
-        assert!(matches!(err, NormaliseError::Corrupt { .. }), "{err:?}");
-        assert!(
-            err.to_string().contains(&path.display().to_string()),
-            "{err}"
-        );
-        fs::remove_file(&path).unwrap();
-
-        // A missing file: the error names the path.
-        let missing = unique_temp_path("missing");
-        let err = QuantileNormaliser::load(&missing).unwrap_err();
-        match &err {
-            NormaliseError::Io { path, source } => {
-                assert_eq!(path, &missing);
-                assert_eq!(source.kind(), std::io::ErrorKind::NotFound);
-            }
-            _ => panic!("unexpected {err:?}"),
-        }
-        assert!(
-            err.to_string().contains(&missing.display().to_string()),
-            "{err}"
-        );
-
-        // Saving into a missing folder fails and names the file.
-        let bad = missing.join("sub").join("n.json");
-        let err = norm.save(&bad).unwrap_err();
-        assert!(matches!(err, NormaliseError::Io { .. }), "{err:?}");
-        assert!(err.to_string().contains("n.json.tmp"), "{err}");
     }
 }

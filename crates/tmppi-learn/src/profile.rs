@@ -1,59 +1,18 @@
 //! Experiment profiles: the study's `quick` and `paper` settings as data.
 //!
 //! The built-in profiles are the TOML files in `experiments/`, compiled in; a user's own
-//! TOML file in the same shape works too.
+//! TOML file in the same shape works too. Each job's settings live next to the job
+//! ([`CollectSettings`] in `collect`, [`TrainSettings`] in `train`, [`EvalSettings`] in
+//! `eval`); the profile only composes them, so no job depends on the profile.
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use crate::LearnError;
+pub use crate::collect::CollectSettings;
 use crate::eval::EvalSettings;
 use crate::train::TrainSettings;
-
-/// Settings of data collection for one task (every field is required in a profile).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CollectSettings {
-    /// Number of training maps (episodes), each with its own seed.
-    pub maps: usize,
-    /// K, MPPI samples per planning step while collecting.
-    pub samples: usize,
-    /// Maps per dataset shard: a killed collection loses at most one shard.
-    pub maps_per_shard: usize,
-}
-
-impl Default for CollectSettings {
-    fn default() -> Self {
-        Self {
-            maps: 40,
-            samples: 300,
-            maps_per_shard: 4,
-        }
-    }
-}
-
-impl CollectSettings {
-    /// Checks the fields.
-    pub fn validate(&self) -> Result<(), LearnError> {
-        let bad = |field: &str, reason: &str| {
-            Err(LearnError::InvalidConfig {
-                field: field.into(),
-                reason: reason.into(),
-            })
-        };
-        if self.maps == 0 {
-            return bad("collect.maps", "must be at least 1");
-        }
-        if self.samples == 0 {
-            return bad("collect.samples", "must be at least 1");
-        }
-        if self.maps_per_shard == 0 {
-            return bad("collect.maps_per_shard", "must be at least 1");
-        }
-        Ok(())
-    }
-}
 
 /// A profile's settings for one task: all three sections are required.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]

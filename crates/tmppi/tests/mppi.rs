@@ -316,12 +316,7 @@ fn invalid_bounds_are_named() {
         noise_sigma: vec![1.0],
         ..Default::default()
     };
-    let quadratic = Quadratic {
-        q: [1.0, 0.0],
-        r: 0.0,
-        terminal: [[0.0; 2]; 2],
-    };
-    let err = Mppi::new(config, Inverted, quadratic).err().unwrap();
+    let err = Mppi::new(config, Inverted, position_cost()).err().unwrap();
     assert!(err.to_string().contains("control_bounds[0]"), "{err}");
     let err = Mppi::new(
         MppiConfig::default(),
@@ -331,6 +326,15 @@ fn invalid_bounds_are_named() {
     .err()
     .unwrap();
     assert!(err.to_string().contains("noise_sigma"), "{err}");
+}
+
+/// c = x₀²: the first state entry's square, nothing else.
+fn position_cost() -> Quadratic {
+    Quadratic {
+        q: [1.0, 0.0],
+        r: 0.0,
+        terminal: [[0.0; 2]; 2],
+    }
 }
 
 /// Dynamics of `state_dim` states and one control that return NaN from `nan_from`
@@ -367,16 +371,13 @@ fn zero_dimensions_and_oversized_buffers_are_refused() {
         noise_sigma: vec![1.0],
         ..Default::default()
     };
-    let quadratic = || Quadratic {
-        q: [1.0, 0.0],
-        r: 0.0,
-        terminal: [[0.0; 2]; 2],
-    };
     let none = Breaking {
         state_dim: 0,
         nan_from: 1.0,
     };
-    let err = Mppi::new(config.clone(), none, quadratic()).err().unwrap();
+    let err = Mppi::new(config.clone(), none, position_cost())
+        .err()
+        .unwrap();
     assert!(err.to_string().contains("`state_dim`"), "{err}");
     // 10⁷ samples × 10⁵ steps: terabytes of buffers, refused before allocating.
     let huge = MppiConfig {
@@ -384,7 +385,7 @@ fn zero_dimensions_and_oversized_buffers_are_refused() {
         horizon: 100_000,
         ..config
     };
-    let err = Mppi::new(huge, DoubleIntegrator { bound: 1.0 }, quadratic())
+    let err = Mppi::new(huge, DoubleIntegrator { bound: 1.0 }, position_cost())
         .err()
         .unwrap();
     let text = err.to_string();
@@ -399,11 +400,7 @@ fn dynamics_that_return_nan_leave_a_finite_plan_and_say_so() {
         horizon: 10,
         ..Default::default()
     };
-    let cost = Quadratic {
-        q: [1.0, 0.0],
-        r: 0.0,
-        terminal: [[0.0; 2]; 2],
-    };
+    let cost = position_cost();
     // Every rollout from x = 0 stays below 0.5, so all is well at first …
     let dynamics = Breaking {
         state_dim: 2,

@@ -141,7 +141,7 @@ fn other_arguments_for_an_existing_folder_are_refused() {
     let out = scratch("mismatch");
     run(&out, &request(Some(1))).unwrap();
     let mut other = request(None);
-    other.mppi.samples = 32;
+    other.settings.samples = 32;
     let err = run(&out, &other).unwrap_err().to_string();
     assert!(err.contains("`mppi.samples` is 16 on disk but 32"), "{err}");
     let mut other = request(None);

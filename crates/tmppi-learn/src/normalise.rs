@@ -36,16 +36,16 @@
 //! # Files
 //!
 //! The normaliser is stored as JSON, `{"version":1,"quantiles":[[…],…]}`, one array of quantiles
-//! per feature. Loading validates it (see [`QuantileNormaliser::from_json`]); deserialising it
-//! through serde by any other route (for instance inside a larger model file) runs the same
-//! validation.
+//! per feature, inside the dataset's and the model's `normaliser.json`
+//! ([`crate::dataset::Normalisers`]). Deserialising it validates it, as
+//! [`QuantileNormaliser::from_json`] does.
 
 /// Version of the JSON format written by [`QuantileNormaliser::to_json`].
 const FORMAT_VERSION: u32 = 1;
 
 /// A fitted per-feature quantile transform to the uniform distribution on [0, 1].
 ///
-/// Build one with [`QuantileNormaliser::fit`] or load one with [`QuantileNormaliser::load`];
+/// Build one with [`QuantileNormaliser::fit`] or read one with serde (it validates);
 /// every instance holds, for each feature, at least 2 and at most
 /// [`QuantileNormaliser::MAX_QUANTILES`] finite, non-decreasing quantiles.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -2,17 +2,14 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use tmppi::Real;
+use tmppi::{MppiConfig, Real};
 use tmppi_envs::episode::Env;
-use tmppi_envs::nav2d::{NavConfig, NavEnv};
-use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
-use tmppi_envs::track::Track;
+use tmppi_envs::task::{TaskOptions, TaskVisitor};
 use tmppi_learn::collect::{CollectProgress, CollectRequest, collect};
-use tmppi_learn::dataset::Dataset;
+use tmppi_learn::dataset::{Dataset, Manifest};
 use tmppi_learn::profile::Profile;
 
 use crate::Task;
@@ -30,7 +27,7 @@ pub fn print_stdout(text: &str) -> Result<()> {
 #[derive(clap::Args, Debug, Clone)]
 pub struct CollectArgs {
     /// The task.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = crate::parse_task)]
     pub task: Task,
     /// `quick`, `paper`, or a profile TOML file.
     #[arg(long, default_value = "quick")]
@@ -78,7 +75,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         bar.set_position(p.maps_done as u64);
         bar.set_message(p.examples.to_string());
     };
-    let request = |mppi, task_config| CollectRequest {
+    let request = |mppi: MppiConfig, task_config: serde_json::Value| CollectRequest {
         task: task_name.into(),
         profile: profile.name.clone(),
         settings: settings.clone(),
@@ -87,32 +84,14 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         stop_after_shards: args.stop_after_shards,
     };
     let started = std::time::Instant::now();
-    let manifest = match args.task {
-        Task::Nav2d => {
-            let config = NavConfig::default();
-            let probe = NavEnv::new(config.clone(), 0)?;
-            let req = request(probe.default_mppi(), serde_json::to_value(&config)?);
-            collect(&req, &out, |seed| NavEnv::new(config.clone(), seed), &show)?
-        }
-        Task::Racing => {
-            let config = RacingConfig::default();
-            let track = Track::builtin();
-            let task_config = serde_json::json!({
-                "config": config,
-                "track": "built-in",
-                "track_length_m": track.length(),
-            });
-            let circuit = Arc::new(Circuit::new(track));
-            let probe = RacingEnv::new(config.clone(), circuit.clone(), 0)?;
-            let req = request(probe.default_mppi(), task_config);
-            collect(
-                &req,
-                &out,
-                |seed| RacingEnv::new(config.clone(), circuit.clone(), seed),
-                &show,
-            )?
-        }
-    };
+    let manifest = args.task.visit(
+        &TaskOptions::default(),
+        CollectVisitor {
+            request: &request,
+            out: &out,
+            show: &show,
+        },
+    )??;
     bar.finish();
     let successes: usize = manifest.shards.iter().map(|s| s.successes).sum();
     let maps: usize = manifest.shards.iter().map(|s| s.map_seeds.len()).sum();
@@ -130,6 +109,29 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         }
     );
     Ok(())
+}
+
+/// `tmppi collect` for any registered task: no moving obstacles, the task's own MPPI
+/// settings with the profile's K.
+struct CollectVisitor<'a, R: Fn(MppiConfig, serde_json::Value) -> CollectRequest> {
+    request: &'a R,
+    out: &'a Path,
+    show: &'a (dyn Fn(CollectProgress) + Sync),
+}
+
+impl<R: Fn(MppiConfig, serde_json::Value) -> CollectRequest> TaskVisitor for CollectVisitor<'_, R> {
+    type Output = Result<Manifest>;
+
+    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Result<Manifest> {
+        let probe = task.episode(0, 0)?;
+        let request = (self.request)(probe.default_mppi(), task.describe());
+        Ok(collect(
+            &request,
+            self.out,
+            |seed| task.episode(seed, 0),
+            self.show,
+        )?)
+    }
 }
 
 /// Min, max and mean of each column of a row-major table.

@@ -3,15 +3,12 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use tmppi::Real;
 use tmppi_envs::episode::Env;
-use tmppi_envs::nav2d::{self, NavConfig, NavEnv};
-use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
-use tmppi_envs::track::{LANE_HALF_WIDTH, MAP_HALF_SIZE, Track};
+use tmppi_envs::task::{TaskOptions, TaskVisitor};
 use tmppi_learn::dataset::EVALUATION_SEED_BASE;
 use tmppi_learn::eval::{EpisodeResult, EvalSettings, Evaluation, Method, evaluate};
 use tmppi_learn::profile::Profile;
@@ -28,7 +25,7 @@ use tmppi_learn::files::{FolderKind, FolderLock, claim_folder};
 #[derive(clap::Args, Debug, Clone)]
 pub struct EvalArgs {
     /// The task.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = crate::parse_task)]
     pub task: Task,
     /// The model folder (from `tmppi train`).
     #[arg(long)]
@@ -111,41 +108,14 @@ pub fn evaluate_task(
         bar.set_position(done as u64);
     };
     let started = std::time::Instant::now();
-    let (evaluation, scene) = match task {
-        Task::Nav2d => {
-            let make = |seed, moving| {
-                NavEnv::new(
-                    NavConfig {
-                        moving_obstacles: moving,
-                        predict_motion: false,
-                    },
-                    seed,
-                )
-            };
-            let env = make(EVALUATION_SEED_BASE, 0)?;
-            let evaluation = evaluate(settings, &env.default_mppi(), &model, make, &show)?;
-            let scene = Scene::new(nav2d::MAP_HALF_SIZE, env.obstacles().radius())
-                .with_goal(nav2d::GOAL, nav2d::GOAL_TOLERANCE)
-                .with_obstacles(env.obstacles().centres().to_vec(), Vec::new());
-            (evaluation, scene)
-        }
-        Task::Racing => {
-            let circuit = Arc::new(Circuit::new(Track::builtin()));
-            let make = |seed, moving| {
-                let config = RacingConfig {
-                    moving_obstacles: moving,
-                    ..RacingConfig::default()
-                };
-                RacingEnv::new(config, circuit.clone(), seed)
-            };
-            let env = make(EVALUATION_SEED_BASE, 0)?;
-            let evaluation = evaluate(settings, &env.default_mppi(), &model, make, &show)?;
-            let scene = Scene::new(MAP_HALF_SIZE, env.obstacles().radius())
-                .with_track(circuit.track().points().to_vec(), LANE_HALF_WIDTH)
-                .with_obstacles(env.obstacles().centres().to_vec(), Vec::new());
-            (evaluation, scene)
-        }
-    };
+    let (evaluation, scene) = task.visit(
+        &TaskOptions::default(),
+        EvalVisitor {
+            settings,
+            model: &model,
+            show: &show,
+        },
+    )??;
     bar.finish();
     let seconds = started.elapsed().as_secs_f64();
     write_outputs(task, &model, &evaluation, scene, out, seconds)?;
@@ -156,6 +126,33 @@ pub fn evaluate_task(
         out.join("report.md").display()
     );
     Ok(())
+}
+
+/// `tmppi eval` for any registered task: both methods on the same held-out maps, and
+/// the scene of the first one for the pictures.
+struct EvalVisitor<'a> {
+    settings: &'a EvalSettings,
+    model: &'a TrainedModel,
+    show: &'a (dyn Fn(usize, usize) + Sync),
+}
+
+impl TaskVisitor for EvalVisitor<'_> {
+    type Output = Result<(Evaluation, Scene)>;
+
+    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Result<(Evaluation, Scene)> {
+        let make = |seed, moving| task.episode(seed, moving);
+        let env = make(EVALUATION_SEED_BASE, 0)?;
+        let evaluation = evaluate(
+            self.settings,
+            &env.default_mppi(),
+            self.model,
+            make,
+            self.show,
+        )?;
+        let scene = Scene::of_map(&task.map(), env.obstacles().radius())
+            .with_obstacles(env.obstacles().centres().to_vec(), Vec::new());
+        Ok((evaluation, scene))
+    }
 }
 
 fn select(

@@ -14,7 +14,7 @@ mod train;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
 
 /// Sampling-based model predictive control (MPPI) with a learned warm start.
 #[derive(Parser)]
@@ -24,24 +24,13 @@ struct Cli {
     command: Command,
 }
 
-/// The study's tasks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Task {
-    /// 2D navigation among 15 discs.
-    Nav2d,
-    /// Racing a lap of a track among 50 discs.
-    Racing,
-}
+/// The tasks, as the registry in tmppi-envs lists them.
+pub use tmppi_envs::task::TaskKind as Task;
 
-impl Task {
-    /// The task's name in files and manifests.
-    pub fn name(self) -> &'static str {
-        match self {
-            Task::Nav2d => "nav2d",
-            Task::Racing => "racing",
-        }
-    }
+/// A registered task's name.
+pub fn parse_task(text: &str) -> Result<Task, String> {
+    text.parse()
+        .map_err(|e: tmppi_envs::EnvError| e.to_string())
 }
 
 #[derive(Subcommand)]
@@ -82,8 +71,8 @@ enum Command {
 /// Options of `tmppi run`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct RunArgs {
-    /// The task.
-    #[arg(long, value_enum)]
+    /// The task (`nav2d`, `racing`: every registered task).
+    #[arg(long, value_parser = parse_task)]
     pub task: Task,
     /// K, samples per planning step (default: the study's largest, 500 for nav2d,
     /// 10000 for racing).

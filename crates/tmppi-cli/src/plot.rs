@@ -72,6 +72,20 @@ impl Scene {
             ..Default::default()
         }
     }
+
+    /// The scene of a task's map: its size, goal and lane, with discs of
+    /// `obstacle_radius`.
+    pub fn of_map(map: &tmppi_envs::task::MapView, obstacle_radius: Real) -> Self {
+        let mut scene = Self::new(map.half_size, obstacle_radius);
+        if let Some((goal, tolerance)) = map.goal {
+            scene = scene.with_goal(goal, tolerance);
+        }
+        if let Some((centre, half_width)) = &map.lane {
+            scene = scene.with_track(centre.clone(), *half_width);
+        }
+        scene
+    }
+
     /// Adds the goal region.
     pub fn with_goal(mut self, goal: [Real; 2], radius: Real) -> Self {
         self.goal = Some((goal, radius));

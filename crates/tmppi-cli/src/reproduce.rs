@@ -5,7 +5,6 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Result;
-use clap::ValueEnum;
 
 use crate::Task;
 use crate::collect::CollectArgs;
@@ -15,23 +14,25 @@ use crate::train::TrainArgs;
 use tmppi_learn::files::{FolderKind, claim_folder, sha256_hex, sha256_of_file};
 use tmppi_learn::profile::Profile;
 
-/// Which tasks to reproduce.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Which {
-    /// Navigation only.
-    Nav2d,
-    /// Racing only.
-    Racing,
-    /// Both, navigation first.
-    Both,
+/// Which tasks to reproduce: one task's name, or `all` (`both`) for every registered
+/// task in registry order.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TaskSet(pub Vec<Task>);
+
+/// Parses a [`TaskSet`].
+pub fn parse_task_set(text: &str) -> Result<TaskSet, String> {
+    match text {
+        "all" | "both" => Ok(TaskSet(Task::ALL.to_vec())),
+        name => crate::parse_task(name).map(|t| TaskSet(vec![t])),
+    }
 }
 
 /// Options of `tmppi reproduce`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ReproduceArgs {
-    /// The task(s).
-    #[arg(long, value_enum, default_value = "nav2d")]
-    pub task: Which,
+    /// The task, or `all` (also `both`).
+    #[arg(long, default_value = "nav2d", value_parser = parse_task_set)]
+    pub task: TaskSet,
     /// `quick`, `paper`, or a profile TOML file.
     #[arg(long, default_value = "quick")]
     pub profile: String,
@@ -56,11 +57,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/reproduce-{}", profile.name)));
     claim_folder(&out, FolderKind::Reproduction)?;
-    let tasks: &[Task] = match args.task {
-        Which::Nav2d => &[Task::Nav2d],
-        Which::Racing => &[Task::Racing],
-        Which::Both => &[Task::Nav2d, Task::Racing],
-    };
+    let tasks = &args.task.0;
     let started = Instant::now();
     let mut times = Vec::new();
     for &task in tasks {

@@ -2,24 +2,21 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use tmppi::{Mppi, MppiConfig, Real};
 use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, Policy, StepRecord, run_episode};
-use tmppi_envs::nav2d::{self, NavConfig, NavEnv};
-use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
-use tmppi_envs::track::{LANE_HALF_WIDTH, Track};
+use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 
 use tmppi_learn::files::{FolderKind, FolderLock, claim_folder};
 
+use crate::RunArgs;
 use crate::collect::print_stdout;
 use crate::files::{write_atomic, write_json};
 use crate::plot::{Scene, Snapshot, draw_scene};
-use crate::{RunArgs, Task};
 
 /// Rollouts drawn per snapshot.
 const ROLLOUTS_DRAWN: usize = 16;
@@ -149,11 +146,11 @@ impl<E: Env, P> Observer<E, P> for Progressbar {
 /// What `summary.json` holds.
 #[derive(serde::Serialize)]
 struct Summary<'a, C: serde::Serialize> {
-    task: Task,
+    task: crate::Task,
     seed: u64,
     mppi: &'a MppiConfig,
     task_config: &'a C,
-    track: Option<TrackInfo>,
+    track: Option<serde_json::Value>,
     termination: tmppi_envs::episode::Progress,
     success: bool,
     collision: bool,
@@ -162,13 +159,6 @@ struct Summary<'a, C: serde::Serialize> {
     mean_planning_ms: f64,
     max_planning_ms: f64,
     files: Vec<&'static str>,
-}
-
-#[derive(serde::Serialize, Clone)]
-struct TrackInfo {
-    source: String,
-    length_m: Real,
-    points: usize,
 }
 
 /// The seeds of `--seeds`, in the order given.
@@ -215,57 +205,39 @@ pub fn run(args: &RunArgs) -> Result<()> {
             .build_global()
             .context("cannot set up the thread pool")?;
     }
-    let task = format!("{:?}", args.task).to_lowercase();
+    let task = args.task.name();
     let out = args.out.clone().unwrap_or_else(|| match &args.seeds {
         Some(Seeds(s)) => PathBuf::from(format!("runs/run-{task}-s{}-{}", s[0], s[s.len() - 1])),
         None => PathBuf::from(format!("runs/run-{task}-s{}", args.seed)),
     });
-    match args.task {
-        Task::Nav2d => {
-            if args.track.is_some() {
-                bail!("--track applies to --task racing only");
-            }
-            if args.heading_indicator {
-                bail!("--heading-indicator applies to --task racing only");
-            }
-            let config = NavConfig {
-                moving_obstacles: args.dynamic,
-                predict_motion: args.predict_motion,
-            };
-            let make = |seed| Ok(NavEnv::new(config.clone(), seed)?);
-            let scene = |env: &NavEnv| {
-                Scene::new(nav2d::MAP_HALF_SIZE, env.obstacles().radius())
-                    .with_goal(nav2d::GOAL, nav2d::GOAL_TOLERANCE)
-            };
-            run_set(args, &out, make, &config, None, scene)
-        }
-        Task::Racing => {
-            let (track, source) = match &args.track {
-                Some(path) => (
-                    Track::from_csv_path(path, args.track_scale.unwrap_or(1.0))?,
-                    path.display().to_string(),
-                ),
-                None => (Track::builtin(), "built-in".to_string()),
-            };
-            let info = TrackInfo {
-                source,
-                length_m: track.length(),
-                points: track.len(),
-            };
-            let circuit = Arc::new(Circuit::new(track));
-            let config = RacingConfig {
-                moving_obstacles: args.dynamic,
-                predict_motion: args.predict_motion,
-                heading_indicator: args.heading_indicator,
-            };
-            let make = |seed| Ok(RacingEnv::new(config.clone(), circuit.clone(), seed)?);
-            let scene = |env: &RacingEnv| {
-                let centre: Vec<[Real; 3]> = env.circuit().track().points().to_vec();
-                Scene::new(tmppi_envs::track::MAP_HALF_SIZE, env.obstacles().radius())
-                    .with_track(centre, LANE_HALF_WIDTH)
-            };
-            run_set(args, &out, make, &config, Some(info), scene)
-        }
+    let options = TaskOptions {
+        moving_obstacles: args.dynamic,
+        predict_motion: args.predict_motion,
+        track: args
+            .track
+            .clone()
+            .map(|path| (path, args.track_scale.unwrap_or(1.0))),
+        heading_indicator: args.heading_indicator,
+    };
+    args.task.visit(&options, RunVisitor { args, out: &out })?
+}
+
+/// `tmppi run` for any registered task.
+struct RunVisitor<'a> {
+    args: &'a RunArgs,
+    out: &'a Path,
+}
+
+impl TaskVisitor for RunVisitor<'_> {
+    type Output = Result<()>;
+
+    fn visit<T: Task>(self, task: T) -> Result<()> {
+        let described = task.describe();
+        let track = described.get("track").cloned();
+        let map = task.map();
+        let make = |seed| Ok(task.episode(seed, self.args.dynamic)?);
+        let scene = |env: &T::Env| Scene::of_map(&map, env.obstacles().radius());
+        run_set(self.args, self.out, make, &described, track, scene)
     }
 }
 
@@ -304,7 +276,7 @@ fn run_set<E, C>(
     out: &Path,
     make: impl Fn(u64) -> Result<E> + Sync,
     task_config: &C,
-    track: Option<TrackInfo>,
+    track: Option<serde_json::Value>,
     scene: impl Fn(&E) -> Scene + Sync,
 ) -> Result<()>
 where
@@ -482,7 +454,7 @@ fn run_task<E: Env, C: serde::Serialize>(
     seed: u64,
     mut env: E,
     task_config: &C,
-    track: Option<TrackInfo>,
+    track: Option<serde_json::Value>,
     scene: &impl Fn(&E) -> Scene,
     show_steps: bool,
 ) -> Result<EpisodeOutcome> {

@@ -337,7 +337,7 @@ fn hostile_options_are_named_errors() {
         (
             vec!["run", "--task", "nav2d", "--heading-indicator"],
             1,
-            "--heading-indicator",
+            "`heading_indicator`: does not apply to the task `nav2d`",
         ),
         (
             vec![

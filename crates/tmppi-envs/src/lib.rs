@@ -12,6 +12,7 @@
 //!
 //! Each task is an [`episode::Env`]; [`episode::run_episode`] is the loop that
 //! `run`, `collect` and `eval` share, with [`episode::Observer`]s for what they record.
+//! The tasks are registered once, in [`task`]; every command reaches them through it.
 //!
 //! ```
 //! use tmppi::Mppi;
@@ -32,6 +33,7 @@ pub mod field;
 pub mod nav2d;
 pub mod obstacles;
 pub mod racing;
+pub mod task;
 pub mod track;
 
 pub use tmppi::Real;

@@ -13,6 +13,7 @@ use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, Mask, MppiConfig, Real}
 
 use crate::episode::{Env, Progress, StepResult};
 use crate::obstacles::{Obstacles, Placement, ReachableDiscs, distance, mark_predicted_hits};
+use crate::task::{MapView, Task, TaskOptions};
 use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
 
 /// Half the side of the map (m).
@@ -189,6 +190,48 @@ impl Cost for NavCost {
         }
         for l in 0..LANES {
             collided[l] |= hit[l];
+        }
+    }
+}
+
+/// The navigation task in the registry ([`crate::task`]).
+#[derive(Debug, Clone)]
+pub struct NavTask {
+    options: TaskOptions,
+}
+
+impl Task for NavTask {
+    type Env = NavEnv;
+    const NAME: &'static str = "nav2d";
+
+    fn from_options(options: &TaskOptions) -> Result<Self, EnvError> {
+        TaskOptions::refuse(Self::NAME, "track", options.track.is_some())?;
+        TaskOptions::refuse(Self::NAME, "heading_indicator", options.heading_indicator)?;
+        Ok(Self {
+            options: options.clone(),
+        })
+    }
+
+    fn episode(&self, seed: u64, moving_obstacles: usize) -> Result<NavEnv, EnvError> {
+        let config = NavConfig {
+            moving_obstacles,
+            predict_motion: self.options.predict_motion,
+        };
+        NavEnv::new(config, seed)
+    }
+
+    fn describe(&self) -> serde_json::Value {
+        serde_json::json!(NavConfig {
+            moving_obstacles: self.options.moving_obstacles,
+            predict_motion: self.options.predict_motion,
+        })
+    }
+
+    fn map(&self) -> MapView {
+        MapView {
+            half_size: MAP_HALF_SIZE,
+            goal: Some((GOAL, GOAL_TOLERANCE)),
+            lane: None,
         }
     }
 }

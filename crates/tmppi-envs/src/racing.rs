@@ -26,6 +26,7 @@ use crate::episode::{Env, Progress, StepResult};
 use crate::field::ClearanceField;
 use crate::nav2d::placement_stream;
 use crate::obstacles::{DISC_MARGIN, Obstacles, Placement, ReachableDiscs, mark_predicted_hits};
+use crate::task::{MapView, Task, TaskOptions};
 use crate::track::{LANE_HALF_WIDTH, MAP_HALF_SIZE, Track};
 use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
 
@@ -328,6 +329,73 @@ impl Cost for RacingCost {
         }
         for l in 0..LANES {
             collided[l] |= hit[l];
+        }
+    }
+}
+
+/// The racing task in the registry ([`crate::task`]): the built-in track or a track
+/// file, its lane field built once for every episode.
+#[derive(Debug, Clone)]
+pub struct RacingTask {
+    options: TaskOptions,
+    circuit: Arc<Circuit>,
+    source: String,
+}
+
+impl RacingTask {
+    /// The circuit every episode runs on.
+    pub fn circuit(&self) -> &Arc<Circuit> {
+        &self.circuit
+    }
+}
+
+impl Task for RacingTask {
+    type Env = RacingEnv;
+    const NAME: &'static str = "racing";
+
+    fn from_options(options: &TaskOptions) -> Result<Self, EnvError> {
+        let (track, source) = match &options.track {
+            Some((path, scale)) => (
+                Track::from_csv_path(path, *scale)?,
+                path.display().to_string(),
+            ),
+            None => (Track::builtin(), "built-in".to_string()),
+        };
+        Ok(Self {
+            options: options.clone(),
+            circuit: Arc::new(Circuit::new(track)),
+            source,
+        })
+    }
+
+    fn episode(&self, seed: u64, moving_obstacles: usize) -> Result<RacingEnv, EnvError> {
+        let config = RacingConfig {
+            moving_obstacles,
+            predict_motion: self.options.predict_motion,
+            heading_indicator: self.options.heading_indicator,
+        };
+        RacingEnv::new(config, self.circuit.clone(), seed)
+    }
+
+    fn describe(&self) -> serde_json::Value {
+        let track = self.circuit.track();
+        serde_json::json!({
+            "moving_obstacles": self.options.moving_obstacles,
+            "predict_motion": self.options.predict_motion,
+            "heading_indicator": self.options.heading_indicator,
+            "track": {
+                "source": self.source,
+                "length_m": track.length(),
+                "points": track.len(),
+            },
+        })
+    }
+
+    fn map(&self) -> MapView {
+        MapView {
+            half_size: MAP_HALF_SIZE,
+            goal: None,
+            lane: Some((self.circuit.track().points().to_vec(), LANE_HALF_WIDTH)),
         }
     }
 }

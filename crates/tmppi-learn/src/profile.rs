@@ -9,6 +9,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use tmppi_envs::task::TaskKind;
+
 use crate::LearnError;
 pub use crate::collect::CollectSettings;
 use crate::eval::EvalSettings;
@@ -26,19 +28,18 @@ pub struct TaskProfile {
     pub eval: EvalSettings,
 }
 
-/// An experiment profile: settings per task. A task a profile leaves out cannot be run
-/// with it (nothing falls back to another task's or built-in values).
+/// An experiment profile: settings per task, each under the task's registry name
+/// (`[nav2d.collect]`, …). A task a profile leaves out cannot be run with it (nothing
+/// falls back to another task's or built-in values); a name that is not a registered
+/// task is an error.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct Profile {
     /// The profile's name.
+    #[serde(default)]
     pub name: String,
-    /// Navigation.
-    #[serde(default)]
-    pub nav2d: Option<TaskProfile>,
-    /// Racing.
-    #[serde(default)]
-    pub racing: Option<TaskProfile>,
+    /// The settings of each task it defines, by task name.
+    #[serde(flatten)]
+    pub tasks: std::collections::BTreeMap<String, TaskProfile>,
 }
 
 /// The built-in profiles, by name.
@@ -73,13 +74,19 @@ impl Profile {
             source_name: source.into(),
             message: e.to_string(),
         })?;
-        if profile.nav2d.is_none() && profile.racing.is_none() {
+        if profile.tasks.is_empty() {
             return Err(LearnError::Parse {
                 source_name: source.into(),
-                message: "defines no task: it needs a `[nav2d.*]` or `[racing.*]` section".into(),
+                message: "defines no task: it needs a `[TASK.collect]`, `[TASK.train]` and \
+                          `[TASK.eval]` section for a task such as nav2d"
+                    .into(),
             });
         }
-        for task in profile.nav2d.iter().chain(&profile.racing) {
+        for (name, task) in &profile.tasks {
+            name.parse::<TaskKind>().map_err(|e| LearnError::Parse {
+                source_name: source.into(),
+                message: e.to_string(),
+            })?;
             task.collect.validate()?;
             task.train.validate()?;
             task.eval.validate()?;
@@ -87,25 +94,18 @@ impl Profile {
         Ok(profile)
     }
 
-    /// The settings of task `task` (`nav2d` or `racing`); an unknown task, or one the
-    /// profile leaves out, is an error.
+    /// The settings of task `task`; an unknown task, or one the profile leaves out, is
+    /// an error.
     pub fn task(&self, task: &str) -> Result<&TaskProfile, LearnError> {
-        let settings = match task {
-            "nav2d" => &self.nav2d,
-            "racing" => &self.racing,
-            other => {
-                return Err(LearnError::InvalidConfig {
-                    field: "task".into(),
-                    reason: format!("`{other}` is not a task (nav2d, racing)"),
-                });
-            }
-        };
-        settings.as_ref().ok_or_else(|| LearnError::InvalidConfig {
-            field: format!("profile `{}`", self.name),
-            reason: format!(
-                "defines no `[{task}.collect]`, `[{task}.train]`, `[{task}.eval]` settings"
-            ),
-        })
+        task.parse::<TaskKind>()?;
+        self.tasks
+            .get(task)
+            .ok_or_else(|| LearnError::InvalidConfig {
+                field: format!("profile `{}`", self.name),
+                reason: format!(
+                    "defines no `[{task}.collect]`, `[{task}.train]`, `[{task}.eval]` settings"
+                ),
+            })
     }
 }
 
@@ -191,6 +191,12 @@ mod tests {
         assert!(err.contains("defines no `[racing.collect]`"), "{err}");
         let err = profile.task("boat").unwrap_err().to_string();
         assert!(err.contains("`boat` is not a task"), "{err}");
+        let boat = nav_only.replace("[nav2d.", "[boat.");
+        let err = Profile::parse(&boat, "mine.toml").unwrap_err().to_string();
+        assert!(
+            err.contains("mine.toml") && err.contains("`boat` is not a task"),
+            "{err}"
+        );
         let err = Profile::parse("[nav2d.collect]\nmapz = 3\n", "mine.toml").unwrap_err();
         assert!(
             err.to_string().contains("mine.toml") && err.to_string().contains("mapz"),

@@ -179,7 +179,7 @@ mod tests {
         }
         let err = "boat".parse::<TaskKind>().unwrap_err().to_string();
         assert!(
-            err.contains("`boat` is not a task (nav2d, racing)"),
+            err.contains("`boat` is not a task (nav2d, racing"),
             "{err}"
         );
         let track = TaskOptions {

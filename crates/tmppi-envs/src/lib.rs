@@ -32,6 +32,7 @@ pub mod episode;
 pub mod field;
 pub mod nav2d;
 pub mod obstacles;
+pub mod point;
 pub mod racing;
 pub mod task;
 pub mod track;

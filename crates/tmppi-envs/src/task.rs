@@ -132,6 +132,7 @@ macro_rules! registry {
 registry! {
     Nav2d => crate::nav2d::NavTask,
     Racing => crate::racing::RacingTask,
+    Point => crate::point::PointTask,
 }
 
 impl std::str::FromStr for TaskKind {

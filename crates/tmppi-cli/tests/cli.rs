@@ -173,6 +173,63 @@ fn run_a_set_of_seeds_writes_each_episode_and_the_summary() {
     );
 }
 
+/// The point-mass task, registered by one line, goes through `run` and `collect` like
+/// the study's tasks.
+#[test]
+fn a_task_registered_by_one_line_runs_and_collects() {
+    let out = scratch("point");
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "point",
+        "--seeds",
+        "0-1",
+        "--out",
+        out.join("run").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let episode = out.join("run/seed-0");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(episode.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["termination"], "success", "{summary}");
+    assert!(episode.join("picture.png").exists() && episode.join("trajectory.csv").exists());
+    let profile = out.join("point.toml");
+    std::fs::write(&profile, TINY_PROFILE.replace("[nav2d.", "[point.")).unwrap();
+    let data = out.join("data");
+    let o = tmppi(&[
+        "collect",
+        "--task",
+        "point",
+        "--profile",
+        profile.to_str().unwrap(),
+        "--out",
+        data.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        (manifest["task"].as_str(), manifest["feature_dim"].as_u64()),
+        (Some("point"), Some(4))
+    );
+    // What does not apply to it is refused, naming it.
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "point",
+        "--dynamic",
+        "2",
+        "--out",
+        out.join("x").to_str().unwrap(),
+    ]);
+    assert!(
+        String::from_utf8_lossy(&o.stderr)
+            .contains("`moving_obstacles`: does not apply to the task `point`")
+    );
+}
+
 #[test]
 fn bad_seed_sets_are_clear_errors() {
     for (seeds, says) in [

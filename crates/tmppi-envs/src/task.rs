@@ -179,10 +179,7 @@ mod tests {
             assert_eq!(task.name().parse::<TaskKind>().unwrap(), task);
         }
         let err = "boat".parse::<TaskKind>().unwrap_err().to_string();
-        assert!(
-            err.contains("`boat` is not a task (nav2d, racing"),
-            "{err}"
-        );
+        assert!(err.contains("`boat` is not a task (nav2d, racing"), "{err}");
         let track = TaskOptions {
             track: Some(("t.csv".into(), 1.0)),
             ..TaskOptions::default()

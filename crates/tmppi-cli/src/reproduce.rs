@@ -14,16 +14,21 @@ use crate::train::TrainArgs;
 use tmppi_learn::files::{FolderKind, claim_folder, sha256_hex, sha256_of_file};
 use tmppi_learn::profile::Profile;
 
-/// Which tasks to reproduce: one task's name, or `all` (`both`) for every registered
-/// task in registry order.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct TaskSet(pub Vec<Task>);
+/// Which tasks to reproduce: one task's name, or `all` (also `both`) for every
+/// registered task the profile defines, in registry order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TaskSet {
+    /// One task.
+    One(Task),
+    /// Every task the profile defines.
+    All,
+}
 
 /// Parses a [`TaskSet`].
 pub fn parse_task_set(text: &str) -> Result<TaskSet, String> {
     match text {
-        "all" | "both" => Ok(TaskSet(Task::ALL.to_vec())),
-        name => crate::parse_task(name).map(|t| TaskSet(vec![t])),
+        "all" | "both" => Ok(TaskSet::All),
+        name => crate::parse_task(name).map(TaskSet::One),
     }
 }
 
@@ -56,11 +61,23 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/reproduce-{}", profile.name)));
+    // Every task's settings are checked before any stage runs: a task the profile
+    // leaves out is an error now, not after the tasks before it.
+    let tasks: Vec<Task> = match args.task {
+        TaskSet::One(task) => vec![task],
+        TaskSet::All => Task::ALL
+            .iter()
+            .copied()
+            .filter(|t| profile.tasks.contains_key(t.name()))
+            .collect(),
+    };
+    for task in &tasks {
+        profile.task(task.name())?;
+    }
     claim_folder(&out, FolderKind::Reproduction)?;
-    let tasks = &args.task.0;
     let started = Instant::now();
     let mut times = Vec::new();
-    for &task in tasks {
+    for &task in &tasks {
         reproduce_task(
             task,
             &args.profile,
@@ -87,7 +104,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         );
     }
     let _ = writeln!(report, "\nWall-clock of this run: {total:.0} s.\n");
-    for &task in tasks {
+    for &task in &tasks {
         let _ = writeln!(
             report,
             "- [{}]({}/eval/report.md)",
@@ -111,6 +128,19 @@ const FINGERPRINT: &str = "fingerprint.json";
 struct Fingerprint {
     sha256: String,
     finished: bool,
+}
+
+/// A name beside `folder` that nothing has: `NAME.old`, else `NAME.old-2`, `-3`, …, so
+/// a stale stage is moved aside without replacing an older one.
+fn aside_name(folder: &Path) -> PathBuf {
+    let first = folder.with_extension("old");
+    if !first.exists() {
+        return first;
+    }
+    (2..)
+        .map(|n| folder.with_extension(format!("old-{n}")))
+        .find(|p| !p.exists())
+        .expect("some name is free")
 }
 
 /// The SHA-256 of the JSON of `parts`: the fingerprint of a stage made from them.
@@ -169,10 +199,7 @@ fn reproduce_task(
         if let StageState::Stale(why) = &state
             && folder.exists()
         {
-            let aside = folder.with_extension("old");
-            if aside.exists() {
-                std::fs::remove_dir_all(&aside)?;
-            }
+            let aside = aside_name(folder);
             std::fs::rename(folder, &aside)?;
             eprintln!(
                 "== {} {name}: {} {why}; moved to {} and run again",

@@ -535,8 +535,9 @@ mod tests {
         let (cost, c, v) = near_first(config);
         let later = [c[0] + v[0] * 1.0, c[1] + v[1] * 1.0];
         assert!(cost.collides(later, 9));
-        // The disc is where it is now at the first step, and has left after 20 s (≥ 2 m).
-        assert!(cost.collides(c, 0));
+        // 2 s ahead (0.2–1 m moved) it still covers its centre now; after 20 s (≥ 2 m)
+        // it has left.
+        assert!(cost.collides(c, 19));
         assert!(!cost.collides(c, 199));
         // Without prediction the planning cost sees it where it is now, at every step.
         let (still, _, _) = near_first(NavConfig {

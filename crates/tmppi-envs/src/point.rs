@@ -50,7 +50,8 @@ impl Dynamics for PointDynamics {
 pub struct PointCost;
 
 fn stage(x: &[Real]) -> (Real, bool) {
-    let off = x[0].abs() >= HALF_SIZE || x[1].abs() >= HALF_SIZE || x[0].is_nan();
+    // "Not inside", so that NaN in either coordinate is off the map too.
+    let off = !(x[0].abs() < HALF_SIZE && x[1].abs() < HALF_SIZE);
     let distance = ((x[0] - GOAL[0]).powi(2) + (x[1] - GOAL[1]).powi(2)).sqrt();
     let speed = (x[2] * x[2] + x[3] * x[3]).sqrt();
     let penalty = if off { COLLISION_PENALTY } else { 0.0 };

@@ -42,6 +42,18 @@ pub const MIN_DISTINCT_POINTS: usize = 4;
 /// The fewest points a resampled track may have.
 const MIN_RESAMPLED_POINTS: usize = 4;
 
+/// The smallest radius of curvature a track may have (m): the lane's half-width, and
+/// 0.3 m so that the lane field's interpolation error (≤ h² / (4 (R − w))) stays well
+/// inside its 0.01 m margin.
+pub const MIN_RADIUS: Real = LANE_HALF_WIDTH + 0.3;
+/// The least distance between stretches of centre-line that are not neighbours (m): two
+/// half-widths, and 0.1 m so the field between two lanes stays exact too.
+pub const MIN_SEPARATION: Real = 2.0 * LANE_HALF_WIDTH + 0.1;
+/// The largest turn at one point of the resampled centre-line (degrees): a sharper
+/// corner's clearance has a kink whose interpolation error (≈ 0.05 m · sin(θ/2)) would
+/// exceed the lane field's margin.
+pub const MAX_CORNER_DEG: Real = 20.0;
+
 /// The most bytes read from a track file.
 pub const MAX_FILE_BYTES: u64 = 64 << 20;
 /// The most centre-line points a track file may give.
@@ -172,8 +184,10 @@ pub enum TrackError {
     /// The centre-line turns more tightly than the lane allows.
     #[error(
         "{file}: the centre-line turns with a radius of {radius:.2} m at {at_m:.1} m along the \
-         track ({x:.2}, {y:.2}); it must be at least the lane's half-width, {} m",
-        LANE_HALF_WIDTH
+         track ({x:.2}, {y:.2}); it must be at least {:.1} m (the lane's half-width and {:.1} \
+         m, so the planner's lane test stays within its margin)",
+        MIN_RADIUS,
+        MIN_RADIUS - LANE_HALF_WIDTH
     )]
     TooTight {
         /// The source of the track.
@@ -192,8 +206,10 @@ pub enum TrackError {
     #[error(
         "{file}: the centre-line at {a_m:.1} m ({ax:.2}, {ay:.2}) and at {b_m:.1} m ({bx:.2}, \
          {by:.2}) along the track are {distance:.2} m apart; stretches that are not \
-         neighbours must stay at least {} m apart (two lane half-widths), or the lanes join",
-        2.0 * LANE_HALF_WIDTH
+         neighbours must stay at least {:.1} m apart (two lane half-widths and {:.1} m), or \
+         the lanes join",
+        MIN_SEPARATION,
+        MIN_SEPARATION - 2.0 * LANE_HALF_WIDTH
     )]
     LanesTouch {
         /// The source of the track.
@@ -212,6 +228,25 @@ pub enum TrackError {
         bx: Real,
         /// The second point's y.
         by: Real,
+    },
+    /// The centre-line has a corner: it turns by more than [`MAX_CORNER_DEG`] at one
+    /// point.
+    #[error(
+        "{file}: the centre-line turns by {degrees:.1}° at one point, {at_m:.1} m along the \
+         track ({x:.2}, {y:.2}); at most {}° (round the corner with more points)",
+        MAX_CORNER_DEG
+    )]
+    Corner {
+        /// The source of the track.
+        file: String,
+        /// The turn there (degrees).
+        degrees: Real,
+        /// Where, as arc length from the start (m).
+        at_m: Real,
+        /// The point's x (m).
+        x: Real,
+        /// The point's y (m).
+        y: Real,
     },
     /// The scale is not finite and positive.
     #[error("{file}: invalid scale {scale}: it must be finite and > 0")]
@@ -674,18 +709,37 @@ fn checked(points: &[[f64; 2]], scale: Real, file: &str) -> Result<Track, TrackE
     Ok(track)
 }
 
-/// Checks that the lane is a lane: every radius of curvature at the lane's scale (the
-/// circumradius of points a half-width apart along the track) at least the half-width
-/// w, and centre-line points more than π w apart along the track (both ways round) at
-/// least 2 w apart, so the lanes of different stretches never join. (A U-turn of
-/// radius w brings its legs exactly 2 w apart, π w along the track.) Both allow 0.1%
-/// for rounding.
+/// Checks that the lane is a lane a car can follow and the planner can test exactly:
+/// no corner sharper than [`MAX_CORNER_DEG`] at one point; every radius of curvature at
+/// the lane's scale (the circumradius of points a half-width apart along the track) at
+/// least [`MIN_RADIUS`]; and centre-line points more than π w apart along the track
+/// (both ways round) at least [`MIN_SEPARATION`] apart, so the lanes of different
+/// stretches never join (a U-turn of radius R brings its legs 2R apart, πR along the
+/// track). The last two allow 0.1% for rounding.
 fn check_drivable(track: &Track, file: &str) -> Result<(), TrackError> {
     let w = LANE_HALF_WIDTH;
     let arc = |i: usize| i as Real * track.spacing;
+    let n = track.len();
+    if let Some((i, turn)) = (0..n)
+        .map(|i| {
+            let turn = track.point(i + 1)[2] - track.point(i)[2];
+            (i, crate::wrap_angle(turn).abs().to_degrees())
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        && turn > MAX_CORNER_DEG
+    {
+        let p = track.point(i);
+        return Err(TrackError::Corner {
+            file: file.to_owned(),
+            degrees: turn,
+            at_m: arc(i),
+            x: p[0],
+            y: p[1],
+        });
+    }
     let stride = (w / track.spacing).round() as usize;
     let (radius, i) = track.tightest_turn(stride);
-    if radius < w * 0.999 {
+    if radius < MIN_RADIUS * 0.999 {
         let p = track.point(i);
         return Err(TrackError::TooTight {
             file: file.to_owned(),
@@ -695,8 +749,9 @@ fn check_drivable(track: &Track, file: &str) -> Result<(), TrackError> {
             y: p[1],
         });
     }
-    if let Some((distance, i, j)) = closest_non_neighbours(track, std::f32::consts::PI * w, 2.0 * w)
-        && distance < 2.0 * w * 0.999
+    if let Some((distance, i, j)) =
+        closest_non_neighbours(track, std::f32::consts::PI * w, MIN_SEPARATION)
+        && distance < MIN_SEPARATION * 0.999
     {
         let (a, b) = (track.point(i), track.point(j));
         return Err(TrackError::LanesTouch {
@@ -980,20 +1035,26 @@ mod tests {
         };
         // A there-and-back line: it turns on the spot.
         let back = csv(&[[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [10.0, 0.1]]);
-        assert!(
-            err(&back).contains("turns with a radius of"),
-            "{}",
-            err(&back)
-        );
+        assert!(err(&back).contains("turns by 179"), "{}", err(&back));
+        // An octagon: 45° corners, each a kink in the lane the field could not follow.
+        let octagon: Vec<[f64; 2]> = (0..8)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / 8.0;
+                [25.0 * a.cos(), 25.0 * a.sin()]
+            })
+            .collect();
+        assert!(err(&csv(&octagon)).contains("turns by 45.0° at one point"));
         // A circle of radius 2 m, tighter than the lane's half-width.
         let small = err(&circle_csv(header, 2.0, 60, 0.0, 0.0));
         assert!(small.contains("turns with a radius of 2.0"), "{small}");
-        // A circle of radius 3 m is drivable.
+        // A circle of radius 2.8 m is too tight for the lane field's margin; 3 m is fine.
+        let tight = err(&circle_csv(header, 2.8, 200, 0.0, 0.0));
+        assert!(tight.contains("at least 2.9 m"), "{tight}");
         Track::from_csv_str(&circle_csv(header, 3.0, 200, 0.0, 0.0), 1.0, "t.csv").unwrap();
         // A hairpin whose legs are 1 m apart: its turn is too tight, and its legs …
         let mut hairpin: Vec<[f64; 2]> = (0..=30).map(|i| [i as f64, 0.0]).collect();
         hairpin.extend((0..=30).rev().map(|i| [i as f64, 1.0]));
-        assert!(err(&csv(&hairpin)).contains("radius"));
+        assert!(err(&csv(&hairpin)).contains("turns by"));
         // … and a figure eight (a lemniscate, radii ≥ 6.7 m) crosses itself: the lanes
         // join.
         let eight: Vec<[f64; 2]> = (0..400)
@@ -1089,7 +1150,7 @@ mod tests {
         let parsed = parse_csv(&closed, "rect.csv").unwrap();
         assert_eq!(build(&parsed, 1.0, "rect.csv").unwrap(), track);
         let err = Track::from_csv_str(&text, 1.0, "rect.csv").unwrap_err();
-        assert!(err.to_string().contains("turns with a radius of"), "{err}");
+        assert!(err.to_string().contains("turns by 90.0°"), "{err}");
     }
 
     #[test]

@@ -175,16 +175,30 @@ fn drop_damaged_shards(
     out: &Path,
     progress: &(dyn Fn(CollectProgress) + Sync),
 ) -> Result<(), LearnError> {
+    // Missing or failing its checksum means collect it again; any other error (a
+    // permission, an I/O fault) stops here, so a readable shard is never overwritten.
     let mut damaged = Vec::new();
+    let mut other = None;
     manifest.shards.retain(
         |entry| match read_verified(&out.join(&entry.file), &entry.sha256) {
             Ok(_) => true,
-            Err(e) => {
+            Err(e @ LearnError::Corrupt { .. }) => {
                 damaged.push(e.to_string());
                 false
             }
+            Err(LearnError::Io { error, .. }) if error.kind() == std::io::ErrorKind::NotFound => {
+                damaged.push(format!("{}: missing", out.join(&entry.file).display()));
+                false
+            }
+            Err(e) => {
+                other.get_or_insert(e);
+                true
+            }
         },
     );
+    if let Some(e) = other {
+        return Err(e);
+    }
     if damaged.is_empty() {
         return Ok(());
     }

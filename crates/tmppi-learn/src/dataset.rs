@@ -156,19 +156,11 @@ impl Manifest {
     pub fn load(dir: &Path) -> Result<Self, LearnError> {
         let path = dir.join(MANIFEST);
         let text = std::fs::read_to_string(&path).map_err(|e| LearnError::io(&path, e))?;
+        crate::check_format_version(&text, &path, FORMAT_VERSION, "dataset")?;
         let manifest: Manifest = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
             source_name: path.display().to_string(),
             message: e.to_string(),
         })?;
-        if manifest.format_version != FORMAT_VERSION {
-            return Err(LearnError::Corrupt {
-                path,
-                reason: format!(
-                    "format version {} but this build reads version {FORMAT_VERSION}",
-                    manifest.format_version
-                ),
-            });
-        }
         if manifest.maps_per_shard == 0 || manifest.history == 0 || manifest.horizon == 0 {
             return Err(LearnError::Corrupt {
                 path,

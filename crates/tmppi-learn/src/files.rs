@@ -194,8 +194,19 @@ impl FolderLock {
                             ),
                         });
                     }
-                    // The holder was killed: its lock is stale.
-                    let _ = std::fs::remove_file(&path);
+                    // The holder was killed: its lock is stale. Take it over by moving it
+                    // to a name of our own (a rename succeeds for one process only), and
+                    // check that what moved is still the dead holder's lock: if another
+                    // process renewed it meanwhile, put it back and report it busy.
+                    let moved = temporary_path(&path);
+                    if std::fs::rename(&path, &moved).is_ok() {
+                        let content = std::fs::read_to_string(&moved).unwrap_or_default();
+                        if content.trim() != holder {
+                            let _ = std::fs::rename(&moved, &path);
+                            continue;
+                        }
+                        let _ = std::fs::remove_file(&moved);
+                    }
                 }
                 Err(e) => return Err(LearnError::io(&path, e)),
             }

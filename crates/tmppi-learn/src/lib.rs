@@ -84,8 +84,38 @@ pub(crate) fn first_difference(
             _ => Some((path.to_string(), a.to_string(), b.to_string())),
         }
     }
-    let (a, b) = (serde_json::to_value(a).ok()?, serde_json::to_value(b).ok()?);
-    walk("", &a, &b)
+    match (serde_json::to_value(a), serde_json::to_value(b)) {
+        (Ok(a), Ok(b)) => walk("", &a, &b),
+        // What cannot be compared counts as different, never as the same.
+        _ => Some((
+            "(settings)".into(),
+            "not comparable".into(),
+            "not comparable".into(),
+        )),
+    }
+}
+
+/// Checks the `format_version` of a JSON file before its full parse, so a file of
+/// another version says so rather than naming a field that version lacks.
+pub(crate) fn check_format_version(
+    text: &str,
+    path: &Path,
+    expected: u32,
+    what: &str,
+) -> Result<(), LearnError> {
+    let found = serde_json::from_str::<serde_json::Value>(text)
+        .ok()
+        .and_then(|v| v.get("format_version").and_then(serde_json::Value::as_u64));
+    match found {
+        Some(v) if v != u64::from(expected) => Err(LearnError::Corrupt {
+            path: path.to_path_buf(),
+            reason: format!(
+                "{what} format version {v} but this build reads version {expected}: make it \
+                 again with this build"
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// Why a learning job could not go on.

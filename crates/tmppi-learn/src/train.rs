@@ -617,6 +617,15 @@ pub fn train_with_hook(
             &mut dropout_rng,
         )?;
         let validation_loss = evaluate(&model, &validation_split, 512).map_err(compute)?;
+        if !(train_loss.is_finite() && validation_loss.is_finite()) {
+            return Err(LearnError::InvalidConfig {
+                field: "train.learning_rate".into(),
+                reason: format!(
+                    "training diverged at epoch {epoch} (training loss {train_loss}, validation \
+                     loss {validation_loss}); try a smaller learning rate"
+                ),
+            });
+        }
         let report = EpochReport {
             epoch,
             train_loss,
@@ -709,19 +718,11 @@ impl TrainedModel {
         let config_path = dir.join(CONFIG);
         let text =
             std::fs::read_to_string(&config_path).map_err(|e| LearnError::io(&config_path, e))?;
+        crate::check_format_version(&text, &config_path, MODEL_FORMAT_VERSION, "model")?;
         let card: ModelCard = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
             source_name: config_path.display().to_string(),
             message: e.to_string(),
         })?;
-        if card.format_version != MODEL_FORMAT_VERSION {
-            return Err(LearnError::Corrupt {
-                path: config_path,
-                reason: format!(
-                    "model format version {} but this build reads version {MODEL_FORMAT_VERSION}",
-                    card.format_version
-                ),
-            });
-        }
         card.model.validate()?;
         let recorded = |name: &str| {
             card.files.get(name).ok_or_else(|| LearnError::Corrupt {

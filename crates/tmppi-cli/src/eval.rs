@@ -10,7 +10,9 @@ use tmppi::Real;
 use tmppi_envs::episode::Env;
 use tmppi_envs::task::{TaskOptions, TaskVisitor};
 use tmppi_learn::dataset::EVALUATION_SEED_BASE;
-use tmppi_learn::eval::{EpisodeResult, EvalSettings, Evaluation, Method, evaluate};
+use tmppi_learn::eval::{
+    EpisodeResult, EvalSettings, Evaluation, Method, SettingSummary, evaluate,
+};
 use tmppi_learn::profile::Profile;
 use tmppi_learn::stats::{MeanCi, Paired, Rate};
 use tmppi_learn::train::TrainedModel;
@@ -155,63 +157,6 @@ impl TaskVisitor for EvalVisitor<'_> {
     }
 }
 
-fn select(
-    e: &[EpisodeResult],
-    method: Method,
-    samples: usize,
-    moving: usize,
-) -> Vec<&EpisodeResult> {
-    let mut v: Vec<&EpisodeResult> = e
-        .iter()
-        .filter(|r| r.method == method && r.samples == samples && r.moving_obstacles == moving)
-        .collect();
-    v.sort_by_key(|r| r.episode);
-    v
-}
-
-/// The summary of one method in one setting.
-struct Summary {
-    rate: Rate,
-    collisions: usize,
-    cost: MeanCi,
-    steps: MeanCi,
-    inference_ms: f64,
-    mppi_ms: f64,
-    /// Rejected learned proposals, summed over the episodes.
-    rejected: usize,
-}
-
-fn summarise(runs: &[&EpisodeResult]) -> Summary {
-    let ok: Vec<&&EpisodeResult> = runs.iter().filter(|r| r.success).collect();
-    let n = runs.len().max(1) as f64;
-    Summary {
-        rate: Rate::of(ok.len(), runs.len()),
-        collisions: runs.iter().filter(|r| r.collision).count(),
-        cost: MeanCi::of(&ok.iter().map(|r| r.cost).collect::<Vec<_>>()),
-        steps: MeanCi::of(&ok.iter().map(|r| r.steps as f64).collect::<Vec<_>>()),
-        inference_ms: runs.iter().map(|r| r.inference_ms).sum::<f64>() / n,
-        mppi_ms: runs.iter().map(|r| r.mppi_ms).sum::<f64>() / n,
-        rejected: runs.iter().map(|r| r.rejected_proposals).sum(),
-    }
-}
-
-/// The paired comparison TransformerMPPI − MPPI of a quantity over episodes where both
-/// succeeded.
-fn paired(
-    e: &[EpisodeResult],
-    samples: usize,
-    moving: usize,
-    value: fn(&EpisodeResult) -> f64,
-) -> Paired {
-    let side = |m| -> Vec<Option<f64>> {
-        select(e, m, samples, moving)
-            .iter()
-            .map(|r| r.success.then(|| value(r)))
-            .collect()
-    };
-    Paired::of(&side(Method::TransformerMppi), &side(Method::Mppi))
-}
-
 fn fmt_ci(m: &MeanCi, digits: usize) -> String {
     if m.n == 0 {
         "—".into()
@@ -316,7 +261,7 @@ fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
     // by_samples.csv and by_moving.csv: one row per method and setting.
     let header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms,rejected_proposals\n";
     let row = |csv: &mut String, m: Method, k: usize, moving: usize| {
-        let x = summarise(&select(e, m, k, moving));
+        let x = ev.summary(m, k, moving);
         let _ = writeln!(
             csv,
             "{},{k},{moving},{},{},{:.4},{:.4},{:.4},{},{:.3},{:.3},{},{:.2},{:.2},{:.4},{:.4},{}",
@@ -372,7 +317,7 @@ fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
             ),
             ("steps", |r| r.steps as f64),
         ] {
-            let p = paired(e, k, n, f);
+            let p = ev.paired(k, n, f);
             let _ = writeln!(
                 pcsv,
                 "{k},{n},{name},{},{:.3},{:.3},{:.3},{:.3},{}",
@@ -390,7 +335,7 @@ fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
     // per_episode.csv at the smallest K.
     let mut per = String::from("episode,method,success,steps,cost\n");
     for m in Method::BOTH {
-        for r in select(e, m, smallest, 0) {
+        for r in ev.select(m, smallest, 0) {
             let _ = writeln!(
                 per,
                 "{},{},{},{},{:.3}",
@@ -423,14 +368,13 @@ fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
 
 /// The study's pictures, PNG and SVG.
 fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result<()> {
-    let e = &ev.episodes;
     let s = &ev.settings;
     let smallest = s.smallest_samples();
     let samples = sweep_samples(s);
 
     // The pictures.
     let cats: Vec<String> = samples.iter().map(|k| k.to_string()).collect();
-    let bar_series = |value: fn(&Summary) -> &MeanCi| -> Vec<BarSeries> {
+    let bar_series = |value: fn(&SettingSummary) -> &MeanCi| -> Vec<BarSeries> {
         Method::BOTH
             .iter()
             .map(|&m| BarSeries {
@@ -438,7 +382,7 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
                 values: samples
                     .iter()
                     .map(|&k| {
-                        let x = summarise(&select(e, m, k, 0));
+                        let x = ev.summary(m, k, 0);
                         let v = value(&x);
                         (v.n > 0).then_some((v.mean, v.half_width))
                     })
@@ -474,7 +418,7 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
             values: samples
                 .iter()
                 .map(|&k| {
-                    select(e, m, k, 0)
+                    ev.select(m, k, 0)
                         .iter()
                         .filter(|r| r.success)
                         .map(|r| r.cost)
@@ -504,7 +448,7 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
         let series: Vec<LineSeriesData> = Method::BOTH
             .iter()
             .map(|&m| {
-                let runs = select(e, m, smallest, 0);
+                let runs = ev.select(m, smallest, 0);
                 LineSeriesData {
                     name: m.name().into(),
                     points: runs.iter().map(|r| (r.episode as f64, value(r))).collect(),
@@ -534,7 +478,7 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
                 .moving_obstacles
                 .iter()
                 .filter_map(|&n| {
-                    let x = summarise(&select(e, m, smallest, n));
+                    let x = ev.summary(m, smallest, n);
                     (x.cost.n > 0).then_some((n as f64, x.cost.mean))
                 })
                 .collect(),
@@ -610,7 +554,7 @@ fn draw_example_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -
 /// report.md: the verdicts, the tables, the figures and the files.
 /// One section of the report: per setting and method the outcomes, then the paired
 /// comparison.
-fn report_table(r: &mut String, e: &[EpisodeResult], title: &str, rows: &[(usize, usize)]) {
+fn report_table(r: &mut String, ev: &Evaluation, title: &str, rows: &[(usize, usize)]) {
     let _ = writeln!(r, "## {title}\n");
     let _ = writeln!(
         r,
@@ -619,7 +563,7 @@ fn report_table(r: &mut String, e: &[EpisodeResult], title: &str, rows: &[(usize
     let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|");
     for &(k, n) in rows {
         for m in Method::BOTH {
-            let x = summarise(&select(e, m, k, n));
+            let x = ev.summary(m, k, n);
             let _ = writeln!(
                 r,
                 "| {k} | {n} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {} |",
@@ -638,8 +582,8 @@ fn report_table(r: &mut String, e: &[EpisodeResult], title: &str, rows: &[(usize
     let _ = writeln!(r, "| K | moving | cost | steps |");
     let _ = writeln!(r, "|---|---|---|---|");
     for &(k, n) in rows {
-        let c = paired(e, k, n, |x| x.cost);
-        let st = paired(e, k, n, |x| x.steps as f64);
+        let c = ev.paired(k, n, |x| x.cost);
+        let st = ev.paired(k, n, |x| x.steps as f64);
         let _ = writeln!(
             r,
             "| {k} | {n} | {} | {} |",
@@ -757,8 +701,8 @@ fn write_report(
     let mut all = sweep.clone();
     all.extend(moving.iter().filter(|m| m.1 != 0));
     for &(k, n) in &all {
-        let a = summarise(&select(e, Method::TransformerMppi, k, n)).rate;
-        let b = summarise(&select(e, Method::Mppi, k, n)).rate;
+        let a = ev.summary(Method::TransformerMppi, k, n).rate;
+        let b = ev.summary(Method::Mppi, k, n).rate;
         let success = match a.successes.cmp(&b.successes) {
             std::cmp::Ordering::Greater => "more successes",
             std::cmp::Ordering::Less => "fewer successes",
@@ -771,8 +715,8 @@ fn write_report(
             a.n,
             b.successes,
             b.n,
-            paired(e, k, n, |x| x.cost).verdict(),
-            paired(e, k, n, |x| x.steps as f64).verdict()
+            ev.paired(k, n, |x| x.cost).verdict(),
+            ev.paired(k, n, |x| x.steps as f64).verdict()
         );
     }
     let _ = writeln!(
@@ -781,13 +725,13 @@ fn write_report(
     );
     report_table(
         &mut r,
-        e,
+        ev,
         "Against the number of samples (no moving obstacles)",
         &sweep,
     );
     report_table(
         &mut r,
-        e,
+        ev,
         &format!("Against the number of moving obstacles (K = {smallest})"),
         &moving,
     );

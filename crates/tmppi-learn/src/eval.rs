@@ -13,6 +13,7 @@ use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, Policy, StepRecord, run
 use crate::LearnError;
 use crate::collect::collect_map;
 use crate::dataset::EVALUATION_SEED_BASE;
+use crate::stats::{MeanCi, Paired, Rate};
 use crate::train::TrainedModel;
 use crate::warm_start::{TransformerMppi, TransformerWarmStart};
 
@@ -239,6 +240,72 @@ pub struct Evaluation {
     pub predicted_step: usize,
     /// m.
     pub control_dim: usize,
+}
+
+/// One method in one setting (K, moving obstacles), in numbers: computed here, once,
+/// and only rendered by the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SettingSummary {
+    /// Successes, with the Wilson interval.
+    pub rate: Rate,
+    /// Episodes that ended in a collision.
+    pub collisions: usize,
+    /// Cost of the successful episodes, with the t interval.
+    pub cost: MeanCi,
+    /// Steps of the successful episodes, with the t interval.
+    pub steps: MeanCi,
+    /// Mean inference time per step (ms).
+    pub inference_ms: f64,
+    /// Mean MPPI time per step, inference excluded (ms).
+    pub mppi_ms: f64,
+    /// Rejected learned proposals, summed over the episodes.
+    pub rejected: usize,
+}
+
+impl Evaluation {
+    /// The episodes of `method` at K = `samples` with `moving` obstacles, by episode.
+    pub fn select(&self, method: Method, samples: usize, moving: usize) -> Vec<&EpisodeResult> {
+        let mut v: Vec<&EpisodeResult> = self
+            .episodes
+            .iter()
+            .filter(|r| r.method == method && r.samples == samples && r.moving_obstacles == moving)
+            .collect();
+        v.sort_by_key(|r| r.episode);
+        v
+    }
+
+    /// The summary of `method` in one setting.
+    pub fn summary(&self, method: Method, samples: usize, moving: usize) -> SettingSummary {
+        let runs = self.select(method, samples, moving);
+        let ok: Vec<&&EpisodeResult> = runs.iter().filter(|r| r.success).collect();
+        let n = runs.len().max(1) as f64;
+        SettingSummary {
+            rate: Rate::of(ok.len(), runs.len()),
+            collisions: runs.iter().filter(|r| r.collision).count(),
+            cost: MeanCi::of(&ok.iter().map(|r| r.cost).collect::<Vec<_>>()),
+            steps: MeanCi::of(&ok.iter().map(|r| r.steps as f64).collect::<Vec<_>>()),
+            inference_ms: runs.iter().map(|r| r.inference_ms).sum::<f64>() / n,
+            mppi_ms: runs.iter().map(|r| r.mppi_ms).sum::<f64>() / n,
+            rejected: runs.iter().map(|r| r.rejected_proposals).sum(),
+        }
+    }
+
+    /// The paired comparison TransformerMPPI − MPPI of `value` in one setting, over the
+    /// episodes where both succeeded.
+    pub fn paired(
+        &self,
+        samples: usize,
+        moving: usize,
+        value: fn(&EpisodeResult) -> f64,
+    ) -> Paired {
+        let side = |m| -> Vec<Option<f64>> {
+            self.select(m, samples, moving)
+                .iter()
+                .map(|r| r.success.then(|| value(r)))
+                .collect()
+        };
+        Paired::of(&side(Method::TransformerMppi), &side(Method::Mppi))
+    }
 }
 
 /// Runs the evaluation; `progress(done, total)` after every episode.

@@ -165,6 +165,11 @@ pub fn draw_scene(scene: &Scene, stem: &Path) -> Result<()> {
     render!(stem, size, draw_on(scene))
 }
 
+/// A drawing error as the commands report it.
+fn drawing_error<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> anyhow::Error {
+    anyhow!("drawing failed: {e}")
+}
+
 /// The map's chart: metres on both axes.
 type MapChart<'a, DB> = ChartContext<
     'a,
@@ -181,7 +186,7 @@ fn draw_lane<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e}");
+    let err = drawing_error::<DB::ErrorType>;
     let grey = RGBColor(120, 120, 120);
     let offset = |side: f64| -> Vec<(f64, f64)> {
         let mut line: Vec<(f64, f64)> = centre
@@ -239,7 +244,7 @@ fn draw_snapshots<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e}");
+    let err = drawing_error::<DB::ErrorType>;
     let light_blue = RGBColor(100, 150, 230);
     let red = RGBColor(210, 30, 30);
     for (i, snap) in snapshots.iter().enumerate() {
@@ -285,7 +290,7 @@ fn draw_on<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, scene: &Scene) -> 
 where
     DB::ErrorType: 'static,
 {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e}");
+    let err = drawing_error::<DB::ErrorType>;
     area.fill(&WHITE).map_err(err)?;
     let h = scene.half_size as f64;
     let mut chart = ChartBuilder::on(area)

@@ -342,13 +342,6 @@ pub struct RacingTask {
     source: String,
 }
 
-impl RacingTask {
-    /// The circuit every episode runs on.
-    pub fn circuit(&self) -> &Arc<Circuit> {
-        &self.circuit
-    }
-}
-
 impl Task for RacingTask {
     type Env = RacingEnv;
     const NAME: &'static str = "racing";

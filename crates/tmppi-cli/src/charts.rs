@@ -1,4 +1,4 @@
-//! The evaluation's charts: grouped bars with error bars, box plots, and lines, for two
+//! The evaluation's charts: grouped bars with error bars, box plots, and lines, for the
 //! methods side by side. Each is written as PNG and SVG.
 
 use std::path::Path;
@@ -9,12 +9,15 @@ use plotters::prelude::*;
 
 use crate::plot::{FAMILY, register_font};
 
-/// Colours of the series, in order (MPPI blue, TransformerMPPI orange).
-const COLOURS: [RGBColor; 4] = [
+/// Colours of the series, in order (MPPI blue, TransformerMPPI orange, …).
+const COLOURS: [RGBColor; 7] = [
     RGBColor(40, 90, 200),
     RGBColor(230, 120, 20),
     RGBColor(40, 160, 70),
     RGBColor(180, 40, 40),
+    RGBColor(140, 80, 180),
+    RGBColor(20, 170, 190),
+    RGBColor(120, 120, 120),
 ];
 
 /// Axis titles and the chart's title.

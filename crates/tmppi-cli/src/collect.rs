@@ -41,6 +41,10 @@ pub struct CollectArgs {
     /// Output folder (default: runs/data-TASK-PROFILE). An existing one is resumed.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Collect the teacher's dataset (the profile's `[TASK.teacher]` settings): a strong
+    /// offline MPPI labels the states the collecting MPPI visits.
+    #[arg(long)]
+    pub teacher: bool,
     /// Stop after this many new shards (for testing resumption).
     #[arg(long, hide = true)]
     pub stop_after_shards: Option<usize>,
@@ -59,13 +63,16 @@ fn progress_bar(maps: usize, what: &str) -> ProgressBar {
 pub fn run(args: &CollectArgs) -> Result<()> {
     let profile = Profile::resolve(&args.profile)?;
     let task_name = args.task.name();
-    let mut settings = profile.task(task_name)?.collect.clone();
+    let mut settings = profile
+        .task(task_name)?
+        .collect_settings(args.teacher)?
+        .clone();
     settings.maps = args.maps.unwrap_or(settings.maps);
     settings.samples = args.samples.unwrap_or(settings.samples);
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/data-{task_name}-{}", profile.name)));
+    let out = args.out.clone().unwrap_or_else(|| {
+        let suffix = if args.teacher { "-teacher" } else { "" };
+        PathBuf::from(format!("runs/data-{task_name}-{}{suffix}", profile.name))
+    });
     let bar = progress_bar(settings.maps, &format!("collect {task_name}"));
     let show = |p: CollectProgress| {
         if let Some(notice) = &p.notice {

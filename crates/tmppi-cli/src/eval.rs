@@ -1,5 +1,5 @@
-//! `tmppi eval`: MPPI against TransformerMPPI on held-out maps, the CSVs, the study's
-//! pictures and a report.
+//! `tmppi eval`: MPPI against TransformerMPPI and the learned variants on held-out maps,
+//! the CSVs, the study's pictures and a report.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -11,7 +11,7 @@ use tmppi_envs::episode::Env;
 use tmppi_envs::task::{TaskOptions, TaskVisitor};
 use tmppi_learn::dataset::EVALUATION_SEED_BASE;
 use tmppi_learn::eval::{
-    EpisodeResult, EvalSettings, Evaluation, Method, SettingSummary, evaluate,
+    EpisodeResult, EvalSettings, Evaluation, Method, Models, SettingSummary, evaluate,
 };
 use tmppi_learn::profile::Profile;
 use tmppi_learn::stats::{MeanCi, Paired, Rate};
@@ -29,9 +29,13 @@ pub struct EvalArgs {
     /// The task.
     #[arg(long, value_parser = crate::parse_task)]
     pub task: Task,
-    /// The model folder (from `tmppi train`).
+    /// The study's model folder (from `tmppi train` on a dataset without a teacher).
     #[arg(long)]
     pub model: PathBuf,
+    /// The teacher's model folder (from `tmppi train` on a dataset collected with
+    /// `--teacher`); adds the Teacher-TMPPI methods.
+    #[arg(long)]
+    pub teacher_model: Option<PathBuf>,
     /// `quick`, `paper`, or a profile TOML file: sample counts, moving obstacles,
     /// episodes.
     #[arg(long, default_value = "quick")]
@@ -72,7 +76,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from(format!("runs/eval-{}-{}", args.task.name(), profile.name))
     });
-    evaluate_task(args.task, &args.model, &settings, &out)
+    evaluate_task(
+        args.task,
+        &args.model,
+        args.teacher_model.as_deref(),
+        &settings,
+        &out,
+    )
 }
 
 /// Runs the evaluation of `task` with the model in `model_dir` and writes everything
@@ -80,19 +90,29 @@ pub fn run(args: &EvalArgs) -> Result<()> {
 pub fn evaluate_task(
     task: Task,
     model_dir: &Path,
+    teacher_dir: Option<&Path>,
     settings: &EvalSettings,
     out: &Path,
 ) -> Result<()> {
-    let model = TrainedModel::load(model_dir)
-        .with_context(|| format!("cannot load the model {}", model_dir.display()))?;
-    if model.card.task != task.name() {
-        bail!(
-            "the model in {} was trained for `{}`, not `{}`",
-            model_dir.display(),
-            model.card.task,
-            task.name()
-        );
-    }
+    let load = |dir: &Path| -> Result<TrainedModel> {
+        let model = TrainedModel::load(dir)
+            .with_context(|| format!("cannot load the model {}", dir.display()))?;
+        if model.card.task != task.name() {
+            bail!(
+                "the model in {} was trained for `{}`, not `{}`",
+                dir.display(),
+                model.card.task,
+                task.name()
+            );
+        }
+        Ok(model)
+    };
+    let study = load(model_dir)?;
+    let teacher = teacher_dir.map(load).transpose()?;
+    let models = Models {
+        study: &study,
+        teacher: teacher.as_ref(),
+    };
     // Everything is checked before the folder is touched.
     settings.validate()?;
     claim_folder(out, FolderKind::Evaluation)?;
@@ -114,13 +134,13 @@ pub fn evaluate_task(
         &TaskOptions::default(),
         EvalVisitor {
             settings,
-            model: &model,
+            models: &models,
             show: &show,
         },
     )??;
     bar.finish();
     let seconds = started.elapsed().as_secs_f64();
-    write_outputs(task, &model, &evaluation, scene, out, seconds)?;
+    write_outputs(task, &models, &evaluation, scene, out, seconds)?;
     eprintln!(
         "{}: {} episodes in {seconds:.0} s; report in {}",
         task.name(),
@@ -130,11 +150,11 @@ pub fn evaluate_task(
     Ok(())
 }
 
-/// `tmppi eval` for any registered task: both methods on the same held-out maps, and
+/// `tmppi eval` for any registered task: every method on the same held-out maps, and
 /// the scene of the first one for the pictures.
 struct EvalVisitor<'a> {
     settings: &'a EvalSettings,
-    model: &'a TrainedModel,
+    models: &'a Models<'a>,
     show: &'a (dyn Fn(usize, usize) + Sync),
 }
 
@@ -147,7 +167,7 @@ impl TaskVisitor for EvalVisitor<'_> {
         let evaluation = evaluate(
             self.settings,
             &env.default_mppi(),
-            self.model,
+            self.models,
             make,
             self.show,
         )?;
@@ -207,15 +227,15 @@ fn fmt_paired(p: &Paired, digits: usize) -> String {
 /// Writes everything an evaluation produced: the CSVs, the pictures, the report.
 fn write_outputs(
     task: Task,
-    model: &TrainedModel,
+    models: &Models<'_>,
     ev: &Evaluation,
     scene: Scene,
     out: &Path,
     seconds: f64,
 ) -> Result<()> {
     write_csvs(ev, out)?;
-    draw_figures(task, ev, scene, out)?;
-    write_report(task, model, ev, out, seconds)
+    let figures = draw_figures(task, ev, scene, out)?;
+    write_report(task, models, ev, &figures, out, seconds)
 }
 
 /// The sample counts of the sweep, sorted, each once.
@@ -226,156 +246,339 @@ fn sweep_samples(s: &EvalSettings) -> Vec<usize> {
     samples
 }
 
-/// episodes.csv, by_samples.csv, by_moving.csv, paired.csv, per_episode.csv,
-/// predicted_vs_mppi.csv and trajectories.csv.
-fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
-    let e = &ev.episodes;
-    let s = &ev.settings;
+/// The settings of the two sweeps: (K, 0) for every K, then (smallest K, n) for every
+/// number of moving obstacles but 0.
+fn sweep_settings(s: &EvalSettings) -> Vec<(usize, usize)> {
     let smallest = s.smallest_samples();
-    let samples = sweep_samples(s);
-
-    // episodes.csv: the raw results.
-    let mut csv = String::from(
-        "seed,episode,method,samples,moving_obstacles,success,collision,steps,cost,inference_ms,mppi_ms,rejected_proposals\n",
-    );
-    for r in e {
-        let _ = writeln!(
-            csv,
-            "{},{},{},{},{},{},{},{},{:.3},{:.4},{:.4},{}",
-            r.seed,
-            r.episode,
-            r.method.name(),
-            r.samples,
-            r.moving_obstacles,
-            r.success,
-            r.collision,
-            r.steps,
-            r.cost,
-            r.inference_ms,
-            r.mppi_ms,
-            r.rejected_proposals
-        );
-    }
-    write_atomic(&out.join("episodes.csv"), csv.as_bytes())?;
-
-    // by_samples.csv and by_moving.csv: one row per method and setting.
-    let header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms,rejected_proposals\n";
-    let row = |csv: &mut String, m: Method, k: usize, moving: usize| {
-        let x = ev.summary(m, k, moving);
-        let _ = writeln!(
-            csv,
-            "{},{k},{moving},{},{},{:.4},{:.4},{:.4},{},{:.3},{:.3},{},{:.2},{:.2},{:.4},{:.4},{}",
-            m.name(),
-            x.rate.n,
-            x.rate.successes,
-            x.rate.value(),
-            x.rate.low,
-            x.rate.high,
-            x.collisions,
-            x.cost.mean,
-            x.cost.half_width,
-            x.cost.n,
-            x.steps.mean,
-            x.steps.half_width,
-            x.inference_ms,
-            x.mppi_ms,
-            x.rejected
-        );
-    };
-    let mut by_samples = header.to_string();
-    let mut by_moving = header.to_string();
-    for m in Method::BOTH {
-        for &k in &samples {
-            row(&mut by_samples, m, k, 0);
-        }
-        for &n in &s.moving_obstacles {
-            row(&mut by_moving, m, smallest, n);
-        }
-    }
-    write_atomic(&out.join("by_samples.csv"), by_samples.as_bytes())?;
-    write_atomic(&out.join("by_moving.csv"), by_moving.as_bytes())?;
-
-    // paired.csv: TransformerMPPI − MPPI over episodes where both succeeded.
-    let mut pcsv = String::from(
-        "samples,moving_obstacles,quantity,pairs,mean_transformer_mppi,mean_mppi,difference,ci_half,verdict\n",
-    );
-    let settings_list: Vec<(usize, usize)> = samples
-        .iter()
-        .map(|&k| (k, 0))
+    sweep_samples(s)
+        .into_iter()
+        .map(|k| (k, 0))
         .chain(
             s.moving_obstacles
                 .iter()
                 .filter(|&&n| n != 0)
                 .map(|&n| (smallest, n)),
         )
-        .collect();
-    for &(k, n) in &settings_list {
-        for (name, f) in [
-            (
-                "cost",
-                (|r: &EpisodeResult| r.cost) as fn(&EpisodeResult) -> f64,
-            ),
-            ("steps", |r| r.steps as f64),
-        ] {
-            let p = ev.paired(k, n, f);
-            let _ = writeln!(
-                pcsv,
-                "{k},{n},{name},{},{:.3},{:.3},{:.3},{:.3},{}",
-                p.difference.n,
-                p.mean_a,
-                p.mean_b,
-                p.difference.mean,
-                p.difference.half_width,
-                p.verdict()
-            );
-        }
-    }
-    write_atomic(&out.join("paired.csv"), pcsv.as_bytes())?;
+        .collect()
+}
 
-    // per_episode.csv at the smallest K.
-    let mut per = String::from("episode,method,success,steps,cost\n");
-    for m in Method::BOTH {
-        for r in ev.select(m, smallest, 0) {
-            let _ = writeln!(
-                per,
-                "{},{},{},{},{:.3}",
-                r.episode,
-                m.name(),
-                r.success,
-                r.steps,
-                r.cost
-            );
+/// Serialises a number with a fixed number of decimals (the CSVs' precisions).
+macro_rules! fixed {
+    ($name:ident, $digits:literal) => {
+        fn $name<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+            s.collect_str(&format_args!("{x:.*}", $digits))
         }
-    }
-    write_atomic(&out.join("per_episode.csv"), per.as_bytes())?;
+    };
+}
+fixed!(fixed2, 2);
+fixed!(fixed3, 3);
+fixed!(fixed4, 4);
 
-    // predicted_vs_mppi.csv and trajectories.csv.
-    let mut pred = String::from("horizon_step,control,predicted,mppi\n");
-    let mdim = ev.control_dim;
-    for (i, (p, q)) in ev.predicted.iter().zip(&ev.mppi_plan).enumerate() {
-        let _ = writeln!(pred, "{},{},{p},{q}", i / mdim, i % mdim);
-    }
-    write_atomic(&out.join("predicted_vs_mppi.csv"), pred.as_bytes())?;
-    let mut traj = String::from("method,step,x_m,y_m\n");
-    for (m, path) in &ev.trajectories {
-        for (i, p) in path.iter().enumerate() {
-            let _ = writeln!(traj, "{},{i},{},{}", m.name(), p[0], p[1]);
+/// Serialises a control or coordinate as Rust prints it (shortest round-trip form).
+fn shortest<S: serde::Serializer>(x: &Real, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(x)
+}
+
+/// A row of episodes.csv: one episode.
+#[derive(serde::Serialize)]
+struct EpisodeRow<'a> {
+    seed: u64,
+    episode: usize,
+    method: &'a str,
+    samples: usize,
+    moving_obstacles: usize,
+    success: bool,
+    collision: bool,
+    steps: usize,
+    #[serde(serialize_with = "fixed3")]
+    cost: f64,
+    #[serde(serialize_with = "fixed4")]
+    inference_ms: f64,
+    #[serde(serialize_with = "fixed4")]
+    mppi_ms: f64,
+    rejected_proposals: usize,
+    planner_samples: usize,
+    seeded_previous: usize,
+    seeded_shifted: usize,
+    seeded_learned: usize,
+}
+
+/// A row of by_samples.csv and by_moving.csv: one method in one setting.
+#[derive(serde::Serialize)]
+struct SummaryRow<'a> {
+    method: &'a str,
+    samples: usize,
+    moving_obstacles: usize,
+    episodes: usize,
+    successes: usize,
+    #[serde(serialize_with = "fixed4")]
+    success_rate: f64,
+    #[serde(serialize_with = "fixed4")]
+    success_ci_low: f64,
+    #[serde(serialize_with = "fixed4")]
+    success_ci_high: f64,
+    collisions: usize,
+    #[serde(serialize_with = "fixed3")]
+    mean_cost: f64,
+    #[serde(serialize_with = "fixed3")]
+    cost_ci_half: f64,
+    cost_n: usize,
+    #[serde(serialize_with = "fixed2")]
+    mean_steps: f64,
+    #[serde(serialize_with = "fixed2")]
+    steps_ci_half: f64,
+    #[serde(serialize_with = "fixed4")]
+    inference_ms: f64,
+    #[serde(serialize_with = "fixed4")]
+    mppi_ms: f64,
+    rejected_proposals: usize,
+    #[serde(serialize_with = "fixed4")]
+    learned_share: f64,
+}
+
+impl<'a> SummaryRow<'a> {
+    fn of(m: Method, samples: usize, moving_obstacles: usize, x: &SettingSummary) -> Self {
+        SummaryRow {
+            method: m.name(),
+            samples,
+            moving_obstacles,
+            episodes: x.rate.n,
+            successes: x.rate.successes,
+            success_rate: x.rate.value(),
+            success_ci_low: x.rate.low,
+            success_ci_high: x.rate.high,
+            collisions: x.collisions,
+            mean_cost: x.cost.mean,
+            cost_ci_half: x.cost.half_width,
+            cost_n: x.cost.n,
+            mean_steps: x.steps.mean,
+            steps_ci_half: x.steps.half_width,
+            inference_ms: x.inference_ms,
+            mppi_ms: x.mppi_ms,
+            rejected_proposals: x.rejected,
+            learned_share: x.learned_share,
         }
     }
-    write_atomic(&out.join("trajectories.csv"), traj.as_bytes())?;
+}
+
+/// A row of paired.csv: a method − MPPI over the episodes where both succeeded.
+#[derive(serde::Serialize)]
+struct PairedRow<'a> {
+    samples: usize,
+    moving_obstacles: usize,
+    method: &'a str,
+    quantity: &'a str,
+    pairs: usize,
+    #[serde(serialize_with = "fixed3")]
+    mean_method: f64,
+    #[serde(serialize_with = "fixed3")]
+    mean_mppi: f64,
+    #[serde(serialize_with = "fixed3")]
+    difference: f64,
+    #[serde(serialize_with = "fixed3")]
+    ci_half: f64,
+    verdict: &'a str,
+}
+
+/// A row of per_episode.csv (the smallest K).
+#[derive(serde::Serialize)]
+struct PerEpisodeRow<'a> {
+    episode: usize,
+    method: &'a str,
+    success: bool,
+    steps: usize,
+    #[serde(serialize_with = "fixed3")]
+    cost: f64,
+}
+
+/// A row of predicted_vs_mppi.csv.
+#[derive(serde::Serialize)]
+struct PredictedRow {
+    horizon_step: usize,
+    control: usize,
+    #[serde(serialize_with = "shortest")]
+    predicted: Real,
+    #[serde(serialize_with = "shortest")]
+    mppi: Real,
+}
+
+/// A row of trajectories.csv.
+#[derive(serde::Serialize)]
+struct TrajectoryRow<'a> {
+    method: &'a str,
+    step: usize,
+    #[serde(serialize_with = "shortest")]
+    x_m: Real,
+    #[serde(serialize_with = "shortest")]
+    y_m: Real,
+}
+
+/// A number read off an episode.
+type Quantity = fn(&EpisodeResult) -> f64;
+
+/// The quantities the paired comparisons compare.
+const PAIRED_QUANTITIES: [(&str, Quantity); 2] =
+    [("cost", |r| r.cost), ("steps", |r| r.steps as f64)];
+
+/// Writes `rows` as the CSV file `out/name`, the header from the row type's fields.
+fn write_rows<T: serde::Serialize>(
+    out: &Path,
+    name: &str,
+    rows: impl IntoIterator<Item = T>,
+) -> Result<()> {
+    let mut csv = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    for row in rows {
+        csv.serialize(row)?;
+    }
+    let bytes = csv.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
+    write_atomic(&out.join(name), &bytes)?;
     Ok(())
 }
 
-/// The study's pictures, PNG and SVG.
-fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result<()> {
+/// episodes.csv, by_samples.csv, by_moving.csv, paired.csv, per_episode.csv,
+/// predicted_vs_mppi.csv and trajectories.csv, each row type serialised.
+fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
+    let s = &ev.settings;
+    let smallest = s.smallest_samples();
+    write_rows(
+        out,
+        "episodes.csv",
+        ev.episodes.iter().map(|r| EpisodeRow {
+            seed: r.seed,
+            episode: r.episode,
+            method: r.method.name(),
+            samples: r.samples,
+            moving_obstacles: r.moving_obstacles,
+            success: r.success,
+            collision: r.collision,
+            steps: r.steps,
+            cost: r.cost,
+            inference_ms: r.inference_ms,
+            mppi_ms: r.mppi_ms,
+            rejected_proposals: r.rejected_proposals,
+            planner_samples: r.planner_samples,
+            seeded_previous: r.seeded_previous,
+            seeded_shifted: r.seeded_shifted,
+            seeded_learned: r.seeded_learned,
+        }),
+    )?;
+    let summaries = |settings: Vec<(usize, usize)>| {
+        let mut rows = Vec::new();
+        for &m in &ev.methods {
+            for &(k, n) in &settings {
+                if !ev.select(m, k, n).is_empty() {
+                    rows.push(SummaryRow::of(m, k, n, &ev.summary(m, k, n)));
+                }
+            }
+        }
+        rows
+    };
+    let by_samples = sweep_samples(s).into_iter().map(|k| (k, 0)).collect();
+    write_rows(out, "by_samples.csv", summaries(by_samples))?;
+    let by_moving = s.moving_obstacles.iter().map(|&n| (smallest, n)).collect();
+    write_rows(out, "by_moving.csv", summaries(by_moving))?;
+
+    let mut paired = Vec::new();
+    for (k, n) in sweep_settings(s) {
+        for m in ev
+            .methods_in(k, n)
+            .into_iter()
+            .filter(|&m| m != Method::Mppi)
+        {
+            for (quantity, value) in PAIRED_QUANTITIES {
+                let p = ev.paired(m, Method::Mppi, k, n, value);
+                paired.push(PairedRow {
+                    samples: k,
+                    moving_obstacles: n,
+                    method: m.name(),
+                    quantity,
+                    pairs: p.difference.n,
+                    mean_method: p.mean_a,
+                    mean_mppi: p.mean_b,
+                    difference: p.difference.mean,
+                    ci_half: p.difference.half_width,
+                    verdict: p.verdict(),
+                });
+            }
+        }
+    }
+    write_rows(out, "paired.csv", paired)?;
+
+    let mut per = Vec::new();
+    for &m in &ev.methods {
+        for r in ev.select(m, smallest, 0) {
+            per.push(PerEpisodeRow {
+                episode: r.episode,
+                method: m.name(),
+                success: r.success,
+                steps: r.steps,
+                cost: r.cost,
+            });
+        }
+    }
+    write_rows(out, "per_episode.csv", per)?;
+
+    let mdim = ev.control_dim;
+    write_rows(
+        out,
+        "predicted_vs_mppi.csv",
+        ev.predicted
+            .iter()
+            .zip(&ev.mppi_plan)
+            .enumerate()
+            .map(|(i, (&predicted, &mppi))| PredictedRow {
+                horizon_step: i / mdim,
+                control: i % mdim,
+                predicted,
+                mppi,
+            }),
+    )?;
+    write_rows(
+        out,
+        "trajectories.csv",
+        ev.trajectories.iter().flat_map(|(m, path)| {
+            path.iter().enumerate().map(|(step, p)| TrajectoryRow {
+                method: m.name(),
+                step,
+                x_m: p[0],
+                y_m: p[1],
+            })
+        }),
+    )
+}
+
+/// A figure the evaluation drew: its file (PNG; an SVG lies beside it) and caption.
+struct Figure {
+    file: String,
+    caption: String,
+}
+
+/// The study's pictures, PNG and SVG, for every method; returns what was drawn.
+fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result<Vec<Figure>> {
     let s = &ev.settings;
     let smallest = s.smallest_samples();
     let samples = sweep_samples(s);
+    let t = task.name();
+    let swept: Vec<Method> = ev
+        .methods
+        .iter()
+        .copied()
+        .filter(|&m| m != Method::MppiMatched)
+        .collect();
+    let mut figures = Vec::new();
+    let mut drawn = |stem: &str, caption: &str| {
+        figures.push(Figure {
+            file: format!("{stem}.png"),
+            caption: caption.into(),
+        });
+        out.join(stem)
+    };
 
-    // The pictures.
     let cats: Vec<String> = samples.iter().map(|k| k.to_string()).collect();
     let bar_series = |value: fn(&SettingSummary) -> &MeanCi| -> Vec<BarSeries> {
-        Method::BOTH
+        swept
             .iter()
             .map(|&m| BarSeries {
                 name: m.name().into(),
@@ -390,28 +593,11 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
             })
             .collect()
     };
-    let t = task.name();
-    bars(
-        &out.join("cost_vs_samples_bars"),
-        &Labels {
-            title: &format!("{t}: average cost of successful episodes (95% CI)"),
-            x: "samples K",
-            y: "episode cost",
-        },
-        &cats,
-        &bar_series(|x| &x.cost),
-    )?;
-    bars(
-        &out.join("steps_vs_samples_bars"),
-        &Labels {
-            title: &format!("{t}: average steps of successful episodes (95% CI)"),
-            x: "samples K",
-            y: "steps",
-        },
-        &cats,
-        &bar_series(|x| &x.steps),
-    )?;
-    let box_series: Vec<BoxSeries> = Method::BOTH
+    let stem = drawn(
+        "cost_vs_samples_box",
+        "Cost of successful episodes against K (box plot)",
+    );
+    let box_series: Vec<BoxSeries> = swept
         .iter()
         .map(|&m| BoxSeries {
             name: m.name().into(),
@@ -428,7 +614,7 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
         })
         .collect();
     boxes(
-        &out.join("cost_vs_samples_box"),
+        &stem,
         &Labels {
             title: &format!("{t}: cost of successful episodes"),
             x: "samples K",
@@ -437,15 +623,50 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
         &cats,
         &box_series,
     )?;
-    for (stem, what, value) in [
+    for (stem, caption, title, y, value) in [
+        (
+            "cost_vs_samples_bars",
+            "Average cost of successful episodes against K",
+            "average cost of successful episodes (95% CI)",
+            "episode cost",
+            (|x: &SettingSummary| &x.cost) as fn(&SettingSummary) -> &MeanCi,
+        ),
+        (
+            "steps_vs_samples_bars",
+            "Average steps of successful episodes against K",
+            "average steps of successful episodes (95% CI)",
+            "steps",
+            |x| &x.steps,
+        ),
+    ] {
+        let stem = drawn(stem, caption);
+        bars(
+            &stem,
+            &Labels {
+                title: &format!("{t}: {title}"),
+                x: "samples K",
+                y,
+            },
+            &cats,
+            &bar_series(value),
+        )?;
+    }
+    for (stem, caption, what, value) in [
         (
             "cost_per_episode",
+            "Cost per episode at the smallest K",
             "episode cost",
             (|r: &EpisodeResult| r.cost) as fn(&EpisodeResult) -> f64,
         ),
-        ("steps_per_episode", "steps", |r| r.steps as f64),
+        (
+            "steps_per_episode",
+            "Steps per episode at the smallest K",
+            "steps",
+            |r| r.steps as f64,
+        ),
     ] {
-        let series: Vec<LineSeriesData> = Method::BOTH
+        let series: Vec<LineSeriesData> = ev
+            .methods
             .iter()
             .map(|&m| {
                 let runs = ev.select(m, smallest, 0);
@@ -461,7 +682,7 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
             })
             .collect();
         lines(
-            &out.join(stem),
+            &drawn(stem, caption),
             &Labels {
                 title: &format!("{t}: {what} per episode at K = {smallest} (× = failed)"),
                 x: "episode",
@@ -470,36 +691,57 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
             &series,
         )?;
     }
-    let moving_series: Vec<LineSeriesData> = Method::BOTH
-        .iter()
-        .map(|&m| LineSeriesData {
-            name: m.name().into(),
-            points: s
-                .moving_obstacles
-                .iter()
-                .filter_map(|&n| {
-                    let x = ev.summary(m, smallest, n);
-                    (x.cost.n > 0).then_some((n as f64, x.cost.mean))
-                })
-                .collect(),
-            marked: Vec::new(),
-        })
-        .collect();
-    lines(
-        &out.join("cost_vs_moving_obstacles"),
-        &Labels {
-            title: &format!("{t}: average cost of successful episodes at K = {smallest}"),
-            x: "moving obstacles",
-            y: "episode cost",
-        },
-        &moving_series,
-    )?;
-    draw_example_figures(task, ev, scene, out)
+    for (stem, caption, title, y, value) in [
+        (
+            "cost_vs_moving_obstacles",
+            "Average cost against the number of moving obstacles",
+            "average cost of successful episodes",
+            "episode cost",
+            (|x: &SettingSummary| (x.cost.n > 0).then_some(x.cost.mean))
+                as fn(&SettingSummary) -> Option<f64>,
+        ),
+        (
+            "success_vs_moving_obstacles",
+            "Success rate against the number of moving obstacles",
+            "success rate",
+            "successes / episodes",
+            |x| Some(x.rate.value()),
+        ),
+    ] {
+        let series: Vec<LineSeriesData> = swept
+            .iter()
+            .map(|&m| LineSeriesData {
+                name: m.name().into(),
+                points: s
+                    .moving_obstacles
+                    .iter()
+                    .filter_map(|&n| value(&ev.summary(m, smallest, n)).map(|v| (n as f64, v)))
+                    .collect(),
+                marked: Vec::new(),
+            })
+            .collect();
+        lines(
+            &drawn(stem, caption),
+            &Labels {
+                title: &format!("{t}: {title} at K = {smallest}"),
+                x: "moving obstacles",
+                y,
+            },
+            &series,
+        )?;
+    }
+    draw_example_figures(task, ev, scene, &mut drawn)?;
+    Ok(figures)
 }
 
-/// The held-out example (predicted against MPPI's controls) and both methods' paths on
-/// the first evaluation map.
-fn draw_example_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result<()> {
+/// The held-out example (predicted against MPPI's controls) and the methods' paths on
+/// the first evaluation map; `drawn(stem, caption)` records each and gives its path.
+fn draw_example_figures(
+    task: Task,
+    ev: &Evaluation,
+    scene: Scene,
+    drawn: &mut dyn FnMut(&str, &str) -> PathBuf,
+) -> Result<()> {
     let t = task.name();
     let smallest = ev.settings.smallest_samples();
     let mdim = ev.control_dim;
@@ -515,7 +757,10 @@ fn draw_example_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -
                 .collect()
         };
         lines(
-            &out.join(format!("predicted_vs_mppi_u{d}")),
+            &drawn(
+                &format!("predicted_vs_mppi_u{d}"),
+                &format!("Predicted against MPPI controls, {name}"),
+            ),
             &Labels {
                 title: &format!(
                     "{t}: {name} over the horizon, held-out map, step {}",
@@ -539,7 +784,7 @@ fn draw_example_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -
         )?;
     }
     let mut map = scene.with_title(format!(
-        "{t}: both methods on evaluation map 0, K = {smallest}"
+        "{t}: the methods on evaluation map 0, K = {smallest}"
     ));
     if let Some((_, path)) = ev.trajectories.first() {
         map = map.with_start(path[0]);
@@ -547,26 +792,28 @@ fn draw_example_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -
     for (m, path) in &ev.trajectories {
         map = map.with_path(m.name().into(), path.clone());
     }
-    draw_scene(&map, &out.join("trajectories"))?;
+    draw_scene(
+        &map,
+        &drawn("trajectories", "The methods on one held-out map"),
+    )?;
     Ok(())
 }
 
-/// report.md: the verdicts, the tables, the figures and the files.
 /// One section of the report: per setting and method the outcomes, then the paired
-/// comparison.
+/// comparisons with MPPI.
 fn report_table(r: &mut String, ev: &Evaluation, title: &str, rows: &[(usize, usize)]) {
     let _ = writeln!(r, "## {title}\n");
     let _ = writeln!(
         r,
-        "| K | moving | method | success | collisions | cost (successful) | steps (successful) | inference ms/step | MPPI ms/step | rejected proposals |"
+        "| K | moving | method | success | collisions | cost (successful) | steps (successful) | inference ms/step | MPPI ms/step | rejected proposals | seeded by the learned plan |"
     );
-    let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|---|");
     for &(k, n) in rows {
-        for m in Method::BOTH {
+        for m in ev.methods_in(k, n) {
             let x = ev.summary(m, k, n);
             let _ = writeln!(
                 r,
-                "| {k} | {n} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {} |",
+                "| {k} | {n} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {} | {:.0}% |",
                 m.name(),
                 fmt_rate(&x.rate),
                 x.collisions,
@@ -574,155 +821,189 @@ fn report_table(r: &mut String, ev: &Evaluation, title: &str, rows: &[(usize, us
                 fmt_ci(&x.steps, 1),
                 x.inference_ms,
                 x.mppi_ms,
-                x.rejected
+                x.rejected,
+                100.0 * x.learned_share
             );
         }
     }
-    let _ = writeln!(r, "\nPaired, TransformerMPPI − MPPI:\n");
-    let _ = writeln!(r, "| K | moving | cost | steps |");
-    let _ = writeln!(r, "|---|---|---|---|");
+    let _ = writeln!(r, "\nPaired, method − MPPI:\n");
+    let _ = writeln!(r, "| K | moving | method | cost | steps |");
+    let _ = writeln!(r, "|---|---|---|---|---|");
     for &(k, n) in rows {
-        let c = ev.paired(k, n, |x| x.cost);
-        let st = ev.paired(k, n, |x| x.steps as f64);
-        let _ = writeln!(
-            r,
-            "| {k} | {n} | {} | {} |",
-            fmt_paired(&c, 1),
-            fmt_paired(&st, 1)
-        );
+        for m in ev
+            .methods_in(k, n)
+            .into_iter()
+            .filter(|&m| m != Method::Mppi)
+        {
+            let [c, st] = PAIRED_QUANTITIES.map(|(_, f)| ev.paired(m, Method::Mppi, k, n, f));
+            let _ = writeln!(
+                r,
+                "| {k} | {n} | {} | {} | {} |",
+                m.name(),
+                fmt_paired(&c, 1),
+                fmt_paired(&st, 1)
+            );
+        }
     }
     let _ = writeln!(r);
 }
 
-/// The report's figures, with their captions.
-fn report_figures(r: &mut String) {
-    let _ = writeln!(r, "## Figures\n");
-    for (file, caption) in [
-        (
-            "cost_vs_samples_box.png",
-            "Cost of successful episodes against K (box plot)",
-        ),
-        (
-            "cost_vs_samples_bars.png",
-            "Average cost of successful episodes against K",
-        ),
-        (
-            "steps_vs_samples_bars.png",
-            "Average steps of successful episodes against K",
-        ),
-        ("cost_per_episode.png", "Cost per episode at the smallest K"),
-        (
-            "steps_per_episode.png",
-            "Steps per episode at the smallest K",
-        ),
-        (
-            "cost_vs_moving_obstacles.png",
-            "Average cost against the number of moving obstacles",
-        ),
-        (
-            "predicted_vs_mppi_u0.png",
-            "Predicted against MPPI controls, first control",
-        ),
-        (
-            "predicted_vs_mppi_u1.png",
-            "Predicted against MPPI controls, second control",
-        ),
-        ("trajectories.png", "Both methods on one held-out map"),
-    ] {
-        let _ = writeln!(r, "### {caption}\n\n![{caption}]({file})\n");
-    }
-}
-
-fn write_report(
-    task: Task,
-    model: &TrainedModel,
-    ev: &Evaluation,
-    out: &Path,
-    seconds: f64,
-) -> Result<()> {
-    let e = &ev.episodes;
-    let s = &ev.settings;
-    let smallest = s.smallest_samples();
-    let samples = sweep_samples(s);
-    let t = task.name();
-    // The report.
-    let mut r = String::new();
-    let _ = writeln!(r, "# TransformerMPPI against MPPI: {t}\n");
-    let learned: Vec<&EpisodeResult> = e
-        .iter()
-        .filter(|x| x.method == Method::TransformerMppi)
-        .collect();
-    let proposals: usize = learned.iter().map(|x| x.steps).sum();
-    let rejected: usize = learned.iter().map(|x| x.rejected_proposals).sum();
-    if rejected > 0 {
-        let share = rejected as f64 / proposals.max(1) as f64;
+/// The warning when a learned method's proposals were rejected.
+fn report_rejections(r: &mut String, ev: &Evaluation) {
+    for &m in ev.methods.iter().filter(|m| m.learned().is_some()) {
+        let runs: Vec<&EpisodeResult> = ev.episodes.iter().filter(|x| x.method == m).collect();
+        let proposals: usize = runs.iter().map(|x| x.steps).sum();
+        let rejected: usize = runs.iter().map(|x| x.rejected_proposals).sum();
+        if rejected == 0 {
+            continue;
+        }
+        let most = 2 * rejected > proposals;
         let _ = writeln!(
             r,
-            "**{}: {rejected} of the transformer's {proposals} proposals ({:.1}%) were not finite and were replaced by MPPI's previous plan{}.**\n",
-            if 2 * rejected > proposals {
-                "Warning, this is not TransformerMPPI"
-            } else {
-                "Note"
-            },
-            100.0 * share,
-            if 2 * rejected > proposals {
-                ": most steps ran plain MPPI, so the TransformerMPPI rows below are MPPI's"
+            "**{}: {rejected} of {}'s {proposals} proposals ({:.1}%) were not finite and were replaced by MPPI's previous plan{}.**\n",
+            if most { "Warning" } else { "Note" },
+            m.name(),
+            100.0 * rejected as f64 / proposals.max(1) as f64,
+            if most {
+                ": most of its steps ran plain MPPI, so its rows below are MPPI's"
             } else {
                 ""
             }
         );
     }
-    let _ = writeln!(
-        r,
-        "Model `{}` ({} encoder + {} decoder layers, d = {}, trained {} epochs, best validation loss {:.5} vs {:.5} for predicting the mean). \
-         {} held-out maps (seeds {}…{}), the same maps for both methods; {} episodes in all, {:.0} s on this machine with the episodes run in parallel \
-         (so the per-step times include contention between them).\n",
-        model.dir.display(),
-        model.card.model.encoder_layers,
-        model.card.model.decoder_layers,
-        model.card.model.d_model,
-        model.card.epochs_run,
-        model.card.best_validation_loss,
-        model.card.mean_baseline_loss,
-        s.episodes,
-        EVALUATION_SEED_BASE,
-        EVALUATION_SEED_BASE + s.episodes as u64 - 1,
-        e.len(),
-        seconds
-    );
-    let _ = writeln!(
-        r,
-        "Costs and steps are averaged over successful episodes (the study's convention) with 95% Student-t intervals; success rates carry Wilson 95% intervals; the paired column compares TransformerMPPI − MPPI over the episodes where both succeeded (negative: TransformerMPPI is lower).\n"
-    );
-    let sweep: Vec<(usize, usize)> = samples.iter().map(|&k| (k, 0)).collect();
-    let moving: Vec<(usize, usize)> = s.moving_obstacles.iter().map(|&n| (smallest, n)).collect();
-    // The plain verdict per setting: success rate, then paired cost and steps.
-    let _ = writeln!(r, "## Summary: TransformerMPPI against MPPI\n");
-    let mut all = sweep.clone();
-    all.extend(moving.iter().filter(|m| m.1 != 0));
-    for &(k, n) in &all {
-        let a = ev.summary(Method::TransformerMppi, k, n).rate;
+}
+
+/// The plain verdicts at the smallest K: each method against MPPI there, and how much of
+/// MPPI's own cost gap between the smallest and the largest K it closes.
+fn report_verdicts(r: &mut String, ev: &Evaluation) {
+    let s = &ev.settings;
+    let (small, large) = (s.smallest_samples(), *sweep_samples(s).last().unwrap_or(&1));
+    let _ = writeln!(r, "## Summary: every method against MPPI\n");
+    for (k, n) in sweep_settings(s) {
         let b = ev.summary(Method::Mppi, k, n).rate;
-        let success = match a.successes.cmp(&b.successes) {
-            std::cmp::Ordering::Greater => "more successes",
-            std::cmp::Ordering::Less => "fewer successes",
-            std::cmp::Ordering::Equal => "as many successes",
-        };
-        let _ = writeln!(
-            r,
-            "- K = {k}, {n} moving: {success} ({}/{} vs {}/{}); cost {}; steps {}.",
-            a.successes,
-            a.n,
-            b.successes,
-            b.n,
-            ev.paired(k, n, |x| x.cost).verdict(),
-            ev.paired(k, n, |x| x.steps as f64).verdict()
-        );
+        for m in ev
+            .methods_in(k, n)
+            .into_iter()
+            .filter(|&m| m != Method::Mppi)
+        {
+            let a = ev.summary(m, k, n).rate;
+            let success = match a.successes.cmp(&b.successes) {
+                std::cmp::Ordering::Greater => "more successes",
+                std::cmp::Ordering::Less => "fewer successes",
+                std::cmp::Ordering::Equal => "as many successes",
+            };
+            let _ = writeln!(
+                r,
+                "- K = {k}, {n} moving, {}: {success} ({}/{} vs {}/{}); cost {}; steps {}.",
+                m.name(),
+                a.successes,
+                a.n,
+                b.successes,
+                b.n,
+                ev.paired(m, Method::Mppi, k, n, |x| x.cost).verdict(),
+                ev.paired(m, Method::Mppi, k, n, |x| x.steps as f64)
+                    .verdict()
+            );
+        }
     }
     let _ = writeln!(
         r,
         "\n(\"Lower\"/\"higher\" need the paired 95% interval to exclude zero; with few pairs most differences are not significant.)\n"
     );
+    if small == large {
+        return;
+    }
+    let _ = writeln!(
+        r,
+        "## MPPI's own gap between K = {small} and K = {large}\n\nOver the maps where the method at K = {small} and MPPI at both K succeed: the share of MPPI's cost gap (K = {small} − K = {large}) that the method closes (100%: as good as MPPI at K = {large}).\n\n| method | maps | MPPI K = {small} | MPPI K = {large} | method K = {small} | gap closed |\n|---|---|---|---|---|---|"
+    );
+    for m in ev.methods_in(small, 0) {
+        if let Some(g) = ev.gap_closed(m, small, large) {
+            let _ = writeln!(
+                r,
+                "| {} | {} | {:.1} | {:.1} | {:.1} | {:.0}% |",
+                m.name(),
+                g.maps,
+                g.mppi_small,
+                g.mppi_large,
+                g.method,
+                100.0 * g.share
+            );
+        }
+    }
+    let c = &ev.compute_match;
+    let _ = writeln!(
+        r,
+        "\n**Compute-matched:** {} takes {:.3} ms per step at K = {small} (inference and MPPI, one episode at a time); MPPI fits K = {} into {:.3} ms, and runs as `{}` on the same maps.\n",
+        c.method.name(),
+        c.method_ms,
+        c.samples,
+        c.mppi_ms,
+        Method::MppiMatched.name()
+    );
+}
+
+/// The report's figures, with their captions, as drawn.
+fn report_figures(r: &mut String, figures: &[Figure]) {
+    let _ = writeln!(r, "## Figures\n");
+    for f in figures {
+        let _ = writeln!(r, "### {}\n\n![{}]({})\n", f.caption, f.caption, f.file);
+    }
+}
+
+/// A line on a model for the report.
+fn describe_model(what: &str, model: &TrainedModel) -> String {
+    format!(
+        "{what}: `{}` ({} encoder + {} decoder layers, d = {}, loss δ = {}, trained {} epochs, best validation loss {:.5} vs {:.5} for predicting the mean).",
+        model.dir.display(),
+        model.card.model.encoder_layers,
+        model.card.model.decoder_layers,
+        model.card.model.d_model,
+        model.card.training.huber_delta,
+        model.card.epochs_run,
+        model.card.best_validation_loss,
+        model.card.mean_baseline_loss,
+    )
+}
+
+/// report.md: the verdicts, the tables, the figures and the files.
+fn write_report(
+    task: Task,
+    models: &Models<'_>,
+    ev: &Evaluation,
+    figures: &[Figure],
+    out: &Path,
+    seconds: f64,
+) -> Result<()> {
+    let s = &ev.settings;
+    let smallest = s.smallest_samples();
+    let t = task.name();
+    let mut r = String::new();
+    let _ = writeln!(r, "# TransformerMPPI, its learned variants and MPPI: {t}\n");
+    report_rejections(&mut r, ev);
+    let _ = writeln!(r, "- {}", describe_model("The study's model", models.study));
+    if let Some(teacher) = models.teacher {
+        let _ = writeln!(r, "- {}", describe_model("The teacher's model", teacher));
+    }
+    let _ = writeln!(
+        r,
+        "\n{} held-out maps (seeds {}…{}), the same maps and noise seeds for every method; {} episodes in all, {:.0} s on this machine with the episodes run in parallel \
+         (so the per-step times include contention between them).\n",
+        s.episodes,
+        EVALUATION_SEED_BASE,
+        EVALUATION_SEED_BASE + s.episodes as u64 - 1,
+        ev.episodes.len(),
+        seconds
+    );
+    let _ = writeln!(
+        r,
+        "Costs and steps are averaged over successful episodes (the study's convention) with 95% Student-t intervals; success rates carry Wilson 95% intervals; the paired columns compare method − MPPI over the episodes where both succeeded (negative: the method is lower).\n\n\
+         Methods: `MPPI` is the study's baseline; `TransformerMPPI` the study's (its model's plan replaces MPPI's mean); `+candidate` makes the learned plan a candidate beside MPPI's previous plan and that plan shifted (the cheapest without noise is sampled around, all three are samples); `MPPI+shift` is the candidate mechanism without a model; `Teacher-TMPPI` uses the model trained on the strong teacher's plans; `{}` is MPPI given the best learned variant's time per step.\n",
+        Method::MppiMatched.name()
+    );
+    report_verdicts(&mut r, ev);
+    let sweep: Vec<(usize, usize)> = sweep_samples(s).iter().map(|&k| (k, 0)).collect();
+    let moving: Vec<(usize, usize)> = s.moving_obstacles.iter().map(|&n| (smallest, n)).collect();
     report_table(
         &mut r,
         ev,
@@ -735,7 +1016,7 @@ fn write_report(
         &format!("Against the number of moving obstacles (K = {smallest})"),
         &moving,
     );
-    report_figures(&mut r);
+    report_figures(&mut r, figures);
     let _ = writeln!(
         r,
         "## Files\n\n`episodes.csv` (every episode), `by_samples.csv`, `by_moving.csv`, `paired.csv`, `per_episode.csv`, `predicted_vs_mppi.csv`, `trajectories.csv`, `settings.json`."

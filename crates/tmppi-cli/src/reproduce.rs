@@ -179,8 +179,6 @@ fn reproduce_task(
     dir: &Path,
     times: &mut Vec<StageTime>,
 ) -> Result<()> {
-    let data = dir.join("data");
-    let model = dir.join("model");
     let eval = dir.join("eval");
     let settings_of = profile.task(task.name())?;
     // Runs a stage unless its folder holds its fingerprint, finished. A folder made from
@@ -230,51 +228,91 @@ fn reproduce_task(
         });
         Ok(())
     };
-    let collect_sha = fingerprint(&("collect", task.name(), &settings_of.collect))?;
-    stage(
-        "collect",
-        FolderKind::Dataset,
-        &data,
-        &collect_sha,
-        &mut || {
-            crate::collect::run(&CollectArgs {
-                task,
-                profile: profile_arg.into(),
-                maps: None,
-                samples: None,
-                out: Some(data.clone()),
-                stop_after_shards: None,
-            })
-        },
-    )?;
-    // The next stage reads the dataset: its task first, then its checksums.
-    let manifest = tmppi_learn::dataset::Manifest::load(&data)?;
-    if manifest.task != task.name() {
-        anyhow::bail!(
-            "{} holds a `{}` dataset, not `{}`",
-            data.display(),
-            manifest.task,
-            task.name()
+    // The study's dataset and model, then the teacher's if the profile has one.
+    let mut models = Vec::new();
+    let variants = [false, true];
+    for teacher in variants
+        .into_iter()
+        .filter(|&t| !t || settings_of.teacher.is_some())
+    {
+        let suffix = if teacher { "-teacher" } else { "" };
+        let (data, model) = (
+            dir.join(format!("data{suffix}")),
+            dir.join(format!("model{suffix}")),
         );
+        let collect_settings = settings_of.collect_settings(teacher)?;
+        // The study's fingerprint is what it was before teachers existed.
+        let collect_sha = match teacher {
+            false => fingerprint(&("collect", task.name(), collect_settings))?,
+            true => fingerprint(&("collect-teacher", task.name(), collect_settings))?,
+        };
+        let collect_stage = if teacher {
+            "collect-teacher"
+        } else {
+            "collect"
+        };
+        stage(
+            collect_stage,
+            FolderKind::Dataset,
+            &data,
+            &collect_sha,
+            &mut || {
+                crate::collect::run(&CollectArgs {
+                    task,
+                    profile: profile_arg.into(),
+                    maps: None,
+                    samples: None,
+                    out: Some(data.clone()),
+                    teacher,
+                    stop_after_shards: None,
+                })
+            },
+        )?;
+        // The next stage reads the dataset: its task first, then its checksums.
+        let manifest = tmppi_learn::dataset::Manifest::load(&data)?;
+        if manifest.task != task.name() || manifest.teacher.is_some() != teacher {
+            anyhow::bail!(
+                "{} holds a `{}` dataset{}, not the `{}` one this stage made",
+                data.display(),
+                manifest.task,
+                if manifest.teacher.is_some() {
+                    " with a teacher"
+                } else {
+                    ""
+                },
+                task.name()
+            );
+        }
+        let train_sha = fingerprint(&(
+            "train",
+            &collect_sha,
+            settings_of.train_settings(teacher)?,
+            sha256_of_file(&data.join(tmppi_learn::dataset::MANIFEST))?,
+            sha256_of_file(&data.join(tmppi_learn::dataset::NORMALISERS))?,
+        ))?;
+        let train_stage = if teacher { "train-teacher" } else { "train" };
+        stage(
+            train_stage,
+            FolderKind::Model,
+            &model,
+            &train_sha,
+            &mut || {
+                crate::train::run(&TrainArgs {
+                    data: data.clone(),
+                    profile: profile_arg.into(),
+                    epochs: None,
+                    out: Some(model.clone()),
+                })
+            },
+        )?;
+        models.push((model, train_sha));
     }
-    let train_sha = fingerprint(&(
-        "train",
-        &collect_sha,
-        &settings_of.train,
-        sha256_of_file(&data.join(tmppi_learn::dataset::MANIFEST))?,
-        sha256_of_file(&data.join(tmppi_learn::dataset::NORMALISERS))?,
-    ))?;
-    stage("train", FolderKind::Model, &model, &train_sha, &mut || {
-        crate::train::run(&TrainArgs {
-            data: data.clone(),
-            profile: profile_arg.into(),
-            epochs: None,
-            out: Some(model.clone()),
-        })
-    })?;
+    let (model, train_sha) = models[0].clone();
+    let teacher_model = models.get(1).map(|m| m.0.clone());
     let eval_args = EvalArgs {
         task,
         model: model.clone(),
+        teacher_model: teacher_model.clone(),
         profile: profile_arg.into(),
         episodes: None,
         samples: None,
@@ -282,18 +320,31 @@ fn reproduce_task(
         out: Some(eval.clone()),
     };
     let eval_settings = settings(&eval_args, profile)?;
-    let eval_sha = fingerprint(&(
-        "eval",
-        &train_sha,
-        &eval_settings,
+    let mut eval_inputs = vec![
+        train_sha,
         sha256_of_file(&model.join(tmppi_learn::train::CONFIG))?,
-    ))?;
+    ];
+    if let Some((teacher_dir, teacher_sha)) = models.get(1) {
+        eval_inputs.push(teacher_sha.clone());
+        eval_inputs.push(sha256_of_file(
+            &teacher_dir.join(tmppi_learn::train::CONFIG),
+        )?);
+    }
+    let eval_sha = fingerprint(&("eval", &eval_settings, &eval_inputs))?;
     stage(
         "eval",
         FolderKind::Evaluation,
         &eval,
         &eval_sha,
-        &mut || evaluate_task(task, &model, &eval_settings, &eval),
+        &mut || {
+            evaluate_task(
+                task,
+                &model,
+                teacher_model.as_deref(),
+                &eval_settings,
+                &eval,
+            )
+        },
     )?;
     Ok(())
 }

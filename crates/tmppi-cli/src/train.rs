@@ -33,12 +33,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let data = Dataset::open(&args.data)
         .with_context(|| format!("cannot open the dataset {}", args.data.display()))?;
     let task = data.manifest.task.clone();
-    let mut settings = profile.task(&task)?.train.clone();
+    let teacher = data.manifest.teacher.is_some();
+    let mut settings = profile.task(&task)?.train_settings(teacher)?.clone();
     settings.epochs = args.epochs.unwrap_or(settings.epochs);
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/model-{task}-{}", profile.name)));
+    let out = args.out.clone().unwrap_or_else(|| {
+        let suffix = if teacher { "-teacher" } else { "" };
+        PathBuf::from(format!("runs/model-{task}-{}{suffix}", profile.name))
+    });
     let bar = ProgressBar::new(settings.epochs as u64).with_style(
         ProgressStyle::with_template(
             "train {prefix} [{bar:30}] epoch {pos}/{len} {msg} ({elapsed}, ETA {eta})",

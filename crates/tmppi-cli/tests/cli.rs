@@ -506,11 +506,37 @@ learning_rate = 1e-3
 epochs = 2
 patience = 5
 seed = 0
+huber_delta = 1.0
 
 [nav2d.eval]
 episodes = 2
 samples = [16, 32]
 moving_obstacles = [0, 3]
+
+[nav2d.teacher.collect]
+maps = 3
+samples = 16
+maps_per_shard = 2
+
+[nav2d.teacher.collect.teacher]
+samples = 64
+iterations = 2
+temperature = 1.0
+repeat_every = 2
+
+[nav2d.teacher.train]
+d_model = 16
+heads = 2
+encoder_layers = 1
+decoder_layers = 1
+feed_forward = 32
+dropout = 0.0
+batch_size = 64
+learning_rate = 1e-3
+epochs = 2
+patience = 5
+seed = 0
+huber_delta = 0.0
 "#;
 
 /// Which stages the last `reproduce` into `run_dir` skipped, from its stage_times.json.
@@ -583,6 +609,8 @@ fn reproduce_runs_every_stage_and_resumes() {
     for f in [
         "data/manifest.json",
         "data/normaliser.json",
+        "data-teacher/manifest.json",
+        "model-teacher/model.safetensors",
         "model/model.safetensors",
         "model/config.json",
         "model/normaliser.json",
@@ -595,28 +623,61 @@ fn reproduce_runs_every_stage_and_resumes() {
     let eval = task.join("eval");
     let episodes = csv_rows(
         &eval.join("episodes.csv"),
-        "seed,episode,method,samples,moving_obstacles,success,collision,steps,cost,inference_ms,mppi_ms,rejected_proposals",
+        "seed,episode,method,samples,moving_obstacles,success,collision,steps,cost,inference_ms,mppi_ms,rejected_proposals,planner_samples,seeded_previous,seeded_shifted,seeded_learned",
     );
-    // 2 maps × 2 methods × {K 16, K 32, K 16 with 3 moving obstacles}.
-    assert_eq!(episodes.len(), 12);
+    // 2 maps × 6 methods × {K 16, K 32, K 16 with 3 moving obstacles}, and the
+    // compute-matched MPPI on the 2 maps at K 16.
+    assert_eq!(episodes.len(), 38);
+    let learned = [
+        "TransformerMPPI",
+        "TransformerMPPI+candidate",
+        "Teacher-TMPPI",
+        "Teacher-TMPPI+candidate",
+    ];
     for row in &episodes {
-        assert!(["MPPI", "TransformerMPPI"].contains(&row[2].as_str()));
+        let method = row[2].as_str();
+        assert!(
+            learned.contains(&method)
+                || ["MPPI", "MPPI+shift", "MPPI-compute-matched"].contains(&method),
+            "{method}"
+        );
         assert!(row[8].parse::<f64>().unwrap().is_finite());
         let inference: f64 = row[9].parse().unwrap();
-        assert_eq!(inference > 0.0, row[2] == "TransformerMPPI", "{row:?}");
+        assert_eq!(inference > 0.0, learned.contains(&method), "{row:?}");
+        // Every step was seeded by exactly one plan; only learned methods by theirs.
+        let seeded: Vec<usize> = row[13..16].iter().map(|x| x.parse().unwrap()).collect();
+        assert_eq!(
+            seeded.iter().sum::<usize>(),
+            row[7].parse::<usize>().unwrap()
+        );
+        if !learned.contains(&method) {
+            assert_eq!(seeded[2], 0, "{row:?}");
+        }
+        let planner: usize = row[12].parse().unwrap();
+        assert_eq!(
+            planner == row[3].parse::<usize>().unwrap(),
+            method != "MPPI-compute-matched",
+            "{row:?}"
+        );
     }
-    let summary_header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms,rejected_proposals";
+    let summary_header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms,rejected_proposals,learned_share";
+    // 6 methods × 2 K, and the compute-matched MPPI at the smallest.
     assert_eq!(
         csv_rows(&eval.join("by_samples.csv"), summary_header).len(),
-        4
+        13
     );
     assert_eq!(
         csv_rows(&eval.join("by_moving.csv"), summary_header).len(),
-        4
+        13
     );
-    csv_rows(
-        &eval.join("paired.csv"),
-        "samples,moving_obstacles,quantity,pairs,mean_transformer_mppi,mean_mppi,difference,ci_half,verdict",
+    // Each of 6 methods against MPPI in 3 settings (the matched one in 1), cost and steps.
+    assert_eq!(
+        csv_rows(
+            &eval.join("paired.csv"),
+            "samples,moving_obstacles,method,quantity,pairs,mean_method,mean_mppi,difference,ci_half,verdict",
+        )
+        .len(),
+        2 * (5 * 3 + 1)
     );
     assert_eq!(
         csv_rows(
@@ -624,7 +685,7 @@ fn reproduce_runs_every_stage_and_resumes() {
             "episode,method,success,steps,cost"
         )
         .len(),
-        4
+        14
     );
     assert_eq!(
         csv_rows(
@@ -642,7 +703,8 @@ fn reproduce_runs_every_stage_and_resumes() {
         .skip(1)
         .map(|s| s.split(')').next().unwrap())
         .collect();
-    assert_eq!(images.len(), 9);
+    assert_eq!(images.len(), 10);
+    assert!(report.contains("Compute-matched") && report.contains("gap closed"));
     for image in images {
         let png = std::fs::read(eval.join(image)).unwrap_or_else(|_| panic!("{image} is missing"));
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{image}");
@@ -656,7 +718,7 @@ fn reproduce_runs_every_stage_and_resumes() {
     // Run again: every stage is kept.
     let o = tmppi(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(stages_skipped(&run_dir), [true, true, true]);
+    assert_eq!(stages_skipped(&run_dir), [true; 5]);
 
     // An edited profile makes every stage stale from the first changed one on: the old
     // folders are moved aside, not deleted, and the stages run again.
@@ -684,7 +746,7 @@ fn reproduce_runs_every_stage_and_resumes() {
     .unwrap();
     let o = tmppi(&args);
     assert!(o.status.success());
-    assert_eq!(stages_skipped(&run_dir), [true, true, false]);
+    assert_eq!(stages_skipped(&run_dir), [true, true, true, true, false]);
 
     // Commands never write into each other's folders.
     for (command, more) in [

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use tmppi::{Dynamics, Mppi, MppiConfig, Real};
+use tmppi::{Controller, Dynamics, Mppi, MppiConfig, Real, WarmStartKind};
 use tmppi_envs::EnvError;
 use tmppi_envs::episode::{Env, Observer, Policy, run_episode};
 
@@ -32,6 +32,97 @@ pub struct CollectSettings {
     pub samples: usize,
     /// Maps per dataset shard: a killed collection loses at most one shard.
     pub maps_per_shard: usize,
+    /// A stronger planner that labels the states the collection's MPPI visits (absent:
+    /// the labels are the collecting MPPI's own plans, as in the study).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<TeacherSettings>,
+}
+
+/// The offline teacher: MPPI with many more samples and several iterations per state,
+/// warm-started from its own shifted plan, planning from every state the collecting
+/// MPPI visits. Its plan is the example's label; the driver's own plan is not used.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TeacherSettings {
+    /// K of the teacher.
+    pub samples: usize,
+    /// MPPI iterations per state.
+    pub iterations: usize,
+    /// λ of the teacher's weights.
+    pub temperature: Real,
+    /// Every this many maps (the first included), a second teacher with other noise
+    /// labels the same states, to measure how repeatable the labels are.
+    pub repeat_every: usize,
+}
+
+impl TeacherSettings {
+    /// The teacher's MPPI settings on top of the task's `mppi`.
+    pub fn mppi(&self, mppi: &MppiConfig) -> MppiConfig {
+        MppiConfig {
+            samples: self.samples,
+            iterations: self.iterations,
+            temperature: self.temperature,
+            warm_start: WarmStartKind::Shift,
+            ..mppi.clone()
+        }
+    }
+}
+
+/// What labelling one shard's maps with the teacher measured: sums, so shards add up.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TeacherStats {
+    /// States labelled.
+    pub labels: usize,
+    /// Σ of the teacher's effective sample size (last iteration).
+    pub ess_sum: f64,
+    /// Σ of the teacher's planning time (s).
+    pub seconds: f64,
+    /// States labelled twice (by the second teacher).
+    pub pairs: usize,
+    /// Per control entry of the plan (H × m): Σ (label − second label)² over the pairs.
+    pub pair_sq_diff: Vec<f64>,
+    /// Per control entry: Σ label and Σ label² over the pairs.
+    pub pair_sum: Vec<f64>,
+    /// Per control entry: Σ label² over the pairs.
+    pub pair_sq_sum: Vec<f64>,
+}
+
+impl TeacherStats {
+    /// Adds `other` in.
+    pub fn add(&mut self, other: &TeacherStats) {
+        self.labels += other.labels;
+        self.ess_sum += other.ess_sum;
+        self.seconds += other.seconds;
+        self.pairs += other.pairs;
+        for (a, b) in [
+            (&mut self.pair_sq_diff, &other.pair_sq_diff),
+            (&mut self.pair_sum, &other.pair_sum),
+            (&mut self.pair_sq_sum, &other.pair_sq_sum),
+        ] {
+            a.resize(b.len().max(a.len()), 0.0);
+            for (x, y) in a.iter_mut().zip(b) {
+                *x += y;
+            }
+        }
+    }
+
+    /// The share of the label variance that the labelling noise leaves explainable,
+    /// 1 − ½ E[(a − b)²] / Var(a), averaged over the plan's entries: the best R² any
+    /// model of these labels can reach (None without pairs).
+    pub fn explainable_share(&self) -> Option<f64> {
+        let n = self.pairs as f64;
+        if self.pairs < 2 {
+            return None;
+        }
+        let shares: Vec<f64> = (0..self.pair_sum.len())
+            .filter_map(|j| {
+                let mean = self.pair_sum[j] / n;
+                let var = self.pair_sq_sum[j] / n - mean * mean;
+                (var > 1e-12).then(|| 1.0 - 0.5 * self.pair_sq_diff[j] / n / var)
+            })
+            .collect();
+        (!shares.is_empty()).then(|| shares.iter().sum::<f64>() / shares.len() as f64)
+    }
 }
 
 impl Default for CollectSettings {
@@ -40,6 +131,7 @@ impl Default for CollectSettings {
             maps: 40,
             samples: 300,
             maps_per_shard: 4,
+            teacher: None,
         }
     }
 }
@@ -61,6 +153,20 @@ impl CollectSettings {
         }
         if self.maps_per_shard == 0 {
             return bad("collect.maps_per_shard", "must be at least 1");
+        }
+        if let Some(t) = &self.teacher {
+            if t.samples == 0 {
+                return bad("collect.teacher.samples", "must be at least 1");
+            }
+            if t.iterations == 0 {
+                return bad("collect.teacher.iterations", "must be at least 1");
+            }
+            if !(t.temperature.is_finite() && t.temperature > 0.0) {
+                return bad("collect.teacher.temperature", "must be finite and > 0");
+            }
+            if t.repeat_every == 0 {
+                return bad("collect.teacher.repeat_every", "must be at least 1");
+            }
         }
         Ok(())
     }
@@ -97,36 +203,123 @@ pub struct CollectProgress {
     pub notice: Option<String>,
 }
 
-/// Records the feature history and MPPI's plan at every step of an episode.
-struct Recorder {
+/// The teacher planners of one map: the labeller, and the second one that labels the
+/// same states again with other noise (on the maps that measure repeatability).
+struct Teacher<E: Env> {
+    labeller: Mppi<E::Dynamics, E::Cost>,
+    second: Option<Mppi<E::Dynamics, E::Cost>>,
+    stats: TeacherStats,
+    failure: Option<tmppi::StateError>,
+}
+
+impl<E: Env> Teacher<E> {
+    fn new(env: &E, config: &MppiConfig, seed: u64, repeat: bool) -> Result<Self, LearnError> {
+        let planner = |salt: u64| -> Result<Mppi<E::Dynamics, E::Cost>, LearnError> {
+            let mut p = Mppi::new(
+                config.clone(),
+                env.dynamics(),
+                env.planning_cost(config.horizon),
+            )?;
+            Controller::reset(&mut p, seed ^ salt);
+            Ok(p)
+        };
+        Ok(Self {
+            labeller: planner(0x7eac_4e55_0000_0001)?,
+            second: repeat.then(|| planner(0x7eac_4e55_0000_0002)).transpose()?,
+            stats: TeacherStats::default(),
+            failure: None,
+        })
+    }
+
+    /// Plans from the env's state; the label is then `self.labeller.solution().plan`.
+    fn label(&mut self, env: &E) {
+        let plan = |p: &mut Mppi<E::Dynamics, E::Cost>| {
+            env.update_planning_cost(p.cost_mut());
+            p.command(env.state()).map(|_| ())
+        };
+        if let Err(e) = plan(&mut self.labeller) {
+            self.failure.get_or_insert(e);
+            return;
+        }
+        let s = Controller::solution(&self.labeller);
+        self.stats.labels += 1;
+        self.stats.ess_sum += s.effective_sample_size as f64;
+        self.stats.seconds += s.planning_time.as_secs_f64();
+        let Some(second) = &mut self.second else {
+            return;
+        };
+        if let Err(e) = plan(second) {
+            self.failure.get_or_insert(e);
+            return;
+        }
+        let (a, b) = (
+            &Controller::solution(&self.labeller).plan,
+            &Controller::solution(second).plan,
+        );
+        let st = &mut self.stats;
+        for v in [&mut st.pair_sq_diff, &mut st.pair_sum, &mut st.pair_sq_sum] {
+            v.resize(a.len(), 0.0);
+        }
+        st.pairs += 1;
+        for (j, (&x, &y)) in a.iter().zip(b).enumerate() {
+            let (x, y) = (x as f64, y as f64);
+            st.pair_sq_diff[j] += (x - y) * (x - y);
+            st.pair_sum[j] += x;
+            st.pair_sq_sum[j] += x * x;
+        }
+    }
+}
+
+/// Records the feature history and the label at every step of an episode: the
+/// teacher's plan if there is one, else the collecting MPPI's own.
+struct Recorder<E: Env> {
     history: FeatureHistory,
     current: Vec<Real>,
     seed: i64,
     examples: Examples,
+    teacher: Option<Teacher<E>>,
 }
 
-impl<E: Env, P: Policy<E>> Observer<E, P> for Recorder {
+impl<E: Env, P: Policy<E>> Observer<E, P> for Recorder<E> {
     fn on_plan(&mut self, index: usize, env: &E, policy: &P) {
         env.features(&mut self.current);
         self.history.push(&self.current);
         self.examples
             .features
             .extend_from_slice(self.history.window());
-        self.examples
-            .plans
-            .extend_from_slice(&policy.solution().plan);
+        let label = match &mut self.teacher {
+            Some(teacher) => {
+                teacher.label(env);
+                &Controller::solution(&teacher.labeller).plan
+            }
+            None => &policy.solution().plan,
+        };
+        self.examples.plans.extend_from_slice(label);
         self.examples.map_seed.push(self.seed);
         self.examples.step.push(index as i64);
     }
 }
 
-/// Runs MPPI on one map and returns its examples (feature history → plan, at every
-/// step) and whether the episode succeeded.
+/// One map's collection: its examples, whether the episode succeeded, and what the
+/// teacher measured (with a teacher).
+pub struct MapExamples {
+    /// Feature history → label, at every step.
+    pub examples: Examples,
+    /// Whether the collecting MPPI's episode succeeded.
+    pub success: bool,
+    /// The teacher's measurements.
+    pub teacher: Option<TeacherStats>,
+}
+
+/// Runs MPPI (`mppi`) on one map and records at every step the feature history and the
+/// label: the plan of `teacher` (MPPI settings; a second teacher relabels the states
+/// when `repeat`) from the same state, or without one MPPI's own plan.
 pub fn collect_map<E: Env>(
     seed: u64,
     mppi: &MppiConfig,
+    teacher: Option<(&MppiConfig, bool)>,
     make_env: &(impl Fn(u64) -> Result<E, EnvError> + Sync),
-) -> Result<(Examples, bool), LearnError> {
+) -> Result<MapExamples, LearnError> {
     let mut env = make_env(seed)?;
     let mut planner = Mppi::new(
         mppi.clone(),
@@ -134,14 +327,29 @@ pub fn collect_map<E: Env>(
         env.planning_cost(mppi.horizon),
     )?;
     Policy::<E>::reset(&mut planner, seed);
+    let teacher = teacher
+        .map(|(config, repeat)| Teacher::new(&env, config, seed, repeat))
+        .transpose()?;
     let mut recorder = Recorder {
         history: FeatureHistory::new(HISTORY, env.feature_dim()),
         current: vec![0.0; env.feature_dim()],
         seed: seed as i64,
         examples: Examples::default(),
+        teacher,
     };
     let outcome = run_episode(&mut env, &mut planner, &mut [&mut recorder])?;
-    Ok((recorder.examples, outcome.success()))
+    let teacher = match recorder.teacher {
+        Some(Teacher {
+            failure: Some(e), ..
+        }) => return Err(e.into()),
+        Some(t) => Some(t.stats),
+        None => None,
+    };
+    Ok(MapExamples {
+        examples: recorder.examples,
+        success: outcome.success(),
+        teacher,
+    })
 }
 
 /// The manifest a request asks for, before any shard exists.
@@ -158,6 +366,11 @@ fn requested_manifest<E: Env>(request: &CollectRequest, probe: &E) -> Manifest {
             samples: request.settings.samples,
             ..request.mppi.clone()
         },
+        teacher: request
+            .settings
+            .teacher
+            .as_ref()
+            .map(|t| t.mppi(&request.mppi)),
         task_config: request.task_config.clone(),
         map_seeds: (0..request.settings.maps as u64)
             .map(|i| TRAINING_SEED_BASE + i)
@@ -264,21 +477,32 @@ pub fn collect<E: Env>(
             return Ok(manifest);
         }
         let seeds = manifest.shard_maps(index).to_vec();
-        let results: Vec<(Examples, bool)> = seeds
+        let repeat_every = request
+            .settings
+            .teacher
+            .as_ref()
+            .map_or(1, |t| t.repeat_every);
+        let results: Vec<MapExamples> = seeds
             .par_iter()
             .map(|&seed| {
-                let result = collect_map(seed, &manifest.mppi, &make_env);
-                if let Ok((examples, _)) = &result {
+                let repeat = (seed - TRAINING_SEED_BASE).is_multiple_of(repeat_every as u64);
+                let teacher = manifest.teacher.as_ref().map(|t| (t, repeat));
+                let result = collect_map(seed, &manifest.mppi, teacher, &make_env);
+                if let Ok(map) = &result {
                     maps_done.fetch_add(1, Ordering::Relaxed);
-                    examples_done.fetch_add(examples.len(), Ordering::Relaxed);
+                    examples_done.fetch_add(map.examples.len(), Ordering::Relaxed);
                     report();
                 }
                 result
             })
             .collect::<Result<_, _>>()?;
         let mut shard = Examples::default();
-        for (examples, _) in &results {
-            shard.extend(examples);
+        let mut teacher: Option<TeacherStats> = None;
+        for map in &results {
+            shard.extend(&map.examples);
+            if let Some(stats) = &map.teacher {
+                teacher.get_or_insert_default().add(stats);
+            }
         }
         let file = Manifest::shard_file(index);
         let sha256 = write_shard(&out.join(&file), &shard, &manifest)?;
@@ -287,8 +511,9 @@ pub fn collect<E: Env>(
             file,
             map_seeds: seeds,
             examples: shard.len(),
-            successes: results.iter().filter(|r| r.1).count(),
+            successes: results.iter().filter(|r| r.success).count(),
             sha256,
+            teacher,
         });
         manifest.shards.sort_by_key(|s| s.index);
         manifest.save(out)?;

@@ -56,6 +56,9 @@ pub struct ShardEntry {
     pub successes: usize,
     /// The SHA-256 of the file as written (64 hex digits), checked whenever it is read.
     pub sha256: String,
+    /// What labelling its maps with the teacher measured (datasets with a teacher).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<crate::collect::TeacherStats>,
 }
 
 /// What a dataset folder holds and how it was made.
@@ -76,8 +79,12 @@ pub struct Manifest {
     pub horizon: usize,
     /// m: controls per step.
     pub control_dim: usize,
-    /// The MPPI settings of the collection.
+    /// The MPPI settings of the collection (the planner that drives the episodes).
     pub mppi: MppiConfig,
+    /// The teacher's MPPI settings, when a stronger planner than the driver labels the
+    /// visited states (absent: the labels are the driver's own plans, as in the study).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<MppiConfig>,
     /// The task's settings.
     pub task_config: serde_json::Value,
     /// The training maps, in order.

@@ -1,12 +1,14 @@
-//! The study's evaluation: MPPI against TransformerMPPI on held-out maps, the same maps
-//! for both, over a sweep of sample counts and of moving obstacles.
+//! The study's evaluation: MPPI against TransformerMPPI and the learned variants on
+//! held-out maps, the same maps and noise seeds for every method, over a sweep of
+//! sample counts and of moving obstacles, and MPPI given the best learned variant's
+//! wall-clock per step.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use tmppi::{Dynamics, Mppi, MppiConfig, Real, Status, WarmStart};
+use tmppi::{Dynamics, Mppi, MppiConfig, PreviousOrShift, Real, Status, WarmStart};
 use tmppi_envs::EnvError;
 use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, Policy, StepRecord, run_episode};
 
@@ -15,28 +17,115 @@ use crate::collect::collect_map;
 use crate::dataset::EVALUATION_SEED_BASE;
 use crate::stats::{MeanCi, Paired, Rate};
 use crate::train::TrainedModel;
-use crate::warm_start::{TransformerMppi, TransformerWarmStart};
+use crate::warm_start::{Proposal, TransformerMppi, TransformerWarmStart};
 
-/// The two methods compared.
+/// The methods compared. The learned ones use the study's model (trained on the
+/// collecting MPPI's plans) or the teacher's model (trained on a strong offline
+/// teacher's plans, [`crate::collect::TeacherSettings`]), and use its plan as the mean
+/// ([`Proposal::Replace`]) or as a candidate ([`Proposal::Candidate`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 pub enum Method {
     /// MPPI warm-started from its previous plan (the study's baseline).
     #[serde(rename = "MPPI")]
     Mppi,
-    /// The transformer proposes the mean, one MPPI iteration refines it.
+    /// The study's TransformerMPPI: the study's model proposes the mean, one MPPI
+    /// iteration refines it.
     #[serde(rename = "TransformerMPPI")]
     TransformerMppi,
+    /// MPPI with its previous plan shifted as a candidate (no model): what the candidate
+    /// mechanism buys on its own.
+    #[serde(rename = "MPPI+shift")]
+    MppiShift,
+    /// The study's model, its plan a candidate.
+    #[serde(rename = "TransformerMPPI+candidate")]
+    TransformerCandidate,
+    /// The teacher's model, its plan the mean.
+    #[serde(rename = "Teacher-TMPPI")]
+    Teacher,
+    /// The teacher's model, its plan a candidate.
+    #[serde(rename = "Teacher-TMPPI+candidate")]
+    TeacherCandidate,
+    /// MPPI with as many samples as fit in the best learned variant's time per step.
+    #[serde(rename = "MPPI-compute-matched")]
+    MppiMatched,
 }
 
 impl Method {
-    /// Both, baseline first.
-    pub const BOTH: [Method; 2] = [Method::Mppi, Method::TransformerMppi];
+    /// Every method, in table order.
+    pub const ALL: [Method; 7] = [
+        Method::Mppi,
+        Method::TransformerMppi,
+        Method::MppiShift,
+        Method::TransformerCandidate,
+        Method::Teacher,
+        Method::TeacherCandidate,
+        Method::MppiMatched,
+    ];
 
-    /// The name in tables.
+    /// The name in tables and files.
     pub fn name(self) -> &'static str {
         match self {
             Method::Mppi => "MPPI",
             Method::TransformerMppi => "TransformerMPPI",
+            Method::MppiShift => "MPPI+shift",
+            Method::TransformerCandidate => "TransformerMPPI+candidate",
+            Method::Teacher => "Teacher-TMPPI",
+            Method::TeacherCandidate => "Teacher-TMPPI+candidate",
+            Method::MppiMatched => "MPPI-compute-matched",
+        }
+    }
+
+    /// The model it uses and how, if any.
+    pub fn learned(self) -> Option<(ModelRole, Proposal)> {
+        match self {
+            Method::TransformerMppi => Some((ModelRole::Study, Proposal::Replace)),
+            Method::TransformerCandidate => Some((ModelRole::Study, Proposal::Candidate)),
+            Method::Teacher => Some((ModelRole::Teacher, Proposal::Replace)),
+            Method::TeacherCandidate => Some((ModelRole::Teacher, Proposal::Candidate)),
+            Method::Mppi | Method::MppiShift | Method::MppiMatched => None,
+        }
+    }
+}
+
+/// Which trained model a learned method uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelRole {
+    /// Trained on the collecting MPPI's own plans (the study's).
+    Study,
+    /// Trained on the strong offline teacher's plans.
+    Teacher,
+}
+
+/// The models an evaluation compares: the study's, and optionally the teacher's.
+pub struct Models<'a> {
+    /// The study's model.
+    pub study: &'a TrainedModel,
+    /// The teacher's model (its methods are left out without it).
+    pub teacher: Option<&'a TrainedModel>,
+}
+
+impl Models<'_> {
+    fn get(&self, role: ModelRole) -> Option<&TrainedModel> {
+        match role {
+            ModelRole::Study => Some(self.study),
+            ModelRole::Teacher => self.teacher,
+        }
+    }
+
+    /// The methods these models allow, in table order; the compute-matched MPPI last.
+    pub fn methods(&self) -> Vec<Method> {
+        Method::ALL
+            .into_iter()
+            .filter(|m| m.learned().is_none_or(|(role, _)| self.get(role).is_some()))
+            .collect()
+    }
+
+    /// The learned method MPPI is given the time of: the teacher's candidate variant, or
+    /// the study model's without a teacher.
+    pub fn best(&self) -> Method {
+        match self.teacher {
+            Some(_) => Method::TeacherCandidate,
+            None => Method::TransformerCandidate,
         }
     }
 }
@@ -99,10 +188,12 @@ pub struct EpisodeResult {
     pub episode: usize,
     /// The method.
     pub method: Method,
-    /// K.
+    /// K of the setting.
     pub samples: usize,
     /// Moving obstacles.
     pub moving_obstacles: usize,
+    /// K the planner ran with: the setting's, but for the compute-matched MPPI.
+    pub planner_samples: usize,
     /// Whether it succeeded.
     pub success: bool,
     /// Whether it ended in a collision.
@@ -118,6 +209,13 @@ pub struct EpisodeResult {
     /// Steps whose learned proposal was not finite and was replaced by the previous
     /// plan ([`tmppi::Status::WarmStartRejected`]; always 0 for MPPI).
     pub rejected_proposals: usize,
+    /// Steps whose sampling was centred on MPPI's previous plan, on that plan shifted,
+    /// and on the learned plan.
+    pub seeded_previous: usize,
+    /// See `seeded_previous`.
+    pub seeded_shifted: usize,
+    /// See `seeded_previous`.
+    pub seeded_learned: usize,
 }
 
 /// Something that knows how long its last model inference took.
@@ -138,11 +236,14 @@ impl<E: Env> InferenceTime for TransformerMppi<E> {
     }
 }
 
-/// Sums inference time, counts rejected proposals and records positions per step.
-#[derive(Default)]
+/// Sums inference time, counts rejected proposals and the seeds of the sampling, and
+/// records positions per step.
 struct Timer {
+    method: Method,
     inference: Duration,
     rejected: usize,
+    /// Steps seeded by the previous plan, the shifted plan, the learned plan.
+    seeded: [usize; 3],
     path: Vec<[Real; 2]>,
 }
 
@@ -152,7 +253,16 @@ impl<E: Env, P: Policy<E> + InferenceTime> Observer<E, P> for Timer {
     }
     fn on_plan(&mut self, _index: usize, _env: &E, policy: &P) {
         self.inference += policy.inference_time();
-        self.rejected += usize::from(policy.solution().status == Status::WarmStartRejected);
+        let s = policy.solution();
+        let rejected = s.status == Status::WarmStartRejected;
+        self.rejected += usize::from(rejected);
+        // What the plan the step sampled around was (see the warm starts' candidates).
+        let seed = match (self.method.learned(), s.chosen_candidate) {
+            (Some((_, Proposal::Replace)), _) if !rejected => 2,
+            (None, 0) | (Some((_, Proposal::Replace)), _) => 0,
+            (_, chosen) => chosen.min(2),
+        };
+        self.seeded[seed] += 1;
     }
     fn on_step(&mut self, _record: &StepRecord<'_>, env: &E) {
         self.path.push([env.state()[0], env.state()[1]]);
@@ -166,60 +276,94 @@ struct Job {
     moving: usize,
     episode: usize,
     method: Method,
+    /// K the planner runs with.
+    planner_samples: usize,
 }
 
 /// Builds the env of a map: `(seed, moving obstacles)`.
 pub trait EnvFactory<E>: Fn(u64, usize) -> Result<E, EnvError> + Sync {}
 impl<E, F: Fn(u64, usize) -> Result<E, EnvError> + Sync> EnvFactory<E> for F {}
 
+/// An episode's result and the path driven.
+type Driven = (EpisodeResult, Vec<[Real; 2]>);
+
+/// Runs `policy` through an episode of `env` for `job`.
+fn run_policy<E: Env, P: Policy<E> + InferenceTime>(
+    job: Job,
+    seed: u64,
+    env: &mut E,
+    mut policy: P,
+) -> Result<Driven, LearnError> {
+    let mut timer = Timer {
+        method: job.method,
+        inference: Duration::ZERO,
+        rejected: 0,
+        seeded: [0; 3],
+        path: Vec::new(),
+    };
+    policy.reset(seed);
+    let outcome: EpisodeOutcome = run_episode(env, &mut policy, &mut [&mut timer])?;
+    let steps = outcome.steps.max(1) as f64;
+    let inference_ms = timer.inference.as_secs_f64() * 1e3 / steps;
+    let result = EpisodeResult {
+        seed,
+        episode: job.episode,
+        method: job.method,
+        samples: job.samples,
+        moving_obstacles: job.moving,
+        planner_samples: job.planner_samples,
+        success: outcome.success(),
+        collision: outcome.collision(),
+        steps: outcome.steps,
+        cost: outcome.cost,
+        inference_ms,
+        mppi_ms: (outcome.mean_planning_ms() - inference_ms).max(0.0),
+        rejected_proposals: timer.rejected,
+        seeded_previous: timer.seeded[0],
+        seeded_shifted: timer.seeded[1],
+        seeded_learned: timer.seeded[2],
+    };
+    Ok((result, timer.path))
+}
+
 fn run_job<E: Env>(
     job: Job,
     make_env: &impl EnvFactory<E>,
     mppi: &MppiConfig,
-    model: &TrainedModel,
-) -> Result<(EpisodeResult, Vec<[Real; 2]>), LearnError> {
+    models: &Models<'_>,
+) -> Result<Driven, LearnError> {
     let seed = EVALUATION_SEED_BASE + job.episode as u64;
     let mut env = make_env(seed, job.moving)?;
     let config = MppiConfig {
-        samples: job.samples,
+        samples: job.planner_samples,
         ..mppi.clone()
     };
-    let mut timer = Timer::default();
-    let outcome: EpisodeOutcome = match job.method {
-        Method::Mppi => {
-            let mut p = Mppi::new(
-                config.clone(),
-                env.dynamics(),
-                env.planning_cost(config.horizon),
-            )?;
-            Policy::<E>::reset(&mut p, seed);
-            run_episode(&mut env, &mut p, &mut [&mut timer])?
-        }
-        Method::TransformerMppi => {
-            let mut p = TransformerMppi::new(&env, config, model)?;
-            Policy::<E>::reset(&mut p, seed);
-            run_episode(&mut env, &mut p, &mut [&mut timer])?
-        }
+    let mppi = |env: &E| {
+        Mppi::new(
+            config.clone(),
+            env.dynamics(),
+            env.planning_cost(config.horizon),
+        )
     };
-    let steps = outcome.steps.max(1) as f64;
-    let inference_ms = timer.inference.as_secs_f64() * 1e3 / steps;
-    Ok((
-        EpisodeResult {
-            seed,
-            episode: job.episode,
-            method: job.method,
-            samples: job.samples,
-            moving_obstacles: job.moving,
-            success: outcome.success(),
-            collision: outcome.collision(),
-            steps: outcome.steps,
-            cost: outcome.cost,
-            inference_ms,
-            mppi_ms: (outcome.mean_planning_ms() - inference_ms).max(0.0),
-            rejected_proposals: timer.rejected,
-        },
-        timer.path,
-    ))
+    match job.method.learned() {
+        Some((role, proposal)) => {
+            let model = models.get(role).ok_or_else(|| LearnError::InvalidConfig {
+                field: "eval".into(),
+                reason: format!("{} needs the teacher's model", job.method.name()),
+            })?;
+            let policy = TransformerMppi::new(&env, config.clone(), model, proposal)?;
+            run_policy(job, seed, &mut env, policy)
+        }
+        None if job.method == Method::MppiShift => {
+            let policy = mppi(&env)?
+                .with_warm_start(Box::new(PreviousOrShift::default()) as Box<dyn WarmStart>);
+            run_policy(job, seed, &mut env, policy)
+        }
+        None => {
+            let policy = mppi(&env)?;
+            run_policy(job, seed, &mut env, policy)
+        }
+    }
 }
 
 /// Everything an evaluation produces.
@@ -227,6 +371,8 @@ fn run_job<E: Env>(
 pub struct Evaluation {
     /// The settings.
     pub settings: EvalSettings,
+    /// The methods compared, in table order.
+    pub methods: Vec<Method>,
     /// Every episode.
     pub episodes: Vec<EpisodeResult>,
     /// The path of each method on the first map at the smallest K, no moving obstacles.
@@ -240,6 +386,22 @@ pub struct Evaluation {
     pub predicted_step: usize,
     /// m.
     pub control_dim: usize,
+    /// The compute-matched comparison: the learned method, its time per step and the K
+    /// MPPI was given for the same time (measured one episode at a time).
+    pub compute_match: ComputeMatch,
+}
+
+/// How MPPI's sample count for the compute-matched comparison was chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ComputeMatch {
+    /// The learned method whose time MPPI is given.
+    pub method: Method,
+    /// Its mean time per step (inference and MPPI, ms) at the smallest K.
+    pub method_ms: f64,
+    /// The K MPPI ran with, and its mean time per step (ms) there.
+    pub samples: usize,
+    /// See `samples`.
+    pub mppi_ms: f64,
 }
 
 /// One method in one setting (K, moving obstacles), in numbers: computed here, once,
@@ -260,6 +422,8 @@ pub struct SettingSummary {
     pub mppi_ms: f64,
     /// Rejected learned proposals, summed over the episodes.
     pub rejected: usize,
+    /// Share of the steps whose sampling was centred on the learned plan.
+    pub learned_share: f64,
 }
 
 impl Evaluation {
@@ -274,11 +438,21 @@ impl Evaluation {
         v
     }
 
+    /// The methods with episodes in a setting, in table order.
+    pub fn methods_in(&self, samples: usize, moving: usize) -> Vec<Method> {
+        self.methods
+            .iter()
+            .copied()
+            .filter(|&m| !self.select(m, samples, moving).is_empty())
+            .collect()
+    }
+
     /// The summary of `method` in one setting.
     pub fn summary(&self, method: Method, samples: usize, moving: usize) -> SettingSummary {
         let runs = self.select(method, samples, moving);
         let ok: Vec<&&EpisodeResult> = runs.iter().filter(|r| r.success).collect();
         let n = runs.len().max(1) as f64;
+        let steps: usize = runs.iter().map(|r| r.steps).sum();
         SettingSummary {
             rate: Rate::of(ok.len(), runs.len()),
             collisions: runs.iter().filter(|r| r.collision).count(),
@@ -287,13 +461,17 @@ impl Evaluation {
             inference_ms: runs.iter().map(|r| r.inference_ms).sum::<f64>() / n,
             mppi_ms: runs.iter().map(|r| r.mppi_ms).sum::<f64>() / n,
             rejected: runs.iter().map(|r| r.rejected_proposals).sum(),
+            learned_share: runs.iter().map(|r| r.seeded_learned).sum::<usize>() as f64
+                / steps.max(1) as f64,
         }
     }
 
-    /// The paired comparison TransformerMPPI − MPPI of `value` in one setting, over the
+    /// The paired comparison `method` − `baseline` of `value` in one setting, over the
     /// episodes where both succeeded.
     pub fn paired(
         &self,
+        method: Method,
+        baseline: Method,
         samples: usize,
         moving: usize,
         value: fn(&EpisodeResult) -> f64,
@@ -304,56 +482,192 @@ impl Evaluation {
                 .map(|r| r.success.then(|| value(r)))
                 .collect()
         };
-        Paired::of(&side(Method::TransformerMppi), &side(Method::Mppi))
+        Paired::of(&side(method), &side(baseline))
     }
 }
 
-/// Runs the evaluation; `progress(done, total)` after every episode.
-pub fn evaluate<E: Env>(
-    settings: &EvalSettings,
-    mppi: &MppiConfig,
-    model: &TrainedModel,
-    make_env: impl EnvFactory<E>,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<Evaluation, LearnError> {
-    settings.validate()?;
+/// How much of MPPI's own cost gap between two sample counts a method closes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GapClosed {
+    /// Maps where the method at the small K and MPPI at both K succeeded.
+    pub maps: usize,
+    /// MPPI's mean cost on them at the small K.
+    pub mppi_small: f64,
+    /// MPPI's mean cost on them at the large K.
+    pub mppi_large: f64,
+    /// The method's mean cost on them at the small K.
+    pub method: f64,
+    /// (mppi_small − method) / (mppi_small − mppi_large): 1 is as good as MPPI at the
+    /// large K.
+    pub share: f64,
+}
+
+impl Evaluation {
+    /// The share of MPPI's cost gap between K = `small` and K = `large` (no moving
+    /// obstacles) that `method` at K = `small` closes, over the maps all three solve
+    /// (None without such maps or without a gap).
+    pub fn gap_closed(&self, method: Method, small: usize, large: usize) -> Option<GapClosed> {
+        let cost = |m, k| -> Vec<Option<f64>> {
+            let mut by_map = vec![None; self.settings.episodes];
+            for r in self.select(m, k, 0) {
+                if r.success && r.episode < by_map.len() {
+                    by_map[r.episode] = Some(r.cost);
+                }
+            }
+            by_map
+        };
+        let (a, b, c) = (
+            cost(Method::Mppi, small),
+            cost(Method::Mppi, large),
+            cost(method, small),
+        );
+        let both: Vec<(f64, f64, f64)> = (0..a.len())
+            .filter_map(|i| Some((a[i]?, b[i]?, c[i]?)))
+            .collect();
+        let n = both.len() as f64;
+        let mean = |f: fn(&(f64, f64, f64)) -> f64| both.iter().map(f).sum::<f64>() / n;
+        let (small_cost, large_cost, method_cost) = (mean(|x| x.0), mean(|x| x.1), mean(|x| x.2));
+        (!both.is_empty() && small_cost > large_cost).then(|| GapClosed {
+            maps: both.len(),
+            mppi_small: small_cost,
+            mppi_large: large_cost,
+            method: method_cost,
+            share: (small_cost - method_cost) / (small_cost - large_cost),
+        })
+    }
+}
+
+/// The jobs of `methods` in every setting of the sweeps.
+fn jobs_of(settings: &EvalSettings, methods: &[Method]) -> Vec<Job> {
     let smallest = settings.smallest_samples();
     let mut jobs = Vec::new();
     for episode in 0..settings.episodes {
-        for method in Method::BOTH {
-            for &samples in &settings.samples {
+        for &method in methods {
+            let settings_of_sweeps = settings
+                .samples
+                .iter()
+                .map(|&k| (k, 0))
+                .chain(settings.moving_obstacles.iter().map(|&n| (smallest, n)));
+            for (samples, moving) in settings_of_sweeps {
                 jobs.push(Job {
                     samples,
-                    moving: 0,
-                    episode,
-                    method,
-                });
-            }
-            for &moving in &settings.moving_obstacles {
-                jobs.push(Job {
-                    samples: smallest,
                     moving,
                     episode,
                     method,
+                    planner_samples: samples,
                 });
             }
         }
     }
     jobs.sort();
     jobs.dedup();
-    let done = AtomicUsize::new(0);
-    let total = jobs.len();
-    progress(0, total);
-    let results: Vec<(EpisodeResult, Vec<[Real; 2]>)> = jobs
-        .par_iter()
+    jobs
+}
+
+/// Runs `jobs` in parallel; `progress(done, total)` after every episode, counting from
+/// `done`.
+fn run_jobs<E: Env>(
+    jobs: &[Job],
+    make_env: &impl EnvFactory<E>,
+    mppi: &MppiConfig,
+    models: &Models<'_>,
+    (done, total): (&AtomicUsize, usize),
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Vec<Driven>, LearnError> {
+    jobs.par_iter()
         .map(|&job| {
-            let r = run_job(job, &make_env, mppi, model);
+            let r = run_job(job, make_env, mppi, models);
             progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
             r
         })
-        .collect::<Result<_, _>>()?;
+        .collect()
+}
 
-    let trajectories = Method::BOTH
+/// The compute-matched K: the best learned method and MPPI timed one episode at a time
+/// (no contention) on the first map at the smallest K, then MPPI on the first map at
+/// doubling K until a step takes longer than the learned method's; the largest K that
+/// did not.
+fn compute_match<E: Env>(
+    settings: &EvalSettings,
+    make_env: &impl EnvFactory<E>,
+    mppi: &MppiConfig,
+    models: &Models<'_>,
+) -> Result<ComputeMatch, LearnError> {
+    let smallest = settings.smallest_samples();
+    let method = models.best();
+    let time = |method, planner_samples| -> Result<f64, LearnError> {
+        let job = Job {
+            samples: smallest,
+            moving: 0,
+            episode: 0,
+            method,
+            planner_samples,
+        };
+        let (r, _) = run_job(job, make_env, mppi, models)?;
+        Ok(r.inference_ms + r.mppi_ms)
+    };
+    let method_ms = time(method, smallest)?;
+    let (mut samples, mut mppi_ms) = (smallest, time(Method::Mppi, smallest)?);
+    while samples < MAX_MATCHED_SAMPLES {
+        let ms = time(Method::Mppi, samples * 2)?;
+        if ms > method_ms {
+            break;
+        }
+        (samples, mppi_ms) = (samples * 2, ms);
+    }
+    Ok(ComputeMatch {
+        method,
+        method_ms,
+        samples,
+        mppi_ms,
+    })
+}
+
+/// The most samples the compute-matched MPPI is given.
+const MAX_MATCHED_SAMPLES: usize = 1 << 17;
+
+/// Runs the evaluation of every method `models` allow; `progress(done, total)` after
+/// every episode.
+pub fn evaluate<E: Env>(
+    settings: &EvalSettings,
+    mppi: &MppiConfig,
+    models: &Models<'_>,
+    make_env: impl EnvFactory<E>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Evaluation, LearnError> {
+    settings.validate()?;
+    let smallest = settings.smallest_samples();
+    let methods = models.methods();
+    let swept: Vec<Method> = methods
+        .iter()
+        .copied()
+        .filter(|&m| m != Method::MppiMatched)
+        .collect();
+    let jobs = jobs_of(settings, &swept);
+    let total = jobs.len() + settings.episodes;
+    let done = AtomicUsize::new(0);
+    progress(0, total);
+    let mut results = run_jobs(&jobs, &make_env, mppi, models, (&done, total), progress)?;
+    let compute_match = compute_match(settings, &make_env, mppi, models)?;
+    let matched: Vec<Job> = (0..settings.episodes)
+        .map(|episode| Job {
+            samples: smallest,
+            moving: 0,
+            episode,
+            method: Method::MppiMatched,
+            planner_samples: compute_match.samples,
+        })
+        .collect();
+    results.extend(run_jobs(
+        &matched,
+        &make_env,
+        mppi,
+        models,
+        (&done, total),
+        progress,
+    )?);
+
+    let trajectories = swept
         .iter()
         .filter_map(|&m| {
             results
@@ -374,27 +688,31 @@ pub fn evaluate<E: Env>(
         samples: largest,
         ..mppi.clone()
     };
-    let (examples, _) = collect_map(EVALUATION_SEED_BASE, &record_config, &|seed| {
+    let examples = collect_map(EVALUATION_SEED_BASE, &record_config, None, &|seed| {
         make_env(seed, 0)
-    })?;
+    })?
+    .examples;
+    let model = models.teacher.unwrap_or(models.study);
     let c = &model.card.model;
     let step = 20.min(examples.len().saturating_sub(1));
     let (kf, hm) = (c.history * c.feature_dim, c.horizon * c.control_dim);
     let bounds = make_env(EVALUATION_SEED_BASE, 0)?
         .dynamics()
         .control_bounds();
-    let predicted = TransformerWarmStart::new(model, bounds)?
+    let predicted = TransformerWarmStart::new(model, bounds, Proposal::Replace)?
         .plan_for(&examples.features[step * kf..(step + 1) * kf])
         .to_vec();
     let mut episodes: Vec<EpisodeResult> = results.into_iter().map(|(r, _)| r).collect();
     episodes.sort_by_key(|r| (r.samples, r.moving_obstacles, r.episode, r.method));
     Ok(Evaluation {
         settings: settings.clone(),
+        methods,
         episodes,
         trajectories,
         predicted,
         mppi_plan: examples.plans[step * hm..(step + 1) * hm].to_vec(),
         predicted_step: step,
         control_dim: c.control_dim,
+        compute_match,
     })
 }

@@ -420,12 +420,17 @@ impl Transformer {
     }
 }
 
-/// The Huber loss (δ = 1), mean over elements.
-pub fn huber_loss(prediction: &Tensor, target: &Tensor) -> Result<Tensor> {
+/// The Huber (smooth-L1) loss, mean over elements: q²/(2δ) + (|e| − q) with
+/// q = min(|e|, δ). δ = 1 is the study's (½·MSE on targets scaled to [0, 1], so the
+/// model learns the conditional mean); δ = 0 is L1 (the conditional median).
+pub fn huber_loss(prediction: &Tensor, target: &Tensor, delta: f32) -> Result<Tensor> {
     let abs = (prediction - target)?.abs()?;
-    let quadratic = abs.clamp(0.0f32, 1.0f32)?;
+    if delta == 0.0 {
+        return abs.mean_all();
+    }
+    let quadratic = abs.clamp(0.0f32, delta)?;
     let linear = (&abs - &quadratic)?;
-    ((quadratic.sqr()? * 0.5)? + linear)?.mean_all()
+    ((quadratic.sqr()? * (0.5 / delta as f64))? + linear)?.mean_all()
 }
 
 /// The decoder input for targets `plans` (B × H × m): a zero start token, then the

@@ -16,16 +16,58 @@ pub use crate::collect::CollectSettings;
 use crate::eval::EvalSettings;
 use crate::train::TrainSettings;
 
-/// A profile's settings for one task: all three sections are required.
+/// A profile's settings for one task: `collect`, `train` and `eval` are required;
+/// `teacher` adds the strong teacher's dataset and model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct TaskProfile {
-    /// Data collection.
+    /// Data collection (the study's: the labels are the collecting MPPI's plans).
     pub collect: CollectSettings,
-    /// The model and its training.
+    /// The study's model and its training.
     pub train: TrainSettings,
     /// The evaluation.
     pub eval: EvalSettings,
+    /// The teacher's dataset (its `collect.teacher` is required) and model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<TeacherProfile>,
+}
+
+/// The learned warm start trained on a strong offline teacher's plans.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TeacherProfile {
+    /// Its data collection, with the teacher.
+    pub collect: CollectSettings,
+    /// Its model and training.
+    pub train: TrainSettings,
+}
+
+impl TaskProfile {
+    /// The collection settings: the teacher's with `teacher`, else the study's.
+    pub fn collect_settings(&self, teacher: bool) -> Result<&CollectSettings, LearnError> {
+        match (teacher, &self.teacher) {
+            (false, _) => Ok(&self.collect),
+            (true, Some(t)) => Ok(&t.collect),
+            (true, None) => Err(no_teacher()),
+        }
+    }
+
+    /// The training settings for a dataset collected with or without a teacher.
+    pub fn train_settings(&self, teacher: bool) -> Result<&TrainSettings, LearnError> {
+        match (teacher, &self.teacher) {
+            (false, _) => Ok(&self.train),
+            (true, Some(t)) => Ok(&t.train),
+            (true, None) => Err(no_teacher()),
+        }
+    }
+}
+
+fn no_teacher() -> LearnError {
+    LearnError::InvalidConfig {
+        field: "teacher".into(),
+        reason: "the profile has no `[TASK.teacher.collect]` / `[TASK.teacher.train]` section"
+            .into(),
+    }
 }
 
 /// An experiment profile: settings per task, each under the task's registry name
@@ -90,6 +132,26 @@ impl Profile {
             task.collect.validate()?;
             task.train.validate()?;
             task.eval.validate()?;
+            if task.collect.teacher.is_some() {
+                return Err(LearnError::InvalidConfig {
+                    field: format!("{name}.collect.teacher"),
+                    reason: "the study's collection has no teacher; the teacher's dataset is \
+                             `[TASK.teacher.collect]` with `[TASK.teacher.collect.teacher]`"
+                        .into(),
+                });
+            }
+            if let Some(t) = &task.teacher {
+                t.collect.validate()?;
+                t.train.validate()?;
+                if t.collect.teacher.is_none() {
+                    return Err(LearnError::InvalidConfig {
+                        field: format!("{name}.teacher.collect.teacher"),
+                        reason: "is required: the teacher's samples, iterations, temperature \
+                                 and repeat_every"
+                            .into(),
+                    });
+                }
+            }
         }
         Ok(profile)
     }

@@ -24,7 +24,7 @@ use crate::files::{
 use crate::model::{Transformer, TransformerConfig, huber_loss, shift_right};
 
 /// Version of the model folder's format.
-pub const MODEL_FORMAT_VERSION: u32 = 2;
+pub const MODEL_FORMAT_VERSION: u32 = 3;
 /// The best weights.
 pub const WEIGHTS: &str = "model.safetensors";
 /// The model's config and results.
@@ -86,6 +86,9 @@ pub struct TrainSettings {
     pub patience: usize,
     /// Seed of the initial weights, the shuffling and the dropout masks.
     pub seed: u64,
+    /// δ of the loss ([`huber_loss`]) on the [0, 1]-scaled targets: 1 is the study's
+    /// (the conditional mean), 0 is L1 (the median, which keeps plans on their bounds).
+    pub huber_delta: f32,
 }
 
 impl Default for TrainSettings {
@@ -103,6 +106,7 @@ impl Default for TrainSettings {
             epochs: 80,
             patience: 15,
             seed: 0,
+            huber_delta: 1.0,
         }
     }
 }
@@ -127,6 +131,12 @@ impl TrainSettings {
                 "patience",
                 "must be at least 1 (epochs without a better validation loss before stopping)"
                     .into(),
+            );
+        }
+        if !(self.huber_delta.is_finite() && self.huber_delta >= 0.0) {
+            return bad(
+                "huber_delta",
+                format!("must be finite and ≥ 0, got {}", self.huber_delta),
             );
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
@@ -416,7 +426,12 @@ fn normalised_split(data: &Dataset, rows: &[usize], n: &Normalisers) -> candle_c
 }
 
 /// Mean loss over `split` in evaluation mode, in batches.
-fn evaluate(model: &Transformer, split: &Split, batch: usize) -> candle_core::Result<f64> {
+fn evaluate(
+    model: &Transformer,
+    split: &Split,
+    batch: usize,
+    delta: f32,
+) -> candle_core::Result<f64> {
     let n = split.src.dim(0)?;
     let mut total = 0.0;
     for start in (0..n).step_by(batch) {
@@ -424,16 +439,16 @@ fn evaluate(model: &Transformer, split: &Split, batch: usize) -> candle_core::Re
         let src = split.src.narrow(0, start, len)?;
         let tgt = split.tgt.narrow(0, start, len)?;
         let out = model.forward(&src, &shift_right(&tgt)?, &mut None)?;
-        total += huber_loss(&out, &tgt)?.to_scalar::<f32>()? as f64 * len as f64;
+        total += huber_loss(&out, &tgt, delta)?.to_scalar::<f32>()? as f64 * len as f64;
     }
     Ok(total / n.max(1) as f64)
 }
 
 /// Validation loss of predicting, for every output element, its training mean.
-fn mean_baseline(train: &Split, validation: &Split) -> candle_core::Result<f64> {
+fn mean_baseline(train: &Split, validation: &Split, delta: f32) -> candle_core::Result<f64> {
     let mean = train.tgt.mean_keepdim(0)?;
     let prediction = mean.broadcast_as(validation.tgt.shape())?.contiguous()?;
-    Ok(huber_loss(&prediction, &validation.tgt)?.to_scalar::<f32>()? as f64)
+    Ok(huber_loss(&prediction, &validation.tgt, delta)?.to_scalar::<f32>()? as f64)
 }
 
 fn write_history(out: &Path, history: &[EpochReport]) -> Result<(), LearnError> {
@@ -507,17 +522,17 @@ fn train_pass(
     adam: &mut Adam,
     split: &Split,
     order: &[u32],
-    batch_size: usize,
+    settings: &TrainSettings,
     dropout_rng: &mut Option<Stream>,
 ) -> Result<f64, LearnError> {
-    let mut total = 0.0;
-    for chunk in order.chunks(batch_size) {
+    let (mut total, delta) = (0.0, settings.huber_delta);
+    for chunk in order.chunks(settings.batch_size) {
         let index = Tensor::from_slice(chunk, chunk.len(), &Device::Cpu).map_err(compute)?;
         let mut step = || -> candle_core::Result<f64> {
             let src = split.src.index_select(&index, 0)?;
             let tgt = split.tgt.index_select(&index, 0)?;
             let out = model.forward(&src, &shift_right(&tgt)?, dropout_rng)?;
-            let loss = huber_loss(&out, &tgt)?;
+            let loss = huber_loss(&out, &tgt, delta)?;
             adam.update(&loss)?;
             Ok(loss.to_scalar::<f32>()? as f64)
         };
@@ -563,7 +578,8 @@ pub fn train_with_hook(
     let train_split = normalised_split(data, &train_rows, &normalisers).map_err(compute)?;
     let validation_split =
         normalised_split(data, &validation_rows, &normalisers).map_err(compute)?;
-    let baseline = mean_baseline(&train_split, &validation_split).map_err(compute)?;
+    let baseline =
+        mean_baseline(&train_split, &validation_split, settings.huber_delta).map_err(compute)?;
 
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
@@ -613,10 +629,11 @@ pub fn train_with_hook(
             &mut adam,
             &train_split,
             &order,
-            settings.batch_size,
+            settings,
             &mut dropout_rng,
         )?;
-        let validation_loss = evaluate(&model, &validation_split, 512).map_err(compute)?;
+        let validation_loss =
+            evaluate(&model, &validation_split, 512, settings.huber_delta).map_err(compute)?;
         if !(train_loss.is_finite() && validation_loss.is_finite()) {
             return Err(LearnError::InvalidConfig {
                 field: "train.learning_rate".into(),

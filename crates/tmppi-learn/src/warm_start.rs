@@ -1,13 +1,19 @@
 //! The learned warm start and TransformerMPPI.
 //!
 //! At each control step: append the task's feature vector to the history, normalise
-//! it, predict the H × m mean autoregressively, map it back with the inverse quantile
-//! transform, clamp it to the control bounds, and let one MPPI iteration refine it.
+//! it, predict the H × m plan autoregressively, map it back with the inverse quantile
+//! transform and clamp it to the control bounds. Then, as [`Proposal`] says, either the
+//! plan is the mean one MPPI iteration refines (the study's TransformerMPPI), or it is a
+//! candidate beside MPPI's own warm start: MPPI's previous plan, that plan shifted, and
+//! the learned plan are rolled out without noise, MPPI samples around the cheapest, and
+//! all three stay among the samples, so the step is never worse than MPPI's own seed.
 
 use std::time::{Duration, Instant};
 
+use serde::{Deserialize, Serialize};
 use tmppi::{
-    ControlBounds, Controller, Dynamics, Mppi, MppiConfig, Real, Solution, StateError, WarmStart,
+    ControlBounds, Controller, Dynamics, Mppi, MppiConfig, Real, Shift, Solution, StateError,
+    WarmStart,
 };
 use tmppi_envs::episode::{Env, Policy};
 
@@ -17,9 +23,23 @@ use crate::history::FeatureHistory;
 use crate::infer::FastPredictor;
 use crate::train::TrainedModel;
 
+/// How the learned plan enters MPPI.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Proposal {
+    /// The learned plan replaces MPPI's warm start as the mean (the study's).
+    Replace,
+    /// The learned plan is a candidate beside MPPI's previous plan and that plan
+    /// shifted; MPPI samples around the cheapest of the three.
+    Candidate,
+}
+
 /// The transformer as a [`WarmStart`]: features → normalise → predict →
 /// inverse-normalise → clamp to the bounds.
 pub struct TransformerWarmStart {
+    proposal: Proposal,
+    /// With [`Proposal::Candidate`]: the previous plan shifted, then the learned plan.
+    candidates: Vec<Real>,
     predictor: FastPredictor,
     normalisers: Normalisers,
     history: FeatureHistory,
@@ -30,8 +50,13 @@ pub struct TransformerWarmStart {
 }
 
 impl TransformerWarmStart {
-    /// The warm start of a trained model for controls within `bounds`.
-    pub fn new(model: &TrainedModel, bounds: ControlBounds) -> Result<Self, LearnError> {
+    /// The warm start of a trained model for controls within `bounds`, its plan used as
+    /// `proposal` says.
+    pub fn new(
+        model: &TrainedModel,
+        bounds: ControlBounds,
+        proposal: Proposal,
+    ) -> Result<Self, LearnError> {
         let c = &model.card.model;
         if bounds.dim() != c.control_dim {
             return Err(LearnError::Mismatch {
@@ -41,7 +66,13 @@ impl TransformerWarmStart {
                 requested: bounds.dim().to_string(),
             });
         }
+        let hm = c.horizon * c.control_dim;
         Ok(Self {
+            proposal,
+            candidates: match proposal {
+                Proposal::Replace => Vec::new(),
+                Proposal::Candidate => vec![0.0; 2 * hm],
+            },
             predictor: FastPredictor::new(&model.transformer)?,
             normalisers: model.normalisers.clone(),
             history: FeatureHistory::new(c.history, c.feature_dim),
@@ -91,15 +122,32 @@ impl TransformerWarmStart {
 }
 
 impl WarmStart for TransformerWarmStart {
-    fn propose(&mut self, _state: &[Real], _previous: &[Real], _m: usize, mean: &mut [Real]) {
+    fn propose(&mut self, _state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
         let started = Instant::now();
         self.source.copy_from_slice(self.history.window());
-        mean.copy_from_slice(self.run_pipeline());
+        self.run_pipeline();
+        match self.proposal {
+            Proposal::Replace => mean.copy_from_slice(&self.prediction),
+            Proposal::Candidate => {
+                mean.copy_from_slice(previous);
+                let (shifted, learned) = self.candidates.split_at_mut(previous.len());
+                Shift.propose(&[], previous, m, shifted);
+                learned.copy_from_slice(&self.prediction);
+            }
+        }
         self.last_inference = started.elapsed();
     }
 
     fn reset(&mut self) {
         self.history.reset();
+    }
+
+    fn max_candidates(&self) -> usize {
+        self.candidates.len() / self.prediction.len()
+    }
+
+    fn candidates(&self) -> &[Real] {
+        &self.candidates
     }
 }
 
@@ -111,8 +159,14 @@ pub struct TransformerMppi<E: Env> {
 
 impl<E: Env> TransformerMppi<E> {
     /// TransformerMPPI for `env` with MPPI settings `config` (one iteration, as in the
-    /// study) and a trained model that must fit the task.
-    pub fn new(env: &E, config: MppiConfig, model: &TrainedModel) -> Result<Self, LearnError> {
+    /// study) and a trained model that must fit the task, its plan used as `proposal`
+    /// says.
+    pub fn new(
+        env: &E,
+        config: MppiConfig,
+        model: &TrainedModel,
+        proposal: Proposal,
+    ) -> Result<Self, LearnError> {
         let dynamics = env.dynamics();
         model.check_fits(
             env.name(),
@@ -120,7 +174,7 @@ impl<E: Env> TransformerMppi<E> {
             dynamics.control_dim(),
             config.horizon,
         )?;
-        let warm_start = TransformerWarmStart::new(model, dynamics.control_bounds())?;
+        let warm_start = TransformerWarmStart::new(model, dynamics.control_bounds(), proposal)?;
         let mppi = Mppi::new(
             config,
             dynamics,

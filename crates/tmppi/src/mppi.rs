@@ -86,6 +86,9 @@ pub struct Solution {
     pub collision_share: Real,
     /// Number of samples with a finite cost in the last iteration.
     pub finite_samples: usize,
+    /// The plan the step sampled around: 0 the warm start's mean, i ≥ 1 its i-th
+    /// candidate ([`WarmStart::candidates`]), the cheapest without noise.
+    pub chosen_candidate: usize,
     /// Wall-clock time of the whole planning step.
     pub planning_time: Duration,
 }
@@ -101,6 +104,7 @@ impl Solution {
             effective_sample_size: 0.0,
             collision_share: 0.0,
             finite_samples: 0,
+            chosen_candidate: 0,
             planning_time: Duration::ZERO,
         }
     }
@@ -142,6 +146,10 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     state: Vec<Real>,
     /// U of the current iteration, H × m.
     mean: Vec<Real>,
+    /// The warm start's mean and candidates, clamped, H × m each (empty for a warm start
+    /// without candidates), and how many of them the current step scores.
+    pinned: Vec<Real>,
+    pinned_count: usize,
     /// The clamped samples V in blocks of `LANES`: block b holds H × m lane vectors, entry
     /// (b, t·m + i, l) being control i at step t of sample b·LANES + l.
     samples: Vec<Lanes>,
@@ -217,6 +225,8 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             step: 0,
             state: vec![0.0; n],
             mean: vec![0.0; hm],
+            pinned: Vec::new(),
+            pinned_count: 0,
             samples: vec![[0.0; LANES]; lane_blocks * hm],
             costs: vec![0.0; padded],
             collided: vec![false; padded],
@@ -287,7 +297,14 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     /// Replaces the warm start (e.g. with a learned one). The config's `warm_start`
     /// field is then ignored.
     pub fn with_warm_start<V: WarmStart>(self, warm_start: V) -> Mppi<D, C, V> {
+        let candidates = warm_start.max_candidates().min(crate::MAX_CANDIDATES);
+        let pinned = match candidates {
+            0 => Vec::new(),
+            c => vec![0.0; (1 + c) * self.mean.len()],
+        };
         Mppi {
+            pinned,
+            pinned_count: 0,
             config: self.config,
             dynamics: self.dynamics,
             cost: self.cost,
@@ -422,11 +439,14 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
 
     /// Samples, rolls out and weights once around `self.mean`; returns whether any
     /// sample had a finite cost (then `solution.plan` holds the new weighted mean).
-    fn iterate(&mut self, iteration: u64) -> bool {
-        let (m, n) = (self.control_dim, self.state_dim);
-        let hm = self.mean.len();
-        let blocks_per_chunk = self.config.chunk_size.div_ceil(LANES);
-        let rollout = Rollout {
+    /// What the rollouts of `iteration` read; the first iteration's first samples are the
+    /// pinned plans.
+    fn rollout(&self, iteration: u64) -> Rollout<'_, D, C> {
+        let pinned = match iteration {
+            0 => &self.pinned[..self.pinned_count * self.mean.len()],
+            _ => &[],
+        };
+        Rollout {
             dynamics: &self.dynamics,
             cost: &self.cost,
             bounds: &self.bounds,
@@ -434,18 +454,70 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             inverse_variance: &self.inverse_variance,
             control_cost: self.config.control_cost.then_some(self.config.temperature),
             mean: &self.mean,
+            pinned,
             state: &self.state,
             mean_samples: self.mean_samples,
             seed: self.seed,
             step: self.step,
             iteration,
-            control_dim: m,
-        };
-        self.samples
+            control_dim: self.control_dim,
+        }
+    }
+
+    /// Scores the warm start's mean and candidates without noise and makes the cheapest
+    /// the mean (ties and non-finite costs keep the earlier one); returns its index.
+    fn choose_candidate(&mut self) -> usize {
+        let hm = self.mean.len();
+        self.pinned_count = 0;
+        if self.pinned.is_empty() {
+            return 0;
+        }
+        let offered = self.warm_start.candidates();
+        let rows = 1 + (offered.len() / hm).min(self.pinned.len() / hm - 1);
+        self.pinned[..hm].copy_from_slice(&self.mean);
+        self.pinned[hm..rows * hm].copy_from_slice(&offered[..(rows - 1) * hm]);
+        for row in self.pinned[..rows * hm].chunks_exact_mut(hm) {
+            self.bounds.clamp(row);
+        }
+        self.pinned_count = rows;
+        // One block of samples holds them all; its buffers are free until `iterate`.
+        let (mut v, mut scratch) = (
+            std::mem::take(&mut self.samples),
+            std::mem::take(&mut self.rollout_states),
+        );
+        let (costs, _) = self
+            .rollout(0)
+            .block(0, &mut v[..hm], &mut scratch[..2 * self.state_dim]);
+        (self.samples, self.rollout_states) = (v, scratch);
+        let mut best = 0;
+        for (i, &c) in costs.iter().enumerate().take(rows) {
+            if c.is_finite() && (!costs[best].is_finite() || c < costs[best]) {
+                best = i;
+            }
+        }
+        if best != 0 {
+            self.mean
+                .copy_from_slice(&self.pinned[best * hm..(best + 1) * hm]);
+        }
+        best
+    }
+
+    fn iterate(&mut self, iteration: u64) -> bool {
+        let n = self.state_dim;
+        let hm = self.mean.len();
+        let blocks_per_chunk = self.config.chunk_size.div_ceil(LANES);
+        let (mut samples, mut costs, mut collided, mut states) = (
+            std::mem::take(&mut self.samples),
+            std::mem::take(&mut self.costs),
+            std::mem::take(&mut self.collided),
+            std::mem::take(&mut self.rollout_states),
+        );
+        let rollout = self.rollout(iteration);
+        samples
             .par_chunks_mut(blocks_per_chunk * hm)
-            .zip(self.costs.par_chunks_mut(blocks_per_chunk * LANES))
-            .zip(self.collided.par_chunks_mut(blocks_per_chunk * LANES))
-            .zip(self.rollout_states.par_chunks_mut(blocks_per_chunk * 2 * n))
+            .zip(costs.par_chunks_mut(blocks_per_chunk * LANES))
+            .zip(collided.par_chunks_mut(blocks_per_chunk * LANES))
+            .zip(states.par_chunks_mut(blocks_per_chunk * 2 * n))
             .enumerate()
             .for_each(|(c, (((samples, costs), collided), states))| {
                 for (b, (((v, cost), hit), scratch)) in samples
@@ -458,6 +530,9 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
                     (*cost, *hit) = rollout.block((c * blocks_per_chunk + b) * LANES, v, scratch);
                 }
             });
+        (self.samples, self.costs, self.collided, self.rollout_states) =
+            (samples, costs, collided, states);
+        let m = self.control_dim;
 
         let k = self.config.samples;
         let stats = softmax_weights(
@@ -540,6 +615,8 @@ struct Rollout<'a, D, C> {
     /// λ, when the control-cost term is on.
     control_cost: Option<Real>,
     mean: &'a [Real],
+    /// Plans (H × m each) that replace the first samples, without noise.
+    pinned: &'a [Real],
     state: &'a [Real],
     mean_samples: usize,
     seed: u64,
@@ -583,6 +660,14 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
                     // min and one max per lane.
                     let centre = around_mean[l] * mean;
                     u[l] = (centre + sigma * u[l]).clamp(lo, hi);
+                }
+            }
+        }
+        if first * v.len() < self.pinned.len() {
+            let rows = self.pinned.chunks_exact(v.len()).skip(first).take(LANES);
+            for (l, row) in rows.enumerate() {
+                for (u, &x) in v.iter_mut().zip(row) {
+                    u[l] = x;
                 }
             }
         }
@@ -642,6 +727,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Controller for Mppi<D, C, W> {
             self.mean.copy_from_slice(&self.solution.plan);
             status = Status::WarmStartRejected;
         }
+        self.solution.chosen_candidate = self.choose_candidate();
         for iteration in 0..self.config.iterations {
             if iteration > 0 {
                 self.mean.copy_from_slice(&self.solution.plan);

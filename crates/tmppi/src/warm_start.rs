@@ -13,7 +13,26 @@ pub trait WarmStart: Send {
 
     /// Forgets any episode state (called by the controller's `reset`).
     fn reset(&mut self) {}
+
+    /// The most plans [`WarmStart::candidates`] ever offers (at most
+    /// [`MAX_CANDIDATES`]); read once, when the planner takes this warm start, to size
+    /// its buffers. 0 (the default): the mean is used as proposed.
+    fn max_candidates(&self) -> usize {
+        0
+    }
+
+    /// Further whole plans offered after [`WarmStart::propose`], each H × m, one after
+    /// the other (empty by default). The planner rolls the mean and each candidate out
+    /// without noise, samples around the cheapest, and keeps all of them among the first
+    /// iteration's samples, so the step's best sample is never worse than any of them.
+    fn candidates(&self) -> &[Real] {
+        &[]
+    }
 }
+
+/// The most candidate plans a warm start may offer: the mean and the candidates are
+/// scored together in one block of [`crate::LANES`] samples.
+pub const MAX_CANDIDATES: usize = crate::LANES - 1;
 
 impl<W: WarmStart + ?Sized> WarmStart for Box<W> {
     fn propose(&mut self, state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
@@ -21,6 +40,12 @@ impl<W: WarmStart + ?Sized> WarmStart for Box<W> {
     }
     fn reset(&mut self) {
         (**self).reset();
+    }
+    fn max_candidates(&self) -> usize {
+        (**self).max_candidates()
+    }
+    fn candidates(&self) -> &[Real] {
+        (**self).candidates()
     }
 }
 
@@ -36,6 +61,13 @@ pub struct Shift;
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Zero;
 
+/// The last plan as it is, with the last plan shifted ([`Shift`]) offered as a
+/// candidate: the planner samples around whichever is cheaper.
+#[derive(Debug, Clone, Default)]
+pub struct PreviousOrShift {
+    shifted: Vec<Real>,
+}
+
 impl WarmStart for Previous {
     fn propose(&mut self, _: &[Real], previous: &[Real], _: usize, mean: &mut [Real]) {
         mean.copy_from_slice(previous);
@@ -47,6 +79,20 @@ impl WarmStart for Shift {
         let n = previous.len();
         mean[..n - m].copy_from_slice(&previous[m..]);
         mean[n - m..].copy_from_slice(&previous[n - m..]);
+    }
+}
+
+impl WarmStart for PreviousOrShift {
+    fn propose(&mut self, _: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
+        mean.copy_from_slice(previous);
+        self.shifted.resize(previous.len(), 0.0);
+        Shift.propose(&[], previous, m, &mut self.shifted);
+    }
+    fn max_candidates(&self) -> usize {
+        1
+    }
+    fn candidates(&self) -> &[Real] {
+        &self.shifted
     }
 }
 

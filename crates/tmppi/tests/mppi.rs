@@ -232,6 +232,73 @@ fn a_non_finite_warm_start_is_rejected() {
     assert!(s.plan.iter().all(|v| v.is_finite()));
 }
 
+/// Proposes `mean` and offers `candidate` besides it.
+struct WithCandidate {
+    mean: Vec<Real>,
+    candidate: Vec<Real>,
+}
+
+impl WarmStart for WithCandidate {
+    fn propose(&mut self, _: &[Real], _: &[Real], _: usize, mean: &mut [Real]) {
+        mean.copy_from_slice(&self.mean);
+    }
+    fn max_candidates(&self) -> usize {
+        1
+    }
+    fn candidates(&self) -> &[Real] {
+        &self.candidate
+    }
+}
+
+/// The noise-free cost of `plan` from `x`, computed with the scalar trait methods.
+fn plan_cost(x: [Real; 3], plan: &[Real]) -> Real {
+    let (mut x, cost) = (x, Discs::new());
+    let mut total = 0.0;
+    for (t, u) in plan.chunks_exact(2).enumerate() {
+        unicycle_step(&mut x, u);
+        total += cost.stage(&x, u, t);
+    }
+    total
+}
+
+#[test]
+fn the_cheaper_of_mean_and_candidate_is_sampled_around_and_both_are_samples() {
+    let x = [-9.0, -9.0, std::f32::consts::FRAC_PI_4];
+    // Towards the goal at full speed, against standing still turned away.
+    let good: Vec<Real> = [2.0, 0.0].repeat(20);
+    let bad: Vec<Real> = [0.0, 1.0].repeat(20);
+    let (good_cost, bad_cost) = (plan_cost(x, &good), plan_cost(x, &bad));
+    assert!(good_cost < bad_cost);
+    let hm = 40;
+    for (mean, candidate, chosen) in [(&bad, &good, 1), (&good, &bad, 0)] {
+        let config = MppiConfig {
+            samples: 50,
+            ..Default::default()
+        };
+        let mut mppi = Mppi::new(config, Unicycle, Discs::new())
+            .unwrap()
+            .with_warm_start(WithCandidate {
+                mean: mean.clone(),
+                candidate: candidate.clone(),
+            });
+        mppi.reset(3);
+        mppi.command(&x).unwrap();
+        let s = mppi.solution();
+        assert_eq!(s.chosen_candidate, chosen);
+        assert_eq!(mppi.mean(), &good[..], "sampled around the cheaper plan");
+        // Samples 0 and 1 are the mean and the candidate, without noise, scored as the
+        // scalar path scores them.
+        let mut v = vec![0.0; hm];
+        for (k, plan) in [(0, mean), (1, candidate)] {
+            mppi.sample(k, &mut v);
+            assert_eq!(&v, plan);
+            let expected = plan_cost(x, plan);
+            assert!((mppi.costs()[k] - expected).abs() <= 1e-3 * expected.abs());
+        }
+        assert!(s.min_cost <= good_cost * (1.0 + 1e-6));
+    }
+}
+
 #[test]
 fn pure_noise_share_is_centred_on_zero() {
     let config = MppiConfig {

@@ -8,7 +8,7 @@ use tmppi::MppiConfig;
 use tmppi_envs::episode::Env;
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_learn::LearnError;
-use tmppi_learn::collect::{CollectRequest, collect};
+use tmppi_learn::collect::{CollectRequest, TeacherSettings, collect, collect_map};
 use tmppi_learn::dataset::{
     Dataset, Manifest, NORMALISERS, Normalisers, VALIDATION_SHARE, validation_maps,
 };
@@ -27,6 +27,7 @@ fn request(stop_after_shards: Option<usize>) -> CollectRequest {
             maps: 5,
             samples: 16,
             maps_per_shard: 2,
+            teacher: None,
         },
         mppi,
         task_config: serde_json::to_value(NavConfig::default()).unwrap(),
@@ -134,6 +135,66 @@ fn a_resumed_collection_equals_an_uninterrupted_one() {
     assert!(err.contains("134"), "{err}");
     std::fs::remove_dir_all(&whole).unwrap();
     std::fs::remove_dir_all(&parts).unwrap();
+}
+
+#[test]
+fn a_teacher_labels_the_states_the_collecting_mppi_visits() {
+    let out = scratch("collect-teacher");
+    let mut req = request(None);
+    req.settings.teacher = Some(TeacherSettings {
+        samples: 128,
+        iterations: 2,
+        temperature: 1.0,
+        repeat_every: 2,
+    });
+    let manifest = run(&out, &req).unwrap();
+    let teacher = manifest.teacher.clone().expect("the teacher is recorded");
+    assert_eq!((teacher.samples, teacher.iterations), (128, 2));
+    let data = Dataset::open(&out).unwrap();
+    // The driver is the same: the states (features) are those of the study's collection;
+    // the labels are the teacher's, not the driver's plans.
+    let make = |seed| NavEnv::new(NavConfig::default(), seed);
+    let seed = manifest.map_seeds[0];
+    let driver = collect_map(seed, &manifest.mppi, None, &make).unwrap();
+    let taught = collect_map(seed, &manifest.mppi, Some((&teacher, true)), &make).unwrap();
+    assert_eq!(driver.examples.features, taught.examples.features);
+    assert_ne!(driver.examples.plans, taught.examples.plans);
+    let rows = driver.examples.len();
+    assert_eq!(
+        data.examples.features[..driver.examples.features.len()],
+        driver.examples.features[..]
+    );
+    assert_eq!(
+        data.examples.plans[..taught.examples.plans.len()],
+        taught.examples.plans[..]
+    );
+    // Every label is counted; maps 0, 2 and 4 are labelled twice.
+    let stats = taught.teacher.unwrap();
+    assert_eq!((stats.labels, stats.pairs), (rows, rows));
+    let labels: usize = manifest
+        .shards
+        .iter()
+        .map(|s| s.teacher.as_ref().unwrap().labels)
+        .sum();
+    assert_eq!(labels, data.examples.len());
+    let pairs: usize = manifest
+        .shards
+        .iter()
+        .map(|s| s.teacher.as_ref().unwrap().pairs)
+        .sum();
+    assert!(pairs > 0 && pairs < labels);
+    let share = stats.explainable_share().unwrap();
+    assert!(share < 1.0 && share > -1.0, "{share}");
+    // A teacher that cannot exist is refused before anything is written.
+    let mut bad = request(None);
+    bad.settings.teacher = Some(TeacherSettings {
+        samples: 0,
+        ..req.settings.teacher.clone().unwrap()
+    });
+    let err = run(&scratch("collect-bad-teacher"), &bad)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("collect.teacher.samples"), "{err}");
 }
 
 #[test]

@@ -17,7 +17,7 @@ use tmppi_learn::model::{Transformer, TransformerConfig, huber_loss, shift_right
 use tmppi_learn::train::{
     EpochReport, TrainSettings, TrainedModel, WritePoint, train, train_with_hook,
 };
-use tmppi_learn::warm_start::TransformerWarmStart;
+use tmppi_learn::warm_start::{Proposal, TransformerWarmStart};
 
 fn small_config() -> TransformerConfig {
     TransformerConfig {
@@ -125,15 +125,30 @@ fn oversized_models_and_zero_patience_are_refused() {
     };
     let err = settings.validate().unwrap_err().to_string();
     assert!(err.contains("train.patience"), "{err}");
+    let settings = TrainSettings {
+        huber_delta: -0.5,
+        ..TrainSettings::default()
+    };
+    let err = settings.validate().unwrap_err().to_string();
+    assert!(err.contains("train.huber_delta"), "{err}");
 }
 
 #[test]
 fn huber_loss_by_hand() {
     let p = Tensor::from_vec(vec![0.0f32, 0.5, 3.0, -2.0], (1, 2, 2), &Device::Cpu).unwrap();
     let t = Tensor::zeros((1, 2, 2), DType::F32, &Device::Cpu).unwrap();
-    let l = huber_loss(&p, &t).unwrap().to_scalar::<f32>().unwrap();
-    // 0, 0.125, 2.5, 1.5 → mean 1.03125
-    assert!((l - 1.03125).abs() < 1e-6, "{l}");
+    let loss = |delta| {
+        huber_loss(&p, &t, delta)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    };
+    // δ = 1: 0, 0.125, 2.5, 1.5 → mean 1.03125.
+    assert!((loss(1.0) - 1.03125).abs() < 1e-6);
+    // δ = 0.25: 0, 0.5 − 0.125, 3 − 0.125, 2 − 0.125 → mean 1.28125.
+    assert!((loss(0.25) - 1.28125).abs() < 1e-6);
+    // δ = 0 is L1: mean |e| = 1.375.
+    assert!((loss(0.0) - 1.375).abs() < 1e-6);
 }
 
 /// A fixed synthetic dataset with a learnable map: 20 "maps" of 60 examples, k = 3
@@ -152,6 +167,7 @@ fn tiny_dataset(dir: &Path) -> Dataset {
         horizon: h,
         control_dim: m,
         mppi: MppiConfig::default(),
+        teacher: None,
         task_config: serde_json::Value::Null,
         map_seeds: seeds.clone(),
         maps_per_shard: 10,
@@ -186,6 +202,7 @@ fn tiny_dataset(dir: &Path) -> Dataset {
             examples: ex.len(),
             successes: 0,
             sha256,
+            teacher: None,
         });
     }
     manifest.save(dir).unwrap();
@@ -211,6 +228,7 @@ fn tiny_settings(epochs: usize) -> TrainSettings {
         epochs,
         patience: 100,
         seed: 5,
+        huber_delta: 1.0,
     }
 }
 
@@ -264,7 +282,7 @@ fn training_learns_resumes_and_round_trips() {
 
     // The warm start: history → normalise → predict → inverse → clamp, as by hand.
     let bounds = ControlBounds::new(&[(-0.2, 0.9), (-0.5, 0.3)]);
-    let mut warm = TransformerWarmStart::new(&a, bounds.clone()).unwrap();
+    let mut warm = TransformerWarmStart::new(&a, bounds.clone(), Proposal::Replace).unwrap();
     let features = [0.3, -0.2, 0.5, 0.1, -0.7];
     warm.observe(&features);
     let mut mean = vec![0.0; 12];
@@ -283,7 +301,21 @@ fn training_learns_resumes_and_round_trips() {
     }
     bounds.clamp(&mut expected);
     assert_eq!(mean, expected);
-    assert!(TransformerWarmStart::new(&a, ControlBounds::unbounded(3)).is_err());
+    assert!(warm.candidates().is_empty());
+    assert!(TransformerWarmStart::new(&a, ControlBounds::unbounded(3), Proposal::Replace).is_err());
+
+    // As a candidate: the mean is the previous plan; the candidates are that plan shifted
+    // and the same learned plan.
+    let mut warm = TransformerWarmStart::new(&a, bounds.clone(), Proposal::Candidate).unwrap();
+    warm.observe(&features);
+    let previous: Vec<f32> = (0..12).map(|i| i as f32 * 0.01).collect();
+    warm.propose(&[], &previous, 2, &mut mean);
+    assert_eq!(mean, previous);
+    assert_eq!(warm.max_candidates(), 2);
+    let (shifted, learned) = warm.candidates().split_at(12);
+    assert_eq!(&shifted[..10], &previous[2..]);
+    assert_eq!(&shifted[10..], &previous[10..]);
+    assert_eq!(learned, &expected[..]);
 
     // Resumption: a run killed after any write of an epoch's write sequence (epoch 2
     // improves, so every point is reached) and run again equals an unbroken one, bit

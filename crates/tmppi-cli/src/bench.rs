@@ -6,16 +6,20 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use clap::ValueEnum;
-use tmppi::{Mppi, MppiConfig};
+use tmppi::{Dynamics, Mppi, MppiConfig};
 use tmppi_envs::episode::{Env, Policy, Progress};
 use tmppi_envs::nav2d::{self, NavConfig, NavCost, NavEnv};
 use tmppi_envs::obstacles::ReachableDiscs;
 use tmppi_envs::racing::{self, Circuit, RacingConfig, RacingCost, RacingEnv};
+use tmppi_envs::task::{TaskKind, TaskOptions, TaskVisitor};
 use tmppi_envs::track::Track;
+use tmppi_learn::HISTORY;
 use tmppi_learn::dataset::EVALUATION_SEED_BASE;
 use tmppi_learn::infer::benchmark;
 use tmppi_learn::model::TransformerConfig;
+use tmppi_learn::profile::Profile;
+
+use crate::Task;
 
 use crate::collect::print_stdout;
 use crate::files::{write_atomic, write_json};
@@ -26,23 +30,31 @@ const EXPORT_SAMPLES: usize = 256;
 /// The last closed-loop step that may be exported.
 const EXPORT_STEPS: usize = 60;
 
-/// Which problems to time.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum BenchTask {
-    /// Navigation, H = 20, K = 50 … 500.
-    Nav2d,
-    /// Racing, H = 25, K = 5000 … 10000.
-    Racing,
-    /// Both, and the transformer.
+/// What `tmppi bench` times.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BenchSelection {
+    /// Every registered task, and the transformers.
     All,
+    /// One task.
+    One(Task),
+}
+
+/// `all` or one task's name.
+pub fn parse_bench_task(text: &str) -> Result<BenchSelection, String> {
+    match text {
+        "all" => Ok(BenchSelection::All),
+        name => crate::parse_task(name).map(BenchSelection::One),
+    }
 }
 
 /// Options of `tmppi bench`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchArgs {
-    /// The problems.
-    #[arg(long, value_enum, default_value = "all")]
-    pub task: BenchTask,
+    /// `all` (every registered task, and the transformers of the built-in profiles) or
+    /// one registered task. Each task is timed at the quick profile's evaluated K (a
+    /// task the profile leaves out at its own default K).
+    #[arg(long, default_value = "all", value_parser = parse_bench_task)]
+    pub task: BenchSelection,
     /// Thread counts to time (default: 1 and 2).
     #[arg(long, value_delimiter = ',', value_parser = crate::parse_threads)]
     pub threads: Option<Vec<usize>>,
@@ -58,6 +70,7 @@ pub struct BenchArgs {
     pub export: Option<PathBuf>,
 }
 
+/// One timed setting.
 #[derive(serde::Serialize)]
 struct Row {
     problem: &'static str,
@@ -234,85 +247,122 @@ fn describe_racing(
     (fields, vec![(file, bytes)])
 }
 
+/// Times one registered task's planning step at `samples` (its default K without them)
+/// on each thread count, on the first evaluation map.
+struct TimeTask<'a> {
+    samples: Option<&'a [usize]>,
+    threads: &'a [usize],
+    steps: usize,
+}
+
+impl TaskVisitor for TimeTask<'_> {
+    type Output = Result<Vec<Row>>;
+
+    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Result<Vec<Row>> {
+        let make = || Ok(task.episode(EVALUATION_SEED_BASE, 0)?);
+        let samples = match self.samples {
+            Some(k) => k.to_vec(),
+            None => vec![make()?.default_mppi().samples],
+        };
+        let mut rows = Vec::new();
+        for &t in self.threads {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .context("thread pool")?;
+            for &k in &samples {
+                let (median, p90, horizon) =
+                    pool.install(|| time_planning(&make, k, self.steps))?;
+                let per = median * 1e6 / (k * horizon) as f64;
+                rows.push(Row {
+                    problem: T::NAME,
+                    samples: k,
+                    horizon,
+                    threads: t,
+                    median_ms: median,
+                    p90_ms: p90,
+                    ns_per_sample_step: per,
+                    core_ns_per_sample_step: per * t as f64,
+                });
+            }
+        }
+        Ok(rows)
+    }
+}
+
+/// The transformers a profile trains for a task (the study's, and the teacher's if it
+/// has one), sized for the task's features, horizon and controls.
+struct ProfileModels<'a> {
+    profile: &'a Profile,
+}
+
+impl TaskVisitor for ProfileModels<'_> {
+    type Output = Result<Vec<(String, TransformerConfig)>>;
+
+    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Self::Output {
+        let Ok(settings) = self.profile.task(T::NAME) else {
+            return Ok(Vec::new());
+        };
+        let env = task.episode(EVALUATION_SEED_BASE, 0)?;
+        let (horizon, m) = (env.default_mppi().horizon, env.dynamics().control_dim());
+        let name = |what: &str| format!("{} {} {what}", self.profile.name, T::NAME);
+        let mut models = vec![(
+            name("study"),
+            settings.train.model(env.feature_dim(), HISTORY, horizon, m),
+        )];
+        if let Some(t) = &settings.teacher {
+            let f = t.collect.features.dim(&env)?;
+            models.push((name("teacher"), t.train.model(f, HISTORY, horizon, m)));
+        }
+        Ok(models)
+    }
+}
+
 /// `tmppi bench`.
 pub fn run(args: &BenchArgs) -> Result<()> {
     let threads = args.threads.clone().unwrap_or_else(|| vec![1, 2]);
-    let mut rows = Vec::new();
-    // The lane field takes a while to build: only when racing is timed.
-    let circuit = (args.task != BenchTask::Nav2d).then(|| Arc::new(Circuit::new(Track::builtin())));
-    let seed = EVALUATION_SEED_BASE;
-    let nav = || Ok(NavEnv::new(NavConfig::default(), seed)?);
-    let racing = || {
-        let circuit = circuit.clone().expect("built when racing is timed");
-        Ok(RacingEnv::new(RacingConfig::default(), circuit, seed)?)
+    let tasks: Vec<Task> = match args.task {
+        BenchSelection::One(t) => vec![t],
+        BenchSelection::All => TaskKind::ALL.to_vec(),
     };
     if let Some(dir) = &args.export {
         claim_folder(dir, FolderKind::BenchExport)?;
-        if args.task != BenchTask::Racing {
-            export_step(nav()?, describe_nav, dir)?;
+        // The peers implement the study's two tasks.
+        let seed = EVALUATION_SEED_BASE;
+        if tasks.contains(&TaskKind::Nav2d) {
+            export_step(NavEnv::new(NavConfig::default(), seed)?, describe_nav, dir)?;
         }
-        if args.task != BenchTask::Nav2d {
-            export_step(racing()?, describe_racing, dir)?;
+        if tasks.contains(&TaskKind::Racing) {
+            let circuit = Arc::new(Circuit::new(Track::builtin()));
+            let env = RacingEnv::new(RacingConfig::default(), circuit, seed)?;
+            export_step(env, describe_racing, dir)?;
         }
     }
-    for &t in &threads {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build()
-            .context("thread pool")?;
-        let mut time = |problem: &'static str, samples: usize| -> Result<()> {
-            let (median, p90, horizon) = pool.install(|| match problem {
-                "nav2d" => time_planning(&nav, samples, args.steps),
-                _ => time_planning(&racing, samples, args.steps),
-            })?;
-            let per = median * 1e6 / (samples * horizon) as f64;
-            rows.push(Row {
-                problem,
-                samples,
-                horizon,
-                threads: t,
-                median_ms: median,
-                p90_ms: p90,
-                ns_per_sample_step: per,
-                core_ns_per_sample_step: per * t as f64,
-            });
-            Ok(())
+    let quick = Profile::resolve("quick")?;
+    let mut rows = Vec::new();
+    for &task in &tasks {
+        let visitor = TimeTask {
+            samples: quick
+                .task(task.name())
+                .ok()
+                .map(|p| p.eval.samples.as_slice()),
+            threads: &threads,
+            steps: args.steps,
         };
-        if args.task != BenchTask::Racing {
-            for k in [50, 100, 200, 300, 400, 500] {
-                time("nav2d", k)?;
-            }
-        }
-        if args.task != BenchTask::Nav2d {
-            for k in [5000, 6000, 7000, 8000, 9000, 10_000] {
-                time("racing", k)?;
-            }
-        }
+        rows.extend(task.visit(&TaskOptions::default(), visitor)??);
     }
 
-    // The transformer, batch 1, the hand-written path (single-threaded by design).
+    // The transformers, batch 1, the hand-written path (single-threaded by design).
     let mut inference = Vec::new();
-    if args.task == BenchTask::All {
-        for (name, d, layers, feature_dim, horizon) in [
-            ("quick nav2d", 128, 2, 33, 20),
-            ("quick racing", 128, 2, 134, 25),
-            ("study nav2d", 256, 3, 33, 20),
-            ("study racing", 256, 3, 134, 25),
-        ] {
-            let config = TransformerConfig {
-                d_model: d,
-                heads: 8,
-                encoder_layers: layers,
-                decoder_layers: layers,
-                feed_forward: 512,
-                dropout: 0.1,
-                feature_dim,
-                history: tmppi_learn::HISTORY,
-                horizon,
-                control_dim: 2,
-            };
-            inference
-                .push(serde_json::json!({ "model": name, "median_ms": benchmark(&config, 50)? }));
+    if args.task == BenchSelection::All {
+        for profile in [quick, Profile::resolve("paper")?] {
+            for &task in &tasks {
+                let visitor = ProfileModels { profile: &profile };
+                for (name, config) in task.visit(&TaskOptions::default(), visitor)?? {
+                    let median_ms = benchmark(&config, 50)?;
+                    inference.push(serde_json::json!({ "model": name, "median_ms": median_ms }));
+                }
+            }
         }
     }
 

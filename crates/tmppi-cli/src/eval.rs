@@ -953,16 +953,21 @@ fn report_figures(r: &mut String, figures: &[Figure]) {
 
 /// A line on a model for the report.
 fn describe_model(what: &str, model: &TrainedModel) -> String {
+    let c = &model.card;
+    let autoregressive = c.autoregressive_validation_loss.map_or(String::new(), |l| {
+        format!(", {l:.5} decoding autoregressively")
+    });
     format!(
-        "{what}: `{}` ({} encoder + {} decoder layers, d = {}, loss δ = {}, trained {} epochs, best validation loss {:.5} vs {:.5} for predicting the mean).",
+        "{what}: `{}` ({} encoder + {} decoder layers, d = {}, {:?} features, loss δ = {}, trained {} epochs; best validation loss {:.5} teacher-forced{autoregressive}, against {:.5} for predicting the mean).",
         model.dir.display(),
-        model.card.model.encoder_layers,
-        model.card.model.decoder_layers,
-        model.card.model.d_model,
-        model.card.training.huber_delta,
-        model.card.epochs_run,
-        model.card.best_validation_loss,
-        model.card.mean_baseline_loss,
+        c.model.encoder_layers,
+        c.model.decoder_layers,
+        c.model.d_model,
+        c.features,
+        c.training.huber_delta,
+        c.epochs_run,
+        c.best_validation_loss,
+        c.mean_baseline_loss,
     )
 }
 

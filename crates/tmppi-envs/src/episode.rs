@@ -22,6 +22,90 @@ pub enum Progress {
     Timeout,
 }
 
+/// Which feature vector the learned warm start sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FeatureLayout {
+    /// The study's: [state ‖ context] in absolute coordinates, obstacles in generation
+    /// order ([`Env::features`]).
+    #[default]
+    Study,
+    /// In the robot's frame: the goal or the lane ahead, and the nearest obstacles
+    /// sorted by distance ([`Env::robot_frame_features`]), which do not depend on where
+    /// on the map the robot is or in which order the obstacles were placed.
+    RobotFrame,
+}
+
+impl FeatureLayout {
+    /// Whether this is the study's layout (for `skip_serializing_if`).
+    pub fn is_study(&self) -> bool {
+        *self == FeatureLayout::Study
+    }
+
+    /// The length of `env`'s feature vector in this layout; an error if the task has
+    /// no such layout.
+    pub fn dim<E: Env>(self, env: &E) -> Result<usize, crate::EnvError> {
+        match self {
+            FeatureLayout::Study => Ok(env.feature_dim()),
+            FeatureLayout::RobotFrame => {
+                env.robot_frame_feature_dim()
+                    .ok_or_else(|| crate::EnvError::InvalidConfig {
+                        field: "features".into(),
+                        reason: format!("the task `{}` has no robot-frame layout", env.name()),
+                    })
+            }
+        }
+    }
+
+    /// Writes `env`'s feature vector in this layout (of length [`FeatureLayout::dim`]).
+    pub fn write<E: Env>(self, env: &E, out: &mut [Real]) {
+        match self {
+            FeatureLayout::Study => env.features(out),
+            FeatureLayout::RobotFrame => env.robot_frame_features(out),
+        }
+    }
+}
+
+/// The point `p` in the frame of a robot at `origin` heading `heading`: (forward, left).
+pub fn in_robot_frame(p: [Real; 2], origin: [Real; 2], heading: Real) -> [Real; 2] {
+    let (s, c) = heading.sin_cos();
+    let (dx, dy) = (p[0] - origin[0], p[1] - origin[1]);
+    [c * dx + s * dy, -s * dx + c * dy]
+}
+
+/// Writes the obstacle centres nearest `origin`, nearest first (ties by index), in the
+/// robot's frame, two entries each, into `out` (as many as it holds); missing ones are
+/// far ahead (100 m), so the vector keeps its length. Allocates nothing.
+pub fn nearest_in_robot_frame(
+    centres: &[[Real; 2]],
+    origin: [Real; 2],
+    heading: Real,
+    out: &mut [Real],
+) {
+    let key = |i: usize| {
+        let r = in_robot_frame(centres[i], origin, heading);
+        (r[0] * r[0] + r[1] * r[1], i, r)
+    };
+    let before = |a: &(Real, usize, [Real; 2]), b: &(Real, usize, [Real; 2])| {
+        a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+    };
+    let mut last: Option<(Real, usize, [Real; 2])> = None;
+    for dst in out.chunks_exact_mut(2) {
+        last = (0..centres.len())
+            .map(key)
+            .filter(|k| last.is_none_or(|l| before(k, &l).is_gt()))
+            .min_by(before);
+        match last {
+            Some(k) => dst.copy_from_slice(&k.2),
+            None => {
+                // Fewer obstacles than slots: the rest far ahead.
+                dst.copy_from_slice(&[100.0, 0.0]);
+                last = Some((Real::INFINITY, usize::MAX, [0.0; 2]));
+            }
+        }
+    }
+}
+
 /// What one executed step did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepResult {
@@ -66,6 +150,17 @@ pub trait Env {
     fn feature_dim(&self) -> usize;
     /// Writes the feature vector [state ‖ context] of the current instant.
     fn features(&self, out: &mut [Real]);
+    /// Length of the robot-frame feature vector ([`FeatureLayout::RobotFrame`]), if the
+    /// task has one (none by default).
+    fn robot_frame_feature_dim(&self) -> Option<usize> {
+        None
+    }
+    /// Writes the robot-frame feature vector (called only when
+    /// [`Env::robot_frame_feature_dim`] is `Some`).
+    fn robot_frame_features(&self, out: &mut [Real]) {
+        let _ = out;
+        unreachable!("{} has no robot-frame features", self.name())
+    }
     /// The study's MPPI settings for this task.
     fn default_mppi(&self) -> MppiConfig;
 }

@@ -36,6 +36,11 @@ pub const OBSTACLE_RADIUS: Real = 1.0;
 pub const MAX_SPEED: Real = 2.0;
 /// Feature size of the learned warm start: the state and the 15 obstacle centres.
 pub const FEATURE_DIM: usize = 3 + 2 * OBSTACLES;
+/// Obstacles in the robot-frame features.
+pub const ROBOT_FRAME_OBSTACLES: usize = 8;
+/// Length of the robot-frame feature vector: the goal (distance, bearing cos, sin) and
+/// the nearest obstacles.
+pub const ROBOT_FRAME_FEATURE_DIM: usize = 3 + 2 * ROBOT_FRAME_OBSTACLES;
 
 /// Where the obstacles go.
 pub const PLACEMENT: Placement = Placement {
@@ -368,6 +373,22 @@ impl Env for NavEnv {
         }
     }
 
+    fn robot_frame_feature_dim(&self) -> Option<usize> {
+        Some(ROBOT_FRAME_FEATURE_DIM)
+    }
+
+    /// [goal distance, goal bearing cos, sin, then the `ROBOT_FRAME_OBSTACLES` nearest
+    /// obstacle centres (forward, left) nearest first], all in the robot's frame.
+    fn robot_frame_features(&self, out: &mut [Real]) {
+        let (p, heading) = ([self.state[0], self.state[1]], self.state[2]);
+        let goal = crate::episode::in_robot_frame(GOAL, p, heading);
+        let distance = goal[0].hypot(goal[1]);
+        out[0] = distance;
+        out[1] = goal[0] / distance.max(1e-6);
+        out[2] = goal[1] / distance.max(1e-6);
+        crate::episode::nearest_in_robot_frame(self.obstacles.centres(), p, heading, &mut out[3..]);
+    }
+
     fn default_mppi(&self) -> MppiConfig {
         MppiConfig {
             samples: 500,
@@ -571,6 +592,28 @@ mod tests {
             last = env.step(&[0.0, 0.0]).progress;
         }
         assert_eq!(last, Progress::Timeout);
+    }
+
+    #[test]
+    fn robot_frame_features_are_the_goal_then_the_nearest_obstacles() {
+        use crate::episode::FeatureLayout;
+        let env = NavEnv::new(NavConfig::default(), 1).unwrap();
+        let mut f = vec![0.0; FeatureLayout::RobotFrame.dim(&env).unwrap()];
+        FeatureLayout::RobotFrame.write(&env, &mut f);
+        assert_eq!(f.len(), 19);
+        // At the start, heading π/4 straight at the goal: 18√2 m ahead, bearing 0.
+        assert!((f[0] - 18.0 * 2f32.sqrt()).abs() < 1e-3, "{f:?}");
+        assert!((f[1] - 1.0).abs() < 1e-5 && f[2].abs() < 1e-5, "{f:?}");
+        // The obstacles come nearest first, and the nearest is the nearest centre.
+        let d: Vec<f32> = f[3..].chunks_exact(2).map(|r| r[0].hypot(r[1])).collect();
+        assert!(d.windows(2).all(|w| w[0] <= w[1]), "{d:?}");
+        let nearest = env
+            .obstacles()
+            .centres()
+            .iter()
+            .map(|c| (c[0] - START[0]).hypot(c[1] - START[1]))
+            .fold(f32::INFINITY, f32::min);
+        assert!((d[0] - nearest).abs() < 1e-4);
     }
 
     #[test]

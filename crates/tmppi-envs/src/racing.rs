@@ -55,6 +55,11 @@ pub const LAP_TOLERANCE: Real = 1.5;
 pub const CONTEXT_POINTS: usize = 10;
 /// Feature size: state, 50 obstacle centres, 10 centre-line points (x, y, θ).
 pub const FEATURE_DIM: usize = 4 + 2 * OBSTACLES + 3 * CONTEXT_POINTS;
+/// Obstacles in the robot-frame features.
+pub const ROBOT_FRAME_OBSTACLES: usize = 8;
+/// Length of the robot-frame feature vector: the speed, the lane ahead and the nearest
+/// obstacles.
+pub const ROBOT_FRAME_FEATURE_DIM: usize = 1 + 3 * CONTEXT_POINTS + 2 * ROBOT_FRAME_OBSTACLES;
 /// Weight of the optional heading-error indicator.
 pub const HEADING_PENALTY: Real = 5000.0;
 /// Heading error beyond which the indicator fires (rad).
@@ -595,6 +600,33 @@ impl Env for RacingEnv {
         for (i, dst) in out[obstacles_end..].chunks_exact_mut(3).enumerate() {
             dst.copy_from_slice(&track.point(self.progress_index + i));
         }
+    }
+
+    fn robot_frame_feature_dim(&self) -> Option<usize> {
+        Some(ROBOT_FRAME_FEATURE_DIM)
+    }
+
+    /// [speed, the `CONTEXT_POINTS` lane points ahead (forward, left, heading relative
+    /// to the car's, wrapped to ±π), the `ROBOT_FRAME_OBSTACLES` nearest obstacle
+    /// centres (forward, left) nearest first], all in the car's frame.
+    fn robot_frame_features(&self, out: &mut [Real]) {
+        let (p, heading) = ([self.state[0], self.state[1]], self.state[2]);
+        out[0] = self.state[3];
+        let lane_end = 1 + 3 * CONTEXT_POINTS;
+        let track = self.circuit.track();
+        for (i, dst) in out[1..lane_end].chunks_exact_mut(3).enumerate() {
+            let q = track.point(self.progress_index + i);
+            let r = crate::episode::in_robot_frame([q[0], q[1]], p, heading);
+            let turn = (q[2] - heading + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
+                - std::f32::consts::PI;
+            dst.copy_from_slice(&[r[0], r[1], turn]);
+        }
+        crate::episode::nearest_in_robot_frame(
+            self.obstacles.centres(),
+            p,
+            heading,
+            &mut out[lane_end..],
+        );
     }
 
     fn default_mppi(&self) -> MppiConfig {

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tmppi::{Controller, Dynamics, Mppi, MppiConfig, Real, WarmStartKind};
 use tmppi_envs::EnvError;
-use tmppi_envs::episode::{Env, Observer, Policy, run_episode};
+use tmppi_envs::episode::{Env, FeatureLayout, Observer, Policy, run_episode};
 
 use crate::dataset::{
     Dataset, Examples, FORMAT_VERSION, MANIFEST, MAX_TRAINING_MAPS, Manifest, NORMALISERS,
@@ -36,6 +36,9 @@ pub struct CollectSettings {
     /// the labels are the collecting MPPI's own plans, as in the study).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub teacher: Option<TeacherSettings>,
+    /// The feature layout recorded (the study's by default).
+    #[serde(default, skip_serializing_if = "FeatureLayout::is_study")]
+    pub features: FeatureLayout,
 }
 
 /// The offline teacher: MPPI with many more samples and several iterations per state,
@@ -132,6 +135,7 @@ impl Default for CollectSettings {
             samples: 300,
             maps_per_shard: 4,
             teacher: None,
+            features: FeatureLayout::Study,
         }
     }
 }
@@ -273,6 +277,7 @@ impl<E: Env> Teacher<E> {
 /// Records the feature history and the label at every step of an episode: the
 /// teacher's plan if there is one, else the collecting MPPI's own.
 struct Recorder<E: Env> {
+    layout: FeatureLayout,
     history: FeatureHistory,
     current: Vec<Real>,
     seed: i64,
@@ -282,7 +287,7 @@ struct Recorder<E: Env> {
 
 impl<E: Env, P: Policy<E>> Observer<E, P> for Recorder<E> {
     fn on_plan(&mut self, index: usize, env: &E, policy: &P) {
-        env.features(&mut self.current);
+        self.layout.write(env, &mut self.current);
         self.history.push(&self.current);
         self.examples
             .features
@@ -311,13 +316,15 @@ pub struct MapExamples {
     pub teacher: Option<TeacherStats>,
 }
 
-/// Runs MPPI (`mppi`) on one map and records at every step the feature history and the
-/// label: the plan of `teacher` (MPPI settings; a second teacher relabels the states
-/// when `repeat`) from the same state, or without one MPPI's own plan.
+/// Runs MPPI (`mppi`) on one map and records at every step the feature history (in
+/// `layout`) and the label: the plan of `teacher` (MPPI settings; a second teacher
+/// relabels the states when `repeat`) from the same state, or without one MPPI's own
+/// plan.
 pub fn collect_map<E: Env>(
     seed: u64,
     mppi: &MppiConfig,
     teacher: Option<(&MppiConfig, bool)>,
+    layout: FeatureLayout,
     make_env: &(impl Fn(u64) -> Result<E, EnvError> + Sync),
 ) -> Result<MapExamples, LearnError> {
     let mut env = make_env(seed)?;
@@ -330,9 +337,11 @@ pub fn collect_map<E: Env>(
     let teacher = teacher
         .map(|(config, repeat)| Teacher::new(&env, config, seed, repeat))
         .transpose()?;
+    let dim = layout.dim(&env)?;
     let mut recorder = Recorder {
-        history: FeatureHistory::new(HISTORY, env.feature_dim()),
-        current: vec![0.0; env.feature_dim()],
+        layout,
+        history: FeatureHistory::new(HISTORY, dim),
+        current: vec![0.0; dim],
         seed: seed as i64,
         examples: Examples::default(),
         teacher,
@@ -353,12 +362,13 @@ pub fn collect_map<E: Env>(
 }
 
 /// The manifest a request asks for, before any shard exists.
-fn requested_manifest<E: Env>(request: &CollectRequest, probe: &E) -> Manifest {
-    Manifest {
+fn requested_manifest<E: Env>(request: &CollectRequest, probe: &E) -> Result<Manifest, LearnError> {
+    Ok(Manifest {
         format_version: FORMAT_VERSION,
         task: request.task.clone(),
         profile: request.profile.clone(),
-        feature_dim: probe.feature_dim(),
+        feature_dim: request.settings.features.dim(probe)?,
+        features: request.settings.features,
         history: HISTORY,
         horizon: request.mppi.horizon,
         control_dim: probe.dynamics().control_dim(),
@@ -378,7 +388,7 @@ fn requested_manifest<E: Env>(request: &CollectRequest, probe: &E) -> Manifest {
         maps_per_shard: request.settings.maps_per_shard,
         shards: Vec::new(),
         complete: false,
-    }
+    })
 }
 
 /// Takes the listed shards whose file is missing or fails its checksum off the manifest
@@ -443,7 +453,7 @@ pub fn collect<E: Env>(
             reason: format!("at most {MAX_TRAINING_MAPS} maps keep the seed ranges disjoint"),
         });
     }
-    let requested = requested_manifest(request, &make_env(TRAINING_SEED_BASE)?);
+    let requested = requested_manifest(request, &make_env(TRAINING_SEED_BASE)?)?;
     claim_folder(out, FolderKind::Dataset)?;
     let _lock = FolderLock::acquire(out)?;
     let mut manifest = if out.join(MANIFEST).exists() {
@@ -487,7 +497,8 @@ pub fn collect<E: Env>(
             .map(|&seed| {
                 let repeat = (seed - TRAINING_SEED_BASE).is_multiple_of(repeat_every as u64);
                 let teacher = manifest.teacher.as_ref().map(|t| (t, repeat));
-                let result = collect_map(seed, &manifest.mppi, teacher, &make_env);
+                let result =
+                    collect_map(seed, &manifest.mppi, teacher, manifest.features, &make_env);
                 if let Ok(map) = &result {
                     maps_done.fetch_add(1, Ordering::Relaxed);
                     examples_done.fetch_add(map.examples.len(), Ordering::Relaxed);

@@ -20,6 +20,7 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use tmppi::noise::mix64;
 use tmppi::{MppiConfig, Real};
+use tmppi_envs::episode::FeatureLayout;
 
 use crate::LearnError;
 use crate::files::{read_verified, sha256_hex, write_atomic};
@@ -73,6 +74,9 @@ pub struct Manifest {
     pub profile: String,
     /// F: length of one feature vector.
     pub feature_dim: usize,
+    /// The feature layout (the study's unless recorded).
+    #[serde(default, skip_serializing_if = "FeatureLayout::is_study")]
+    pub features: FeatureLayout,
     /// k: feature vectors per example.
     pub history: usize,
     /// H: steps of a plan.

@@ -688,11 +688,16 @@ pub fn evaluate<E: Env>(
         samples: largest,
         ..mppi.clone()
     };
-    let examples = collect_map(EVALUATION_SEED_BASE, &record_config, None, &|seed| {
-        make_env(seed, 0)
-    })?
-    .examples;
     let model = models.teacher.unwrap_or(models.study);
+    let layout = model.card.features;
+    let examples = collect_map(
+        EVALUATION_SEED_BASE,
+        &record_config,
+        None,
+        layout,
+        &|seed| make_env(seed, 0),
+    )?
+    .examples;
     let c = &model.card.model;
     let step = 20.min(examples.len().saturating_sub(1));
     let (kf, hm) = (c.history * c.feature_dim, c.horizon * c.control_dim);

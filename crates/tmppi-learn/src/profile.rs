@@ -174,6 +174,7 @@ impl Profile {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tmppi_envs::episode::FeatureLayout;
 
     #[test]
     fn built_in_profiles_have_the_studys_values() {
@@ -221,6 +222,28 @@ mod tests {
             vec![0, 10, 20, 30, 40, 50]
         );
         assert_eq!(paper_racing.eval.episodes, 10);
+        // The study's variant keeps the study's loss; the teacher's is L1 on robot-frame
+        // features, its teacher ≥ 10× the smallest evaluated K (navigation) and at least
+        // the largest (racing); the quick navigation evaluation has ≥ 50 maps.
+        assert!(quick_nav.eval.episodes >= 50);
+        for (task, largest) in [
+            (&quick_nav, false),
+            (&quick_racing, true),
+            (&paper_nav, false),
+            (&paper_racing, true),
+        ] {
+            assert_eq!(task.train.huber_delta, 1.0);
+            let t = task.teacher.as_ref().expect("a teacher section");
+            let teacher = t.collect.teacher.as_ref().unwrap();
+            let k = &task.eval.samples;
+            let bar = match largest {
+                true => *k.iter().max().unwrap(),
+                false => 10 * k.iter().min().unwrap(),
+            };
+            assert!(teacher.samples >= bar && teacher.iterations >= 2);
+            assert_eq!(t.train.huber_delta, 0.0);
+            assert_eq!(t.collect.features, FeatureLayout::RobotFrame);
+        }
     }
 
     #[test]

@@ -14,6 +14,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
 use tmppi::noise::Stream;
+use tmppi_envs::episode::FeatureLayout;
 
 use crate::LearnError;
 use crate::dataset::{Dataset, NORMALISERS, Normalisers, VALIDATION_SHARE};
@@ -185,6 +186,9 @@ pub struct ModelCard {
     pub training: TrainSettings,
     /// The dataset folder it was trained on.
     pub dataset: String,
+    /// The feature layout it reads (the dataset's).
+    #[serde(default, skip_serializing_if = "FeatureLayout::is_study")]
+    pub features: FeatureLayout,
     /// Training and validation examples.
     pub examples: [usize; 2],
     /// Epoch of the kept weights (1-based).
@@ -193,6 +197,10 @@ pub struct ModelCard {
     pub best_validation_loss: f64,
     /// Validation loss of predicting the training mean of every output.
     pub mean_baseline_loss: f64,
+    /// Validation loss of the kept weights decoding autoregressively, as at run time (not
+    /// teacher-forced; absent in models trained before it was measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub autoregressive_validation_loss: Option<f64>,
     /// Epochs run.
     pub epochs_run: usize,
     /// Mean seconds per epoch.
@@ -444,6 +452,25 @@ fn evaluate(
     Ok(total / n.max(1) as f64)
 }
 
+/// Mean loss over `split` decoding autoregressively (each step fed the model's own
+/// previous output, as at run time), in batches.
+fn autoregressive_loss(
+    model: &Transformer,
+    split: &Split,
+    batch: usize,
+    delta: f32,
+) -> candle_core::Result<f64> {
+    let n = split.src.dim(0)?;
+    let mut total = 0.0;
+    for start in (0..n).step_by(batch) {
+        let len = batch.min(n - start);
+        let out = model.predict(&split.src.narrow(0, start, len)?)?;
+        let tgt = split.tgt.narrow(0, start, len)?;
+        total += huber_loss(&out, &tgt, delta)?.to_scalar::<f32>()? as f64 * len as f64;
+    }
+    Ok(total / n.max(1) as f64)
+}
+
 /// Validation loss of predicting, for every output element, its training mean.
 fn mean_baseline(train: &Split, validation: &Split, delta: f32) -> candle_core::Result<f64> {
     let mean = train.tgt.mean_keepdim(0)?;
@@ -581,7 +608,7 @@ pub fn train_with_hook(
     let baseline =
         mean_baseline(&train_split, &validation_split, settings.huber_delta).map_err(compute)?;
 
-    let varmap = VarMap::new();
+    let mut varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
     let model = Transformer::new(&config, vb).map_err(compute)?;
     initialise(&varmap, settings.seed).map_err(compute)?;
@@ -685,6 +712,10 @@ pub fn train_with_hook(
         progress(&report);
     }
 
+    // The kept weights, decoding as at run time.
+    varmap.load(out.join(WEIGHTS)).map_err(compute)?;
+    let autoregressive = autoregressive_loss(&model, &validation_split, 512, settings.huber_delta)
+        .map_err(compute)?;
     normalisers.save(&out.join(NORMALISERS))?;
     let mut files = BTreeMap::new();
     for name in [WEIGHTS, NORMALISERS] {
@@ -696,10 +727,12 @@ pub fn train_with_hook(
         model: config,
         training: settings.clone(),
         dataset: data.dir.display().to_string(),
+        features: m.features,
         examples,
         best_epoch: state.best_epoch,
         best_validation_loss: state.best_validation_loss,
         mean_baseline_loss: baseline,
+        autoregressive_validation_loss: Some(autoregressive),
         epochs_run: state.history.len(),
         seconds_per_epoch: state.history.iter().map(|r| r.seconds).sum::<f64>()
             / state.history.len().max(1) as f64,

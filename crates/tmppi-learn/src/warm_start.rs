@@ -15,7 +15,7 @@ use tmppi::{
     ControlBounds, Controller, Dynamics, Mppi, MppiConfig, Real, Shift, Solution, StateError,
     WarmStart,
 };
-use tmppi_envs::episode::{Env, Policy};
+use tmppi_envs::episode::{Env, FeatureLayout, Policy};
 
 use crate::LearnError;
 use crate::dataset::Normalisers;
@@ -154,6 +154,7 @@ impl WarmStart for TransformerWarmStart {
 /// TransformerMPPI: the transformer proposes the mean, one MPPI iteration refines it.
 pub struct TransformerMppi<E: Env> {
     mppi: Mppi<E::Dynamics, E::Cost, TransformerWarmStart>,
+    layout: FeatureLayout,
     features: Vec<Real>,
 }
 
@@ -168,12 +169,8 @@ impl<E: Env> TransformerMppi<E> {
         proposal: Proposal,
     ) -> Result<Self, LearnError> {
         let dynamics = env.dynamics();
-        model.check_fits(
-            env.name(),
-            env.feature_dim(),
-            dynamics.control_dim(),
-            config.horizon,
-        )?;
+        let dim = model.card.features.dim(env)?;
+        model.check_fits(env.name(), dim, dynamics.control_dim(), config.horizon)?;
         let warm_start = TransformerWarmStart::new(model, dynamics.control_bounds(), proposal)?;
         let mppi = Mppi::new(
             config,
@@ -183,7 +180,8 @@ impl<E: Env> TransformerMppi<E> {
         .with_warm_start(warm_start);
         Ok(Self {
             mppi,
-            features: vec![0.0; env.feature_dim()],
+            layout: model.card.features,
+            features: vec![0.0; dim],
         })
     }
 
@@ -199,7 +197,7 @@ impl<E: Env> Policy<E> for TransformerMppi<E> {
     }
 
     fn act(&mut self, env: &E) -> Result<&[Real], StateError> {
-        env.features(&mut self.features);
+        self.layout.write(env, &mut self.features);
         self.mppi.warm_start_mut().observe(&self.features);
         env.update_planning_cost(self.mppi.cost_mut());
         self.mppi.command(env.state())

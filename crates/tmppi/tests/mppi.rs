@@ -9,8 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use proptest::prelude::*;
 use tmppi::weights::softmax_weights;
 use tmppi::{
-    ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Real, SmoothingConfig, StateError,
-    Status, WarmStart, WarmStartKind,
+    ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, PreviousOrShift, Real,
+    SmoothingConfig, StateError, Status, WarmStart, WarmStartKind,
 };
 
 const DT: Real = 0.1;
@@ -103,10 +103,14 @@ fn pool(threads: usize) -> rayon::ThreadPool {
         .expect("thread pool")
 }
 
-/// Runs 25 closed-loop steps and returns every plan, cost and weight as bits.
-fn closed_loop_bits(config: &MppiConfig, threads: usize) -> Vec<u32> {
+/// Runs 25 closed-loop steps and returns every plan, cost and weight as bits (with the
+/// shifted plan as a candidate when `candidates`).
+fn closed_loop_bits(config: &MppiConfig, threads: usize, candidates: bool) -> Vec<u32> {
     pool(threads).install(|| {
         let mut mppi = Mppi::new(config.clone(), Unicycle, Discs::new()).unwrap();
+        if candidates {
+            mppi = mppi.with_warm_start(Box::new(PreviousOrShift::default()));
+        }
         mppi.reset(1234);
         let mut x = [-9.0, -9.0, std::f32::consts::FRAC_PI_4];
         let mut bits = Vec::new();
@@ -118,6 +122,7 @@ fn closed_loop_bits(config: &MppiConfig, threads: usize) -> Vec<u32> {
             bits.extend(mppi.costs().iter().map(|v| v.to_bits()));
             bits.extend(mppi.weights().iter().map(|v| v.to_bits()));
             bits.push(s.effective_sample_size.to_bits());
+            bits.push(s.chosen_candidate as u32);
         }
         bits
     })
@@ -143,9 +148,9 @@ fn one_and_two_threads_give_bit_identical_plans() {
             ..base.clone()
         },
     ];
-    for config in &variants {
-        let one = closed_loop_bits(config, 1);
-        let two = closed_loop_bits(config, 2);
+    for (config, candidates) in variants.iter().flat_map(|c| [(c, false), (c, true)]) {
+        let one = closed_loop_bits(config, 1, candidates);
+        let two = closed_loop_bits(config, 2, candidates);
         assert_eq!(one.len(), two.len());
         assert!(one == two, "plans differ between 1 and 2 threads");
         // The chunking does not change the result either.
@@ -153,7 +158,7 @@ fn one_and_two_threads_give_bit_identical_plans() {
             chunk_size: 7,
             ..config.clone()
         };
-        assert!(closed_loop_bits(&rechunked, 2) == one);
+        assert!(closed_loop_bits(&rechunked, 2, candidates) == one);
     }
 }
 

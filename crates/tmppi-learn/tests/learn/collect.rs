@@ -5,7 +5,7 @@ use std::path::Path;
 use crate::scratch;
 
 use tmppi::MppiConfig;
-use tmppi_envs::episode::Env;
+use tmppi_envs::episode::{Env, FeatureLayout};
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_learn::LearnError;
 use tmppi_learn::collect::{CollectRequest, TeacherSettings, collect, collect_map};
@@ -28,6 +28,7 @@ fn request(stop_after_shards: Option<usize>) -> CollectRequest {
             samples: 16,
             maps_per_shard: 2,
             teacher: None,
+            features: Default::default(),
         },
         mppi,
         task_config: serde_json::to_value(NavConfig::default()).unwrap(),
@@ -155,8 +156,9 @@ fn a_teacher_labels_the_states_the_collecting_mppi_visits() {
     // the labels are the teacher's, not the driver's plans.
     let make = |seed| NavEnv::new(NavConfig::default(), seed);
     let seed = manifest.map_seeds[0];
-    let driver = collect_map(seed, &manifest.mppi, None, &make).unwrap();
-    let taught = collect_map(seed, &manifest.mppi, Some((&teacher, true)), &make).unwrap();
+    let study = FeatureLayout::Study;
+    let driver = collect_map(seed, &manifest.mppi, None, study, &make).unwrap();
+    let taught = collect_map(seed, &manifest.mppi, Some((&teacher, true)), study, &make).unwrap();
     assert_eq!(driver.examples.features, taught.examples.features);
     assert_ne!(driver.examples.plans, taught.examples.plans);
     let rows = driver.examples.len();

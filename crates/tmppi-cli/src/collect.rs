@@ -8,9 +8,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use tmppi::{MppiConfig, Real};
 use tmppi_envs::episode::Env;
 use tmppi_envs::task::{TaskOptions, TaskVisitor};
-use tmppi_learn::collect::{CollectProgress, CollectRequest, collect};
+use tmppi_learn::collect::{CollectProgress, CollectRequest, Driver, collect};
 use tmppi_learn::dataset::{Dataset, Manifest};
 use tmppi_learn::profile::Profile;
+use tmppi_learn::train::TrainedModel;
 
 use crate::Task;
 
@@ -45,6 +46,16 @@ pub struct CollectArgs {
     /// offline MPPI labels the states the collecting MPPI visits.
     #[arg(long)]
     pub teacher: bool,
+    /// A DAgger round: this model (from `tmppi train` on a teacher's dataset), its plan
+    /// a candidate beside MPPI's, drives the episodes at the profile's
+    /// `[TASK.teacher.dagger]` K, and the teacher labels the states it visits. Needs
+    /// `--teacher` and `--round`.
+    #[arg(long, requires_all = ["teacher", "round"])]
+    pub driver: Option<PathBuf>,
+    /// The DAgger round (1, 2, …): it drives on maps `maps × round` on, which no earlier
+    /// round used.
+    #[arg(long, requires = "driver", value_parser = crate::parse_positive)]
+    pub round: Option<usize>,
     /// Stop after this many new shards (for testing resumption).
     #[arg(long, hide = true)]
     pub stop_after_shards: Option<usize>,
@@ -69,8 +80,27 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         .clone();
     settings.maps = args.maps.unwrap_or(settings.maps);
     settings.samples = args.samples.unwrap_or(settings.samples);
+    let driver = match (&args.driver, args.round) {
+        (Some(dir), Some(round)) => {
+            let dagger = profile.task(task_name)?.dagger_settings()?;
+            let model = TrainedModel::load(dir)
+                .with_context(|| format!("cannot load the driver {}", dir.display()))?;
+            Some((
+                Driver {
+                    model,
+                    samples: dagger.samples,
+                },
+                round,
+            ))
+        }
+        _ => None,
+    };
     let out = args.out.clone().unwrap_or_else(|| {
-        let suffix = if args.teacher { "-teacher" } else { "" };
+        let suffix = match (&driver, args.teacher) {
+            (Some((_, round)), _) => format!("-dagger-{round}"),
+            (None, true) => "-teacher".into(),
+            (None, false) => String::new(),
+        };
         PathBuf::from(format!("runs/data-{task_name}-{}{suffix}", profile.name))
     });
     let bar = progress_bar(settings.maps, &format!("collect {task_name}"));
@@ -89,6 +119,10 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         mppi,
         task_config,
         stop_after_shards: args.stop_after_shards,
+        first_map: driver
+            .as_ref()
+            .map_or(0, |(_, round)| round * settings.maps),
+        driver: driver.as_ref().map(|(d, _)| d.clone()),
     };
     let started = std::time::Instant::now();
     let manifest = args.task.visit(

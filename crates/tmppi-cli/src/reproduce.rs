@@ -49,7 +49,7 @@ pub struct ReproduceArgs {
 #[derive(serde::Serialize)]
 struct StageTime {
     task: &'static str,
-    stage: &'static str,
+    stage: String,
     seconds: f64,
     skipped: bool,
 }
@@ -172,25 +172,26 @@ fn stage_state(folder: &Path, sha256: &str) -> StageState {
     }
 }
 
-fn reproduce_task(
+/// The stages of one task's reproduction, and the time each took.
+struct Stages<'a> {
     task: Task,
-    profile_arg: &str,
-    profile: &Profile,
-    dir: &Path,
-    times: &mut Vec<StageTime>,
-) -> Result<()> {
-    let eval = dir.join("eval");
-    let settings_of = profile.task(task.name())?;
-    // Runs a stage unless its folder holds its fingerprint, finished. A folder made from
-    // other settings or inputs is moved aside to `NAME.old` (never deleted), with a word
-    // on why, and the stage runs again; the fingerprints chain, so every later stage
-    // follows.
-    let mut stage = |name: &'static str,
-                     kind: FolderKind,
-                     folder: &Path,
-                     sha256: &str,
-                     work: &mut dyn FnMut() -> Result<()>|
-     -> Result<()> {
+    times: &'a mut Vec<StageTime>,
+}
+
+impl Stages<'_> {
+    /// Runs a stage unless its folder holds its fingerprint, finished. A folder made from
+    /// other settings or inputs is moved aside to `NAME.old` (never deleted), with a
+    /// word on why, and the stage runs again; the fingerprints chain, so every later
+    /// stage follows.
+    fn run(
+        &mut self,
+        name: &str,
+        kind: FolderKind,
+        folder: &Path,
+        sha256: &str,
+        work: &mut dyn FnMut() -> Result<()>,
+    ) -> Result<()> {
+        let task = self.task.name();
         let started = Instant::now();
         let state = stage_state(folder, sha256);
         let done = matches!(state, StageState::Done);
@@ -200,79 +201,63 @@ fn reproduce_task(
             let aside = aside_name(folder);
             std::fs::rename(folder, &aside)?;
             eprintln!(
-                "== {} {name}: {} {why}; moved to {} and run again",
-                task.name(),
+                "== {task} {name}: {} {why}; moved to {} and run again",
                 folder.display(),
                 aside.display()
             );
         }
         if !done {
-            eprintln!("== {} {name}", task.name());
+            eprintln!("== {task} {name}");
             let mut record = Fingerprint {
                 sha256: sha256.to_string(),
                 finished: false,
             };
-            // The folder is the stage command's, marked as such before the
-            // fingerprint goes in.
+            // The folder is the stage command's, marked as such before the fingerprint
+            // goes in.
             claim_folder(folder, kind)?;
             write_json(&folder.join(FINGERPRINT), &record)?;
             work()?;
             record.finished = true;
             write_json(&folder.join(FINGERPRINT), &record)?;
         }
-        times.push(StageTime {
-            task: task.name(),
-            stage: name,
+        self.times.push(StageTime {
+            task,
+            stage: name.to_string(),
             seconds: started.elapsed().as_secs_f64(),
             skipped: done,
         });
         Ok(())
-    };
-    // The study's dataset and model, then the teacher's if the profile has one.
-    let mut models = Vec::new();
-    let variants = [false, true];
-    for teacher in variants
-        .into_iter()
-        .filter(|&t| !t || settings_of.teacher.is_some())
-    {
-        let suffix = if teacher { "-teacher" } else { "" };
-        let (data, model) = (
-            dir.join(format!("data{suffix}")),
-            dir.join(format!("model{suffix}")),
-        );
-        let collect_settings = settings_of.collect_settings(teacher)?;
-        // The study's fingerprint is what it was before teachers existed.
-        let collect_sha = match teacher {
-            false => fingerprint(&("collect", task.name(), collect_settings))?,
-            true => fingerprint(&("collect-teacher", task.name(), collect_settings))?,
-        };
-        let collect_stage = if teacher {
-            "collect-teacher"
-        } else {
-            "collect"
-        };
-        stage(
-            collect_stage,
+    }
+
+    /// A collect stage into `args.out` (its fingerprint `collect_sha`), then a train
+    /// stage on it and the `earlier` datasets into `model`; returns the train stage's
+    /// fingerprint.
+    fn collect_and_train(
+        &mut self,
+        names: [&str; 2],
+        args: CollectArgs,
+        collect_sha: &str,
+        earlier: &[PathBuf],
+        train_settings: &tmppi_learn::train::TrainSettings,
+        model: &Path,
+    ) -> Result<String> {
+        let data = args
+            .out
+            .clone()
+            .expect("a reproduce stage names its folder");
+        let task = self.task.name();
+        self.run(
+            names[0],
             FolderKind::Dataset,
             &data,
-            &collect_sha,
-            &mut || {
-                crate::collect::run(&CollectArgs {
-                    task,
-                    profile: profile_arg.into(),
-                    maps: None,
-                    samples: None,
-                    out: Some(data.clone()),
-                    teacher,
-                    stop_after_shards: None,
-                })
-            },
+            collect_sha,
+            &mut || crate::collect::run(&args),
         )?;
         // The next stage reads the dataset: its task first, then its checksums.
         let manifest = tmppi_learn::dataset::Manifest::load(&data)?;
-        if manifest.task != task.name() || manifest.teacher.is_some() != teacher {
+        if manifest.task != task || manifest.teacher.is_some() != args.teacher {
             anyhow::bail!(
-                "{} holds a `{}` dataset{}, not the `{}` one this stage made",
+                "{} holds a `{}` dataset{}, not the `{task}` one this stage made",
                 data.display(),
                 manifest.task,
                 if manifest.teacher.is_some() {
@@ -280,35 +265,118 @@ fn reproduce_task(
                 } else {
                     ""
                 },
-                task.name()
             );
         }
-        let train_sha = fingerprint(&(
-            "train",
-            &collect_sha,
-            settings_of.train_settings(teacher)?,
-            sha256_of_file(&data.join(tmppi_learn::dataset::MANIFEST))?,
-            sha256_of_file(&data.join(tmppi_learn::dataset::NORMALISERS))?,
-        ))?;
-        let train_stage = if teacher { "train-teacher" } else { "train" };
-        stage(
-            train_stage,
-            FolderKind::Model,
-            &model,
-            &train_sha,
-            &mut || {
-                crate::train::run(&TrainArgs {
-                    data: data.clone(),
-                    profile: profile_arg.into(),
-                    epochs: None,
-                    out: Some(model.clone()),
-                })
-            },
-        )?;
-        models.push((model, train_sha));
+        let mut datasets = earlier.to_vec();
+        datasets.push(data);
+        let checksums = datasets
+            .iter()
+            .map(|d| {
+                Ok([
+                    sha256_of_file(&d.join(tmppi_learn::dataset::MANIFEST))?,
+                    sha256_of_file(&d.join(tmppi_learn::dataset::NORMALISERS))?,
+                ])
+            })
+            .collect::<Result<Vec<_>>>()?;
+        // One dataset: the fingerprint it had before DAgger rounds existed.
+        let train_sha = match checksums.as_slice() {
+            [[manifest, normalisers]] => {
+                fingerprint(&("train", collect_sha, train_settings, manifest, normalisers))?
+            }
+            all => fingerprint(&("train", collect_sha, train_settings, all))?,
+        };
+        self.run(names[1], FolderKind::Model, model, &train_sha, &mut || {
+            crate::train::run(&TrainArgs {
+                data: datasets.clone(),
+                profile: args.profile.clone(),
+                epochs: None,
+                out: Some(model.to_path_buf()),
+            })
+        })?;
+        Ok(train_sha)
     }
-    let (model, train_sha) = models[0].clone();
-    let teacher_model = models.get(1).map(|m| m.0.clone());
+}
+
+fn reproduce_task(
+    task: Task,
+    profile_arg: &str,
+    profile: &Profile,
+    dir: &Path,
+    times: &mut Vec<StageTime>,
+) -> Result<()> {
+    let settings_of = profile.task(task.name())?;
+    let mut stages = Stages { task, times };
+    let collect_args =
+        |out: PathBuf, teacher: bool, driver: Option<(PathBuf, usize)>| CollectArgs {
+            task,
+            profile: profile_arg.into(),
+            maps: None,
+            samples: None,
+            out: Some(out),
+            teacher,
+            round: driver.as_ref().map(|d| d.1),
+            driver: driver.map(|d| d.0),
+            stop_after_shards: None,
+        };
+    // The study's dataset and model.
+    let (data, model) = (dir.join("data"), dir.join("model"));
+    let collect_sha = fingerprint(&("collect", task.name(), &settings_of.collect))?;
+    let train_sha = stages.collect_and_train(
+        ["collect", "train"],
+        collect_args(data, false, None),
+        &collect_sha,
+        &[],
+        &settings_of.train,
+        &model,
+    )?;
+    let mut eval_inputs = vec![
+        train_sha,
+        sha256_of_file(&model.join(tmppi_learn::train::CONFIG))?,
+    ];
+    // The teacher's, then each DAgger round's: the last model is the one evaluated.
+    let mut teacher_model = None;
+    if let Some(t) = &settings_of.teacher {
+        let (data, mut last) = (dir.join("data-teacher"), dir.join("model-teacher"));
+        let collect_sha = fingerprint(&("collect-teacher", task.name(), &t.collect))?;
+        let mut train_sha = stages.collect_and_train(
+            ["collect-teacher", "train-teacher"],
+            collect_args(data.clone(), true, None),
+            &collect_sha,
+            &[],
+            &t.train,
+            &last,
+        )?;
+        let mut datasets = vec![data];
+        for round in 1..=t.dagger.as_ref().map_or(0, |d| d.rounds) {
+            let data = dir.join(format!("data-dagger-{round}"));
+            let model = dir.join(format!("model-dagger-{round}"));
+            let collect_sha = fingerprint(&(
+                "collect-dagger",
+                round,
+                task.name(),
+                &t.collect,
+                &t.dagger,
+                &train_sha,
+            ))?;
+            train_sha = stages.collect_and_train(
+                [
+                    &format!("collect-dagger-{round}"),
+                    &format!("train-dagger-{round}"),
+                ],
+                collect_args(data.clone(), true, Some((last.clone(), round))),
+                &collect_sha,
+                &datasets,
+                &t.train,
+                &model,
+            )?;
+            datasets.push(data);
+            last = model;
+        }
+        eval_inputs.push(train_sha);
+        eval_inputs.push(sha256_of_file(&last.join(tmppi_learn::train::CONFIG))?);
+        teacher_model = Some(last);
+    }
+    let eval = dir.join("eval");
     let eval_args = EvalArgs {
         task,
         model: model.clone(),
@@ -320,18 +388,8 @@ fn reproduce_task(
         out: Some(eval.clone()),
     };
     let eval_settings = settings(&eval_args, profile)?;
-    let mut eval_inputs = vec![
-        train_sha,
-        sha256_of_file(&model.join(tmppi_learn::train::CONFIG))?,
-    ];
-    if let Some((teacher_dir, teacher_sha)) = models.get(1) {
-        eval_inputs.push(teacher_sha.clone());
-        eval_inputs.push(sha256_of_file(
-            &teacher_dir.join(tmppi_learn::train::CONFIG),
-        )?);
-    }
     let eval_sha = fingerprint(&("eval", &eval_settings, &eval_inputs))?;
-    stage(
+    stages.run(
         "eval",
         FolderKind::Evaluation,
         &eval,

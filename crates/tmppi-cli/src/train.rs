@@ -13,9 +13,10 @@ use crate::charts::{Labels, LineSeriesData, lines};
 /// Options of `tmppi train`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainArgs {
-    /// The dataset folder (from `tmppi collect`).
-    #[arg(long)]
-    pub data: PathBuf,
+    /// The dataset folder (from `tmppi collect`); repeat it to train on the union of
+    /// several (DAgger rounds, on disjoint maps; the first one's normalisers are used).
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
     /// `quick`, `paper`, or a profile TOML file: the model size and training settings.
     #[arg(long, default_value = "quick")]
     pub profile: String,
@@ -30,8 +31,14 @@ pub struct TrainArgs {
 /// `tmppi train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let profile = Profile::resolve(&args.profile)?;
-    let data = Dataset::open(&args.data)
-        .with_context(|| format!("cannot open the dataset {}", args.data.display()))?;
+    let parts = args
+        .data
+        .iter()
+        .map(|d| {
+            Dataset::open(d).with_context(|| format!("cannot open the dataset {}", d.display()))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let data = Dataset::aggregate(parts)?;
     let task = data.manifest.task.clone();
     let teacher = data.manifest.teacher.is_some();
     let mut settings = profile.task(&task)?.train_settings(teacher)?.clone();

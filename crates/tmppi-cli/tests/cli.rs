@@ -537,6 +537,10 @@ epochs = 2
 patience = 5
 seed = 0
 huber_delta = 0.0
+
+[nav2d.teacher.dagger]
+rounds = 1
+samples = 16
 "#;
 
 /// Which stages the last `reproduce` into `run_dir` skipped, from its stage_times.json.
@@ -611,6 +615,8 @@ fn reproduce_runs_every_stage_and_resumes() {
         "data/normaliser.json",
         "data-teacher/manifest.json",
         "model-teacher/model.safetensors",
+        "data-dagger-1/manifest.json",
+        "model-dagger-1/model.safetensors",
         "model/model.safetensors",
         "model/config.json",
         "model/normaliser.json",
@@ -620,6 +626,32 @@ fn reproduce_runs_every_stage_and_resumes() {
     ] {
         assert!(task.join(f).exists(), "{f} is missing");
     }
+    // The DAgger round: the teacher's model drove on new maps, and the last model was
+    // trained on both datasets.
+    let read = |f: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(task.join(f)).unwrap()).unwrap()
+    };
+    let (first, round) = (
+        read("data-teacher/manifest.json"),
+        read("data-dagger-1/manifest.json"),
+    );
+    assert!(first["driver"].is_null());
+    assert!(
+        round["driver"]["model"]
+            .as_str()
+            .unwrap()
+            .ends_with("model-teacher")
+    );
+    assert_eq!(round["driver"]["samples"], 16);
+    let seeds = |m: &serde_json::Value| m["map_seeds"].as_array().unwrap().clone();
+    assert!(seeds(&round).iter().all(|s| !seeds(&first).contains(s)));
+    let card = read("model-dagger-1/config.json");
+    assert!(
+        card["more_datasets"][0]
+            .as_str()
+            .unwrap()
+            .ends_with("data-dagger-1")
+    );
     let eval = task.join("eval");
     let episodes = csv_rows(
         &eval.join("episodes.csv"),
@@ -718,7 +750,7 @@ fn reproduce_runs_every_stage_and_resumes() {
     // Run again: every stage is kept.
     let o = tmppi(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(stages_skipped(&run_dir), [true; 5]);
+    assert_eq!(stages_skipped(&run_dir), [true; 7]);
 
     // An edited profile makes every stage stale from the first changed one on: the old
     // folders are moved aside, not deleted, and the stages run again.
@@ -746,7 +778,10 @@ fn reproduce_runs_every_stage_and_resumes() {
     .unwrap();
     let o = tmppi(&args);
     assert!(o.status.success());
-    assert_eq!(stages_skipped(&run_dir), [true, true, true, true, false]);
+    assert_eq!(
+        stages_skipped(&run_dir),
+        [true, true, true, true, true, true, false]
+    );
 
     // Commands never write into each other's folders.
     for (command, more) in [

@@ -20,6 +20,8 @@ use crate::dataset::{
 };
 use crate::files::{FolderKind, FolderLock, claim_folder, read_verified};
 use crate::history::FeatureHistory;
+use crate::train::TrainedModel;
+use crate::warm_start::{Proposal, TransformerMppi};
 use crate::{HISTORY, LearnError};
 
 /// Settings of data collection for one task (every field is required in a profile).
@@ -192,6 +194,34 @@ pub struct CollectRequest {
     pub task_config: serde_json::Value,
     /// Stop after this many new shards (to test resuming; `None` runs to the end).
     pub stop_after_shards: Option<usize>,
+    /// The learned controller that drives the episodes instead of the collecting MPPI
+    /// (a DAgger round; needs a teacher to label the states it visits).
+    pub driver: Option<Driver>,
+    /// The first map: the maps are `TRAINING_SEED_BASE + first_map + i` (a DAgger round
+    /// drives on maps no earlier round used).
+    pub first_map: usize,
+}
+
+/// The learned controller of a DAgger round: the model's plan a candidate beside MPPI's
+/// own ([`Proposal::Candidate`]), planning with `samples`.
+#[derive(Debug, Clone)]
+pub struct Driver {
+    /// The model.
+    pub model: TrainedModel,
+    /// K it plans with.
+    pub samples: usize,
+}
+
+/// The driver a dataset was collected with, in its manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriverRecord {
+    /// The model folder.
+    pub model: String,
+    /// The SHA-256 of its `config.json` (which holds its files' checksums).
+    pub config_sha256: String,
+    /// K it planned with.
+    pub samples: usize,
 }
 
 /// Where a collection stands, for progress displays.
@@ -316,24 +346,25 @@ pub struct MapExamples {
     pub teacher: Option<TeacherStats>,
 }
 
-/// Runs MPPI (`mppi`) on one map and records at every step the feature history (in
-/// `layout`) and the label: the plan of `teacher` (MPPI settings; a second teacher
-/// relabels the states when `repeat`) from the same state, or without one MPPI's own
-/// plan.
+/// Runs MPPI (`mppi`), or the learned `driver`, on one map and records at every step
+/// the feature history (in `layout`) and the label: the plan of `teacher` (MPPI
+/// settings; a second teacher relabels the states when `repeat`) from the same state,
+/// or without one the collecting MPPI's own plan.
 pub fn collect_map<E: Env>(
     seed: u64,
     mppi: &MppiConfig,
     teacher: Option<(&MppiConfig, bool)>,
     layout: FeatureLayout,
+    driver: Option<&Driver>,
     make_env: &(impl Fn(u64) -> Result<E, EnvError> + Sync),
 ) -> Result<MapExamples, LearnError> {
     let mut env = make_env(seed)?;
-    let mut planner = Mppi::new(
-        mppi.clone(),
-        env.dynamics(),
-        env.planning_cost(mppi.horizon),
-    )?;
-    Policy::<E>::reset(&mut planner, seed);
+    if driver.is_some() && teacher.is_none() {
+        return Err(LearnError::InvalidConfig {
+            field: "collect.teacher".into(),
+            reason: "a learned driver needs a teacher to label the states it visits".into(),
+        });
+    }
     let teacher = teacher
         .map(|(config, repeat)| Teacher::new(&env, config, seed, repeat))
         .transpose()?;
@@ -346,7 +377,26 @@ pub fn collect_map<E: Env>(
         examples: Examples::default(),
         teacher,
     };
-    let outcome = run_episode(&mut env, &mut planner, &mut [&mut recorder])?;
+    let outcome = match driver {
+        Some(d) => {
+            let config = MppiConfig {
+                samples: d.samples,
+                ..mppi.clone()
+            };
+            let mut policy = TransformerMppi::new(&env, config, &d.model, Proposal::Candidate)?;
+            Policy::<E>::reset(&mut policy, seed);
+            run_episode(&mut env, &mut policy, &mut [&mut recorder])?
+        }
+        None => {
+            let mut planner = Mppi::new(
+                mppi.clone(),
+                env.dynamics(),
+                env.planning_cost(mppi.horizon),
+            )?;
+            Policy::<E>::reset(&mut planner, seed);
+            run_episode(&mut env, &mut planner, &mut [&mut recorder])?
+        }
+    };
     let teacher = match recorder.teacher {
         Some(Teacher {
             failure: Some(e), ..
@@ -383,8 +433,13 @@ fn requested_manifest<E: Env>(request: &CollectRequest, probe: &E) -> Result<Man
             .map(|t| t.mppi(&request.mppi)),
         task_config: request.task_config.clone(),
         map_seeds: (0..request.settings.maps as u64)
-            .map(|i| TRAINING_SEED_BASE + i)
+            .map(|i| TRAINING_SEED_BASE + request.first_map as u64 + i)
             .collect(),
+        driver: request.driver.as_ref().map(|d| DriverRecord {
+            model: d.model.dir.display().to_string(),
+            config_sha256: d.model.config_sha256.clone(),
+            samples: d.samples,
+        }),
         maps_per_shard: request.settings.maps_per_shard,
         shards: Vec::new(),
         complete: false,
@@ -447,7 +502,7 @@ pub fn collect<E: Env>(
     progress: &(dyn Fn(CollectProgress) + Sync),
 ) -> Result<Manifest, LearnError> {
     request.settings.validate()?;
-    if request.settings.maps > MAX_TRAINING_MAPS {
+    if request.first_map + request.settings.maps > MAX_TRAINING_MAPS {
         return Err(LearnError::InvalidConfig {
             field: "collect.maps".into(),
             reason: format!("at most {MAX_TRAINING_MAPS} maps keep the seed ranges disjoint"),
@@ -497,8 +552,15 @@ pub fn collect<E: Env>(
             .map(|&seed| {
                 let repeat = (seed - TRAINING_SEED_BASE).is_multiple_of(repeat_every as u64);
                 let teacher = manifest.teacher.as_ref().map(|t| (t, repeat));
-                let result =
-                    collect_map(seed, &manifest.mppi, teacher, manifest.features, &make_env);
+                let driver = request.driver.as_ref();
+                let result = collect_map(
+                    seed,
+                    &manifest.mppi,
+                    teacher,
+                    manifest.features,
+                    driver,
+                    &make_env,
+                );
                 if let Ok(map) = &result {
                     maps_done.fetch_add(1, Ordering::Relaxed);
                     examples_done.fetch_add(map.examples.len(), Ordering::Relaxed);

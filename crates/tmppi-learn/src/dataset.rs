@@ -89,6 +89,9 @@ pub struct Manifest {
     /// visited states (absent: the labels are the driver's own plans, as in the study).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub teacher: Option<MppiConfig>,
+    /// The learned controller that drove the episodes (a DAgger round; absent: MPPI).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub driver: Option<crate::collect::DriverRecord>,
     /// The task's settings.
     pub task_config: serde_json::Value,
     /// The training maps, in order.
@@ -378,11 +381,64 @@ pub struct Dataset {
     pub manifest: Manifest,
     /// Every example, shard by shard.
     pub examples: Examples,
-    /// The folder.
+    /// The folder (the first one's, for an aggregate: its normalisers are used).
     pub dir: PathBuf,
+    /// The further folders of an aggregate ([`Dataset::aggregate`]).
+    pub more: Vec<PathBuf>,
 }
 
 impl Dataset {
+    /// The union of datasets of the same task, shapes, features and teacher on disjoint
+    /// maps (DAgger's aggregated data): the first one's manifest with every map, every
+    /// example in order. Training uses the first one's normalisers.
+    pub fn aggregate(parts: Vec<Dataset>) -> Result<Self, LearnError> {
+        let mut parts = parts.into_iter();
+        let Some(mut all) = parts.next() else {
+            return Err(LearnError::InvalidConfig {
+                field: "data".into(),
+                reason: "no dataset to train on".into(),
+            });
+        };
+        let mut seeds: BTreeSet<u64> = all.manifest.map_seeds.iter().copied().collect();
+        for part in parts {
+            let (a, b) = (&all.manifest, &part.manifest);
+            let shape = |m: &Manifest| {
+                (
+                    m.task.clone(),
+                    m.feature_dim,
+                    m.features,
+                    m.history,
+                    m.horizon,
+                    m.control_dim,
+                    m.teacher.clone(),
+                )
+            };
+            if shape(a) != shape(b) {
+                return Err(LearnError::Mismatch {
+                    path: part.dir.join(MANIFEST),
+                    field: "task, feature layout, shapes or teacher".into(),
+                    on_disk: format!("{:?}", shape(b)),
+                    requested: format!("{:?} (as {})", shape(a), all.dir.display()),
+                });
+            }
+            if let Some(s) = b.map_seeds.iter().find(|s| seeds.contains(s)) {
+                return Err(LearnError::InvalidConfig {
+                    field: "data".into(),
+                    reason: format!(
+                        "map {s} is in {} and in an earlier dataset: aggregated datasets need disjoint maps",
+                        part.dir.display()
+                    ),
+                });
+            }
+            seeds.extend(b.map_seeds.iter().copied());
+            all.manifest.map_seeds.extend(b.map_seeds.iter().copied());
+            all.manifest.shards.extend(b.shards.iter().cloned());
+            all.examples.extend(&part.examples);
+            all.more.push(part.dir);
+        }
+        Ok(all)
+    }
+
     /// Opens a complete dataset folder: the manifest and every shard it lists.
     pub fn open(dir: &Path) -> Result<Self, LearnError> {
         let manifest = Manifest::load(dir)?;
@@ -416,6 +472,7 @@ impl Dataset {
             manifest,
             examples,
             dir: dir.to_path_buf(),
+            more: Vec::new(),
         })
     }
 

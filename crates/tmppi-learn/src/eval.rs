@@ -584,9 +584,9 @@ fn run_jobs<E: Env>(
 }
 
 /// The compute-matched K: the best learned method and MPPI timed one episode at a time
-/// (no contention) on the first map at the smallest K, then MPPI on the first map at
-/// doubling K until a step takes longer than the learned method's; the largest K that
-/// did not.
+/// (no contention) on the first map at the smallest K, then MPPI on the first map at K
+/// growing by a quarter until a step takes longer than the learned method's; the
+/// largest K that did not.
 fn compute_match<E: Env>(
     settings: &EvalSettings,
     make_env: &impl EnvFactory<E>,
@@ -609,11 +609,12 @@ fn compute_match<E: Env>(
     let method_ms = time(method, smallest)?;
     let (mut samples, mut mppi_ms) = (smallest, time(Method::Mppi, smallest)?);
     while samples < MAX_MATCHED_SAMPLES {
-        let ms = time(Method::Mppi, samples * 2)?;
+        let next = samples + samples.div_ceil(4);
+        let ms = time(Method::Mppi, next)?;
         if ms > method_ms {
             break;
         }
-        (samples, mppi_ms) = (samples * 2, ms);
+        (samples, mppi_ms) = (next, ms);
     }
     Ok(ComputeMatch {
         method,
@@ -695,6 +696,7 @@ pub fn evaluate<E: Env>(
         &record_config,
         None,
         layout,
+        None,
         &|seed| make_env(seed, 0),
     )?
     .examples;

@@ -40,6 +40,21 @@ pub struct TeacherProfile {
     pub collect: CollectSettings,
     /// Its model and training.
     pub train: TrainSettings,
+    /// DAgger rounds after the first model (absent: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dagger: Option<DaggerSettings>,
+}
+
+/// DAgger: rounds in which the learned controller (its plan a candidate) drives on new
+/// maps, the teacher labels the states it visits, and the model is trained again on
+/// everything so far.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaggerSettings {
+    /// Rounds (at least 1).
+    pub rounds: usize,
+    /// K the learned controller plans with while driving.
+    pub samples: usize,
 }
 
 impl TaskProfile {
@@ -50,6 +65,18 @@ impl TaskProfile {
             (true, Some(t)) => Ok(&t.collect),
             (true, None) => Err(no_teacher()),
         }
+    }
+
+    /// The DAgger settings of the teacher's section.
+    pub fn dagger_settings(&self) -> Result<&DaggerSettings, LearnError> {
+        self.teacher
+            .as_ref()
+            .and_then(|t| t.dagger.as_ref())
+            .ok_or_else(|| LearnError::InvalidConfig {
+                field: "teacher.dagger".into(),
+                reason: "the profile has no `[TASK.teacher.dagger]` section (rounds, samples)"
+                    .into(),
+            })
     }
 
     /// The training settings for a dataset collected with or without a teacher.
@@ -143,6 +170,14 @@ impl Profile {
             if let Some(t) = &task.teacher {
                 t.collect.validate()?;
                 t.train.validate()?;
+                if let Some(d) = &t.dagger
+                    && (d.rounds == 0 || d.samples == 0)
+                {
+                    return Err(LearnError::InvalidConfig {
+                        field: format!("{name}.teacher.dagger"),
+                        reason: "rounds and samples must be at least 1".into(),
+                    });
+                }
                 if t.collect.teacher.is_none() {
                     return Err(LearnError::InvalidConfig {
                         field: format!("{name}.teacher.collect.teacher"),

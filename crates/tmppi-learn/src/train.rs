@@ -186,6 +186,9 @@ pub struct ModelCard {
     pub training: TrainSettings,
     /// The dataset folder it was trained on.
     pub dataset: String,
+    /// Further dataset folders it was trained on (DAgger rounds).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub more_datasets: Vec<String>,
     /// The feature layout it reads (the dataset's).
     #[serde(default, skip_serializing_if = "FeatureLayout::is_study")]
     pub features: FeatureLayout,
@@ -727,6 +730,7 @@ pub fn train_with_hook(
         model: config,
         training: settings.clone(),
         dataset: data.dir.display().to_string(),
+        more_datasets: data.more.iter().map(|d| d.display().to_string()).collect(),
         features: m.features,
         examples,
         best_epoch: state.best_epoch,
@@ -760,6 +764,9 @@ pub struct TrainedModel {
     pub normalisers: Normalisers,
     /// The folder.
     pub dir: PathBuf,
+    /// The SHA-256 of its `config.json` as read (which holds its files' checksums): what
+    /// a dataset it drove records.
+    pub config_sha256: String,
 }
 
 impl TrainedModel {
@@ -809,6 +816,7 @@ impl TrainedModel {
             transformer,
             normalisers,
             dir: dir.to_path_buf(),
+            config_sha256: crate::files::sha256_hex(text.as_bytes()),
         })
     }
 

@@ -33,6 +33,8 @@ fn request(stop_after_shards: Option<usize>) -> CollectRequest {
         mppi,
         task_config: serde_json::to_value(NavConfig::default()).unwrap(),
         stop_after_shards,
+        driver: None,
+        first_map: 0,
     }
 }
 
@@ -157,8 +159,9 @@ fn a_teacher_labels_the_states_the_collecting_mppi_visits() {
     let make = |seed| NavEnv::new(NavConfig::default(), seed);
     let seed = manifest.map_seeds[0];
     let study = FeatureLayout::Study;
-    let driver = collect_map(seed, &manifest.mppi, None, study, &make).unwrap();
-    let taught = collect_map(seed, &manifest.mppi, Some((&teacher, true)), study, &make).unwrap();
+    let driver = collect_map(seed, &manifest.mppi, None, study, None, &make).unwrap();
+    let teach = Some((&teacher, true));
+    let taught = collect_map(seed, &manifest.mppi, teach, study, None, &make).unwrap();
     assert_eq!(driver.examples.features, taught.examples.features);
     assert_ne!(driver.examples.plans, taught.examples.plans);
     let rows = driver.examples.len();
@@ -305,4 +308,36 @@ fn damaged_folders_give_clear_errors() {
     let err = Dataset::open(&out).unwrap_err().to_string();
     assert!(err.contains("shard-00001.safetensors"), "{err}");
     std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn datasets_on_disjoint_maps_aggregate_and_others_are_refused() {
+    let (a, b, c) = (scratch("agg-a"), scratch("agg-b"), scratch("agg-c"));
+    run(&a, &request(None)).unwrap();
+    let mut on_later_maps = request(None);
+    on_later_maps.first_map = 5;
+    run(&b, &on_later_maps).unwrap();
+    let (da, db) = (Dataset::open(&a).unwrap(), Dataset::open(&b).unwrap());
+    let n = da.examples.len() + db.examples.len();
+    let all = Dataset::aggregate(vec![da, db]).unwrap();
+    assert_eq!(all.examples.len(), n);
+    assert_eq!(all.manifest.map_seeds.len(), 10);
+    assert_eq!(all.more, vec![b.clone()]);
+    // The same maps twice.
+    let twice = vec![Dataset::open(&a).unwrap(), Dataset::open(&a).unwrap()];
+    let err = Dataset::aggregate(twice).unwrap_err().to_string();
+    assert!(err.contains("disjoint"), "{err}");
+    // Another kind of labels: a teacher's dataset.
+    let mut taught = request(None);
+    taught.first_map = 10;
+    taught.settings.teacher = Some(TeacherSettings {
+        samples: 32,
+        iterations: 1,
+        temperature: 1.0,
+        repeat_every: 5,
+    });
+    run(&c, &taught).unwrap();
+    let mixed = vec![Dataset::open(&a).unwrap(), Dataset::open(&c).unwrap()];
+    let err = Dataset::aggregate(mixed).unwrap_err().to_string();
+    assert!(err.contains("teacher"), "{err}");
 }

@@ -168,6 +168,7 @@ fn tiny_dataset(dir: &Path) -> Dataset {
         control_dim: m,
         mppi: MppiConfig::default(),
         teacher: None,
+        driver: None,
         features: Default::default(),
         task_config: serde_json::Value::Null,
         map_seeds: seeds.clone(),

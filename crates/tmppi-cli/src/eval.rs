@@ -555,18 +555,12 @@ struct Figure {
     caption: String,
 }
 
+/// A function that records a figure (its stem and caption) and gives the path to draw
+/// it at.
+type Drawn<'a> = dyn FnMut(&str, &str) -> PathBuf + 'a;
+
 /// The study's pictures, PNG and SVG, for every method; returns what was drawn.
 fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result<Vec<Figure>> {
-    let s = &ev.settings;
-    let smallest = s.smallest_samples();
-    let samples = sweep_samples(s);
-    let t = task.name();
-    let swept: Vec<Method> = ev
-        .methods
-        .iter()
-        .copied()
-        .filter(|&m| m != Method::MppiMatched)
-        .collect();
     let mut figures = Vec::new();
     let mut drawn = |stem: &str, caption: &str| {
         figures.push(Figure {
@@ -575,7 +569,18 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
         });
         out.join(stem)
     };
+    let t = task.name();
+    draw_sample_figures(t, ev, &mut drawn)?;
+    draw_episode_figures(t, ev, &mut drawn)?;
+    draw_moving_figures(t, ev, &mut drawn)?;
+    draw_example_figures(task, ev, scene, &mut drawn)?;
+    Ok(figures)
+}
 
+/// Cost (box plot and bars) and steps (bars) against K.
+fn draw_sample_figures(t: &str, ev: &Evaluation, drawn: &mut Drawn<'_>) -> Result<()> {
+    let samples = sweep_samples(&ev.settings);
+    let swept = ev.swept_methods();
     let cats: Vec<String> = samples.iter().map(|k| k.to_string()).collect();
     let bar_series = |value: fn(&SettingSummary) -> &MeanCi| -> Vec<BarSeries> {
         swept
@@ -651,6 +656,12 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
             &bar_series(value),
         )?;
     }
+    Ok(())
+}
+
+/// Cost and steps per episode at the smallest K.
+fn draw_episode_figures(t: &str, ev: &Evaluation, drawn: &mut Drawn<'_>) -> Result<()> {
+    let smallest = ev.settings.smallest_samples();
     for (stem, caption, what, value) in [
         (
             "cost_per_episode",
@@ -691,6 +702,13 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
             &series,
         )?;
     }
+    Ok(())
+}
+
+/// Cost and success against the number of moving obstacles at the smallest K.
+fn draw_moving_figures(t: &str, ev: &Evaluation, drawn: &mut Drawn<'_>) -> Result<()> {
+    let (s, smallest) = (&ev.settings, ev.settings.smallest_samples());
+    let swept = ev.swept_methods();
     for (stem, caption, title, y, value) in [
         (
             "cost_vs_moving_obstacles",
@@ -730,8 +748,7 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
             &series,
         )?;
     }
-    draw_example_figures(task, ev, scene, &mut drawn)?;
-    Ok(figures)
+    Ok(())
 }
 
 /// The held-out example (predicted against MPPI's controls) and the methods' paths on
@@ -740,7 +757,7 @@ fn draw_example_figures(
     task: Task,
     ev: &Evaluation,
     scene: Scene,
-    drawn: &mut dyn FnMut(&str, &str) -> PathBuf,
+    drawn: &mut Drawn<'_>,
 ) -> Result<()> {
     let t = task.name();
     let smallest = ev.settings.smallest_samples();
@@ -776,7 +793,7 @@ fn draw_example_figures(
                     marked: Vec::new(),
                 },
                 LineSeriesData {
-                    name: "transformer prediction".into(),
+                    name: format!("prediction of the {}'s model", ev.predicted_by),
                     points: pick(&ev.predicted),
                     marked: Vec::new(),
                 },
@@ -910,6 +927,16 @@ fn report_verdicts(r: &mut String, ev: &Evaluation) {
         r,
         "\n(\"Lower\"/\"higher\" need the paired 95% interval to exclude zero; with few pairs most differences are not significant.)\n"
     );
+    let c = &ev.compute_match;
+    let _ = writeln!(
+        r,
+        "**Compute-matched:** {} takes {:.3} ms per step at K = {small} (inference and MPPI, one episode at a time); MPPI fits K = {} into {:.3} ms, and runs as `{}` on the same maps.\n",
+        c.method.name(),
+        c.method_ms,
+        c.samples,
+        c.mppi_ms,
+        Method::MppiMatched.name()
+    );
     if small == large {
         return;
     }
@@ -931,16 +958,7 @@ fn report_verdicts(r: &mut String, ev: &Evaluation) {
             );
         }
     }
-    let c = &ev.compute_match;
-    let _ = writeln!(
-        r,
-        "\n**Compute-matched:** {} takes {:.3} ms per step at K = {small} (inference and MPPI, one episode at a time); MPPI fits K = {} into {:.3} ms, and runs as `{}` on the same maps.\n",
-        c.method.name(),
-        c.method_ms,
-        c.samples,
-        c.mppi_ms,
-        Method::MppiMatched.name()
-    );
+    let _ = writeln!(r);
 }
 
 /// The report's figures, with their captions, as drawn.

@@ -78,6 +78,10 @@ impl TeacherSettings {
 pub struct TeacherStats {
     /// States labelled.
     pub labels: usize,
+    /// Of them, states where no teacher sample had a finite cost, so the label is the
+    /// teacher's previous plan.
+    #[serde(default)]
+    pub no_finite_cost: usize,
     /// Σ of the teacher's effective sample size (last iteration).
     pub ess_sum: f64,
     /// Σ of the teacher's planning time (s).
@@ -86,7 +90,7 @@ pub struct TeacherStats {
     pub pairs: usize,
     /// Per control entry of the plan (H × m): Σ (label − second label)² over the pairs.
     pub pair_sq_diff: Vec<f64>,
-    /// Per control entry: Σ label and Σ label² over the pairs.
+    /// Per control entry: Σ label over the pairs.
     pub pair_sum: Vec<f64>,
     /// Per control entry: Σ label² over the pairs.
     pub pair_sq_sum: Vec<f64>,
@@ -96,6 +100,7 @@ impl TeacherStats {
     /// Adds `other` in.
     pub fn add(&mut self, other: &TeacherStats) {
         self.labels += other.labels;
+        self.no_finite_cost += other.no_finite_cost;
         self.ess_sum += other.ess_sum;
         self.seconds += other.seconds;
         self.pairs += other.pairs;
@@ -277,6 +282,7 @@ impl<E: Env> Teacher<E> {
         }
         let s = Controller::solution(&self.labeller);
         self.stats.labels += 1;
+        self.stats.no_finite_cost += usize::from(s.status == tmppi::Status::NoFiniteCost);
         self.stats.ess_sum += s.effective_sample_size as f64;
         self.stats.seconds += s.planning_time.as_secs_f64();
         let Some(second) = &mut self.second else {
@@ -431,6 +437,7 @@ fn requested_manifest<E: Env>(request: &CollectRequest, probe: &E) -> Result<Man
             .teacher
             .as_ref()
             .map(|t| t.mppi(&request.mppi)),
+        teacher_repeat_every: request.settings.teacher.as_ref().map(|t| t.repeat_every),
         task_config: request.task_config.clone(),
         map_seeds: (0..request.settings.maps as u64)
             .map(|i| TRAINING_SEED_BASE + request.first_map as u64 + i)
@@ -502,6 +509,12 @@ pub fn collect<E: Env>(
     progress: &(dyn Fn(CollectProgress) + Sync),
 ) -> Result<Manifest, LearnError> {
     request.settings.validate()?;
+    if request.driver.is_some() && request.settings.teacher.is_none() {
+        return Err(LearnError::InvalidConfig {
+            field: "collect.teacher".into(),
+            reason: "a learned driver needs a teacher to label the states it visits".into(),
+        });
+    }
     if request.first_map + request.settings.maps > MAX_TRAINING_MAPS {
         return Err(LearnError::InvalidConfig {
             field: "collect.maps".into(),

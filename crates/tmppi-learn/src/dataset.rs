@@ -89,6 +89,9 @@ pub struct Manifest {
     /// visited states (absent: the labels are the driver's own plans, as in the study).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub teacher: Option<MppiConfig>,
+    /// Every how many maps a second teacher relabelled the states (with a teacher).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher_repeat_every: Option<usize>,
     /// The learned controller that drove the episodes (a DAgger round; absent: MPPI).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub driver: Option<crate::collect::DriverRecord>,
@@ -388,9 +391,11 @@ pub struct Dataset {
 }
 
 impl Dataset {
-    /// The union of datasets of the same task, shapes, features and teacher on disjoint
-    /// maps (DAgger's aggregated data): the first one's manifest with every map, every
-    /// example in order. Training uses the first one's normalisers.
+    /// The union of datasets of the same task, shapes, features, collecting MPPI and
+    /// teacher on disjoint maps (DAgger's aggregated data): the first one's manifest
+    /// with every map (its shard list stays the first one's), every example in order.
+    /// Training uses the first one's normalisers, so states beyond its quantiles are
+    /// clamped to [0, 1].
     pub fn aggregate(parts: Vec<Dataset>) -> Result<Self, LearnError> {
         let mut parts = parts.into_iter();
         let Some(mut all) = parts.next() else {
@@ -402,23 +407,21 @@ impl Dataset {
         let mut seeds: BTreeSet<u64> = all.manifest.map_seeds.iter().copied().collect();
         for part in parts {
             let (a, b) = (&all.manifest, &part.manifest);
-            let shape = |m: &Manifest| {
-                (
-                    m.task.clone(),
-                    m.feature_dim,
-                    m.features,
-                    m.history,
-                    m.horizon,
-                    m.control_dim,
-                    m.teacher.clone(),
-                )
+            // Everything that makes the examples alike must agree; the maps, the
+            // shards, the driver and the profile may differ.
+            let alike = |m: &Manifest| Manifest {
+                profile: String::new(),
+                map_seeds: Vec::new(),
+                shards: Vec::new(),
+                driver: None,
+                ..m.clone()
             };
-            if shape(a) != shape(b) {
+            if let Some((field, on_disk, wanted)) = crate::first_difference(&alike(b), &alike(a)) {
                 return Err(LearnError::Mismatch {
                     path: part.dir.join(MANIFEST),
-                    field: "task, feature layout, shapes or teacher".into(),
-                    on_disk: format!("{:?}", shape(b)),
-                    requested: format!("{:?} (as {})", shape(a), all.dir.display()),
+                    field,
+                    on_disk,
+                    requested: format!("{wanted} (as in {})", all.dir.display()),
                 });
             }
             if let Some(s) = b.map_seeds.iter().find(|s| seeds.contains(s)) {
@@ -432,7 +435,6 @@ impl Dataset {
             }
             seeds.extend(b.map_seeds.iter().copied());
             all.manifest.map_seeds.extend(b.map_seeds.iter().copied());
-            all.manifest.shards.extend(b.shards.iter().cloned());
             all.examples.extend(&part.examples);
             all.more.push(part.dir);
         }

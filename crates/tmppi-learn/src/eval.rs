@@ -206,8 +206,9 @@ pub struct EpisodeResult {
     pub inference_ms: f64,
     /// Mean MPPI time per step, inference excluded (ms).
     pub mppi_ms: f64,
-    /// Steps whose learned proposal was not finite and was replaced by the previous
-    /// plan ([`tmppi::Status::WarmStartRejected`]; always 0 for MPPI).
+    /// Learned proposals that were not finite: as the mean, replaced by the previous plan
+    /// ([`tmppi::Status::WarmStartRejected`]); as a candidate, skipped
+    /// ([`tmppi::Solution::rejected_candidates`]). Always 0 for MPPI.
     pub rejected_proposals: usize,
     /// Steps whose sampling was centred on MPPI's previous plan, on that plan shifted,
     /// and on the learned plan.
@@ -255,7 +256,7 @@ impl<E: Env, P: Policy<E> + InferenceTime> Observer<E, P> for Timer {
         self.inference += policy.inference_time();
         let s = policy.solution();
         let rejected = s.status == Status::WarmStartRejected;
-        self.rejected += usize::from(rejected);
+        self.rejected += usize::from(rejected) + s.rejected_candidates;
         // What the plan the step sampled around was (see the warm starts' candidates).
         let seed = match (self.method.learned(), s.chosen_candidate) {
             (Some((_, Proposal::Replace)), _) if !rejected => 2,
@@ -384,6 +385,9 @@ pub struct Evaluation {
     pub mppi_plan: Vec<Real>,
     /// The step of that example.
     pub predicted_step: usize,
+    /// Which model made the prediction: `teacher` when there is a teacher's model, else
+    /// `study`.
+    pub predicted_by: String,
     /// m.
     pub control_dim: usize,
     /// The compute-matched comparison: the learned method, its time per step and the K
@@ -436,6 +440,16 @@ impl Evaluation {
             .collect();
         v.sort_by_key(|r| r.episode);
         v
+    }
+
+    /// The methods of the sweeps: all but the compute-matched MPPI, which runs at the
+    /// smallest K only.
+    pub fn swept_methods(&self) -> Vec<Method> {
+        self.methods
+            .iter()
+            .copied()
+            .filter(|&m| m != Method::MppiMatched)
+            .collect()
     }
 
     /// The methods with episodes in a setting, in table order.
@@ -719,6 +733,12 @@ pub fn evaluate<E: Env>(
         predicted,
         mppi_plan: examples.plans[step * hm..(step + 1) * hm].to_vec(),
         predicted_step: step,
+        predicted_by: if models.teacher.is_some() {
+            "teacher"
+        } else {
+            "study"
+        }
+        .into(),
         control_dim: c.control_dim,
         compute_match,
     })

@@ -170,13 +170,18 @@ impl Profile {
             if let Some(t) = &task.teacher {
                 t.collect.validate()?;
                 t.train.validate()?;
-                if let Some(d) = &t.dagger
-                    && (d.rounds == 0 || d.samples == 0)
-                {
-                    return Err(LearnError::InvalidConfig {
-                        field: format!("{name}.teacher.dagger"),
-                        reason: "rounds and samples must be at least 1".into(),
-                    });
+                if let Some(d) = &t.dagger {
+                    let maps = (d.rounds + 1).saturating_mul(t.collect.maps);
+                    if d.rounds == 0 || d.samples == 0 || maps > crate::dataset::MAX_TRAINING_MAPS {
+                        return Err(LearnError::InvalidConfig {
+                            field: format!("{name}.teacher.dagger"),
+                            reason: format!(
+                                "rounds and samples must be at least 1, and the rounds' maps \
+                                 ((rounds + 1) × maps = {maps}) at most {}",
+                                crate::dataset::MAX_TRAINING_MAPS
+                            ),
+                        });
+                    }
                 }
                 if t.collect.teacher.is_none() {
                     return Err(LearnError::InvalidConfig {

@@ -436,12 +436,22 @@ fn normalised_split(data: &Dataset, rows: &[usize], n: &Normalisers) -> candle_c
     })
 }
 
+/// How a loss over a split decodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Decoding {
+    /// Fed the targets shifted right (the training loss's decoding).
+    TeacherForced,
+    /// Fed its own previous outputs, as at run time.
+    Autoregressive,
+}
+
 /// Mean loss over `split` in evaluation mode, in batches.
 fn evaluate(
     model: &Transformer,
     split: &Split,
     batch: usize,
     delta: f32,
+    decoding: Decoding,
 ) -> candle_core::Result<f64> {
     let n = split.src.dim(0)?;
     let mut total = 0.0;
@@ -449,26 +459,10 @@ fn evaluate(
         let len = batch.min(n - start);
         let src = split.src.narrow(0, start, len)?;
         let tgt = split.tgt.narrow(0, start, len)?;
-        let out = model.forward(&src, &shift_right(&tgt)?, &mut None)?;
-        total += huber_loss(&out, &tgt, delta)?.to_scalar::<f32>()? as f64 * len as f64;
-    }
-    Ok(total / n.max(1) as f64)
-}
-
-/// Mean loss over `split` decoding autoregressively (each step fed the model's own
-/// previous output, as at run time), in batches.
-fn autoregressive_loss(
-    model: &Transformer,
-    split: &Split,
-    batch: usize,
-    delta: f32,
-) -> candle_core::Result<f64> {
-    let n = split.src.dim(0)?;
-    let mut total = 0.0;
-    for start in (0..n).step_by(batch) {
-        let len = batch.min(n - start);
-        let out = model.predict(&split.src.narrow(0, start, len)?)?;
-        let tgt = split.tgt.narrow(0, start, len)?;
+        let out = match decoding {
+            Decoding::TeacherForced => model.forward(&src, &shift_right(&tgt)?, &mut None)?,
+            Decoding::Autoregressive => model.predict(&src)?,
+        };
         total += huber_loss(&out, &tgt, delta)?.to_scalar::<f32>()? as f64 * len as f64;
     }
     Ok(total / n.max(1) as f64)
@@ -582,6 +576,70 @@ pub fn train(
     train_with_hook(data, settings, out, progress, &mut |_, _| {})
 }
 
+/// 0 … n − 1 in the order of a Fisher–Yates shuffle drawn from `rng`.
+fn shuffled(n: usize, rng: &mut Stream) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    for i in (1..n).rev() {
+        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+        order.swap(i, j);
+    }
+    order
+}
+
+/// Saves the current weights of `varmap` to `path`.
+fn save_weights(varmap: &VarMap, path: &Path) -> Result<(), LearnError> {
+    let tensors = varmap
+        .data()
+        .lock()
+        .expect("lock")
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+        .collect();
+    save_tensors(&tensors, path)
+}
+
+/// Writes the finished model's normalisers and `config.json` (its card, with the
+/// checksums of the weights and the normalisers); `losses` are the mean baseline's and
+/// the autoregressive validation loss.
+fn write_card(
+    data: &Dataset,
+    settings: &TrainSettings,
+    config: TransformerConfig,
+    state: &TrainState,
+    losses: [f64; 2],
+    normalisers: &Normalisers,
+    out: &Path,
+) -> Result<ModelCard, LearnError> {
+    normalisers.save(&out.join(NORMALISERS))?;
+    let mut files = BTreeMap::new();
+    for name in [WEIGHTS, NORMALISERS] {
+        files.insert(name.to_string(), sha256_of_file(&out.join(name))?);
+    }
+    let m = &data.manifest;
+    let card = ModelCard {
+        format_version: MODEL_FORMAT_VERSION,
+        task: m.task.clone(),
+        model: config,
+        training: settings.clone(),
+        dataset: data.dir.display().to_string(),
+        more_datasets: data.more.iter().map(|d| d.display().to_string()).collect(),
+        features: m.features,
+        examples: state.dataset_examples,
+        best_epoch: state.best_epoch,
+        best_validation_loss: state.best_validation_loss,
+        mean_baseline_loss: losses[0],
+        autoregressive_validation_loss: Some(losses[1]),
+        epochs_run: state.history.len(),
+        seconds_per_epoch: state.history.iter().map(|r| r.seconds).sum::<f64>()
+            / state.history.len().max(1) as f64,
+        files,
+    };
+    let mut text = serde_json::to_string_pretty(&card).expect("card serialises");
+    text.push('\n');
+    write_atomic(&out.join(CONFIG), text.as_bytes())?;
+    Ok(card)
+}
+
 /// [`train`], calling `after_write(epoch, point)` after each write of an epoch's write
 /// sequence: the tests kill a run there and check that it resumes exactly.
 pub fn train_with_hook(
@@ -647,12 +705,7 @@ pub fn train_with_hook(
     while !state.finished {
         let epoch = state.history.len() + 1;
         let started = Instant::now();
-        // Fisher–Yates shuffle of the training examples.
-        let mut order: Vec<u32> = (0..n as u32).collect();
-        for i in (1..n).rev() {
-            let j = (rng.next_u64() % (i as u64 + 1)) as usize;
-            order.swap(i, j);
-        }
+        let order = shuffled(n, &mut rng);
         let mut dropout_rng = Some(Stream::new(rng.next_u64()));
         let train_loss = train_pass(
             &model,
@@ -662,8 +715,14 @@ pub fn train_with_hook(
             settings,
             &mut dropout_rng,
         )?;
-        let validation_loss =
-            evaluate(&model, &validation_split, 512, settings.huber_delta).map_err(compute)?;
+        let validation_loss = evaluate(
+            &model,
+            &validation_split,
+            512,
+            settings.huber_delta,
+            Decoding::TeacherForced,
+        )
+        .map_err(compute)?;
         if !(train_loss.is_finite() && validation_loss.is_finite()) {
             return Err(LearnError::InvalidConfig {
                 field: "train.learning_rate".into(),
@@ -682,16 +741,7 @@ pub fn train_with_hook(
         if validation_loss < state.best_validation_loss {
             state.best_validation_loss = validation_loss;
             state.best_epoch = epoch;
-            save_tensors(
-                &varmap
-                    .data()
-                    .lock()
-                    .expect("lock")
-                    .iter()
-                    .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
-                    .collect(),
-                &out.join(WEIGHTS),
-            )?;
+            save_weights(&varmap, &out.join(WEIGHTS))?;
             after_write(epoch, WritePoint::BestWeights);
         }
         state.history.push(report);
@@ -717,34 +767,23 @@ pub fn train_with_hook(
 
     // The kept weights, decoding as at run time.
     varmap.load(out.join(WEIGHTS)).map_err(compute)?;
-    let autoregressive = autoregressive_loss(&model, &validation_split, 512, settings.huber_delta)
-        .map_err(compute)?;
-    normalisers.save(&out.join(NORMALISERS))?;
-    let mut files = BTreeMap::new();
-    for name in [WEIGHTS, NORMALISERS] {
-        files.insert(name.to_string(), sha256_of_file(&out.join(name))?);
-    }
-    let card = ModelCard {
-        format_version: MODEL_FORMAT_VERSION,
-        task: m.task.clone(),
-        model: config,
-        training: settings.clone(),
-        dataset: data.dir.display().to_string(),
-        more_datasets: data.more.iter().map(|d| d.display().to_string()).collect(),
-        features: m.features,
-        examples,
-        best_epoch: state.best_epoch,
-        best_validation_loss: state.best_validation_loss,
-        mean_baseline_loss: baseline,
-        autoregressive_validation_loss: Some(autoregressive),
-        epochs_run: state.history.len(),
-        seconds_per_epoch: state.history.iter().map(|r| r.seconds).sum::<f64>()
-            / state.history.len().max(1) as f64,
-        files,
-    };
-    let mut text = serde_json::to_string_pretty(&card).expect("card serialises");
-    text.push('\n');
-    write_atomic(&out.join(CONFIG), text.as_bytes())?;
+    let autoregressive = evaluate(
+        &model,
+        &validation_split,
+        512,
+        settings.huber_delta,
+        Decoding::Autoregressive,
+    )
+    .map_err(compute)?;
+    let card = write_card(
+        data,
+        settings,
+        config,
+        &state,
+        [baseline, autoregressive],
+        &normalisers,
+        out,
+    )?;
     write_history(out, &state.history)?;
     Ok(TrainOutcome {
         card,

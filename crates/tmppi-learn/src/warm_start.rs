@@ -6,7 +6,8 @@
 //! plan is the mean one MPPI iteration refines (the study's TransformerMPPI), or it is a
 //! candidate beside MPPI's own warm start: MPPI's previous plan, that plan shifted, and
 //! the learned plan are rolled out without noise, MPPI samples around the cheapest, and
-//! all three stay among the samples, so the step is never worse than MPPI's own seed.
+//! all three stay among the samples, so the iteration's best sample is never worse than
+//! MPPI's own seed.
 
 use std::time::{Duration, Instant};
 
@@ -116,7 +117,11 @@ impl TransformerWarmStart {
         for step in self.prediction.chunks_exact_mut(self.bounds.dim()) {
             self.normalisers.controls.inverse(step);
         }
-        self.bounds.clamp(&mut self.prediction);
+        // A non-finite prediction stays so (clamping would turn a NaN into a bound), for
+        // the planner to reject and count.
+        if self.prediction.iter().all(|x| x.is_finite()) {
+            self.bounds.clamp(&mut self.prediction);
+        }
         &self.prediction
     }
 }

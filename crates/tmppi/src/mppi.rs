@@ -89,6 +89,8 @@ pub struct Solution {
     /// The plan the step sampled around: 0 the warm start's mean, i ≥ 1 its i-th
     /// candidate ([`WarmStart::candidates`]), the cheapest without noise.
     pub chosen_candidate: usize,
+    /// Candidates of the step that were not finite (never sampled, never chosen).
+    pub rejected_candidates: usize,
     /// Wall-clock time of the whole planning step.
     pub planning_time: Duration,
 }
@@ -105,6 +107,7 @@ impl Solution {
             collision_share: 0.0,
             finite_samples: 0,
             chosen_candidate: 0,
+            rejected_candidates: 0,
             planning_time: Duration::ZERO,
         }
     }
@@ -297,7 +300,12 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     /// Replaces the warm start (e.g. with a learned one). The config's `warm_start`
     /// field is then ignored.
     pub fn with_warm_start<V: WarmStart>(self, warm_start: V) -> Mppi<D, C, V> {
-        let candidates = warm_start.max_candidates().min(crate::MAX_CANDIDATES);
+        let candidates = warm_start.max_candidates();
+        assert!(
+            candidates <= crate::MAX_CANDIDATES,
+            "a warm start may offer at most MAX_CANDIDATES = {} candidates, not {candidates}",
+            crate::MAX_CANDIDATES
+        );
         let pinned = match candidates {
             0 => Vec::new(),
             c => vec![0.0; (1 + c) * self.mean.len()],
@@ -437,8 +445,6 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         }
     }
 
-    /// Samples, rolls out and weights once around `self.mean`; returns whether any
-    /// sample had a finite cost (then `solution.plan` holds the new weighted mean).
     /// What the rollouts of `iteration` read; the first iteration's first samples are the
     /// pinned plans.
     fn rollout(&self, iteration: u64) -> Rollout<'_, D, C> {
@@ -473,25 +479,50 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             return 0;
         }
         let offered = self.warm_start.candidates();
-        let rows = 1 + (offered.len() / hm).min(self.pinned.len() / hm - 1);
+        let capacity = self.pinned.len() / hm - 1;
+        assert!(
+            offered.len().is_multiple_of(hm) && offered.len() / hm <= capacity,
+            "the warm start offered {} values: candidates must be whole plans of H × m = {hm}, \
+             at most its max_candidates() = {capacity}",
+            offered.len()
+        );
+        let rows = 1 + offered.len() / hm;
         self.pinned[..hm].copy_from_slice(&self.mean);
-        self.pinned[hm..rows * hm].copy_from_slice(&offered[..(rows - 1) * hm]);
-        for row in self.pinned[..rows * hm].chunks_exact_mut(hm) {
-            self.bounds.clamp(row);
+        self.bounds.clamp(&mut self.pinned[..hm]);
+        // A candidate that is not finite is never a sample (a NaN would reach the plan
+        // through a zero weight): its row repeats the mean's, it is not chosen, and it is
+        // counted.
+        let mut rejected = [false; crate::MAX_CANDIDATES + 1];
+        self.solution.rejected_candidates = 0;
+        for (i, candidate) in offered.chunks_exact(hm).enumerate() {
+            let (mean, rest) = self.pinned.split_at_mut(hm);
+            let row = &mut rest[i * hm..(i + 1) * hm];
+            if candidate.iter().all(|x| x.is_finite()) {
+                row.copy_from_slice(candidate);
+                self.bounds.clamp(row);
+            } else {
+                row.copy_from_slice(mean);
+                rejected[i + 1] = true;
+                self.solution.rejected_candidates += 1;
+            }
         }
         self.pinned_count = rows;
-        // One block of samples holds them all; its buffers are free until `iterate`.
+        // One block of samples holds them all; its buffers are free until `iterate`. The
+        // plans are compared on their cost alone, without the control-cost term (which
+        // depends on their offset from the mean).
         let (mut v, mut scratch) = (
             std::mem::take(&mut self.samples),
             std::mem::take(&mut self.rollout_states),
         );
-        let (costs, _) = self
-            .rollout(0)
-            .block(0, &mut v[..hm], &mut scratch[..2 * self.state_dim]);
+        let rollout = Rollout {
+            control_cost: None,
+            ..self.rollout(0)
+        };
+        let (costs, _) = rollout.block(0, &mut v[..hm], &mut scratch[..2 * self.state_dim]);
         (self.samples, self.rollout_states) = (v, scratch);
         let mut best = 0;
         for (i, &c) in costs.iter().enumerate().take(rows) {
-            if c.is_finite() && (!costs[best].is_finite() || c < costs[best]) {
+            if !rejected[i] && c.is_finite() && (!costs[best].is_finite() || c < costs[best]) {
                 best = i;
             }
         }
@@ -502,6 +533,8 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         best
     }
 
+    /// Samples, rolls out and weights once around `self.mean`; returns whether any
+    /// sample had a finite cost (then `solution.plan` holds the new weighted mean).
     fn iterate(&mut self, iteration: u64) -> bool {
         let n = self.state_dim;
         let hm = self.mean.len();

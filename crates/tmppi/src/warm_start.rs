@@ -22,9 +22,12 @@ pub trait WarmStart: Send {
     }
 
     /// Further whole plans offered after [`WarmStart::propose`], each H × m, one after
-    /// the other (empty by default). The planner rolls the mean and each candidate out
-    /// without noise, samples around the cheapest, and keeps all of them among the first
-    /// iteration's samples, so the step's best sample is never worse than any of them.
+    /// the other, at most [`WarmStart::max_candidates`] of them (empty by default; any
+    /// other length panics). The planner rolls the mean and each candidate out without
+    /// noise, samples around the cheapest, and keeps all of them among the first
+    /// iteration's samples, so that iteration's best sample is never worse than any of
+    /// them. A candidate with a non-finite entry is skipped and counted
+    /// (`Solution::rejected_candidates`).
     fn candidates(&self) -> &[Real] {
         &[]
     }

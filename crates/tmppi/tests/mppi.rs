@@ -709,3 +709,41 @@ fn closed_loop_double_integrator_is_near_the_lqr_optimum() {
         "did not reach the origin: {x:?}"
     );
 }
+
+#[test]
+fn a_non_finite_candidate_is_never_sampled_nor_chosen_and_is_counted() {
+    let x = [-9.0, -9.0, std::f32::consts::FRAC_PI_4];
+    let mut poisoned: Vec<Real> = [0.0, 0.0].repeat(20);
+    poisoned[7] = Real::NAN;
+    let config = MppiConfig {
+        samples: 50,
+        ..Default::default()
+    };
+    let mut mppi = Mppi::new(config, Unicycle, Discs::new())
+        .unwrap()
+        .with_warm_start(WithCandidate {
+            mean: [1.0, 0.0].repeat(20),
+            candidate: poisoned,
+        });
+    mppi.reset(3);
+    mppi.command(&x).unwrap();
+    let s = mppi.solution();
+    assert_eq!((s.chosen_candidate, s.rejected_candidates), (0, 1));
+    assert!(s.plan.iter().all(|v| v.is_finite()));
+    let mut v = vec![0.0; 40];
+    mppi.sample(1, &mut v);
+    assert!(v.iter().all(|u| u.is_finite()), "{v:?}");
+}
+
+#[test]
+#[should_panic(expected = "whole plans")]
+fn candidates_that_are_not_whole_plans_are_refused_loudly() {
+    let mut mppi = Mppi::new(MppiConfig::default(), Unicycle, Discs::new())
+        .unwrap()
+        .with_warm_start(WithCandidate {
+            mean: [1.0, 0.0].repeat(20),
+            candidate: vec![0.0; 39],
+        });
+    mppi.reset(0);
+    let _ = mppi.command(&[-9.0, -9.0, 0.8]);
+}

@@ -169,6 +169,7 @@ fn tiny_dataset(dir: &Path) -> Dataset {
         mppi: MppiConfig::default(),
         teacher: None,
         driver: None,
+        teacher_repeat_every: None,
         features: Default::default(),
         task_config: serde_json::Value::Null,
         map_seeds: seeds.clone(),

@@ -930,7 +930,7 @@ fn report_verdicts(r: &mut String, ev: &Evaluation) {
     let c = &ev.compute_match;
     let _ = writeln!(
         r,
-        "**Compute-matched:** {} takes {:.3} ms per step at K = {small} (inference and MPPI, one episode at a time); MPPI fits K = {} into {:.3} ms, and runs as `{}` on the same maps.\n",
+        "**Compute-matched:** {} takes {:.3} ms per step at K = {small} (inference and MPPI, one episode at a time on one thread); MPPI fits K = {} into {:.3} ms, and runs as `{}` on the same maps.\n",
         c.method.name(),
         c.method_ms,
         c.samples,

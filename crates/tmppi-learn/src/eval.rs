@@ -598,9 +598,9 @@ fn run_jobs<E: Env>(
 }
 
 /// The compute-matched K: the best learned method and MPPI timed one episode at a time
-/// (no contention) on the first map at the smallest K, then MPPI on the first map at K
-/// growing by a quarter until a step takes longer than the learned method's; the
-/// largest K that did not.
+/// on one thread (no contention; the fastest of [`TIMING_REPEATS`] episodes) on the first map at the
+/// smallest K, then MPPI on the first map at K growing by a quarter until two rungs in
+/// a row take longer per step than the learned method; the largest K that did not.
 fn compute_match<E: Env>(
     settings: &EvalSettings,
     make_env: &impl EnvFactory<E>,
@@ -617,18 +617,28 @@ fn compute_match<E: Env>(
             method,
             planner_samples,
         };
-        let (r, _) = run_job(job, make_env, mppi, models)?;
-        Ok(r.inference_ms + r.mppi_ms)
+        // The fastest of a few episodes: the time undisturbed by the machine's noise.
+        let mut best = f64::INFINITY;
+        for _ in 0..TIMING_REPEATS {
+            let (r, _) = run_job(job, make_env, mppi, models)?;
+            best = best.min(r.inference_ms + r.mppi_ms);
+        }
+        Ok(best)
     };
     let method_ms = time(method, smallest)?;
     let (mut samples, mut mppi_ms) = (smallest, time(Method::Mppi, smallest)?);
-    while samples < MAX_MATCHED_SAMPLES {
-        let next = samples + samples.div_ceil(4);
+    // Up the ladder while MPPI's step fits into the method's; one slower rung is taken
+    // for noise unless the next is slower too.
+    let mut next = smallest;
+    let mut slower = 0;
+    while next < MAX_MATCHED_SAMPLES && slower < 2 {
+        next += next.div_ceil(4);
         let ms = time(Method::Mppi, next)?;
         if ms > method_ms {
-            break;
+            slower += 1;
+        } else {
+            (samples, mppi_ms, slower) = (next, ms, 0);
         }
-        (samples, mppi_ms) = (next, ms);
     }
     Ok(ComputeMatch {
         method,
@@ -637,6 +647,9 @@ fn compute_match<E: Env>(
         mppi_ms,
     })
 }
+
+/// Episodes each compute-matching time is the fastest of.
+const TIMING_REPEATS: usize = 3;
 
 /// The most samples the compute-matched MPPI is given.
 const MAX_MATCHED_SAMPLES: usize = 1 << 17;
@@ -663,7 +676,16 @@ pub fn evaluate<E: Env>(
     let done = AtomicUsize::new(0);
     progress(0, total);
     let mut results = run_jobs(&jobs, &make_env, mppi, models, (&done, total), progress)?;
-    let compute_match = compute_match(settings, &make_env, mppi, models)?;
+    // Timed on one thread, as the evaluation's episodes run (each on one worker): on a
+    // pool of several, a small K's step would mostly time the workers' wake-ups.
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| LearnError::InvalidConfig {
+            field: "threads".into(),
+            reason: format!("cannot build a one-thread pool to time the compute match: {e}"),
+        })?;
+    let compute_match = one_thread.install(|| compute_match(settings, &make_env, mppi, models))?;
     let matched: Vec<Job> = (0..settings.episodes)
         .map(|episode| Job {
             samples: smallest,

@@ -68,6 +68,11 @@ pub struct MppiConfig {
     /// Samples per parallel work item. Results do not depend on it or on the thread
     /// count; it only trades scheduling overhead against load balance.
     pub chunk_size: usize,
+    /// What the `shift` warm start appends after shifting the plan (one control, m
+    /// entries; pytorch_mppi's `u_init`). Empty (the default): the last control is
+    /// repeated.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub u_init: Vec<Real>,
 }
 
 impl Default for MppiConfig {
@@ -83,6 +88,36 @@ impl Default for MppiConfig {
             smoothing: SmoothingConfig::default(),
             iterations: 1,
             chunk_size: 64,
+            u_init: Vec::new(),
+        }
+    }
+}
+
+impl MppiConfig {
+    /// Plain MPPI, as pytorch_mppi and most texts define it, for controls with noise
+    /// standard deviations `sigma` (one per control; pytorch_mppi's `noise_sigma` is a
+    /// covariance, so its diagonal `c` is σ = √c here): K = 1000, H = 20, λ = 1, every
+    /// sample around the mean, the control-cost term on, the plan shifted between steps
+    /// with zeros appended (`u_init`), one iteration, no smoothing. (`Default` is the
+    /// TransformerMPPI study's setting instead.)
+    ///
+    /// ```
+    /// let config = tmppi::MppiConfig::plain(&[0.5]);
+    /// assert_eq!((config.samples, config.exploration, config.u_init.as_slice()), (1000, 0.0, &[0.0][..]));
+    /// ```
+    pub fn plain(sigma: &[Real]) -> Self {
+        Self {
+            samples: 1000,
+            horizon: 20,
+            temperature: 1.0,
+            noise_sigma: sigma.to_vec(),
+            exploration: 0.0,
+            warm_start: WarmStartKind::Shift,
+            control_cost: true,
+            smoothing: SmoothingConfig::default(),
+            iterations: 1,
+            chunk_size: 64,
+            u_init: vec![0.0; sigma.len()],
         }
     }
 }
@@ -159,6 +194,19 @@ impl MppiConfig {
         if self.chunk_size == 0 {
             return Err(invalid("chunk_size", "must be at least 1"));
         }
+        if !self.u_init.is_empty() {
+            if self.u_init.len() != control_dim {
+                return Err(ConfigError::DimensionMismatch {
+                    field: "u_init".into(),
+                    expected: control_dim,
+                    found: self.u_init.len(),
+                });
+            }
+            if let Some(i) = self.u_init.iter().position(|u| !u.is_finite()) {
+                return Err(invalid(format!("u_init[{i}]"), "must be finite"));
+            }
+        }
+
         let sg = &self.smoothing;
         if sg.enabled {
             if sg.window < 3 || sg.window.is_multiple_of(2) {
@@ -196,6 +244,43 @@ mod tests {
                 field
             }
         }
+    }
+
+    #[test]
+    fn plain_mppi_is_sized_from_sigma_and_its_u_init_is_checked() {
+        let plain = MppiConfig::plain(&[0.5]);
+        plain.validate(1).unwrap();
+        assert_eq!(plain.warm_start, WarmStartKind::Shift);
+        assert!(plain.control_cost && plain.exploration == 0.0);
+        assert_eq!(plain.mean_samples(), 1000);
+        // Sized for one control: a two-control problem names both fields.
+        assert_eq!(field_of(plain.validate(2).unwrap_err()), "noise_sigma");
+        let bad = MppiConfig {
+            u_init: vec![Real::NAN],
+            ..MppiConfig::plain(&[0.5])
+        };
+        assert_eq!(field_of(bad.validate(1).unwrap_err()), "u_init[0]");
+        let short = MppiConfig {
+            u_init: vec![0.0],
+            ..MppiConfig::default()
+        };
+        assert_eq!(field_of(short.validate(2).unwrap_err()), "u_init");
+    }
+
+    #[test]
+    fn errors_work_in_boxed_send_sync_errors() {
+        fn boxed(
+            e: impl std::error::Error + Send + Sync + 'static,
+        ) -> Box<dyn std::error::Error + Send + Sync> {
+            Box::new(e)
+        }
+        let e = boxed(MppiConfig::default().validate(3).unwrap_err());
+        assert!(e.to_string().contains("noise_sigma"));
+        let e = boxed(crate::StateError::Dimension {
+            expected: 3,
+            found: 2,
+        });
+        assert!(e.to_string().contains("3"));
     }
 
     #[test]

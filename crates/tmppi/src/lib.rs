@@ -68,7 +68,9 @@ pub mod weights;
 pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
 pub use mppi::{Controller, Mppi, Solution, StateError, Status, available_memory, planning_memory};
 pub use problem::{ControlBounds, Cost, Dynamics, LANES, Lanes, MAX_DIM, Mask};
-pub use warm_start::{MAX_CANDIDATES, Previous, PreviousOrShift, Shift, WarmStart, Zero};
+pub use warm_start::{
+    MAX_CANDIDATES, Previous, PreviousOrShift, Shift, ShiftFill, WarmStart, Zero,
+};
 
 /// The floating-point type of states, controls and costs.
 pub type Real = f32;

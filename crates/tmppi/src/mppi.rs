@@ -218,7 +218,7 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             .enabled
             .then(|| SavitzkyGolay::new(config.smoothing.window, config.smoothing.order));
         Ok(Self {
-            warm_start: config.warm_start.build(),
+            warm_start: config.warm_start.build(&config.u_init),
             mean_samples: config.mean_samples(),
             inverse_variance: config.noise_sigma.iter().map(|s| 1.0 / (s * s)).collect(),
             smoother,

@@ -60,6 +60,22 @@ pub struct Previous;
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Shift;
 
+/// The last plan shifted one step earlier, a fixed control appended (pytorch_mppi's
+/// shift with `u_init`).
+#[derive(Debug, Clone, Default)]
+pub struct ShiftFill {
+    /// The control appended (m entries).
+    pub fill: Vec<Real>,
+}
+
+impl WarmStart for ShiftFill {
+    fn propose(&mut self, _: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
+        let n = previous.len();
+        mean[..n - m].copy_from_slice(&previous[m..]);
+        mean[n - m..].copy_from_slice(&self.fill);
+    }
+}
+
 /// Zeros.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Zero;
@@ -106,11 +122,15 @@ impl WarmStart for Zero {
 }
 
 impl WarmStartKind {
-    /// The built-in warm start of this kind.
-    pub fn build(self) -> Box<dyn WarmStart> {
+    /// The built-in warm start of this kind; `shift` appends `u_init` when it is given
+    /// ([`ShiftFill`]), else repeats the last control ([`Shift`]).
+    pub fn build(self, u_init: &[Real]) -> Box<dyn WarmStart> {
         match self {
             WarmStartKind::Previous => Box::new(Previous),
-            WarmStartKind::Shift => Box::new(Shift),
+            WarmStartKind::Shift if u_init.is_empty() => Box::new(Shift),
+            WarmStartKind::Shift => Box::new(ShiftFill {
+                fill: u_init.to_vec(),
+            }),
             WarmStartKind::Zero => Box::new(Zero),
         }
     }
@@ -130,5 +150,9 @@ mod tests {
         assert_eq!(mean, [3.0, 4.0, 5.0, 6.0, 5.0, 6.0]);
         Zero.propose(&[], &prev, 2, &mut mean);
         assert_eq!(mean, [0.0; 6]);
+        WarmStartKind::Shift
+            .build(&[0.5, -0.5])
+            .propose(&[], &prev, 2, &mut mean);
+        assert_eq!(mean, [3.0, 4.0, 5.0, 6.0, 0.5, -0.5]);
     }
 }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use tmppi::{Dynamics, Mppi, MppiConfig};
+use tmppi::{Controller, Dynamics, Mppi, MppiConfig};
 use tmppi_envs::episode::{Env, Policy, Progress};
 use tmppi_envs::nav2d::{self, NavConfig, NavCost, NavEnv};
 use tmppi_envs::obstacles::ReachableDiscs;
@@ -101,12 +101,12 @@ fn time_planning<E: Env>(
     };
     let horizon = config.horizon;
     let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(horizon))?;
-    Policy::<E>::reset(&mut mppi, 0);
+    mppi.reset(0);
     let mut times = Vec::with_capacity(steps);
     for i in 0..steps + 10 {
-        let u = Policy::<E>::act(&mut mppi, &env)?.to_vec();
+        let u = mppi.act(&env)?.to_vec();
         if i >= 10 {
-            times.push(Policy::<E>::solution(&mppi).planning_time.as_secs_f64() * 1e3);
+            times.push(mppi.solution().planning_time.as_secs_f64() * 1e3);
         }
         if env.step(&u).progress != Progress::Running {
             env = make()?;
@@ -133,14 +133,14 @@ fn export_step<E: Env>(
     };
     let (k, h) = (config.samples, config.horizon);
     let mut mppi = Mppi::new(config.clone(), env.dynamics(), env.planning_cost(h))?;
-    Policy::<E>::reset(&mut mppi, 0);
+    mppi.reset(0);
     // The first step from step 4 on where at least 5% of the samples collide, so the
     // check covers the collision test too (or step 60).
     let mut state = env.state().to_vec();
     for step in 0..=EXPORT_STEPS {
         state.copy_from_slice(env.state());
-        let u = Policy::<E>::act(&mut mppi, &env)?.to_vec();
-        let collisions = Policy::<E>::solution(&mppi).collision_share;
+        let u = mppi.act(&env)?.to_vec();
+        let collisions = mppi.solution().collision_share;
         if step == EXPORT_STEPS || (step >= 4 && collisions >= 0.05) {
             break;
         }
@@ -173,7 +173,7 @@ fn export_step<E: Env>(
         "mean": mppi.mean(),
         "costs": mppi.costs(),
         "collided": mppi.collided(),
-        "plan": Policy::<E>::solution(&mppi).plan,
+        "plan": mppi.solution().plan,
         "samples_file": format!("{name}-samples.f32"),
     });
     if let (Some(all), serde_json::Value::Object(extra)) = (fields.as_object_mut(), task_fields) {

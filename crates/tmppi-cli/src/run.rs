@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use tmppi::{Mppi, MppiConfig, Real};
-use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, Policy, StepRecord, run_episode};
+use tmppi::{Controller, Mppi, MppiConfig, Real};
+use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, StepRecord, run_episode};
 use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 
@@ -57,7 +57,7 @@ impl<E: Env> Observer<E, Mppi<E::Dynamics, E::Cost>> for Recorder {
     }
 
     fn on_plan(&mut self, index: usize, env: &E, mppi: &Mppi<E::Dynamics, E::Cost>) {
-        let s = Policy::<E>::solution(mppi);
+        let s = mppi.solution();
         self.diagnostics = format!(
             "{},{},{},{},{:?}",
             s.min_cost, s.mean_cost, s.effective_sample_size, s.collision_share, s.status
@@ -67,7 +67,7 @@ impl<E: Env> Observer<E, Mppi<E::Dynamics, E::Cost>> for Recorder {
         }
         let state = env.state();
         let n = state.len();
-        let plan = &Policy::<E>::solution(mppi).plan;
+        let plan = &mppi.solution().plan;
         let hm = plan.len();
         let horizon = hm / mppi.bounds().dim();
         let mut states = vec![0.0; horizon * n];
@@ -466,7 +466,7 @@ fn run_task<E: Env, C: serde::Serialize>(
     )
     .context("invalid MPPI settings")?;
     write_json(&out.join("config.json"), &(&config, task_config))?;
-    Policy::<E>::reset(&mut mppi, seed);
+    mppi.reset(seed);
 
     let budget = env.step_budget();
     let snapshot_steps = args

@@ -6,7 +6,7 @@
 use std::time::Duration;
 
 use crate::obstacles::Obstacles;
-use tmppi::{Controller, Cost, Dynamics, Mppi, MppiConfig, Real, Solution, StateError, WarmStart};
+use tmppi::{Controller, Cost, Dynamics, Mppi, MppiConfig, Real, StateError, WarmStart};
 
 /// How a step left the episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -167,27 +167,20 @@ pub trait Env {
 
 /// Something that chooses the control for the current instant of an [`Env`]: MPPI, or
 /// TransformerMPPI.
-pub trait Policy<E: Env> {
-    /// Starts an episode with sampling seed `seed`.
-    fn reset(&mut self, seed: u64);
-    /// Plans for the env's current instant and returns the control to apply.
+///
+/// A policy is a [`Controller`] (`reset`, `command`, `solution`) that also knows how to
+/// bring its planning problem to the env's current instant, so its methods need no
+/// disambiguation: `mppi.reset(seed)`, `mppi.act(&env)`, `mppi.solution()`.
+pub trait Policy<E: Env>: Controller {
+    /// Brings the plan's problem to the env's current instant, plans, and returns the
+    /// control to apply.
     fn act(&mut self, env: &E) -> Result<&[Real], StateError>;
-    /// The last planning step's solution.
-    fn solution(&self) -> &Solution;
 }
 
 impl<E: Env, W: WarmStart> Policy<E> for Mppi<E::Dynamics, E::Cost, W> {
-    fn reset(&mut self, seed: u64) {
-        Controller::reset(self, seed);
-    }
-
     fn act(&mut self, env: &E) -> Result<&[Real], StateError> {
         env.update_planning_cost(self.cost_mut());
         self.command(env.state())
-    }
-
-    fn solution(&self) -> &Solution {
-        Controller::solution(self)
     }
 }
 

@@ -15,14 +15,14 @@
 //! The tasks are registered once, in [`task`]; every command reaches them through it.
 //!
 //! ```
-//! use tmppi::Mppi;
-//! use tmppi_envs::episode::{Env, Policy, run_episode};
+//! use tmppi::{Controller, Mppi};
+//! use tmppi_envs::episode::{Env, run_episode};
 //! use tmppi_envs::nav2d::{NavConfig, NavEnv};
 //!
 //! let mut env = NavEnv::new(NavConfig::default(), 0)?;
 //! let config = tmppi::MppiConfig { samples: 100, ..env.default_mppi() };
 //! let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(20))?;
-//! Policy::<NavEnv>::reset(&mut mppi, 0);
+//! mppi.reset(0);
 //! let outcome = run_episode(&mut env, &mut mppi, &mut [])?;
 //! assert!(outcome.steps <= 150);
 //! # Ok::<(), Box<dyn std::error::Error>>(())

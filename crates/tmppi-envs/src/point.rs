@@ -197,7 +197,8 @@ impl Task for PointTask {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episode::{Policy, run_episode};
+    use crate::episode::run_episode;
+    use tmppi::Controller;
     use tmppi::Mppi;
 
     #[test]
@@ -206,7 +207,7 @@ mod tests {
         let mut env = task.episode(0, 0).unwrap();
         let config = env.default_mppi();
         let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(15)).unwrap();
-        Policy::<PointEnv>::reset(&mut mppi, 1);
+        mppi.reset(1);
         let outcome = run_episode(&mut env, &mut mppi, &mut []).unwrap();
         assert!(outcome.success(), "{outcome:?}");
         assert!(task.episode(0, 1).is_err());

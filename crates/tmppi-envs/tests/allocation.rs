@@ -5,7 +5,7 @@
 
 use std::sync::Arc;
 
-use tmppi::{Mppi, MppiConfig};
+use tmppi::{Controller, Mppi, MppiConfig};
 use tmppi_envs::episode::{Env, Policy, Progress};
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
@@ -35,14 +35,14 @@ where
     };
     let horizon = config.horizon;
     let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(horizon)).unwrap();
-    Policy::<E>::reset(&mut mppi, 1);
+    mppi.reset(1);
     let pool = counting::counted_pool(2);
     pool.install(|| {
         let mut counted = 0;
         let mut u = Vec::with_capacity(2);
         for step in 0..50 {
             let before = allocations();
-            let command = Policy::<E>::act(&mut mppi, &env).unwrap();
+            let command = mppi.act(&env).unwrap();
             let after = allocations();
             if step >= 10 {
                 counted += after - before;

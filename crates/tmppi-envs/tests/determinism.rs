@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use tmppi::{Mppi, MppiConfig};
+use tmppi::{Controller, Mppi, MppiConfig};
 use tmppi_envs::episode::{Env, Policy};
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
@@ -27,17 +27,12 @@ where
         .num_threads(threads)
         .build()
         .unwrap();
-    Policy::<E>::reset(&mut mppi, 7);
+    mppi.reset(7);
     let mut bits = Vec::new();
     pool.install(|| {
         for _ in 0..6 {
-            let u = Policy::<E>::act(&mut mppi, &env).unwrap().to_vec();
-            bits.extend(
-                Policy::<E>::solution(&mppi)
-                    .plan
-                    .iter()
-                    .map(|x| x.to_bits()),
-            );
+            let u = mppi.act(&env).unwrap().to_vec();
+            bits.extend(mppi.solution().plan.iter().map(|x| x.to_bits()));
             bits.extend(mppi.costs().iter().map(|x| x.to_bits()));
             bits.extend(mppi.weights().iter().map(|x| x.to_bits()));
             env.step(&u);

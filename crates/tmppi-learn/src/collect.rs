@@ -280,7 +280,7 @@ impl<E: Env> Teacher<E> {
             self.failure.get_or_insert(e);
             return;
         }
-        let s = Controller::solution(&self.labeller);
+        let s = self.labeller.solution();
         self.stats.labels += 1;
         self.stats.no_finite_cost += usize::from(s.status == tmppi::Status::NoFiniteCost);
         self.stats.ess_sum += s.effective_sample_size as f64;
@@ -292,10 +292,7 @@ impl<E: Env> Teacher<E> {
             self.failure.get_or_insert(e);
             return;
         }
-        let (a, b) = (
-            &Controller::solution(&self.labeller).plan,
-            &Controller::solution(second).plan,
-        );
+        let (a, b) = (&self.labeller.solution().plan, &second.solution().plan);
         let st = &mut self.stats;
         for v in [&mut st.pair_sq_diff, &mut st.pair_sum, &mut st.pair_sq_sum] {
             v.resize(a.len(), 0.0);
@@ -331,7 +328,7 @@ impl<E: Env, P: Policy<E>> Observer<E, P> for Recorder<E> {
         let label = match &mut self.teacher {
             Some(teacher) => {
                 teacher.label(env);
-                &Controller::solution(&teacher.labeller).plan
+                &teacher.labeller.solution().plan
             }
             None => &policy.solution().plan,
         };
@@ -390,7 +387,7 @@ pub fn collect_map<E: Env>(
                 ..mppi.clone()
             };
             let mut policy = TransformerMppi::new(&env, config, &d.model, Proposal::Candidate)?;
-            Policy::<E>::reset(&mut policy, seed);
+            policy.reset(seed);
             run_episode(&mut env, &mut policy, &mut [&mut recorder])?
         }
         None => {
@@ -399,7 +396,7 @@ pub fn collect_map<E: Env>(
                 env.dynamics(),
                 env.planning_cost(mppi.horizon),
             )?;
-            Policy::<E>::reset(&mut planner, seed);
+            planner.reset(seed);
             run_episode(&mut env, &mut planner, &mut [&mut recorder])?
         }
     };

@@ -196,19 +196,27 @@ impl<E: Env> TransformerMppi<E> {
     }
 }
 
-impl<E: Env> Policy<E> for TransformerMppi<E> {
+impl<E: Env> Controller for TransformerMppi<E> {
     fn reset(&mut self, seed: u64) {
-        Controller::reset(&mut self.mppi, seed);
+        self.mppi.reset(seed);
     }
 
+    /// Plans from `state` with the history and planning cost as they stand (see
+    /// [`Policy::act`], which first records the env's features and updates the cost).
+    fn command(&mut self, state: &[Real]) -> Result<&[Real], StateError> {
+        self.mppi.command(state)
+    }
+
+    fn solution(&self) -> &Solution {
+        self.mppi.solution()
+    }
+}
+
+impl<E: Env> Policy<E> for TransformerMppi<E> {
     fn act(&mut self, env: &E) -> Result<&[Real], StateError> {
         self.layout.write(env, &mut self.features);
         self.mppi.warm_start_mut().observe(&self.features);
         env.update_planning_cost(self.mppi.cost_mut());
         self.mppi.command(env.state())
-    }
-
-    fn solution(&self) -> &Solution {
-        Controller::solution(&self.mppi)
     }
 }

@@ -37,22 +37,78 @@ pub enum BenchSelection {
     All,
     /// One task.
     One(Task),
+    /// The problem a new user writes first (`user_problem`: scalar trait methods only).
+    User,
 }
 
-/// `all` or one task's name.
+/// `all`, `user` or one task's name.
 pub fn parse_bench_task(text: &str) -> Result<BenchSelection, String> {
     match text {
         "all" => Ok(BenchSelection::All),
+        "user" => Ok(BenchSelection::User),
         name => crate::parse_task(name).map(BenchSelection::One),
     }
+}
+
+/// K at which the user problem is timed.
+const USER_SAMPLES: [usize; 3] = [100, 1000, 10_000];
+
+/// Times the user problem ([`crate::user_problem`]) in closed loop, like a task.
+fn time_user(samples: usize, threads: usize, steps: usize) -> Result<Row> {
+    use crate::user_problem::{Discs, START, Unicycle};
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("thread pool")?;
+    let config = MppiConfig {
+        samples,
+        ..MppiConfig::default()
+    };
+    let horizon = config.horizon;
+    let mut mppi = Mppi::new(config, Unicycle, Discs::default())?;
+    mppi.reset(0);
+    let mut x = START;
+    let mut times = Vec::with_capacity(steps);
+    pool.install(|| -> Result<()> {
+        for i in 0..steps + 10 {
+            let u = mppi.command(&x)?.to_vec();
+            if i >= 10 {
+                times.push(mppi.solution().planning_time.as_secs_f64() * 1e3);
+            }
+            let mut next = [0.0; 3];
+            Unicycle.step(&x, &u, &mut next);
+            // Back to the start near the goal, so every step plans a real approach.
+            x = if (next[0] - 9.0).hypot(next[1] - 9.0) < 0.5 {
+                START
+            } else {
+                next
+            };
+        }
+        Ok(())
+    })?;
+    times.sort_by(f64::total_cmp);
+    let (median, p90) = (quantile(&times, 0.5), quantile(&times, 0.9));
+    let per = median * 1e6 / (samples * horizon) as f64;
+    Ok(Row {
+        problem: "user",
+        samples,
+        horizon,
+        threads,
+        median_ms: median,
+        p90_ms: p90,
+        ns_per_sample_step: per,
+        core_ns_per_sample_step: per * threads as f64,
+    })
 }
 
 /// Options of `tmppi bench`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchArgs {
-    /// `all` (every registered task, and the transformers of the built-in profiles) or
-    /// one registered task. Each task is timed at the quick profile's evaluated K (a
-    /// task the profile leaves out at its own default K).
+    /// `all` (every registered task, the user problem, and the transformers of the
+    /// built-in profiles), `user` (a unicycle among 15 discs written through the scalar
+    /// trait methods only, as a new user writes it) or one registered task. Each task is
+    /// timed at the quick profile's evaluated K (a task the profile leaves out at its own
+    /// default K).
     #[arg(long, default_value = "all", value_parser = parse_bench_task)]
     pub task: BenchSelection,
     /// Thread counts to time (default: 1 and 2).
@@ -324,6 +380,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let tasks: Vec<Task> = match args.task {
         BenchSelection::One(t) => vec![t],
         BenchSelection::All => TaskKind::ALL.to_vec(),
+        BenchSelection::User => Vec::new(),
     };
     if let Some(dir) = &args.export {
         claim_folder(dir, FolderKind::BenchExport)?;
@@ -350,6 +407,13 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             steps: args.steps,
         };
         rows.extend(task.visit(&TaskOptions::default(), visitor)??);
+    }
+    if matches!(args.task, BenchSelection::User | BenchSelection::All) {
+        for &t in &threads {
+            for k in USER_SAMPLES {
+                rows.push(time_user(k, t, args.steps)?);
+            }
+        }
     }
 
     // The transformers, batch 1, the hand-written path (single-threaded by design).

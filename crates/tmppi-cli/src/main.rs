@@ -10,6 +10,7 @@ mod plot;
 mod reproduce;
 mod run;
 mod train;
+mod user_problem;
 
 use std::path::PathBuf;
 use std::process::ExitCode;

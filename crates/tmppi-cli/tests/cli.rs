@@ -821,3 +821,30 @@ fn reproduce_runs_every_stage_and_resumes() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("trained for `nav2d`"));
 }
+
+#[test]
+fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
+    for (task, problem, rows) in [("point", "point", 1), ("user", "user", 3)] {
+        let o = tmppi(&[
+            "bench",
+            "--task",
+            task,
+            "--steps",
+            "1",
+            "--threads",
+            "1",
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let json: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let planning = json["planning"].as_array().unwrap();
+        assert_eq!(planning.len(), rows, "{json}");
+        for row in planning {
+            assert_eq!(row["problem"], problem);
+            assert_eq!(row["threads"], 1);
+            assert!(row["ns_per_sample_step"].as_f64().unwrap() > 0.0);
+        }
+    }
+    let o = tmppi(&["bench", "--task", "boat"]);
+    assert!(!o.status.success());
+}

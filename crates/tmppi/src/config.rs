@@ -73,6 +73,11 @@ pub struct MppiConfig {
     /// repeated.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub u_init: Vec<Real>,
+    /// Threads of the planner's own pool, started once in [`crate::Mppi::new`]. `None`
+    /// (the default): the rayon pool it is called on (all cores, unless the caller
+    /// installs another). The plans do not depend on it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threads: Option<usize>,
 }
 
 impl Default for MppiConfig {
@@ -89,6 +94,7 @@ impl Default for MppiConfig {
             iterations: 1,
             chunk_size: 64,
             u_init: Vec::new(),
+            threads: None,
         }
     }
 }
@@ -118,6 +124,7 @@ impl MppiConfig {
             iterations: 1,
             chunk_size: 64,
             u_init: vec![0.0; sigma.len()],
+            threads: None,
         }
     }
 }
@@ -193,6 +200,11 @@ impl MppiConfig {
         }
         if self.chunk_size == 0 {
             return Err(invalid("chunk_size", "must be at least 1"));
+        }
+        if let Some(t) = self.threads
+            && !(1..=1024).contains(&t)
+        {
+            return Err(invalid("threads", format!("must be 1 to 1024, got {t}")));
         }
         if !self.u_init.is_empty() {
             if self.u_init.len() != control_dim {

@@ -171,6 +171,8 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     smoothing_input: Vec<Real>,
     smoothing_output: Vec<Real>,
     solution: Solution,
+    /// The planner's own thread pool ([`MppiConfig::threads`]), built once.
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
 }
 
 impl<D: Dynamics, C: Cost> Mppi<D, C> {
@@ -241,6 +243,18 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             smoothing_input: vec![0.0; (half_window + h) * m],
             smoothing_output: vec![0.0; (half_window + h) * m],
             solution: Solution::new(h, m),
+            pool: match config.threads {
+                Some(t) => Some(std::sync::Arc::new(
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(t)
+                        .build()
+                        .map_err(|e| ConfigError::Invalid {
+                            field: "threads".into(),
+                            reason: format!("cannot start {t} threads: {e}"),
+                        })?,
+                )),
+                None => None,
+            },
             bounds,
             dynamics,
             cost,
@@ -338,6 +352,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             smoothing_input: self.smoothing_input,
             smoothing_output: self.smoothing_output,
             solution: self.solution,
+            pool: self.pool,
         }
     }
 
@@ -546,23 +561,26 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             std::mem::take(&mut self.rollout_states),
         );
         let rollout = self.rollout(iteration);
-        samples
-            .par_chunks_mut(blocks_per_chunk * hm)
-            .zip(costs.par_chunks_mut(blocks_per_chunk * LANES))
-            .zip(collided.par_chunks_mut(blocks_per_chunk * LANES))
-            .zip(states.par_chunks_mut(blocks_per_chunk * 2 * n))
-            .enumerate()
-            .for_each(|(c, (((samples, costs), collided), states))| {
-                for (b, (((v, cost), hit), scratch)) in samples
-                    .chunks_exact_mut(hm)
-                    .zip(costs.as_chunks_mut().0)
-                    .zip(collided.as_chunks_mut().0)
-                    .zip(states.chunks_exact_mut(2 * n))
-                    .enumerate()
-                {
-                    (*cost, *hit) = rollout.block((c * blocks_per_chunk + b) * LANES, v, scratch);
-                }
-            });
+        on_pool(self.pool.as_deref(), || {
+            samples
+                .par_chunks_mut(blocks_per_chunk * hm)
+                .zip(costs.par_chunks_mut(blocks_per_chunk * LANES))
+                .zip(collided.par_chunks_mut(blocks_per_chunk * LANES))
+                .zip(states.par_chunks_mut(blocks_per_chunk * 2 * n))
+                .enumerate()
+                .for_each(|(c, (((samples, costs), collided), states))| {
+                    for (b, (((v, cost), hit), scratch)) in samples
+                        .chunks_exact_mut(hm)
+                        .zip(costs.as_chunks_mut().0)
+                        .zip(collided.as_chunks_mut().0)
+                        .zip(states.chunks_exact_mut(2 * n))
+                        .enumerate()
+                    {
+                        (*cost, *hit) =
+                            rollout.block((c * blocks_per_chunk + b) * LANES, v, scratch);
+                    }
+                })
+        });
         (self.samples, self.costs, self.collided, self.rollout_states) =
             (samples, costs, collided, states);
         let m = self.control_dim;
@@ -588,31 +606,35 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         // parallel, then the blocks and lanes in order. The blocks do not follow
         // `chunk_size`, so neither the thread count nor the chunking changes a bit of the
         // plan. Lane blocks whose weights are all zero add nothing and are skipped.
-        self.partial_sums
-            .par_chunks_mut(hm)
-            .zip(self.samples.par_chunks(REDUCTION_BLOCK / LANES * hm))
-            .zip(self.weights.par_chunks(REDUCTION_BLOCK))
-            .for_each(|((partial, samples), weights)| {
-                // The lane blocks with a non-zero weight, in order.
-                let mut active = [(&[0.0; LANES], &samples[..0]); REDUCTION_BLOCK / LANES];
-                let mut count = 0;
-                for (v, w) in samples.chunks_exact(hm).zip(weights.as_chunks::<LANES>().0) {
-                    if w.iter().any(|&x| x != 0.0) {
-                        active[count] = (w, v);
-                        count += 1;
+        let (partial_sums, samples, weights) =
+            (&mut self.partial_sums, &self.samples, &self.weights);
+        on_pool(self.pool.as_deref(), || {
+            partial_sums
+                .par_chunks_mut(hm)
+                .zip(samples.par_chunks(REDUCTION_BLOCK / LANES * hm))
+                .zip(weights.par_chunks(REDUCTION_BLOCK))
+                .for_each(|((partial, samples), weights)| {
+                    // The lane blocks with a non-zero weight, in order.
+                    let mut active = [(&[0.0; LANES], &samples[..0]); REDUCTION_BLOCK / LANES];
+                    let mut count = 0;
+                    for (v, w) in samples.chunks_exact(hm).zip(weights.as_chunks::<LANES>().0) {
+                        if w.iter().any(|&x| x != 0.0) {
+                            active[count] = (w, v);
+                            count += 1;
+                        }
                     }
-                }
-                // Entry by entry, accumulating over the blocks in order: the inner loop
-                // carries the sum, so the compiler vectorises across the lanes (not
-                // across entries, which would need transposes).
-                for (j, p) in partial.iter_mut().enumerate() {
-                    let mut sum = [0.0; LANES];
-                    for (w, v) in &active[..count] {
-                        sum = std::array::from_fn(|l| sum[l] + w[l] * v[j][l]);
+                    // Entry by entry, accumulating over the blocks in order: the inner loop
+                    // carries the sum, so the compiler vectorises across the lanes (not
+                    // across entries, which would need transposes).
+                    for (j, p) in partial.iter_mut().enumerate() {
+                        let mut sum = [0.0; LANES];
+                        for (w, v) in &active[..count] {
+                            sum = std::array::from_fn(|l| sum[l] + w[l] * v[j][l]);
+                        }
+                        *p = sum;
                     }
-                    *p = sum;
-                }
-            });
+                });
+        });
         let plan = &mut self.solution.plan;
         plan.fill(0.0);
         for partial in self.partial_sums.chunks_exact(hm) {
@@ -635,6 +657,15 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         // (and smoothing may overshoot): clamp so the plan is always admissible.
         self.bounds.clamp(plan);
         true
+    }
+}
+
+/// Runs `work` on `pool` (the planner's own, [`MppiConfig::threads`]) or, without one,
+/// on the current rayon pool.
+fn on_pool<R: Send>(pool: Option<&rayon::ThreadPool>, work: impl FnOnce() -> R + Send) -> R {
+    match pool {
+        Some(p) => p.install(work),
+        None => work(),
     }
 }
 

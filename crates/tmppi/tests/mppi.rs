@@ -747,3 +747,32 @@ fn candidates_that_are_not_whole_plans_are_refused_loudly() {
     mppi.reset(0);
     let _ = mppi.command(&[-9.0, -9.0, 0.8]);
 }
+
+#[test]
+fn the_planners_own_pool_gives_the_same_plans() {
+    let base = MppiConfig {
+        samples: 300,
+        chunk_size: 16,
+        ..Default::default()
+    };
+    let reference = closed_loop_bits(&base, 1, false);
+    for threads in [1, 2, 3] {
+        let own = MppiConfig {
+            threads: Some(threads),
+            ..base.clone()
+        };
+        assert!(
+            closed_loop_bits(&own, 1, false) == reference,
+            "{threads} threads"
+        );
+    }
+    let none = MppiConfig {
+        threads: Some(0),
+        ..base
+    };
+    let err = Mppi::new(none, Unicycle, Discs::new())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("threads"), "{err}");
+}

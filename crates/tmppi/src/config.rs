@@ -78,6 +78,10 @@ pub struct MppiConfig {
     /// installs another). The plans do not depend on it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub threads: Option<usize>,
+    /// Keep the states every sample of the last iteration reached, for
+    /// [`crate::Mppi::sampled_states`] (K × H × n more memory; off by default).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub record_rollouts: bool,
 }
 
 impl Default for MppiConfig {
@@ -95,6 +99,7 @@ impl Default for MppiConfig {
             chunk_size: 64,
             u_init: Vec::new(),
             threads: None,
+            record_rollouts: false,
         }
     }
 }
@@ -125,6 +130,7 @@ impl MppiConfig {
             chunk_size: 64,
             u_init: vec![0.0; sigma.len()],
             threads: None,
+            record_rollouts: false,
         }
     }
 }

@@ -161,8 +161,11 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     costs: Vec<Real>,
     collided: Vec<bool>,
     weights: Vec<Real>,
-    /// Two lane states (n lane vectors each) per block for the rollout.
+    /// Per block of samples: two lane states (n lane vectors each) for the rollout, and
+    /// with `record_rollouts` the H states it reached (H × n lane vectors).
     rollout_states: Vec<Lanes>,
+    /// Lane vectors of `rollout_states` per block.
+    scratch_per_block: usize,
     /// Per-lane weighted sums of each block of `REDUCTION_BLOCK` samples, H × m each.
     partial_sums: Vec<Lanes>,
     /// The last applied controls (oldest first) for smoothing, and how many are valid.
@@ -212,6 +215,7 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
         check_memory(k, h, m, n)?;
         let hm = h * m;
         let lane_blocks = k.div_ceil(LANES);
+        let scratch_per_block = 2 * n + if config.record_rollouts { h * n } else { 0 };
         let padded = lane_blocks * LANES;
         let blocks = k.div_ceil(REDUCTION_BLOCK);
         let half_window = config.smoothing.window / 2;
@@ -236,7 +240,8 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             costs: vec![0.0; padded],
             collided: vec![false; padded],
             weights: vec![0.0; padded],
-            rollout_states: vec![[0.0; LANES]; lane_blocks * 2 * n],
+            rollout_states: vec![[0.0; LANES]; lane_blocks * scratch_per_block],
+            scratch_per_block,
             partial_sums: vec![[0.0; LANES]; blocks * hm],
             applied: vec![0.0; half_window * m],
             applied_count: 0,
@@ -346,6 +351,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             collided: self.collided,
             weights: self.weights,
             rollout_states: self.rollout_states,
+            scratch_per_block: self.scratch_per_block,
             partial_sums: self.partial_sums,
             applied: self.applied,
             applied_count: self.applied_count,
@@ -429,6 +435,23 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     /// Whether each sample's rollout collided in the last iteration.
     pub fn collided(&self) -> &[bool] {
         &self.collided[..self.config.samples]
+    }
+
+    /// Copies the states sample `k` of the last iteration reached (H × n, after each
+    /// control) into `out`, without simulating again; false (and `out` untouched) unless
+    /// [`MppiConfig::record_rollouts`] is on.
+    pub fn sampled_states(&self, k: usize, out: &mut [Real]) -> bool {
+        let n = self.state_dim;
+        if self.scratch_per_block == 2 * n {
+            return false;
+        }
+        let per_block = self.scratch_per_block;
+        let record =
+            &self.rollout_states[k / LANES * per_block + 2 * n..(k / LANES + 1) * per_block];
+        for (o, lanes) in out.iter_mut().zip(record) {
+            *o = lanes[k % LANES];
+        }
+        true
     }
 
     /// Rolls out `controls` (H × m) from `state` and writes the H visited states
@@ -533,7 +556,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             control_cost: None,
             ..self.rollout(0)
         };
-        let (costs, _) = rollout.block(0, &mut v[..hm], &mut scratch[..2 * self.state_dim]);
+        let (costs, _) = rollout.block(0, &mut v[..hm], &mut scratch[..self.scratch_per_block]);
         (self.samples, self.rollout_states) = (v, scratch);
         let mut best = 0;
         for (i, &c) in costs.iter().enumerate().take(rows) {
@@ -551,9 +574,9 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     /// Samples, rolls out and weights once around `self.mean`; returns whether any
     /// sample had a finite cost (then `solution.plan` holds the new weighted mean).
     fn iterate(&mut self, iteration: u64) -> bool {
-        let n = self.state_dim;
         let hm = self.mean.len();
         let blocks_per_chunk = self.config.chunk_size.div_ceil(LANES);
+        let per_block = self.scratch_per_block;
         let (mut samples, mut costs, mut collided, mut states) = (
             std::mem::take(&mut self.samples),
             std::mem::take(&mut self.costs),
@@ -566,14 +589,14 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
                 .par_chunks_mut(blocks_per_chunk * hm)
                 .zip(costs.par_chunks_mut(blocks_per_chunk * LANES))
                 .zip(collided.par_chunks_mut(blocks_per_chunk * LANES))
-                .zip(states.par_chunks_mut(blocks_per_chunk * 2 * n))
+                .zip(states.par_chunks_mut(blocks_per_chunk * per_block))
                 .enumerate()
                 .for_each(|(c, (((samples, costs), collided), states))| {
                     for (b, (((v, cost), hit), scratch)) in samples
                         .chunks_exact_mut(hm)
                         .zip(costs.as_chunks_mut().0)
                         .zip(collided.as_chunks_mut().0)
-                        .zip(states.chunks_exact_mut(2 * n))
+                        .zip(states.chunks_exact_mut(per_block))
                         .enumerate()
                     {
                         (*cost, *hit) =
@@ -737,7 +760,8 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
         }
 
         let n = self.state.len();
-        let (mut current, mut next) = scratch.split_at_mut(n);
+        let (pair, record) = scratch.split_at_mut(2 * n);
+        let (mut current, mut next) = pair.split_at_mut(n);
         for (lanes, &x) in current.iter_mut().zip(self.state) {
             *lanes = [x; LANES];
         }
@@ -745,6 +769,9 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
         let mut collided = [0; LANES];
         for (t, u) in v.chunks_exact(m).enumerate() {
             self.dynamics.step_lanes(current, u, next);
+            if !record.is_empty() {
+                record[t * n..(t + 1) * n].copy_from_slice(next);
+            }
             self.cost.stage_lanes(next, u, t, &mut total, &mut collided);
             std::mem::swap(&mut current, &mut next);
         }

@@ -776,3 +776,39 @@ fn the_planners_own_pool_gives_the_same_plans() {
         .to_string();
     assert!(err.contains("threads"), "{err}");
 }
+
+#[test]
+fn recorded_rollouts_are_the_states_each_sample_reached() {
+    let x = [-9.0, -9.0, 0.8];
+    let config = MppiConfig {
+        samples: 37,
+        record_rollouts: true,
+        ..Default::default()
+    };
+    let mut mppi = Mppi::new(config.clone(), Unicycle, Discs::new()).unwrap();
+    mppi.reset(5);
+    mppi.command(&x).unwrap();
+    let (hm, hn) = (20 * 2, 20 * 3);
+    let (mut v, mut recorded, mut simulated) = (vec![0.0; hm], vec![0.0; hn], vec![0.0; hn]);
+    for k in [0, 1, 8, 36] {
+        mppi.sample(k, &mut v);
+        assert!(mppi.sampled_states(k, &mut recorded));
+        mppi.rollout_states(&x, &v, &mut simulated);
+        for (a, b) in recorded.iter().zip(&simulated) {
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                "sample {k}: {a} vs {b}"
+            );
+        }
+    }
+    // Off by default, and the plans do not depend on it.
+    let plain = MppiConfig {
+        record_rollouts: false,
+        ..config
+    };
+    let mut other = Mppi::new(plain, Unicycle, Discs::new()).unwrap();
+    other.reset(5);
+    other.command(&x).unwrap();
+    assert!(!other.sampled_states(0, &mut recorded));
+    assert_eq!(other.solution().plan, mppi.solution().plan);
+}

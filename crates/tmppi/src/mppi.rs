@@ -584,26 +584,37 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             std::mem::take(&mut self.rollout_states),
         );
         let rollout = self.rollout(iteration);
-        on_pool(self.pool.as_deref(), || {
-            samples
-                .par_chunks_mut(blocks_per_chunk * hm)
-                .zip(costs.par_chunks_mut(blocks_per_chunk * LANES))
-                .zip(collided.par_chunks_mut(blocks_per_chunk * LANES))
-                .zip(states.par_chunks_mut(blocks_per_chunk * per_block))
+        // One work item: its blocks of samples drawn, rolled out and scored in order.
+        let chunk = |c: usize,
+                     samples: &mut [Lanes],
+                     costs: &mut [Real],
+                     collided: &mut [bool],
+                     states: &mut [Lanes]| {
+            for (b, (((v, cost), hit), scratch)) in samples
+                .chunks_exact_mut(hm)
+                .zip(costs.as_chunks_mut().0)
+                .zip(collided.as_chunks_mut().0)
+                .zip(states.chunks_exact_mut(per_block))
                 .enumerate()
-                .for_each(|(c, (((samples, costs), collided), states))| {
-                    for (b, (((v, cost), hit), scratch)) in samples
-                        .chunks_exact_mut(hm)
-                        .zip(costs.as_chunks_mut().0)
-                        .zip(collided.as_chunks_mut().0)
-                        .zip(states.chunks_exact_mut(per_block))
-                        .enumerate()
-                    {
-                        (*cost, *hit) =
-                            rollout.block((c * blocks_per_chunk + b) * LANES, v, scratch);
-                    }
-                })
-        });
+            {
+                (*cost, *hit) = rollout.block((c * blocks_per_chunk + b) * LANES, v, scratch);
+            }
+        };
+        if samples.len() <= blocks_per_chunk * hm {
+            // A single work item runs here: handing it to the pool would only add the
+            // workers' wake-up.
+            chunk(0, &mut samples, &mut costs, &mut collided, &mut states);
+        } else {
+            on_pool(self.pool.as_deref(), || {
+                samples
+                    .par_chunks_mut(blocks_per_chunk * hm)
+                    .zip(costs.par_chunks_mut(blocks_per_chunk * LANES))
+                    .zip(collided.par_chunks_mut(blocks_per_chunk * LANES))
+                    .zip(states.par_chunks_mut(blocks_per_chunk * per_block))
+                    .enumerate()
+                    .for_each(|(c, (((s, co), cl), st))| chunk(c, s, co, cl, st))
+            });
+        }
         (self.samples, self.costs, self.collided, self.rollout_states) =
             (samples, costs, collided, states);
         let m = self.control_dim;
@@ -629,35 +640,42 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         // parallel, then the blocks and lanes in order. The blocks do not follow
         // `chunk_size`, so neither the thread count nor the chunking changes a bit of the
         // plan. Lane blocks whose weights are all zero add nothing and are skipped.
+        // One block of samples' per-lane weighted sums, H × m lane vectors.
+        let reduce = |partial: &mut [Lanes], samples: &[Lanes], weights: &[Real]| {
+            // The lane blocks with a non-zero weight, in order.
+            let mut active = [(&[0.0; LANES], &samples[..0]); REDUCTION_BLOCK / LANES];
+            let mut count = 0;
+            for (v, w) in samples.chunks_exact(hm).zip(weights.as_chunks::<LANES>().0) {
+                if w.iter().any(|&x| x != 0.0) {
+                    active[count] = (w, v);
+                    count += 1;
+                }
+            }
+            // Entry by entry, accumulating over the blocks in order: the inner loop
+            // carries the sum, so the compiler vectorises across the lanes (not across
+            // entries, which would need transposes).
+            for (j, p) in partial.iter_mut().enumerate() {
+                let mut sum = [0.0; LANES];
+                for (w, v) in &active[..count] {
+                    sum = std::array::from_fn(|l| sum[l] + w[l] * v[j][l]);
+                }
+                *p = sum;
+            }
+        };
         let (partial_sums, samples, weights) =
             (&mut self.partial_sums, &self.samples, &self.weights);
-        on_pool(self.pool.as_deref(), || {
-            partial_sums
-                .par_chunks_mut(hm)
-                .zip(samples.par_chunks(REDUCTION_BLOCK / LANES * hm))
-                .zip(weights.par_chunks(REDUCTION_BLOCK))
-                .for_each(|((partial, samples), weights)| {
-                    // The lane blocks with a non-zero weight, in order.
-                    let mut active = [(&[0.0; LANES], &samples[..0]); REDUCTION_BLOCK / LANES];
-                    let mut count = 0;
-                    for (v, w) in samples.chunks_exact(hm).zip(weights.as_chunks::<LANES>().0) {
-                        if w.iter().any(|&x| x != 0.0) {
-                            active[count] = (w, v);
-                            count += 1;
-                        }
-                    }
-                    // Entry by entry, accumulating over the blocks in order: the inner loop
-                    // carries the sum, so the compiler vectorises across the lanes (not
-                    // across entries, which would need transposes).
-                    for (j, p) in partial.iter_mut().enumerate() {
-                        let mut sum = [0.0; LANES];
-                        for (w, v) in &active[..count] {
-                            sum = std::array::from_fn(|l| sum[l] + w[l] * v[j][l]);
-                        }
-                        *p = sum;
-                    }
-                });
-        });
+        if partial_sums.len() == hm {
+            // One block: here, not on the pool (see the rollouts above).
+            reduce(partial_sums, samples, weights);
+        } else {
+            on_pool(self.pool.as_deref(), || {
+                partial_sums
+                    .par_chunks_mut(hm)
+                    .zip(samples.par_chunks(REDUCTION_BLOCK / LANES * hm))
+                    .zip(weights.par_chunks(REDUCTION_BLOCK))
+                    .for_each(|((partial, samples), weights)| reduce(partial, samples, weights))
+            });
+        }
         let plan = &mut self.solution.plan;
         plan.fill(0.0);
         for partial in self.partial_sums.chunks_exact(hm) {

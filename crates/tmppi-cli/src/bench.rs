@@ -37,7 +37,7 @@ pub enum BenchSelection {
     All,
     /// One task.
     One(Task),
-    /// The problem a new user writes first (`user_problem`: scalar trait methods only).
+    /// The problem a new user writes first ([`tmppi::demo`]: scalar trait methods only).
     User,
 }
 
@@ -53,9 +53,9 @@ pub fn parse_bench_task(text: &str) -> Result<BenchSelection, String> {
 /// K at which the user problem is timed.
 const USER_SAMPLES: [usize; 3] = [100, 1000, 10_000];
 
-/// Times the user problem ([`crate::user_problem`]) in closed loop, like a task.
+/// Times the user problem ([`tmppi::demo`]) in closed loop, like a task.
 fn time_user(samples: usize, threads: usize, steps: usize) -> Result<Row> {
-    use crate::user_problem::{Discs, START, Unicycle};
+    use tmppi::demo::{RingDiscs, START, Unicycle};
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -65,7 +65,7 @@ fn time_user(samples: usize, threads: usize, steps: usize) -> Result<Row> {
         ..MppiConfig::default()
     };
     let horizon = config.horizon;
-    let mut mppi = Mppi::new(config, Unicycle, Discs::default())?;
+    let mut mppi = Mppi::new(config, Unicycle, RingDiscs::default())?;
     mppi.reset(0);
     let mut x = START;
     let mut times = Vec::with_capacity(steps);

@@ -10,7 +10,6 @@ mod plot;
 mod reproduce;
 mod run;
 mod train;
-mod user_problem;
 
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -57,6 +57,7 @@
 //! ```
 
 mod config;
+pub mod demo;
 pub mod fastmath;
 mod mppi;
 pub mod noise;

@@ -255,6 +255,20 @@ impl WarmStart for WithCandidate {
     }
 }
 
+/// A K = 50 planner whose warm start proposes `mean` and offers `candidate`, reset to
+/// seed 3.
+fn with_candidate(mean: Vec<Real>, candidate: Vec<Real>) -> Mppi<Unicycle, Discs, WithCandidate> {
+    let config = MppiConfig {
+        samples: 50,
+        ..Default::default()
+    };
+    let mut mppi = Mppi::new(config, Unicycle, Discs::new())
+        .unwrap()
+        .with_warm_start(WithCandidate { mean, candidate });
+    mppi.reset(3);
+    mppi
+}
+
 /// The noise-free cost of `plan` from `x`, computed with the scalar trait methods.
 fn plan_cost(x: [Real; 3], plan: &[Real]) -> Real {
     let (mut x, cost) = (x, Discs::new());
@@ -276,17 +290,7 @@ fn the_cheaper_of_mean_and_candidate_is_sampled_around_and_both_are_samples() {
     assert!(good_cost < bad_cost);
     let hm = 40;
     for (mean, candidate, chosen) in [(&bad, &good, 1), (&good, &bad, 0)] {
-        let config = MppiConfig {
-            samples: 50,
-            ..Default::default()
-        };
-        let mut mppi = Mppi::new(config, Unicycle, Discs::new())
-            .unwrap()
-            .with_warm_start(WithCandidate {
-                mean: mean.clone(),
-                candidate: candidate.clone(),
-            });
-        mppi.reset(3);
+        let mut mppi = with_candidate(mean.clone(), candidate.clone());
         mppi.command(&x).unwrap();
         let s = mppi.solution();
         assert_eq!(s.chosen_candidate, chosen);
@@ -715,17 +719,7 @@ fn a_non_finite_candidate_is_never_sampled_nor_chosen_and_is_counted() {
     let x = [-9.0, -9.0, std::f32::consts::FRAC_PI_4];
     let mut poisoned: Vec<Real> = [0.0, 0.0].repeat(20);
     poisoned[7] = Real::NAN;
-    let config = MppiConfig {
-        samples: 50,
-        ..Default::default()
-    };
-    let mut mppi = Mppi::new(config, Unicycle, Discs::new())
-        .unwrap()
-        .with_warm_start(WithCandidate {
-            mean: [1.0, 0.0].repeat(20),
-            candidate: poisoned,
-        });
-    mppi.reset(3);
+    let mut mppi = with_candidate([1.0, 0.0].repeat(20), poisoned);
     mppi.command(&x).unwrap();
     let s = mppi.solution();
     assert_eq!((s.chosen_candidate, s.rejected_candidates), (0, 1));
@@ -738,13 +732,7 @@ fn a_non_finite_candidate_is_never_sampled_nor_chosen_and_is_counted() {
 #[test]
 #[should_panic(expected = "whole plans")]
 fn candidates_that_are_not_whole_plans_are_refused_loudly() {
-    let mut mppi = Mppi::new(MppiConfig::default(), Unicycle, Discs::new())
-        .unwrap()
-        .with_warm_start(WithCandidate {
-            mean: [1.0, 0.0].repeat(20),
-            candidate: vec![0.0; 39],
-        });
-    mppi.reset(0);
+    let mut mppi = with_candidate([1.0, 0.0].repeat(20), vec![0.0; 39]);
     let _ = mppi.command(&[-9.0, -9.0, 0.8]);
 }
 

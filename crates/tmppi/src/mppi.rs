@@ -175,7 +175,7 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     smoothing_output: Vec<Real>,
     solution: Solution,
     /// The planner's own thread pool ([`MppiConfig::threads`]), built once.
-    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
+    pool: Option<rayon::ThreadPool>,
 }
 
 impl<D: Dynamics, C: Cost> Mppi<D, C> {
@@ -212,10 +212,10 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             }
         }
         let (k, h) = (config.samples, config.horizon);
-        check_memory(k, h, m, n)?;
+        check_memory(&config, m, n)?;
         let hm = h * m;
         let lane_blocks = k.div_ceil(LANES);
-        let scratch_per_block = 2 * n + if config.record_rollouts { h * n } else { 0 };
+        let scratch_per_block = scratch_per_block(&config, n);
         let padded = lane_blocks * LANES;
         let blocks = k.div_ceil(REDUCTION_BLOCK);
         let half_window = config.smoothing.window / 2;
@@ -249,7 +249,7 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             smoothing_output: vec![0.0; (half_window + h) * m],
             solution: Solution::new(h, m),
             pool: match config.threads {
-                Some(t) => Some(std::sync::Arc::new(
+                Some(t) => Some(
                     rayon::ThreadPoolBuilder::new()
                         .num_threads(t)
                         .build()
@@ -257,7 +257,7 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
                             field: "threads".into(),
                             reason: format!("cannot start {t} threads: {e}"),
                         })?,
-                )),
+                ),
                 None => None,
             },
             bounds,
@@ -268,16 +268,17 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
     }
 }
 
-/// The bytes the planning step's buffers take for K samples, horizon H and dimensions
-/// m, n (None when the count overflows).
-pub fn planning_memory(k: usize, h: usize, m: usize, n: usize) -> Option<u64> {
+/// The bytes the planning step's buffers take for `config` (its K, H and recorded
+/// rollouts) and dimensions m, n (None when the count overflows).
+pub fn planning_memory(config: &MppiConfig, m: usize, n: usize) -> Option<u64> {
+    let (k, h) = (config.samples, config.horizon);
     let lanes = k.div_ceil(LANES).checked_mul(LANES)? as u64;
     let real = std::mem::size_of::<Real>() as u64;
     // Samples (K × H × m), costs, flags and weights (K each), rollout states (2 n per
-    // sample) and the partial sums (H × m per block of samples).
-    let per_sample = (h as u64)
-        .checked_mul(m as u64)?
-        .checked_add(3 + 2 * n as u64)?;
+    // sample, and H × n more with recorded rollouts) and the partial sums (H × m per
+    // block of samples).
+    let states = scratch_per_block(config, n) as u64;
+    let per_sample = (h as u64).checked_mul(m as u64)?.checked_add(3 + states)?;
     let sums = (k.div_ceil(REDUCTION_BLOCK) as u64).checked_mul((h * m) as u64)?;
     lanes
         .checked_mul(per_sample)?
@@ -294,11 +295,23 @@ pub fn available_memory() -> Option<u64> {
     kib.checked_mul(1024)
 }
 
-/// Refuses K × H × m buffers larger than the machine's available memory, with the
+/// Lane vectors of rollout scratch per block of samples: two states for the rollout,
+/// and the H reached states with recorded rollouts.
+fn scratch_per_block(config: &MppiConfig, n: usize) -> usize {
+    2 * n
+        + if config.record_rollouts {
+            config.horizon * n
+        } else {
+            0
+        }
+}
+
+/// Refuses planning buffers larger than the machine's available memory, with the
 /// numbers, before anything is allocated.
-fn check_memory(k: usize, h: usize, m: usize, n: usize) -> Result<(), ConfigError> {
+fn check_memory(config: &MppiConfig, m: usize, n: usize) -> Result<(), ConfigError> {
+    let (k, h) = (config.samples, config.horizon);
     let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
-    match (planning_memory(k, h, m, n), available_memory()) {
+    match (planning_memory(config, m, n), available_memory()) {
         (None, _) => Err(ConfigError::Invalid {
             field: "samples".into(),
             reason: format!("K = {k} and H = {h} give buffers too large to count"),
@@ -442,7 +455,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     /// [`MppiConfig::record_rollouts`] is on.
     pub fn sampled_states(&self, k: usize, out: &mut [Real]) -> bool {
         let n = self.state_dim;
-        if self.scratch_per_block == 2 * n {
+        if !self.config.record_rollouts {
             return false;
         }
         let per_block = self.scratch_per_block;
@@ -605,7 +618,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             // workers' wake-up.
             chunk(0, &mut samples, &mut costs, &mut collided, &mut states);
         } else {
-            on_pool(self.pool.as_deref(), || {
+            on_pool(self.pool.as_ref(), || {
                 samples
                     .par_chunks_mut(blocks_per_chunk * hm)
                     .zip(costs.par_chunks_mut(blocks_per_chunk * LANES))
@@ -668,7 +681,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             // One block: here, not on the pool (see the rollouts above).
             reduce(partial_sums, samples, weights);
         } else {
-            on_pool(self.pool.as_deref(), || {
+            on_pool(self.pool.as_ref(), || {
                 partial_sums
                     .par_chunks_mut(hm)
                     .zip(samples.par_chunks(REDUCTION_BLOCK / LANES * hm))

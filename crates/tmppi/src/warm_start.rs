@@ -69,9 +69,9 @@ pub struct ShiftFill {
 }
 
 impl WarmStart for ShiftFill {
-    fn propose(&mut self, _: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
-        let n = previous.len();
-        mean[..n - m].copy_from_slice(&previous[m..]);
+    fn propose(&mut self, state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
+        Shift.propose(state, previous, m, mean);
+        let n = mean.len();
         mean[n - m..].copy_from_slice(&self.fill);
     }
 }

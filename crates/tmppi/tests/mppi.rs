@@ -792,11 +792,17 @@ fn recorded_rollouts_are_the_states_each_sample_reached() {
     // Off by default, and the plans do not depend on it.
     let plain = MppiConfig {
         record_rollouts: false,
-        ..config
+        ..config.clone()
     };
-    let mut other = Mppi::new(plain, Unicycle, Discs::new()).unwrap();
+    let mut other = Mppi::new(plain.clone(), Unicycle, Discs::new()).unwrap();
     other.reset(5);
     other.command(&x).unwrap();
     assert!(!other.sampled_states(0, &mut recorded));
     assert_eq!(other.solution().plan, mppi.solution().plan);
+    // The memory check counts the record: 40 padded samples × H 20 × n 3 reals more.
+    let (with, without) = (
+        tmppi::planning_memory(&config, 2, 3).unwrap(),
+        tmppi::planning_memory(&plain, 2, 3).unwrap(),
+    );
+    assert_eq!(with - without, 40 * 20 * 3 * 4);
 }

@@ -156,7 +156,7 @@ fn time_planning<E: Env>(
         ..env.default_mppi()
     };
     let horizon = config.horizon;
-    let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(horizon))?;
+    let mut mppi = env.planner(config)?;
     mppi.reset(0);
     let mut times = Vec::with_capacity(steps);
     for i in 0..steps + 10 {
@@ -188,7 +188,7 @@ fn export_step<E: Env>(
         ..env.default_mppi()
     };
     let (k, h) = (config.samples, config.horizon);
-    let mut mppi = Mppi::new(config.clone(), env.dynamics(), env.planning_cost(h))?;
+    let mut mppi = env.planner(config.clone())?;
     mppi.reset(0);
     // The first step from step 4 on where at least 5% of the samples collide, so the
     // check covers the collision test too (or step 60).

@@ -287,12 +287,9 @@ where
     // the MPPI settings (buffer sizes included).
     let probe = make(args.seeds.as_ref().map_or(args.seed, |s| s.0[0]))?;
     let config = mppi_config(args, &probe);
-    Mppi::new(
-        config.clone(),
-        probe.dynamics(),
-        probe.planning_cost(config.horizon),
-    )
-    .context("invalid MPPI settings")?;
+    probe
+        .planner(config.clone())
+        .context("invalid MPPI settings")?;
     let kind = if args.seeds.is_some() {
         FolderKind::RunSet
     } else {
@@ -459,12 +456,9 @@ fn run_task<E: Env, C: serde::Serialize>(
     show_steps: bool,
 ) -> Result<EpisodeOutcome> {
     let config = mppi_config(args, &env);
-    let mut mppi = Mppi::new(
-        config.clone(),
-        env.dynamics(),
-        env.planning_cost(config.horizon),
-    )
-    .context("invalid MPPI settings")?;
+    let mut mppi = env
+        .planner(config.clone())
+        .context("invalid MPPI settings")?;
     write_json(&out.join("config.json"), &(&config, task_config))?;
     mppi.reset(seed);
 

@@ -6,7 +6,9 @@
 use std::time::Duration;
 
 use crate::obstacles::Obstacles;
-use tmppi::{Controller, Cost, Dynamics, Mppi, MppiConfig, Real, StateError, WarmStart};
+use tmppi::{
+    ConfigError, Controller, Cost, Dynamics, Mppi, MppiConfig, Real, StateError, WarmStart,
+};
 
 /// How a step left the episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -163,6 +165,15 @@ pub trait Env {
     }
     /// The study's MPPI settings for this task.
     fn default_mppi(&self) -> MppiConfig;
+    /// MPPI for this env's problem with `config`: its dynamics and a planning cost for
+    /// `config.horizon`, set to the current instant.
+    fn planner(&self, config: MppiConfig) -> Result<Mppi<Self::Dynamics, Self::Cost>, ConfigError>
+    where
+        Self: Sized,
+    {
+        let horizon = config.horizon;
+        Mppi::new(config, self.dynamics(), self.planning_cost(horizon))
+    }
 }
 
 /// Something that chooses the control for the current instant of an [`Env`]: MPPI, or

@@ -254,12 +254,8 @@ struct Teacher<E: Env> {
 impl<E: Env> Teacher<E> {
     fn new(env: &E, config: &MppiConfig, seed: u64, repeat: bool) -> Result<Self, LearnError> {
         let planner = |salt: u64| -> Result<Mppi<E::Dynamics, E::Cost>, LearnError> {
-            let mut p = Mppi::new(
-                config.clone(),
-                env.dynamics(),
-                env.planning_cost(config.horizon),
-            )?;
-            Controller::reset(&mut p, seed ^ salt);
+            let mut p = env.planner(config.clone())?;
+            p.reset(seed ^ salt);
             Ok(p)
         };
         Ok(Self {
@@ -272,11 +268,7 @@ impl<E: Env> Teacher<E> {
 
     /// Plans from the env's state; the label is then `self.labeller.solution().plan`.
     fn label(&mut self, env: &E) {
-        let plan = |p: &mut Mppi<E::Dynamics, E::Cost>| {
-            env.update_planning_cost(p.cost_mut());
-            p.command(env.state()).map(|_| ())
-        };
-        if let Err(e) = plan(&mut self.labeller) {
+        if let Err(e) = self.labeller.act(env) {
             self.failure.get_or_insert(e);
             return;
         }
@@ -288,7 +280,7 @@ impl<E: Env> Teacher<E> {
         let Some(second) = &mut self.second else {
             return;
         };
-        if let Err(e) = plan(second) {
+        if let Err(e) = second.act(env) {
             self.failure.get_or_insert(e);
             return;
         }
@@ -391,11 +383,7 @@ pub fn collect_map<E: Env>(
             run_episode(&mut env, &mut policy, &mut [&mut recorder])?
         }
         None => {
-            let mut planner = Mppi::new(
-                mppi.clone(),
-                env.dynamics(),
-                env.planning_cost(mppi.horizon),
-            )?;
+            let mut planner = env.planner(mppi.clone())?;
             planner.reset(seed);
             run_episode(&mut env, &mut planner, &mut [&mut recorder])?
         }

@@ -339,13 +339,6 @@ fn run_job<E: Env>(
         samples: job.planner_samples,
         ..mppi.clone()
     };
-    let mppi = |env: &E| {
-        Mppi::new(
-            config.clone(),
-            env.dynamics(),
-            env.planning_cost(config.horizon),
-        )
-    };
     match job.method.learned() {
         Some((role, proposal)) => {
             let model = models.get(role).ok_or_else(|| LearnError::InvalidConfig {
@@ -356,12 +349,13 @@ fn run_job<E: Env>(
             run_policy(job, seed, &mut env, policy)
         }
         None if job.method == Method::MppiShift => {
-            let policy = mppi(&env)?
+            let policy = env
+                .planner(config)?
                 .with_warm_start(Box::new(PreviousOrShift::default()) as Box<dyn WarmStart>);
             run_policy(job, seed, &mut env, policy)
         }
         None => {
-            let policy = mppi(&env)?;
+            let policy = env.planner(config)?;
             run_policy(job, seed, &mut env, policy)
         }
     }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use tmppi::{Controller, Dynamics, Mppi, MppiConfig};
+use tmppi::{Controller, Dynamics, Mppi, MppiConfig, Real};
 use tmppi_envs::episode::{Env, Policy, Progress};
 use tmppi_envs::nav2d::{self, NavConfig, NavCost, NavEnv};
 use tmppi_envs::obstacles::ReachableDiscs;
@@ -37,7 +37,8 @@ pub enum BenchSelection {
     All,
     /// One task.
     One(Task),
-    /// The problem a new user writes first ([`tmppi::demo`]: scalar trait methods only).
+    /// The problem a new user writes first ([`tmppi::demo`], written once against
+    /// [`tmppi::Num`]).
     User,
 }
 
@@ -51,7 +52,7 @@ pub fn parse_bench_task(text: &str) -> Result<BenchSelection, String> {
 }
 
 /// K at which the user problem is timed.
-const USER_SAMPLES: [usize; 3] = [100, 1000, 10_000];
+const USER_SAMPLES: [usize; 4] = [100, 500, 1000, 10_000];
 
 /// Times the user problem ([`tmppi::demo`]) in closed loop, like a task.
 fn time_user(samples: usize, threads: usize, steps: usize) -> Result<Row> {
@@ -75,8 +76,8 @@ fn time_user(samples: usize, threads: usize, steps: usize) -> Result<Row> {
             if i >= 10 {
                 times.push(mppi.solution().planning_time.as_secs_f64() * 1e3);
             }
-            let mut next = [0.0; 3];
-            Unicycle.step(&x, &u, &mut next);
+            let mut next: [Real; 3] = [0.0; 3];
+            Unicycle.step(&x, &u, 0, &mut next);
             // Back to the start near the goal, so every step plans a real approach.
             x = if (next[0] - 9.0).hypot(next[1] - 9.0) < 0.5 {
                 START
@@ -105,8 +106,8 @@ fn time_user(samples: usize, threads: usize, steps: usize) -> Result<Row> {
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchArgs {
     /// `all` (every registered task, the user problem, and the transformers of the
-    /// built-in profiles), `user` (a unicycle among 15 discs written through the scalar
-    /// trait methods only, as a new user writes it) or one registered task. Each task is
+    /// built-in profiles), `user` (a unicycle among 15 discs written as a new user writes
+    /// it, once against `tmppi::Num`) or one registered task. Each task is
     /// timed at the quick profile's evaluated K (a task the profile leaves out at its own
     /// default K).
     #[arg(long, default_value = "all", value_parser = parse_bench_task)]

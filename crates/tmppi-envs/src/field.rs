@@ -23,7 +23,7 @@
 
 use crate::Real;
 use tmppi::fastmath::floor;
-use tmppi::{LANES, Lanes, Mask};
+use tmppi::{Flags, LANES, Lanes, Mask};
 
 /// Node spacing h (m).
 pub const CELL: Real = 0.1;
@@ -135,23 +135,23 @@ impl ClearanceField {
     /// field or for NaN.
     #[inline]
     pub fn clearance(&self, p: [Real; 2]) -> Real {
-        self.clearance_lanes(&[p[0]; LANES], &[p[1]; LANES])[0]
+        self.clearance_lanes(p[0].into(), p[1].into())[0]
     }
 
     /// Whether `p` is blocked in the planner's view: f̂(p) < [`MARGIN`].
     #[inline]
     pub fn is_blocked(&self, p: [Real; 2]) -> bool {
-        self.blocked_lanes(&[p[0]; LANES], &[p[1]; LANES])[0] != 0
+        self.blocked_lanes(p[0].into(), p[1].into()).lane(0)
     }
 
     /// For each lane, the index of its cell (cells² off the field) and the position
     /// (α, β) inside the cell. Branch-free (masks, not bools), so it vectorises.
     #[inline(always)]
-    fn locate_lanes(&self, x: &Lanes, y: &Lanes) -> ([u32; LANES], Lanes, Lanes) {
+    fn locate_lanes(&self, x: Lanes, y: Lanes) -> ([u32; LANES], Lanes, Lanes) {
         let half = self.half_size;
         let (cells, off_field) = (self.cells_real, self.off_field);
         let mut k = [0; LANES];
-        let (mut alpha, mut beta) = ([0.0; LANES], [0.0; LANES]);
+        let (mut alpha, mut beta) = (Lanes::ZERO, Lanes::ZERO);
         for l in 0..LANES {
             let u = (x[l] + half) * (1.0 / CELL);
             let v = (y[l] + half) * (1.0 / CELL);
@@ -182,7 +182,7 @@ impl ClearanceField {
     /// [`ClearanceField::clearance`] for [`LANES`] points at once. The location, the
     /// unpacking and the interpolation vectorise; the loads are one per lane.
     #[inline(always)]
-    pub fn clearance_lanes(&self, x: &Lanes, y: &Lanes) -> Lanes {
+    pub fn clearance_lanes(&self, x: Lanes, y: Lanes) -> Lanes {
         let (k, alpha, beta) = self.locate_lanes(x, y);
         let mut cell = [0u32; LANES];
         for l in 0..LANES {
@@ -193,7 +193,7 @@ impl ClearanceField {
         // Byte b of the cell, sign-extended, in units of STEP (shifts on the 32-bit
         // word, so the unpacking stays in vector registers).
         let corner = |w: u32, b: u32| ((w << (24 - 8 * b)) as i32 >> 24) as Real;
-        let mut clearance = [0.0; LANES];
+        let mut clearance = Lanes::ZERO;
         for l in 0..LANES {
             let w = cell[l];
             let (f00, f10, f01, f11) = (corner(w, 0), corner(w, 1), corner(w, 2), corner(w, 3));
@@ -204,22 +204,16 @@ impl ClearanceField {
         clearance
     }
 
-    /// [`ClearanceField::is_blocked`] for [`LANES`] points at once: 1 where blocked.
-    /// Not inlined, so that the loops vectorise at full width (see
-    /// [`crate::obstacles::ReachableDiscs::mark_hits`]).
-    #[inline(never)]
+    /// [`ClearanceField::is_blocked`] for [`LANES`] points at once.
+    #[inline(always)]
     #[allow(
         clippy::neg_cmp_op_on_partial_ord,
         reason = "NaN must compare as blocked"
     )]
-    pub fn blocked_lanes(&self, x: &Lanes, y: &Lanes) -> Mask {
+    pub fn blocked_lanes(&self, x: Lanes, y: Lanes) -> Mask {
         let c = self.clearance_lanes(x, y);
-        let mut blocked = [0; LANES];
-        for l in 0..LANES {
-            // "Not at least the margin": a NaN clearance, were there one, is blocked too.
-            blocked[l] = u32::from(!(c[l] >= MARGIN));
-        }
-        blocked
+        // "Not at least the margin": a NaN clearance, were there one, is blocked too.
+        Mask::from_fn(|l| !(c[l] >= MARGIN))
     }
 }
 

@@ -45,17 +45,7 @@ pub const DT: Real = 0.1;
 /// The stage-cost penalty of a colliding state.
 pub const COLLISION_PENALTY: Real = 10_000.0;
 
-/// wrap(a) = ((a + π) mod 2π) − π, in [−π, π); branch-free, so loops over lanes
-/// vectorise.
-#[inline(always)]
-pub fn wrap_angle(a: Real) -> Real {
-    use std::f32::consts::{PI, TAU};
-    let turns = tmppi::fastmath::floor((a + PI) * (1.0 / TAU));
-    let w = a - turns * TAU;
-    // Rounding can leave w a hair outside [−π, π).
-    let w = if w >= PI { w - TAU } else { w };
-    if w < -PI { w + TAU } else { w }
-}
+pub use tmppi::fastmath::wrap_angle;
 
 /// Why a task could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -81,21 +71,4 @@ pub enum EnvError {
     /// A track could not be loaded.
     #[error(transparent)]
     Track(#[from] track::TrackError),
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn wrap_is_in_range_and_keeps_the_angle() {
-        use std::f32::consts::{PI, TAU};
-        for a in [-10.0, -PI, -1.0, 0.0, 1.0, PI, 3.2, 7.0, 100.0] {
-            let w = wrap_angle(a);
-            assert!((-PI..PI).contains(&w), "{a} -> {w}");
-            let turns = (a - w) / TAU;
-            assert!((turns - turns.round()).abs() < 1e-4, "{a} -> {w}");
-        }
-        assert_eq!(wrap_angle(PI), -PI);
-    }
 }

@@ -7,14 +7,15 @@
 //! 0.5 within 150 steps.
 
 use serde::{Deserialize, Serialize};
-use tmppi::fastmath::sin_cos;
 use tmppi::noise::{Stream, mix64};
-use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, Mask, MppiConfig, Real};
+use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Num, Real, Stage};
 
 use crate::episode::{Env, Progress, StepResult};
-use crate::obstacles::{Obstacles, Placement, ReachableDiscs, distance, mark_predicted_hits};
+use crate::obstacles::{
+    Obstacles, Placement, ReachableDiscs, distance, distance_to, predicted_hits,
+};
 use crate::task::{MapView, Task, TaskOptions};
-use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
+use crate::{COLLISION_PENALTY, DT, EnvError};
 
 /// Half the side of the map (m).
 pub const MAP_HALF_SIZE: Real = 10.0;
@@ -90,31 +91,12 @@ impl Dynamics for NavDynamics {
         ControlBounds::new(&[(0.0, MAX_SPEED), (-1.0, 1.0)])
     }
     #[inline]
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
-        next[..3].copy_from_slice(&unicycle([x[0], x[1], x[2]], [u[0], u[1]]));
+    fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
+        let (s, c) = x[2].sin_cos();
+        next[0] = (x[0] + u[0] * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[1] = (x[1] + u[0] * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[2] = (x[2] + u[1] * DT).wrap_angle();
     }
-
-    #[inline]
-    fn step_lanes(&self, x: &[Lanes], u: &[Lanes], next: &mut [Lanes]) {
-        let ([px, py, th], [v, w], [nx, ny, nth]) = (&x[..3], &u[..2], &mut next[..3]) else {
-            unreachable!("three states, two controls");
-        };
-        for l in 0..LANES {
-            [nx[l], ny[l], nth[l]] = unicycle([px[l], py[l], th[l]], [v[l], w[l]]);
-        }
-    }
-}
-
-/// One unicycle step, branch-free (shared by the scalar and the lane-wise dynamics, so
-/// they agree bit for bit).
-#[inline(always)]
-fn unicycle([px, py, th]: [Real; 3], [v, w]: [Real; 2]) -> [Real; 3] {
-    let (s, c) = sin_cos(th);
-    [
-        (px + v * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
-        (py + v * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
-        wrap_angle(th + w * DT),
-    ]
 }
 
 /// Whether `p` collides: inside a disc, or on/outside the map edge (the analytic test).
@@ -122,10 +104,10 @@ pub fn collides(p: [Real; 2], obstacles: &Obstacles) -> bool {
     p[0].abs() >= MAP_HALF_SIZE || p[1].abs() >= MAP_HALF_SIZE || obstacles.contains(p)
 }
 
-/// The stage cost c(x) = ‖p − goal‖ + 10000 · collision.
+/// The stage cost c(x) = ‖p − goal‖ + 10000 · collision, of one point or of lanes.
 #[inline(always)]
-pub fn stage_cost(p: [Real; 2], collision: bool) -> Real {
-    distance(p, GOAL) + if collision { COLLISION_PENALTY } else { 0.0 }
+pub fn stage_cost<R: Num>(px: R, py: R, collision: R::Mask) -> R {
+    distance_to(px, py, GOAL) + R::select(collision, COLLISION_PENALTY, 0.0)
 }
 
 /// The planning cost: the analytic collision test of the spec on the discs a rollout
@@ -145,57 +127,29 @@ impl NavCost {
         &self.discs
     }
 
-    /// Whether `p` collides at horizon step `t` (the state after control t). A point
-    /// beyond the rollouts' reach counts as a collision (see [`ReachableDiscs`]).
+    /// Whether `p` collides at horizon step `t` ([`NavCost::collision`] of one point).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
-        // The lane test on a broadcast point, so the two agree by construction.
-        self.collide_lanes(&[p[0]; LANES], &[p[1]; LANES], t)[0] != 0
+        self.collision(p[0], p[1], t)
     }
 
-    /// [`NavCost::collides`] for [`LANES`] points at once: 1 for a collision, else 0.
+    /// Whether the points (px, py) collide at horizon step `t` (the state after control
+    /// t): one point or lanes. A point beyond the rollouts' reach counts as a collision
+    /// (see [`ReachableDiscs`]).
     #[inline(always)]
-    fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> Mask {
-        let mut hit = [0; LANES];
-        for l in 0..LANES {
-            hit[l] =
-                u32::from(px[l].abs() >= MAP_HALF_SIZE) | u32::from(py[l].abs() >= MAP_HALF_SIZE);
-        }
-        self.discs.mark_hits(px, py, t, &mut hit);
-        mark_predicted_hits(&self.predicted, self.radius, px, py, t, &mut hit);
-        hit
+    pub fn collision<R: Num>(&self, px: R, py: R, t: usize) -> R::Mask {
+        px.abs().ge(MAP_HALF_SIZE)
+            | py.abs().ge(MAP_HALF_SIZE)
+            | self.discs.hits(px, py, t)
+            | predicted_hits(&self.predicted, self.radius, px, py, t)
     }
 }
 
 impl Cost for NavCost {
-    fn stage(&self, x: &[Real], u: &[Real], t: usize) -> Real {
-        self.stage_with_collision(x, u, t).0
-    }
-
     #[inline]
-    fn stage_with_collision(&self, x: &[Real], _u: &[Real], t: usize) -> (Real, bool) {
-        let p = [x[0], x[1]];
-        let hit = self.collides(p, t);
-        (stage_cost(p, hit), hit)
-    }
-
-    #[inline]
-    fn stage_lanes(
-        &self,
-        next: &[Lanes],
-        _control: &[Lanes],
-        t: usize,
-        cost: &mut Lanes,
-        collided: &mut Mask,
-    ) {
-        let (px, py) = (&next[0], &next[1]);
-        let hit = self.collide_lanes(px, py, t);
-        for l in 0..LANES {
-            cost[l] += stage_cost([px[l], py[l]], hit[l] != 0);
-        }
-        for l in 0..LANES {
-            collided[l] |= hit[l];
-        }
+    fn stage<R: Num>(&self, x: &[R], _u: &[R], t: usize) -> Stage<R> {
+        let hit = self.collision(x[0], x[1], t);
+        Stage::with_collision(stage_cost(x[0], x[1], hit), hit)
     }
 }
 
@@ -341,7 +295,7 @@ impl Env for NavEnv {
         let mut u = [control[0], control[1]];
         NavDynamics.control_bounds().clamp(&mut u);
         let mut next = [0.0; 3];
-        NavDynamics.step(&self.state, &u, &mut next);
+        NavDynamics.step(&self.state, &u, 0, &mut next);
         self.state = next;
         self.obstacles.advance(DT);
         self.steps += 1;
@@ -357,7 +311,7 @@ impl Env for NavEnv {
             Progress::Running
         };
         StepResult {
-            stage_cost: stage_cost(p, hit),
+            stage_cost: stage_cost(p[0], p[1], hit),
             progress,
         }
     }
@@ -405,7 +359,7 @@ mod tests {
     #[test]
     fn dynamics_match_a_hand_computed_step() {
         let mut next = [0.0; 3];
-        NavDynamics.step(&[1.0, 2.0, 0.5], &[1.5, -0.8], &mut next);
+        NavDynamics.step(&[1.0, 2.0, 0.5], &[1.5, -0.8], 0, &mut next);
         let (px, py, th) = (
             1.0 + 1.5 * 0.5f32.cos() * 0.1,
             2.0 + 1.5 * 0.5f32.sin() * 0.1,
@@ -417,11 +371,12 @@ mod tests {
         NavDynamics.step(
             &[9.95, -9.95, -std::f32::consts::FRAC_PI_4],
             &[2.0, -1.0],
+            0,
             &mut next,
         );
         assert_eq!(next[0], 10.0);
         assert_eq!(next[1], -10.0);
-        NavDynamics.step(&[0.0, 0.0, 3.1], &[0.0, 1.0], &mut next);
+        NavDynamics.step(&[0.0, 0.0, 3.1], &[0.0, 1.0], 0, &mut next);
         assert!((next[2] - (3.2 - std::f32::consts::TAU)).abs() < 1e-5);
     }
 
@@ -434,29 +389,14 @@ mod tests {
         let env = NavEnv::new(config, 3).unwrap();
         let cost = env.planning_cost(20);
         let mut rng = Stream::new(1);
-        let mut draw =
-            |lo: f64, hi: f64| -> Lanes { std::array::from_fn(|_| rng.uniform(lo, hi) as Real) };
-        for round in 0..2000 {
-            let x = [draw(-10.5, 10.5), draw(-10.5, 10.5), draw(-4.0, 4.0)];
-            let u = [draw(0.0, 2.0), draw(-1.0, 1.0)];
-            let mut next = [[0.0; LANES]; 3];
-            NavDynamics.step_lanes(&x, &u, &mut next);
-            let t = round % 20;
-            let (mut total, mut hit) = ([0.0; LANES], [0; LANES]);
-            cost.stage_lanes(&next, &u, t, &mut total, &mut hit);
-            for l in 0..LANES {
-                let mut scalar = [0.0; 3];
-                NavDynamics.step(
-                    &[x[0][l], x[1][l], x[2][l]],
-                    &[u[0][l], u[1][l]],
-                    &mut scalar,
-                );
-                for i in 0..3 {
-                    assert_eq!(next[i][l].to_bits(), scalar[i].to_bits(), "state {i}");
-                }
-                let (c, h) = cost.stage_with_collision(&scalar, &[u[0][l], u[1][l]], t);
-                assert_eq!((total[l].to_bits(), hit[l] != 0), (c.to_bits(), h));
-            }
+        let mut draw = |lo: f64, hi: f64| rng.uniform(lo, hi) as Real;
+        let (mut states, mut controls) = (Vec::new(), Vec::new());
+        for _ in 0..800 {
+            states.extend([draw(-10.5, 10.5), draw(-10.5, 10.5), draw(-4.0, 4.0)]);
+            controls.extend([draw(0.0, 2.0), draw(-1.0, 1.0)]);
+        }
+        for t in 0..20 {
+            tmppi::check_lanes(&NavDynamics, &cost, &states, &controls, t).unwrap();
         }
     }
 

@@ -4,7 +4,7 @@
 use tmppi::noise::Stream;
 
 use crate::{DT, EnvError, Real};
-use tmppi::{LANES, Lanes, Mask};
+use tmppi::{Flags, Num};
 
 /// How a task places its discs.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -232,66 +232,58 @@ impl ReachableDiscs {
         self.reach_sq[t.min(self.reach_sq.len() - 1)].sqrt()
     }
 
-    /// Marks `hit[l]` for the lanes (`px[l]`, `py[l]`) at horizon step `t` inside a kept
-    /// disc (exact, with the [`DISC_MARGIN`]), beyond reach of the origin, or NaN.
-    ///
-    /// Not inlined: on its own the loops vectorise at full width, while inlined into
-    /// the rollout they are split into half-width pieces.
-    #[inline(never)]
-    #[allow(
-        clippy::neg_cmp_op_on_partial_ord,
-        reason = "NaN must compare as a hit"
-    )]
-    pub fn mark_hits(&self, px: &Lanes, py: &Lanes, t: usize, hit: &mut Mask) {
+    /// Where the points (px, py) at horizon step `t` are inside a kept disc (exact,
+    /// with the [`DISC_MARGIN`]), beyond reach of the origin, or NaN: one point, or
+    /// [`tmppi::LANES`] of them ([`Num`]).
+    #[inline(always)]
+    pub fn hits<R: Num>(&self, px: R, py: R, t: usize) -> R::Mask {
         let t = t.min(self.counts.len() - 1);
         let n = self.counts[t];
         // The nearest squared distance to a disc, then one comparison: the minimum
         // stays in float registers, where a mask per disc would be converted each time.
-        let mut nearest = [Real::INFINITY; LANES];
+        // (A select, not `min`, whose NaN rule costs a compare and a blend per lane.)
+        let mut nearest = R::splat(Real::INFINITY);
         for (&cx, &cy) in self.xs[..n].iter().zip(&self.ys[..n]) {
-            for l in 0..LANES {
-                let (dx, dy) = (px[l] - cx, py[l] - cy);
-                let d2 = dx * dx + dy * dy;
-                // Not `f32::min`, whose NaN rule costs a compare and a blend per lane.
-                nearest[l] = if d2 < nearest[l] { d2 } else { nearest[l] };
-            }
+            let d2 = (px - cx).square() + (py - cy).square();
+            nearest = R::select(d2.lt(nearest), d2, nearest);
         }
         let [ox, oy] = self.origin;
-        let reach_sq = self.reach_sq[t];
-        for l in 0..LANES {
-            let (dx, dy) = (px[l] - ox, py[l] - oy);
-            // "Not within reach", so that a NaN point counts as a collision.
-            let far = !(dx * dx + dy * dy <= reach_sq);
-            hit[l] |= u32::from(far) | u32::from(nearest[l] <= self.radius_sq);
-        }
+        // "Not within reach", so that a NaN point counts as a collision.
+        let far = !((px - ox).square() + (py - oy).square()).le(self.reach_sq[t]);
+        far | nearest.le(self.radius_sq)
     }
 }
 
-/// Marks `hit[l]` for the lanes (px[l], py[l]) within `radius` of a disc moving at
-/// constant velocity, at horizon step `t` (the state after control t): `predicted`
-/// holds (centre now, velocity) per disc.
+/// Where the points (px, py) are within `radius` of a disc moving at constant velocity,
+/// at horizon step `t` (the state after control t): `predicted` holds (centre now,
+/// velocity) per disc.
 #[inline(always)]
-pub(crate) fn mark_predicted_hits(
+pub(crate) fn predicted_hits<R: Num>(
     predicted: &[([Real; 2], [Real; 2])],
     radius: Real,
-    px: &Lanes,
-    py: &Lanes,
+    px: R,
+    py: R,
     t: usize,
-    hit: &mut Mask,
-) {
+) -> R::Mask {
     let ahead = (t + 1) as Real * DT;
+    let mut hit = R::Mask::splat(false);
     for (c, v) in predicted {
         let centre = [c[0] + v[0] * ahead, c[1] + v[1] * ahead];
-        for l in 0..LANES {
-            hit[l] |= u32::from(distance([px[l], py[l]], centre) <= radius);
-        }
+        hit |= distance_to(px, py, centre).le(radius);
     }
+    hit
+}
+
+/// Distance from the points (px, py) to `centre`.
+#[inline(always)]
+pub fn distance_to<R: Num>(px: R, py: R, centre: [Real; 2]) -> R {
+    ((px - centre[0]).square() + (py - centre[1]).square()).sqrt()
 }
 
 /// Euclidean distance between two points.
 #[inline]
 pub fn distance(a: [Real; 2], b: [Real; 2]) -> Real {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+    distance_to(a[0], a[1], b)
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@
 
 use serde::Serialize;
 use tmppi::noise::Stream;
-use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Real};
+use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Num, Real, Stage};
 
 use crate::episode::{Env, Progress, StepResult};
 use crate::obstacles::{Obstacles, Placement};
@@ -37,7 +37,8 @@ impl Dynamics for PointDynamics {
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(-1.0, 1.0), (-1.0, 1.0)])
     }
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+    #[inline]
+    fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         next[0] = x[0] + x[2] * DT;
         next[1] = x[1] + x[3] * DT;
         next[2] = x[2] + u[0] * DT;
@@ -49,21 +50,15 @@ impl Dynamics for PointDynamics {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct PointCost;
 
-fn stage(x: &[Real]) -> (Real, bool) {
-    // "Not inside", so that NaN in either coordinate is off the map too.
-    let off = !(x[0].abs() < HALF_SIZE && x[1].abs() < HALF_SIZE);
-    let distance = ((x[0] - GOAL[0]).powi(2) + (x[1] - GOAL[1]).powi(2)).sqrt();
-    let speed = (x[2] * x[2] + x[3] * x[3]).sqrt();
-    let penalty = if off { COLLISION_PENALTY } else { 0.0 };
-    (distance + 0.1 * speed + penalty, off)
-}
-
 impl Cost for PointCost {
-    fn stage(&self, x: &[Real], _u: &[Real], _t: usize) -> Real {
-        stage(x).0
-    }
-    fn stage_with_collision(&self, x: &[Real], _u: &[Real], _t: usize) -> (Real, bool) {
-        stage(x)
+    #[inline]
+    fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
+        // "Not inside", so that NaN in either coordinate is off the map too.
+        let off = !(x[0].abs().lt(HALF_SIZE) & x[1].abs().lt(HALF_SIZE));
+        let distance = ((x[0] - GOAL[0]).square() + (x[1] - GOAL[1]).square()).sqrt();
+        let speed = (x[2].square() + x[3].square()).sqrt();
+        let penalty = R::select(off, COLLISION_PENALTY, 0.0);
+        Stage::with_collision(distance + speed * 0.1 + penalty, off)
     }
 }
 
@@ -112,10 +107,13 @@ impl Env for PointEnv {
         let mut u = [control[0], control[1]];
         PointDynamics.control_bounds().clamp(&mut u);
         let mut next = [0.0; 4];
-        PointDynamics.step(&self.state, &u, &mut next);
+        PointDynamics.step(&self.state, &u, 0, &mut next);
         self.state = next;
         self.steps += 1;
-        let (stage_cost, off) = stage(&next);
+        let Stage {
+            cost: stage_cost,
+            collided: off,
+        } = PointCost.stage(&next, &u, 0);
         let near = ((next[0] - GOAL[0]).powi(2) + (next[1] - GOAL[1]).powi(2)).sqrt() < TOLERANCE;
         let slow = (next[2] * next[2] + next[3] * next[3]).sqrt() < SLOW;
         let progress = if off {

@@ -20,15 +20,15 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 use tmppi::fastmath::sin_cos;
-use tmppi::{ControlBounds, Cost, Dynamics, LANES, Lanes, Mask, MppiConfig, Real};
+use tmppi::{ControlBounds, Cost, Dynamics, Flags, MppiConfig, Num, Real, Stage};
 
 use crate::episode::{Env, Progress, StepResult};
 use crate::field::ClearanceField;
 use crate::nav2d::placement_stream;
-use crate::obstacles::{DISC_MARGIN, Obstacles, Placement, ReachableDiscs, mark_predicted_hits};
+use crate::obstacles::{DISC_MARGIN, Obstacles, Placement, ReachableDiscs, predicted_hits};
 use crate::task::{MapView, Task, TaskOptions};
 use crate::track::{LANE_HALF_WIDTH, MAP_HALF_SIZE, Track};
-use crate::{COLLISION_PENALTY, DT, EnvError, wrap_angle};
+use crate::{COLLISION_PENALTY, DT, EnvError};
 
 /// Wheelbase (m).
 pub const WHEELBASE: Real = 1.0;
@@ -161,39 +161,22 @@ impl Dynamics for RacingDynamics {
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(-2.0, 2.0), (-MAX_STEER, MAX_STEER)])
     }
+    /// The steering angle is limited to ±[`MAX_STEER`] (as the control bounds are), so
+    /// tan δ is its Taylor series to δ⁹ (error below 3·10⁻⁹).
     #[inline]
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
-        next[..4].copy_from_slice(&bicycle([x[0], x[1], x[2], x[3]], [u[0], u[1]]));
+    fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
+        let (th, v) = (x[2], x[3]);
+        let (s, c) = th.sin_cos();
+        let d = u[1].clamp(-MAX_STEER, MAX_STEER);
+        let d2 = d * d;
+        let tan = d + d
+            * d2
+            * ((d2 * ((d2 * ((d2 * (62.0 / 2835.0)) + 17.0 / 315.0)) + 2.0 / 15.0)) + 1.0 / 3.0);
+        next[0] = (x[0] + v * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[1] = (x[1] + v * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[2] = (th + v * tan / WHEELBASE * DT).wrap_angle();
+        next[3] = (v + u[0] * DT).clamp(-MAX_SPEED, MAX_SPEED);
     }
-
-    #[inline]
-    fn step_lanes(&self, x: &[Lanes], u: &[Lanes], next: &mut [Lanes]) {
-        let ([px, py, th, v], [a, delta], [nx, ny, nth, nv]) = (&x[..4], &u[..2], &mut next[..4])
-        else {
-            unreachable!("four states, two controls");
-        };
-        for l in 0..LANES {
-            [nx[l], ny[l], nth[l], nv[l]] = bicycle([px[l], py[l], th[l], v[l]], [a[l], delta[l]]);
-        }
-    }
-}
-
-/// One bicycle step, branch-free (shared by the scalar and the lane-wise dynamics, so
-/// they agree bit for bit). The steering angle is limited to ±[`MAX_STEER`] (as the
-/// control bounds are), so tan δ is its Taylor series to δ⁹ (error below 3·10⁻⁹).
-#[inline(always)]
-fn bicycle([px, py, th, v]: [Real; 4], [a, delta]: [Real; 2]) -> [Real; 4] {
-    let (s, c) = sin_cos(th);
-    let d = delta.clamp(-MAX_STEER, MAX_STEER);
-    let d2 = d * d;
-    let tan =
-        d + d * d2 * (1.0 / 3.0 + d2 * (2.0 / 15.0 + d2 * (17.0 / 315.0 + d2 * (62.0 / 2835.0))));
-    [
-        (px + v * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
-        (py + v * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE),
-        wrap_angle(th + v * tan / WHEELBASE * DT),
-        (v + a * DT).clamp(-MAX_SPEED, MAX_SPEED),
-    ]
 }
 
 /// A reference pose with its heading's sine and cosine, computed once per planning step.
@@ -219,16 +202,22 @@ impl Frame {
         }
     }
 
-    /// The contouring/lag stage cost of state (px, py, θ, v), without collisions.
+    /// The contouring/lag stage cost of state (px, py, θ, v), without collisions: one
+    /// state or lanes.
     #[inline(always)]
-    fn tracking_cost(&self, [px, py, th, v]: [Real; 4], heading_indicator: bool) -> Real {
+    fn tracking_cost<R: Num>(&self, [px, py, th, v]: [R; 4], heading_indicator: bool) -> R {
         let (dx, dy) = (px - self.x, py - self.y);
-        let contouring = self.sin * dx - self.cos * dy;
-        let lag = -self.cos * dx - self.sin * dy;
+        let contouring = dx * self.sin - dy * self.cos;
+        let lag = dx * -self.cos - dy * self.sin;
         let speed = v - MAX_SPEED;
-        let cost = 2.0 * contouring * contouring + 3.0 * lag * lag + 2.0 * speed * speed;
-        let off_heading = heading_indicator & (wrap_angle(th - self.heading).abs() > HEADING_LIMIT);
-        cost + if off_heading { HEADING_PENALTY } else { 0.0 }
+        let cost = contouring * 2.0 * contouring + lag * 3.0 * lag + speed * 2.0 * speed;
+        let penalty = if heading_indicator {
+            let off_heading = (th - self.heading).wrap_angle().abs().gt(HEADING_LIMIT);
+            R::select(off_heading, HEADING_PENALTY, 0.0)
+        } else {
+            R::splat(0.0)
+        };
+        cost + penalty
     }
 }
 
@@ -268,21 +257,25 @@ impl RacingCost {
         &self.circuit
     }
 
-    /// Whether `p` collides at horizon step `t` in the planner's view. A point beyond
-    /// the rollouts' reach counts as a collision (see [`ReachableDiscs`]).
+    /// Whether `p` collides at horizon step `t` ([`RacingCost::collision`] of one point).
     #[inline]
     pub fn collides(&self, p: [Real; 2], t: usize) -> bool {
-        // The lane test on a broadcast point, so the two agree by construction.
-        self.collide_lanes(&[p[0]; LANES], &[p[1]; LANES], t)[0] != 0
+        self.collision(p[0], p[1], t)
     }
 
-    /// [`RacingCost::collides`] for [`LANES`] points at once: 1 for a collision, else 0.
+    /// Whether the points (px, py) collide at horizon step `t` in the planner's view:
+    /// one point or lanes. A point beyond the rollouts' reach counts as a collision (see
+    /// [`ReachableDiscs`]).
     #[inline(always)]
-    fn collide_lanes(&self, px: &Lanes, py: &Lanes, t: usize) -> Mask {
-        let mut hit = self.circuit.lane.blocked_lanes(px, py);
-        self.discs.mark_hits(px, py, t, &mut hit);
-        mark_predicted_hits(&self.predicted, OBSTACLE_RADIUS, px, py, t, &mut hit);
-        hit
+    pub fn collision<R: Num>(&self, px: R, py: R, t: usize) -> R::Mask {
+        // The lane field's test is lane code (a table lookup); a point is a broadcast.
+        let off_lane = self
+            .circuit
+            .lane
+            .blocked_lanes(px.to_lanes(), py.to_lanes());
+        R::Mask::from_mask(off_lane)
+            | self.discs.hits(px, py, t)
+            | predicted_hits(&self.predicted, OBSTACLE_RADIUS, px, py, t)
     }
 
     /// The reference frame of horizon step t (the last one beyond the horizon).
@@ -293,48 +286,13 @@ impl RacingCost {
 }
 
 impl Cost for RacingCost {
-    fn stage(&self, x: &[Real], u: &[Real], t: usize) -> Real {
-        self.stage_with_collision(x, u, t).0
-    }
-
     #[inline]
-    fn stage_with_collision(&self, x: &[Real], _u: &[Real], t: usize) -> (Real, bool) {
-        let hit = self.collides([x[0], x[1]], t);
-        let cost = self
+    fn stage<R: Num>(&self, x: &[R], _u: &[R], t: usize) -> Stage<R> {
+        let hit = self.collision(x[0], x[1], t);
+        let tracking = self
             .frame(t)
             .tracking_cost([x[0], x[1], x[2], x[3]], self.heading_indicator);
-        (cost + if hit { COLLISION_PENALTY } else { 0.0 }, hit)
-    }
-
-    #[inline]
-    fn stage_lanes(
-        &self,
-        next: &[Lanes],
-        _control: &[Lanes],
-        t: usize,
-        cost: &mut Lanes,
-        collided: &mut Mask,
-    ) {
-        let [px, py, th, v] = &next[..4] else {
-            unreachable!("four states");
-        };
-        let hit = self.collide_lanes(px, py, t);
-        let frame = self.frame(t);
-        let mut add = |heading_indicator: bool| {
-            for l in 0..LANES {
-                let tracking = frame.tracking_cost([px[l], py[l], th[l], v[l]], heading_indicator);
-                cost[l] += tracking + if hit[l] != 0 { COLLISION_PENALTY } else { 0.0 };
-            }
-        };
-        // A constant flag in each loop: without the indicator, no angle is wrapped.
-        if self.heading_indicator {
-            add(true);
-        } else {
-            add(false);
-        }
-        for l in 0..LANES {
-            collided[l] |= hit[l];
-        }
+        Stage::with_collision(tracking + R::select(hit, COLLISION_PENALTY, 0.0), hit)
     }
 }
 
@@ -549,7 +507,7 @@ impl Env for RacingEnv {
         let mut u = [control[0], control[1]];
         RacingDynamics.control_bounds().clamp(&mut u);
         let mut next = [0.0; 4];
-        RacingDynamics.step(&self.state, &u, &mut next);
+        RacingDynamics.step(&self.state, &u, 0, &mut next);
         self.state = next;
         self.obstacles.advance(DT);
         for i in 0..self.obstacles.moving() {
@@ -652,23 +610,23 @@ mod tests {
     #[test]
     fn dynamics_match_a_hand_computed_step() {
         let mut next = [0.0; 4];
-        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[1.0, 0.2], &mut next);
+        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[1.0, 0.2], 0, &mut next);
         assert!((next[0] - (1.0 + 5.0 * 0.3f32.cos() * 0.1)).abs() < 1e-6);
         assert!((next[1] - (2.0 + 5.0 * 0.3f32.sin() * 0.1)).abs() < 1e-6);
         assert!((next[2] - (0.3 + 5.0 * 0.2f32.tan() * 0.1)).abs() < 1e-6);
         assert!((next[3] - 5.1).abs() < 1e-6);
         for i in -25..=25 {
             let delta = i as Real * 0.01;
-            RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, delta], &mut next);
+            RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, delta], 0, &mut next);
             let exact = 0.3 + 5.0 * f64::from(delta).tan() * 0.1;
             assert!((f64::from(next[2]) - exact).abs() < 1e-6, "δ = {delta}");
         }
         // Steering beyond the limit is clamped to it.
         let mut limited = [0.0; 4];
-        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, 0.4], &mut next);
-        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, MAX_STEER], &mut limited);
+        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, 0.4], 0, &mut next);
+        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, MAX_STEER], 0, &mut limited);
         assert_eq!(next, limited);
-        RacingDynamics.step(&[39.9, 0.0, 0.0, 8.0], &[2.0, 0.0], &mut next);
+        RacingDynamics.step(&[39.9, 0.0, 0.0, 8.0], &[2.0, 0.0], 0, &mut next);
         assert_eq!(next[0], 40.0);
         assert_eq!(next[3], 8.0);
     }
@@ -683,32 +641,20 @@ mod tests {
         let env = RacingEnv::new(config, circuit(), 2).unwrap();
         let cost = env.planning_cost(25);
         let mut rng = Stream::new(4);
-        let mut draw =
-            |lo: f64, hi: f64| -> Lanes { std::array::from_fn(|_| rng.uniform(lo, hi) as Real) };
-        let s = env.state();
-        for round in 0..2000 {
-            let x = [
-                draw(f64::from(s[0]) - 15.0, f64::from(s[0]) + 15.0),
-                draw(f64::from(s[1]) - 15.0, f64::from(s[1]) + 15.0),
+        let mut draw = |lo: f64, hi: f64| rng.uniform(lo, hi) as Real;
+        let s: Vec<f64> = env.state().iter().map(|&x| f64::from(x)).collect();
+        let (mut states, mut controls) = (Vec::new(), Vec::new());
+        for _ in 0..640 {
+            states.extend([
+                draw(s[0] - 15.0, s[0] + 15.0),
+                draw(s[1] - 15.0, s[1] + 15.0),
                 draw(-4.0, 4.0),
                 draw(-9.0, 9.0),
-            ];
-            let u = [draw(-2.0, 2.0), draw(-0.25, 0.25)];
-            let mut next = [[0.0; LANES]; 4];
-            RacingDynamics.step_lanes(&x, &u, &mut next);
-            let t = round % 25;
-            let (mut total, mut hit) = ([0.0; LANES], [0; LANES]);
-            cost.stage_lanes(&next, &u, t, &mut total, &mut hit);
-            for l in 0..LANES {
-                let mut scalar = [0.0; 4];
-                let xl = [x[0][l], x[1][l], x[2][l], x[3][l]];
-                RacingDynamics.step(&xl, &[u[0][l], u[1][l]], &mut scalar);
-                for i in 0..4 {
-                    assert_eq!(next[i][l].to_bits(), scalar[i].to_bits(), "state {i}");
-                }
-                let (c, h) = cost.stage_with_collision(&scalar, &[u[0][l], u[1][l]], t);
-                assert_eq!((total[l].to_bits(), hit[l] != 0), (c.to_bits(), h));
-            }
+            ]);
+            controls.extend([draw(-2.0, 2.0), draw(-0.25, 0.25)]);
+        }
+        for t in 0..25 {
+            tmppi::check_lanes(&RacingDynamics, &cost, &states, &controls, t).unwrap();
         }
     }
 

@@ -1,88 +1,96 @@
-//! Swing a pendulum up with MPPI: a user-written dynamics and cost in closed loop.
+//! Swing gym's Pendulum-v1 up with plain MPPI, at the settings of pytorch_mppi's own
+//! `tests/pendulum.py`: a user-written dynamics and cost, written once for one sample
+//! and for the SIMD lanes.
 //!
-//! θ = 0 is upright. θ̈ = 3g/(2l) sin θ + 3/(ml²) u, |u| ≤ 2 N·m, |θ̇| ≤ 8 rad/s,
-//! dt = 0.05 s; the torque limit is too small to lift it directly, so MPPI has to pump.
-//! Run with `cargo run --release -p tmppi --example pendulum`.
+//! θ = 0 is upright. θ̇' = clip(θ̇ + (3g/(2l) sin θ + 3/(ml²) u) dt, ±8), θ' = θ + θ̇' dt,
+//! |u| ≤ 2 N·m, dt = 0.05 s, g = 10, m = l = 1; the torque is too small to lift the
+//! pendulum directly, so MPPI has to pump. Stage cost: wrap(θ)² + 0.1 θ̇² on the next
+//! state. pytorch_mppi's example: K = 100, H = 15, λ = 1, `noise_sigma = 10` (a
+//! covariance, so σ = √10 here), plan shifted with zeros, control-cost term on.
+//!
+//! Run with `cargo run --release -p tmppi --example pendulum [-- K]` (K defaults to the
+//! example's 100). `bench/peers/pendulum.py` runs the same closed loop with
+//! pytorch_mppi from the same starts and compares the two.
 
 use std::f32::consts::PI;
 
-use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Real, WarmStartKind};
+use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Num, Real, Stage};
 
 const DT: Real = 0.05;
 
+/// The pendulum: x = [θ, θ̇], u = [torque].
 struct Pendulum;
 
 impl Dynamics for Pendulum {
     fn state_dim(&self) -> usize {
-        2 // [θ, θ̇]
+        2
     }
     fn control_dim(&self) -> usize {
-        1 // torque
+        1
     }
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(-2.0, 2.0)])
     }
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+    #[inline]
+    fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         let (g, m, l) = (10.0, 1.0, 1.0);
-        let omega = x[1] + (3.0 * g / (2.0 * l) * x[0].sin() + 3.0 / (m * l * l) * u[0]) * DT;
-        next[1] = omega.clamp(-8.0, 8.0);
+        let accel = x[0].sin() * (3.0 * g / (2.0 * l)) + u[0] * (3.0 / (m * l * l));
+        next[1] = (x[1] + accel * DT).clamp(-8.0, 8.0);
         next[0] = x[0] + next[1] * DT;
     }
 }
 
-/// Angle from upright, in [−π, π).
-fn angle_from_top(theta: Real) -> Real {
-    (theta + PI).rem_euclid(2.0 * PI) - PI
-}
-
+/// pytorch_mppi's running cost: wrap(θ)² + 0.1 θ̇².
 struct Upright;
 
 impl Cost for Upright {
-    fn stage(&self, x: &[Real], u: &[Real], _t: usize) -> Real {
-        angle_from_top(x[0]).powi(2) + 0.1 * x[1] * x[1] + 0.001 * u[0] * u[0]
+    #[inline]
+    fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
+        Stage::new(x[0].wrap_angle().square() + x[1].square() * 0.1)
     }
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let samples = match std::env::args().nth(1) {
+        Some(k) => k
+            .parse()
+            .map_err(|e| format!("K must be a count: {k:?}: {e}"))?,
+        None => 100,
+    };
     let config = MppiConfig {
-        samples: 1000,
+        samples,
         horizon: 15,
-        temperature: 1.0,
-        noise_sigma: vec![2.0],
-        exploration: 0.0,
-        warm_start: WarmStartKind::Shift,
-        ..Default::default()
+        ..MppiConfig::plain(&[10f32.sqrt()])
     };
     let mut mppi = Mppi::new(config, Pendulum, Upright)?;
     mppi.reset(0);
-    let mut x = [PI, 0.0]; // hanging down, at rest
-    let mut next = [0.0; 2];
-    let mut upright_steps = 0;
+    let mut x = [PI, 1.0]; // hanging down, swinging: pytorch_mppi's start
+    let (mut next, mut cost, mut upright_steps) = ([0.0; 2], 0.0, 0);
     for step in 0..200 {
         let u = mppi.command(&x)?;
-        Pendulum.step(&x, u, &mut next);
+        Pendulum.step(&x, u, 0, &mut next);
+        cost += Upright.stage(&next, u, 0).cost;
         x = next;
         let s = mppi.solution();
         if step % 20 == 0 {
             println!(
                 "step {step:3}  angle from top {:6.2} rad  torque {:5.2}  min cost {:8.2}  ESS {:6.1}  {:.3} ms",
-                angle_from_top(x[0]),
+                x[0].wrap_angle(),
                 s.control(0)[0],
                 s.min_cost,
                 s.effective_sample_size,
                 s.planning_time.as_secs_f64() * 1e3
             );
         }
-        if angle_from_top(x[0]).abs() < 0.3 {
+        if x[0].wrap_angle().abs() < 0.1 {
             upright_steps += 1;
         }
     }
-    let up = angle_from_top(x[0]).abs() < 0.3;
     println!(
-        "final angle from top {:.3} rad; upright for {upright_steps} of 200 steps",
-        angle_from_top(x[0])
+        "K = {samples}: final angle from top {:.3} rad; upright for {upright_steps} of 200 steps; cost {cost:.1}",
+        x[0].wrap_angle()
     );
-    if !up {
+    if x[0].wrap_angle().abs() >= 0.1 {
         return Err("the pendulum did not end upright".into());
     }
     Ok(())

@@ -1,7 +1,7 @@
 //! The problem a new user writes first, in one place for the tests, the criterion
 //! benchmark and `tmppi bench --task user`: a unicycle driving to (9, 9) among 15 unit
-//! discs on a ring, through the scalar [`Dynamics::step`] and [`Cost::stage`] only (the
-//! planner's default lane adapters call them lane by lane).
+//! discs on a ring, written once against [`Num`] (the planner rolls it out
+//! [`crate::LANES`] samples at a time through the same code).
 //!
 //! ```
 //! use tmppi::demo::{RingDiscs, START, Unicycle};
@@ -13,7 +13,7 @@
 //! # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
 //! ```
 
-use crate::{ControlBounds, Cost, Dynamics, Real};
+use crate::{ControlBounds, Cost, Dynamics, Flags, Num, Real, Stage};
 
 /// Time step of the unicycle (s).
 pub const DT: Real = 0.1;
@@ -35,7 +35,8 @@ impl Dynamics for Unicycle {
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(0.0, 2.0), (-1.0, 1.0)])
     }
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+    #[inline]
+    fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         let (s, c) = x[2].sin_cos();
         next[0] = x[0] + u[0] * c * DT;
         next[1] = x[1] + u[0] * s * DT;
@@ -62,15 +63,13 @@ impl Default for RingDiscs {
 }
 
 impl Cost for RingDiscs {
-    fn stage(&self, x: &[Real], u: &[Real], t: usize) -> Real {
-        self.stage_with_collision(x, u, t).0
-    }
-    fn stage_with_collision(&self, x: &[Real], _u: &[Real], _t: usize) -> (Real, bool) {
-        let hit = self
-            .0
-            .iter()
-            .any(|o| (x[0] - o[0]).powi(2) + (x[1] - o[1]).powi(2) <= 1.0);
-        let goal = ((x[0] - 9.0).powi(2) + (x[1] - 9.0).powi(2)).sqrt();
-        (goal + if hit { 1.0e4 } else { 0.0 }, hit)
+    #[inline]
+    fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
+        let mut hit = R::Mask::splat(false);
+        for o in &self.0 {
+            hit |= ((x[0] - o[0]).square() + (x[1] - o[1]).square()).le(1.0);
+        }
+        let goal = ((x[0] - 9.0).square() + (x[1] - 9.0).square()).sqrt();
+        Stage::with_collision(goal + R::select(hit, 1.0e4, 0.0), hit)
     }
 }

@@ -1,4 +1,4 @@
-//! Branch-free `floor` and `sin_cos` that the compiler can vectorise.
+//! Branch-free `floor`, `sin_cos` and `wrap_angle` that the compiler can vectorise.
 //!
 //! The standard library's `f32::sin_cos` and, on baseline x86-64, `f32::floor` are calls
 //! into libm, one lane at a time, so a loop over samples that uses them cannot be
@@ -7,6 +7,7 @@
 //! to SIMD instructions, and a scalar call gives bit for bit the same result as a lane.
 //!
 //! - [`floor`] is exact for every `f32` (NaN stays NaN).
+//! - [`wrap_angle`] maps an angle into [−π, π) with one [`floor`].
 //! - [`sin_cos`] reduces x to r = x − qπ/2 with |r| ≤ π/4 (q = round(2x/π) by the
 //!   1.5·2²³ trick, Cody–Waite with three parts of π/2) and evaluates Taylor polynomials of degree 9 and 10 there. The absolute error
 //!   is below 3·10⁻⁷ for |x| ≤ 10⁴ (measured in the tests); beyond that the reduction
@@ -101,6 +102,18 @@ pub fn sin_cos(x: Real) -> (Real, Real) {
     rotate_quadrant(s, c, quadrant)
 }
 
+/// wrap(a) = ((a + π) mod 2π) − π, in [−π, π); branch-free, so loops over lanes
+/// vectorise.
+#[inline(always)]
+pub fn wrap_angle(a: Real) -> Real {
+    use std::f32::consts::{PI, TAU};
+    let turns = floor((a + PI) * (1.0 / TAU));
+    let w = a - turns * TAU;
+    // Rounding can leave w a hair outside [−π, π).
+    let w = if w >= PI { w - TAU } else { w };
+    if w < -PI { w + TAU } else { w }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -163,5 +176,17 @@ mod tests {
         assert!(sin_cos(Real::NAN).0.is_nan() && sin_cos(Real::INFINITY).1.is_nan());
         let (s, c) = sin_cos(1e30);
         assert!(s.abs() <= 1.0 && c.abs() <= 1.0);
+    }
+
+    #[test]
+    fn wrap_is_in_range_and_keeps_the_angle() {
+        use std::f32::consts::{PI, TAU};
+        for a in [-10.0, -PI, -1.0, 0.0, 1.0, PI, 3.2, 7.0, 100.0] {
+            let w = wrap_angle(a);
+            assert!((-PI..PI).contains(&w), "{a} -> {w}");
+            let turns = (a - w) / TAU;
+            assert!((turns - turns.round()).abs() < 1e-4, "{a} -> {w}");
+        }
+        assert_eq!(wrap_angle(PI), -PI);
     }
 }

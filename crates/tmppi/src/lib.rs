@@ -22,13 +22,15 @@
 //! sample draws from its own counter-based stream keyed by (seed, step, iteration,
 //! sample), and every reduction runs in a fixed order.
 //!
-//! Samples are rolled out [`LANES`] = 8 at a time in structure-of-arrays layout through
-//! [`Dynamics::step_lanes`] and [`Cost::stage_lanes`]. Their defaults call the scalar
-//! `step` and `stage_with_collision` lane by lane; a problem that overrides them with a
-//! branch-free loop over the lanes (see [`fastmath`]) gets SIMD rollouts.
+//! A problem's [`Dynamics::step`] and [`Cost::stage`] are written once, generically over
+//! the number type [`Num`] ([`num`]): the same code steps one sample (`R = Real`) and
+//! [`LANES`] = 8 samples at once (`R = Lanes`, in structure-of-arrays layout), which the
+//! compiler turns into SIMD instructions; the two agree bit for bit by construction, and
+//! the planner adds up the stages. Build with `--release` (a debug build is some 30×
+//! slower).
 //!
 //! ```
-//! use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Real};
+//! use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Num, Stage};
 //!
 //! /// A point on a line: x' = x + u·dt, |u| ≤ 1.
 //! struct Line;
@@ -36,12 +38,16 @@
 //!     fn state_dim(&self) -> usize { 1 }
 //!     fn control_dim(&self) -> usize { 1 }
 //!     fn control_bounds(&self) -> ControlBounds { ControlBounds::new(&[(-1.0, 1.0)]) }
-//!     fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) { next[0] = x[0] + 0.1 * u[0]; }
+//!     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
+//!         next[0] = x[0] + u[0] * 0.1;
+//!     }
 //! }
 //! /// Reach x = 1.
 //! struct Target;
 //! impl Cost for Target {
-//!     fn stage(&self, x: &[Real], _u: &[Real], _t: usize) -> Real { (x[0] - 1.0).powi(2) }
+//!     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
+//!         Stage::new((x[0] - 1.0).square())
+//!     }
 //! }
 //!
 //! let config = MppiConfig { samples: 200, horizon: 10, noise_sigma: vec![0.5], ..Default::default() };
@@ -53,7 +59,7 @@
 //!     x[0] += 0.1 * u;
 //! }
 //! assert!((x[0] - 1.0).abs() < 0.1);
-//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
 //! ```
 
 mod config;
@@ -61,6 +67,7 @@ pub mod demo;
 pub mod fastmath;
 mod mppi;
 pub mod noise;
+pub mod num;
 mod problem;
 pub mod smoothing;
 mod warm_start;
@@ -68,7 +75,8 @@ pub mod weights;
 
 pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
 pub use mppi::{Controller, Mppi, Solution, StateError, Status, available_memory, planning_memory};
-pub use problem::{ControlBounds, Cost, Dynamics, LANES, Lanes, MAX_DIM, Mask};
+pub use num::{Flags, LANES, Lanes, Mask, Num, Stage};
+pub use problem::{ControlBounds, Cost, Dynamics, LaneMismatch, check_lanes};
 pub use warm_start::{
     MAX_CANDIDATES, Previous, PreviousOrShift, Shift, ShiftFill, WarmStart, Zero,
 };

@@ -5,10 +5,11 @@ use std::time::{Duration, Instant};
 use rayon::prelude::*;
 
 use crate::noise::{fill_normal_lanes, stream_key};
+use crate::num::{Mask, Num};
 use crate::smoothing::SavitzkyGolay;
 use crate::weights::softmax_weights;
 use crate::{
-    ConfigError, ControlBounds, Cost, Dynamics, LANES, Lanes, MAX_DIM, MppiConfig, Real, WarmStart,
+    ConfigError, ControlBounds, Cost, Dynamics, Flags, LANES, Lanes, MppiConfig, Real, WarmStart,
 };
 
 /// Samples per block of the weighted-mean reduction (fixed, so results never depend on
@@ -204,10 +205,10 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             }
         }
         for (field, dim) in [("state_dim", n), ("control_dim", m)] {
-            if dim == 0 || dim > MAX_DIM {
+            if dim == 0 {
                 return Err(ConfigError::Invalid {
                     field: field.into(),
-                    reason: format!("the planner supports 1 to {MAX_DIM}, got {dim}"),
+                    reason: "must be at least 1".into(),
                 });
             }
         }
@@ -236,13 +237,13 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             mean: vec![0.0; hm],
             pinned: Vec::new(),
             pinned_count: 0,
-            samples: vec![[0.0; LANES]; lane_blocks * hm],
+            samples: vec![Lanes::ZERO; lane_blocks * hm],
             costs: vec![0.0; padded],
             collided: vec![false; padded],
             weights: vec![0.0; padded],
-            rollout_states: vec![[0.0; LANES]; lane_blocks * scratch_per_block],
+            rollout_states: vec![Lanes::ZERO; lane_blocks * scratch_per_block],
             scratch_per_block,
-            partial_sums: vec![[0.0; LANES]; blocks * hm],
+            partial_sums: vec![Lanes::ZERO; blocks * hm],
             applied: vec![0.0; half_window * m],
             applied_count: 0,
             smoothing_input: vec![0.0; (half_window + h) * m],
@@ -474,8 +475,12 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         let n = self.state_dim;
         let m = self.control_dim;
         let mut current = state.to_vec();
-        for (u, next) in controls.chunks_exact(m).zip(states.chunks_exact_mut(n)) {
-            self.dynamics.step(&current, u, next);
+        for (t, (u, next)) in controls
+            .chunks_exact(m)
+            .zip(states.chunks_exact_mut(n))
+            .enumerate()
+        {
+            self.dynamics.step(&current, u, t, next);
             current.copy_from_slice(next);
         }
     }
@@ -610,7 +615,9 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
                 .zip(states.chunks_exact_mut(per_block))
                 .enumerate()
             {
-                (*cost, *hit) = rollout.block((c * blocks_per_chunk + b) * LANES, v, scratch);
+                let (block_cost, block_hit) =
+                    rollout.block((c * blocks_per_chunk + b) * LANES, v, scratch);
+                (*cost, *hit) = (block_cost.0, block_hit);
             }
         };
         if samples.len() <= blocks_per_chunk * hm {
@@ -668,9 +675,9 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             // carries the sum, so the compiler vectorises across the lanes (not across
             // entries, which would need transposes).
             for (j, p) in partial.iter_mut().enumerate() {
-                let mut sum = [0.0; LANES];
+                let mut sum = Lanes::ZERO;
                 for (w, v) in &active[..count] {
-                    sum = std::array::from_fn(|l| sum[l] + w[l] * v[j][l]);
+                    sum = Lanes::from_fn(|l| sum[l] + w[l] * v[j][l]);
                 }
                 *p = sum;
             }
@@ -693,7 +700,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         plan.fill(0.0);
         for partial in self.partial_sums.chunks_exact(hm) {
             for (p, x) in plan.iter_mut().zip(partial) {
-                for &lane in x {
+                for &lane in x.iter() {
                     *p += lane;
                 }
             }
@@ -759,7 +766,7 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
         });
         fill_normal_lanes(&keys, v);
         // 1 for the lanes sampled around the mean, 0 for the pure-noise ones.
-        let around_mean: Lanes = std::array::from_fn(|l| {
+        let around_mean = Lanes::from_fn(|l| {
             if first + l < self.mean_samples {
                 1.0
             } else {
@@ -794,23 +801,25 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
         let (pair, record) = scratch.split_at_mut(2 * n);
         let (mut current, mut next) = pair.split_at_mut(n);
         for (lanes, &x) in current.iter_mut().zip(self.state) {
-            *lanes = [x; LANES];
+            *lanes = Lanes::splat(x);
         }
-        let mut total = [0.0; LANES];
-        let mut collided = [0; LANES];
+        let mut total = Lanes::ZERO;
+        let mut collided = Mask::splat(false);
         for (t, u) in v.chunks_exact(m).enumerate() {
-            self.dynamics.step_lanes(current, u, next);
+            self.dynamics.step_lanes(current, u, t, next);
             if !record.is_empty() {
                 record[t * n..(t + 1) * n].copy_from_slice(next);
             }
-            self.cost.stage_lanes(next, u, t, &mut total, &mut collided);
+            let stage = self.cost.stage_lanes(next, u, t);
+            total += stage.cost;
+            collided |= stage.collided;
             std::mem::swap(&mut current, &mut next);
         }
-        self.cost.terminal_lanes(current, &mut total);
+        total += self.cost.terminal_lanes(current);
 
         if let Some(lambda) = self.control_cost {
             // λ Σ_t U_tᵀ Σ⁻¹ ε_t with ε the effective (post-clamp) noise V − centre.
-            let mut term = [0.0; LANES];
+            let mut term = Lanes::ZERO;
             for (u_t, mean_t) in v.chunks_exact(m).zip(self.mean.chunks_exact(m)) {
                 for i in 0..m {
                     let scale = mean_t[i] * self.inverse_variance[i];
@@ -823,7 +832,7 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
                 total[l] += lambda * term[l];
             }
         }
-        (total, collided.map(|c| c != 0))
+        (total, collided.to_bools())
     }
 }
 

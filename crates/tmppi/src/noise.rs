@@ -152,7 +152,7 @@ pub fn fill_normal_lanes(keys: &[u64; LANES], out: &mut [Lanes]) {
         draw_lanes(&mut counters, first, second);
     }
     if let [last] = rest {
-        draw_lanes(&mut counters, last, &mut [0.0; LANES]);
+        draw_lanes(&mut counters, last, &mut Lanes::default());
     }
 }
 
@@ -194,7 +194,7 @@ mod tests {
     fn lanes_equal_scalar_streams() {
         let keys: [u64; LANES] = std::array::from_fn(|l| stream_key(1, 2, 0, l as u64));
         for len in [1, 2, 7, 40] {
-            let mut lanes = vec![[0.0; LANES]; len];
+            let mut lanes = vec![Lanes::ZERO; len];
             fill_normal_lanes(&keys, &mut lanes);
             for (l, &key) in keys.iter().enumerate() {
                 let mut scalar = vec![0.0; len];

@@ -1,29 +1,8 @@
-//! The planning problem a user supplies: dynamics and cost.
+//! The planning problem a user supplies: dynamics and cost, written once against
+//! [`Num`] for one sample and for [`LANES`] samples at once.
 
 use crate::Real;
-
-/// Samples rolled out together: the planner keeps them in structure-of-arrays layout,
-/// `x[i][l]` being entry i of lane l, so a loop over lanes vectorises.
-pub const LANES: usize = 8;
-
-/// One value per lane.
-pub type Lanes = [Real; LANES];
-
-/// One flag per lane: 0 is false, anything else true. (Integers rather than `bool`s,
-/// which the compiler moves between vector and scalar registers one byte at a time.)
-pub type Mask = [u32; LANES];
-
-/// The largest state and control dimension the default lane-wise methods support (they
-/// copy one lane at a time into buffers on the stack); [`crate::Mppi::new`] checks it.
-pub const MAX_DIM: usize = 64;
-
-/// Copies lane `l` of `lanes` into `out`.
-#[inline(always)]
-fn gather(lanes: &[Lanes], l: usize, out: &mut [Real]) {
-    for (o, x) in out.iter_mut().zip(lanes) {
-        *o = x[l];
-    }
-}
+use crate::num::{Flags, LANES, Lanes, Num, Stage};
 
 /// Lower and upper bounds of each control dimension (inclusive).
 #[derive(Debug, Clone, PartialEq)]
@@ -79,9 +58,13 @@ impl ControlBounds {
     }
 }
 
-/// Discrete-time dynamics x_{t+1} = f(x_t, u_t) of one sample.
+/// Discrete-time dynamics x_{t+1} = f(x_t, u_t, t).
 ///
-/// Implementations are pure (`&self`) and `Sync`, so rollouts run in parallel.
+/// [`Dynamics::step`] is written once, generically over the number type [`Num`]
+/// (see [`crate::num`]): with `R = Real` it steps one sample (the simulation, the
+/// checks), with `R = Lanes` [`LANES`] samples at once (the planner's rollouts), and the
+/// two agree bit for bit. Implementations are pure (`&self`) and `Sync`, so rollouts
+/// run in parallel.
 pub trait Dynamics: Sync {
     /// Length of the state vector.
     fn state_dim(&self) -> usize;
@@ -94,83 +77,49 @@ pub trait Dynamics: Sync {
         ControlBounds::unbounded(self.control_dim())
     }
 
-    /// Writes f(state, control) into `next`. `next` never aliases `state`.
-    fn step(&self, state: &[Real], control: &[Real], next: &mut [Real]);
+    /// Writes f(state, control, t) into `next` (`state.len()` = n, `control.len()` = m;
+    /// `next` never aliases `state`). `t` is the horizon step of `control` (0 for the
+    /// first control of a plan, and for a step of the real system); most dynamics
+    /// ignore it.
+    fn step<R: Num>(&self, state: &[R], control: &[R], t: usize, next: &mut [R]);
 
-    /// [`Dynamics::step`] for [`LANES`] samples at once, in structure-of-arrays layout:
-    /// `state[i][l]` is entry i of lane l (`state.len()` = n, `control.len()` = m).
-    ///
-    /// The planner only calls this one. The default steps lane by lane; override it with
-    /// a branch-free loop over the lanes (the same arithmetic as `step`) so the compiler
-    /// vectorises it.
-    #[inline]
-    fn step_lanes(&self, state: &[Lanes], control: &[Lanes], next: &mut [Lanes]) {
-        let (n, m) = (state.len(), control.len());
-        let (mut x, mut u, mut y) = ([0.0; MAX_DIM], [0.0; MAX_DIM], [0.0; MAX_DIM]);
-        for l in 0..LANES {
-            gather(state, l, &mut x[..n]);
-            gather(control, l, &mut u[..m]);
-            self.step(&x[..n], &u[..m], &mut y[..n]);
-            for (lanes, &v) in next.iter_mut().zip(&y[..n]) {
-                lanes[l] = v;
-            }
-        }
+    /// The step the planner calls on its rollouts: [`Dynamics::step`] on [`LANES`]
+    /// samples. Override it only with hand-tuned lane code, and check that against the
+    /// scalar step with [`check_lanes`].
+    #[inline(always)]
+    fn step_lanes(&self, state: &[Lanes], control: &[Lanes], t: usize, next: &mut [Lanes]) {
+        self.step(state, control, t, next)
     }
 }
 
-/// The cost of one rolled-out sample: S = Σ_t c(x_{t+1}, u_t, t) + terminal(x_H).
+/// The cost of one rolled-out sample: S = Σ_t c(x_{t+1}, u_t, t) + φ(x_H), the planner
+/// adding up the stages.
+///
+/// Written once against [`Num`], like [`Dynamics::step`].
 pub trait Cost: Sync {
     /// Stage cost of the state `next` reached by applying `control` at horizon step `t`
-    /// (`t` = 0 for the first control of the plan, so `next` is x_{t+1}).
-    fn stage(&self, next: &[Real], control: &[Real], t: usize) -> Real;
+    /// (`t` = 0 for the first control of the plan, so `next` is x_{t+1}), and where that
+    /// state collides (for the diagnostics' share of colliding samples; [`Stage::new`]
+    /// when the cost knows no collisions).
+    fn stage<R: Num>(&self, next: &[R], control: &[R], t: usize) -> Stage<R>;
 
-    /// Terminal cost of the last state of the rollout. Zero unless overridden.
-    fn terminal(&self, _last: &[Real]) -> Real {
-        0.0
+    /// Terminal cost φ of the last state of the rollout. Zero unless overridden.
+    #[inline(always)]
+    fn terminal<R: Num>(&self, _last: &[R]) -> R {
+        R::splat(0.0)
     }
 
-    /// The stage cost and whether `next` is a collision, for the diagnostics
-    /// (share of colliding samples). Override it when the cost knows about collisions;
-    /// by default no state collides.
-    #[inline]
-    fn stage_with_collision(&self, next: &[Real], control: &[Real], t: usize) -> (Real, bool) {
-        (self.stage(next, control, t), false)
+    /// The stage the planner calls on its rollouts: [`Cost::stage`] on [`LANES`]
+    /// samples. Override it only with hand-tuned lane code (see [`check_lanes`]).
+    #[inline(always)]
+    fn stage_lanes(&self, next: &[Lanes], control: &[Lanes], t: usize) -> Stage<Lanes> {
+        self.stage(next, control, t)
     }
 
-    /// [`Cost::stage_with_collision`] for [`LANES`] samples at once (layout as in
-    /// [`Dynamics::step_lanes`]): adds each lane's stage cost to `cost[l]` and makes
-    /// `collided[l]` non-zero when its state collides (never clearing it).
-    ///
-    /// The planner only calls this one. The default works lane by lane; override it with
-    /// a branch-free loop over the lanes so the compiler vectorises it.
-    #[inline]
-    fn stage_lanes(
-        &self,
-        next: &[Lanes],
-        control: &[Lanes],
-        t: usize,
-        cost: &mut Lanes,
-        collided: &mut Mask,
-    ) {
-        let (n, m) = (next.len(), control.len());
-        let (mut x, mut u) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
-        for l in 0..LANES {
-            gather(next, l, &mut x[..n]);
-            gather(control, l, &mut u[..m]);
-            let (c, hit) = self.stage_with_collision(&x[..n], &u[..m], t);
-            cost[l] += c;
-            collided[l] |= u32::from(hit);
-        }
-    }
-
-    /// Adds [`Cost::terminal`] of each lane's last state to `cost[l]`.
-    #[inline]
-    fn terminal_lanes(&self, last: &[Lanes], cost: &mut Lanes) {
-        let mut x = [0.0; MAX_DIM];
-        for (l, c) in cost.iter_mut().enumerate() {
-            gather(last, l, &mut x[..last.len()]);
-            *c += self.terminal(&x[..last.len()]);
-        }
+    /// [`Cost::terminal`] on [`LANES`] samples, as the planner calls it.
+    #[inline(always)]
+    fn terminal_lanes(&self, last: &[Lanes]) -> Lanes {
+        self.terminal(last)
     }
 }
 
@@ -184,38 +133,140 @@ impl<T: Dynamics + ?Sized> Dynamics for &T {
     fn control_bounds(&self) -> ControlBounds {
         (**self).control_bounds()
     }
-    fn step(&self, state: &[Real], control: &[Real], next: &mut [Real]) {
-        (**self).step(state, control, next)
+    #[inline(always)]
+    fn step<R: Num>(&self, state: &[R], control: &[R], t: usize, next: &mut [R]) {
+        (**self).step(state, control, t, next)
     }
-    #[inline]
-    fn step_lanes(&self, state: &[Lanes], control: &[Lanes], next: &mut [Lanes]) {
-        (**self).step_lanes(state, control, next)
+    #[inline(always)]
+    fn step_lanes(&self, state: &[Lanes], control: &[Lanes], t: usize, next: &mut [Lanes]) {
+        (**self).step_lanes(state, control, t, next)
     }
 }
 
 impl<T: Cost + ?Sized> Cost for &T {
-    fn stage(&self, next: &[Real], control: &[Real], t: usize) -> Real {
+    #[inline(always)]
+    fn stage<R: Num>(&self, next: &[R], control: &[R], t: usize) -> Stage<R> {
         (**self).stage(next, control, t)
     }
-    fn terminal(&self, last: &[Real]) -> Real {
+    #[inline(always)]
+    fn terminal<R: Num>(&self, last: &[R]) -> R {
         (**self).terminal(last)
     }
-    fn stage_with_collision(&self, next: &[Real], control: &[Real], t: usize) -> (Real, bool) {
-        (**self).stage_with_collision(next, control, t)
+    #[inline(always)]
+    fn stage_lanes(&self, next: &[Lanes], control: &[Lanes], t: usize) -> Stage<Lanes> {
+        (**self).stage_lanes(next, control, t)
     }
-    #[inline]
-    fn stage_lanes(
-        &self,
-        next: &[Lanes],
-        control: &[Lanes],
-        t: usize,
-        cost: &mut Lanes,
-        collided: &mut Mask,
-    ) {
-        (**self).stage_lanes(next, control, t, cost, collided)
+    #[inline(always)]
+    fn terminal_lanes(&self, last: &[Lanes]) -> Lanes {
+        (**self).terminal_lanes(last)
     }
-    #[inline]
-    fn terminal_lanes(&self, last: &[Lanes], cost: &mut Lanes) {
-        (**self).terminal_lanes(last, cost)
+}
+
+/// Where a model's lane path ([`Dynamics::step_lanes`], [`Cost::stage_lanes`],
+/// [`Cost::terminal_lanes`]) and its scalar path disagree: see [`check_lanes`].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{what} of case {case}: the lanes give {lanes}, the scalar path {scalar}")]
+pub struct LaneMismatch {
+    /// What differs: "state entry i", "stage cost", "collision" or "terminal cost".
+    pub what: String,
+    /// The case (row of `states` and `controls`).
+    pub case: usize,
+    /// The lanes' value.
+    pub lanes: Real,
+    /// The scalar path's value.
+    pub scalar: Real,
+}
+
+/// Checks that a model's lane path agrees bit for bit with its scalar path (NaN
+/// matching NaN) on every case: row i of `states` (n entries each) with row i of
+/// `controls` (m each), at horizon step `t`: the next state, the stage cost and
+/// collision at that next state, and the terminal cost there.
+///
+/// A model written once against [`Num`] passes by construction; this is for one whose
+/// lane methods are written by hand.
+///
+/// ```
+/// use tmppi::demo::{RingDiscs, Unicycle};
+/// let states = [[-9.0, -9.0, 0.8], [5.0, 1.0, -3.0], [0.0, 6.0, 1.0]].concat();
+/// let controls = [[2.0, 1.0], [0.5, -1.0], [1.0, 0.0]].concat();
+/// tmppi::check_lanes(&Unicycle, &RingDiscs::default(), &states, &controls, 3)?;
+/// # Ok::<(), tmppi::LaneMismatch>(())
+/// ```
+///
+/// # Panics
+///
+/// When `states` and `controls` do not hold the same number of whole rows.
+pub fn check_lanes<D: Dynamics, C: Cost>(
+    dynamics: &D,
+    cost: &C,
+    states: &[Real],
+    controls: &[Real],
+    t: usize,
+) -> Result<(), LaneMismatch> {
+    let (n, m) = (dynamics.state_dim(), dynamics.control_dim());
+    let cases = states.len() / n.max(1);
+    assert!(
+        states.len() == cases * n && controls.len() == cases * m,
+        "check_lanes: {} state and {} control values are not {cases} rows of n = {n} and m = {m}",
+        states.len(),
+        controls.len()
+    );
+    let same = |a: Real, b: Real| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+    let (mut x, mut u, mut y) = (
+        vec![Lanes::ZERO; n],
+        vec![Lanes::ZERO; m],
+        vec![Lanes::ZERO; n],
+    );
+    let mut scalar_next = vec![0.0; n];
+    for first in (0..cases).step_by(LANES) {
+        // Cases first .. first + LANES in the lanes; the last block repeats its last case.
+        let case = |l: usize| (first + l).min(cases - 1);
+        for (i, lanes) in x.iter_mut().enumerate() {
+            *lanes = Lanes::from_fn(|l| states[case(l) * n + i]);
+        }
+        for (j, lanes) in u.iter_mut().enumerate() {
+            *lanes = Lanes::from_fn(|l| controls[case(l) * m + j]);
+        }
+        dynamics.step_lanes(&x, &u, t, &mut y);
+        let stage = cost.stage_lanes(&y, &u, t);
+        let terminal = cost.terminal_lanes(&y);
+        for l in 0..LANES.min(cases - first) {
+            let k = case(l);
+            let (state, control) = (&states[k * n..(k + 1) * n], &controls[k * m..(k + 1) * m]);
+            dynamics.step(state, control, t, &mut scalar_next);
+            let scalar_stage = cost.stage(&scalar_next, control, t);
+            let mismatch = |what: String, lanes: Real, scalar: Real| LaneMismatch {
+                what,
+                case: k,
+                lanes,
+                scalar,
+            };
+            for (i, (lanes, &scalar)) in y.iter().zip(&scalar_next).enumerate() {
+                if !same(lanes[l], scalar) {
+                    return Err(mismatch(format!("state entry {i}"), lanes[l], scalar));
+                }
+            }
+            if !same(stage.cost[l], scalar_stage.cost) {
+                return Err(mismatch(
+                    "stage cost".into(),
+                    stage.cost[l],
+                    scalar_stage.cost,
+                ));
+            }
+            if stage.collided.lane(l) != scalar_stage.collided {
+                let flag = |b: bool| Real::from(u8::from(b));
+                let (a, b) = (flag(stage.collided.lane(l)), flag(scalar_stage.collided));
+                return Err(mismatch("collision".into(), a, b));
+            }
+            let scalar_terminal = cost.terminal(&scalar_next);
+            if !same(terminal[l], scalar_terminal) {
+                return Err(mismatch(
+                    "terminal cost".into(),
+                    terminal[l],
+                    scalar_terminal,
+                ));
+            }
+        }
     }
+    Ok(())
 }

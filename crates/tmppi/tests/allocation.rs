@@ -6,7 +6,9 @@ mod common;
 
 use common::Unicycle;
 
-use tmppi::{Controller, Cost, Dynamics, Mppi, MppiConfig, Real, SmoothingConfig, WarmStartKind};
+use tmppi::{
+    Controller, Cost, Dynamics, Mppi, MppiConfig, Num, SmoothingConfig, Stage, WarmStartKind,
+};
 
 #[path = "support/counting.rs"]
 mod counting;
@@ -19,8 +21,8 @@ static GLOBAL: Counting = Counting;
 struct Goal;
 
 impl Cost for Goal {
-    fn stage(&self, x: &[Real], _: &[Real], _: usize) -> Real {
-        ((x[0] - 9.0).powi(2) + (x[1] - 9.0).powi(2)).sqrt()
+    fn stage<R: Num>(&self, x: &[R], _: &[R], _: usize) -> Stage<R> {
+        Stage::new(((x[0] - 9.0).square() + (x[1] - 9.0).square()).sqrt())
     }
 }
 
@@ -47,13 +49,13 @@ fn planning_steps_allocate_nothing() {
         // Warm up: the pool's deques reach their working size.
         for _ in 0..20 {
             let u = mppi.command(&x).unwrap();
-            Unicycle.step(&x, u, &mut next);
+            Unicycle.step(&x, u, 0, &mut next);
             x = next;
         }
         let before = allocations();
         for _ in 0..100 {
             let u = mppi.command(&x).unwrap();
-            Unicycle.step(&x, u, &mut next);
+            Unicycle.step(&x, u, 0, &mut next);
             x = next;
         }
         allocations() - before

@@ -9,8 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use proptest::prelude::*;
 use tmppi::weights::softmax_weights;
 use tmppi::{
-    ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, PreviousOrShift, Real,
-    SmoothingConfig, StateError, Status, WarmStart, WarmStartKind,
+    ControlBounds, Controller, Cost, Dynamics, Flags, Mppi, MppiConfig, Num, PreviousOrShift, Real,
+    SmoothingConfig, Stage, StateError, Status, WarmStart, WarmStartKind,
 };
 
 const DT: Real = 0.1;
@@ -30,7 +30,7 @@ impl Dynamics for DoubleIntegrator {
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(-self.bound, self.bound)])
     }
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
+    fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         next[0] = x[0] + x[1] * DT;
         next[1] = x[1] + u[0] * DT;
     }
@@ -44,12 +44,12 @@ struct Quadratic {
 }
 
 impl Cost for Quadratic {
-    fn stage(&self, x: &[Real], u: &[Real], _t: usize) -> Real {
-        self.q[0] * x[0] * x[0] + self.q[1] * x[1] * x[1] + self.r * u[0] * u[0]
+    fn stage<R: Num>(&self, x: &[R], u: &[R], _t: usize) -> Stage<R> {
+        Stage::new(x[0] * self.q[0] * x[0] + x[1] * self.q[1] * x[1] + u[0] * self.r * u[0])
     }
-    fn terminal(&self, x: &[Real]) -> Real {
+    fn terminal<R: Num>(&self, x: &[R]) -> R {
         let p = &self.terminal;
-        p[0][0] * x[0] * x[0] + 2.0 * p[0][1] * x[0] * x[1] + p[1][1] * x[1] * x[1]
+        x[0] * p[0][0] * x[0] + x[0] * (2.0 * p[0][1]) * x[1] + x[1] * p[1][1] * x[1]
     }
 }
 
@@ -74,25 +74,22 @@ impl Discs {
 }
 
 impl Cost for Discs {
-    fn stage(&self, x: &[Real], u: &[Real], t: usize) -> Real {
-        self.stage_with_collision(x, u, t).0
-    }
-    fn stage_with_collision(&self, x: &[Real], _u: &[Real], _t: usize) -> (Real, bool) {
+    fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
         if self.poisoned {
-            return (Real::NAN, false);
+            return Stage::new(R::splat(Real::NAN));
         }
-        let hit = self
-            .centres
-            .iter()
-            .any(|o| (x[0] - o[0]).powi(2) + (x[1] - o[1]).powi(2) <= 1.0);
-        let goal = ((x[0] - 9.0).powi(2) + (x[1] - 9.0).powi(2)).sqrt();
-        (goal + if hit { 1.0e4 } else { 0.0 }, hit)
+        let mut hit = R::Mask::splat(false);
+        for o in &self.centres {
+            hit |= ((x[0] - o[0]).square() + (x[1] - o[1]).square()).le(1.0);
+        }
+        let goal = ((x[0] - 9.0).square() + (x[1] - 9.0).square()).sqrt();
+        Stage::with_collision(goal + R::select(hit, 1.0e4, 0.0), hit)
     }
 }
 
 fn unicycle_step(x: &mut [Real; 3], u: &[Real]) {
     let mut next = [0.0; 3];
-    Unicycle.step(x, u, &mut next);
+    Unicycle.step(x, u, 0, &mut next);
     *x = next;
 }
 
@@ -275,7 +272,7 @@ fn plan_cost(x: [Real; 3], plan: &[Real]) -> Real {
     let mut total = 0.0;
     for (t, u) in plan.chunks_exact(2).enumerate() {
         unicycle_step(&mut x, u);
-        total += cost.stage(&x, u, t);
+        total += cost.stage(&x, u, t).cost;
     }
     total
 }
@@ -384,7 +381,7 @@ fn invalid_bounds_are_named() {
         fn control_bounds(&self) -> ControlBounds {
             ControlBounds::new(&[(1.0, -1.0)])
         }
-        fn step(&self, x: &[Real], _: &[Real], next: &mut [Real]) {
+        fn step<R: Num>(&self, x: &[R], _: &[R], _t: usize, next: &mut [R]) {
             next[0] = x[0];
         }
     }
@@ -430,13 +427,9 @@ impl Dynamics for Breaking {
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(-1.0, 1.0)])
     }
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
-        for (n, x) in next.iter_mut().zip(x) {
-            *n = if *x >= self.nan_from {
-                Real::NAN
-            } else {
-                x + u[0] * DT
-            };
+    fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
+        for (n, &x) in next.iter_mut().zip(x) {
+            *n = R::select(x.ge(self.nan_from), Real::NAN, x + u[0] * DT);
         }
     }
 }
@@ -513,8 +506,8 @@ impl Dynamics for BoundsWatch {
     fn control_bounds(&self) -> ControlBounds {
         self.bounds.clone()
     }
-    fn step(&self, x: &[Real], u: &[Real], next: &mut [Real]) {
-        if !self.bounds.contains(u) {
+    fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
+        if (0..R::WIDTH).any(|l| !self.bounds.contains(&[u[0].lane(l), u[1].lane(l)])) {
             self.violated.store(true, Ordering::Relaxed);
         }
         next[0] = x[0] + u[0];
@@ -525,8 +518,8 @@ impl Dynamics for BoundsWatch {
 struct Origin;
 
 impl Cost for Origin {
-    fn stage(&self, x: &[Real], _: &[Real], _: usize) -> Real {
-        x[0] * x[0] + x[1] * x[1]
+    fn stage<R: Num>(&self, x: &[R], _: &[R], _: usize) -> Stage<R> {
+        Stage::new(x[0] * x[0] + x[1] * x[1])
     }
 }
 
@@ -690,9 +683,9 @@ fn closed_loop_double_integrator_is_near_the_lqr_optimum() {
     for _ in 0..150 {
         let u = mppi.command(&x).unwrap().to_vec();
         let mut next = [0.0; 2];
-        DoubleIntegrator { bound: 100.0 }.step(&x, &u, &mut next);
+        DoubleIntegrator { bound: 100.0 }.step(&x, &u, 0, &mut next);
         x = next;
-        total += mppi.cost().stage(&x, &u, 0) as f64;
+        total += mppi.cost().stage(&x, &u, 0).cost as f64;
     }
     // The closed loop can never beat the optimum (up to f32 rounding). With K = 1000,
     // λ = 0.5 and three iterations per step the gap is MPPI's sampling error: measured

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use tmppi::{Controller, Dynamics, Mppi, MppiConfig, Real};
+use tmppi::{Controller, Dynamics, Mppi, MppiConfig, Real, VectorUnit};
 use tmppi_envs::episode::{Env, Policy, Progress};
 use tmppi_envs::nav2d::{self, NavConfig, NavCost, NavEnv};
 use tmppi_envs::obstacles::ReachableDiscs;
@@ -55,14 +55,12 @@ pub fn parse_bench_task(text: &str) -> Result<BenchSelection, String> {
 const USER_SAMPLES: [usize; 4] = [100, 500, 1000, 10_000];
 
 /// Times the user problem ([`tmppi::demo`]) in closed loop, like a task.
-fn time_user(samples: usize, threads: usize, steps: usize) -> Result<Row> {
+fn time_user(samples: usize, threads: usize, steps: usize, unit: VectorUnit) -> Result<Row> {
     use tmppi::demo::{RingDiscs, START, Unicycle};
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("thread pool")?;
     let config = MppiConfig {
         samples,
+        threads: Some(threads),
+        vector_unit: unit,
         ..MppiConfig::default()
     };
     let horizon = config.horizon;
@@ -70,36 +68,27 @@ fn time_user(samples: usize, threads: usize, steps: usize) -> Result<Row> {
     mppi.reset(0);
     let mut x = START;
     let mut times = Vec::with_capacity(steps);
-    pool.install(|| -> Result<()> {
-        for i in 0..steps + 10 {
-            let u = mppi.command(&x)?.to_vec();
-            if i >= 10 {
-                times.push(mppi.solution().planning_time.as_secs_f64() * 1e3);
-            }
-            let mut next: [Real; 3] = [0.0; 3];
-            Unicycle.step(&x, &u, 0, &mut next);
-            // Back to the start near the goal, so every step plans a real approach.
-            x = if (next[0] - 9.0).hypot(next[1] - 9.0) < 0.5 {
-                START
-            } else {
-                next
-            };
+    for i in 0..steps + 10 {
+        let u = mppi.command(&x)?.to_vec();
+        if i >= 10 {
+            times.push(mppi.solution().planning_time.as_secs_f64() * 1e3);
         }
-        Ok(())
-    })?;
+        let mut next: [Real; 3] = [0.0; 3];
+        Unicycle.step(&x, &u, 0, &mut next);
+        // Back to the start near the goal, so every step plans a real approach.
+        x = if (next[0] - 9.0).hypot(next[1] - 9.0) < 0.5 {
+            START
+        } else {
+            next
+        };
+    }
     times.sort_by(f64::total_cmp);
-    let (median, p90) = (quantile(&times, 0.5), quantile(&times, 0.9));
-    let per = median * 1e6 / (samples * horizon) as f64;
-    Ok(Row {
-        problem: "user",
-        samples,
+    let timing = Timing {
+        times,
         horizon,
-        threads,
-        median_ms: median,
-        p90_ms: p90,
-        ns_per_sample_step: per,
-        core_ns_per_sample_step: per * threads as f64,
-    })
+        vector_unit: mppi.vector_unit(),
+    };
+    Ok(Row::new("user", timing, samples, threads))
 }
 
 /// Options of `tmppi bench`.
@@ -125,6 +114,18 @@ pub struct BenchArgs {
     /// plan) to this folder, for the peers' same-computation check (bench/peers).
     #[arg(long)]
     pub export: Option<PathBuf>,
+    /// The widest vector unit the planners may use: `avx512` (the default: the widest
+    /// the CPU has), `avx2` or `baseline`, to time the narrower paths on one machine.
+    #[arg(long, default_value = "avx512", value_parser = parse_vector_unit)]
+    pub vector_unit: VectorUnit,
+}
+
+/// `avx512`, `avx2` or `baseline`.
+fn parse_vector_unit(text: &str) -> Result<VectorUnit, String> {
+    [VectorUnit::Avx512, VectorUnit::Avx2, VectorUnit::Baseline]
+        .into_iter()
+        .find(|u| u.name() == text)
+        .ok_or_else(|| format!("expected avx512, avx2 or baseline, got {text:?}"))
 }
 
 /// One timed setting.
@@ -134,10 +135,38 @@ struct Row {
     samples: usize,
     horizon: usize,
     threads: usize,
+    /// The vector unit the rollouts ran on.
+    vector_unit: &'static str,
     median_ms: f64,
     p90_ms: f64,
     ns_per_sample_step: f64,
     core_ns_per_sample_step: f64,
+}
+
+impl Row {
+    /// The row of `problem` from its sorted step times (ms).
+    fn new(problem: &'static str, timing: Timing, samples: usize, threads: usize) -> Self {
+        let (median, p90) = (quantile(&timing.times, 0.5), quantile(&timing.times, 0.9));
+        let per = median * 1e6 / (samples * timing.horizon) as f64;
+        Self {
+            problem,
+            samples,
+            horizon: timing.horizon,
+            threads,
+            vector_unit: timing.vector_unit.name(),
+            median_ms: median,
+            p90_ms: p90,
+            ns_per_sample_step: per,
+            core_ns_per_sample_step: per * threads as f64,
+        }
+    }
+}
+
+/// Planning-step times (ms, sorted) of one setting.
+struct Timing {
+    times: Vec<f64>,
+    horizon: usize,
+    vector_unit: VectorUnit,
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -150,10 +179,12 @@ fn time_planning<E: Env>(
     make: &dyn Fn() -> Result<E>,
     samples: usize,
     steps: usize,
-) -> Result<(f64, f64, usize)> {
+    vector_unit: VectorUnit,
+) -> Result<Timing> {
     let mut env = make()?;
     let config = MppiConfig {
         samples,
+        vector_unit,
         ..env.default_mppi()
     };
     let horizon = config.horizon;
@@ -170,7 +201,11 @@ fn time_planning<E: Env>(
         }
     }
     times.sort_by(f64::total_cmp);
-    Ok((quantile(&times, 0.5), quantile(&times, 0.9), horizon))
+    Ok(Timing {
+        times,
+        horizon,
+        vector_unit: mppi.vector_unit(),
+    })
 }
 
 /// Plans `env` in closed loop with K = [`EXPORT_SAMPLES`] until a step where samples
@@ -310,6 +345,7 @@ struct TimeTask<'a> {
     samples: Option<&'a [usize]>,
     threads: &'a [usize],
     steps: usize,
+    vector_unit: VectorUnit,
 }
 
 impl TaskVisitor for TimeTask<'_> {
@@ -328,19 +364,9 @@ impl TaskVisitor for TimeTask<'_> {
                 .build()
                 .context("thread pool")?;
             for &k in &samples {
-                let (median, p90, horizon) =
-                    pool.install(|| time_planning(&make, k, self.steps))?;
-                let per = median * 1e6 / (k * horizon) as f64;
-                rows.push(Row {
-                    problem: T::NAME,
-                    samples: k,
-                    horizon,
-                    threads: t,
-                    median_ms: median,
-                    p90_ms: p90,
-                    ns_per_sample_step: per,
-                    core_ns_per_sample_step: per * t as f64,
-                });
+                let timing =
+                    pool.install(|| time_planning(&make, k, self.steps, self.vector_unit))?;
+                rows.push(Row::new(T::NAME, timing, k, t));
             }
         }
         Ok(rows)
@@ -406,13 +432,14 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 .map(|p| p.eval.samples.as_slice()),
             threads: &threads,
             steps: args.steps,
+            vector_unit: args.vector_unit,
         };
         rows.extend(task.visit(&TaskOptions::default(), visitor)??);
     }
     if matches!(args.task, BenchSelection::User | BenchSelection::All) {
         for &t in &threads {
             for k in USER_SAMPLES {
-                rows.push(time_user(k, t, args.steps)?);
+                rows.push(time_user(k, t, args.steps, args.vector_unit)?);
             }
         }
     }
@@ -438,16 +465,17 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         return print_stdout(&(text + "\n"));
     }
     let mut out = String::from(
-        "| problem | K | H | threads | median ms | p90 ms | ns per sample-step | per-core ns |\n|---|---|---|---|---|---|---|---|\n",
+        "| problem | K | H | threads | vector unit | median ms | p90 ms | ns per sample-step | per-core ns |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in &rows {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.1} | {:.1} |",
+            "| {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.1} | {:.1} |",
             r.problem,
             r.samples,
             r.horizon,
             r.threads,
+            r.vector_unit,
             r.median_ms,
             r.p90_ms,
             r.ns_per_sample_step,

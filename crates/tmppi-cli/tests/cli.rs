@@ -824,7 +824,7 @@ fn reproduce_runs_every_stage_and_resumes() {
 
 #[test]
 fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
-    for (task, problem, rows) in [("point", "point", 1), ("user", "user", 3)] {
+    for (task, problem, rows) in [("point", "point", 1), ("user", "user", 4)] {
         let o = tmppi(&[
             "bench",
             "--task",
@@ -843,8 +843,27 @@ fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
             assert_eq!(row["problem"], problem);
             assert_eq!(row["threads"], 1);
             assert!(row["ns_per_sample_step"].as_f64().unwrap() > 0.0);
+            assert!(["avx512", "avx2", "baseline"].contains(&row["vector_unit"].as_str().unwrap()));
         }
     }
+    // A narrower vector unit is used when asked for; an unknown one is refused.
+    let o = tmppi(&[
+        "bench",
+        "--task",
+        "point",
+        "--steps",
+        "1",
+        "--threads",
+        "1",
+        "--json",
+        "--vector-unit",
+        "baseline",
+    ]);
+    let json: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(json["planning"][0]["vector_unit"], "baseline");
+    let o = tmppi(&["bench", "--vector-unit", "avx1024"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("avx512, avx2 or baseline"));
     let o = tmppi(&["bench", "--task", "boat"]);
     assert!(!o.status.success());
 }

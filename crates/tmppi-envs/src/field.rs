@@ -22,7 +22,6 @@
 //! outside F up to [`CLAMP`] − h√2.
 
 use crate::Real;
-use tmppi::fastmath::floor;
 use tmppi::{Flags, LANES, Lanes, Mask};
 
 /// Node spacing h (m).
@@ -168,7 +167,7 @@ impl ClearanceField {
             // interpolation of the −CLAMP corners stays −CLAMP instead of NaN.
             let u = Real::from_bits(u.to_bits() & inside);
             let v = Real::from_bits(v.to_bits() & inside);
-            let (fu, fv) = (floor(u), floor(v));
+            let (fu, fv) = (u.floor(), v.floor());
             // On the field, ⌊v⌋·cells + ⌊u⌋ < cells² < 2²³ is exact in f32, and adding
             // 2²³ puts it in the mantissa bits (an `as` cast would not vectorise).
             let index = (fv * cells + fu + 8_388_608.0).to_bits() - 0x4B00_0000;

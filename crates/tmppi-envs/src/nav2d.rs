@@ -90,7 +90,7 @@ impl Dynamics for NavDynamics {
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(0.0, MAX_SPEED), (-1.0, 1.0)])
     }
-    #[inline]
+    #[inline(always)]
     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         let (s, c) = x[2].sin_cos();
         next[0] = (x[0] + u[0] * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
@@ -146,7 +146,7 @@ impl NavCost {
 }
 
 impl Cost for NavCost {
-    #[inline]
+    #[inline(always)]
     fn stage<R: Num>(&self, x: &[R], _u: &[R], t: usize) -> Stage<R> {
         let hit = self.collision(x[0], x[1], t);
         Stage::with_collision(stage_cost(x[0], x[1], hit), hit)

@@ -37,7 +37,7 @@ impl Dynamics for PointDynamics {
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(-1.0, 1.0), (-1.0, 1.0)])
     }
-    #[inline]
+    #[inline(always)]
     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         next[0] = x[0] + x[2] * DT;
         next[1] = x[1] + x[3] * DT;
@@ -51,7 +51,7 @@ impl Dynamics for PointDynamics {
 pub struct PointCost;
 
 impl Cost for PointCost {
-    #[inline]
+    #[inline(always)]
     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
         // "Not inside", so that NaN in either coordinate is off the map too.
         let off = !(x[0].abs().lt(HALF_SIZE) & x[1].abs().lt(HALF_SIZE));

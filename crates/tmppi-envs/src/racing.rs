@@ -163,7 +163,7 @@ impl Dynamics for RacingDynamics {
     }
     /// The steering angle is limited to ±[`MAX_STEER`] (as the control bounds are), so
     /// tan δ is its Taylor series to δ⁹ (error below 3·10⁻⁹).
-    #[inline]
+    #[inline(always)]
     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         let (th, v) = (x[2], x[3]);
         let (s, c) = th.sin_cos();
@@ -286,7 +286,7 @@ impl RacingCost {
 }
 
 impl Cost for RacingCost {
-    #[inline]
+    #[inline(always)]
     fn stage<R: Num>(&self, x: &[R], _u: &[R], t: usize) -> Stage<R> {
         let hit = self.collision(x[0], x[1], t);
         let tracking = self

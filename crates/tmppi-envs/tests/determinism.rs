@@ -1,16 +1,33 @@
-//! The tasks' vectorised planning is deterministic: 1 and 2 threads, and any chunk size,
-//! give bit-identical plans, costs and weights.
+//! The tasks' vectorised planning is deterministic: 1 and 2 threads, any chunk size and
+//! every vector unit (AVX-512, AVX2, baseline: those this CPU has) give bit-identical
+//! plans, costs and weights.
 
 use std::sync::Arc;
 
-use tmppi::{Controller, Mppi, MppiConfig};
+use tmppi::{Controller, Mppi, MppiConfig, VectorUnit};
 use tmppi_envs::episode::{Env, Policy};
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
 use tmppi_envs::track::Track;
 
 /// The bits of every plan, cost and weight over `steps` closed-loop steps.
-fn trace<E>(mut env: E, samples: usize, chunk_size: usize, threads: usize) -> Vec<u32>
+fn trace<E>(env: E, samples: usize, chunk_size: usize, threads: usize) -> Vec<u32>
+where
+    E: Env + Send,
+    E::Dynamics: Send,
+    E::Cost: Send,
+{
+    trace_on(env, samples, chunk_size, threads, VectorUnit::default())
+}
+
+/// [`trace`] with the rollouts on `vector_unit` (or the widest narrower one the CPU has).
+fn trace_on<E>(
+    mut env: E,
+    samples: usize,
+    chunk_size: usize,
+    threads: usize,
+    vector_unit: VectorUnit,
+) -> Vec<u32>
 where
     E: Env + Send,
     E::Dynamics: Send,
@@ -19,6 +36,7 @@ where
     let config = MppiConfig {
         samples,
         chunk_size,
+        vector_unit,
         ..env.default_mppi()
     };
     let horizon = config.horizon;
@@ -64,4 +82,32 @@ fn racing_plans_do_not_depend_on_threads_or_chunks() {
     let reference = trace(env(), 517, 256, 1);
     assert_eq!(trace(env(), 517, 256, 2), reference);
     assert_eq!(trace(env(), 517, 40, 2), reference);
+}
+
+#[test]
+fn plans_do_not_depend_on_the_vector_unit() {
+    let units = [VectorUnit::Avx512, VectorUnit::Avx2, VectorUnit::Baseline];
+    let used: Vec<_> = units.iter().map(|u| u.available().name()).collect();
+    eprintln!("vector units this CPU gives: {used:?}");
+    let nav = || {
+        let config = NavConfig {
+            moving_obstacles: 3,
+            predict_motion: true,
+        };
+        NavEnv::new(config, 5).unwrap()
+    };
+    let circuit = Arc::new(Circuit::new(Track::builtin()));
+    let racing = || RacingEnv::new(RacingConfig::default(), circuit.clone(), 2).unwrap();
+    let (nav_reference, racing_reference) = (
+        trace_on(nav(), 203, 64, 1, VectorUnit::Baseline),
+        trace_on(racing(), 517, 256, 1, VectorUnit::Baseline),
+    );
+    for unit in units {
+        assert_eq!(trace_on(nav(), 203, 64, 1, unit), nav_reference, "{unit:?}");
+        assert_eq!(
+            trace_on(racing(), 517, 256, 1, unit),
+            racing_reference,
+            "{unit:?}"
+        );
+    }
 }

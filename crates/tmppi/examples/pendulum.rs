@@ -10,7 +10,7 @@
 //!
 //! Run with `cargo run --release -p tmppi --example pendulum [-- K]` (K defaults to the
 //! example's 100). `bench/peers/pendulum.py` runs the same closed loop with
-//! pytorch_mppi from the same starts and compares the two.
+//! pytorch_mppi from the same starts and compares the two (see the README).
 
 use std::f32::consts::PI;
 
@@ -31,7 +31,7 @@ impl Dynamics for Pendulum {
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(-2.0, 2.0)])
     }
-    #[inline]
+    #[inline(always)]
     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         let (g, m, l) = (10.0, 1.0, 1.0);
         let accel = x[0].sin() * (3.0 * g / (2.0 * l)) + u[0] * (3.0 / (m * l * l));
@@ -44,14 +44,40 @@ impl Dynamics for Pendulum {
 struct Upright;
 
 impl Cost for Upright {
-    #[inline]
+    #[inline(always)]
     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
         Stage::new(x[0].wrap_angle().square() + x[1].square() * 0.1)
     }
 }
 
+/// One closed-loop episode of 200 steps from `start` with seed `seed`: the summed cost
+/// wrap(θ)² + 0.1 θ̇² + 0.001 u² of every reached state and applied torque, whether the
+/// last 20 states are all within 0.1 rad of upright, and the last state.
+fn episode(
+    mppi: &mut Mppi<Pendulum, Upright>,
+    start: [Real; 2],
+    seed: u64,
+    mut report: impl FnMut(usize, &[Real; 2], &Mppi<Pendulum, Upright>),
+) -> Result<(Real, bool, [Real; 2]), tmppi::StateError> {
+    mppi.reset(seed);
+    let (mut x, mut next, mut cost, mut upright) = (start, [0.0; 2], 0.0, true);
+    for step in 0..200 {
+        let u = mppi.command(&x)?[0];
+        Pendulum.step(&x, &[u], 0, &mut next);
+        cost += Upright.stage(&next, &[u], 0).cost + 0.001 * u * u;
+        x = next;
+        report(step, &x, mppi);
+        upright &= step < 180 || x[0].wrap_angle().abs() < 0.1;
+    }
+    Ok((cost, upright, x))
+}
+
+/// `pendulum [K]`: one episode from hanging down, printed; `pendulum K --starts FILE
+/// --seeds N`: every start of FILE (lines "θ,θ̇") with seeds 0..N, one CSV line each
+/// (`bench/peers/pendulum.py` compares them with pytorch_mppi's).
 fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-    let samples = match std::env::args().nth(1) {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let samples = match args.first() {
         Some(k) => k
             .parse()
             .map_err(|e| format!("K must be a count: {k:?}: {e}"))?,
@@ -63,14 +89,32 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         ..MppiConfig::plain(&[10f32.sqrt()])
     };
     let mut mppi = Mppi::new(config, Pendulum, Upright)?;
-    mppi.reset(0);
-    let mut x = [PI, 1.0]; // hanging down, swinging: pytorch_mppi's start
-    let (mut next, mut cost, mut upright_steps) = ([0.0; 2], 0.0, 0);
-    for step in 0..200 {
-        let u = mppi.command(&x)?;
-        Pendulum.step(&x, u, 0, &mut next);
-        cost += Upright.stage(&next, u, 0).cost;
-        x = next;
+    let option = |name: &str| {
+        let i = args.iter().position(|a| a == name)?;
+        args.get(i + 1).cloned()
+    };
+    if let Some(file) = option("--starts") {
+        let seeds: u64 = option("--seeds").unwrap_or("5".into()).parse()?;
+        let text = std::fs::read_to_string(&file).map_err(|e| format!("{file}: {e}"))?;
+        println!("start,seed,cost,upright");
+        for (i, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
+            let values: Vec<Real> = line
+                .split(',')
+                .map(|v| v.trim().parse())
+                .collect::<Result<_, _>>()
+                .map_err(|e| format!("{file} line {}: {line:?}: {e}", i + 1))?;
+            let [theta, omega] = values[..] else {
+                return Err(format!("{file} line {}: expected θ,θ̇, got {line:?}", i + 1).into());
+            };
+            for seed in 0..seeds {
+                let (cost, upright, _) = episode(&mut mppi, [theta, omega], seed, |_, _, _| {})?;
+                println!("{i},{seed},{cost},{}", u8::from(upright));
+            }
+        }
+        return Ok(());
+    }
+    // Hanging down, swinging: pytorch_mppi's start.
+    let (cost, upright, x) = episode(&mut mppi, [PI, 1.0], 0, |step, x, mppi| {
         let s = mppi.solution();
         if step % 20 == 0 {
             println!(
@@ -82,15 +126,12 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
                 s.planning_time.as_secs_f64() * 1e3
             );
         }
-        if x[0].wrap_angle().abs() < 0.1 {
-            upright_steps += 1;
-        }
-    }
+    })?;
     println!(
-        "K = {samples}: final angle from top {:.3} rad; upright for {upright_steps} of 200 steps; cost {cost:.1}",
+        "K = {samples}: final angle from top {:.3} rad; cost {cost:.1}; upright over the last 20 steps: {upright}",
         x[0].wrap_angle()
     );
-    if x[0].wrap_angle().abs() >= 0.1 {
+    if !upright {
         return Err("the pendulum did not end upright".into());
     }
     Ok(())

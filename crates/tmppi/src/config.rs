@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::Real;
+use crate::simd::VectorUnit;
 
 /// Where the mean control sequence of a planning step comes from, for the built-in
 /// warm starts (a learned one is plugged in with [`crate::Mppi::with_warm_start`]).
@@ -73,15 +74,21 @@ pub struct MppiConfig {
     /// repeated.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub u_init: Vec<Real>,
-    /// Threads of the planner's own pool, started once in [`crate::Mppi::new`]. `None`
-    /// (the default): the rayon pool it is called on (all cores, unless the caller
-    /// installs another). The plans do not depend on it.
+    /// Threads of the planning step. `Some(1)`: the calling thread alone, no pool;
+    /// `Some(t)`: the planner's own pool of t threads, started once in
+    /// [`crate::Mppi::new`] (each parallel section is handed to it and back, some
+    /// microseconds); `None` (the default): the rayon pool it is called on (all cores,
+    /// unless the caller installs another). The plans do not depend on it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub threads: Option<usize>,
     /// Keep the states every sample of the last iteration reached, for
     /// [`crate::Mppi::sampled_states`] (K × H × n more memory; off by default).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub record_rollouts: bool,
+    /// The widest vector unit the rollouts may use; the CPU's own are detected at run
+    /// time (default: the widest it has). The plans do not depend on it.
+    #[serde(default, skip_serializing_if = "VectorUnit::is_default")]
+    pub vector_unit: VectorUnit,
 }
 
 impl Default for MppiConfig {
@@ -100,6 +107,7 @@ impl Default for MppiConfig {
             u_init: Vec::new(),
             threads: None,
             record_rollouts: false,
+            vector_unit: VectorUnit::default(),
         }
     }
 }
@@ -131,6 +139,7 @@ impl MppiConfig {
             u_init: vec![0.0; sigma.len()],
             threads: None,
             record_rollouts: false,
+            vector_unit: VectorUnit::default(),
         }
     }
 }

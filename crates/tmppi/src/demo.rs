@@ -35,7 +35,7 @@ impl Dynamics for Unicycle {
     fn control_bounds(&self) -> ControlBounds {
         ControlBounds::new(&[(0.0, 2.0), (-1.0, 1.0)])
     }
-    #[inline]
+    #[inline(always)]
     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         let (s, c) = x[2].sin_cos();
         next[0] = x[0] + u[0] * c * DT;
@@ -63,13 +63,14 @@ impl Default for RingDiscs {
 }
 
 impl Cost for RingDiscs {
-    #[inline]
+    #[inline(always)]
     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
+        let (px, py) = (x[0], x[1]);
         let mut hit = R::Mask::splat(false);
         for o in &self.0 {
-            hit |= ((x[0] - o[0]).square() + (x[1] - o[1]).square()).le(1.0);
+            hit |= ((px - o[0]).square() + (py - o[1]).square()).le(1.0);
         }
-        let goal = ((x[0] - 9.0).square() + (x[1] - 9.0).square()).sqrt();
+        let goal = ((px - 9.0).square() + (py - 9.0).square()).sqrt();
         Stage::with_collision(goal + R::select(hit, 1.0e4, 0.0), hit)
     }
 }

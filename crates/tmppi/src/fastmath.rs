@@ -1,53 +1,28 @@
-//! Branch-free `floor`, `sin_cos` and `wrap_angle` that the compiler can vectorise.
+//! Branch-free `sin_cos` and `wrap_angle` that the compiler can vectorise.
 //!
-//! The standard library's `f32::sin_cos` and, on baseline x86-64, `f32::floor` are calls
-//! into libm, one lane at a time, so a loop over samples that uses them cannot be
-//! vectorised. These versions are straight-line arithmetic (the same operations for every
-//! input, selects instead of branches), so a loop over [`crate::LANES`] samples compiles
-//! to SIMD instructions, and a scalar call gives bit for bit the same result as a lane.
+//! The standard library's `f32::sin_cos` is a call into libm, one lane at a time, so a
+//! loop over samples that uses it cannot be vectorised. These versions are straight-line
+//! arithmetic (the same operations for every input, selects instead of branches), so a
+//! loop over [`crate::LANES`] samples compiles to SIMD instructions, and a scalar call
+//! gives bit for bit the same result as a lane.
 //!
-//! - [`floor`] is exact for every `f32` (NaN stays NaN).
-//! - [`wrap_angle`] maps an angle into [−π, π) with one [`floor`].
 //! - [`sin_cos`] reduces x to r = x − qπ/2 with |r| ≤ π/4 (q = round(2x/π) by the
-//!   1.5·2²³ trick, Cody–Waite with three parts of π/2) and evaluates Taylor polynomials of degree 9 and 10 there. The absolute error
-//!   is below 3·10⁻⁷ for |x| ≤ 10⁴ (measured in the tests); beyond that the reduction
-//!   loses accuracy but the result stays in [−1, 1]. NaN and ±∞ give NaN.
+//!   1.5·2²³ trick, Cody–Waite with three parts of π/2) and evaluates Taylor polynomials
+//!   of degree 9 and 10 there. The absolute error is below 3·10⁻⁷ for |x| ≤ 10⁴
+//!   (measured in the tests); beyond that the reduction loses accuracy but the result
+//!   stays in [−1, 1]. NaN and ±∞ give NaN.
+//! - [`wrap_angle`] maps an angle into [−π, π) with one `f32::floor`, which is exact
+//!   everywhere and one rounding instruction in the planner's AVX2 and AVX-512 paths
+//!   (the SSE2 baseline calls libm for it).
 //!
 //! ```
-//! use tmppi::fastmath::{floor, sin_cos};
+//! use tmppi::fastmath::{sin_cos, wrap_angle};
 //! let (s, c) = sin_cos(1.0);
 //! assert!((s - 1.0f32.sin()).abs() < 1e-6 && (c - 1.0f32.cos()).abs() < 1e-6);
-//! assert_eq!(floor(-2.5), -3.0);
+//! assert_eq!(wrap_angle(4.0), 4.0 - std::f32::consts::TAU);
 //! ```
 
 use crate::Real;
-
-/// 2²³: every `f32` at least this large in magnitude is an integer.
-#[cfg(not(any(target_feature = "sse4.1", target_arch = "aarch64")))]
-const INTEGRAL: Real = 8_388_608.0;
-
-/// ⌊x⌋, exactly, without a libm call.
-///
-/// Where the target has a rounding instruction (SSE4.1 on x86-64, as in the project's
-/// default x86-64-v3 build, and every aarch64) this is `f32::floor`; elsewhere the same
-/// exact result comes from truncation and a correction.
-#[inline(always)]
-pub fn floor(x: Real) -> Real {
-    #[cfg(any(target_feature = "sse4.1", target_arch = "aarch64"))]
-    {
-        x.floor()
-    }
-    #[cfg(not(any(target_feature = "sse4.1", target_arch = "aarch64")))]
-    {
-        // Truncation toward zero, then one down where that rounded up (negative
-        // non-integers).
-        let t = x as i32 as Real;
-        let t = if t > x { t - 1.0 } else { t };
-        // Large values (and ±∞) are integers already; NaN fails the comparison and stays
-        // NaN.
-        if x.abs() < INTEGRAL { t } else { x }
-    }
-}
 
 /// π/2 in three parts whose leading ones have few bits, so q·part is exact for the
 /// quadrant counts q that occur (Cody–Waite reduction).
@@ -107,7 +82,7 @@ pub fn sin_cos(x: Real) -> (Real, Real) {
 #[inline(always)]
 pub fn wrap_angle(a: Real) -> Real {
     use std::f32::consts::{PI, TAU};
-    let turns = floor((a + PI) * (1.0 / TAU));
+    let turns = ((a + PI) * (1.0 / TAU)).floor();
     let w = a - turns * TAU;
     // Rounding can leave w a hair outside [−π, π).
     let w = if w >= PI { w - TAU } else { w };
@@ -117,38 +92,6 @@ pub fn wrap_angle(a: Real) -> Real {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn floor_is_exact() {
-        for x in [
-            0.0,
-            -0.0,
-            0.5,
-            -0.5,
-            1.0,
-            -1.0,
-            2.999_999_8,
-            -2.999_999_8,
-            1e7,
-            -1e7,
-            8_388_607.5,
-            -8_388_607.5,
-            3e9,
-            -3e9,
-            1e30,
-            -1e30,
-        ] {
-            assert_eq!(floor(x), x.floor(), "{x}");
-        }
-        assert!(floor(Real::NAN).is_nan());
-        assert_eq!(floor(Real::INFINITY), Real::INFINITY);
-        assert_eq!(floor(Real::NEG_INFINITY), Real::NEG_INFINITY);
-        let mut x = -100.0f32;
-        while x < 100.0 {
-            assert_eq!(floor(x), x.floor(), "{x}");
-            x += 0.013;
-        }
-    }
 
     #[test]
     fn sin_cos_is_accurate() {

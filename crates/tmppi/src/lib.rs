@@ -69,6 +69,7 @@ mod mppi;
 pub mod noise;
 pub mod num;
 mod problem;
+mod simd;
 pub mod smoothing;
 mod warm_start;
 pub mod weights;
@@ -77,6 +78,7 @@ pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
 pub use mppi::{Controller, Mppi, Solution, StateError, Status, available_memory, planning_memory};
 pub use num::{Flags, LANES, Lanes, Mask, Num, Stage};
 pub use problem::{ControlBounds, Cost, Dynamics, LaneMismatch, check_lanes};
+pub use simd::VectorUnit;
 pub use warm_start::{
     MAX_CANDIDATES, Previous, PreviousOrShift, Shift, ShiftFill, WarmStart, Zero,
 };

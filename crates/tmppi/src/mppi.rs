@@ -5,7 +5,8 @@ use std::time::{Duration, Instant};
 use rayon::prelude::*;
 
 use crate::noise::{fill_normal_lanes, stream_key};
-use crate::num::{Mask, Num};
+use crate::num::{Mask, Num, each};
+use crate::simd::{Dispatch, Kernel};
 use crate::smoothing::SavitzkyGolay;
 use crate::weights::softmax_weights;
 use crate::{
@@ -15,6 +16,14 @@ use crate::{
 /// Samples per block of the weighted-mean reduction (fixed, so results never depend on
 /// the configured chunk size; a multiple of [`LANES`]).
 const REDUCTION_BLOCK: usize = 64;
+
+/// Width of the weighted-mean reduction's partial sums: sample k adds into lane k mod 8
+/// of its block's sums, whatever [`LANES`] is (so the plans are the same bits as when
+/// the rollouts ran 8 lanes wide).
+const SUM_LANES: usize = 8;
+
+/// Per-lane partial sums of the weighted mean.
+type Sums = [Real; SUM_LANES];
 
 /// A controller in closed loop: reset with a seed, then a command per state, with the
 /// last step's solution. [`Mppi`] implements it, whatever its warm start (so
@@ -168,15 +177,19 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     /// Lane vectors of `rollout_states` per block.
     scratch_per_block: usize,
     /// Per-lane weighted sums of each block of `REDUCTION_BLOCK` samples, H × m each.
-    partial_sums: Vec<Lanes>,
+    partial_sums: Vec<Sums>,
     /// The last applied controls (oldest first) for smoothing, and how many are valid.
     applied: Vec<Real>,
     applied_count: usize,
     smoothing_input: Vec<Real>,
     smoothing_output: Vec<Real>,
     solution: Solution,
-    /// The planner's own thread pool ([`MppiConfig::threads`]), built once.
+    /// The planner's own thread pool ([`MppiConfig::threads`] above 1), built once.
     pool: Option<rayon::ThreadPool>,
+    /// Whether the planning step runs on the calling thread alone (`threads` = 1).
+    serial: bool,
+    /// The vector unit of the rollouts and the reduction ([`MppiConfig::vector_unit`]).
+    simd: Dispatch,
 }
 
 impl<D: Dynamics, C: Cost> Mppi<D, C> {
@@ -243,14 +256,15 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             weights: vec![0.0; padded],
             rollout_states: vec![Lanes::ZERO; lane_blocks * scratch_per_block],
             scratch_per_block,
-            partial_sums: vec![Lanes::ZERO; blocks * hm],
+            partial_sums: vec![[0.0; SUM_LANES]; blocks * hm],
             applied: vec![0.0; half_window * m],
             applied_count: 0,
             smoothing_input: vec![0.0; (half_window + h) * m],
             smoothing_output: vec![0.0; (half_window + h) * m],
             solution: Solution::new(h, m),
+            serial: config.threads == Some(1),
             pool: match config.threads {
-                Some(t) => Some(
+                Some(t) if t > 1 => Some(
                     rayon::ThreadPoolBuilder::new()
                         .num_threads(t)
                         .build()
@@ -259,8 +273,9 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
                             reason: format!("cannot start {t} threads: {e}"),
                         })?,
                 ),
-                None => None,
+                _ => None,
             },
+            simd: Dispatch::new(config.vector_unit),
             bounds,
             dynamics,
             cost,
@@ -277,10 +292,10 @@ pub fn planning_memory(config: &MppiConfig, m: usize, n: usize) -> Option<u64> {
     let real = std::mem::size_of::<Real>() as u64;
     // Samples (K × H × m), costs, flags and weights (K each), rollout states (2 n per
     // sample, and H × n more with recorded rollouts) and the partial sums (H × m per
-    // block of samples).
+    // block of samples, SUM_LANES each).
     let states = scratch_per_block(config, n) as u64;
     let per_sample = (h as u64).checked_mul(m as u64)?.checked_add(3 + states)?;
-    let sums = (k.div_ceil(REDUCTION_BLOCK) as u64).checked_mul((h * m) as u64)?;
+    let sums = (k.div_ceil(REDUCTION_BLOCK) as u64).checked_mul((h * m * SUM_LANES) as u64)?;
     lanes
         .checked_mul(per_sample)?
         .checked_add(sums)?
@@ -373,7 +388,15 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             smoothing_output: self.smoothing_output,
             solution: self.solution,
             pool: self.pool,
+            serial: self.serial,
+            simd: self.simd,
         }
+    }
+
+    /// The vector unit the rollouts run on: the widest the CPU has, up to
+    /// [`MppiConfig::vector_unit`].
+    pub fn vector_unit(&self) -> crate::VectorUnit {
+        self.simd.unit()
     }
 
     /// The warm start.
@@ -574,7 +597,16 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             control_cost: None,
             ..self.rollout(0)
         };
-        let (costs, _) = rollout.block(0, &mut v[..hm], &mut scratch[..self.scratch_per_block]);
+        let (mut costs, mut collided) = ([0.0; LANES], [false; LANES]);
+        self.simd.run(Blocks {
+            rollout: &rollout,
+            first: 0,
+            per_block: self.scratch_per_block,
+            samples: &mut v[..hm],
+            costs: &mut costs,
+            collided: &mut collided,
+            states: &mut scratch[..self.scratch_per_block],
+        });
         (self.samples, self.rollout_states) = (v, scratch);
         let mut best = 0;
         for (i, &c) in costs.iter().enumerate().take(rows) {
@@ -602,27 +634,27 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             std::mem::take(&mut self.rollout_states),
         );
         let rollout = self.rollout(iteration);
-        // One work item: its blocks of samples drawn, rolled out and scored in order.
+        let simd = self.simd;
+        // One work item: its blocks of samples drawn, rolled out and scored in order, in
+        // code compiled for the vector unit.
         let chunk = |c: usize,
                      samples: &mut [Lanes],
                      costs: &mut [Real],
                      collided: &mut [bool],
                      states: &mut [Lanes]| {
-            for (b, (((v, cost), hit), scratch)) in samples
-                .chunks_exact_mut(hm)
-                .zip(costs.as_chunks_mut().0)
-                .zip(collided.as_chunks_mut().0)
-                .zip(states.chunks_exact_mut(per_block))
-                .enumerate()
-            {
-                let (block_cost, block_hit) =
-                    rollout.block((c * blocks_per_chunk + b) * LANES, v, scratch);
-                (*cost, *hit) = (block_cost.0, block_hit);
-            }
+            simd.run(Blocks {
+                rollout: &rollout,
+                first: c * blocks_per_chunk,
+                per_block,
+                samples,
+                costs,
+                collided,
+                states,
+            })
         };
-        if samples.len() <= blocks_per_chunk * hm {
-            // A single work item runs here: handing it to the pool would only add the
-            // workers' wake-up.
+        if self.serial || samples.len() <= blocks_per_chunk * hm {
+            // One thread, or a single work item: all of it here, in order (handing it to
+            // a pool would only add the workers' wake-up).
             chunk(0, &mut samples, &mut costs, &mut collided, &mut states);
         } else {
             on_pool(self.pool.as_ref(), || {
@@ -661,32 +693,24 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         // `chunk_size`, so neither the thread count nor the chunking changes a bit of the
         // plan. Lane blocks whose weights are all zero add nothing and are skipped.
         // One block of samples' per-lane weighted sums, H × m lane vectors.
-        let reduce = |partial: &mut [Lanes], samples: &[Lanes], weights: &[Real]| {
-            // The lane blocks with a non-zero weight, in order.
-            let mut active = [(&[0.0; LANES], &samples[..0]); REDUCTION_BLOCK / LANES];
-            let mut count = 0;
-            for (v, w) in samples.chunks_exact(hm).zip(weights.as_chunks::<LANES>().0) {
-                if w.iter().any(|&x| x != 0.0) {
-                    active[count] = (w, v);
-                    count += 1;
-                }
-            }
-            // Entry by entry, accumulating over the blocks in order: the inner loop
-            // carries the sum, so the compiler vectorises across the lanes (not across
-            // entries, which would need transposes).
-            for (j, p) in partial.iter_mut().enumerate() {
-                let mut sum = Lanes::ZERO;
-                for (w, v) in &active[..count] {
-                    sum = Lanes::from_fn(|l| sum[l] + w[l] * v[j][l]);
-                }
-                *p = sum;
-            }
+        let reduce = |partial: &mut [Sums], samples: &[Lanes], weights: &[Real]| {
+            simd.run(WeightedSums {
+                partial,
+                samples,
+                weights,
+            })
         };
         let (partial_sums, samples, weights) =
             (&mut self.partial_sums, &self.samples, &self.weights);
-        if partial_sums.len() == hm {
-            // One block: here, not on the pool (see the rollouts above).
-            reduce(partial_sums, samples, weights);
+        if self.serial || partial_sums.len() == hm {
+            // Here, not on a pool (see the rollouts above).
+            let blocks = partial_sums.chunks_mut(hm);
+            let samples = samples.chunks(REDUCTION_BLOCK / LANES * hm);
+            for ((partial, samples), weights) in
+                blocks.zip(samples).zip(weights.chunks(REDUCTION_BLOCK))
+            {
+                reduce(partial, samples, weights);
+            }
         } else {
             on_pool(self.pool.as_ref(), || {
                 partial_sums
@@ -753,7 +777,7 @@ struct Rollout<'a, D, C> {
 impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
     /// Draws the block of samples `first ..= first + LANES − 1` into `v` (clamped), rolls
     /// them out and returns their costs S and collision flags.
-    #[inline]
+    #[inline(always)]
     fn block(
         &self,
         first: usize,
@@ -761,9 +785,7 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
         scratch: &mut [Lanes],
     ) -> (Lanes, [bool; LANES]) {
         let m = self.control_dim;
-        let keys = std::array::from_fn(|l| {
-            stream_key(self.seed, self.step, self.iteration, (first + l) as u64)
-        });
+        let keys = each(|l| stream_key(self.seed, self.step, self.iteration, (first + l) as u64));
         fill_normal_lanes(&keys, v);
         // 1 for the lanes sampled around the mean, 0 for the pure-noise ones.
         let around_mean = Lanes::from_fn(|l| {
@@ -833,6 +855,81 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
             }
         }
         (total, collided.to_bools())
+    }
+}
+
+/// Lane blocks of samples drawn, rolled out and scored in order (a work item): `samples`
+/// holds their controls (H × m lane vectors each), `costs` and `collided` get their
+/// results, `states` holds `per_block` lane vectors of scratch each.
+struct Blocks<'a, 'r, D, C> {
+    rollout: &'a Rollout<'r, D, C>,
+    /// The index of the first block.
+    first: usize,
+    per_block: usize,
+    samples: &'a mut [Lanes],
+    costs: &'a mut [Real],
+    collided: &'a mut [bool],
+    states: &'a mut [Lanes],
+}
+
+impl<D: Dynamics, C: Cost> Kernel for Blocks<'_, '_, D, C> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let hm = self.rollout.mean.len();
+        for (b, (((v, cost), hit), scratch)) in self
+            .samples
+            .chunks_exact_mut(hm)
+            .zip(self.costs.as_chunks_mut().0)
+            .zip(self.collided.as_chunks_mut().0)
+            .zip(self.states.chunks_exact_mut(self.per_block))
+            .enumerate()
+        {
+            let (block_cost, block_hit) = self.rollout.block((self.first + b) * LANES, v, scratch);
+            (*cost, *hit) = (block_cost.0, block_hit);
+        }
+    }
+}
+
+/// One block of [`REDUCTION_BLOCK`] samples' weighted sums Σ w_k V_k into `partial`
+/// (H × m entries of [`SUM_LANES`] sums each, sample k into sum k mod 8).
+struct WeightedSums<'a> {
+    partial: &'a mut [Sums],
+    samples: &'a [Lanes],
+    weights: &'a [Real],
+}
+
+impl Kernel for WeightedSums<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        const HALVES: usize = LANES / SUM_LANES;
+        let (hm, samples) = (self.partial.len(), self.samples);
+        // The runs of SUM_LANES samples with a non-zero weight, in order: (weights, the
+        // lane block's controls, the run's first lane in it).
+        let mut active = [(&[0.0; SUM_LANES], &samples[..0], 0); REDUCTION_BLOCK / SUM_LANES];
+        let mut count = 0;
+        let runs = self.weights.as_chunks::<SUM_LANES>().0.iter().enumerate();
+        for (run, w) in runs {
+            if w.iter().any(|&x| x != 0.0) {
+                let block = run / HALVES;
+                active[count] = (w, &samples[block * hm..(block + 1) * hm], run % HALVES);
+                count += 1;
+            }
+        }
+        // Entry by entry, accumulating over the runs in order: the inner loop carries the
+        // sum, so the compiler vectorises across the lanes (not across entries, which
+        // would need transposes).
+        for (j, p) in self.partial.iter_mut().enumerate() {
+            let mut sum = [0.0; SUM_LANES];
+            for &(w, v, half) in &active[..count] {
+                let lanes = &v[j][half * SUM_LANES..(half + 1) * SUM_LANES];
+                for l in 0..SUM_LANES {
+                    sum[l] += w[l] * lanes[l];
+                }
+            }
+            *p = sum;
+        }
     }
 }
 

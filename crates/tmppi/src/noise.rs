@@ -13,7 +13,7 @@ use crate::{LANES, Lanes, Real};
 const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 
 /// The SplitMix64 finaliser: a bijective 64-bit mixer with full avalanche.
-#[inline]
+#[inline(always)]
 pub fn mix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -22,7 +22,7 @@ pub fn mix64(mut z: u64) -> u64 {
 
 /// The key of one sample's stream: a hash of the seed, the planning step, the iteration
 /// inside the step and the sample index.
-#[inline]
+#[inline(always)]
 pub fn stream_key(seed: u64, step: u64, iteration: u64, sample: u64) -> u64 {
     let mut h = mix64(seed ^ 0x5851_F42D_4C95_7F2D);
     h = mix64(h ^ step.wrapping_mul(GOLDEN_GAMMA));
@@ -144,7 +144,7 @@ fn box_muller(radial: u32, angular: u32) -> (Real, Real) {
 
 /// Fills `out[j][l]` with draw j of the stream `keys[l]`: lane l of the result equals
 /// `Stream::new(keys[l]).fill_normal(..)` bit for bit, computed for all lanes at once.
-#[inline]
+#[inline(always)]
 pub fn fill_normal_lanes(keys: &[u64; LANES], out: &mut [Lanes]) {
     let mut counters = *keys;
     let (pairs, rest) = out.as_chunks_mut::<2>();

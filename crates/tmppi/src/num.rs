@@ -25,7 +25,7 @@
 //! agree bit for bit by construction. The rules that make the vector code fast:
 //!
 //! - no branches on values: compare into a mask ([`Num::lt`] …) and [`Num::select`];
-//! - the functions here ([`Num::sin_cos`], [`Num::floor`], [`Num::wrap_angle`]) instead
+//! - the functions here ([`Num::sin_cos`], [`Num::wrap_angle`], [`Num::floor`]) instead
 //!   of `f32::sin`, `rem_euclid` and other calls into libm, which run one lane at a time;
 //! - constants on the right: `x * 2.0`, `x + DT` (an `R` times a [`Real`]).
 //!
@@ -44,7 +44,7 @@ use crate::{Real, fastmath};
 
 /// Samples rolled out together: the planner keeps them in structure-of-arrays layout,
 /// `x[i][l]` being entry i of lane l, so a loop over lanes vectorises.
-pub const LANES: usize = 8;
+pub const LANES: usize = 16;
 
 /// A number for a model's arithmetic: [`Real`] for one sample, [`Lanes`] for
 /// [`LANES`] samples at once. See the [module docs](self).
@@ -131,7 +131,7 @@ pub trait Num:
     }
     /// x limited to [lo, hi] ([`f32::clamp`]: NaN stays NaN).
     fn clamp(self, lo: Real, hi: Real) -> Self;
-    /// ⌊x⌋, exactly ([`fastmath::floor`]).
+    /// ⌊x⌋, exactly (`f32::floor`).
     fn floor(self) -> Self;
     /// (sin x, cos x) ([`fastmath::sin_cos`]: error below 3·10⁻⁷ for |x| ≤ 10⁴).
     fn sin_cos(self) -> (Self, Self);
@@ -261,7 +261,7 @@ impl Num for Real {
     }
     #[inline(always)]
     fn floor(self) -> Self {
-        fastmath::floor(self)
+        Real::floor(self)
     }
     #[inline(always)]
     fn sin_cos(self) -> (Self, Self) {
@@ -273,14 +273,34 @@ impl Num for Real {
     }
 }
 
+/// `[f(0), …, f(LANES − 1)]` as a plain loop, which always inlines (the standard
+/// library's `array::from_fn` and `map` may not, and code that is not inlined into the
+/// planner's rollouts misses their vector unit: see [`crate::VectorUnit`]).
+#[inline(always)]
+pub(crate) fn each<T: Copy + Default>(mut f: impl FnMut(usize) -> T) -> [T; LANES] {
+    let mut out = [T::default(); LANES];
+    for (l, o) in out.iter_mut().enumerate() {
+        *o = f(l);
+    }
+    out
+}
+
 /// [`LANES`] values, one per sample; every operation works lane by lane.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct Lanes(pub [Real; LANES]);
 
-/// One flag per lane (a [`Lanes`] comparison). Stored as integers rather than `bool`s,
-/// which the compiler moves between vector and scalar registers one byte at a time.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub struct Mask([u32; LANES]);
+/// One flag per lane (a [`Lanes`] comparison). Stored as 1.0 (set) or 0.0 in float
+/// lanes, with `|` a maximum and `&` a minimum: integer masks (or `bool`s) tempt the
+/// compiler to vectorise a loop of `hit |= …` across its iterations instead of across
+/// the lanes, which measured 2.6× slower on a loop over 15 discs.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Mask([Real; LANES]);
+
+/// 1.0 for true, 0.0 for false.
+#[inline(always)]
+fn flag(b: bool) -> Real {
+    if b { 1.0 } else { 0.0 }
+}
 
 impl Lanes {
     /// Every lane 0.
@@ -289,15 +309,13 @@ impl Lanes {
     /// `f` of every pair of lanes.
     #[inline(always)]
     fn zip(self, other: Self, f: impl Fn(Real, Real) -> Real) -> Self {
-        Self(std::array::from_fn(|l| f(self.0[l], other.0[l])))
+        Self(each(|l| f(self.0[l], other.0[l])))
     }
 
     /// `f` of every pair of lanes, as a mask.
     #[inline(always)]
     fn compare(self, other: Self, f: impl Fn(Real, Real) -> bool) -> Mask {
-        Mask(std::array::from_fn(|l| {
-            u32::from(f(self.0[l], other.0[l])).wrapping_neg()
-        }))
+        Mask(each(|l| flag(f(self.0[l], other.0[l]))))
     }
 }
 
@@ -367,7 +385,7 @@ impl Neg for Lanes {
     type Output = Self;
     #[inline(always)]
     fn neg(self) -> Self {
-        Self(self.0.map(|x| -x))
+        Self(each(|l| -self.0[l]))
     }
 }
 
@@ -381,7 +399,7 @@ impl Num for Lanes {
     }
     #[inline(always)]
     fn from_fn(f: impl FnMut(usize) -> Real) -> Self {
-        Self(std::array::from_fn(f))
+        Self(each(f))
     }
     #[inline(always)]
     fn lane(self, l: usize) -> Real {
@@ -414,25 +432,23 @@ impl Num for Lanes {
     #[inline(always)]
     fn select(mask: Mask, yes: impl Into<Self>, no: impl Into<Self>) -> Self {
         let (yes, no) = (yes.into(), no.into());
-        Self(std::array::from_fn(|l| {
-            if mask.0[l] != 0 { yes.0[l] } else { no.0[l] }
-        }))
+        Self(each(|l| if mask.0[l] != 0.0 { yes.0[l] } else { no.0[l] }))
     }
     #[inline(always)]
     fn abs(self) -> Self {
-        Self(self.0.map(Real::abs))
+        Self(each(|l| self.0[l].abs()))
     }
     #[inline(always)]
     fn sqrt(self) -> Self {
-        Self(self.0.map(Real::sqrt))
+        Self(each(|l| self.0[l].sqrt()))
     }
     #[inline(always)]
     fn clamp(self, lo: Real, hi: Real) -> Self {
-        Self(self.0.map(|x| x.clamp(lo, hi)))
+        Self(each(|l| self.0[l].clamp(lo, hi)))
     }
     #[inline(always)]
     fn floor(self) -> Self {
-        Self(self.0.map(fastmath::floor))
+        Self(each(|l| self.0[l].floor()))
     }
     #[inline(always)]
     fn sin_cos(self) -> (Self, Self) {
@@ -445,7 +461,7 @@ impl Num for Lanes {
     }
     #[inline(always)]
     fn wrap_angle(self) -> Self {
-        Self(self.0.map(fastmath::wrap_angle))
+        Self(each(|l| fastmath::wrap_angle(self.0[l])))
     }
 }
 
@@ -453,24 +469,24 @@ impl Mask {
     /// Lane l set where `f(l)`.
     #[inline(always)]
     pub fn from_fn(mut f: impl FnMut(usize) -> bool) -> Self {
-        Self(std::array::from_fn(|l| u32::from(f(l)).wrapping_neg()))
+        Self(each(|l| flag(f(l))))
     }
 
     /// The flags as `bool`s.
     #[inline(always)]
     pub fn to_bools(self) -> [bool; LANES] {
-        self.0.map(|x| x != 0)
+        each(|l| self.0[l] != 0.0)
     }
 }
 
 /// The bitwise operators of [`Mask`] and their assigning forms.
 macro_rules! mask_operators {
-    ($($op:ident $method:ident $assign:ident $assign_method:ident)*) => {$(
+    ($($op:ident $method:ident $assign:ident $assign_method:ident $f:expr)*) => {$(
         impl $op for Mask {
             type Output = Self;
             #[inline(always)]
             fn $method(self, other: Self) -> Self {
-                Self(std::array::from_fn(|l| $op::$method(self.0[l], other.0[l])))
+                Self(each(|l| $f(self.0[l], other.0[l])))
             }
         }
         impl $assign for Mask {
@@ -483,30 +499,30 @@ macro_rules! mask_operators {
 }
 
 mask_operators! {
-    BitAnd bitand BitAndAssign bitand_assign
-    BitOr bitor BitOrAssign bitor_assign
+    BitAnd bitand BitAndAssign bitand_assign |a: Real, b: Real| if b < a { b } else { a }
+    BitOr bitor BitOrAssign bitor_assign |a: Real, b: Real| if b > a { b } else { a }
 }
 
 impl Not for Mask {
     type Output = Self;
     #[inline(always)]
     fn not(self) -> Self {
-        Self(self.0.map(|x| !x))
+        Self(each(|l| 1.0 - self.0[l]))
     }
 }
 
 impl Flags for Mask {
     #[inline(always)]
     fn splat(b: bool) -> Self {
-        Self([u32::from(b).wrapping_neg(); LANES])
+        Self([flag(b); LANES])
     }
     #[inline(always)]
     fn lane(self, l: usize) -> bool {
-        self.0[l] != 0
+        self.0[l] != 0.0
     }
     #[inline(always)]
     fn any(self) -> bool {
-        self.0.iter().fold(0, |a, &b| a | b) != 0
+        self.0.iter().any(|&x| x != 0.0)
     }
     #[inline(always)]
     fn to_mask(self) -> Mask {
@@ -552,8 +568,10 @@ mod tests {
     /// Every operation on lanes is the scalar operation on each lane, bit for bit.
     #[test]
     fn lanes_are_the_scalar_operations_lane_by_lane() {
-        let xs = Lanes([-7.3, -1.0, -0.0, 0.4, 1.5, 3.2, 100.0, Real::NAN]);
-        let ys = Lanes([2.0, -1.0, 0.0, 0.5, -1.5, 3.2, -0.1, 1.0]);
+        let x = [-7.3, -1.0, -0.0, 0.4, 1.5, 3.2, 100.0, Real::NAN];
+        let y = [2.0, -1.0, 0.0, 0.5, -1.5, 3.2, -0.1, 1.0];
+        let xs = Lanes::from_fn(|l| x[l % 8] * (1 + l / 8) as Real);
+        let ys = Lanes::from_fn(|l| y[l % 8] - (l / 8) as Real);
         let same = |a: Real, b: Real| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
         for l in 0..LANES {
             let (x, y) = (xs[l], ys[l]);
@@ -590,6 +608,6 @@ mod tests {
             assert_eq!((xs.lt(ys) | xs.gt(ys)).lane(l), x.lt(y) | x.gt(y));
             assert_eq!((!xs.lt(ys) & xs.le(ys)).lane(l), x == y);
         }
-        assert!(xs.ge(100.0).any() && !xs.gt(100.0).any());
+        assert!(xs.ge(200.0).any() && !xs.gt(200.0).any());
     }
 }

@@ -35,7 +35,7 @@ pub trait WarmStart: Send {
 
 /// The most candidate plans a warm start may offer: the mean and the candidates are
 /// scored together in one block of [`crate::LANES`] samples.
-pub const MAX_CANDIDATES: usize = crate::LANES - 1;
+pub const MAX_CANDIDATES: usize = 7;
 
 impl<W: WarmStart + ?Sized> WarmStart for Box<W> {
     fn propose(&mut self, state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {

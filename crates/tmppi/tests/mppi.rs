@@ -10,7 +10,7 @@ use proptest::prelude::*;
 use tmppi::weights::softmax_weights;
 use tmppi::{
     ControlBounds, Controller, Cost, Dynamics, Flags, Mppi, MppiConfig, Num, PreviousOrShift, Real,
-    SmoothingConfig, Stage, StateError, Status, WarmStart, WarmStartKind,
+    SmoothingConfig, Stage, StateError, Status, VectorUnit, WarmStart, WarmStartKind,
 };
 
 const DT: Real = 0.1;
@@ -156,6 +156,28 @@ fn one_and_two_threads_give_bit_identical_plans() {
             ..config.clone()
         };
         assert!(closed_loop_bits(&rechunked, 2, candidates) == one);
+        // Nor does the planner's own pool, one thread (no pool) or two.
+        for threads in [1, 2] {
+            let own = MppiConfig {
+                threads: Some(threads),
+                ..config.clone()
+            };
+            assert!(
+                closed_loop_bits(&own, 2, candidates) == one,
+                "threads: Some({threads})"
+            );
+        }
+        // Nor the vector unit the rollouts run on.
+        for unit in [VectorUnit::Avx2, VectorUnit::Baseline] {
+            let narrower = MppiConfig {
+                vector_unit: unit,
+                ..config.clone()
+            };
+            assert!(
+                closed_loop_bits(&narrower, 1, candidates) == one,
+                "{unit:?}"
+            );
+        }
     }
 }
 
@@ -792,10 +814,12 @@ fn recorded_rollouts_are_the_states_each_sample_reached() {
     other.command(&x).unwrap();
     assert!(!other.sampled_states(0, &mut recorded));
     assert_eq!(other.solution().plan, mppi.solution().plan);
-    // The memory check counts the record: 40 padded samples × H 20 × n 3 reals more.
+    // The memory check counts the record: 37 samples padded to whole lane blocks × H 20
+    // × n 3 reals more.
     let (with, without) = (
         tmppi::planning_memory(&config, 2, 3).unwrap(),
         tmppi::planning_memory(&plain, 2, 3).unwrap(),
     );
-    assert_eq!(with - without, 40 * 20 * 3 * 4);
+    let padded = 37usize.div_ceil(tmppi::LANES) * tmppi::LANES;
+    assert_eq!(with - without, (padded * 20 * 3 * 4) as u64);
 }

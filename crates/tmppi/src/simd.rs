@@ -1,0 +1,123 @@
+//! The vector unit the rollouts run on, chosen at run time: one binary, built without any
+//! `target-cpu` flag, uses AVX-512 or AVX2 where the CPU has them.
+//!
+//! The planner's lane loops are plain Rust over [`crate::LANES`] values; compiled inside
+//! a function with wider vector features enabled (pulp's `vectorize`, which holds the
+//! one `unsafe` call after checking the CPU), the same loops become wider instructions.
+//! The arithmetic is the same IEEE operations in every path (Rust never contracts a·b + c
+//! into an FMA, and the fast-math functions are exact or branch-free), so the plans are
+//! bit for bit the same whichever unit runs them; a test pins it.
+
+use serde::{Deserialize, Serialize};
+
+/// The widest vector instructions the rollouts may use. The planner uses the narrower of
+/// this and what the CPU has (x86-64 only; other targets use their baseline, which is
+/// NEON on aarch64).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VectorUnit {
+    /// The target's baseline (SSE2 on x86-64).
+    Baseline,
+    /// AVX2 and FMA (x86-64-v3).
+    Avx2,
+    /// AVX-512 F/BW/CD/DQ/VL (x86-64-v4); the default, meaning "the widest there is".
+    #[default]
+    Avx512,
+}
+
+impl VectorUnit {
+    /// Whether this is the default (for `skip_serializing_if`).
+    pub(crate) fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// The name in configs and reports: `baseline`, `avx2` or `avx512`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Baseline => "baseline",
+            Self::Avx2 => "avx2",
+            Self::Avx512 => "avx512",
+        }
+    }
+
+    /// The unit this CPU gives the planner under the cap `self`.
+    pub fn available(self) -> Self {
+        Dispatch::new(self).unit()
+    }
+}
+
+/// A vector unit the CPU was checked to have.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Dispatch {
+    #[cfg(target_arch = "x86_64")]
+    Avx512(pulp::x86::V4),
+    #[cfg(target_arch = "x86_64")]
+    Avx2(pulp::x86::V3),
+    Baseline,
+}
+
+impl Dispatch {
+    /// The widest unit the CPU has, up to `cap`.
+    pub(crate) fn new(cap: VectorUnit) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if cap >= VectorUnit::Avx512
+                && let Some(simd) = pulp::x86::V4::try_new()
+            {
+                return Self::Avx512(simd);
+            }
+            if cap >= VectorUnit::Avx2
+                && let Some(simd) = pulp::x86::V3::try_new()
+            {
+                return Self::Avx2(simd);
+            }
+        }
+        let _ = cap;
+        Self::Baseline
+    }
+
+    /// Which unit this is.
+    pub(crate) fn unit(self) -> VectorUnit {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(_) => VectorUnit::Avx512,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(_) => VectorUnit::Avx2,
+            Self::Baseline => VectorUnit::Baseline,
+        }
+    }
+
+    /// Runs `kernel` compiled for this unit.
+    #[inline(always)]
+    pub(crate) fn run<K: Kernel>(self, kernel: K) -> K::Output {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(simd) => simd.vectorize(Compiled(kernel)),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(simd) => simd.vectorize(Compiled(kernel)),
+            Self::Baseline => kernel.run(),
+        }
+    }
+}
+
+/// Work for [`Dispatch::run`]. Only code inlined into the dispatched function is compiled
+/// for its vector unit, so `run` and everything it calls are `#[inline(always)]` (a
+/// closure would not do: its body is a function of its own, which need not be inlined);
+/// a problem's `step` and `stage` should be too.
+pub(crate) trait Kernel {
+    /// What the work returns.
+    type Output;
+    /// Does the work.
+    fn run(self) -> Self::Output;
+}
+
+/// A kernel as pulp's work item.
+struct Compiled<K>(K);
+
+impl<K: Kernel> pulp::NullaryFnOnce for Compiled<K> {
+    type Output = K::Output;
+    #[inline(always)]
+    fn call(self) -> K::Output {
+        self.0.run()
+    }
+}

@@ -4,7 +4,8 @@ tmppi), lambda = 1, |u| <= 2, U_init = 0, the plan shifted with zeros), from the
 starts: every start with seeds 0..S-1, 200 steps, the summed cost
 wrap(theta)^2 + 0.1 thetadot^2 + 0.001 u^2 of the reached states.
 
-    bench/peers/.venv/bin/python bench/peers/pendulum.py [--samples 100,1000] [--starts 20] [--seeds 5]
+    bench/peers/.venv/bin/python bench/peers/pendulum.py [--samples 100,1000] [--starts 20]
+        [--seeds 5] [--down]
 
 Prints, per K, both planners' mean episode cost, the paired difference over the starts
 (each start's mean over its seeds; t interval) and how many episodes end upright (the
@@ -76,19 +77,28 @@ def main():
     ap.add_argument("--samples", default="100,1000")
     ap.add_argument("--starts", type=int, default=20)
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--down", action="store_true",
+                    help="start hanging down (theta = pi + U[-0.2, 0.2]), where the planners "
+                         "have to pump: the harder, more telling case")
     args = ap.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(12345)
-    starts = [(float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(-1, 1)))
-              for _ in range(args.starts)]
+    if args.down:
+        starts = [(math.pi + float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-1, 1)))
+                  for _ in range(args.starts)]
+        where = "hanging-down starts (theta ~ pi + U[-0.2, 0.2]"
+    else:
+        starts = [(float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(-1, 1)))
+                  for _ in range(args.starts)]
+        where = "random starts (theta ~ U[-pi, pi]"
     subprocess.run(["cargo", "build", "--release", "-q", "-p", "tmppi", "--example", "pendulum"],
                    cwd=REPO, check=True)
     binary = REPO / "target" / "release" / "examples" / "pendulum"
     with tempfile.NamedTemporaryFile("w", suffix=".csv", delete=False) as f:
         f.write("".join(f"{th!r},{om!r}\n" for th, om in starts))
         starts_file = f.name
-    print(f"{args.starts} random starts (theta ~ U[-pi, pi], thetadot ~ U[-1, 1], numpy seed "
-          f"12345) x {args.seeds} seeds, 200 steps\n")
+    print(f"{args.starts} {where}, thetadot ~ U[-1, 1], numpy seed 12345) x {args.seeds} "
+          f"seeds, 200 steps\n")
     print("| K | pytorch_mppi mean cost | tmppi mean cost | tmppi − pytorch_mppi, paired "
           "over starts (95% CI) | upright, pytorch_mppi / tmppi |")
     print("|---|---|---|---|---|")

@@ -4,8 +4,9 @@
 #
 #   bench/peers/run.sh [DIR] [peers.py options, e.g. --quick]
 #
-# DIR (default runs/bench-peers) receives tmppi's export, tmppi's timings (ours.json),
-# the peers' numbers (peers.json) and the printed report (report.md).
+# DIR (default runs/bench-peers) receives tmppi's export (DIR/export, a folder of its
+# own: `tmppi bench --export` writes only into a folder it made), tmppi's timings
+# (ours.json), the peers' numbers (peers.json) and the printed report (report.md).
 set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -26,7 +27,7 @@ cargo build --release --bin tmppi
     echo "commit $(git describe --always --dirty), $(date -u +%Y-%m-%dT%H:%M:%SZ)"
     echo "command: bench/peers/run.sh $dir $*"
     echo
-    target/release/tmppi bench --json --export "$dir" > "$dir/ours.json"
-    bench/peers/.venv/bin/python bench/peers/peers.py --export "$dir" --ours "$dir/ours.json" \
+    target/release/tmppi bench --json --export "$dir/export" > "$dir/ours.json"
+    bench/peers/.venv/bin/python bench/peers/peers.py --export "$dir/export" --ours "$dir/ours.json" \
         --json-out "$dir/peers.json" "$@"
 } | tee "$dir/report.md"

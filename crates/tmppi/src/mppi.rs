@@ -25,6 +25,10 @@ const SUM_LANES: usize = 8;
 /// Per-lane partial sums of the weighted mean.
 type Sums = [Real; SUM_LANES];
 
+/// Sample entries (K × H × m) from which the weighted mean is summed in parallel: below,
+/// the sum takes a few microseconds, less than handing it to the workers and back.
+const PARALLEL_REDUCTION: usize = 1 << 16;
+
 /// A controller in closed loop: reset with a seed, then a command per state, with the
 /// last step's solution. [`Mppi`] implements it, whatever its warm start (so
 /// TransformerMPPI, an `Mppi` with a learned warm start, does too).
@@ -702,8 +706,8 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         };
         let (partial_sums, samples, weights) =
             (&mut self.partial_sums, &self.samples, &self.weights);
-        if self.serial || partial_sums.len() == hm {
-            // Here, not on a pool (see the rollouts above).
+        if self.serial || samples.len() * LANES < PARALLEL_REDUCTION {
+            // Here, not on a pool: a small sum costs less than waking the workers.
             let blocks = partial_sums.chunks_mut(hm);
             let samples = samples.chunks(REDUCTION_BLOCK / LANES * hm);
             for ((partial, samples), weights) in

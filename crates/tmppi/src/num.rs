@@ -13,10 +13,10 @@
 //!     next[1] = omega;
 //!     next[0] = x[0] + omega * 0.05;
 //! }
-//! let (mut one, mut eight) = ([0.0; 2], [tmppi::Lanes::ZERO; 2]);
+//! let (mut one, mut lanes) = ([0.0; 2], [tmppi::Lanes::ZERO; 2]);
 //! pendulum(&[1.0, 0.5], &[2.0], &mut one);
-//! pendulum(&[1.0.into(), 0.5.into()], &[2.0.into()], &mut eight);
-//! assert_eq!(one, [eight[0][3], eight[1][3]]); // every lane as the scalar, bit for bit
+//! pendulum(&[1.0.into(), 0.5.into()], &[2.0.into()], &mut lanes);
+//! assert_eq!(one, [lanes[0][3], lanes[1][3]]); // every lane as the scalar, bit for bit
 //! ```
 //!
 //! is one straight-line computation for `R = Real` and, for `R = Lanes`, the same
@@ -27,7 +27,10 @@
 //! - no branches on values: compare into a mask ([`Num::lt`] …) and [`Num::select`];
 //! - the functions here ([`Num::sin_cos`], [`Num::wrap_angle`], [`Num::floor`]) instead
 //!   of `f32::sin`, `rem_euclid` and other calls into libm, which run one lane at a time;
-//! - constants on the right: `x * 2.0`, `x + DT` (an `R` times a [`Real`]).
+//! - constants on the right: `x * 2.0`, `x + DT` (an `R` times a [`Real`]);
+//! - `#[inline(always)]` on the model's `step` and `stage`: the planner compiles its
+//!   rollouts for the CPU's widest vector unit at run time ([`crate::VectorUnit`]), and
+//!   only code inlined into them gets it.
 //!
 //! Where a model needs something these do not offer: a libm function goes lane by lane
 //! through [`Num::map`] (correct, but without SIMD); hand-tuned code on [`Lanes`] (a

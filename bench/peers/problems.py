@@ -10,8 +10,8 @@ One planning step of each task is read from a folder written by
 - `torch_problem`: the same dynamics and running cost as functions in the form that
   pytorch_mppi expects (float32 tensors, batch over samples).
 
-The arithmetic follows crates/tmppi-envs (nav2d.rs, racing.rs, obstacles.rs, field.rs,
-lib.rs) step by step, in float32, so the costs agree with tmppi's up to float rounding:
+The arithmetic follows crates/tmppi-envs (nav2d.rs, racing.rs, obstacles.rs, field.rs)
+and tmppi's fastmath.rs step by step, in float32, so the costs agree with tmppi's up to float rounding:
 
 - navigation, x = [px, py, θ], u = [v, ω]:
   px' = clamp(px + v cos θ dt, −10, 10), py' likewise with sin θ, θ' = wrap(θ + ω dt);
@@ -21,7 +21,7 @@ lib.rs) step by step, in float32, so the costs agree with tmppi's up to float ro
   v' = clamp(v + a dt, −8, 8) (the old v in the position and heading updates);
   c = 2 e_c² + 3 e_l² + 2 (v − 8)² + 10000 · collision (off the lane, or a disc
   hit), against the reference of horizon step t;
-- a disc hit at horizon step t (obstacles.rs, ReachableDiscs::mark_hits): p beyond
+- a disc hit at horizon step t (obstacles.rs, ReachableDiscs::hits): p beyond
   reach_t of the rollouts' origin (NaN included), or within the margin-inflated radius
   of an exported disc centre, squared distances against squared radii;
 - off the lane (field.rs, ClearanceField::blocked_lanes): the clearance field's
@@ -156,7 +156,7 @@ def load_task(directory, name):
 
 
 def np_wrap(a):
-    """wrap(a) = ((a + π) mod 2π) − π in float32, as lib.rs's wrap_angle."""
+    """wrap(a) = ((a + π) mod 2π) − π in float32, as tmppi's fastmath::wrap_angle."""
     r = np.fmod(a + PI, TAU)
     r = np.where(r < 0, r + TAU, r)
     w = r - PI
@@ -166,8 +166,8 @@ def np_wrap(a):
 def np_disc_hit(task, t, px, py):
     """Whether each point at horizon step t hits the exported discs (NaN: a hit).
 
-    As obstacles.rs's mark_hits: a hit when not (p − origin)² ≤ reach_t² (beyond reach,
-    or NaN), or when (p − c)² ≤ radius² for some centre c (the same as mark_hits's
+    As obstacles.rs's ReachableDiscs::hits: a hit when not (p − origin)² ≤ reach_t² (beyond reach,
+    or NaN), or when (p − c)² ≤ radius² for some centre c (the same as hits's
     nearest squared distance ≤ radius²); dx² + dy² in float32.
     """
     ox, oy = task.disc_origin

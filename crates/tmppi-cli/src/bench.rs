@@ -54,12 +54,16 @@ pub fn parse_bench_task(text: &str) -> Result<BenchSelection, String> {
 /// K at which the user problem is timed.
 const USER_SAMPLES: [usize; 4] = [100, 500, 1000, 10_000];
 
-/// Times the user problem ([`tmppi::demo`]) in closed loop, like a task.
+/// Times the user problem ([`tmppi::demo`]) in closed loop, as the tasks are timed: on
+/// a rayon pool of `threads`, the planner on the pool it is called on.
 fn time_user(samples: usize, threads: usize, steps: usize, unit: VectorUnit) -> Result<Row> {
     use tmppi::demo::{RingDiscs, START, Unicycle};
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("thread pool")?;
     let config = MppiConfig {
         samples,
-        threads: Some(threads),
         vector_unit: unit,
         ..MppiConfig::default()
     };
@@ -68,20 +72,23 @@ fn time_user(samples: usize, threads: usize, steps: usize, unit: VectorUnit) -> 
     mppi.reset(0);
     let mut x = START;
     let mut times = Vec::with_capacity(steps);
-    for i in 0..steps + 10 {
-        let u = mppi.command(&x)?.to_vec();
-        if i >= 10 {
-            times.push(mppi.solution().planning_time.as_secs_f64() * 1e3);
+    pool.install(|| -> Result<()> {
+        for i in 0..steps + 10 {
+            let u = mppi.command(&x)?.to_vec();
+            if i >= 10 {
+                times.push(mppi.solution().planning_time.as_secs_f64() * 1e3);
+            }
+            let mut next: [Real; 3] = [0.0; 3];
+            Unicycle.step(&x, &u, 0, &mut next);
+            // Back to the start near the goal, so every step plans a real approach.
+            x = if (next[0] - 9.0).hypot(next[1] - 9.0) < 0.5 {
+                START
+            } else {
+                next
+            };
         }
-        let mut next: [Real; 3] = [0.0; 3];
-        Unicycle.step(&x, &u, 0, &mut next);
-        // Back to the start near the goal, so every step plans a real approach.
-        x = if (next[0] - 9.0).hypot(next[1] - 9.0) < 0.5 {
-            START
-        } else {
-            next
-        };
-    }
+        Ok(())
+    })?;
     times.sort_by(f64::total_cmp);
     let timing = Timing {
         times,
@@ -116,16 +123,8 @@ pub struct BenchArgs {
     pub export: Option<PathBuf>,
     /// The widest vector unit the planners may use: `avx512` (the default: the widest
     /// the CPU has), `avx2` or `baseline`, to time the narrower paths on one machine.
-    #[arg(long, default_value = "avx512", value_parser = parse_vector_unit)]
+    #[arg(long, default_value = "avx512")]
     pub vector_unit: VectorUnit,
-}
-
-/// `avx512`, `avx2` or `baseline`.
-fn parse_vector_unit(text: &str) -> Result<VectorUnit, String> {
-    [VectorUnit::Avx512, VectorUnit::Avx2, VectorUnit::Baseline]
-        .into_iter()
-        .find(|u| u.name() == text)
-        .ok_or_else(|| format!("expected avx512, avx2 or baseline, got {text:?}"))
 }
 
 /// One timed setting.

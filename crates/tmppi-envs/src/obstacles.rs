@@ -239,13 +239,10 @@ impl ReachableDiscs {
     pub fn hits<R: Num>(&self, px: R, py: R, t: usize) -> R::Mask {
         let t = t.min(self.counts.len() - 1);
         let n = self.counts[t];
-        // The nearest squared distance to a disc, then one comparison: the minimum
-        // stays in float registers, where a mask per disc would be converted each time.
-        // (A select, not `min`, whose NaN rule costs a compare and a blend per lane.)
+        // The nearest squared distance to a disc, then one comparison.
         let mut nearest = R::splat(Real::INFINITY);
         for (&cx, &cy) in self.xs[..n].iter().zip(&self.ys[..n]) {
-            let d2 = (px - cx).square() + (py - cy).square();
-            nearest = R::select(d2.lt(nearest), d2, nearest);
+            nearest = nearest.min((px - cx).square() + (py - cy).square());
         }
         let [ox, oy] = self.origin;
         // "Not within reach", so that a NaN point counts as a collision.

@@ -86,7 +86,7 @@ fn racing_plans_do_not_depend_on_threads_or_chunks() {
 
 #[test]
 fn plans_do_not_depend_on_the_vector_unit() {
-    let units = [VectorUnit::Avx512, VectorUnit::Avx2, VectorUnit::Baseline];
+    let units = VectorUnit::ALL;
     let used: Vec<_> = units.iter().map(|u| u.available().name()).collect();
     eprintln!("vector units this CPU gives: {used:?}");
     let nav = || {

@@ -24,9 +24,10 @@
 //!
 //! A problem's [`Dynamics::step`] and [`Cost::stage`] are written once, generically over
 //! the number type [`Num`] ([`num`]): the same code steps one sample (`R = Real`) and
-//! [`LANES`] = 8 samples at once (`R = Lanes`, in structure-of-arrays layout), which the
-//! compiler turns into SIMD instructions; the two agree bit for bit by construction, and
-//! the planner adds up the stages. Build with `--release` (a debug build is some 30×
+//! [`LANES`] = 16 samples at once (`R = Lanes`, in structure-of-arrays layout), which the
+//! compiler turns into SIMD instructions for the widest vector unit the CPU has (chosen
+//! at run time, [`VectorUnit`]); the two agree bit for bit by construction, and the
+//! planner adds up the stages. Build with `--release` (a debug build is some 30×
 //! slower).
 //!
 //! ```

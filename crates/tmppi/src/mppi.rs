@@ -22,6 +22,8 @@ const REDUCTION_BLOCK: usize = 64;
 /// the rollouts ran 8 lanes wide).
 const SUM_LANES: usize = 8;
 
+const _: () = assert!(LANES.is_multiple_of(SUM_LANES) && REDUCTION_BLOCK.is_multiple_of(LANES));
+
 /// Per-lane partial sums of the weighted mean.
 type Sums = [Real; SUM_LANES];
 
@@ -692,11 +694,10 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             return false;
         }
 
-        // U* = Σ_k w_k V_k: per-lane partial sums over fixed blocks of samples in
-        // parallel, then the blocks and lanes in order. The blocks do not follow
-        // `chunk_size`, so neither the thread count nor the chunking changes a bit of the
-        // plan. Lane blocks whose weights are all zero add nothing and are skipped.
-        // One block of samples' per-lane weighted sums, H × m lane vectors.
+        // U* = Σ_k w_k V_k: SUM_LANES partial sums per entry over fixed blocks of samples
+        // (in parallel for large sums), then the blocks and sums in order. The blocks do
+        // not follow `chunk_size`, so neither the thread count nor the chunking changes a
+        // bit of the plan. Runs of samples whose weights are all zero are skipped.
         let reduce = |partial: &mut [Sums], samples: &[Lanes], weights: &[Real]| {
             simd.run(WeightedSums {
                 partial,

@@ -156,9 +156,9 @@ pub fn fill_normal_lanes(keys: &[u64; LANES], out: &mut [Lanes]) {
     }
 }
 
-/// The next normal pair of each lane's stream. The integer hashing (4 lanes of u64 per
-/// vector) and the float Box–Muller (8 lanes of f32) run as separate loops, so each gets
-/// its own vector width.
+/// The next normal pair of each lane's stream. The integer hashing (u64 lanes) and the
+/// float Box–Muller (f32 lanes, twice as many per vector) run as separate loops, so each
+/// gets its own vector width.
 #[inline(always)]
 fn draw_lanes(counters: &mut [u64; LANES], first: &mut Lanes, second: &mut Lanes) {
     let (mut radial, mut angular) = ([0u32; LANES], [0u32; LANES]);

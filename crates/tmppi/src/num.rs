@@ -26,7 +26,8 @@
 //!
 //! - no branches on values: compare into a mask ([`Num::lt`] …) and [`Num::select`];
 //! - the functions here ([`Num::sin_cos`], [`Num::wrap_angle`], [`Num::floor`]) instead
-//!   of `f32::sin`, `rem_euclid` and other calls into libm, which run one lane at a time;
+//!   of `f32::sin`, `rem_euclid` and other calls into libm, which run one lane at a time
+//!   (`floor` is one instruction on AVX2 and AVX-512, a libm call on the SSE2 baseline);
 //! - constants on the right: `x * 2.0`, `x + DT` (an `R` times a [`Real`]);
 //! - `#[inline(always)]` on the model's `step` and `stage`: the planner compiles its
 //!   rollouts for the CPU's widest vector unit at run time ([`crate::VectorUnit`]), and
@@ -132,7 +133,8 @@ pub trait Num:
         let other = other.into();
         Self::select(other.gt(self), other, self)
     }
-    /// x limited to [lo, hi] ([`f32::clamp`]: NaN stays NaN).
+    /// x limited to [lo, hi] ([`f32::clamp`]: NaN stays NaN; panics when lo > hi or a
+    /// bound is NaN).
     fn clamp(self, lo: Real, hi: Real) -> Self;
     /// ⌊x⌋, exactly (`f32::floor`).
     fn floor(self) -> Self;
@@ -296,6 +298,9 @@ pub struct Lanes(pub [Real; LANES]);
 /// lanes, with `|` a maximum and `&` a minimum: integer masks (or `bool`s) tempt the
 /// compiler to vectorise a loop of `hit |= …` across its iterations instead of across
 /// the lanes, which measured 2.6× slower on a loop over 15 discs.
+///
+/// The field is private, so every lane is exactly 0.0 or 1.0 (never −0, NaN or anything
+/// else), which `!`, `&`, `|` and `select` rely on.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct Mask([Real; LANES]);
 

@@ -3,6 +3,7 @@
 
 use crate::Real;
 use crate::num::{Flags, LANES, Lanes, Num, Stage};
+use crate::simd::{Dispatch, Kernel, VectorUnit};
 
 /// Lower and upper bounds of each control dimension (inclusive).
 #[derive(Debug, Clone, PartialEq)]
@@ -165,12 +166,14 @@ impl<T: Cost + ?Sized> Cost for &T {
 /// Where a model's lane path ([`Dynamics::step_lanes`], [`Cost::stage_lanes`],
 /// [`Cost::terminal_lanes`]) and its scalar path disagree: see [`check_lanes`].
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{what} of case {case}: the lanes give {lanes}, the scalar path {scalar}")]
+#[error("{what} of case {case} on {}: the lanes give {lanes}, the scalar path {scalar}", .vector_unit.name())]
 pub struct LaneMismatch {
     /// What differs: "state entry i", "stage cost", "collision" or "terminal cost".
     pub what: String,
     /// The case (row of `states` and `controls`).
     pub case: usize,
+    /// The vector unit the lane path ran on.
+    pub vector_unit: VectorUnit,
     /// The lanes' value.
     pub lanes: Real,
     /// The scalar path's value.
@@ -178,8 +181,9 @@ pub struct LaneMismatch {
 }
 
 /// Checks that a model's lane path agrees bit for bit with its scalar path (NaN
-/// matching NaN) on every case: row i of `states` (n entries each) with row i of
-/// `controls` (m each), at horizon step `t`: the next state, the stage cost and
+/// matching NaN) on every case, on every vector unit the CPU has (the planner's
+/// rollouts run on the widest, [`VectorUnit`]): row i of `states` (n entries each) with
+/// row i of `controls` (m each), at horizon step `t`: the next state, the stage cost and
 /// collision at that next state, and the terminal cost there.
 ///
 /// A model written once against [`Num`] passes by construction; this is for one whose
@@ -195,7 +199,8 @@ pub struct LaneMismatch {
 ///
 /// # Panics
 ///
-/// When `states` and `controls` do not hold the same number of whole rows.
+/// When the model has no state or control entries, or `states` and `controls` do not
+/// hold the same number (at least one) of whole rows.
 pub fn check_lanes<D: Dynamics, C: Cost>(
     dynamics: &D,
     cost: &C,
@@ -204,14 +209,25 @@ pub fn check_lanes<D: Dynamics, C: Cost>(
     t: usize,
 ) -> Result<(), LaneMismatch> {
     let (n, m) = (dynamics.state_dim(), dynamics.control_dim());
-    let cases = states.len() / n.max(1);
     assert!(
-        states.len() == cases * n && controls.len() == cases * m,
-        "check_lanes: {} state and {} control values are not {cases} rows of n = {n} and m = {m}",
+        n > 0 && m > 0,
+        "check_lanes: the model has n = {n} states, m = {m} controls"
+    );
+    let cases = states.len() / n;
+    assert!(
+        cases > 0 && states.len() == cases * n && controls.len() == cases * m,
+        "check_lanes: {} state and {} control values are not the same number (at least one) \
+         of rows of n = {n} and m = {m}",
         states.len(),
         controls.len()
     );
-    let same = |a: Real, b: Real| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+    let mut units: Vec<Dispatch> = Vec::new();
+    for cap in VectorUnit::ALL {
+        let unit = Dispatch::new(cap);
+        if units.iter().all(|u| u.unit() != unit.unit()) {
+            units.push(unit);
+        }
+    }
     let (mut x, mut u, mut y) = (
         vec![Lanes::ZERO; n],
         vec![Lanes::ZERO; m],
@@ -227,46 +243,78 @@ pub fn check_lanes<D: Dynamics, C: Cost>(
         for (j, lanes) in u.iter_mut().enumerate() {
             *lanes = Lanes::from_fn(|l| controls[case(l) * m + j]);
         }
-        dynamics.step_lanes(&x, &u, t, &mut y);
-        let stage = cost.stage_lanes(&y, &u, t);
-        let terminal = cost.terminal_lanes(&y);
-        for l in 0..LANES.min(cases - first) {
-            let k = case(l);
-            let (state, control) = (&states[k * n..(k + 1) * n], &controls[k * m..(k + 1) * m]);
-            dynamics.step(state, control, t, &mut scalar_next);
-            let scalar_stage = cost.stage(&scalar_next, control, t);
-            let mismatch = |what: String, lanes: Real, scalar: Real| LaneMismatch {
-                what,
-                case: k,
-                lanes,
-                scalar,
-            };
-            for (i, (lanes, &scalar)) in y.iter().zip(&scalar_next).enumerate() {
-                if !same(lanes[l], scalar) {
-                    return Err(mismatch(format!("state entry {i}"), lanes[l], scalar));
+        for &unit in &units {
+            let (stage, terminal) = unit.run(LanePath {
+                dynamics,
+                cost,
+                x: &x,
+                u: &u,
+                t,
+                y: &mut y,
+            });
+            for l in 0..LANES.min(cases - first) {
+                let k = case(l);
+                let (state, control) = (&states[k * n..(k + 1) * n], &controls[k * m..(k + 1) * m]);
+                dynamics.step(state, control, t, &mut scalar_next);
+                let scalar_stage = cost.stage(&scalar_next, control, t);
+                let lane = |x: &Lanes| x[l];
+                let collided = |b: bool| Real::from(u8::from(b));
+                let pairs = y
+                    .iter()
+                    .map(lane)
+                    .zip(scalar_next.iter().copied())
+                    .enumerate()
+                    .map(|(i, pair)| (format!("state entry {i}"), pair))
+                    .chain([
+                        ("stage cost".into(), (stage.cost[l], scalar_stage.cost)),
+                        (
+                            "collision".into(),
+                            (
+                                collided(stage.collided.lane(l)),
+                                collided(scalar_stage.collided),
+                            ),
+                        ),
+                        (
+                            "terminal cost".into(),
+                            (terminal[l], cost.terminal(&scalar_next)),
+                        ),
+                    ]);
+                for (what, (lanes, scalar)) in pairs {
+                    if lanes.to_bits() != scalar.to_bits() && !(lanes.is_nan() && scalar.is_nan()) {
+                        let vector_unit = unit.unit();
+                        return Err(LaneMismatch {
+                            what,
+                            case: k,
+                            vector_unit,
+                            lanes,
+                            scalar,
+                        });
+                    }
                 }
-            }
-            if !same(stage.cost[l], scalar_stage.cost) {
-                return Err(mismatch(
-                    "stage cost".into(),
-                    stage.cost[l],
-                    scalar_stage.cost,
-                ));
-            }
-            if stage.collided.lane(l) != scalar_stage.collided {
-                let flag = |b: bool| Real::from(u8::from(b));
-                let (a, b) = (flag(stage.collided.lane(l)), flag(scalar_stage.collided));
-                return Err(mismatch("collision".into(), a, b));
-            }
-            let scalar_terminal = cost.terminal(&scalar_next);
-            if !same(terminal[l], scalar_terminal) {
-                return Err(mismatch(
-                    "terminal cost".into(),
-                    terminal[l],
-                    scalar_terminal,
-                ));
             }
         }
     }
     Ok(())
+}
+
+/// One block of [`check_lanes`]: the model's lane path, compiled for a vector unit.
+struct LanePath<'a, D, C> {
+    dynamics: &'a D,
+    cost: &'a C,
+    x: &'a [Lanes],
+    u: &'a [Lanes],
+    t: usize,
+    y: &'a mut [Lanes],
+}
+
+impl<D: Dynamics, C: Cost> Kernel for LanePath<'_, D, C> {
+    type Output = (Stage<Lanes>, Lanes);
+    #[inline(always)]
+    fn run(self) -> Self::Output {
+        self.dynamics.step_lanes(self.x, self.u, self.t, self.y);
+        (
+            self.cost.stage_lanes(self.y, self.u, self.t),
+            self.cost.terminal_lanes(self.y),
+        )
+    }
 }

@@ -40,9 +40,23 @@ impl VectorUnit {
         }
     }
 
+    /// Every unit, widest first.
+    pub const ALL: [Self; 3] = [Self::Avx512, Self::Avx2, Self::Baseline];
+
     /// The unit this CPU gives the planner under the cap `self`.
     pub fn available(self) -> Self {
         Dispatch::new(self).unit()
+    }
+}
+
+impl std::str::FromStr for VectorUnit {
+    type Err = String;
+    /// `avx512`, `avx2` or `baseline` ([`VectorUnit::name`]).
+    fn from_str(text: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|u| u.name() == text)
+            .ok_or_else(|| format!("expected avx512, avx2 or baseline, got {text:?}"))
     }
 }
 

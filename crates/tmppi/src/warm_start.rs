@@ -34,8 +34,11 @@ pub trait WarmStart: Send {
 }
 
 /// The most candidate plans a warm start may offer: the mean and the candidates are
-/// scored together in one block of [`crate::LANES`] samples.
+/// scored together in one block of [`crate::LANES`] samples. (7, from when a block was 8
+/// samples; the learned warm starts' files and profiles count on it.)
 pub const MAX_CANDIDATES: usize = 7;
+
+const _: () = assert!(MAX_CANDIDATES < crate::LANES);
 
 impl<W: WarmStart + ?Sized> WarmStart for Box<W> {
     fn propose(&mut self, state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {

@@ -823,3 +823,33 @@ fn recorded_rollouts_are_the_states_each_sample_reached() {
     let padded = 37usize.div_ceil(tmppi::LANES) * tmppi::LANES;
     assert_eq!(with - without, (padded * 20 * 3 * 4) as u64);
 }
+
+/// A hand-written lane path with a slip (lane 5's stage cost off by 10⁻³) beside a
+/// correct scalar path: `check_lanes` names the quantity and the case.
+#[test]
+fn check_lanes_finds_a_slip_in_hand_written_lanes() {
+    struct Slipped;
+    impl Cost for Slipped {
+        fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
+            Stage::new(x[0].square())
+        }
+        fn stage_lanes(
+            &self,
+            x: &[tmppi::Lanes],
+            u: &[tmppi::Lanes],
+            t: usize,
+        ) -> Stage<tmppi::Lanes> {
+            let mut stage = self.stage(x, u, t);
+            stage.cost[5] += 1e-3;
+            stage
+        }
+    }
+    let states: Vec<Real> = (0..40).map(|i| i as Real * 0.1).collect();
+    let controls = vec![0.5; 20];
+    let d = DoubleIntegrator { bound: 1.0 };
+    let err = tmppi::check_lanes(&d, &Slipped, &states, &controls, 0).unwrap_err();
+    assert_eq!((err.what.as_str(), err.case), ("stage cost", 5));
+    assert!(err.to_string().contains("stage cost of case 5"), "{err}");
+    // The correct model passes, every case on every vector unit.
+    tmppi::check_lanes(&d, &position_cost(), &states, &controls, 0).unwrap();
+}

@@ -22,7 +22,9 @@
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
+use tmppi::VectorUnit;
 use tmppi::noise::Stream;
+use tmppi::simd::{Dispatch, Kernel};
 
 use crate::LearnError;
 use crate::model::{LAYER_NORM_EPS, Transformer, TransformerConfig, positional_encoding};
@@ -93,6 +95,12 @@ impl Transposed {
     /// `out`). Each block of `BLOCK` rows of Wᵀ is applied to every token while it is in
     /// cache.
     fn apply(&self, b: &[f32], xs: &[f32], ys: &mut [f32]) {
+        Dispatch::new(VectorUnit::default()).run(Apply { w: self, b, xs, ys })
+    }
+
+    /// [`Transposed::apply`], inlined into code compiled for the vector unit.
+    #[inline(always)]
+    fn apply_here(&self, b: &[f32], xs: &[f32], ys: &mut [f32]) {
         let (inp, out) = (self.inp, self.out);
         debug_assert_eq!(b.len(), out);
         debug_assert_eq!(xs.len() % inp, 0);
@@ -120,6 +128,18 @@ impl Transposed {
     /// (after a ReLU, about half of them), so the skipped rows cost no memory traffic.
     /// `nonzero` is scratch of length `inp`.
     fn apply_sparse(&self, b: &[f32], x: &[f32], y: &mut [f32], nonzero: &mut [usize]) {
+        Dispatch::new(VectorUnit::default()).run(ApplySparse {
+            w: self,
+            b,
+            x,
+            y,
+            nonzero,
+        })
+    }
+
+    /// [`Transposed::apply_sparse`], inlined into code compiled for the vector unit.
+    #[inline(always)]
+    fn apply_sparse_here(&self, b: &[f32], x: &[f32], y: &mut [f32], nonzero: &mut [usize]) {
         let out = self.out;
         debug_assert_eq!(x.len(), self.inp);
         debug_assert_eq!(y.len(), out);
@@ -141,9 +161,43 @@ impl Transposed {
     }
 }
 
+/// [`Transposed::apply`] as work for the vector unit.
+struct Apply<'a> {
+    w: &'a Transposed,
+    b: &'a [f32],
+    xs: &'a [f32],
+    ys: &'a mut [f32],
+}
+
+impl Kernel for Apply<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.w.apply_here(self.b, self.xs, self.ys);
+    }
+}
+
+/// [`Transposed::apply_sparse`] as work for the vector unit.
+struct ApplySparse<'a> {
+    w: &'a Transposed,
+    b: &'a [f32],
+    x: &'a [f32],
+    y: &'a mut [f32],
+    nonzero: &'a mut [usize],
+}
+
+impl Kernel for ApplySparse<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.w
+            .apply_sparse_here(self.b, self.x, self.y, self.nonzero);
+    }
+}
+
 /// `y += Σ_r x[r] w_r` for the `BLOCK` consecutive rows `w_r` of `w` (each `y.len()`
 /// long).
-#[inline]
+#[inline(always)]
 fn axpy_block(y: &mut [f32], x: &[f32; BLOCK], w: &[f32]) {
     let n = y.len();
     let (w0, w) = w.split_at(n);
@@ -158,7 +212,7 @@ fn axpy_block(y: &mut [f32], x: &[f32; BLOCK], w: &[f32]) {
 
 /// `y += Σ_r x[r] w[r]` for `BLOCK` rows `w[r]` (each at least `y.len()` long), summed
 /// as a balanced tree.
-#[inline]
+#[inline(always)]
 fn axpy_rows(y: &mut [f32], x: &[f32; BLOCK], w: [&[f32]; BLOCK]) {
     let n = y.len();
     let [w0, w1, w2, w3, w4, w5, w6, w7] = w;
@@ -224,7 +278,7 @@ impl Dense {
 }
 
 /// `y += a · x`.
-#[inline]
+#[inline(always)]
 fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
     for (y, x) in y.iter_mut().zip(x) {
         *y += a * x;

@@ -70,7 +70,7 @@ mod mppi;
 pub mod noise;
 pub mod num;
 mod problem;
-mod simd;
+pub mod simd;
 pub mod smoothing;
 mod warm_start;
 pub mod weights;

@@ -60,9 +60,29 @@ impl std::str::FromStr for VectorUnit {
     }
 }
 
-/// A vector unit the CPU was checked to have.
+/// A vector unit the CPU was checked to have: runs a [`Kernel`] compiled for it. The
+/// planner holds one; other hot loops (the learned warm start's inference in
+/// `tmppi-learn`) use it the same way.
+///
+/// ```
+/// use tmppi::simd::{Dispatch, Kernel};
+/// use tmppi::VectorUnit;
+/// struct Sum<'a>(&'a [f32]);
+/// impl Kernel for Sum<'_> {
+///     type Output = f32;
+///     #[inline(always)]
+///     fn run(self) -> f32 {
+///         self.0.iter().sum()
+///     }
+/// }
+/// let unit = Dispatch::new(VectorUnit::default());
+/// assert_eq!(unit.run(Sum(&[1.0, 2.0, 3.0])), 6.0);
+/// ```
 #[derive(Debug, Clone, Copy)]
-pub(crate) enum Dispatch {
+pub struct Dispatch(Unit);
+
+#[derive(Debug, Clone, Copy)]
+enum Unit {
     #[cfg(target_arch = "x86_64")]
     Avx512(pulp::x86::V4),
     #[cfg(target_arch = "x86_64")]
@@ -71,45 +91,45 @@ pub(crate) enum Dispatch {
 }
 
 impl Dispatch {
-    /// The widest unit the CPU has, up to `cap`.
-    pub(crate) fn new(cap: VectorUnit) -> Self {
+    /// The widest unit the CPU has, up to `cap` (two cached feature tests).
+    pub fn new(cap: VectorUnit) -> Self {
         #[cfg(target_arch = "x86_64")]
         {
             if cap >= VectorUnit::Avx512
                 && let Some(simd) = pulp::x86::V4::try_new()
             {
-                return Self::Avx512(simd);
+                return Self(Unit::Avx512(simd));
             }
             if cap >= VectorUnit::Avx2
                 && let Some(simd) = pulp::x86::V3::try_new()
             {
-                return Self::Avx2(simd);
+                return Self(Unit::Avx2(simd));
             }
         }
         let _ = cap;
-        Self::Baseline
+        Self(Unit::Baseline)
     }
 
     /// Which unit this is.
-    pub(crate) fn unit(self) -> VectorUnit {
-        match self {
+    pub fn unit(self) -> VectorUnit {
+        match self.0 {
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(_) => VectorUnit::Avx512,
+            Unit::Avx512(_) => VectorUnit::Avx512,
             #[cfg(target_arch = "x86_64")]
-            Self::Avx2(_) => VectorUnit::Avx2,
-            Self::Baseline => VectorUnit::Baseline,
+            Unit::Avx2(_) => VectorUnit::Avx2,
+            Unit::Baseline => VectorUnit::Baseline,
         }
     }
 
     /// Runs `kernel` compiled for this unit.
     #[inline(always)]
-    pub(crate) fn run<K: Kernel>(self, kernel: K) -> K::Output {
-        match self {
+    pub fn run<K: Kernel>(self, kernel: K) -> K::Output {
+        match self.0 {
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(simd) => simd.vectorize(Compiled(kernel)),
+            Unit::Avx512(simd) => simd.vectorize(Compiled(kernel)),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx2(simd) => simd.vectorize(Compiled(kernel)),
-            Self::Baseline => kernel.run(),
+            Unit::Avx2(simd) => simd.vectorize(Compiled(kernel)),
+            Unit::Baseline => kernel.run(),
         }
     }
 }
@@ -118,7 +138,7 @@ impl Dispatch {
 /// for its vector unit, so `run` and everything it calls are `#[inline(always)]` (a
 /// closure would not do: its body is a function of its own, which need not be inlined);
 /// a problem's `step` and `stage` should be too.
-pub(crate) trait Kernel {
+pub trait Kernel {
     /// What the work returns.
     type Output;
     /// Does the work.

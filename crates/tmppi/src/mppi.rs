@@ -703,19 +703,15 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
                 partial,
                 samples,
                 weights,
+                hm,
             })
         };
         let (partial_sums, samples, weights) =
             (&mut self.partial_sums, &self.samples, &self.weights);
         if self.serial || samples.len() * LANES < PARALLEL_REDUCTION {
-            // Here, not on a pool: a small sum costs less than waking the workers.
-            let blocks = partial_sums.chunks_mut(hm);
-            let samples = samples.chunks(REDUCTION_BLOCK / LANES * hm);
-            for ((partial, samples), weights) in
-                blocks.zip(samples).zip(weights.chunks(REDUCTION_BLOCK))
-            {
-                reduce(partial, samples, weights);
-            }
+            // All of it here, not on a pool: a small sum costs less than waking the
+            // workers.
+            reduce(partial_sums, samples, weights);
         } else {
             on_pool(self.pool.as_ref(), || {
                 partial_sums
@@ -896,45 +892,61 @@ impl<D: Dynamics, C: Cost> Kernel for Blocks<'_, '_, D, C> {
     }
 }
 
-/// One block of [`REDUCTION_BLOCK`] samples' weighted sums Σ w_k V_k into `partial`
-/// (H × m entries of [`SUM_LANES`] sums each, sample k into sum k mod 8).
+/// The weighted sums Σ w_k V_k of consecutive blocks of [`REDUCTION_BLOCK`] samples
+/// (a work item), block by block into `partial`: H × m entries of [`SUM_LANES`] sums each
+/// per block, sample k into sum k mod 8.
 struct WeightedSums<'a> {
     partial: &'a mut [Sums],
     samples: &'a [Lanes],
     weights: &'a [Real],
+    /// H × m.
+    hm: usize,
 }
 
 impl Kernel for WeightedSums<'_> {
     type Output = ();
     #[inline(always)]
     fn run(self) {
-        const HALVES: usize = LANES / SUM_LANES;
-        let (hm, samples) = (self.partial.len(), self.samples);
-        // The runs of SUM_LANES samples with a non-zero weight, in order: (weights, the
-        // lane block's controls, the run's first lane in it).
-        let mut active = [(&[0.0; SUM_LANES], &samples[..0], 0); REDUCTION_BLOCK / SUM_LANES];
-        let mut count = 0;
-        let runs = self.weights.as_chunks::<SUM_LANES>().0.iter().enumerate();
-        for (run, w) in runs {
-            if w.iter().any(|&x| x != 0.0) {
-                let block = run / HALVES;
-                active[count] = (w, &samples[block * hm..(block + 1) * hm], run % HALVES);
-                count += 1;
+        let hm = self.hm;
+        let blocks = self.partial.chunks_exact_mut(hm);
+        let samples = self.samples.chunks(REDUCTION_BLOCK / LANES * hm);
+        for ((partial, samples), weights) in blocks
+            .zip(samples)
+            .zip(self.weights.chunks(REDUCTION_BLOCK))
+        {
+            block_sums(partial, samples, weights);
+        }
+    }
+}
+
+/// One block's part of [`WeightedSums`].
+#[inline(always)]
+fn block_sums(partial: &mut [Sums], samples: &[Lanes], weights: &[Real]) {
+    const HALVES: usize = LANES / SUM_LANES;
+    let hm = partial.len();
+    // The runs of SUM_LANES samples with a non-zero weight, in order: (weights, the lane
+    // block's controls, the run's first lane in it).
+    let mut active = [(&[0.0; SUM_LANES], &samples[..0], 0); REDUCTION_BLOCK / SUM_LANES];
+    let mut count = 0;
+    for (run, w) in weights.as_chunks::<SUM_LANES>().0.iter().enumerate() {
+        if w.iter().any(|&x| x != 0.0) {
+            let block = run / HALVES;
+            active[count] = (w, &samples[block * hm..(block + 1) * hm], run % HALVES);
+            count += 1;
+        }
+    }
+    // Entry by entry, accumulating over the runs in order: the inner loop carries the sum,
+    // so the compiler vectorises across the lanes (not across entries, which would need
+    // transposes).
+    for (j, p) in partial.iter_mut().enumerate() {
+        let mut sum = [0.0; SUM_LANES];
+        for &(w, v, half) in &active[..count] {
+            let lanes = &v[j][half * SUM_LANES..(half + 1) * SUM_LANES];
+            for l in 0..SUM_LANES {
+                sum[l] += w[l] * lanes[l];
             }
         }
-        // Entry by entry, accumulating over the runs in order: the inner loop carries the
-        // sum, so the compiler vectorises across the lanes (not across entries, which
-        // would need transposes).
-        for (j, p) in self.partial.iter_mut().enumerate() {
-            let mut sum = [0.0; SUM_LANES];
-            for &(w, v, half) in &active[..count] {
-                let lanes = &v[j][half * SUM_LANES..(half + 1) * SUM_LANES];
-                for l in 0..SUM_LANES {
-                    sum[l] += w[l] * lanes[l];
-                }
-            }
-            *p = sum;
-        }
+        *p = sum;
     }
 }
 

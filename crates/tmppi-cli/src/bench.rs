@@ -58,10 +58,6 @@ const USER_SAMPLES: [usize; 4] = [100, 500, 1000, 10_000];
 /// a rayon pool of `threads`, the planner on the pool it is called on.
 fn time_user(samples: usize, threads: usize, steps: usize, unit: VectorUnit) -> Result<Row> {
     use tmppi::demo::{RingDiscs, START, Unicycle};
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("thread pool")?;
     let config = MppiConfig {
         samples,
         vector_unit: unit,
@@ -71,13 +67,9 @@ fn time_user(samples: usize, threads: usize, steps: usize, unit: VectorUnit) -> 
     let mut mppi = Mppi::new(config, Unicycle, RingDiscs::default())?;
     mppi.reset(0);
     let mut x = START;
-    let mut times = Vec::with_capacity(steps);
-    pool.install(|| -> Result<()> {
-        for i in 0..steps + 10 {
+    let times = pool(threads)?.install(|| {
+        step_times(steps, || {
             let u = mppi.command(&x)?.to_vec();
-            if i >= 10 {
-                times.push(mppi.solution().planning_time.as_secs_f64() * 1e3);
-            }
             let mut next: [Real; 3] = [0.0; 3];
             Unicycle.step(&x, &u, 0, &mut next);
             // Back to the start near the goal, so every step plans a real approach.
@@ -86,10 +78,9 @@ fn time_user(samples: usize, threads: usize, steps: usize, unit: VectorUnit) -> 
             } else {
                 next
             };
-        }
-        Ok(())
+            Ok(mppi.solution().planning_time)
+        })
     })?;
-    times.sort_by(f64::total_cmp);
     let timing = Timing {
         times,
         horizon,
@@ -172,6 +163,30 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
+/// The planning times (ms, sorted) of `steps` calls of `step` (one closed-loop step,
+/// returning its planning time), after 10 warm-up calls.
+fn step_times(
+    steps: usize,
+    mut step: impl FnMut() -> Result<std::time::Duration>,
+) -> Result<Vec<f64>> {
+    for _ in 0..10 {
+        step()?;
+    }
+    let mut times = (0..steps)
+        .map(|_| Ok(step()?.as_secs_f64() * 1e3))
+        .collect::<Result<Vec<f64>>>()?;
+    times.sort_by(f64::total_cmp);
+    Ok(times)
+}
+
+/// A rayon pool of `threads`.
+fn pool(threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("thread pool")
+}
+
 /// Times `steps` planning steps of MPPI with `samples` on the env `make()` builds, in
 /// closed loop (a finished episode starts again), after 10 warm-up steps.
 fn time_planning<E: Env>(
@@ -189,17 +204,13 @@ fn time_planning<E: Env>(
     let horizon = config.horizon;
     let mut mppi = env.planner(config)?;
     mppi.reset(0);
-    let mut times = Vec::with_capacity(steps);
-    for i in 0..steps + 10 {
+    let times = step_times(steps, || {
         let u = mppi.act(&env)?.to_vec();
-        if i >= 10 {
-            times.push(mppi.solution().planning_time.as_secs_f64() * 1e3);
-        }
         if env.step(&u).progress != Progress::Running {
             env = make()?;
         }
-    }
-    times.sort_by(f64::total_cmp);
+        Ok(mppi.solution().planning_time)
+    })?;
     Ok(Timing {
         times,
         horizon,
@@ -358,10 +369,7 @@ impl TaskVisitor for TimeTask<'_> {
         };
         let mut rows = Vec::new();
         for &t in self.threads {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .context("thread pool")?;
+            let pool = pool(t)?;
             for &k in &samples {
                 let timing =
                     pool.install(|| time_planning(&make, k, self.steps, self.vector_unit))?;

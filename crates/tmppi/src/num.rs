@@ -617,5 +617,10 @@ mod tests {
             assert_eq!((!xs.lt(ys) & xs.le(ys)).lane(l), x == y);
         }
         assert!(xs.ge(200.0).any() && !xs.gt(200.0).any());
+        // The bridges to hand-written lane code: a scalar is a broadcast lane.
+        assert_eq!(Real::from_lanes(2.5.to_lanes()), 2.5);
+        assert_eq!(Lanes::from_lanes(ys.to_lanes()), ys);
+        assert!(bool::from_mask(true.to_mask()) && !bool::from_mask(false.to_mask()));
+        assert_eq!(Mask::from_mask(xs.lt(ys).to_mask()), xs.lt(ys));
     }
 }

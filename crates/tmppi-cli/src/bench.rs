@@ -417,7 +417,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchSelection::User => Vec::new(),
     };
     if let Some(dir) = &args.export {
-        claim_folder(dir, FolderKind::BenchExport)?;
+        let _claim = claim_folder(dir, FolderKind::BenchExport)?;
         // The peers implement the study's two tasks.
         let seed = EVALUATION_SEED_BASE;
         if tasks.contains(&TaskKind::Nav2d) {

@@ -63,13 +63,19 @@ macro_rules! render {
         register_font();
         for extension in ["png", "svg"] {
             let path = $stem.with_extension(extension);
-            let tmp = $stem.with_extension(format!("tmp.{extension}"));
-            if extension == "svg" {
-                $draw(&SVGBackend::new(&tmp, $size).into_drawing_area(), $($arg),*)?;
+            let tmp = tmppi_learn::files::temporary_picture_path(&$stem, extension);
+            let drawn = if extension == "svg" {
+                $draw(&SVGBackend::new(&tmp, $size).into_drawing_area(), $($arg),*)
             } else {
-                $draw(&BitMapBackend::new(&tmp, $size).into_drawing_area(), $($arg),*)?;
+                $draw(&BitMapBackend::new(&tmp, $size).into_drawing_area(), $($arg),*)
+            };
+            let written = drawn.and_then(|()| {
+                tmppi_learn::files::rename_durably(&tmp, &path).map_err(anyhow::Error::from)
+            });
+            if let Err(e) = written {
+                let _ = std::fs::remove_file(&tmp);
+                return Err(e.context(format!("cannot write {}", path.display())));
             }
-            std::fs::rename(&tmp, &path)?;
         }
         Ok(())
     }};

@@ -34,10 +34,10 @@ pub struct CollectArgs {
     #[arg(long, default_value = "quick")]
     pub profile: String,
     /// Number of training maps (default: the profile's).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
     pub maps: Option<usize>,
     /// K, MPPI samples per step (default: the profile's).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
     pub samples: Option<usize>,
     /// Output folder (default: runs/data-TASK-PROFILE). An existing one is resumed.
     #[arg(long)]
@@ -106,7 +106,8 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     let bar = progress_bar(settings.maps, &format!("collect {task_name}"));
     let show = |p: CollectProgress| {
         if let Some(notice) = &p.notice {
-            bar.println(notice);
+            // On stderr whether or not it is a terminal (a hidden bar prints nothing).
+            bar.suspend(|| eprintln!("{notice}"));
             return;
         }
         bar.set_position(p.maps_done as u64);

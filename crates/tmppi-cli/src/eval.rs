@@ -11,7 +11,7 @@ use tmppi_envs::episode::Env;
 use tmppi_envs::task::{TaskOptions, TaskVisitor};
 use tmppi_learn::dataset::EVALUATION_SEED_BASE;
 use tmppi_learn::eval::{
-    EpisodeResult, EvalSettings, Evaluation, Method, Models, SettingSummary, evaluate,
+    EpisodeResult, EvalSettings, Evaluation, Method, Models, SettingSummary, check_inputs, evaluate,
 };
 use tmppi_learn::profile::Profile;
 use tmppi_learn::stats::{MeanCi, Paired, Rate};
@@ -21,7 +21,10 @@ use crate::Task;
 use crate::charts::{BarSeries, BoxSeries, Labels, LineSeriesData, bars, boxes, lines};
 use crate::files::{write_atomic, write_json};
 use crate::plot::{Scene, draw_scene};
-use tmppi_learn::files::{FolderKind, FolderLock, claim_folder};
+use tmppi_learn::files::{
+    FolderClaim, FolderKind, FolderState, claim_folder, finished_state, mark_finished,
+    mark_unfinished,
+};
 
 /// Options of `tmppi eval`.
 #[derive(clap::Args, Debug, Clone)]
@@ -41,13 +44,13 @@ pub struct EvalArgs {
     #[arg(long, default_value = "quick")]
     pub profile: String,
     /// Episodes (held-out maps) per setting (default: the profile's).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
     pub episodes: Option<usize>,
     /// Sample counts to sweep, comma-separated (default: the profile's).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = crate::parse_positive)]
     pub samples: Option<Vec<usize>>,
     /// Numbers of moving obstacles to sweep, comma-separated (default: the profile's).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = crate::parse_count)]
     pub moving: Option<Vec<usize>>,
     /// Output folder (default: runs/eval-TASK-PROFILE).
     #[arg(long)]
@@ -113,11 +116,13 @@ pub fn evaluate_task(
         study: &study,
         teacher: teacher.as_ref(),
     };
-    // Everything is checked before the folder is touched.
-    settings.validate()?;
-    claim_folder(out, FolderKind::Evaluation)?;
-    let _lock = FolderLock::acquire(out)?;
-    write_json(&out.join("settings.json"), settings)?;
+    // What the folder's finished record must match: the settings and the models.
+    let request = serde_json::json!({
+        "task": task.name(),
+        "settings": settings,
+        "model": study.config_sha256,
+        "teacher_model": teacher.as_ref().map(|t| &t.config_sha256),
+    });
     let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template(&format!(
             "eval {} [{{bar:30}}] {{pos}}/{{len}} episodes ({{elapsed}}, ETA {{eta}})",
@@ -130,17 +135,30 @@ pub fn evaluate_task(
         bar.set_position(done as u64);
     };
     let started = std::time::Instant::now();
-    let (evaluation, scene) = task.visit(
+    let ran = task.visit(
         &TaskOptions::default(),
         EvalVisitor {
             settings,
             models: &models,
             show: &show,
+            out,
+            request: &request,
         },
     )??;
+    let Some((evaluation, scene, _claim)) = ran else {
+        eprintln!(
+            "{}: already done: {} holds this evaluation, every file verified",
+            task.name(),
+            out.display()
+        );
+        return Ok(());
+    };
     bar.finish();
     let seconds = started.elapsed().as_secs_f64();
-    write_outputs(task, &models, &evaluation, scene, out, seconds)?;
+    write_json(&out.join("settings.json"), settings)?;
+    let mut files = write_outputs(task, &models, &evaluation, scene, out, seconds)?;
+    files.push("settings.json".into());
+    mark_finished(out, &request, &files)?;
     eprintln!(
         "{}: {} episodes in {seconds:.0} s; report in {}",
         task.name(),
@@ -150,30 +168,35 @@ pub fn evaluate_task(
     Ok(())
 }
 
-/// `tmppi eval` for any registered task: every method on the same held-out maps, and
-/// the scene of the first one for the pictures.
+/// `tmppi eval` for any registered task: every input checked, then the folder claimed
+/// (`None` if it already holds this evaluation, finished), then every method on the
+/// same held-out maps, and the scene of the first one for the pictures.
 struct EvalVisitor<'a> {
     settings: &'a EvalSettings,
     models: &'a Models<'a>,
     show: &'a (dyn Fn(usize, usize) + Sync),
+    out: &'a Path,
+    request: &'a serde_json::Value,
 }
 
 impl TaskVisitor for EvalVisitor<'_> {
-    type Output = Result<(Evaluation, Scene)>;
+    type Output = Result<Option<(Evaluation, Scene, FolderClaim)>>;
 
-    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Result<(Evaluation, Scene)> {
+    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Self::Output {
         let make = |seed, moving| task.episode(seed, moving);
         let env = make(EVALUATION_SEED_BASE, 0)?;
-        let evaluation = evaluate(
-            self.settings,
-            &env.default_mppi(),
-            self.models,
-            make,
-            self.show,
-        )?;
+        let mppi = env.default_mppi();
+        // Everything is checked before the folder is touched.
+        check_inputs(self.settings, &mppi, self.models, &make)?;
+        let claim = claim_folder(self.out, FolderKind::Evaluation)?;
+        if finished_state(self.out, self.request)? == FolderState::Done {
+            return Ok(None);
+        }
+        mark_unfinished(self.out)?;
+        let evaluation = evaluate(self.settings, &mppi, self.models, make, self.show)?;
         let scene = Scene::of_map(&task.map(), env.obstacles().radius())
             .with_obstacles(env.obstacles().centres().to_vec(), Vec::new());
-        Ok((evaluation, scene))
+        Ok(Some((evaluation, scene, claim)))
     }
 }
 
@@ -224,7 +247,19 @@ fn fmt_paired(p: &Paired, digits: usize) -> String {
     )
 }
 
-/// Writes everything an evaluation produced: the CSVs, the pictures, the report.
+/// The CSV files of an evaluation ([`write_csvs`]).
+const CSV_FILES: [&str; 7] = [
+    "episodes.csv",
+    "by_samples.csv",
+    "by_moving.csv",
+    "paired.csv",
+    "per_episode.csv",
+    "predicted_vs_mppi.csv",
+    "trajectories.csv",
+];
+
+/// Writes everything an evaluation produced: the CSVs, the pictures, the report;
+/// returns the names of the files written.
 fn write_outputs(
     task: Task,
     models: &Models<'_>,
@@ -232,10 +267,17 @@ fn write_outputs(
     scene: Scene,
     out: &Path,
     seconds: f64,
-) -> Result<()> {
+) -> Result<Vec<String>> {
     write_csvs(ev, out)?;
     let figures = draw_figures(task, ev, scene, out)?;
-    write_report(task, models, ev, &figures, out, seconds)
+    write_report(task, models, ev, &figures, out, seconds)?;
+    let mut files: Vec<String> = CSV_FILES.iter().map(|f| f.to_string()).collect();
+    for figure in &figures {
+        files.push(figure.file.clone());
+        files.push(figure.file.replace(".png", ".svg"));
+    }
+    files.push("report.md".into());
+    Ok(files)
 }
 
 /// The sample counts of the sweep, sorted, each once.

@@ -76,10 +76,10 @@ pub struct RunArgs {
     pub task: Task,
     /// K, samples per planning step (default: the study's largest, 500 for nav2d,
     /// 10000 for racing).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
     pub samples: Option<usize>,
     /// H, the planning horizon (default: 20 for nav2d, 25 for racing).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
     pub horizon: Option<usize>,
     /// The episode seed: map, obstacle motion and MPPI noise.
     #[arg(long, default_value_t = 0, conflicts_with = "seeds", allow_hyphen_values = true, value_parser = parse_seed)]
@@ -90,7 +90,7 @@ pub struct RunArgs {
     #[arg(long, value_parser = run::parse_seeds)]
     pub seeds: Option<run::Seeds>,
     /// How many obstacles move.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true, value_parser = parse_count)]
     pub dynamic: usize,
     /// Predict moving obstacles at constant velocity inside the rollouts.
     #[arg(long)]
@@ -108,7 +108,7 @@ pub struct RunArgs {
     pub heading_indicator: bool,
     /// Steps at which the picture shows sampled rollouts and the plan (default: five
     /// evenly spaced over the step budget).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = parse_count)]
     pub snapshots: Option<Vec<usize>>,
     /// Output folder (default: runs/run-TASK-sSEED, or runs/run-TASK-sA-B for a set).
     #[arg(long)]
@@ -118,12 +118,34 @@ pub struct RunArgs {
     pub threads: Option<usize>,
 }
 
-/// A seed: a whole number ≥ 0 (negative numbers reach the parser, not the flag
-/// parser, so `--seed -1` says what is wrong).
+/// A seed: a whole number from 0 to 2⁶⁴ − 1 (negative numbers reach the parser, not the
+/// flag parser, so `--seed -1` says what is wrong).
 pub fn parse_seed(text: &str) -> Result<u64, String> {
-    text.trim()
-        .parse()
-        .map_err(|_| format!("`{text}` is not a seed (a whole number ≥ 0)"))
+    whole_number(text, "a seed").map_err(|e| format!("{e} (from 0 to 2^64 - 1)"))
+}
+
+/// `text` as a whole number, or what is wrong with it: not a number, negative, or too
+/// large for `what`.
+fn whole_number<T: std::str::FromStr>(text: &str, what: &str) -> Result<T, String> {
+    let digits = text.trim();
+    if let Ok(n) = digits.parse() {
+        return Ok(n);
+    }
+    let body = digits.strip_prefix('-').unwrap_or(digits);
+    Err(
+        if body.is_empty() || !body.bytes().all(|b| b.is_ascii_digit()) {
+            format!("`{text}` is not {what}: not a whole number")
+        } else if digits.starts_with('-') {
+            format!("`{text}` is not {what}: it is negative")
+        } else {
+            format!("`{text}` is not {what}: it is too large")
+        },
+    )
+}
+
+/// A count ≥ 0.
+pub fn parse_count(text: &str) -> Result<usize, String> {
+    whole_number(text, "a count ≥ 0")
 }
 
 /// A thread count: 1 to 4 × the machine's cores (more only oversubscribes, and far
@@ -141,9 +163,9 @@ pub fn parse_threads(text: &str) -> Result<usize, String> {
 
 /// A count of at least 1.
 pub fn parse_positive(text: &str) -> Result<usize, String> {
-    match text.trim().parse::<usize>() {
-        Ok(n) if n >= 1 => Ok(n),
-        _ => Err(format!("`{text}` is not a whole number ≥ 1")),
+    match whole_number::<usize>(text, "a count ≥ 1")? {
+        0 => Err(format!("`{text}` is not a count ≥ 1")),
+        n => Ok(n),
     }
 }
 

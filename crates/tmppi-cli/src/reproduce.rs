@@ -74,7 +74,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     for task in &tasks {
         profile.task(task.name())?;
     }
-    claim_folder(&out, FolderKind::Reproduction)?;
+    // Held to the end: one reproduction at a time writes this folder.
+    let _claim = claim_folder(&out, FolderKind::Reproduction)?;
     let started = Instant::now();
     let mut times = Vec::new();
     for &task in &tasks {
@@ -172,6 +173,23 @@ fn stage_state(folder: &Path, sha256: &str) -> StageState {
     }
 }
 
+/// Checks every file of a finished stage's folder against its checksum.
+fn verify_stage(kind: FolderKind, folder: &Path) -> Result<()> {
+    match kind {
+        FolderKind::Dataset => drop(tmppi_learn::dataset::Dataset::open(folder)?),
+        FolderKind::Model => drop(tmppi_learn::train::TrainedModel::load(folder)?),
+        FolderKind::Evaluation => {
+            if !folder.join(tmppi_learn::files::FINISHED).exists() {
+                anyhow::bail!("{} has no finished record", folder.display());
+            }
+            // Any request: only the files are checked here (the fingerprint matched).
+            tmppi_learn::files::verify_finished_files(folder)?;
+        }
+        other => anyhow::bail!("{} is not a stage", other.describe()),
+    }
+    Ok(())
+}
+
 /// The stages of one task's reproduction, and the time each took.
 struct Stages<'a> {
     task: Task,
@@ -195,6 +213,15 @@ impl Stages<'_> {
         let started = Instant::now();
         let state = stage_state(folder, sha256);
         let done = matches!(state, StageState::Done);
+        if done {
+            // A finished stage is kept only if every file of it is intact.
+            verify_stage(kind, folder).map_err(|e| {
+                anyhow::anyhow!(
+                    "{task} {name}: {e:#}; the stage is finished and is never rewritten: move                      {} aside (or remove it) to run it again",
+                    folder.display()
+                )
+            })?;
+        }
         if let StageState::Stale(why) = &state
             && folder.exists()
         {
@@ -213,9 +240,11 @@ impl Stages<'_> {
                 finished: false,
             };
             // The folder is the stage command's, marked as such before the fingerprint
-            // goes in.
-            claim_folder(folder, kind)?;
+            // goes in; the command then takes its lock itself (the reproduction's own
+            // lock keeps others out meanwhile).
+            let claim = claim_folder(folder, kind)?;
             write_json(&folder.join(FINGERPRINT), &record)?;
+            drop(claim);
             work()?;
             record.finished = true;
             write_json(&folder.join(FINGERPRINT), &record)?;

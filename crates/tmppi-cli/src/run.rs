@@ -11,7 +11,7 @@ use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, StepRecord, run_episode
 use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 
-use tmppi_learn::files::{FolderKind, FolderLock, claim_folder};
+use tmppi_learn::files::{FolderKind, claim_episode_folder, claim_folder};
 
 use crate::RunArgs;
 use crate::collect::print_stdout;
@@ -290,13 +290,23 @@ where
     probe
         .planner(config.clone())
         .context("invalid MPPI settings")?;
+    let budget = probe.step_budget();
+    if let Some(late) = args.snapshots.iter().flatten().find(|&&s| s >= budget) {
+        anyhow::bail!(
+            "--snapshots {late}: an episode of {} has steps 0 to {} (its step budget is {budget})",
+            args.task.name(),
+            budget - 1
+        );
+    }
     let kind = if args.seeds.is_some() {
         FolderKind::RunSet
     } else {
         FolderKind::Run
     };
-    claim_folder(out, kind)?;
-    let _lock = FolderLock::acquire(out)?;
+    let _claim = claim_folder(out, kind)?;
+    // A run into an existing folder is unfinished until its summary is written again
+    // (last), so a killed run never leaves files of two runs that look finished.
+    remove_summaries(out)?;
     let Some(Seeds(seeds)) = &args.seeds else {
         let outcome = run_task(
             args,
@@ -330,7 +340,8 @@ where
         .par_iter()
         .map(|&seed| {
             let folder = out.join(format!("seed-{seed}"));
-            claim_folder(&folder, FolderKind::Run)?;
+            let _claim = claim_episode_folder(&folder)?;
+            remove_summaries(&folder)?;
             let env = make(seed)?;
             let outcome = run_task(
                 args,
@@ -393,6 +404,21 @@ where
         rows.len(),
         out.display()
     );
+    Ok(())
+}
+
+/// Removes a run folder's (or run set's) summaries, which are written last: until they
+/// are there again, the folder is an unfinished run.
+fn remove_summaries(out: &Path) -> Result<()> {
+    for name in ["summary.json", "summary.csv"] {
+        let path = out.join(name);
+        match std::fs::remove_file(&path) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(e).with_context(|| format!("cannot remove {}", path.display()));
+            }
+            _ => {}
+        }
+    }
     Ok(())
 }
 

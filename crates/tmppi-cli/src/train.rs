@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use tmppi_learn::dataset::Dataset;
 use tmppi_learn::profile::Profile;
-use tmppi_learn::train::{EpochReport, train};
+use tmppi_learn::train::{EpochReport, TrainRun, train};
 
 use crate::charts::{Labels, LineSeriesData, lines};
 
@@ -21,7 +21,7 @@ pub struct TrainArgs {
     #[arg(long, default_value = "quick")]
     pub profile: String,
     /// The most epochs (default: the profile's).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
     pub epochs: Option<usize>,
     /// The model folder (default: runs/model-TASK-PROFILE). An unfinished one resumes.
     #[arg(long)]
@@ -65,6 +65,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     })?;
     bar.finish();
     let card = &outcome.card;
+    if outcome.run == TrainRun::AlreadyDone {
+        eprintln!(
+            "{}: already done: the model is finished (best validation loss {:.5} at epoch {}), every file verified",
+            out.display(),
+            card.best_validation_loss,
+            card.best_epoch
+        );
+        return Ok(());
+    }
     let h = &outcome.history;
     let epoch_points =
         |f: fn(&EpochReport) -> f64| h.iter().map(|r| (r.epoch as f64, f(r))).collect::<Vec<_>>();
@@ -106,7 +115,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         "{}: {} epochs{} ({:.1} s each), best validation loss {:.5} at epoch {} vs {:.5} for predicting the mean ({}); {} training and {} validation examples",
         out.display(),
         card.epochs_run,
-        if outcome.resumed { " (resumed)" } else { "" },
+        if outcome.run == TrainRun::Resumed {
+            " (resumed)"
+        } else {
+            ""
+        },
         card.seconds_per_epoch,
         card.best_validation_loss,
         card.best_epoch,

@@ -1,20 +1,14 @@
 //! End-to-end smoke tests of the `tmppi` binary on tiny settings.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn tmppi(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tmppi"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
+use std::path::Path;
+use std::process::Command;
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tmppi-cli-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+use common::{TINY_PROFILE, tmppi};
+
+fn scratch(name: &str) -> std::path::PathBuf {
+    common::scratch("cli", name)
 }
 
 /// Checks every file of a run folder exists and parses; returns the summary.
@@ -151,8 +145,28 @@ fn run_a_set_of_seeds_writes_each_episode_and_the_summary() {
         count("successes") + count("collisions") + count("timeouts"),
         4
     );
+    // An episode folder of the set is the set's: `run` refuses to write into it.
+    let inside = out.join("seed-3");
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "16",
+        "--horizon",
+        "6",
+        "--seed",
+        "3",
+        "--out",
+        inside.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("run-set folder"),
+        "{err}"
+    );
     // The same seed alone gives the same episode as in the set.
-    let alone = out.join("alone");
+    let alone = scratch("seeds-alone");
     let o = tmppi(&[
         "run",
         "--task",
@@ -409,6 +423,21 @@ fn hostile_options_are_named_errors() {
             1,
             "GiB",
         ),
+        (
+            vec!["run", "--task", "nav2d", "--samples", "-5"],
+            2,
+            "`-5` is not a count ≥ 1: it is negative",
+        ),
+        (
+            vec!["run", "--task", "nav2d", "--seed", "18446744073709551616"],
+            2,
+            "is not a seed: it is too large",
+        ),
+        (
+            vec!["run", "--task", "nav2d", "--snapshots", "3,100000"],
+            1,
+            "--snapshots 100000",
+        ),
         (vec!["bench", "--steps", "0"], 2, "--steps"),
         (vec!["bench", "--threads", "0"], 2, "thread count"),
     ] {
@@ -485,63 +514,6 @@ fn collect_then_dataset_info() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("manifest.json"));
 }
-
-const TINY_PROFILE: &str = r#"
-name = "tiny"
-
-[nav2d.collect]
-maps = 3
-samples = 16
-maps_per_shard = 2
-
-[nav2d.train]
-d_model = 16
-heads = 2
-encoder_layers = 1
-decoder_layers = 1
-feed_forward = 32
-dropout = 0.1
-batch_size = 64
-learning_rate = 1e-3
-epochs = 2
-patience = 5
-seed = 0
-huber_delta = 1.0
-
-[nav2d.eval]
-episodes = 2
-samples = [16, 32]
-moving_obstacles = [0, 3]
-
-[nav2d.teacher.collect]
-maps = 3
-samples = 16
-maps_per_shard = 2
-
-[nav2d.teacher.collect.teacher]
-samples = 64
-iterations = 2
-temperature = 1.0
-repeat_every = 2
-
-[nav2d.teacher.train]
-d_model = 16
-heads = 2
-encoder_layers = 1
-decoder_layers = 1
-feed_forward = 32
-dropout = 0.0
-batch_size = 64
-learning_rate = 1e-3
-epochs = 2
-patience = 5
-seed = 0
-huber_delta = 0.0
-
-[nav2d.teacher.dagger]
-rounds = 1
-samples = 16
-"#;
 
 /// Which stages the last `reproduce` into `run_dir` skipped, from its stage_times.json.
 fn stages_skipped(run_dir: &Path) -> Vec<bool> {

@@ -114,6 +114,20 @@ pub enum TrackError {
         /// The cell's text.
         text: String,
     },
+    /// A width cell is negative.
+    #[error(
+        "{file}:{line}: column `{column}`: the width {value} m is negative; widths are at least 0"
+    )]
+    NegativeWidth {
+        /// The file (or other source) being read.
+        file: String,
+        /// The 1-based line number of the row.
+        line: usize,
+        /// The name of the cell's column.
+        column: String,
+        /// The width.
+        value: f64,
+    },
     /// A point of a given polyline is not finite.
     #[error("{file}: point {index} is not finite: ({x}, {y})")]
     NonFinitePoint {
@@ -545,6 +559,14 @@ fn parse_csv(text: &str, source: &str) -> Result<Vec<[f64; 2]>, TrackError> {
                     column: column.to_owned(),
                     text: (*cell).to_owned(),
                 })?;
+        }
+        if let Some(column) = (2..4).find(|&c| values[c] < 0.0) {
+            return Err(TrackError::NegativeWidth {
+                file: source.to_owned(),
+                line,
+                column: CSV_HEADER[column].to_owned(),
+                value: values[column],
+            });
         }
         points.push([values[0], values[1]]);
         if points.len() > MAX_INPUT_POINTS {
@@ -1192,6 +1214,20 @@ mod tests {
         // Three of the four names is still a bad header.
         let err = Track::from_csv_str("# x_m, y_m, w_tr_right_m\n", 1.0, "f").unwrap_err();
         assert!(matches!(err, TrackError::BadHeader { .. }), "{err:?}");
+    }
+
+    #[test]
+    fn negative_widths_are_refused_with_their_line() {
+        let text = circle_csv("x_m,y_m,w_tr_right_m,w_tr_left_m", 12.0, 80, 0.0, 0.0);
+        let mut lines: Vec<String> = text.lines().map(String::from).collect();
+        let cells: Vec<&str> = lines[3].split(',').collect();
+        lines[3] = format!("{},{},{},-1.5", cells[0], cells[1], cells[2]);
+        let err = Track::from_csv_str(&lines.join("\n"), 1.0, "t.csv").unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("t.csv:4") && msg.contains("w_tr_left_m") && msg.contains("negative"),
+            "{msg}"
+        );
     }
 
     #[test]

@@ -15,12 +15,12 @@ use tmppi_envs::EnvError;
 use tmppi_envs::episode::{Env, FeatureLayout, Observer, Policy, run_episode};
 
 use crate::dataset::{
-    Dataset, Examples, FORMAT_VERSION, MANIFEST, MAX_TRAINING_MAPS, Manifest, NORMALISERS,
-    Normalisers, ShardEntry, TRAINING_SEED_BASE, VALIDATION_SHARE, write_shard,
+    Dataset, Examples, FORMAT_VERSION, MANIFEST, MAX_TRAINING_MAPS, Manifest, ShardEntry,
+    TRAINING_SEED_BASE, write_shard,
 };
-use crate::files::{FolderKind, FolderLock, claim_folder, read_verified};
+use crate::files::{FolderKind, claim_folder, read_verified};
 use crate::history::FeatureHistory;
-use crate::train::TrainedModel;
+use crate::train::{Labels, TrainedModel};
 use crate::warm_start::{Proposal, TransformerMppi};
 use crate::{HISTORY, LearnError};
 
@@ -434,6 +434,7 @@ fn requested_manifest<E: Env>(request: &CollectRequest, probe: &E) -> Result<Man
         }),
         maps_per_shard: request.settings.maps_per_shard,
         shards: Vec::new(),
+        normalisers_sha256: None,
         complete: false,
     })
 }
@@ -500,6 +501,20 @@ pub fn collect<E: Env>(
             reason: "a learned driver needs a teacher to label the states it visits".into(),
         });
     }
+    if let Some(driver) = &request.driver {
+        let card = &driver.model.card;
+        if card.labels != Labels::Teacher {
+            return Err(LearnError::InvalidConfig {
+                field: "driver".into(),
+                reason: format!(
+                    "{} was trained on {}, but a DAgger round is driven by a model trained on \
+                     the teacher's labels (`tmppi train` on a `collect --teacher` dataset)",
+                    driver.model.dir.display(),
+                    card.labels.describe()
+                ),
+            });
+        }
+    }
     if request.first_map + request.settings.maps > MAX_TRAINING_MAPS {
         return Err(LearnError::InvalidConfig {
             field: "collect.maps".into(),
@@ -507,11 +522,25 @@ pub fn collect<E: Env>(
         });
     }
     let requested = requested_manifest(request, &make_env(TRAINING_SEED_BASE)?)?;
-    claim_folder(out, FolderKind::Dataset)?;
-    let _lock = FolderLock::acquire(out)?;
+    let _claim = claim_folder(out, FolderKind::Dataset)?;
     let mut manifest = if out.join(MANIFEST).exists() {
         let mut on_disk = Manifest::load(out)?;
         on_disk.check_same_settings(&requested, &out.join(MANIFEST))?;
+        if on_disk.complete {
+            // A finished dataset is never rewritten: verified whole, or an error naming
+            // the file that changed.
+            Dataset::open(out).map_err(|e| match e {
+                LearnError::Corrupt { path, reason } => LearnError::Corrupt {
+                    path,
+                    reason: format!(
+                        "{reason}; the dataset is finished and is never rewritten: collect \
+                         into another folder (or remove this one)"
+                    ),
+                },
+                e => e,
+            })?;
+            return Ok(on_disk);
+        }
         drop_damaged_shards(&mut on_disk, out, progress)?;
         on_disk
     } else {
@@ -590,12 +619,5 @@ pub fn collect<E: Env>(
         manifest.save(out)?;
         new_shards += 1;
     }
-    manifest.complete = true;
-    manifest.save(out)?;
-    // Read it all back once (a shard that does not load is found now, not at training)
-    // and fit the normalisers on the training split.
-    let data = Dataset::open(out)?;
-    let (train, _) = data.split(VALIDATION_SHARE);
-    Normalisers::fit(&data, &train)?.save(&out.join(NORMALISERS))?;
-    Ok(manifest)
+    Ok(Dataset::finish(out, manifest)?.manifest)
 }

@@ -27,7 +27,7 @@ use crate::files::{read_verified, sha256_hex, write_atomic};
 use crate::normalise::QuantileNormaliser;
 
 /// Version of the on-disk format; a folder of another version is refused.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 /// File name of the manifest.
 pub const MANIFEST: &str = "manifest.json";
 /// File name of the normalisers fitted on the training split.
@@ -103,7 +103,11 @@ pub struct Manifest {
     pub maps_per_shard: usize,
     /// The finished shards.
     pub shards: Vec<ShardEntry>,
-    /// Whether every shard is finished.
+    /// The SHA-256 of `normaliser.json`, fitted once every shard is in (a complete
+    /// dataset always has it; it is checked whenever the normalisers are read).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normalisers_sha256: Option<String>,
+    /// Whether every shard is finished (and the normalisers fitted).
     pub complete: bool,
 }
 
@@ -141,6 +145,9 @@ impl Manifest {
                 requested: wanted,
             })
         };
+        if self.task != requested.task {
+            return mismatch("task", self.task.clone(), requested.task.clone());
+        }
         if self.map_seeds != requested.map_seeds {
             return mismatch(
                 "map_seeds",
@@ -160,6 +167,7 @@ impl Manifest {
         let settings = |m: &Manifest| Manifest {
             map_seeds: Vec::new(),
             shards: Vec::new(),
+            normalisers_sha256: None,
             complete: false,
             ..m.clone()
         };
@@ -218,6 +226,11 @@ impl Manifest {
             return Err(format!(
                 "is marked complete but lists {} of its {count} shards",
                 seen.len()
+            ));
+        }
+        if self.complete && self.normalisers_sha256.is_none() {
+            return Err(format!(
+                "is marked complete but records no checksum of its `{NORMALISERS}`"
             ));
         }
         Ok(())
@@ -377,6 +390,28 @@ pub fn read_shard(
     Ok(examples)
 }
 
+/// Every example of the shards `manifest` lists, each shard checked against its
+/// checksum and its map list.
+fn read_examples(dir: &Path, manifest: &Manifest) -> Result<Examples, LearnError> {
+    let mut examples = Examples::default();
+    for shard in &manifest.shards {
+        let part = read_shard(dir, manifest, shard)?;
+        let listed: BTreeSet<u64> = shard.map_seeds.iter().copied().collect();
+        if let Some(s) = part
+            .map_seed
+            .iter()
+            .find(|&&s| !listed.contains(&(s as u64)))
+        {
+            return Err(LearnError::Corrupt {
+                path: dir.join(&shard.file),
+                reason: format!("holds map {s}, which the manifest does not list for it"),
+            });
+        }
+        examples.extend(&part);
+    }
+    Ok(examples)
+}
+
 /// A whole dataset in memory.
 #[derive(Debug, Clone)]
 pub struct Dataset {
@@ -386,6 +421,8 @@ pub struct Dataset {
     pub examples: Examples,
     /// The folder (the first one's, for an aggregate: its normalisers are used).
     pub dir: PathBuf,
+    /// The normalisers fitted on its training split (verified against the manifest).
+    pub normalisers: Normalisers,
     /// The further folders of an aggregate ([`Dataset::aggregate`]).
     pub more: Vec<PathBuf>,
 }
@@ -414,9 +451,14 @@ impl Dataset {
                 map_seeds: Vec::new(),
                 shards: Vec::new(),
                 driver: None,
+                normalisers_sha256: None,
                 ..m.clone()
             };
-            if let Some((field, on_disk, wanted)) = crate::first_difference(&alike(b), &alike(a)) {
+            let differs = match (&b.task, &a.task) {
+                (x, y) if x != y => Some(("task".to_string(), x.clone(), y.clone())),
+                _ => crate::first_difference(&alike(b), &alike(a)),
+            };
+            if let Some((field, on_disk, wanted)) = differs {
                 return Err(LearnError::Mismatch {
                     path: part.dir.join(MANIFEST),
                     field,
@@ -441,7 +483,8 @@ impl Dataset {
         Ok(all)
     }
 
-    /// Opens a complete dataset folder: the manifest and every shard it lists.
+    /// Opens a complete dataset folder: the manifest, every shard it lists and the
+    /// normalisers, each checked against its checksum.
     pub fn open(dir: &Path) -> Result<Self, LearnError> {
         let manifest = Manifest::load(dir)?;
         if !manifest.complete {
@@ -454,45 +497,76 @@ impl Dataset {
                 ),
             });
         }
-        let mut examples = Examples::default();
-        for shard in &manifest.shards {
-            let part = read_shard(dir, &manifest, shard)?;
-            let listed: BTreeSet<u64> = shard.map_seeds.iter().copied().collect();
-            if let Some(s) = part
-                .map_seed
-                .iter()
-                .find(|&&s| !listed.contains(&(s as u64)))
-            {
-                return Err(LearnError::Corrupt {
-                    path: dir.join(&shard.file),
-                    reason: format!("holds map {s}, which the manifest does not list for it"),
-                });
-            }
-            examples.extend(&part);
-        }
+        let examples = read_examples(dir, &manifest)?;
+        let path = dir.join(NORMALISERS);
+        let sha256 = manifest.normalisers_sha256.as_deref().unwrap_or_default();
+        let normalisers = Normalisers::parse(
+            &read_verified(&path, sha256)?,
+            &path,
+            manifest.feature_dim,
+            manifest.control_dim,
+        )?;
         Ok(Self {
             manifest,
             examples,
             dir: dir.to_path_buf(),
+            normalisers,
             more: Vec::new(),
         })
+    }
+
+    /// Finishes a dataset whose shards are all written: reads them back (a shard that
+    /// does not load is found now, not at training), fits the normalisers on the
+    /// training split, writes them, and saves the manifest complete with their checksum.
+    pub fn finish(dir: &Path, mut manifest: Manifest) -> Result<Self, LearnError> {
+        manifest.complete = false;
+        let examples = read_examples(dir, &manifest)?;
+        let (train, _) = split_by_map(&manifest, &examples, VALIDATION_SHARE);
+        let normalisers = Normalisers::fit(&manifest, &examples, &train)?;
+        let mut data = Self {
+            manifest,
+            examples,
+            dir: dir.to_path_buf(),
+            normalisers,
+            more: Vec::new(),
+        };
+        let sha256 = data.normalisers.save(&dir.join(NORMALISERS))?;
+        data.manifest.normalisers_sha256 = Some(sha256);
+        data.manifest.complete = true;
+        data.manifest
+            .check_shard_list()
+            .map_err(|reason| LearnError::Corrupt {
+                path: dir.join(MANIFEST),
+                reason,
+            })?;
+        data.manifest.save(dir)?;
+        Ok(data)
     }
 
     /// The deterministic split by map: `(training, validation)` example indices. A
     /// share `validation` of the maps (at least one when there are two or more), chosen
     /// by a hash of their seeds, goes to validation; no map is in both.
     pub fn split(&self, validation: f64) -> (Vec<usize>, Vec<usize>) {
-        let held_out = validation_maps(&self.manifest.map_seeds, validation);
-        let (mut train, mut val) = (Vec::new(), Vec::new());
-        for (i, &s) in self.examples.map_seed.iter().enumerate() {
-            if held_out.contains(&(s as u64)) {
-                val.push(i);
-            } else {
-                train.push(i);
-            }
-        }
-        (train, val)
+        split_by_map(&self.manifest, &self.examples, validation)
     }
+}
+
+/// [`Dataset::split`] of `examples` of the maps `manifest` lists.
+fn split_by_map(
+    manifest: &Manifest,
+    examples: &Examples,
+    validation: f64,
+) -> (Vec<usize>, Vec<usize>) {
+    let held_out = validation_maps(&manifest.map_seeds, validation);
+    let (mut train, mut val) = (Vec::new(), Vec::new());
+    for (i, &s) in examples.map_seed.iter().enumerate() {
+        if held_out.contains(&(s as u64)) {
+            val.push(i);
+        } else {
+            train.push(i);
+        }
+    }
+    (train, val)
 }
 
 /// The quantile normalisers of a dataset: one for the features (per feature) and one
@@ -507,17 +581,22 @@ pub struct Normalisers {
 }
 
 impl Normalisers {
-    /// Fits both on the examples `rows` of `data` (the training split): the features on
-    /// the newest feature vector of each example, the controls on every planned step.
-    pub fn fit(data: &Dataset, rows: &[usize]) -> Result<Self, LearnError> {
-        let m = &data.manifest;
+    /// Fits both on the examples `rows` of `examples` (the training split of a dataset
+    /// with `manifest`): the features on the newest feature vector of each example, the
+    /// controls on every planned step.
+    pub fn fit(
+        manifest: &Manifest,
+        examples: &Examples,
+        rows: &[usize],
+    ) -> Result<Self, LearnError> {
+        let m = manifest;
         let (k, f, hm) = (m.history, m.feature_dim, m.horizon * m.control_dim);
         let mut features = Vec::with_capacity(rows.len() * f);
         let mut controls = Vec::with_capacity(rows.len() * hm);
         for &i in rows {
-            let example = &data.examples.features[i * k * f..(i + 1) * k * f];
+            let example = &examples.features[i * k * f..(i + 1) * k * f];
             features.extend_from_slice(&example[(k - 1) * f..]);
-            controls.extend_from_slice(&data.examples.plans[i * hm..(i + 1) * hm]);
+            controls.extend_from_slice(&examples.plans[i * hm..(i + 1) * hm]);
         }
         let q = QuantileNormaliser::MAX_QUANTILES;
         Ok(Self {
@@ -526,16 +605,22 @@ impl Normalisers {
         })
     }
 
-    /// Writes them as JSON to `path` atomically.
-    pub fn save(&self, path: &Path) -> Result<(), LearnError> {
+    /// Writes them as JSON to `path` atomically; returns the SHA-256 of what was written.
+    pub fn save(&self, path: &Path) -> Result<String, LearnError> {
         let text = serde_json::to_string(self).expect("normalisers serialise");
-        write_atomic(path, text.as_bytes())
+        write_atomic(path, text.as_bytes())?;
+        Ok(sha256_hex(text.as_bytes()))
     }
 
-    /// Reads them from `path`, checking their sizes against `feature_dim` and `control_dim`.
-    pub fn load(path: &Path, feature_dim: usize, control_dim: usize) -> Result<Self, LearnError> {
-        let text = std::fs::read_to_string(path).map_err(|e| LearnError::io(path, e))?;
-        let n: Normalisers = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
+    /// Parses them from the bytes of `path` (already verified against their checksum),
+    /// checking their sizes against `feature_dim` and `control_dim`.
+    pub fn parse(
+        bytes: &[u8],
+        path: &Path,
+        feature_dim: usize,
+        control_dim: usize,
+    ) -> Result<Self, LearnError> {
+        let n: Normalisers = serde_json::from_slice(bytes).map_err(|e| LearnError::Parse {
             source_name: path.display().to_string(),
             message: e.to_string(),
         })?;

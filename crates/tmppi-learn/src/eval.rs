@@ -16,7 +16,7 @@ use crate::LearnError;
 use crate::collect::collect_map;
 use crate::dataset::EVALUATION_SEED_BASE;
 use crate::stats::{MeanCi, Paired, Rate};
-use crate::train::TrainedModel;
+use crate::train::{Labels, TrainedModel};
 use crate::warm_start::{Proposal, TransformerMppi, TransformerWarmStart};
 
 /// The methods compared. The learned ones use the study's model (trained on the
@@ -76,24 +76,15 @@ impl Method {
     }
 
     /// The model it uses and how, if any.
-    pub fn learned(self) -> Option<(ModelRole, Proposal)> {
+    pub fn learned(self) -> Option<(Labels, Proposal)> {
         match self {
-            Method::TransformerMppi => Some((ModelRole::Study, Proposal::Replace)),
-            Method::TransformerCandidate => Some((ModelRole::Study, Proposal::Candidate)),
-            Method::Teacher => Some((ModelRole::Teacher, Proposal::Replace)),
-            Method::TeacherCandidate => Some((ModelRole::Teacher, Proposal::Candidate)),
+            Method::TransformerMppi => Some((Labels::Study, Proposal::Replace)),
+            Method::TransformerCandidate => Some((Labels::Study, Proposal::Candidate)),
+            Method::Teacher => Some((Labels::Teacher, Proposal::Replace)),
+            Method::TeacherCandidate => Some((Labels::Teacher, Proposal::Candidate)),
             Method::Mppi | Method::MppiShift | Method::MppiMatched => None,
         }
     }
-}
-
-/// Which trained model a learned method uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ModelRole {
-    /// Trained on the collecting MPPI's own plans (the study's).
-    Study,
-    /// Trained on the strong offline teacher's plans.
-    Teacher,
 }
 
 /// The models an evaluation compares: the study's, and optionally the teacher's.
@@ -105,11 +96,38 @@ pub struct Models<'a> {
 }
 
 impl Models<'_> {
-    fn get(&self, role: ModelRole) -> Option<&TrainedModel> {
+    fn get(&self, role: Labels) -> Option<&TrainedModel> {
         match role {
-            ModelRole::Study => Some(self.study),
-            ModelRole::Teacher => self.teacher,
+            Labels::Study => Some(self.study),
+            Labels::Teacher => self.teacher,
         }
+    }
+
+    /// Checks that each model was trained on the labels of its role (the study's model
+    /// on the study's, the teacher's on the teacher's): swapped or misplaced models are
+    /// an error naming the folder.
+    pub fn check_roles(&self) -> Result<(), LearnError> {
+        for (role, model) in [
+            (Labels::Study, Some(self.study)),
+            (Labels::Teacher, self.teacher),
+        ] {
+            let Some(model) = model else { continue };
+            if model.card.labels != role {
+                return Err(LearnError::InvalidConfig {
+                    field: match role {
+                        Labels::Study => "model".into(),
+                        Labels::Teacher => "teacher_model".into(),
+                    },
+                    reason: format!(
+                        "{} was trained on {}, but this role needs a model trained on {}",
+                        model.dir.display(),
+                        model.card.labels.describe(),
+                        role.describe()
+                    ),
+                });
+            }
+        }
+        Ok(())
     }
 
     /// The methods these models allow, in table order; the compute-matched MPPI last.
@@ -648,6 +666,29 @@ const TIMING_REPEATS: usize = 3;
 /// The most samples the compute-matched MPPI is given.
 const MAX_MATCHED_SAMPLES: usize = 1 << 17;
 
+/// Checks everything an evaluation needs before it starts, so that a command can do so
+/// before it writes anything: the settings, the models' roles, an episode of every
+/// setting (enough obstacles to move), and that each model fits the task.
+pub fn check_inputs<E: Env>(
+    settings: &EvalSettings,
+    mppi: &MppiConfig,
+    models: &Models<'_>,
+    make_env: &impl EnvFactory<E>,
+) -> Result<(), LearnError> {
+    settings.validate()?;
+    models.check_roles()?;
+    let mut moving = settings.moving_obstacles.clone();
+    moving.push(0);
+    for n in moving {
+        let env = make_env(EVALUATION_SEED_BASE, n)?;
+        for model in [Some(models.study), models.teacher].into_iter().flatten() {
+            let dim = model.card.features.dim(&env)?;
+            model.check_fits(env.name(), dim, env.dynamics().control_dim(), mppi.horizon)?;
+        }
+    }
+    Ok(())
+}
+
 /// Runs the evaluation of every method `models` allow; `progress(done, total)` after
 /// every episode.
 pub fn evaluate<E: Env>(
@@ -657,7 +698,7 @@ pub fn evaluate<E: Env>(
     make_env: impl EnvFactory<E>,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Evaluation, LearnError> {
-    settings.validate()?;
+    check_inputs(settings, mppi, models, &make_env)?;
     let smallest = settings.smallest_samples();
     let methods = models.methods();
     let swept: Vec<Method> = methods

@@ -14,17 +14,29 @@ use sha2::{Digest, Sha256};
 
 use crate::LearnError;
 
-/// A unique temporary name for `path` in its folder: the process and a counter, so two
-/// writers (threads or processes) never share one.
+/// A unique temporary name for `path` in its folder, `NAME.PID-N.tmp`: the process and
+/// a counter, so two writers (threads or processes) never share one.
 pub fn temporary_path(path: &Path) -> PathBuf {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
     let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(format!(
-        ".{}-{}.tmp",
+    name.push(format!(".{}.tmp", temporary_tag()));
+    path.with_file_name(name)
+}
+
+/// A unique temporary name for a picture `STEM.EXT` that keeps its extension (which
+/// tells the drawing backend the format): `STEM.PID-N.tmp.EXT`.
+pub fn temporary_picture_path(stem: &Path, extension: &str) -> PathBuf {
+    let mut name = stem.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".{}.tmp.{extension}", temporary_tag()));
+    stem.with_file_name(name)
+}
+
+fn temporary_tag() -> String {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    format!(
+        "{}-{}",
         std::process::id(),
         COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    path.with_file_name(name)
+    )
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file, synced, renamed into place,
@@ -113,115 +125,353 @@ struct Marker {
     kind: FolderKind,
 }
 
-/// Makes `dir` an output folder of `kind`: creates it and its marker if it is new or
-/// empty, accepts it if its marker names `kind`, and otherwise refuses, naming what it
-/// is, before anything is written into it.
-pub fn claim_folder(dir: &Path, kind: FolderKind) -> Result<(), LearnError> {
+/// An output folder claimed for one command: the kernel's lock on `DIR/.lock` is held
+/// while it lives. Dropped without anything written besides the marker (a command that
+/// failed after the claim), the folder is left as it was found: the marker it wrote is
+/// removed, and the folder too if the claim made it.
+#[derive(Debug)]
+pub struct FolderClaim {
+    dir: PathBuf,
+    made_folder: bool,
+    wrote_marker: bool,
+    _lock: FolderLock,
+}
+
+impl Drop for FolderClaim {
+    fn drop(&mut self) {
+        if !self.wrote_marker {
+            return;
+        }
+        let Ok(entries) = std::fs::read_dir(&self.dir) else {
+            return;
+        };
+        let untouched = entries.flatten().all(|e| {
+            let name = e.file_name();
+            name == FOLDER_MARKER || name == LOCK
+        });
+        if untouched {
+            let _ = std::fs::remove_file(self.dir.join(FOLDER_MARKER));
+            if self.made_folder {
+                let _ = std::fs::remove_file(self.dir.join(LOCK));
+                let _ = std::fs::remove_dir(&self.dir);
+            }
+        }
+    }
+}
+
+/// Makes `dir` an output folder of `kind` and locks it: creates it if it is new, takes
+/// its lock, then (under the lock, so two commands started together never see each
+/// other's half-made folder) writes its marker if it is empty, accepts it if its marker
+/// names `kind`, and otherwise refuses, naming what it is, before anything is written.
+/// Temporary files that killed writers left behind are removed. An episode folder of a
+/// run set is the set's, not a place for `tmppi run`.
+pub fn claim_folder(dir: &Path, kind: FolderKind) -> Result<FolderClaim, LearnError> {
+    if kind == FolderKind::Run {
+        refuse_inside_run_set(dir)?;
+    }
+    claim_folder_unchecked(dir, kind)
+}
+
+/// [`claim_folder`] for the episode folders a run set makes inside itself.
+pub fn claim_episode_folder(dir: &Path) -> Result<FolderClaim, LearnError> {
+    claim_folder_unchecked(dir, FolderKind::Run)
+}
+
+fn refuse_inside_run_set(dir: &Path) -> Result<(), LearnError> {
+    let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) else {
+        return Ok(());
+    };
+    if read_marker(parent)? == Some(FolderKind::RunSet) {
+        return Err(LearnError::Folder {
+            path: dir.to_path_buf(),
+            reason: format!(
+                "is inside {}, {}, whose episode folders only that command writes; choose an \
+                 output folder outside it",
+                parent.display(),
+                FolderKind::RunSet.describe()
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The kind a folder's marker names, if it has one.
+fn read_marker(dir: &Path) -> Result<Option<FolderKind>, LearnError> {
     let marker = dir.join(FOLDER_MARKER);
+    if !marker.exists() {
+        return Ok(None);
+    }
+    let text = read_capped(&marker, 4096)?;
+    let found: Marker = serde_json::from_slice(&text).map_err(|e| LearnError::Parse {
+        source_name: marker.display().to_string(),
+        message: e.to_string(),
+    })?;
+    Ok(Some(found.kind))
+}
+
+fn claim_folder_unchecked(dir: &Path, kind: FolderKind) -> Result<FolderClaim, LearnError> {
     let refuse = |reason: String| LearnError::Folder {
         path: dir.to_path_buf(),
         reason,
     };
-    if marker.exists() {
-        let text = std::fs::read_to_string(&marker).map_err(|e| LearnError::io(&marker, e))?;
-        let found: Marker = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
-            source_name: marker.display().to_string(),
-            message: e.to_string(),
-        })?;
-        if found.kind != kind {
+    if dir.exists() && !dir.is_dir() {
+        return Err(refuse(
+            "is a file, not a folder; choose another output folder".into(),
+        ));
+    }
+    let made_folder = !dir.exists();
+    std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
+    let lock = FolderLock::acquire(dir)?;
+    let mut claim = FolderClaim {
+        dir: dir.to_path_buf(),
+        made_folder,
+        wrote_marker: false,
+        _lock: lock,
+    };
+    remove_stray_temporaries(dir)?;
+    match read_marker(dir)? {
+        Some(found) if found == kind => return Ok(claim),
+        Some(found) => {
             return Err(refuse(format!(
                 "is {}, not {}; choose another output folder",
-                found.kind.describe(),
+                found.describe(),
                 kind.describe()
             )));
         }
-        return Ok(());
+        None => {}
     }
-    if dir.exists() {
-        let mut entries = std::fs::read_dir(dir).map_err(|e| LearnError::io(dir, e))?;
-        if entries.next().is_some() {
-            return Err(refuse(format!(
-                "holds files but no `{FOLDER_MARKER}`, so it was not made by this version of \
-                 tmppi as {}; choose another output folder (or an empty one)",
-                kind.describe()
-            )));
+    let entries = std::fs::read_dir(dir).map_err(|e| LearnError::io(dir, e))?;
+    if entries.flatten().any(|e| e.file_name() != LOCK) {
+        return Err(refuse(format!(
+            "holds files but no `{FOLDER_MARKER}`, so it was not made by this version of \
+             tmppi as {}; choose another output folder (or an empty one)",
+            kind.describe()
+        )));
+    }
+    claim.wrote_marker = true;
+    write_json(&dir.join(FOLDER_MARKER), &Marker { kind })?;
+    Ok(claim)
+}
+
+/// Whether `name` is a temporary file of [`temporary_path`] (or of a picture's
+/// temporary name): `NAME.PID-N.tmp`, `NAME.PID-N.tmp.png`, `NAME.PID-N.tmp.svg`.
+fn is_temporary(name: &str) -> bool {
+    let stem = ["", ".png", ".svg"]
+        .iter()
+        .find_map(|ext| name.strip_suffix(&format!(".tmp{ext}")));
+    let Some(stem) = stem else {
+        return false;
+    };
+    let Some((_, tag)) = stem.rsplit_once('.') else {
+        return false;
+    };
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    tag.split_once('-')
+        .is_some_and(|(pid, n)| digits(pid) && digits(n))
+}
+
+/// Removes the temporary files in `dir` that writers killed mid-write left behind
+/// (only the folder's lock holder writes there, so none is in use).
+fn remove_stray_temporaries(dir: &Path) -> Result<(), LearnError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| LearnError::io(dir, e))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        if name.to_str().is_some_and(is_temporary) && entry.path().is_file() {
+            std::fs::remove_file(entry.path()).map_err(|e| LearnError::io(&entry.path(), e))?;
         }
     }
-    std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
-    write_json(&marker, &Marker { kind })
+    Ok(())
 }
 
 /// The lock file of an output folder.
 pub const LOCK: &str = ".lock";
 
-/// One writer at a time for an output folder: `DIR/.lock` holds the writer's process
-/// id while it works and is removed when the lock is dropped (also when a run
-/// unwinds). A lock left by a process that is gone (a killed run) is taken over; where
-/// that cannot be told (no `/proc`), the message says how to remove it.
+/// One writer at a time for an output folder: an advisory lock the kernel holds on the
+/// open file `DIR/.lock`, released when the lock is dropped or the process ends in any
+/// way (killed, or a zombie nobody reaped). The process id written into the file is only
+/// for the message; whatever the file holds never blocks the folder by itself.
 #[derive(Debug)]
 pub struct FolderLock {
-    path: PathBuf,
+    _file: std::fs::File,
 }
 
 impl FolderLock {
     /// Locks `dir` (which must exist) for this process.
     pub fn acquire(dir: &Path) -> Result<Self, LearnError> {
         let path = dir.join(LOCK);
-        for _ in 0..2 {
-            match std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .open(&path)
-            {
-                Ok(mut file) => {
-                    write!(file, "{}", std::process::id()).map_err(|e| LearnError::io(&path, e))?;
-                    return Ok(Self { path });
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
-                    let holder = holder.trim().to_string();
-                    let can_tell = Path::new("/proc/self").exists();
-                    let gone = can_tell
-                        && holder.parse::<u32>().is_ok()
-                        && !Path::new(&format!("/proc/{holder}")).exists();
-                    if !gone {
-                        return Err(LearnError::Folder {
-                            path: dir.to_path_buf(),
-                            reason: format!(
-                                "another tmppi process (pid {holder}) is writing this folder; \
-                                 wait for it to finish, or remove `{}` if it is gone",
-                                path.display()
-                            ),
-                        });
-                    }
-                    // The holder was killed: its lock is stale. Take it over by moving it
-                    // to a name of our own (a rename succeeds for one process only), and
-                    // check that what moved is still the dead holder's lock: if another
-                    // process renewed it meanwhile, put it back and report it busy.
-                    let moved = temporary_path(&path);
-                    if std::fs::rename(&path, &moved).is_ok() {
-                        let content = std::fs::read_to_string(&moved).unwrap_or_default();
-                        if content.trim() != holder {
-                            let _ = std::fs::rename(&moved, &path);
-                            continue;
-                        }
-                        let _ = std::fs::remove_file(&moved);
-                    }
-                }
-                Err(e) => return Err(LearnError::io(&path, e)),
-            }
+        if path.is_dir() {
+            // A folder in the lock file's place: an empty one is taken away.
+            std::fs::remove_dir(&path).map_err(|e| LearnError::Folder {
+                path: dir.to_path_buf(),
+                reason: format!(
+                    "`{}` is a folder, not a lock file, and cannot be removed ({e}); remove it",
+                    path.display()
+                ),
+            })?;
         }
-        Err(LearnError::Folder {
-            path: dir.to_path_buf(),
-            reason: format!("could not take `{}`", path.display()),
-        })
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| LearnError::io(&path, e))?;
+        // A writer killed a moment ago may still be tearing down (its lock goes with its
+        // last thread): give it a little while before calling the folder busy.
+        let patience = std::time::Instant::now() + std::time::Duration::from_millis(1500);
+        let mut locked = file.try_lock();
+        while matches!(locked, Err(std::fs::TryLockError::WouldBlock))
+            && std::time::Instant::now() < patience
+        {
+            std::thread::sleep(std::time::Duration::from_millis(25));
+            locked = file.try_lock();
+        }
+        match locked {
+            Ok(()) => {
+                let pid = std::process::id().to_string();
+                file.set_len(0)
+                    .and_then(|()| file.write_all(pid.as_bytes()))
+                    .map_err(|e| LearnError::io(&path, e))?;
+                Ok(Self { _file: file })
+            }
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut holder = String::new();
+                let _ = std::io::Read::read_to_string(
+                    &mut std::io::Read::take(&mut file, 32),
+                    &mut holder,
+                );
+                let holder = holder.trim();
+                let who = if !holder.is_empty() && holder.bytes().all(|b| b.is_ascii_digit()) {
+                    format!("another tmppi process (pid {holder})")
+                } else {
+                    "another tmppi process".to_string()
+                };
+                Err(LearnError::Folder {
+                    path: dir.to_path_buf(),
+                    reason: format!("{who} is writing this folder; wait for it to finish"),
+                })
+            }
+            Err(std::fs::TryLockError::Error(e)) => Err(LearnError::io(&path, e)),
+        }
     }
 }
 
-impl Drop for FolderLock {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
+/// Reads `path` whole if it holds at most `cap` bytes; a larger file (or an endless one
+/// such as `/dev/zero`) is an error naming it, read no further than the cap.
+pub fn read_capped(path: &Path, cap: u64) -> Result<Vec<u8>, LearnError> {
+    use std::io::Read;
+    let file = std::fs::File::open(path).map_err(|e| LearnError::io(path, e))?;
+    let mut bytes = Vec::new();
+    file.take(cap + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| LearnError::io(path, e))?;
+    if bytes.len() as u64 > cap {
+        return Err(LearnError::Corrupt {
+            path: path.to_path_buf(),
+            reason: format!("is larger than {cap} bytes, more than such a file can hold"),
+        });
     }
+    Ok(bytes)
+}
+
+/// Reads `path` as UTF-8 text of at most `cap` bytes ([`read_capped`]).
+pub fn read_text_capped(path: &Path, cap: u64) -> Result<String, LearnError> {
+    String::from_utf8(read_capped(path, cap)?).map_err(|_| LearnError::Corrupt {
+        path: path.to_path_buf(),
+        reason: "is not UTF-8 text".into(),
+    })
+}
+
+/// The record a finished output folder ends with: what was asked for, and the SHA-256
+/// of every file the command wrote. Written last, so a folder without it is unfinished;
+/// read back, every file it lists must still have its checksum.
+pub const FINISHED: &str = "finished.json";
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Finished {
+    request: serde_json::Value,
+    files: std::collections::BTreeMap<String, String>,
+}
+
+/// Where an output folder stands against a request.
+#[derive(Debug, PartialEq)]
+pub enum FolderState {
+    /// No [`FINISHED`] record: new, or a killed run's (written again from the start).
+    Unfinished,
+    /// Finished for this request, every file verified.
+    Done,
+}
+
+/// Reads `dir`'s [`FINISHED`] record: [`FolderState::Done`] if it was made for
+/// `request` and every file it lists is intact; an error naming the file that changed,
+/// or the first setting that differs (a finished folder is never rewritten).
+pub fn finished_state(dir: &Path, request: &serde_json::Value) -> Result<FolderState, LearnError> {
+    if !dir.join(FINISHED).exists() {
+        return Ok(FolderState::Unfinished);
+    }
+    let record = verify_finished_files(dir)?;
+    if let Some((field, on_disk, requested)) = crate::first_difference(&record, request) {
+        return Err(LearnError::Folder {
+            path: dir.to_path_buf(),
+            reason: format!(
+                "holds a finished result made with `{field}` = {on_disk}, but {requested} was \
+                 asked for; a finished folder is never rewritten: choose another output folder \
+                 (or remove this one)"
+            ),
+        });
+    }
+    Ok(FolderState::Done)
+}
+
+/// Reads `dir`'s [`FINISHED`] record and checks every file it lists against its
+/// checksum; returns the request it records.
+pub fn verify_finished_files(dir: &Path) -> Result<serde_json::Value, LearnError> {
+    let path = dir.join(FINISHED);
+    let text = read_capped(&path, 1 << 20)?;
+    let record: Finished = serde_json::from_slice(&text).map_err(|e| LearnError::Parse {
+        source_name: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    for (name, sha256) in &record.files {
+        if name.contains('/') || name.contains('\\') || name.starts_with('.') {
+            return Err(LearnError::Corrupt {
+                path,
+                reason: format!("lists `{name}`, which is not a file of this folder"),
+            });
+        }
+        read_verified(&dir.join(name), sha256)?;
+    }
+    Ok(record.request)
+}
+
+/// Marks `dir` unfinished (removes its [`FINISHED`] record) before it is written again.
+pub fn mark_unfinished(dir: &Path) -> Result<(), LearnError> {
+    let path = dir.join(FINISHED);
+    match std::fs::remove_file(&path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(LearnError::io(&path, e)),
+        _ => Ok(()),
+    }
+}
+
+/// Writes `dir`'s [`FINISHED`] record for `request`, with the checksum of each of
+/// `files` (names inside `dir`) as they are now.
+pub fn mark_finished(
+    dir: &Path,
+    request: &serde_json::Value,
+    files: &[String],
+) -> Result<(), LearnError> {
+    let files = files
+        .iter()
+        .map(|name| Ok((name.clone(), sha256_of_file(&dir.join(name))?)))
+        .collect::<Result<_, LearnError>>()?;
+    write_json(
+        &dir.join(FINISHED),
+        &Finished {
+            request: request.clone(),
+            files,
+        },
+    )
 }
 
 /// The SHA-256 of `bytes`, as 64 lowercase hex digits.
@@ -281,8 +531,10 @@ mod tests {
         let root = std::env::temp_dir().join(format!("tmppi-claim-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         let model = root.join("model");
-        claim_folder(&model, FolderKind::Model).unwrap();
-        claim_folder(&model, FolderKind::Model).unwrap();
+        let claim = claim_folder(&model, FolderKind::Model).unwrap();
+        std::fs::write(model.join("config.json"), "{}").unwrap();
+        drop(claim);
+        drop(claim_folder(&model, FolderKind::Model).unwrap());
         let err = claim_folder(&model, FolderKind::Run)
             .unwrap_err()
             .to_string();
@@ -293,7 +545,9 @@ mod tests {
         // An existing folder with files but no marker is refused; an empty one is taken.
         let other = root.join("other");
         std::fs::create_dir_all(&other).unwrap();
-        claim_folder(&other, FolderKind::Dataset).unwrap();
+        let claim = claim_folder(&other, FolderKind::Dataset).unwrap();
+        std::fs::write(other.join("manifest.json"), "{}").unwrap();
+        drop(claim);
         let stray = root.join("stray");
         std::fs::create_dir_all(&stray).unwrap();
         std::fs::write(stray.join("notes.txt"), "mine").unwrap();
@@ -309,23 +563,136 @@ mod tests {
     }
 
     #[test]
-    fn one_writer_at_a_time_and_stale_locks_are_taken_over() {
+    fn a_failed_command_leaves_the_folder_as_it_found_it() {
+        let root = std::env::temp_dir().join(format!("tmppi-unclaim-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        // A new folder claimed and nothing written: gone again.
+        let new = root.join("new");
+        drop(claim_folder(&new, FolderKind::Evaluation).unwrap());
+        assert!(!new.exists());
+        // An empty folder that existed: still there, still empty of our marker.
+        let empty = root.join("empty");
+        std::fs::create_dir_all(&empty).unwrap();
+        drop(claim_folder(&empty, FolderKind::Evaluation).unwrap());
+        assert!(empty.exists() && !empty.join(FOLDER_MARKER).exists());
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn a_run_set_keeps_its_episode_folders() {
+        let root = std::env::temp_dir().join(format!("tmppi-set-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let set = root.join("set");
+        let claim = claim_folder(&set, FolderKind::RunSet).unwrap();
+        let episode = claim_episode_folder(&set.join("seed-0")).unwrap();
+        std::fs::write(set.join("seed-0/summary.json"), "{}").unwrap();
+        drop(episode);
+        drop(claim);
+        let err = claim_folder(&set.join("seed-0"), FolderKind::Run)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("inside") && err.contains("run-set folder"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn one_writer_at_a_time_and_what_a_lock_file_holds_never_blocks() {
         let dir = std::env::temp_dir().join(format!("tmppi-lock-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let lock = FolderLock::acquire(&dir).unwrap();
         let err = FolderLock::acquire(&dir).unwrap_err().to_string();
         assert!(
-            err.contains("another tmppi process") && err.contains(".lock"),
+            err.contains(&format!(
+                "another tmppi process (pid {})",
+                std::process::id()
+            )),
             "{err}"
         );
         drop(lock);
-        assert!(!dir.join(LOCK).exists());
-        if Path::new("/proc/self").exists() {
-            // A lock of a process that no longer runs (pid 2³¹ − 2 never does).
-            std::fs::write(dir.join(LOCK), "2147483646").unwrap();
-            let again = FolderLock::acquire(&dir).unwrap();
-            drop(again);
+        // Released with the file: the file itself may stay, whatever it holds.
+        for content in ["1", "hello world", "", "2147483646"] {
+            std::fs::write(dir.join(LOCK), content).unwrap();
+            drop(FolderLock::acquire(&dir).unwrap());
+        }
+        std::fs::remove_file(dir.join(LOCK)).unwrap();
+        std::fs::create_dir(dir.join(LOCK)).unwrap();
+        drop(FolderLock::acquire(&dir).unwrap());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn stray_temporaries_of_dead_writers_go_on_the_next_claim() {
+        let dir = std::env::temp_dir().join(format!("tmppi-stray-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let claim = claim_folder(&dir, FolderKind::Dataset).unwrap();
+        let stray = [
+            temporary_path(&dir.join("shard-00000.safetensors")),
+            temporary_picture_path(&dir.join("picture"), "png"),
+        ];
+        for path in &stray {
+            std::fs::write(path, "half").unwrap();
+        }
+        std::fs::write(dir.join("notes.tmp"), "mine").unwrap();
+        drop(claim);
+        drop(claim_folder(&dir, FolderKind::Dataset).unwrap());
+        for path in &stray {
+            assert!(!path.exists(), "{}", path.display());
+        }
+        assert!(dir.join("notes.tmp").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn finished_folders_are_verified_and_never_taken_for_another_request() {
+        let dir = std::env::temp_dir().join(format!("tmppi-finished-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let request = serde_json::json!({"episodes": 2});
+        assert_eq!(
+            finished_state(&dir, &request).unwrap(),
+            FolderState::Unfinished
+        );
+        std::fs::write(dir.join("report.md"), "# report").unwrap();
+        mark_finished(&dir, &request, &["report.md".into()]).unwrap();
+        assert_eq!(finished_state(&dir, &request).unwrap(), FolderState::Done);
+        let err = finished_state(&dir, &serde_json::json!({"episodes": 3}))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("`episodes` = 2") && err.contains("never rewritten"),
+            "{err}"
+        );
+        std::fs::write(dir.join("report.md"), "# edited").unwrap();
+        let err = finished_state(&dir, &request).unwrap_err().to_string();
+        assert!(
+            err.contains("report.md") && err.contains("SHA-256"),
+            "{err}"
+        );
+        mark_unfinished(&dir).unwrap();
+        assert_eq!(
+            finished_state(&dir, &request).unwrap(),
+            FolderState::Unfinished
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn capped_reads_stop_at_the_cap() {
+        let dir = std::env::temp_dir().join(format!("tmppi-cap-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("small"), "abc").unwrap();
+        assert_eq!(read_capped(&dir.join("small"), 3).unwrap(), b"abc");
+        let err = read_capped(&dir.join("small"), 2).unwrap_err().to_string();
+        assert!(
+            err.contains("small") && err.contains("larger than 2 bytes"),
+            "{err}"
+        );
+        if Path::new("/dev/zero").exists() {
+            assert!(read_capped(Path::new("/dev/zero"), 1 << 20).is_err());
         }
         std::fs::remove_dir_all(&dir).unwrap();
     }

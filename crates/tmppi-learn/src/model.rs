@@ -90,9 +90,14 @@ impl TransformerConfig {
             && need > have as f64
         {
             return bad(
-                "d_model",
+                "d_model / feed_forward / encoder_layers / decoder_layers",
                 format!(
-                    "the model has {:.3e} parameters, {:.1} GiB to train; the machine has {:.1} GiB available",
+                    "d_model = {}, feed_forward = {}, encoder_layers = {} and decoder_layers = {} \
+                     make {:.3e} parameters, {:.1} GiB to train; the machine has {:.1} GiB available",
+                    self.d_model,
+                    self.feed_forward,
+                    self.encoder_layers,
+                    self.decoder_layers,
                     self.parameters() as f64,
                     need / f64::from(1u32 << 30),
                     have as f64 / f64::from(1u32 << 30)

@@ -100,15 +100,90 @@ fn no_teacher() -> LearnError {
 /// An experiment profile: settings per task, each under the task's registry name
 /// (`[nav2d.collect]`, …). A task a profile leaves out cannot be run with it (nothing
 /// falls back to another task's or built-in values); a name that is not a registered
-/// task is an error.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// task is an error. It is read straight from the TOML document (no buffering), so an
+/// error points at its line and column.
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Profile {
-    /// The profile's name.
-    #[serde(default)]
+    /// The profile's name (a file's stem when the file gives none).
     pub name: String,
     /// The settings of each task it defines, by task name.
     #[serde(flatten)]
     pub tasks: std::collections::BTreeMap<String, TaskProfile>,
+}
+
+impl<'de> Deserialize<'de> for Profile {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Sections;
+        impl<'de> serde::de::Visitor<'de> for Sections {
+            type Value = Profile;
+
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a profile: an optional `name` and a section per task")
+            }
+
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<Profile, A::Error> {
+                use serde::de::Error;
+                let mut profile = Profile {
+                    name: String::new(),
+                    tasks: Default::default(),
+                };
+                while let Some(key) = map.next_key::<String>()? {
+                    if key == "name" {
+                        profile.name = map.next_value()?;
+                        continue;
+                    }
+                    key.parse::<TaskKind>().map_err(A::Error::custom)?;
+                    let task: TaskProfile = map.next_value()?;
+                    if profile.tasks.insert(key.clone(), task).is_some() {
+                        return Err(A::Error::custom(format!("`{key}` is defined twice")));
+                    }
+                }
+                Ok(profile)
+            }
+        }
+        deserializer.deserialize_map(Sections)
+    }
+}
+
+/// The most bytes a profile file may hold.
+pub const MAX_PROFILE_BYTES: u64 = 1 << 20;
+
+/// The line (1-based) of `key` in the section `[section]` of a TOML text, if it is
+/// written there as `key = …`.
+fn line_of(text: &str, section: &str, key: &str) -> Option<usize> {
+    let header = format!("[{section}]");
+    let mut inside = false;
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.starts_with('[') {
+            inside = line == header;
+        } else if inside
+            && line
+                .strip_prefix(key)
+                .is_some_and(|rest| rest.trim_start().starts_with('='))
+        {
+            return Some(i + 1);
+        }
+    }
+    None
+}
+
+/// A setting's error in the section `prefix` of a profile: the field named in full
+/// (`nav2d.collect.maps`), with the file and, where it is written, the line.
+fn in_profile(source: &str, text: &str, prefix: &str, e: LearnError) -> LearnError {
+    let LearnError::InvalidConfig { field, reason } = e else {
+        return e;
+    };
+    let field = format!("{prefix}{field}");
+    let (section, key) = field.rsplit_once('.').unwrap_or(("", &field));
+    let at = line_of(text, section, key).map_or(String::new(), |l| format!(", line {l}"));
+    LearnError::Parse {
+        source_name: source.into(),
+        message: format!("section `[{section}]`{at}: invalid `{key}`: {reason}"),
+    }
 }
 
 /// The built-in profiles, by name.
@@ -133,8 +208,15 @@ impl Profile {
                 ),
             });
         }
-        let text = std::fs::read_to_string(path).map_err(|e| LearnError::io(path, e))?;
-        Self::parse(&text, &path.display().to_string())
+        let text = crate::files::read_text_capped(path, MAX_PROFILE_BYTES)?;
+        let mut profile = Self::parse(&text, &path.display().to_string())?;
+        if profile.name.is_empty() {
+            // The output folders are named after the profile.
+            profile.name = path
+                .file_stem()
+                .map_or("profile".into(), |s| s.to_string_lossy().into_owned());
+        }
+        Ok(profile)
     }
 
     /// Parses and validates a profile; `source` names it in errors.
@@ -152,44 +234,58 @@ impl Profile {
             });
         }
         for (name, task) in &profile.tasks {
-            name.parse::<TaskKind>().map_err(|e| LearnError::Parse {
-                source_name: source.into(),
-                message: e.to_string(),
-            })?;
-            task.collect.validate()?;
-            task.train.validate()?;
-            task.eval.validate()?;
+            let section = |prefix: &str, result: Result<(), LearnError>| {
+                result.map_err(|e| in_profile(source, text, &format!("{name}.{prefix}"), e))
+            };
+            section("", task.collect.validate())?;
+            section("", task.train.validate())?;
+            section("", task.eval.validate())?;
             if task.collect.teacher.is_some() {
-                return Err(LearnError::InvalidConfig {
-                    field: format!("{name}.collect.teacher"),
-                    reason: "the study's collection has no teacher; the teacher's dataset is \
+                return Err(in_profile(
+                    source,
+                    text,
+                    "",
+                    LearnError::InvalidConfig {
+                        field: format!("{name}.collect.teacher"),
+                        reason: "the study's collection has no teacher; the teacher's dataset is \
                              `[TASK.teacher.collect]` with `[TASK.teacher.collect.teacher]`"
-                        .into(),
-                });
+                            .into(),
+                    },
+                ));
             }
             if let Some(t) = &task.teacher {
-                t.collect.validate()?;
-                t.train.validate()?;
+                section("teacher.", t.collect.validate())?;
+                section("teacher.", t.train.validate())?;
                 if let Some(d) = &t.dagger {
                     let maps = (d.rounds + 1).saturating_mul(t.collect.maps);
                     if d.rounds == 0 || d.samples == 0 || maps > crate::dataset::MAX_TRAINING_MAPS {
-                        return Err(LearnError::InvalidConfig {
-                            field: format!("{name}.teacher.dagger"),
-                            reason: format!(
-                                "rounds and samples must be at least 1, and the rounds' maps \
+                        return Err(in_profile(
+                            source,
+                            text,
+                            "",
+                            LearnError::InvalidConfig {
+                                field: format!("{name}.teacher.dagger"),
+                                reason: format!(
+                                    "rounds and samples must be at least 1, and the rounds' maps \
                                  ((rounds + 1) × maps = {maps}) at most {}",
-                                crate::dataset::MAX_TRAINING_MAPS
-                            ),
-                        });
+                                    crate::dataset::MAX_TRAINING_MAPS
+                                ),
+                            },
+                        ));
                     }
                 }
                 if t.collect.teacher.is_none() {
-                    return Err(LearnError::InvalidConfig {
-                        field: format!("{name}.teacher.collect.teacher"),
-                        reason: "is required: the teacher's samples, iterations, temperature \
+                    return Err(in_profile(
+                        source,
+                        text,
+                        "",
+                        LearnError::InvalidConfig {
+                            field: format!("{name}.teacher.collect.teacher"),
+                            reason: "is required: the teacher's samples, iterations, temperature \
                                  and repeat_every"
-                            .into(),
-                    });
+                                .into(),
+                        },
+                    ));
                 }
             }
         }
@@ -293,8 +389,11 @@ mod tests {
         // A value out of range names its field.
         let quick = include_str!("../../../experiments/quick.toml");
         let zero = quick.replacen("maps = 40", "maps = 0", 1);
-        let err = Profile::parse(&zero, "mine.toml").unwrap_err();
-        assert!(err.to_string().contains("collect.maps"), "{err}");
+        let err = Profile::parse(&zero, "mine.toml").unwrap_err().to_string();
+        assert!(
+            err.contains("mine.toml: section `[nav2d.collect]`, line 5: invalid `maps`"),
+            "{err}"
+        );
         // A partial section, an empty profile and a missing task are errors, never
         // another task's or built-in values.
         let partial = quick.replacen("samples = 300\n", "", 1);
@@ -327,5 +426,71 @@ mod tests {
             err.to_string().contains("mine.toml") && err.to_string().contains("mapz"),
             "{err}"
         );
+    }
+
+    /// The line and column toml reports, as `line L, column C`.
+    fn position(err: &str) -> Option<(usize, usize)> {
+        let at = err.split("line ").nth(1)?;
+        let (line, rest) = at.split_once(", column ")?;
+        let column: String = rest.chars().take_while(char::is_ascii_digit).collect();
+        Some((line.trim().parse().ok()?, column.parse().ok()?))
+    }
+
+    #[test]
+    fn profile_errors_point_at_the_file_section_and_line() {
+        let quick = include_str!("../../../experiments/quick.toml");
+        // Line 6 of quick.toml is `samples = 300` in [nav2d.collect].
+        assert_eq!(quick.lines().nth(5), Some("samples = 300"));
+        for (edit, says) in [
+            ("samples = 300\nmapz = 3", "mapz"),
+            ("samples = \"many\"", "invalid type"),
+            ("samples = -5", "samples"),
+            ("samples = 300\ntemperature = 1.0", "temperature"),
+        ] {
+            let text = quick.replacen("samples = 300", edit, 1);
+            let err = Profile::parse(&text, "mine.toml").unwrap_err().to_string();
+            assert!(err.contains("mine.toml") && err.contains(says), "{err}");
+            let (line, _) = position(&err).unwrap_or_else(|| panic!("no position: {err}"));
+            assert!((6..=7).contains(&line), "{edit}: {err}");
+        }
+        // A bad value of the other task's section names the file, the section and line.
+        let racing_line = quick.find("[racing.collect]").unwrap();
+        let mut text = quick.to_string();
+        let maps = racing_line + quick[racing_line..].find("maps = ").unwrap();
+        text.replace_range(maps..maps + "maps = 30".len(), "maps = 0");
+        let err = Profile::parse(&text, "mine.toml").unwrap_err().to_string();
+        let line = text[..maps].lines().count() + 1;
+        assert!(
+            err.contains(&format!(
+                "mine.toml: section `[racing.collect]`, line {line}"
+            )),
+            "{err}"
+        );
+        // The teacher's sections are named in full.
+        let text = quick.replacen("iterations = ", "iterations = 0 #", 1);
+        let err = Profile::parse(&text, "mine.toml").unwrap_err().to_string();
+        assert!(
+            err.contains("[nav2d.teacher.collect.teacher]") && err.contains("`iterations`"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn profile_files_are_capped_and_named() {
+        if Path::new("/dev/zero").exists() {
+            let err = Profile::resolve("/dev/zero").unwrap_err().to_string();
+            assert!(
+                err.contains("/dev/zero") && err.contains("larger than"),
+                "{err}"
+            );
+        }
+        let dir = std::env::temp_dir().join(format!("tmppi-profile-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("mine.toml");
+        let quick = include_str!("../../../experiments/quick.toml");
+        std::fs::write(&path, quick.replacen("name = \"quick\"", "", 1)).unwrap();
+        let profile = Profile::resolve(path.to_str().unwrap()).unwrap();
+        assert_eq!(profile.name, "mine");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -19,13 +19,12 @@ use tmppi_envs::episode::FeatureLayout;
 use crate::LearnError;
 use crate::dataset::{Dataset, NORMALISERS, Normalisers, VALIDATION_SHARE};
 use crate::files::{
-    FolderKind, FolderLock, claim_folder, read_verified, rename_durably, sha256_of_file,
-    temporary_path, write_atomic, write_json,
+    FolderKind, claim_folder, read_verified, sha256_hex, sha256_of_file, write_atomic, write_json,
 };
 use crate::model::{Transformer, TransformerConfig, huber_loss, shift_right};
 
 /// Version of the model folder's format.
-pub const MODEL_FORMAT_VERSION: u32 = 3;
+pub const MODEL_FORMAT_VERSION: u32 = 4;
 /// The best weights.
 pub const WEIGHTS: &str = "model.safetensors";
 /// The model's config and results.
@@ -172,6 +171,31 @@ impl TrainSettings {
     }
 }
 
+/// Whose plans a model was trained to predict: its role in an evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Labels {
+    /// The collecting MPPI's own plans, as in the study (TransformerMPPI).
+    Study,
+    /// A strong offline teacher's plans (`collect --teacher`; Teacher-TMPPI).
+    Teacher,
+}
+
+impl Labels {
+    /// The labels of a dataset with or without a teacher.
+    pub fn of_dataset(teacher: bool) -> Self {
+        if teacher { Self::Teacher } else { Self::Study }
+    }
+
+    /// What they are, in words.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Labels::Study => "the study's labels (the collecting MPPI's own plans)",
+            Labels::Teacher => "the teacher's labels (a `collect --teacher` dataset)",
+        }
+    }
+}
+
 /// What `config.json` of a model folder holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -180,6 +204,8 @@ pub struct ModelCard {
     pub format_version: u32,
     /// The task it was trained for.
     pub task: String,
+    /// Whose plans it was trained on.
+    pub labels: Labels,
     /// Sizes and dimensions.
     pub model: TransformerConfig,
     /// How it was trained.
@@ -208,8 +234,8 @@ pub struct ModelCard {
     pub epochs_run: usize,
     /// Mean seconds per epoch.
     pub seconds_per_epoch: f64,
-    /// The SHA-256 of each file of the model (the weights, the normalisers), checked
-    /// when it is loaded.
+    /// The SHA-256 of each file of the model (the weights, the normalisers, the
+    /// history), checked when it is loaded.
     pub files: BTreeMap<String, String>,
 }
 
@@ -242,6 +268,9 @@ struct TrainState {
     /// The checkpoint this state belongs to (none before the first epoch) and its
     /// SHA-256.
     checkpoint: Option<(String, String)>,
+    /// The SHA-256 of the best weights written so far.
+    #[serde(default)]
+    best_weights: Option<String>,
 }
 
 /// Adam (β = 0.9, 0.999, ε = 1e-8) whose moments can be saved and restored.
@@ -337,12 +366,21 @@ impl Adam {
 pub(crate) fn candle(path: &Path, e: candle_core::Error) -> LearnError {
     LearnError::Corrupt {
         path: path.to_path_buf(),
-        reason: e.to_string(),
+        reason: candle_message(e),
     }
 }
 
 fn compute(e: candle_core::Error) -> LearnError {
-    LearnError::Compute(e.to_string())
+    LearnError::Compute(candle_message(e))
+}
+
+/// What a candle error says, without the backtrace candle attaches to it when
+/// `RUST_BACKTRACE` is set.
+pub(crate) fn candle_message(mut e: candle_core::Error) -> String {
+    while let candle_core::Error::WithBacktrace { inner, .. } = e {
+        e = *inner;
+    }
+    e.to_string()
 }
 
 /// Removes `path`; one already gone is fine.
@@ -369,14 +407,20 @@ fn remove_checkpoints_except(out: &Path, keep: Option<&str>) -> Result<(), Learn
     Ok(())
 }
 
-/// Saves named tensors to `path` atomically.
+/// Saves named tensors to `path` atomically (with the folder's default file mode);
+/// returns the SHA-256 of what was written.
 pub(crate) fn save_tensors(
     tensors: &HashMap<String, Tensor>,
     path: &Path,
-) -> Result<(), LearnError> {
-    let tmp = temporary_path(path);
-    candle_core::safetensors::save(tensors, &tmp).map_err(|e| candle(&tmp, e))?;
-    rename_durably(&tmp, path)
+) -> Result<String, LearnError> {
+    let mut named: Vec<(&String, &Tensor)> = tensors.iter().collect();
+    named.sort_by_key(|(name, _)| *name);
+    let bytes = safetensors::tensor::serialize(named, None).map_err(|e| LearnError::Corrupt {
+        path: path.to_path_buf(),
+        reason: format!("cannot serialise the tensors: {e}"),
+    })?;
+    write_atomic(path, &bytes)?;
+    Ok(sha256_hex(&bytes))
 }
 
 /// Sets every weight from a seeded stream, as PyTorch initialises `nn.Linear`
@@ -475,8 +519,10 @@ fn mean_baseline(train: &Split, validation: &Split, delta: f32) -> candle_core::
     Ok(huber_loss(&prediction, &validation.tgt, delta)?.to_scalar::<f32>()? as f64)
 }
 
+const HISTORY_HEADER: &str = "epoch,train_loss,validation_loss,seconds";
+
 fn write_history(out: &Path, history: &[EpochReport]) -> Result<(), LearnError> {
-    let mut csv = String::from("epoch,train_loss,validation_loss,seconds\n");
+    let mut csv = format!("{HISTORY_HEADER}\n");
     for r in history {
         csv.push_str(&format!(
             "{},{},{},{:.3}\n",
@@ -486,6 +532,46 @@ fn write_history(out: &Path, history: &[EpochReport]) -> Result<(), LearnError> 
     write_atomic(&out.join(HISTORY_CSV), csv.as_bytes())
 }
 
+/// Reads `history.csv` back (already verified against its checksum).
+fn parse_history(bytes: &[u8], path: &Path) -> Result<Vec<EpochReport>, LearnError> {
+    let corrupt = |reason: String| LearnError::Corrupt {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let text = std::str::from_utf8(bytes).map_err(|_| corrupt("is not UTF-8 text".into()))?;
+    let mut lines = text.lines();
+    if lines.next() != Some(HISTORY_HEADER) {
+        return Err(corrupt(format!("does not start with `{HISTORY_HEADER}`")));
+    }
+    lines
+        .enumerate()
+        .map(|(i, line)| {
+            let bad = || corrupt(format!("line {} is not four numbers: `{line}`", i + 2));
+            let cells: Vec<&str> = line.split(',').collect();
+            let [epoch, train, validation, seconds] = cells[..] else {
+                return Err(bad());
+            };
+            Ok(EpochReport {
+                epoch: epoch.parse().map_err(|_| bad())?,
+                train_loss: train.parse().map_err(|_| bad())?,
+                validation_loss: validation.parse().map_err(|_| bad())?,
+                seconds: seconds.parse().map_err(|_| bad())?,
+            })
+        })
+        .collect()
+}
+
+/// How a training call ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrainRun {
+    /// Trained from the first epoch.
+    Fresh,
+    /// Resumed from a killed run's checkpoint.
+    Resumed,
+    /// The folder already held this model, finished: verified, nothing written.
+    AlreadyDone,
+}
+
 /// The result of a training run.
 #[derive(Debug, Clone)]
 pub struct TrainOutcome {
@@ -493,8 +579,8 @@ pub struct TrainOutcome {
     pub card: ModelCard,
     /// Every epoch's losses.
     pub history: Vec<EpochReport>,
-    /// Whether this call resumed from a checkpoint.
-    pub resumed: bool,
+    /// Whether this call trained, resumed, or found the model finished.
+    pub run: TrainRun,
 }
 
 /// The training state of an interrupted run in `out`, if there is one, with Adam (and
@@ -586,8 +672,8 @@ fn shuffled(n: usize, rng: &mut Stream) -> Vec<u32> {
     order
 }
 
-/// Saves the current weights of `varmap` to `path`.
-fn save_weights(varmap: &VarMap, path: &Path) -> Result<(), LearnError> {
+/// Saves the current weights of `varmap` to `path`; returns their SHA-256.
+fn save_weights(varmap: &VarMap, path: &Path) -> Result<String, LearnError> {
     let tensors = varmap
         .data()
         .lock()
@@ -610,15 +696,30 @@ fn write_card(
     normalisers: &Normalisers,
     out: &Path,
 ) -> Result<ModelCard, LearnError> {
-    normalisers.save(&out.join(NORMALISERS))?;
-    let mut files = BTreeMap::new();
-    for name in [WEIGHTS, NORMALISERS] {
-        files.insert(name.to_string(), sha256_of_file(&out.join(name))?);
-    }
+    let weights = state
+        .best_weights
+        .clone()
+        .ok_or_else(|| LearnError::Corrupt {
+            path: out.join(STATE),
+            reason: "records no checksum of the best weights: train into a new folder".into(),
+        })?;
+    let mut files = BTreeMap::from([
+        (WEIGHTS.to_string(), weights),
+        (
+            NORMALISERS.to_string(),
+            normalisers.save(&out.join(NORMALISERS))?,
+        ),
+    ]);
+    write_history(out, &state.history)?;
+    files.insert(
+        HISTORY_CSV.to_string(),
+        sha256_of_file(&out.join(HISTORY_CSV))?,
+    );
     let m = &data.manifest;
     let card = ModelCard {
         format_version: MODEL_FORMAT_VERSION,
         task: m.task.clone(),
+        labels: Labels::of_dataset(m.teacher.is_some()),
         model: config,
         training: settings.clone(),
         dataset: data.dir.display().to_string(),
@@ -653,9 +754,6 @@ pub fn train_with_hook(
     let m = &data.manifest;
     let config = settings.model(m.feature_dim, m.history, m.horizon, m.control_dim);
     config.validate()?;
-    claim_folder(out, FolderKind::Model)?;
-    let _lock = FolderLock::acquire(out)?;
-    let normalisers = Normalisers::load(&data.dir.join(NORMALISERS), m.feature_dim, m.control_dim)?;
     let (train_rows, validation_rows) = data.split(VALIDATION_SHARE);
     if train_rows.is_empty() || validation_rows.is_empty() {
         return Err(LearnError::InvalidConfig {
@@ -663,19 +761,24 @@ pub fn train_with_hook(
             reason: "training needs examples on both sides of the split (at least two maps)".into(),
         });
     }
+    let examples = [train_rows.len(), validation_rows.len()];
+    let _claim = claim_folder(out, FolderKind::Model)?;
+    if out.join(CONFIG).exists() {
+        return finished_model(out, data, settings, &config, examples);
+    }
+    let normalisers = data.normalisers.clone();
     let train_split = normalised_split(data, &train_rows, &normalisers).map_err(compute)?;
     let validation_split =
         normalised_split(data, &validation_rows, &normalisers).map_err(compute)?;
     let baseline =
         mean_baseline(&train_split, &validation_split, settings.huber_delta).map_err(compute)?;
 
-    let mut varmap = VarMap::new();
+    let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
     let model = Transformer::new(&config, vb).map_err(compute)?;
     initialise(&varmap, settings.seed).map_err(compute)?;
     let mut adam = Adam::new(&varmap, settings.learning_rate).map_err(compute)?;
 
-    let examples = [train_rows.len(), validation_rows.len()];
     let mut state = TrainState {
         model: config.clone(),
         training: settings.clone(),
@@ -687,14 +790,15 @@ pub fn train_with_hook(
         rng: settings.seed,
         finished: false,
         checkpoint: None,
+        best_weights: None,
     };
     let state_path = out.join(STATE);
-    let resumed = match load_state(&state_path, out, &config, settings, examples, &mut adam)? {
+    let run = match load_state(&state_path, out, &config, settings, examples, &mut adam)? {
         Some(old) => {
             state = old;
-            true
+            TrainRun::Resumed
         }
-        None => false,
+        None => TrainRun::Fresh,
     };
     // A run killed between writing a checkpoint and the state that names it leaves a
     // checkpoint no state names: removed (the epoch runs again and rewrites it).
@@ -741,7 +845,7 @@ pub fn train_with_hook(
         if validation_loss < state.best_validation_loss {
             state.best_validation_loss = validation_loss;
             state.best_epoch = epoch;
-            save_weights(&varmap, &out.join(WEIGHTS))?;
+            state.best_weights = Some(save_weights(&varmap, &out.join(WEIGHTS))?);
             after_write(epoch, WritePoint::BestWeights);
         }
         state.history.push(report);
@@ -750,8 +854,7 @@ pub fn train_with_hook(
         state.rng = rng.next_u64();
         rng = Stream::new(state.rng);
         let file = checkpoint_file(epoch);
-        save_tensors(&adam.tensors(), &out.join(&file))?;
-        let sha256 = sha256_of_file(&out.join(&file))?;
+        let sha256 = save_tensors(&adam.tensors(), &out.join(&file))?;
         after_write(epoch, WritePoint::Checkpoint);
         let previous = state.checkpoint.replace((file, sha256));
         write_json(&state_path, &state)?;
@@ -765,8 +868,20 @@ pub fn train_with_hook(
         progress(&report);
     }
 
-    // The kept weights, decoding as at run time.
-    varmap.load(out.join(WEIGHTS)).map_err(compute)?;
+    // The kept weights (as written, checked against their checksum), decoding as at
+    // run time.
+    let weights = out.join(WEIGHTS);
+    let recorded = state.best_weights.as_deref().unwrap_or_default();
+    let tensors =
+        candle_core::safetensors::load_buffer(&read_verified(&weights, recorded)?, &Device::Cpu)
+            .map_err(|e| candle(&weights, e))?;
+    for (name, var) in varmap.data().lock().expect("the var map lock").iter() {
+        let tensor = tensors.get(name).ok_or_else(|| LearnError::Corrupt {
+            path: weights.clone(),
+            reason: format!("holds no tensor `{name}`"),
+        })?;
+        var.set(tensor).map_err(|e| candle(&weights, e))?;
+    }
     let autoregressive = evaluate(
         &model,
         &validation_split,
@@ -784,11 +899,70 @@ pub fn train_with_hook(
         &normalisers,
         out,
     )?;
-    write_history(out, &state.history)?;
     Ok(TrainOutcome {
         card,
         history: state.history,
-        resumed,
+        run,
+    })
+}
+
+/// A model folder that already holds a finished model (its `config.json`): verified
+/// whole and reported done if it was trained as asked, else an error naming the first
+/// difference. A finished model is never trained over.
+fn finished_model(
+    out: &Path,
+    data: &Dataset,
+    settings: &TrainSettings,
+    config: &TransformerConfig,
+    examples: [usize; 2],
+) -> Result<TrainOutcome, LearnError> {
+    let model = TrainedModel::load(out)?;
+    let card = model.card;
+    let m = &data.manifest;
+    let made = |task: &str, labels: Labels, features, model, training, examples| {
+        serde_json::json!({ "task": task, "labels": labels, "features": features,
+            "model": model, "training": training, "examples": examples })
+    };
+    let on_disk = made(
+        &card.task,
+        card.labels,
+        card.features,
+        &card.model,
+        &card.training,
+        card.examples,
+    );
+    let asked = made(
+        &m.task,
+        Labels::of_dataset(m.teacher.is_some()),
+        m.features,
+        config,
+        settings,
+        examples,
+    );
+    let first = |(field, on_disk, requested)| LearnError::Mismatch {
+        path: out.join(CONFIG),
+        field,
+        on_disk,
+        requested,
+    };
+    // The task first: a model is never silently turned into another task's.
+    if card.task != m.task {
+        return Err(first(("task".into(), card.task, m.task.clone())));
+    }
+    if let Some(d) = crate::first_difference(&on_disk, &asked) {
+        return Err(first(d));
+    }
+    let path = out.join(HISTORY_CSV);
+    let recorded = card
+        .files
+        .get(HISTORY_CSV)
+        .map(String::as_str)
+        .unwrap_or_default();
+    let history = parse_history(&read_verified(&path, recorded)?, &path)?;
+    Ok(TrainOutcome {
+        card,
+        history,
+        run: TrainRun::AlreadyDone,
     })
 }
 
@@ -812,8 +986,7 @@ impl TrainedModel {
     /// Loads a model folder, checking every file.
     pub fn load(dir: &Path) -> Result<Self, LearnError> {
         let config_path = dir.join(CONFIG);
-        let text =
-            std::fs::read_to_string(&config_path).map_err(|e| LearnError::io(&config_path, e))?;
+        let text = crate::files::read_text_capped(&config_path, 1 << 20)?;
         crate::check_format_version(&text, &config_path, MODEL_FORMAT_VERSION, "model")?;
         let card: ModelCard = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
             source_name: config_path.display().to_string(),
@@ -828,7 +1001,25 @@ impl TrainedModel {
         };
         let weights = dir.join(WEIGHTS);
         let bytes = read_verified(&weights, recorded(WEIGHTS)?)?;
-        read_verified(&dir.join(NORMALISERS), recorded(NORMALISERS)?)?;
+        let normalisers_path = dir.join(NORMALISERS);
+        let normalisers = Normalisers::parse(
+            &read_verified(&normalisers_path, recorded(NORMALISERS)?)?,
+            &normalisers_path,
+            card.model.feature_dim,
+            card.model.control_dim,
+        )?;
+        for (name, sha256) in &card.files {
+            match name.as_str() {
+                WEIGHTS | NORMALISERS => {}
+                HISTORY_CSV => drop(read_verified(&dir.join(name), sha256)?),
+                _ => {
+                    return Err(LearnError::Corrupt {
+                        path: config_path.clone(),
+                        reason: format!("lists `{name}`, which is not a file of a model"),
+                    });
+                }
+            }
+        }
         let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
             .map_err(|e| candle(&weights, e))?;
         for (name, tensor) in &tensors {
@@ -845,11 +1036,6 @@ impl TrainedModel {
         }
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
         let transformer = Transformer::new(&card.model, vb).map_err(|e| candle(&weights, e))?;
-        let normalisers = Normalisers::load(
-            &dir.join(NORMALISERS),
-            card.model.feature_dim,
-            card.model.control_dim,
-        )?;
         Ok(Self {
             card,
             transformer,

@@ -114,13 +114,18 @@ fn a_resumed_collection_equals_an_uninterrupted_one() {
     }
 
     // The normalisers were fitted on the training split and saved beside the shards.
-    let n = Normalisers::load(&whole.join(NORMALISERS), 33, 2).unwrap();
+    let load = |dir: &Path, features: usize| {
+        let path = dir.join(NORMALISERS);
+        Normalisers::parse(&std::fs::read(&path).unwrap(), &path, features, 2)
+    };
+    let n = load(&whole, 33).unwrap();
+    assert_eq!(n, load(&parts, 33).unwrap());
+    assert_eq!(n, a.normalisers);
+    let (train, _) = a.split(VALIDATION_SHARE);
     assert_eq!(
         n,
-        Normalisers::load(&parts.join(NORMALISERS), 33, 2).unwrap()
+        Normalisers::fit(&a.manifest, &a.examples, &train).unwrap()
     );
-    let (train, _) = a.split(VALIDATION_SHARE);
-    assert_eq!(n, Normalisers::fit(&a, &train).unwrap());
     let mut plans: Vec<f32> = train
         .iter()
         .flat_map(|&i| a.examples.plans[i * 12..(i + 1) * 12].to_vec())
@@ -132,9 +137,7 @@ fn a_resumed_collection_equals_an_uninterrupted_one() {
         (mean - 0.5).abs() < 0.05,
         "normalised controls average {mean}"
     );
-    let err = Normalisers::load(&whole.join(NORMALISERS), 134, 2)
-        .unwrap_err()
-        .to_string();
+    let err = load(&whole, 134).unwrap_err().to_string();
     assert!(err.contains("134"), "{err}");
     std::fs::remove_dir_all(&whole).unwrap();
     std::fs::remove_dir_all(&parts).unwrap();
@@ -241,8 +244,22 @@ fn damaged_folders_give_clear_errors() {
         err.contains("shard-00001.safetensors") && err.contains("SHA-256"),
         "{err}"
     );
-    // `collect` takes the damaged shard off the manifest, says so, and collects it
-    // again: the folder is as an uninterrupted run left it.
+    // A finished dataset is never rewritten: `collect` names the damaged shard.
+    let err = run(&out, &request(None)).unwrap_err().to_string();
+    assert!(
+        err.contains("shard-00001.safetensors") && err.contains("never rewritten"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&shard).unwrap(), flipped);
+    // In an unfinished one, `collect` takes the damaged shard off the manifest, says
+    // so, and collects it again: the folder is as an uninterrupted run left it.
+    let path = out.join("manifest.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(
+        &path,
+        text.replace("\"complete\": true", "\"complete\": false"),
+    )
+    .unwrap();
     let notices = std::sync::Mutex::new(Vec::new());
     let repaired = collect(
         &request(None),
@@ -260,10 +277,24 @@ fn damaged_folders_give_clear_errors() {
     assert!(notices[0].contains("shard-00001.safetensors") && notices[0].contains("again"));
     assert_eq!(repaired, manifest);
     assert_eq!(std::fs::read(&shard).unwrap(), bytes);
-    // A missing listed shard is collected again too.
+    // A missing listed shard: named in a finished dataset, collected again in an
+    // unfinished one.
     std::fs::remove_file(&shard).unwrap();
+    let err = run(&out, &request(None)).unwrap_err().to_string();
+    assert!(err.contains("shard-00001.safetensors"), "{err}");
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(
+        &path,
+        text.replace("\"complete\": true", "\"complete\": false"),
+    )
+    .unwrap();
     assert_eq!(run(&out, &request(None)).unwrap(), manifest);
     assert_eq!(std::fs::read(&shard).unwrap(), bytes);
+    // Another task's request for the folder is named by its task first.
+    let mut racing = request(None);
+    racing.task = "racing".into();
+    let err = run(&out, &racing).unwrap_err().to_string();
+    assert!(err.contains("`task` is nav2d on disk but racing"), "{err}");
 
     // Manifest entries that name a file outside the folder, or leave shards out of a
     // complete manifest.

@@ -8,14 +8,11 @@ use crate::scratch;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use tmppi::{ControlBounds, MppiConfig, WarmStart};
-use tmppi_learn::dataset::{
-    Dataset, Examples, FORMAT_VERSION, Manifest, NORMALISERS, Normalisers, ShardEntry,
-    VALIDATION_SHARE, write_shard,
-};
+use tmppi_learn::dataset::{Dataset, Examples, FORMAT_VERSION, Manifest, ShardEntry, write_shard};
 use tmppi_learn::infer::FastPredictor;
 use tmppi_learn::model::{Transformer, TransformerConfig, huber_loss, shift_right};
 use tmppi_learn::train::{
-    EpochReport, TrainSettings, TrainedModel, WritePoint, train, train_with_hook,
+    EpochReport, TrainRun, TrainSettings, TrainedModel, WritePoint, train, train_with_hook,
 };
 use tmppi_learn::warm_start::{Proposal, TransformerWarmStart};
 
@@ -151,6 +148,13 @@ fn huber_loss_by_hand() {
     assert!((loss(0.0) - 1.375).abs() < 1e-6);
 }
 
+/// The `labels` of a model folder's card.
+fn whole_card_labels(dir: &Path) -> String {
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    card["labels"].as_str().unwrap().to_string()
+}
+
 /// A fixed synthetic dataset with a learnable map: 20 "maps" of 60 examples, k = 3
 /// feature vectors of F = 5, plans of H = 6 steps × m = 2 that are smooth functions of
 /// the newest feature vector.
@@ -175,7 +179,8 @@ fn tiny_dataset(dir: &Path) -> Dataset {
         map_seeds: seeds.clone(),
         maps_per_shard: 10,
         shards: Vec::new(),
-        complete: true,
+        normalisers_sha256: None,
+        complete: false,
     };
     let mut rng = tmppi::noise::Stream::new(42);
     for shard in 0..2 {
@@ -208,14 +213,8 @@ fn tiny_dataset(dir: &Path) -> Dataset {
             teacher: None,
         });
     }
-    manifest.save(dir).unwrap();
-    let data = Dataset::open(dir).unwrap();
-    let (train_rows, _) = data.split(VALIDATION_SHARE);
-    Normalisers::fit(&data, &train_rows)
-        .unwrap()
-        .save(&dir.join(NORMALISERS))
-        .unwrap();
-    data
+    Dataset::finish(dir, manifest).unwrap();
+    Dataset::open(dir).unwrap()
 }
 
 fn tiny_settings(epochs: usize) -> TrainSettings {
@@ -358,7 +357,7 @@ fn training_learns_resumes_and_round_trips() {
         }));
         assert!(killed.is_err(), "{point:?} was never reached");
         let resumed = train(&data, &tiny_settings(6), &broken, &mut |_| {}).unwrap();
-        assert!(resumed.resumed, "{point:?}");
+        assert_eq!(resumed.run, TrainRun::Resumed, "{point:?}");
         assert_eq!(losses(&resumed.history), losses(&full.history), "{point:?}");
         assert_eq!(
             std::fs::read(broken.join("model.safetensors")).unwrap(),
@@ -372,9 +371,74 @@ fn training_learns_resumes_and_round_trips() {
         .unwrap_err()
         .to_string();
     assert!(
-        err.contains("train_state.json") && err.contains("`training.epochs` is 6 on disk but 7"),
+        err.contains("config.json") && err.contains("`training.epochs` is 6 on disk but 7"),
         "{err}"
     );
+
+    // A finished model is never trained over: the same request is verified and done,
+    // another one (even with its state and checkpoints gone) is refused, damaged
+    // weights are named.
+    assert_eq!(whole_card_labels(&whole), "study");
+    for entry in std::fs::read_dir(&whole).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        if name.starts_with("checkpoint-") || name == "train_state.json" {
+            std::fs::remove_file(path).unwrap();
+        }
+    }
+    let config_before = std::fs::read(whole.join("config.json")).unwrap();
+    let again = train(&data, &tiny_settings(6), &whole, &mut |_| {}).unwrap();
+    assert_eq!(again.run, TrainRun::AlreadyDone);
+    assert_eq!(losses(&again.history), losses(&full.history));
+    let err = train(&data, &tiny_settings(9), &whole, &mut |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("config.json") && err.contains("`training.epochs` is 6 on disk but 9"),
+        "{err}"
+    );
+    let mut racing = data.clone();
+    racing.manifest.task = "racing".into();
+    let err = train(&racing, &tiny_settings(6), &whole, &mut |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("`task` is synthetic on disk but racing"),
+        "{err}"
+    );
+    let weights = whole.join("model.safetensors");
+    let good = std::fs::read(&weights).unwrap();
+    let mut bad = good.clone();
+    *bad.last_mut().unwrap() ^= 1;
+    std::fs::write(&weights, &bad).unwrap();
+    let err = train(&data, &tiny_settings(6), &whole, &mut |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("model.safetensors") && err.contains("SHA-256"),
+        "{err}"
+    );
+    std::fs::write(&weights, &good).unwrap();
+    assert_eq!(
+        std::fs::read(whole.join("config.json")).unwrap(),
+        config_before
+    );
+    let history = whole.join("history.csv");
+    let text = std::fs::read_to_string(&history).unwrap();
+    std::fs::write(&history, text.replacen('1', "7", 1)).unwrap();
+    let err = TrainedModel::load(&whole).unwrap_err().to_string();
+    assert!(
+        err.contains("history.csv") && err.contains("SHA-256"),
+        "{err}"
+    );
+    std::fs::write(&history, text).unwrap();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        // Written with the default mode (0644 under the usual umask), not 0600.
+        let mode = std::fs::metadata(&weights).unwrap().permissions().mode();
+        assert_ne!(mode & 0o044, 0, "model.safetensors has mode {mode:o}");
+    }
 
     // Damaged model folders.
     let weights = whole.join("model.safetensors");

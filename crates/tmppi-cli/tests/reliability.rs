@@ -1,0 +1,548 @@
+//! Nothing lost, nothing silently wrong (issue 20): killed runs restart at once, finished
+//! folders are verified and never rewritten, models keep their roles, and every input is
+//! checked before anything is written. Each test names the case it pins.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use common::{TINY_PROFILE as PROFILE, tmppi};
+
+fn spawn(args: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_tmppi"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("the binary starts")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    common::scratch("reliability", name)
+}
+
+fn ok(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{err}");
+    err
+}
+
+fn fails(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success(), "succeeded: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Waits until `path` exists (the spawned command got that far).
+fn wait_for(path: &Path, child: &mut Child) {
+    let start = Instant::now();
+    while !path.exists() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the command ended before {} appeared",
+            path.display()
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "{}",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The profile without its teacher's sections: the study's three stages only.
+fn study_only() -> &'static str {
+    &PROFILE[..PROFILE.find("[nav2d.teacher.collect]").unwrap()]
+}
+
+/// A study dataset and model, a teacher's model, and a finished evaluation, made once.
+struct Fixture {
+    root: PathBuf,
+    profile: PathBuf,
+    data: PathBuf,
+    model: PathBuf,
+    teacher: PathBuf,
+    eval: PathBuf,
+}
+
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let root = scratch("fixture");
+        let profile = root.join("rel.toml");
+        std::fs::write(&profile, PROFILE).unwrap();
+        let f = Fixture {
+            data: root.join("data"),
+            model: root.join("model"),
+            teacher: root.join("model-teacher"),
+            eval: root.join("eval"),
+            profile,
+            root,
+        };
+        let p = s(&f.profile);
+        let teacher_data = f.root.join("data-teacher");
+        ok(&tmppi(&[
+            "collect",
+            "--task",
+            "nav2d",
+            "--profile",
+            p,
+            "--out",
+            s(&f.data),
+        ]));
+        ok(&tmppi(&[
+            "collect",
+            "--task",
+            "nav2d",
+            "--profile",
+            p,
+            "--teacher",
+            "--out",
+            s(&teacher_data),
+        ]));
+        ok(&tmppi(&[
+            "train",
+            "--data",
+            s(&f.data),
+            "--profile",
+            p,
+            "--out",
+            s(&f.model),
+        ]));
+        ok(&tmppi(&[
+            "train",
+            "--data",
+            s(&teacher_data),
+            "--profile",
+            p,
+            "--out",
+            s(&f.teacher),
+        ]));
+        ok(&tmppi(&eval_args(&f, &f.model, Some(&f.teacher), &f.eval)));
+        f
+    })
+}
+
+/// `eval` at one episode of K = 8 without moving obstacles; the last six arguments are
+/// `--episodes 1 --samples 8 --moving 0`.
+fn eval_args<'a>(
+    f: &'a Fixture,
+    model: &'a Path,
+    teacher: Option<&'a Path>,
+    out: &'a Path,
+) -> Vec<&'a str> {
+    let mut args = vec!["eval", "--task", "nav2d", "--profile", s(&f.profile)];
+    args.extend(["--model", s(model), "--out", s(out)]);
+    if let Some(t) = teacher {
+        args.extend(["--teacher-model", s(t)]);
+    }
+    args.extend(["--episodes", "1", "--samples", "8", "--moving", "0"]);
+    args
+}
+
+/// A copy of a folder (to damage without touching the fixture).
+fn copy(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        if entry.file_type().unwrap().is_file() && entry.file_name() != ".lock" {
+            std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
+        }
+    }
+}
+
+#[test]
+fn killed_collect_train_and_reproduce_restart_at_once_while_zombies() {
+    let f = fixture();
+    let root = scratch("kill");
+    let p = s(&f.profile);
+    // collect: killed after its first shard, not reaped (a zombie), started again.
+    let data = root.join("data");
+    let args = [
+        "collect",
+        "--task",
+        "nav2d",
+        "--profile",
+        p,
+        "--maps",
+        "12",
+        "--out",
+        s(&data),
+    ];
+    let mut child = spawn(&args);
+    wait_for(&data.join("manifest.json"), &mut child);
+    child.kill().unwrap();
+    let err = ok(&tmppi(&args));
+    assert!(err.contains("6 of 6 shards"), "{err}");
+    let _ = child.wait();
+    // train: killed after its first epoch.
+    let model = root.join("model");
+    let args = [
+        "train",
+        "--data",
+        s(&f.data),
+        "--profile",
+        p,
+        "--epochs",
+        "40",
+        "--out",
+        s(&model),
+    ];
+    let mut child = spawn(&args);
+    wait_for(&model.join("train_state.json"), &mut child);
+    child.kill().unwrap();
+    ok(&tmppi(&args));
+    let _ = child.wait();
+    // reproduce: killed in its first stage; a second one meanwhile is refused by name.
+    let study = root.join("study.toml");
+    // Enough maps that the collection is still running when the second one starts.
+    let slow = study_only().replacen("maps = 3\nsamples = 16", "maps = 40\nsamples = 64", 1);
+    std::fs::write(&study, slow).unwrap();
+    let run = root.join("run");
+    let args = [
+        "reproduce",
+        "--task",
+        "nav2d",
+        "--profile",
+        s(&study),
+        "--out",
+        s(&run),
+    ];
+    let mut child = spawn(&args);
+    wait_for(&run.join("nav2d/data/manifest.json"), &mut child);
+    let err = fails(&tmppi(&args));
+    assert!(err.contains("another tmppi process (pid"), "{err}");
+    child.kill().unwrap();
+    ok(&tmppi(&args));
+    let _ = child.wait();
+    // Whatever a lock file holds, it never blocks a folder.
+    for junk in ["1", "hello world", ""] {
+        std::fs::write(data.join(".lock"), junk).unwrap();
+        ok(&tmppi(&[
+            "collect",
+            "--task",
+            "nav2d",
+            "--profile",
+            p,
+            "--maps",
+            "12",
+            "--out",
+            s(&data),
+        ]));
+    }
+}
+
+#[test]
+fn two_collects_started_together_never_call_the_folder_foreign() {
+    let f = fixture();
+    let data = scratch("together").join("data");
+    let args = [
+        "collect",
+        "--task",
+        "nav2d",
+        "--profile",
+        s(&f.profile),
+        "--out",
+        s(&data),
+    ];
+    let (a, b) = std::thread::scope(|scope| {
+        let a = scope.spawn(|| tmppi(&args));
+        let b = scope.spawn(|| tmppi(&args));
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    for o in [&a, &b] {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            o.status.success() || err.contains("another tmppi process"),
+            "{err}"
+        );
+        assert!(!err.contains("not made by this version"), "{err}");
+    }
+    assert!(a.status.success() || b.status.success());
+}
+
+#[test]
+fn a_finished_evaluation_is_verified_and_never_rewritten() {
+    let f = fixture();
+    let settings = std::fs::read(f.eval.join("settings.json")).unwrap();
+    let finished = std::fs::read(f.eval.join("finished.json")).unwrap();
+    let listed = String::from_utf8_lossy(&finished).into_owned();
+    for file in [
+        "episodes.csv",
+        "report.md",
+        "settings.json",
+        "trajectories.png",
+        "trajectories.svg",
+    ] {
+        assert!(listed.contains(file), "{file} is not in finished.json");
+    }
+    // The same request again: verified, already done.
+    let err = ok(&tmppi(&eval_args(f, &f.model, Some(&f.teacher), &f.eval)));
+    assert!(err.contains("already done"), "{err}");
+    // Other settings, or settings that cannot run (16 moving obstacles on nav2d): refused,
+    // and nothing of the finished folder changes.
+    let mut more = eval_args(f, &f.model, Some(&f.teacher), &f.eval);
+    let episodes = more.len() - 5;
+    more[episodes] = "2";
+    let err = fails(&tmppi(&more));
+    assert!(
+        err.contains("never rewritten") && err.contains("episodes"),
+        "{err}"
+    );
+    let mut moving = eval_args(f, &f.model, Some(&f.teacher), &f.eval);
+    let last = moving.len() - 1;
+    moving[last] = "16";
+    let err = fails(&tmppi(&moving));
+    assert!(err.contains("moving_obstacles"), "{err}");
+    assert_eq!(
+        std::fs::read(f.eval.join("settings.json")).unwrap(),
+        settings
+    );
+    assert_eq!(
+        std::fs::read(f.eval.join("finished.json")).unwrap(),
+        finished
+    );
+    // An edited file of a finished evaluation is named.
+    let copy_dir = scratch("eval-copy").join("eval");
+    copy(&f.eval, &copy_dir);
+    let csv = copy_dir.join("episodes.csv");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    std::fs::write(&csv, text.replacen("MPPI", "MPPJ", 1)).unwrap();
+    let err = fails(&tmppi(&eval_args(f, &f.model, Some(&f.teacher), &copy_dir)));
+    assert!(
+        err.contains("episodes.csv") && err.contains("SHA-256"),
+        "{err}"
+    );
+}
+
+#[test]
+fn models_keep_their_roles() {
+    let f = fixture();
+    let out = scratch("roles");
+    // The study's model as the teacher's, and the two swapped: errors naming the folder,
+    // and no folder claimed.
+    for (model, teacher) in [(&f.model, &f.model), (&f.teacher, &f.model)] {
+        let eval = out.join("eval");
+        let err = fails(&tmppi(&eval_args(f, model, Some(teacher), &eval)));
+        assert!(
+            err.contains("was trained on") && err.contains("this role needs"),
+            "{err}"
+        );
+        assert!(!eval.exists(), "a failed eval left {}", eval.display());
+    }
+    let card = std::fs::read_to_string(f.teacher.join("config.json")).unwrap();
+    assert!(card.contains("\"labels\": \"teacher\""), "{card}");
+    // The study's model as a DAgger driver.
+    let data = out.join("dagger");
+    let err = fails(&tmppi(&[
+        "collect",
+        "--task",
+        "nav2d",
+        "--profile",
+        s(&f.profile),
+        "--teacher",
+        "--driver",
+        s(&f.model),
+        "--round",
+        "1",
+        "--out",
+        s(&data),
+    ]));
+    assert!(
+        err.contains("DAgger round is driven by a model trained on the teacher's"),
+        "{err}"
+    );
+    assert!(!data.exists());
+}
+
+#[test]
+fn damaged_datasets_are_named_and_finished_ones_never_rewritten() {
+    let f = fixture();
+    let root = scratch("damaged");
+    let p = s(&f.profile);
+    // An edited normaliser.json: training names it.
+    let data = root.join("data");
+    copy(&f.data, &data);
+    let normaliser = data.join("normaliser.json");
+    let text = std::fs::read_to_string(&normaliser).unwrap();
+    std::fs::write(&normaliser, text.replacen('1', "2", 1)).unwrap();
+    let model = root.join("model");
+    let err = fails(&tmppi(&[
+        "train",
+        "--data",
+        s(&data),
+        "--profile",
+        p,
+        "--out",
+        s(&model),
+    ]));
+    assert!(
+        err.contains("normaliser.json") && err.contains("SHA-256"),
+        "{err}"
+    );
+    assert!(!model.exists());
+    // collect again on a finished dataset with a damaged shard: named, not re-collected.
+    std::fs::write(&normaliser, text).unwrap();
+    let shard = data.join("shard-00001.safetensors");
+    let mut bytes = std::fs::read(&shard).unwrap();
+    *bytes.last_mut().unwrap() ^= 1;
+    std::fs::write(&shard, &bytes).unwrap();
+    let err = fails(&tmppi(&[
+        "collect",
+        "--task",
+        "nav2d",
+        "--profile",
+        p,
+        "--out",
+        s(&data),
+    ]));
+    assert!(
+        err.contains("shard-00001.safetensors") && err.contains("never rewritten"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&shard).unwrap(), bytes);
+    // An unfinished one: the damaged shard is collected again, said on stderr (not a
+    // terminal here), and the stray temporary files of a killed writer are gone.
+    let partial = root.join("partial");
+    let args = [
+        "collect",
+        "--task",
+        "nav2d",
+        "--profile",
+        p,
+        "--out",
+        s(&partial),
+    ];
+    let mut stop = args.to_vec();
+    stop.extend(["--stop-after-shards", "1"]);
+    ok(&tmppi(&stop));
+    std::fs::write(partial.join("shard-00000.safetensors"), "damaged").unwrap();
+    let stray = partial.join("shard-00002.safetensors.4242-0.tmp");
+    std::fs::write(&stray, "half a shard").unwrap();
+    let err = ok(&tmppi(&args));
+    assert!(err.contains("collecting that shard again"), "{err}");
+    assert!(!stray.exists());
+}
+
+#[test]
+fn a_damaged_stage_of_a_finished_reproduction_is_named() {
+    let run = scratch("repro");
+    // A reproduction whose stages are the fixture's folders would need their
+    // fingerprints; make one of its own (study stages only).
+    let profile = run.join("study.toml");
+    std::fs::write(&profile, study_only()).unwrap();
+    let out = run.join("out");
+    let args = [
+        "reproduce",
+        "--task",
+        "nav2d",
+        "--profile",
+        s(&profile),
+        "--out",
+        s(&out),
+    ];
+    ok(&tmppi(&args));
+    let shard = out.join("nav2d/data/shard-00000.safetensors");
+    let mut bytes = std::fs::read(&shard).unwrap();
+    bytes[100] ^= 1;
+    std::fs::write(&shard, &bytes).unwrap();
+    let err = fails(&tmppi(&args));
+    assert!(
+        err.contains("shard-00000.safetensors") && err.contains("never rewritten"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_killed_run_into_an_old_folder_is_unfinished_until_its_summary() {
+    let out = scratch("rerun").join("run");
+    let quick = [
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "8",
+        "--horizon",
+        "4",
+        "--out",
+        s(&out),
+    ];
+    ok(&tmppi(&quick));
+    assert!(out.join("summary.json").exists());
+    let slow = [
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "60000",
+        "--horizon",
+        "30",
+        "--threads",
+        "1",
+        "--out",
+        s(&out),
+    ];
+    let mut child = spawn(&slow);
+    let start = Instant::now();
+    while out.join("summary.json").exists() {
+        assert!(start.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.kill().unwrap();
+    let _ = child.wait();
+    assert!(
+        !out.join("summary.json").exists(),
+        "a killed run left a summary"
+    );
+}
+
+#[test]
+fn candle_errors_carry_no_backtrace() {
+    let f = fixture();
+    let model = scratch("backtrace").join("model");
+    copy(&f.model, &model);
+    let config = model.join("config.json");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, text.replace("\"d_model\": 16", "\"d_model\": 32")).unwrap();
+    let out = model.with_extension("eval");
+    let o = Command::new(env!("CARGO_BIN_EXE_tmppi"))
+        .args(eval_args(f, &model, None, &out))
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .unwrap();
+    let err = fails(&o);
+    assert!(err.contains("model.safetensors"), "{err}");
+    assert!(err.lines().count() <= 3, "{err}");
+}
+
+#[test]
+fn oversized_models_name_their_sizes() {
+    let f = fixture();
+    let profile = scratch("huge").join("huge.toml");
+    std::fs::write(
+        &profile,
+        PROFILE.replacen("encoder_layers = 1", "encoder_layers = 1000000", 1),
+    )
+    .unwrap();
+    let out = profile.with_extension("model");
+    let err = fails(&tmppi(&[
+        "train",
+        "--data",
+        s(&f.data),
+        "--profile",
+        s(&profile),
+        "--out",
+        s(&out),
+    ]));
+    assert!(err.contains("encoder_layers = 1000000"), "{err}");
+    assert!(!out.exists());
+}

@@ -378,3 +378,106 @@ where
     area.present().map_err(error)?;
     Ok(())
 }
+
+/// One series of a cost–time front: (ms per step, value) points labelled by their K.
+pub struct FrontSeries {
+    /// Legend name.
+    pub name: String,
+    /// (x, y, K).
+    pub points: Vec<(f64, f64, usize)>,
+    /// Drawn as a line through its points (a baseline's front) or as points only.
+    pub line: bool,
+}
+
+/// A cost–time front: values against milliseconds per step on a log axis, baselines as
+/// lines, the learned variants as labelled points.
+pub fn front(stem: &Path, labels: &Labels, series: &[FrontSeries]) -> Result<()> {
+    render!(stem, (1000, 620), draw_front(labels, series))
+}
+
+fn draw_front<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    labels: &Labels,
+    series: &[FrontSeries],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    area.fill(&WHITE).map_err(error)?;
+    let all = || series.iter().flat_map(|s| s.points.iter());
+    let fold = |f: fn(&(f64, f64, usize)) -> f64| {
+        all()
+            .map(f)
+            .filter(|v| v.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                (a.min(v), b.max(v))
+            })
+    };
+    let (x0, x1) = fold(|p| p.0);
+    let (y0, y1) = fold(|p| p.1);
+    let (x0, x1) = if x0.is_finite() && x0 > 0.0 {
+        (x0 / 1.3, x1 * 1.3)
+    } else {
+        (1e-3, 1.0)
+    };
+    let (y0, y1) = if y0.is_finite() { (y0, y1) } else { (0.0, 1.0) };
+    let pad = ((y1 - y0) * 0.08).max(1e-3);
+    let mut chart = ChartBuilder::on(area)
+        .caption(labels.title, (FAMILY, 20))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d((x0..x1).log_scale(), (y0 - pad)..(y1 + pad))
+        .map_err(error)?;
+    chart
+        .configure_mesh()
+        .x_desc(labels.x)
+        .y_desc(labels.y)
+        .x_label_formatter(&|x| format!("{x:.3}"))
+        .label_style((FAMILY, 15))
+        .draw()
+        .map_err(error)?;
+    for (i, s) in series.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let xy: Vec<(f64, f64)> = s.points.iter().map(|p| (p.0, p.1)).collect();
+        let drawn = if s.line {
+            chart
+                .draw_series(LineSeries::new(xy.clone(), colour.stroke_width(2)))
+                .map_err(error)?
+        } else {
+            chart
+                .draw_series(
+                    xy.iter()
+                        .map(|&p| TriangleMarker::new(p, 8, colour.filled())),
+                )
+                .map_err(error)?
+        };
+        drawn.label(s.name.clone()).legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+        });
+        if s.line {
+            chart
+                .draw_series(xy.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                .map_err(error)?;
+        }
+        chart
+            .draw_series(s.points.iter().map(|&(x, y, k)| {
+                Text::new(
+                    format!("{k}"),
+                    (x, y),
+                    (FAMILY, 12).into_font().color(&colour),
+                )
+            }))
+            .map_err(error)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(error)?;
+    area.present().map_err(error)?;
+    Ok(())
+}

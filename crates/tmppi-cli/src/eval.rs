@@ -9,7 +9,6 @@ use indicatif::{ProgressBar, ProgressStyle};
 use tmppi::Real;
 use tmppi_envs::episode::Env;
 use tmppi_envs::task::{TaskOptions, TaskVisitor};
-use tmppi_learn::dataset::EVALUATION_SEED_BASE;
 use tmppi_learn::eval::{
     EpisodeResult, EvalSettings, Evaluation, Method, Models, SettingSummary, check_inputs, evaluate,
 };
@@ -18,7 +17,10 @@ use tmppi_learn::stats::{MeanCi, Paired, Rate};
 use tmppi_learn::train::TrainedModel;
 
 use crate::Task;
-use crate::charts::{BarSeries, BoxSeries, Labels, LineSeriesData, bars, boxes, lines};
+use crate::charts::{
+    BarSeries, BoxSeries, FrontSeries, Labels, LineSeriesData, bars, boxes, front as front_chart,
+    lines,
+};
 use crate::files::{write_atomic, write_json};
 use crate::plot::{Scene, draw_scene};
 use tmppi_learn::files::{
@@ -52,6 +54,17 @@ pub struct EvalArgs {
     /// Numbers of moving obstacles to sweep, comma-separated (default: the profile's).
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = crate::parse_count)]
     pub moving: Option<Vec<usize>>,
+    /// Racing: evaluate on this track CSV (`x_m,y_m,w_tr_right_m,w_tr_left_m`) instead of
+    /// the built-in track the models were trained on.
+    #[arg(long)]
+    pub track: Option<PathBuf>,
+    /// Racing: scale the track by this factor (needs --track).
+    #[arg(long, requires = "track")]
+    pub track_scale: Option<f32>,
+    /// The first held-out map's seed (default 1000000): the maps are S, S + 1, …; they
+    /// must not reach the training maps (100000 to 999999).
+    #[arg(long, value_parser = crate::parse_seed)]
+    pub first_seed: Option<u64>,
     /// Output folder (default: runs/eval-TASK-PROFILE).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -69,6 +82,9 @@ pub fn settings(args: &EvalArgs, profile: &Profile) -> Result<EvalSettings> {
     if let Some(m) = &args.moving {
         s.moving_obstacles = m.clone();
     }
+    if let Some(seed) = args.first_seed {
+        s.first_seed = seed;
+    }
     Ok(s)
 }
 
@@ -79,8 +95,16 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from(format!("runs/eval-{}-{}", args.task.name(), profile.name))
     });
+    let options = TaskOptions {
+        track: args
+            .track
+            .clone()
+            .map(|path| (path, args.track_scale.unwrap_or(1.0))),
+        ..TaskOptions::default()
+    };
     evaluate_task(
         args.task,
+        &options,
         &args.model,
         args.teacher_model.as_deref(),
         &settings,
@@ -92,6 +116,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
 /// into `out`.
 pub fn evaluate_task(
     task: Task,
+    options: &TaskOptions,
     model_dir: &Path,
     teacher_dir: Option<&Path>,
     settings: &EvalSettings,
@@ -122,6 +147,7 @@ pub fn evaluate_task(
         "settings": settings,
         "model": study.config_sha256,
         "teacher_model": teacher.as_ref().map(|t| &t.config_sha256),
+        "track": options.track.as_ref().map(|(path, scale)| (path.display().to_string(), scale)),
     });
     let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template(&format!(
@@ -136,7 +162,7 @@ pub fn evaluate_task(
     };
     let started = std::time::Instant::now();
     let ran = task.visit(
-        &TaskOptions::default(),
+        options,
         EvalVisitor {
             settings,
             models: &models,
@@ -184,7 +210,7 @@ impl TaskVisitor for EvalVisitor<'_> {
 
     fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Self::Output {
         let make = |seed, moving| task.episode(seed, moving);
-        let env = make(EVALUATION_SEED_BASE, 0)?;
+        let env = make(self.settings.first_seed, 0)?;
         let mppi = env.default_mppi();
         // Everything is checked before the folder is touched.
         check_inputs(self.settings, &mppi, self.models, &make)?;
@@ -248,7 +274,8 @@ fn fmt_paired(p: &Paired, digits: usize) -> String {
 }
 
 /// The CSV files of an evaluation ([`write_csvs`]).
-const CSV_FILES: [&str; 7] = [
+const CSV_FILES: [&str; 8] = [
+    "front.csv",
     "episodes.csv",
     "by_samples.csv",
     "by_moving.csv",
@@ -462,6 +489,18 @@ type Quantity = fn(&EpisodeResult) -> f64;
 const PAIRED_QUANTITIES: [(&str, Quantity); 2] =
     [("cost", |r| r.cost), ("steps", |r| r.steps as f64)];
 
+/// A row of `front.csv`.
+#[derive(serde::Serialize)]
+struct FrontRow {
+    method: &'static str,
+    samples: usize,
+    ms_per_step: f64,
+    episodes: usize,
+    successes: usize,
+    mean_cost: f64,
+    cost_ci_half: f64,
+}
+
 /// Writes `rows` as the CSV file `out/name`, the header from the row type's fields.
 fn write_rows<T: serde::Serialize>(
     out: &Path,
@@ -480,10 +519,23 @@ fn write_rows<T: serde::Serialize>(
 }
 
 /// episodes.csv, by_samples.csv, by_moving.csv, paired.csv, per_episode.csv,
-/// predicted_vs_mppi.csv and trajectories.csv, each row type serialised.
+/// predicted_vs_mppi.csv, trajectories.csv and front.csv, each row type serialised.
 fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
     let s = &ev.settings;
     let smallest = s.smallest_samples();
+    write_rows(
+        out,
+        "front.csv",
+        ev.front().iter().map(|p| FrontRow {
+            method: p.method.name(),
+            samples: p.samples,
+            ms_per_step: p.ms,
+            episodes: p.summary.rate.n,
+            successes: p.summary.rate.successes,
+            mean_cost: p.summary.cost.mean,
+            cost_ci_half: p.summary.cost.half_width,
+        }),
+    )?;
     write_rows(
         out,
         "episodes.csv",
@@ -612,11 +664,59 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
         out.join(stem)
     };
     let t = task.name();
+    draw_front_figures(t, ev, &mut drawn)?;
     draw_sample_figures(t, ev, &mut drawn)?;
     draw_episode_figures(t, ev, &mut drawn)?;
     draw_moving_figures(t, ev, &mut drawn)?;
     draw_example_figures(task, ev, scene, &mut drawn)?;
     Ok(figures)
+}
+
+/// Cost and success against the time per step: MPPI's and MPPI+shift's fronts as
+/// lines, every learned variant at every K as labelled points.
+fn draw_front_figures(t: &str, ev: &Evaluation, drawn: &mut Drawn<'_>) -> Result<()> {
+    let front = ev.front();
+    let series = |value: fn(&tmppi_learn::eval::FrontPoint) -> f64| -> Vec<FrontSeries> {
+        ev.methods
+            .iter()
+            .map(|&m| FrontSeries {
+                name: m.name().into(),
+                points: front
+                    .iter()
+                    .filter(|p| p.method == m && value(p).is_finite())
+                    .map(|p| (p.ms, value(p), p.samples))
+                    .collect(),
+                line: matches!(m, Method::Mppi | Method::MppiShift),
+            })
+            .filter(|s| !s.points.is_empty())
+            .collect()
+    };
+    for (stem, caption, y, value) in [
+        (
+            "front_cost",
+            "Cost against time per step (no moving obstacles; labels are K)",
+            "mean episode cost (successful episodes)",
+            (|p| p.summary.cost.mean) as fn(&tmppi_learn::eval::FrontPoint) -> f64,
+        ),
+        (
+            "front_success",
+            "Success against time per step (no moving obstacles; labels are K)",
+            "success rate",
+            |p| p.summary.rate.value(),
+        ),
+    ] {
+        let title = format!("{t}: {caption}");
+        front_chart(
+            &drawn(stem, caption),
+            &Labels {
+                title: &title,
+                x: "ms per step (one thread, log scale)",
+                y,
+            },
+            &series(value),
+        )?;
+    }
+    Ok(())
 }
 
 /// Cost (box plot and bars) and steps (bars) against K.
@@ -969,16 +1069,7 @@ fn report_verdicts(r: &mut String, ev: &Evaluation) {
         r,
         "\n(\"Lower\"/\"higher\" need the paired 95% interval to exclude zero; with few pairs most differences are not significant.)\n"
     );
-    let c = &ev.compute_match;
-    let _ = writeln!(
-        r,
-        "**Compute-matched:** {} takes {:.3} ms per step at K = {small} (inference and MPPI, one episode at a time on one thread); MPPI fits K = {} into {:.3} ms, and runs as `{}` on the same maps.\n",
-        c.method.name(),
-        c.method_ms,
-        c.samples,
-        c.mppi_ms,
-        Method::MppiMatched.name()
-    );
+    report_wall_clock(r, ev);
     if small == large {
         return;
     }
@@ -999,6 +1090,90 @@ fn report_verdicts(r: &mut String, ev: &Evaluation) {
                 100.0 * g.share
             );
         }
+    }
+    let _ = writeln!(r);
+}
+
+/// The equal-wall-clock comparison: the compute-matched baselines, the best learned
+/// variant against the better of them, and the best method within each time budget.
+fn report_wall_clock(r: &mut String, ev: &Evaluation) {
+    let small = ev.settings.smallest_samples();
+    let c = &ev.compute_match;
+    let _ = writeln!(
+        r,
+        "## At equal wall-clock
+
+{} takes {:.4} ms per step at K = {small} (the whole decision: features, proposal, planning; one thread, undisturbed, the fastest of {} timings of up to {} steps on the first map). In that time MPPI fits K = {} ({:.4} ms) and MPPI+shift K = {} ({:.4} ms); each runs on the same maps as `{}` and `{}`.\n",
+        c.method.name(),
+        c.method_ms,
+        3,
+        60,
+        c.mppi.samples,
+        c.mppi.ms,
+        c.shift.samples,
+        c.shift.ms,
+        Method::MppiMatched.name(),
+        Method::MppiShiftMatched.name(),
+    );
+    let better = ev.better_matched();
+    if !ev.select(better, small, 0).is_empty() {
+        let (a, b) = (
+            ev.summary(c.method, small, 0).rate,
+            ev.summary(better, small, 0).rate,
+        );
+        let cost = ev.paired(c.method, better, small, 0, |x| x.cost);
+        let wins = a.successes >= b.successes
+            && cost.difference.n >= 2
+            && cost.difference.mean + cost.difference.half_width < 0.0;
+        let _ = writeln!(
+            r,
+            "**Verdict:** against the better baseline, `{}`: {} at K = {small} has {}/{} successes against {}/{}, paired cost {} ({} pairs): {}.\n",
+            better.name(),
+            c.method.name(),
+            a.successes,
+            a.n,
+            b.successes,
+            b.n,
+            fmt_paired(&cost, 1),
+            cost.difference.n,
+            if wins {
+                "**it pays for itself: better at the same time per step**"
+            } else {
+                "**it does not beat sampling more in the same time**"
+            }
+        );
+    }
+    let front = ev.front();
+    let mut budgets: Vec<f64> = front
+        .iter()
+        .filter(|p| !p.method.is_matched())
+        .map(|p| p.ms)
+        .collect();
+    budgets.sort_by(f64::total_cmp);
+    budgets.dedup();
+    let _ = writeln!(
+        r,
+        "The best within each time budget (every method at every K it ran without moving obstacles: the most successes, then the lowest mean cost; `front.csv` has every point):\n\n| budget ms/step | best | K | its ms | success | mean cost |\n|---|---|---|---|---|---|"
+    );
+    let mut last = None;
+    for budget in budgets {
+        let Some(p) = ev.best_within(budget) else {
+            continue;
+        };
+        if last == Some((p.method, p.samples)) {
+            continue;
+        }
+        last = Some((p.method, p.samples));
+        let _ = writeln!(
+            r,
+            "| ≤ {budget:.4} | {} | {} | {:.4} | {}/{} | {:.1} |",
+            p.method.name(),
+            p.samples,
+            p.ms,
+            p.summary.rate.successes,
+            p.summary.rate.n,
+            p.summary.cost.mean
+        );
     }
     let _ = writeln!(r);
 }
@@ -1055,8 +1230,8 @@ fn write_report(
         "\n{} held-out maps (seeds {}…{}), the same maps and noise seeds for every method; {} episodes in all, {:.0} s on this machine with the episodes run in parallel \
          (so the per-step times include contention between them).\n",
         s.episodes,
-        EVALUATION_SEED_BASE,
-        EVALUATION_SEED_BASE + s.episodes as u64 - 1,
+        s.first_seed,
+        s.first_seed + s.episodes as u64 - 1,
         ev.episodes.len(),
         seconds
     );

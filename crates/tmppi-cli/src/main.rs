@@ -116,6 +116,30 @@ pub struct RunArgs {
     /// Rayon threads, 1 to 4 × the cores (default: all cores).
     #[arg(long, value_parser = parse_threads)]
     pub threads: Option<usize>,
+    /// The method that drives the episode, by its name in the evaluation's tables:
+    /// `MPPI` (the default), `MPPI+shift`, or a learned one (`TransformerMPPI`,
+    /// `TransformerMPPI+candidate` with --model; `Teacher-TMPPI`,
+    /// `Teacher-TMPPI+candidate` with --teacher-model).
+    #[arg(long, default_value = "MPPI", value_parser = parse_method)]
+    pub method: tmppi_learn::eval::Method,
+    /// The study's model folder (from `tmppi train`), for the TransformerMPPI methods.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The teacher's model folder, for the Teacher-TMPPI methods.
+    #[arg(long)]
+    pub teacher_model: Option<PathBuf>,
+}
+
+/// A method of the evaluation, by name; the compute-matched baselines are MPPI and
+/// MPPI+shift at another K, so `run` takes those instead.
+pub fn parse_method(text: &str) -> Result<tmppi_learn::eval::Method, String> {
+    let method = tmppi_learn::eval::Method::from_name(text).map_err(|e| e.to_string())?;
+    if method.is_matched() {
+        return Err(format!(
+            "`{text}` is MPPI or MPPI+shift at the compute-matched K: run `MPPI` or `MPPI+shift` with that --samples"
+        ));
+    }
+    Ok(method)
 }
 
 /// A seed: a whole number from 0 to 2⁶⁴ − 1 (negative numbers reach the parser, not the

@@ -414,6 +414,9 @@ fn reproduce_task(
         episodes: None,
         samples: None,
         moving: None,
+        first_seed: None,
+        track: None,
+        track_scale: None,
         out: Some(eval.clone()),
     };
     let eval_settings = settings(&eval_args, profile)?;
@@ -426,6 +429,7 @@ fn reproduce_task(
         &mut || {
             evaluate_task(
                 task,
+                &tmppi_envs::task::TaskOptions::default(),
                 &model,
                 teacher_model.as_deref(),
                 &eval_settings,

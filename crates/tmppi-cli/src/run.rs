@@ -6,10 +6,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use tmppi::{Controller, Mppi, MppiConfig, Real};
+use tmppi::{Controller, MppiConfig, Real};
 use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, StepRecord, run_episode};
 use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
+use tmppi_learn::eval::{MppiPolicy, WithPolicy, with_policy};
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
+use tmppi_learn::train::{Labels, TrainedModel};
 
 use tmppi_learn::files::{FolderKind, claim_episode_folder, claim_folder};
 
@@ -51,12 +53,13 @@ fn xy(states: &[Real], n: usize) -> Vec<[Real; 2]> {
     states.chunks_exact(n).map(|x| [x[0], x[1]]).collect()
 }
 
-impl<E: Env> Observer<E, Mppi<E::Dynamics, E::Cost>> for Recorder {
+impl<E: Env, P: MppiPolicy<E>> Observer<E, P> for Recorder {
     fn on_start(&mut self, env: &E) {
         self.obstacles.push(env.obstacles().centres().to_vec());
     }
 
-    fn on_plan(&mut self, index: usize, env: &E, mppi: &Mppi<E::Dynamics, E::Cost>) {
+    fn on_plan(&mut self, index: usize, env: &E, policy: &P) {
+        let mppi = policy.mppi();
         let s = mppi.solution();
         self.diagnostics = format!(
             "{},{},{},{},{:?}",
@@ -148,6 +151,8 @@ impl<E: Env, P> Observer<E, P> for Progressbar {
 struct Summary<'a, C: serde::Serialize> {
     task: crate::Task,
     seed: u64,
+    method: &'static str,
+    model: Option<String>,
     mppi: &'a MppiConfig,
     task_config: &'a C,
     track: Option<serde_json::Value>,
@@ -219,13 +224,33 @@ pub fn run(args: &RunArgs) -> Result<()> {
             .map(|path| (path, args.track_scale.unwrap_or(1.0))),
         heading_indicator: args.heading_indicator,
     };
-    args.task.visit(&options, RunVisitor { args, out: &out })?
+    // The model of the method's role (the study's or the teacher's), if it is learned.
+    let folder = match args.method.learned() {
+        Some((Labels::Study, _)) => args.model.as_ref(),
+        Some((Labels::Teacher, _)) => args.teacher_model.as_ref(),
+        None => None,
+    };
+    let model = folder
+        .map(|dir| {
+            TrainedModel::load(dir)
+                .with_context(|| format!("cannot load the model {}", dir.display()))
+        })
+        .transpose()?;
+    args.task.visit(
+        &options,
+        RunVisitor {
+            args,
+            out: &out,
+            model: model.as_ref(),
+        },
+    )?
 }
 
 /// `tmppi run` for any registered task.
 struct RunVisitor<'a> {
     args: &'a RunArgs,
     out: &'a Path,
+    model: Option<&'a TrainedModel>,
 }
 
 impl TaskVisitor for RunVisitor<'_> {
@@ -237,7 +262,9 @@ impl TaskVisitor for RunVisitor<'_> {
         let map = task.map();
         let make = |seed| Ok(task.episode(seed, self.args.dynamic)?);
         let scene = |env: &T::Env| Scene::of_map(&map, env.obstacles().radius());
-        run_set(self.args, self.out, make, &described, track, scene)
+        run_set(
+            self.args, self.out, self.model, make, &described, track, scene,
+        )
     }
 }
 
@@ -274,6 +301,7 @@ impl EpisodeRow {
 fn run_set<E, C>(
     args: &RunArgs,
     out: &Path,
+    model: Option<&TrainedModel>,
     make: impl Fn(u64) -> Result<E> + Sync,
     task_config: &C,
     track: Option<serde_json::Value>,
@@ -285,11 +313,10 @@ where
 {
     // Everything is checked before the folder is touched: the first episode's env and
     // the MPPI settings (buffer sizes included).
-    let probe = make(args.seeds.as_ref().map_or(args.seed, |s| s.0[0]))?;
+    let mut probe = make(args.seeds.as_ref().map_or(args.seed, |s| s.0[0]))?;
     let config = mppi_config(args, &probe);
-    probe
-        .planner(config.clone())
-        .context("invalid MPPI settings")?;
+    with_policy(args.method, &mut probe, config.clone(), model, Check)
+        .with_context(|| format!("cannot plan with {}", args.method.name()))?;
     let budget = probe.step_budget();
     if let Some(late) = args.snapshots.iter().flatten().find(|&&s| s >= budget) {
         anyhow::bail!(
@@ -311,6 +338,7 @@ where
         let outcome = run_task(
             args,
             out,
+            model,
             args.seed,
             make(args.seed)?,
             task_config,
@@ -346,6 +374,7 @@ where
             let outcome = run_task(
                 args,
                 &folder,
+                model,
                 seed,
                 env,
                 task_config,
@@ -468,12 +497,50 @@ fn mppi_config<E: Env>(args: &RunArgs, env: &E) -> MppiConfig {
     }
 }
 
-/// Runs the episode of `seed` in `env` and writes its files to `out`; `show_steps`
-/// draws a progress bar over its steps.
+/// Builds a method's policy and drops it: the check that it can plan, before anything
+/// is written.
+struct Check;
+
+impl<E: Env> WithPolicy<E> for Check {
+    type Output = ();
+    fn with<P: MppiPolicy<E>>(
+        self,
+        _env: &mut E,
+        _policy: P,
+    ) -> Result<(), tmppi_learn::LearnError> {
+        Ok(())
+    }
+}
+
+/// Runs an episode with the policy, recording what the files and the picture need.
+struct Drive<'a> {
+    seed: u64,
+    recorder: &'a mut Recorder,
+    progress: &'a mut Progressbar,
+}
+
+impl<E: Env> WithPolicy<E> for Drive<'_> {
+    type Output = Result<EpisodeOutcome>;
+    fn with<P: MppiPolicy<E>>(
+        self,
+        env: &mut E,
+        mut policy: P,
+    ) -> Result<Result<EpisodeOutcome>, tmppi_learn::LearnError> {
+        policy.reset(self.seed);
+        Ok(
+            run_episode(env, &mut policy, &mut [self.recorder, self.progress])
+                .context("the episode could not go on"),
+        )
+    }
+}
+
+/// Runs the episode of `seed` in `env` with `args.method` (and `model`, for a learned
+/// one) and writes its files to `out`; `show_steps` draws a progress bar over its steps.
 #[allow(clippy::too_many_arguments)]
 fn run_task<E: Env, C: serde::Serialize>(
     args: &RunArgs,
     out: &Path,
+    model: Option<&TrainedModel>,
     seed: u64,
     mut env: E,
     task_config: &C,
@@ -482,11 +549,7 @@ fn run_task<E: Env, C: serde::Serialize>(
     show_steps: bool,
 ) -> Result<EpisodeOutcome> {
     let config = mppi_config(args, &env);
-    let mut mppi = env
-        .planner(config.clone())
-        .context("invalid MPPI settings")?;
     write_json(&out.join("config.json"), &(&config, task_config))?;
-    mppi.reset(seed);
 
     let budget = env.step_budget();
     let snapshot_steps = args
@@ -507,8 +570,12 @@ fn run_task<E: Env, C: serde::Serialize>(
     };
     let mut progress = Progressbar(bar);
     let initial_scene = scene(&env);
-    let outcome = run_episode(&mut env, &mut mppi, &mut [&mut recorder, &mut progress])
-        .context("the episode could not go on")?;
+    let drive = Drive {
+        seed,
+        recorder: &mut recorder,
+        progress: &mut progress,
+    };
+    let outcome = with_policy(args.method, &mut env, config.clone(), model, drive)??;
 
     // trajectory.csv
     let mut csv = String::from("step");
@@ -543,9 +610,10 @@ fn run_task<E: Env, C: serde::Serialize>(
         .map(|i| recorder.obstacles.iter().map(|c| c[i]).collect())
         .collect();
     let title = format!(
-        "{} seed {}, K = {}: {:?} after {} steps, cost {:.0}",
+        "{} seed {}, {} K = {}: {:?} after {} steps, cost {:.0}",
         env.name(),
         seed,
+        args.method.name(),
         config.samples,
         outcome.termination,
         outcome.steps,
@@ -563,6 +631,8 @@ fn run_task<E: Env, C: serde::Serialize>(
     let summary = Summary {
         task: args.task,
         seed,
+        method: args.method.name(),
+        model: model.map(|m| m.dir.display().to_string()),
         mppi: &config,
         task_config,
         track,

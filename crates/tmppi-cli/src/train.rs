@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use tmppi_learn::dataset::Dataset;
 use tmppi_learn::profile::Profile;
-use tmppi_learn::train::{EpochReport, TrainRun, train};
+use tmppi_learn::train::{EpochReport, TrainEvent, TrainRun, train};
 
 use crate::charts::{Labels, LineSeriesData, lines};
 
@@ -55,13 +55,25 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     bar.set_prefix(task.clone());
     let mut best = f64::INFINITY;
-    let outcome = train(&data, &settings, &out, &mut |r: &EpochReport| {
-        best = best.min(r.validation_loss);
-        bar.set_position(r.epoch as u64);
-        bar.set_message(format!(
-            "train {:.4} validation {:.4} best {:.4} ({:.1} s/epoch)",
-            r.train_loss, r.validation_loss, best, r.seconds
-        ));
+    let mut last_epoch = String::new();
+    let outcome = train(&data, &settings, &out, &mut |e: TrainEvent| match e {
+        TrainEvent::Batch(b) => {
+            let eta = (b.batches - b.done) as f64 * settings.batch_size as f64
+                / b.examples_per_second.max(1e-9);
+            bar.set_message(format!(
+                "{last_epoch}epoch {}: batch {}/{}, {:.0} examples/s, {eta:.0} s to its end",
+                b.epoch, b.done, b.batches, b.examples_per_second
+            ));
+        }
+        TrainEvent::Epoch(r) => {
+            best = best.min(r.validation_loss);
+            bar.set_position(r.epoch as u64);
+            last_epoch = format!(
+                "train {:.4} validation {:.4} best {:.4} ({:.1} s/epoch); ",
+                r.train_loss, r.validation_loss, best, r.seconds
+            );
+            bar.set_message(last_epoch.clone());
+        }
     })?;
     bar.finish();
     let card = &outcome.card;

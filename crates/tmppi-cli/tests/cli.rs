@@ -629,9 +629,9 @@ fn reproduce_runs_every_stage_and_resumes() {
         &eval.join("episodes.csv"),
         "seed,episode,method,samples,moving_obstacles,success,collision,steps,cost,inference_ms,mppi_ms,rejected_proposals,planner_samples,seeded_previous,seeded_shifted,seeded_learned",
     );
-    // 2 maps × 6 methods × {K 16, K 32, K 16 with 3 moving obstacles}, and the
-    // compute-matched MPPI on the 2 maps at K 16.
-    assert_eq!(episodes.len(), 38);
+    // 2 maps × 6 methods × {K 16, K 32, K 16 with 3 moving obstacles}, and the two
+    // compute-matched baselines on the 2 maps at K 16.
+    assert_eq!(episodes.len(), 40);
     let learned = [
         "TransformerMPPI",
         "TransformerMPPI+candidate",
@@ -642,7 +642,13 @@ fn reproduce_runs_every_stage_and_resumes() {
         let method = row[2].as_str();
         assert!(
             learned.contains(&method)
-                || ["MPPI", "MPPI+shift", "MPPI-compute-matched"].contains(&method),
+                || [
+                    "MPPI",
+                    "MPPI+shift",
+                    "MPPI-compute-matched",
+                    "MPPI+shift-compute-matched"
+                ]
+                .contains(&method),
             "{method}"
         );
         assert!(row[8].parse::<f64>().unwrap().is_finite());
@@ -660,28 +666,28 @@ fn reproduce_runs_every_stage_and_resumes() {
         let planner: usize = row[12].parse().unwrap();
         assert_eq!(
             planner == row[3].parse::<usize>().unwrap(),
-            method != "MPPI-compute-matched",
+            !method.ends_with("compute-matched"),
             "{row:?}"
         );
     }
     let summary_header = "method,samples,moving_obstacles,episodes,successes,success_rate,success_ci_low,success_ci_high,collisions,mean_cost,cost_ci_half,cost_n,mean_steps,steps_ci_half,inference_ms,mppi_ms,rejected_proposals,learned_share";
-    // 6 methods × 2 K, and the compute-matched MPPI at the smallest.
+    // 6 methods × 2 K, and the two compute-matched baselines at the smallest.
     assert_eq!(
         csv_rows(&eval.join("by_samples.csv"), summary_header).len(),
-        13
+        14
     );
     assert_eq!(
         csv_rows(&eval.join("by_moving.csv"), summary_header).len(),
-        13
+        14
     );
-    // Each of 6 methods against MPPI in 3 settings (the matched one in 1), cost and steps.
+    // Each of 5 methods against MPPI in 3 settings (the matched two in 1), cost and steps.
     assert_eq!(
         csv_rows(
             &eval.join("paired.csv"),
             "samples,moving_obstacles,method,quantity,pairs,mean_method,mean_mppi,difference,ci_half,verdict",
         )
         .len(),
-        2 * (5 * 3 + 1)
+        2 * (5 * 3 + 2)
     );
     assert_eq!(
         csv_rows(
@@ -689,7 +695,7 @@ fn reproduce_runs_every_stage_and_resumes() {
             "episode,method,success,steps,cost"
         )
         .len(),
-        14
+        16
     );
     assert_eq!(
         csv_rows(
@@ -707,8 +713,17 @@ fn reproduce_runs_every_stage_and_resumes() {
         .skip(1)
         .map(|s| s.split(')').next().unwrap())
         .collect();
-    assert_eq!(images.len(), 10);
-    assert!(report.contains("Compute-matched") && report.contains("gap closed"));
+    assert_eq!(images.len(), 12);
+    // The cost–time front: every method at both K (one thread, timed), and the two
+    // matched baselines at their own K.
+    let front = csv_rows(
+        &eval.join("front.csv"),
+        "method,samples,ms_per_step,episodes,successes,mean_cost,cost_ci_half",
+    );
+    assert_eq!(front.len(), 6 * 2 + 2);
+    assert!(front.iter().all(|r| r[2].parse::<f64>().unwrap() > 0.0));
+    assert!(report.contains("At equal wall-clock") && report.contains("**Verdict:**"));
+    assert!(report.contains("gap closed"));
     for image in images {
         let png = std::fs::read(eval.join(image)).unwrap_or_else(|_| panic!("{image} is missing"));
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{image}");

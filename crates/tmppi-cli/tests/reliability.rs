@@ -546,3 +546,98 @@ fn oversized_models_name_their_sizes() {
     assert!(err.contains("encoder_layers = 1000000"), "{err}");
     assert!(!out.exists());
 }
+
+#[test]
+fn held_out_maps_start_where_the_user_says_but_never_on_training_maps() {
+    let f = fixture();
+    let out = scratch("first-seed");
+    let refused = out.join("train-maps");
+    let mut args = eval_args(f, &f.model, None, &refused);
+    args.extend(["--first-seed", "100000"]);
+    let err = fails(&tmppi(&args));
+    assert!(err.contains("training maps"), "{err}");
+    assert!(!refused.exists());
+    let eval = out.join("later");
+    let mut args = eval_args(f, &f.model, None, &eval);
+    args.extend(["--first-seed", "2000000"]);
+    ok(&tmppi(&args));
+    let episodes = std::fs::read_to_string(eval.join("episodes.csv")).unwrap();
+    let seeds: Vec<&str> = episodes
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert!(
+        !seeds.is_empty() && seeds.iter().all(|&s| s == "2000000"),
+        "{seeds:?}"
+    );
+}
+
+#[test]
+fn run_drives_an_episode_with_a_learned_method() {
+    let f = fixture();
+    let out = scratch("run-method");
+    let run = out.join("teacher");
+    let args = [
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "8",
+        "--method",
+        "Teacher-TMPPI+candidate",
+        "--teacher-model",
+        s(&f.teacher),
+        "--out",
+        s(&run),
+    ];
+    ok(&tmppi(&args));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["method"], "Teacher-TMPPI+candidate");
+    assert!(
+        summary["model"]
+            .as_str()
+            .unwrap()
+            .ends_with("model-teacher")
+    );
+    assert!(run.join("picture.png").exists() && run.join("trajectory.csv").exists());
+    // Without its model, with the other role's model, or a matched baseline: refused
+    // before anything is written.
+    for (more, says) in [
+        (
+            vec!["--method", "TransformerMPPI"],
+            "needs the study's model",
+        ),
+        (
+            vec!["--method", "Teacher-TMPPI", "--teacher-model", s(&f.model)],
+            "trained on the study's labels",
+        ),
+        (
+            vec!["--method", "MPPI-compute-matched"],
+            "with that --samples",
+        ),
+        (vec!["--method", "MPPJ"], "is not a method"),
+    ] {
+        let refused = out.join("refused");
+        let mut all = vec![
+            "run",
+            "--task",
+            "nav2d",
+            "--samples",
+            "8",
+            "--out",
+            s(&refused),
+        ];
+        all.extend(more);
+        let err = fails(&tmppi(&all));
+        assert!(err.contains(says), "{err}");
+        assert!(!refused.exists(), "{err}");
+    }
+    // A track is racing's: nav2d's evaluation refuses it by name.
+    let eval_out = out.join("eval");
+    let mut eval = eval_args(f, &f.model, None, &eval_out);
+    eval.extend(["--track", "/no/track.csv"]);
+    let err = fails(&tmppi(&eval));
+    assert!(err.contains("track"), "{err}");
+}

@@ -206,7 +206,8 @@ pub struct StepRecord<'a> {
     pub control: &'a [Real],
     /// What the step did.
     pub result: StepResult,
-    /// The planning time of this step.
+    /// The time of this step's decision: the whole [`Policy::act`] (features, cost
+    /// update, proposal, planning).
     pub planning_time: Duration,
 }
 
@@ -219,7 +220,7 @@ pub struct EpisodeOutcome {
     pub steps: usize,
     /// Sum of the stage costs of the executed steps.
     pub cost: f64,
-    /// Planning time of each step, in milliseconds.
+    /// The time of each step's decision ([`Policy::act`] whole), in milliseconds.
     pub planning_ms: Vec<f64>,
 }
 
@@ -271,8 +272,11 @@ pub fn run_episode<E: Env, P: Policy<E>>(
         state.clear();
         state.extend_from_slice(env.state());
         control.clear();
+        // The whole decision counts: a learned policy's features and proposal as well
+        // as the planning step (and, for every policy, the cost update).
+        let started = std::time::Instant::now();
         control.extend_from_slice(policy.act(env)?);
-        let planning_time = policy.solution().planning_time;
+        let planning_time = started.elapsed();
         for o in observers.iter_mut() {
             o.on_plan(index, env, policy);
         }

@@ -48,11 +48,15 @@ pub enum Method {
     /// MPPI with as many samples as fit in the best learned variant's time per step.
     #[serde(rename = "MPPI-compute-matched")]
     MppiMatched,
+    /// MPPI+shift with as many samples as fit in the best learned variant's time per
+    /// step: the compute-matched baseline is the better of the two.
+    #[serde(rename = "MPPI+shift-compute-matched")]
+    MppiShiftMatched,
 }
 
 impl Method {
     /// Every method, in table order.
-    pub const ALL: [Method; 7] = [
+    pub const ALL: [Method; 8] = [
         Method::Mppi,
         Method::TransformerMppi,
         Method::MppiShift,
@@ -60,7 +64,22 @@ impl Method {
         Method::Teacher,
         Method::TeacherCandidate,
         Method::MppiMatched,
+        Method::MppiShiftMatched,
     ];
+
+    /// The method of a name in tables and files (`MPPI`, `Teacher-TMPPI+candidate`, …).
+    pub fn from_name(name: &str) -> Result<Self, LearnError> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == name)
+            .ok_or_else(|| LearnError::InvalidConfig {
+                field: "method".into(),
+                reason: format!(
+                    "`{name}` is not a method; the methods are {}",
+                    Self::ALL.map(Method::name).join(", ")
+                ),
+            })
+    }
 
     /// The name in tables and files.
     pub fn name(self) -> &'static str {
@@ -72,6 +91,7 @@ impl Method {
             Method::Teacher => "Teacher-TMPPI",
             Method::TeacherCandidate => "Teacher-TMPPI+candidate",
             Method::MppiMatched => "MPPI-compute-matched",
+            Method::MppiShiftMatched => "MPPI+shift-compute-matched",
         }
     }
 
@@ -82,8 +102,20 @@ impl Method {
             Method::TransformerCandidate => Some((Labels::Study, Proposal::Candidate)),
             Method::Teacher => Some((Labels::Teacher, Proposal::Replace)),
             Method::TeacherCandidate => Some((Labels::Teacher, Proposal::Candidate)),
-            Method::Mppi | Method::MppiShift | Method::MppiMatched => None,
+            Method::Mppi | Method::MppiShift | Method::MppiMatched | Method::MppiShiftMatched => {
+                None
+            }
         }
+    }
+
+    /// Whether it is one of the two compute-matched baselines.
+    pub fn is_matched(self) -> bool {
+        matches!(self, Method::MppiMatched | Method::MppiShiftMatched)
+    }
+
+    /// Whether it plans with the shifted previous plan as a candidate.
+    fn shifts(self) -> bool {
+        matches!(self, Method::MppiShift | Method::MppiShiftMatched)
     }
 }
 
@@ -96,7 +128,8 @@ pub struct Models<'a> {
 }
 
 impl Models<'_> {
-    fn get(&self, role: Labels) -> Option<&TrainedModel> {
+    /// The model of a role, if given.
+    pub fn get(&self, role: Labels) -> Option<&TrainedModel> {
         match role {
             Labels::Study => Some(self.study),
             Labels::Teacher => self.teacher,
@@ -158,6 +191,22 @@ pub struct EvalSettings {
     pub samples: Vec<usize>,
     /// The numbers of moving obstacles of the second sweep.
     pub moving_obstacles: Vec<usize>,
+    /// Further K at which every method runs without moving obstacles, for the
+    /// cost–time front only (the sweeps' smallest K stays the smallest of `samples`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub front_samples: Vec<usize>,
+    /// Further K at which MPPI and MPPI+shift run without moving obstacles: their
+    /// fronts, up to the learned variants' times per step.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub baseline_ladder: Vec<usize>,
+    /// The first held-out map's seed (default [`EVALUATION_SEED_BASE`]); the maps
+    /// must not reach the training maps' seeds.
+    #[serde(default = "default_first_seed")]
+    pub first_seed: u64,
+}
+
+fn default_first_seed() -> u64 {
+    EVALUATION_SEED_BASE
 }
 
 impl Default for EvalSettings {
@@ -166,6 +215,9 @@ impl Default for EvalSettings {
             episodes: 10,
             samples: vec![50, 100, 200, 300, 400, 500],
             moving_obstacles: vec![0, 3, 6, 9, 12, 15],
+            front_samples: Vec::new(),
+            baseline_ladder: Vec::new(),
+            first_seed: EVALUATION_SEED_BASE,
         }
     }
 }
@@ -188,7 +240,27 @@ impl EvalSettings {
                 "must list at least one sample count, none of them 0",
             );
         }
-        Ok(())
+        if self.front_samples.contains(&0) || self.baseline_ladder.contains(&0) {
+            return bad("front_samples", "sample counts must be at least 1");
+        }
+        let training = crate::dataset::TRAINING_SEED_BASE
+            ..crate::dataset::TRAINING_SEED_BASE + crate::dataset::MAX_TRAINING_MAPS as u64;
+        let last = self.first_seed.checked_add(self.episodes as u64 - 1);
+        match last {
+            Some(last) if last < training.start || self.first_seed >= training.end => Ok(()),
+            _ => Err(LearnError::InvalidConfig {
+                field: "eval.first_seed".into(),
+                reason: format!(
+                    "the held-out maps {}..{} would reach the training maps' seeds {}..{}; \
+                     choose a first seed of at least {} (or below)",
+                    self.first_seed,
+                    self.first_seed.saturating_add(self.episodes as u64),
+                    training.start,
+                    training.end,
+                    training.end
+                ),
+            }),
+        }
     }
 
     /// The smallest K.
@@ -297,6 +369,8 @@ struct Job {
     method: Method,
     /// K the planner runs with.
     planner_samples: usize,
+    /// The map's seed.
+    seed: u64,
 }
 
 /// Builds the env of a map: `(seed, moving obstacles)`.
@@ -345,38 +419,183 @@ fn run_policy<E: Env, P: Policy<E> + InferenceTime>(
     Ok((result, timer.path))
 }
 
+/// A policy that plans with an MPPI solver inside: MPPI itself, or a learned method's
+/// (what a picture of sampled rollouts needs).
+pub trait MppiPolicy<E: Env>: Policy<E> + InferenceTime {
+    /// The warm start of its solver.
+    type Warm: WarmStart;
+    /// Its solver.
+    fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, Self::Warm>;
+}
+
+impl<E: Env, W: WarmStart> MppiPolicy<E> for Mppi<E::Dynamics, E::Cost, W> {
+    type Warm = W;
+    fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, W> {
+        self
+    }
+}
+
+impl<E: Env> MppiPolicy<E> for TransformerMppi<E> {
+    type Warm = TransformerWarmStart;
+    fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, TransformerWarmStart> {
+        TransformerMppi::mppi(self)
+    }
+}
+
+/// What to do with a method's policy, whatever its type.
+pub trait WithPolicy<E: Env> {
+    /// What it gives.
+    type Output;
+    /// Does it, with the policy of `env`.
+    fn with<P: MppiPolicy<E>>(self, env: &mut E, policy: P) -> Result<Self::Output, LearnError>;
+}
+
+/// Builds the policy of `method` for `env` (MPPI at `config`; a learned method with its
+/// model from `models`) and hands it to `then`: the one place a method becomes a
+/// policy, for the evaluation and for `tmppi run --method`.
+pub fn with_policy<E: Env, W: WithPolicy<E>>(
+    method: Method,
+    env: &mut E,
+    config: MppiConfig,
+    model: Option<&TrainedModel>,
+    then: W,
+) -> Result<W::Output, LearnError> {
+    match method.learned() {
+        Some((role, proposal)) => {
+            let model = model.ok_or_else(|| LearnError::InvalidConfig {
+                field: match role {
+                    Labels::Study => "model".into(),
+                    Labels::Teacher => "teacher_model".into(),
+                },
+                reason: format!(
+                    "{} needs {}",
+                    method.name(),
+                    match role {
+                        Labels::Study => "the study's model",
+                        Labels::Teacher => "the teacher's model",
+                    }
+                ),
+            })?;
+            if model.card.labels != role {
+                return Err(LearnError::InvalidConfig {
+                    field: "model".into(),
+                    reason: format!(
+                        "{} needs a model trained on {}, but {} was trained on {}",
+                        method.name(),
+                        role.describe(),
+                        model.dir.display(),
+                        model.card.labels.describe()
+                    ),
+                });
+            }
+            let policy = TransformerMppi::new(&*env, config, model, proposal)?;
+            then.with(env, policy)
+        }
+        None if method.shifts() => {
+            let policy = env
+                .planner(config)?
+                .with_warm_start(Box::new(PreviousOrShift::default()) as Box<dyn WarmStart>);
+            then.with(env, policy)
+        }
+        None => {
+            let policy = env.planner(config)?;
+            then.with(env, policy)
+        }
+    }
+}
+
+/// Builds the policy of `job` on its map and hands it to `then`.
+fn with_job_policy<E: Env, W: WithPolicy<E>>(
+    job: Job,
+    make_env: &impl EnvFactory<E>,
+    mppi: &MppiConfig,
+    models: &Models<'_>,
+    then: W,
+) -> Result<W::Output, LearnError> {
+    let mut env = make_env(job.seed, job.moving)?;
+    let config = MppiConfig {
+        samples: job.planner_samples,
+        ..mppi.clone()
+    };
+    let model = job.method.learned().and_then(|(role, _)| models.get(role));
+    with_policy(job.method, &mut env, config, model, then)
+}
+
+/// Runs the job's episode.
+struct Episode(Job);
+
+impl<E: Env> WithPolicy<E> for Episode {
+    type Output = Driven;
+    fn with<P: MppiPolicy<E>>(self, env: &mut E, policy: P) -> Result<Driven, LearnError> {
+        run_policy(self.0, self.0.seed, env, policy)
+    }
+}
+
+/// Times the job's decisions: the mean time of [`Policy::act`] over up to
+/// [`TIMING_STEPS`] steps of its episode, the first (cold) one left out.
+struct StepTimer(Job);
+
+impl<E: Env> WithPolicy<E> for StepTimer {
+    type Output = f64;
+    fn with<P: MppiPolicy<E>>(self, env: &mut E, mut policy: P) -> Result<f64, LearnError> {
+        policy.reset(self.0.seed);
+        let (mut total, mut timed) = (Duration::ZERO, 0u32);
+        let mut control = Vec::new();
+        for step in 0..TIMING_STEPS {
+            let started = std::time::Instant::now();
+            control.clear();
+            control.extend_from_slice(policy.act(env)?);
+            if step > 0 {
+                total += started.elapsed();
+                timed += 1;
+            }
+            if env.step(&control).progress != tmppi_envs::episode::Progress::Running {
+                break;
+            }
+        }
+        Ok(total.as_secs_f64() * 1e3 / f64::from(timed.max(1)))
+    }
+}
+
 fn run_job<E: Env>(
     job: Job,
     make_env: &impl EnvFactory<E>,
     mppi: &MppiConfig,
     models: &Models<'_>,
 ) -> Result<Driven, LearnError> {
-    let seed = EVALUATION_SEED_BASE + job.episode as u64;
-    let mut env = make_env(seed, job.moving)?;
-    let config = MppiConfig {
-        samples: job.planner_samples,
-        ..mppi.clone()
+    with_job_policy(job, make_env, mppi, models, Episode(job))
+}
+
+/// The time per decision of `method` at K = `samples` (ms): the fastest of
+/// [`TIMING_REPEATS`] timings on the first map without moving obstacles, on the calling
+/// thread (the evaluation runs it on a one-thread pool, undisturbed by its episodes).
+fn time_per_step<E: Env>(
+    settings: &EvalSettings,
+    method: Method,
+    samples: usize,
+    make_env: &impl EnvFactory<E>,
+    mppi: &MppiConfig,
+    models: &Models<'_>,
+) -> Result<f64, LearnError> {
+    let job = Job {
+        samples,
+        moving: 0,
+        episode: 0,
+        method,
+        planner_samples: samples,
+        seed: settings.first_seed,
     };
-    match job.method.learned() {
-        Some((role, proposal)) => {
-            let model = models.get(role).ok_or_else(|| LearnError::InvalidConfig {
-                field: "eval".into(),
-                reason: format!("{} needs the teacher's model", job.method.name()),
-            })?;
-            let policy = TransformerMppi::new(&env, config.clone(), model, proposal)?;
-            run_policy(job, seed, &mut env, policy)
-        }
-        None if job.method == Method::MppiShift => {
-            let policy = env
-                .planner(config)?
-                .with_warm_start(Box::new(PreviousOrShift::default()) as Box<dyn WarmStart>);
-            run_policy(job, seed, &mut env, policy)
-        }
-        None => {
-            let policy = env.planner(config)?;
-            run_policy(job, seed, &mut env, policy)
-        }
+    let mut best = f64::INFINITY;
+    for _ in 0..TIMING_REPEATS {
+        best = best.min(with_job_policy(
+            job,
+            make_env,
+            mppi,
+            models,
+            StepTimer(job),
+        )?);
     }
+    Ok(best)
 }
 
 /// Everything an evaluation produces.
@@ -403,21 +622,44 @@ pub struct Evaluation {
     /// m.
     pub control_dim: usize,
     /// The compute-matched comparison: the learned method, its time per step and the K
-    /// MPPI was given for the same time (measured one episode at a time).
+    /// MPPI and MPPI+shift were given for the same time.
     pub compute_match: ComputeMatch,
+    /// Every method's time per step at every K it ran without moving obstacles.
+    pub step_times: Vec<StepTime>,
 }
 
-/// How MPPI's sample count for the compute-matched comparison was chosen.
+/// How the compute-matched baselines' sample counts were chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ComputeMatch {
-    /// The learned method whose time MPPI is given.
+    /// The learned method whose time the baselines are given.
     pub method: Method,
-    /// Its mean time per step (inference and MPPI, ms) at the smallest K.
+    /// Its time per step (ms, the whole decision) at the smallest K.
     pub method_ms: f64,
-    /// The K MPPI ran with, and its mean time per step (ms) there.
+    /// MPPI's matched K (`MPPI-compute-matched`).
+    pub mppi: MatchedK,
+    /// MPPI+shift's matched K (`MPPI+shift-compute-matched`).
+    pub shift: MatchedK,
+}
+
+/// The largest K whose time per step fits a budget, and that time.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MatchedK {
+    /// K.
     pub samples: usize,
-    /// See `samples`.
-    pub mppi_ms: f64,
+    /// Its time per step (ms).
+    pub ms: f64,
+}
+
+/// The time per step of a method at one K, without moving obstacles (one thread,
+/// undisturbed, the whole decision): a point of the cost–time front.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepTime {
+    /// The method.
+    pub method: Method,
+    /// K.
+    pub samples: usize,
+    /// Milliseconds per step.
+    pub ms: f64,
 }
 
 /// One method in one setting (K, moving obstacles), in numbers: computed here, once,
@@ -454,14 +696,48 @@ impl Evaluation {
         v
     }
 
-    /// The methods of the sweeps: all but the compute-matched MPPI, which runs at the
-    /// smallest K only.
+    /// The methods of the sweeps: all but the compute-matched baselines, which run at
+    /// the smallest K only.
     pub fn swept_methods(&self) -> Vec<Method> {
         self.methods
             .iter()
             .copied()
-            .filter(|&m| m != Method::MppiMatched)
+            .filter(|m| !m.is_matched())
             .collect()
+    }
+
+    /// The better of the two compute-matched baselines: more successes, then the lower
+    /// mean cost over the maps both solve.
+    pub fn better_matched(&self) -> Method {
+        let k = self.settings.smallest_samples();
+        let (a, b) = (Method::MppiMatched, Method::MppiShiftMatched);
+        let (ra, rb) = (self.summary(a, k, 0).rate, self.summary(b, k, 0).rate);
+        match ra.successes.cmp(&rb.successes) {
+            std::cmp::Ordering::Greater => a,
+            std::cmp::Ordering::Less => b,
+            std::cmp::Ordering::Equal => {
+                let p = self.paired(b, a, k, 0, |r| r.cost);
+                if p.difference.n > 0 && p.difference.mean < 0.0 {
+                    b
+                } else {
+                    a
+                }
+            }
+        }
+    }
+
+    /// The time per step of `method` at K = `samples`, if it was timed (a matched
+    /// baseline's is its matched K's).
+    pub fn step_ms(&self, method: Method, samples: usize) -> Option<f64> {
+        match method {
+            Method::MppiMatched => Some(self.compute_match.mppi.ms),
+            Method::MppiShiftMatched => Some(self.compute_match.shift.ms),
+            _ => self
+                .step_times
+                .iter()
+                .find(|t| t.method == method && t.samples == samples)
+                .map(|t| t.ms),
+        }
     }
 
     /// The methods with episodes in a setting, in table order.
@@ -509,6 +785,68 @@ impl Evaluation {
                 .collect()
         };
         Paired::of(&side(method), &side(baseline))
+    }
+}
+
+/// A point of the cost–time front: a method at one K without moving obstacles, its
+/// time per step and its results.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FrontPoint {
+    /// The method.
+    pub method: Method,
+    /// K (a matched baseline's own K).
+    pub samples: usize,
+    /// Its time per step (ms; one thread, undisturbed, the whole decision).
+    pub ms: f64,
+    /// Its results over the held-out maps.
+    pub summary: SettingSummary,
+}
+
+impl Evaluation {
+    /// Every method at every K it ran without moving obstacles, with its time per
+    /// step, by method then K; the compute-matched baselines at their own K.
+    pub fn front(&self) -> Vec<FrontPoint> {
+        let smallest = self.settings.smallest_samples();
+        let mut points: Vec<FrontPoint> = self
+            .step_times
+            .iter()
+            .map(|t| FrontPoint {
+                method: t.method,
+                samples: t.samples,
+                ms: t.ms,
+                summary: self.summary(t.method, t.samples, 0),
+            })
+            .collect();
+        for (method, m) in [
+            (Method::MppiMatched, self.compute_match.mppi),
+            (Method::MppiShiftMatched, self.compute_match.shift),
+        ] {
+            if !self.select(method, smallest, 0).is_empty() {
+                points.push(FrontPoint {
+                    method,
+                    samples: m.samples,
+                    ms: m.ms,
+                    summary: self.summary(method, smallest, 0),
+                });
+            }
+        }
+        points.sort_by_key(|p| (p.method, p.samples));
+        points
+    }
+
+    /// The best point of the front within `budget_ms` per step: the most successes,
+    /// then the lowest mean cost over the successful episodes (None if nothing fits).
+    pub fn best_within(&self, budget_ms: f64) -> Option<FrontPoint> {
+        self.front()
+            .into_iter()
+            .filter(|p| p.ms <= budget_ms && !p.method.is_matched())
+            .min_by(|a, b| {
+                b.summary
+                    .rate
+                    .successes
+                    .cmp(&a.summary.rate.successes)
+                    .then(a.summary.cost.mean.total_cmp(&b.summary.cost.mean))
+            })
     }
 }
 
@@ -563,25 +901,34 @@ impl Evaluation {
     }
 }
 
-/// The jobs of `methods` in every setting of the sweeps.
+/// The jobs of `methods` in every setting of the sweeps, at the front's further K, and
+/// of MPPI and MPPI+shift on the baseline ladder.
 fn jobs_of(settings: &EvalSettings, methods: &[Method]) -> Vec<Job> {
     let smallest = settings.smallest_samples();
     let mut jobs = Vec::new();
     for episode in 0..settings.episodes {
+        let job = |method, samples, moving| Job {
+            samples,
+            moving,
+            episode,
+            method,
+            planner_samples: samples,
+            seed: settings.first_seed + episode as u64,
+        };
         for &method in methods {
             let settings_of_sweeps = settings
                 .samples
                 .iter()
+                .chain(&settings.front_samples)
                 .map(|&k| (k, 0))
                 .chain(settings.moving_obstacles.iter().map(|&n| (smallest, n)));
             for (samples, moving) in settings_of_sweeps {
-                jobs.push(Job {
-                    samples,
-                    moving,
-                    episode,
-                    method,
-                    planner_samples: samples,
-                });
+                jobs.push(job(method, samples, moving));
+            }
+            if matches!(method, Method::Mppi | Method::MppiShift) {
+                for &samples in &settings.baseline_ladder {
+                    jobs.push(job(method, samples, 0));
+                }
             }
         }
     }
@@ -609,10 +956,11 @@ fn run_jobs<E: Env>(
         .collect()
 }
 
-/// The compute-matched K: the best learned method and MPPI timed one episode at a time
-/// on one thread (no contention; the fastest of [`TIMING_REPEATS`] episodes) on the first map at the
-/// smallest K, then MPPI on the first map at K growing by a quarter until two rungs in
-/// a row take longer per step than the learned method; the largest K that did not.
+/// The compute-matched K of MPPI and of MPPI+shift: the best learned method's time per
+/// step at the smallest K ([`time_per_step`]), then each baseline's K growing by a
+/// quarter until two rungs in a row are slower (one slower rung is taken for noise),
+/// then a bisection between the last rung that fits and the next, so that the matched
+/// K is within 1/64 of a rung of the largest that fits.
 fn compute_match<E: Env>(
     settings: &EvalSettings,
     make_env: &impl EnvFactory<E>,
@@ -621,47 +969,53 @@ fn compute_match<E: Env>(
 ) -> Result<ComputeMatch, LearnError> {
     let smallest = settings.smallest_samples();
     let method = models.best();
-    let time = |method, planner_samples| -> Result<f64, LearnError> {
-        let job = Job {
-            samples: smallest,
-            moving: 0,
-            episode: 0,
-            method,
-            planner_samples,
-        };
-        // The fastest of a few episodes: the time undisturbed by the machine's noise.
-        let mut best = f64::INFINITY;
-        for _ in 0..TIMING_REPEATS {
-            let (r, _) = run_job(job, make_env, mppi, models)?;
-            best = best.min(r.inference_ms + r.mppi_ms);
-        }
-        Ok(best)
-    };
+    let time = |method, samples| time_per_step(settings, method, samples, make_env, mppi, models);
     let method_ms = time(method, smallest)?;
-    let (mut samples, mut mppi_ms) = (smallest, time(Method::Mppi, smallest)?);
-    // Up the ladder while MPPI's step fits into the method's; one slower rung is taken
-    // for noise unless the next is slower too.
-    let mut next = smallest;
-    let mut slower = 0;
-    while next < MAX_MATCHED_SAMPLES && slower < 2 {
-        next += next.div_ceil(4);
-        let ms = time(Method::Mppi, next)?;
-        if ms > method_ms {
-            slower += 1;
-        } else {
-            (samples, mppi_ms, slower) = (next, ms, 0);
+    let matched = |baseline: Method| -> Result<MatchedK, LearnError> {
+        let mut fit = MatchedK {
+            samples: smallest,
+            ms: time(baseline, smallest)?,
+        };
+        let (mut next, mut slower, mut too_many) = (smallest, 0, None);
+        while next < MAX_MATCHED_SAMPLES && slower < 2 {
+            next += next.div_ceil(4);
+            let ms = time(baseline, next)?;
+            if ms > method_ms {
+                slower += 1;
+                too_many.get_or_insert(next);
+            } else {
+                (fit, slower, too_many) = (MatchedK { samples: next, ms }, 0, None);
+            }
         }
-    }
+        if let Some(mut high) = too_many {
+            for _ in 0..6 {
+                let mid = fit.samples + (high - fit.samples) / 2;
+                if mid == fit.samples {
+                    break;
+                }
+                let ms = time(baseline, mid)?;
+                if ms > method_ms {
+                    high = mid;
+                } else {
+                    fit = MatchedK { samples: mid, ms };
+                }
+            }
+        }
+        Ok(fit)
+    };
     Ok(ComputeMatch {
         method,
         method_ms,
-        samples,
-        mppi_ms,
+        mppi: matched(Method::Mppi)?,
+        shift: matched(Method::MppiShift)?,
     })
 }
 
-/// Episodes each compute-matching time is the fastest of.
+/// Timings each time per step is the fastest of.
 const TIMING_REPEATS: usize = 3;
+
+/// The most steps a timing runs.
+const TIMING_STEPS: usize = 60;
 
 /// The most samples the compute-matched MPPI is given.
 const MAX_MATCHED_SAMPLES: usize = 1 << 17;
@@ -680,7 +1034,7 @@ pub fn check_inputs<E: Env>(
     let mut moving = settings.moving_obstacles.clone();
     moving.push(0);
     for n in moving {
-        let env = make_env(EVALUATION_SEED_BASE, n)?;
+        let env = make_env(settings.first_seed, n)?;
         for model in [Some(models.study), models.teacher].into_iter().flatten() {
             let dim = model.card.features.dim(&env)?;
             model.check_fits(env.name(), dim, env.dynamics().control_dim(), mppi.horizon)?;
@@ -704,30 +1058,58 @@ pub fn evaluate<E: Env>(
     let swept: Vec<Method> = methods
         .iter()
         .copied()
-        .filter(|&m| m != Method::MppiMatched)
+        .filter(|m| !m.is_matched())
         .collect();
     let jobs = jobs_of(settings, &swept);
-    let total = jobs.len() + settings.episodes;
+    let total = jobs.len() + 2 * settings.episodes;
     let done = AtomicUsize::new(0);
     progress(0, total);
     let mut results = run_jobs(&jobs, &make_env, mppi, models, (&done, total), progress)?;
-    // Timed on one thread, as the evaluation's episodes run (each on one worker): on a
-    // pool of several, a small K's step would mostly time the workers' wake-ups.
+    // Timed on one thread, as the evaluation's episodes run (each on one worker), one
+    // timing at a time: on a pool of several, a small K's step would mostly time the
+    // workers' wake-ups, and beside the episodes it would time their contention.
     let one_thread = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .map_err(|e| LearnError::InvalidConfig {
             field: "threads".into(),
-            reason: format!("cannot build a one-thread pool to time the compute match: {e}"),
+            reason: format!("cannot build a one-thread pool to time the steps: {e}"),
         })?;
-    let compute_match = one_thread.install(|| compute_match(settings, &make_env, mppi, models))?;
+    let mut timed: Vec<(Method, usize)> = jobs
+        .iter()
+        .filter(|j| j.moving == 0)
+        .map(|j| (j.method, j.samples))
+        .collect();
+    timed.sort();
+    timed.dedup();
+    let (step_times, compute_match) = one_thread.install(|| -> Result<_, LearnError> {
+        let times = timed
+            .iter()
+            .map(|&(method, samples)| {
+                let ms = time_per_step(settings, method, samples, &make_env, mppi, models)?;
+                Ok(StepTime {
+                    method,
+                    samples,
+                    ms,
+                })
+            })
+            .collect::<Result<Vec<_>, LearnError>>()?;
+        Ok((times, compute_match(settings, &make_env, mppi, models)?))
+    })?;
     let matched: Vec<Job> = (0..settings.episodes)
-        .map(|episode| Job {
-            samples: smallest,
-            moving: 0,
-            episode,
-            method: Method::MppiMatched,
-            planner_samples: compute_match.samples,
+        .flat_map(|episode| {
+            [
+                (Method::MppiMatched, compute_match.mppi.samples),
+                (Method::MppiShiftMatched, compute_match.shift.samples),
+            ]
+            .map(|(method, planner_samples)| Job {
+                samples: smallest,
+                moving: 0,
+                episode,
+                method,
+                planner_samples,
+                seed: settings.first_seed + episode as u64,
+            })
         })
         .collect();
     results.extend(run_jobs(
@@ -763,7 +1145,7 @@ pub fn evaluate<E: Env>(
     let model = models.teacher.unwrap_or(models.study);
     let layout = model.card.features;
     let examples = collect_map(
-        EVALUATION_SEED_BASE,
+        settings.first_seed,
         &record_config,
         None,
         layout,
@@ -774,7 +1156,7 @@ pub fn evaluate<E: Env>(
     let c = &model.card.model;
     let step = 20.min(examples.len().saturating_sub(1));
     let (kf, hm) = (c.history * c.feature_dim, c.horizon * c.control_dim);
-    let bounds = make_env(EVALUATION_SEED_BASE, 0)?
+    let bounds = make_env(settings.first_seed, 0)?
         .dynamics()
         .control_bounds();
     let predicted = TransformerWarmStart::new(model, bounds, Proposal::Replace)?
@@ -798,5 +1180,6 @@ pub fn evaluate<E: Env>(
         .into(),
         control_dim: c.control_dim,
         compute_match,
+        step_times,
     })
 }

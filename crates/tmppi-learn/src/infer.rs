@@ -18,6 +18,9 @@
 //!   encoder output's keys and values, so a step reads
 //!   2·heads·k·d numbers for the cross-attention instead of 2·d²;
 //! - the second feed-forward product skips the rows of hidden units the ReLU zeroed.
+//!
+//! [`FastMlp`] is the same for the one-pass MLP ([`crate::model::Mlp`]): its layers as
+//! transposed matrix–vector products; [`Predictor`] is either, as the model is.
 
 use std::time::Instant;
 
@@ -27,7 +30,9 @@ use tmppi::noise::Stream;
 use tmppi::simd::{Dispatch, Kernel};
 
 use crate::LearnError;
-use crate::model::{LAYER_NORM_EPS, Transformer, TransformerConfig, positional_encoding};
+use crate::model::{
+    LAYER_NORM_EPS, Mlp, Network, Transformer, TransformerConfig, positional_encoding,
+};
 
 fn compute(e: candle_core::Error) -> LearnError {
     LearnError::Compute(e.to_string())
@@ -800,9 +805,103 @@ impl FastPredictor {
     }
 }
 
+/// The MLP's batch-1 path: each layer a [`Dense`] product (ReLU after the hidden ones),
+/// every buffer allocated in [`FastMlp::new`].
+#[derive(Debug, Clone)]
+pub struct FastMlp {
+    config: TransformerConfig,
+    layers: Vec<Dense>,
+    head: Dense,
+    a: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl FastMlp {
+    /// Copies the weights of `model` and allocates the scratch buffers.
+    pub fn new(model: &Mlp) -> Result<Self, LearnError> {
+        let c = model.config.clone();
+        c.validate()?;
+        let (d, input) = (c.d_model, c.history * c.feature_dim);
+        let layers = model
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(i, l)| Dense::from(l, if i == 0 { input } else { d }, d, &format!("mlp.{i}")))
+            .collect::<Result<Vec<_>, LearnError>>()?;
+        let head = Dense::from(&model.head, d, c.horizon * c.control_dim, "mlp.head")?;
+        Ok(Self {
+            layers,
+            head,
+            a: vec![0.0; d],
+            b: vec![0.0; d],
+            config: c,
+        })
+    }
+
+    /// `src`: k × F normalised features; writes H × m normalised controls into `out`.
+    /// Allocates nothing.
+    ///
+    /// # Panics
+    /// If `src` is not k·F long or `out` not H·m.
+    pub fn predict(&mut self, src: &[f32], out: &mut [f32]) {
+        let c = &self.config;
+        assert_eq!(
+            src.len(),
+            c.history * c.feature_dim,
+            "FastMlp::predict: `src` must hold k × F features"
+        );
+        assert_eq!(
+            out.len(),
+            c.horizon * c.control_dim,
+            "FastMlp::predict: `out` must hold H × m controls"
+        );
+        let (first, rest) = self
+            .layers
+            .split_first()
+            .expect("an MLP has a hidden layer");
+        first.apply(src, &mut self.a);
+        relu(&mut self.a);
+        for layer in rest {
+            layer.apply(&self.a, &mut self.b);
+            relu(&mut self.b);
+            std::mem::swap(&mut self.a, &mut self.b);
+        }
+        self.head.apply(&self.a, out);
+    }
+}
+
+/// A learned proposal's batch-1 inference: the transformer's or the MLP's.
+// One per planner, never in a collection: the size of the larger variant does not matter.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum Predictor {
+    /// [`FastPredictor`].
+    Transformer(FastPredictor),
+    /// [`FastMlp`].
+    Mlp(FastMlp),
+}
+
+impl Predictor {
+    /// The fast path of `network`.
+    pub fn new(network: &Network) -> Result<Self, LearnError> {
+        Ok(match network {
+            Network::Transformer(t) => Predictor::Transformer(FastPredictor::new(t)?),
+            Network::Mlp(m) => Predictor::Mlp(FastMlp::new(m)?),
+        })
+    }
+
+    /// `src`: k × F normalised features; writes the H × m normalised plan into `out`.
+    pub fn predict(&mut self, src: &[f32], out: &mut [f32]) {
+        match self {
+            Predictor::Transformer(p) => p.predict(src, out),
+            Predictor::Mlp(p) => p.predict(src, out),
+        }
+    }
+}
+
 /// Builds a model of `config` with fresh random weights and returns the median
-/// milliseconds of [`FastPredictor::predict`] over `iterations` calls (after one
-/// warm-up call) on a fixed random history.
+/// milliseconds of [`Predictor::predict`] over `iterations` calls (after one warm-up
+/// call) on a fixed random history.
 pub fn benchmark(config: &TransformerConfig, iterations: usize) -> Result<f64, LearnError> {
     config.validate()?;
     if iterations == 0 {
@@ -813,8 +912,8 @@ pub fn benchmark(config: &TransformerConfig, iterations: usize) -> Result<f64, L
     }
     let varmap = candle_nn::VarMap::new();
     let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let model = Transformer::new(config, vb).map_err(compute)?;
-    let mut fast = FastPredictor::new(&model)?;
+    let model = Network::new(config, vb).map_err(compute)?;
+    let mut fast = Predictor::new(&model)?;
     let mut rng = Stream::new(0x5EED);
     let src: Vec<f32> = (0..config.history * config.feature_dim)
         .map(|_| rng.next_f64() as f32)
@@ -847,6 +946,7 @@ mod tests {
 
     fn config(d: usize, heads: usize, enc: usize, dec: usize, ff: usize) -> TransformerConfig {
         TransformerConfig {
+            architecture: Default::default(),
             d_model: d,
             heads,
             encoder_layers: enc,

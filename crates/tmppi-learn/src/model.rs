@@ -1,5 +1,7 @@
-//! The encoder–decoder transformer (candle), as PyTorch's `nn.Transformer`: post-layer-
-//! norm, ReLU feed-forward, a final layer norm after each stack.
+//! The learned proposal's networks (candle): the study's encoder–decoder transformer, as
+//! PyTorch's `nn.Transformer` (post-layer-norm, ReLU feed-forward, a final layer norm
+//! after each stack), and a multilayer perceptron ([`Architecture::Mlp`]) that maps the
+//! flattened history to the whole plan in one pass; [`Network`] is either.
 //!
 //! Embeddings are linear per side (features → d, controls → d) multiplied by √d, plus
 //! the sinusoidal encoding P[pos, 2i] = sin(pos / 10000^(2i/d)),
@@ -13,15 +15,38 @@ use tmppi::noise::Stream;
 
 use crate::LearnError;
 
+/// Which network a model is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Architecture {
+    /// The study's encoder–decoder transformer, decoding the plan autoregressively.
+    #[default]
+    Transformer,
+    /// A multilayer perceptron: the k × F history, flattened → `encoder_layers` hidden
+    /// ReLU layers of width `d_model` → the H × m plan, in one pass (`heads`,
+    /// `decoder_layers` and `feed_forward` are not used).
+    Mlp,
+}
+
+impl Architecture {
+    /// Whether it is the transformer (the default, left out of the files).
+    pub fn is_transformer(&self) -> bool {
+        *self == Architecture::Transformer
+    }
+}
+
 /// The model's sizes and the problem it is for.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TransformerConfig {
-    /// d_model.
+    /// The network (the transformer unless recorded).
+    #[serde(default, skip_serializing_if = "Architecture::is_transformer")]
+    pub architecture: Architecture,
+    /// d_model (an MLP's hidden width).
     pub d_model: usize,
     /// Attention heads (divides d_model).
     pub heads: usize,
-    /// Encoder layers.
+    /// Encoder layers (an MLP's hidden layers).
     pub encoder_layers: usize,
     /// Decoder layers.
     pub decoder_layers: usize,
@@ -68,7 +93,7 @@ impl TransformerConfig {
                 return bad(field, format!("must be at most {}, got {v}", 1 << 20));
             }
         }
-        if !self.d_model.is_multiple_of(self.heads) {
+        if self.architecture.is_transformer() && !self.d_model.is_multiple_of(self.heads) {
             return bad(
                 "heads",
                 format!(
@@ -111,6 +136,11 @@ impl TransformerConfig {
     pub fn parameters(&self) -> usize {
         let (d, f) = (self.d_model, self.feed_forward);
         let linear = |i: usize, o: usize| i * o + o;
+        if self.architecture == Architecture::Mlp {
+            return linear(self.history * self.feature_dim, d)
+                + (self.encoder_layers - 1) * linear(d, d)
+                + linear(d, self.horizon * self.control_dim);
+        }
         let attention = 4 * linear(d, d);
         let norm = 2 * d;
         let ff = linear(d, f) + linear(f, d);
@@ -422,6 +452,92 @@ impl Transformer {
             tgt = Tensor::cat(&[tgt, next], 1)?;
         }
         unreachable!("the horizon is at least 1")
+    }
+}
+
+/// The multilayer perceptron of [`Architecture::Mlp`]: `layers[0]` k·F → d, then d → d,
+/// ReLU after each, and `head` d → H·m.
+#[derive(Debug, Clone)]
+pub struct Mlp {
+    /// The sizes.
+    pub config: TransformerConfig,
+    /// The hidden layers.
+    pub layers: Vec<Linear>,
+    /// The output layer.
+    pub head: Linear,
+}
+
+impl Mlp {
+    /// Builds the model's variables under `vb`.
+    pub fn new(config: &TransformerConfig, vb: VarBuilder) -> Result<Self> {
+        let (d, input) = (config.d_model, config.history * config.feature_dim);
+        let layers = (0..config.encoder_layers)
+            .map(|i| linear(if i == 0 { input } else { d }, d, vb.pp(format!("mlp.{i}"))))
+            .collect::<Result<Vec<_>>>()?;
+        let head = linear(d, config.horizon * config.control_dim, vb.pp("mlp.head"))?;
+        Ok(Self {
+            config: config.clone(),
+            layers,
+            head,
+        })
+    }
+
+    /// `src` B × k × F (normalised) → B × H × m, with dropout after each hidden layer
+    /// in training (`rng` given).
+    pub fn forward(&self, src: &Tensor, rng: &mut Option<Stream>) -> Result<Tensor> {
+        let c = &self.config;
+        let b = src.dim(0)?;
+        let mut x = src.reshape((b, c.history * c.feature_dim))?;
+        for layer in &self.layers {
+            x = dropout(&layer.forward(&x)?.relu()?, c.dropout, rng)?;
+        }
+        self.head
+            .forward(&x)?
+            .reshape((b, c.horizon, c.control_dim))
+    }
+}
+
+/// A learned proposal's network: the transformer or the MLP, as its config says.
+#[derive(Debug, Clone)]
+pub enum Network {
+    /// The study's transformer.
+    Transformer(Transformer),
+    /// The one-pass MLP.
+    Mlp(Mlp),
+}
+
+impl Network {
+    /// Builds the network `config.architecture` names under `vb`.
+    pub fn new(config: &TransformerConfig, vb: VarBuilder) -> Result<Self> {
+        Ok(match config.architecture {
+            Architecture::Transformer => Network::Transformer(Transformer::new(config, vb)?),
+            Architecture::Mlp => Network::Mlp(Mlp::new(config, vb)?),
+        })
+    }
+
+    /// Its sizes.
+    pub fn config(&self) -> &TransformerConfig {
+        match self {
+            Network::Transformer(t) => &t.config,
+            Network::Mlp(m) => &m.config,
+        }
+    }
+
+    /// The training pass: teacher-forced for the transformer (`tgt`, the targets, are
+    /// shifted right for it), one pass for the MLP (which never sees `tgt`).
+    pub fn forward(&self, src: &Tensor, tgt: &Tensor, rng: &mut Option<Stream>) -> Result<Tensor> {
+        match self {
+            Network::Transformer(t) => t.forward(src, &shift_right(tgt)?, rng),
+            Network::Mlp(m) => m.forward(src, rng),
+        }
+    }
+
+    /// The plan as at run time: autoregressive for the transformer, one pass for the MLP.
+    pub fn predict(&self, src: &Tensor) -> Result<Tensor> {
+        match self {
+            Network::Transformer(t) => t.predict(src),
+            Network::Mlp(m) => m.forward(src, &mut None),
+        }
     }
 }
 

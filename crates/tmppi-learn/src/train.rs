@@ -21,7 +21,7 @@ use crate::dataset::{Dataset, NORMALISERS, Normalisers, VALIDATION_SHARE};
 use crate::files::{
     FolderKind, claim_folder, read_verified, sha256_hex, sha256_of_file, write_atomic, write_json,
 };
-use crate::model::{Transformer, TransformerConfig, huber_loss, shift_right};
+use crate::model::{Architecture, Network, TransformerConfig, huber_loss};
 
 /// Version of the model folder's format.
 pub const MODEL_FORMAT_VERSION: u32 = 4;
@@ -64,6 +64,10 @@ pub enum WritePoint {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainSettings {
+    /// The network: the study's transformer unless `architecture = "mlp"` (then
+    /// `d_model` is its width and `encoder_layers` its hidden layers).
+    #[serde(default, skip_serializing_if = "Architecture::is_transformer")]
+    pub architecture: Architecture,
     /// d_model.
     pub d_model: usize,
     /// Attention heads.
@@ -95,6 +99,7 @@ impl Default for TrainSettings {
     /// The study's `quick` navigation settings.
     fn default() -> Self {
         Self {
+            architecture: Architecture::Transformer,
             d_model: 128,
             heads: 8,
             encoder_layers: 2,
@@ -157,6 +162,7 @@ impl TrainSettings {
         control_dim: usize,
     ) -> TransformerConfig {
         TransformerConfig {
+            architecture: self.architecture,
             d_model: self.d_model,
             heads: self.heads,
             encoder_layers: self.encoder_layers,
@@ -237,6 +243,29 @@ pub struct ModelCard {
     /// The SHA-256 of each file of the model (the weights, the normalisers, the
     /// history), checked when it is loaded.
     pub files: BTreeMap<String, String>,
+}
+
+/// What training reports as it goes: each batch (so that a long epoch shows progress)
+/// and each finished epoch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TrainEvent<'a> {
+    /// A batch of the current epoch's training pass is done.
+    Batch(BatchReport),
+    /// An epoch is done.
+    Epoch(&'a EpochReport),
+}
+
+/// Where an epoch's training pass stands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatchReport {
+    /// 1-based epoch.
+    pub epoch: usize,
+    /// Batches done in it.
+    pub done: usize,
+    /// Its batches.
+    pub batches: usize,
+    /// Training examples per second so far in it.
+    pub examples_per_second: f64,
 }
 
 /// One finished epoch, for progress displays.
@@ -491,7 +520,7 @@ enum Decoding {
 
 /// Mean loss over `split` in evaluation mode, in batches.
 fn evaluate(
-    model: &Transformer,
+    model: &Network,
     split: &Split,
     batch: usize,
     delta: f32,
@@ -504,7 +533,7 @@ fn evaluate(
         let src = split.src.narrow(0, start, len)?;
         let tgt = split.tgt.narrow(0, start, len)?;
         let out = match decoding {
-            Decoding::TeacherForced => model.forward(&src, &shift_right(&tgt)?, &mut None)?,
+            Decoding::TeacherForced => model.forward(&src, &tgt, &mut None)?,
             Decoding::Autoregressive => model.predict(&src)?,
         };
         total += huber_loss(&out, &tgt, delta)?.to_scalar::<f32>()? as f64 * len as f64;
@@ -626,38 +655,48 @@ fn load_state(
 }
 
 /// One pass over the training examples in a shuffled `order`, in batches: the mean
-/// training loss.
+/// training loss; `batch_done(done, batches, examples per second)` after each batch.
 fn train_pass(
-    model: &Transformer,
+    model: &Network,
     adam: &mut Adam,
     split: &Split,
     order: &[u32],
     settings: &TrainSettings,
     dropout_rng: &mut Option<Stream>,
+    batch_done: &mut dyn FnMut(usize, usize, f64),
 ) -> Result<f64, LearnError> {
     let (mut total, delta) = (0.0, settings.huber_delta);
-    for chunk in order.chunks(settings.batch_size) {
+    let batches = order.len().div_ceil(settings.batch_size);
+    let started = Instant::now();
+    for (i, chunk) in order.chunks(settings.batch_size).enumerate() {
         let index = Tensor::from_slice(chunk, chunk.len(), &Device::Cpu).map_err(compute)?;
         let mut step = || -> candle_core::Result<f64> {
             let src = split.src.index_select(&index, 0)?;
             let tgt = split.tgt.index_select(&index, 0)?;
-            let out = model.forward(&src, &shift_right(&tgt)?, dropout_rng)?;
+            let out = model.forward(&src, &tgt, dropout_rng)?;
             let loss = huber_loss(&out, &tgt, delta)?;
             adam.update(&loss)?;
             Ok(loss.to_scalar::<f32>()? as f64)
         };
         total += step().map_err(compute)? * chunk.len() as f64;
+        let seen = (i * settings.batch_size + chunk.len()) as f64;
+        batch_done(
+            i + 1,
+            batches,
+            seen / started.elapsed().as_secs_f64().max(1e-9),
+        );
     }
     Ok(total / order.len().max(1) as f64)
 }
 
 /// Trains a model on `data` into the folder `out`, resuming from its checkpoint if it
-/// holds one made with the same settings. `progress` sees every finished epoch.
+/// holds one made with the same settings. `progress` sees every batch and every finished
+/// epoch.
 pub fn train(
     data: &Dataset,
     settings: &TrainSettings,
     out: &Path,
-    progress: &mut dyn FnMut(&EpochReport),
+    progress: &mut dyn FnMut(TrainEvent),
 ) -> Result<TrainOutcome, LearnError> {
     train_with_hook(data, settings, out, progress, &mut |_, _| {})
 }
@@ -747,7 +786,7 @@ pub fn train_with_hook(
     data: &Dataset,
     settings: &TrainSettings,
     out: &Path,
-    progress: &mut dyn FnMut(&EpochReport),
+    progress: &mut dyn FnMut(TrainEvent),
     after_write: &mut dyn FnMut(usize, WritePoint),
 ) -> Result<TrainOutcome, LearnError> {
     settings.validate()?;
@@ -775,7 +814,7 @@ pub fn train_with_hook(
 
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let model = Transformer::new(&config, vb).map_err(compute)?;
+    let model = Network::new(&config, vb).map_err(compute)?;
     initialise(&varmap, settings.seed).map_err(compute)?;
     let mut adam = Adam::new(&varmap, settings.learning_rate).map_err(compute)?;
 
@@ -818,6 +857,14 @@ pub fn train_with_hook(
             &order,
             settings,
             &mut dropout_rng,
+            &mut |done, batches, examples_per_second| {
+                progress(TrainEvent::Batch(BatchReport {
+                    epoch,
+                    done,
+                    batches,
+                    examples_per_second,
+                }))
+            },
         )?;
         let validation_loss = evaluate(
             &model,
@@ -865,7 +912,7 @@ pub fn train_with_hook(
         after_write(epoch, WritePoint::OldCheckpointRemoved);
         write_history(out, &state.history)?;
         after_write(epoch, WritePoint::History);
-        progress(&report);
+        progress(TrainEvent::Epoch(&report));
     }
 
     // The kept weights (as written, checked against their checksum), decoding as at
@@ -972,7 +1019,7 @@ pub struct TrainedModel {
     /// What `config.json` says.
     pub card: ModelCard,
     /// The network with the best weights.
-    pub transformer: Transformer,
+    pub network: Network,
     /// The normalisers it was trained with.
     pub normalisers: Normalisers,
     /// The folder.
@@ -1035,10 +1082,10 @@ impl TrainedModel {
             }
         }
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
-        let transformer = Transformer::new(&card.model, vb).map_err(|e| candle(&weights, e))?;
+        let network = Network::new(&card.model, vb).map_err(|e| candle(&weights, e))?;
         Ok(Self {
             card,
-            transformer,
+            network,
             normalisers,
             dir: dir.to_path_buf(),
             config_sha256: crate::files::sha256_hex(text.as_bytes()),

@@ -21,7 +21,7 @@ use tmppi_envs::episode::{Env, FeatureLayout, Policy};
 use crate::LearnError;
 use crate::dataset::Normalisers;
 use crate::history::FeatureHistory;
-use crate::infer::FastPredictor;
+use crate::infer::Predictor;
 use crate::train::TrainedModel;
 
 /// How the learned plan enters MPPI.
@@ -41,9 +41,13 @@ pub struct TransformerWarmStart {
     proposal: Proposal,
     /// With [`Proposal::Candidate`]: the previous plan shifted, then the learned plan.
     candidates: Vec<Real>,
-    predictor: FastPredictor,
+    predictor: Predictor,
     normalisers: Normalisers,
+    /// The last k feature vectors, each normalised once, when it arrives.
     history: FeatureHistory,
+    /// The time spent in [`Self::observe`] since the last proposal (it counts as the
+    /// proposal's).
+    observing: Duration,
     bounds: ControlBounds,
     source: Vec<Real>,
     prediction: Vec<Real>,
@@ -74,9 +78,10 @@ impl TransformerWarmStart {
                 Proposal::Replace => Vec::new(),
                 Proposal::Candidate => vec![0.0; 2 * hm],
             },
-            predictor: FastPredictor::new(&model.transformer)?,
+            predictor: Predictor::new(&model.network)?,
             normalisers: model.normalisers.clone(),
             history: FeatureHistory::new(c.history, c.feature_dim),
+            observing: Duration::ZERO,
             bounds,
             source: vec![0.0; c.history * c.feature_dim],
             prediction: vec![0.0; c.horizon * c.control_dim],
@@ -84,9 +89,15 @@ impl TransformerWarmStart {
         })
     }
 
-    /// Appends the feature vector of the current instant to the history.
+    /// Appends the feature vector of the current instant to the history, normalised
+    /// (the older ones were normalised when they arrived).
     pub fn observe(&mut self, features: &[Real]) {
-        self.history.push(features);
+        let started = Instant::now();
+        let newest = &mut self.source[..features.len()];
+        newest.copy_from_slice(features);
+        self.normalisers.features.transform(newest);
+        self.history.push(newest);
+        self.observing += started.elapsed();
     }
 
     /// Time the last proposal took (normalising, predicting, mapping back).
@@ -100,19 +111,20 @@ impl TransformerWarmStart {
     }
 
     /// The pipeline, the one place it is written: a window of k feature vectors
-    /// (oldest first, k × F) → normalise → predict autoregressively → inverse-normalise
-    /// → clamp to the bounds; returns the H × m plan. The controller runs it on its
-    /// history, the evaluation on a recorded example.
+    /// (oldest first, k × F) → normalise → predict (autoregressively for the
+    /// transformer, in one pass for the MLP) → inverse-normalise → clamp to the bounds;
+    /// returns the H × m plan. The controller runs it on its history (normalised as it
+    /// arrives), the evaluation on a recorded example.
     pub fn plan_for(&mut self, window: &[Real]) -> &[Real] {
         self.source.copy_from_slice(window);
-        self.run_pipeline()
-    }
-
-    /// [`Self::plan_for`] on the window already in `source`.
-    fn run_pipeline(&mut self) -> &[Real] {
         for row in self.source.chunks_exact_mut(self.history.dim()) {
             self.normalisers.features.transform(row);
         }
+        self.predict_source()
+    }
+
+    /// The plan for the normalised window in `source`.
+    fn predict_source(&mut self) -> &[Real] {
         self.predictor.predict(&self.source, &mut self.prediction);
         for step in self.prediction.chunks_exact_mut(self.bounds.dim()) {
             self.normalisers.controls.inverse(step);
@@ -130,7 +142,7 @@ impl WarmStart for TransformerWarmStart {
     fn propose(&mut self, _state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
         let started = Instant::now();
         self.source.copy_from_slice(self.history.window());
-        self.run_pipeline();
+        self.predict_source();
         match self.proposal {
             Proposal::Replace => mean.copy_from_slice(&self.prediction),
             Proposal::Candidate => {
@@ -140,7 +152,7 @@ impl WarmStart for TransformerWarmStart {
                 learned.copy_from_slice(&self.prediction);
             }
         }
-        self.last_inference = started.elapsed();
+        self.last_inference = std::mem::take(&mut self.observing) + started.elapsed();
     }
 
     fn reset(&mut self) {

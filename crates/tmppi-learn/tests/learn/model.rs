@@ -9,15 +9,17 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use tmppi::{ControlBounds, MppiConfig, WarmStart};
 use tmppi_learn::dataset::{Dataset, Examples, FORMAT_VERSION, Manifest, ShardEntry, write_shard};
-use tmppi_learn::infer::FastPredictor;
-use tmppi_learn::model::{Transformer, TransformerConfig, huber_loss, shift_right};
+use tmppi_learn::infer::Predictor;
+use tmppi_learn::model::{Architecture, Transformer, TransformerConfig, huber_loss, shift_right};
 use tmppi_learn::train::{
-    EpochReport, TrainRun, TrainSettings, TrainedModel, WritePoint, train, train_with_hook,
+    EpochReport, TrainEvent, TrainRun, TrainSettings, TrainedModel, WritePoint, train,
+    train_with_hook,
 };
 use tmppi_learn::warm_start::{Proposal, TransformerWarmStart};
 
 fn small_config() -> TransformerConfig {
     TransformerConfig {
+        architecture: Default::default(),
         d_model: 16,
         heads: 2,
         encoder_layers: 1,
@@ -219,6 +221,7 @@ fn tiny_dataset(dir: &Path) -> Dataset {
 
 fn tiny_settings(epochs: usize) -> TrainSettings {
     TrainSettings {
+        architecture: Architecture::Transformer,
         d_model: 32,
         heads: 4,
         encoder_layers: 1,
@@ -243,11 +246,23 @@ fn training_learns_resumes_and_round_trips() {
     // training mean (measured: 0.0098 against 0.0417, a factor of 4.3).
     let out = root.join("model");
     let mut seen = Vec::new();
-    let outcome = train(&data, &tiny_settings(30), &out, &mut |r: &EpochReport| {
-        seen.push(*r)
-    })
+    let mut batches = 0;
+    let outcome = train(
+        &data,
+        &tiny_settings(30),
+        &out,
+        &mut |e: TrainEvent| match e {
+            TrainEvent::Epoch(r) => seen.push(*r),
+            TrainEvent::Batch(b) => {
+                assert!(b.done <= b.batches && b.examples_per_second > 0.0);
+                batches += 1;
+            }
+        },
+    )
     .unwrap();
     assert_eq!(seen.len(), 30);
+    // 1080 training examples in batches of 64: 17 a epoch, each reported.
+    assert_eq!(batches, 30 * 17);
     let card = &outcome.card;
     assert!(
         card.best_validation_loss < 0.3 * card.mean_baseline_loss,
@@ -263,18 +278,8 @@ fn training_learns_resumes_and_round_trips() {
     let a = TrainedModel::load(&out).unwrap();
     let b = TrainedModel::load(&out).unwrap();
     let src = random((2, 3, 5), 9);
-    let pa = a
-        .transformer
-        .predict(&src)
-        .unwrap()
-        .to_vec3::<f32>()
-        .unwrap();
-    let pb = b
-        .transformer
-        .predict(&src)
-        .unwrap()
-        .to_vec3::<f32>()
-        .unwrap();
+    let pa = a.network.predict(&src).unwrap().to_vec3::<f32>().unwrap();
+    let pb = b.network.predict(&src).unwrap().to_vec3::<f32>().unwrap();
     assert_eq!(pa, pb);
     a.check_fits("synthetic", 5, 2, 6).unwrap();
     let err = a.check_fits("racing", 134, 2, 25).unwrap_err().to_string();
@@ -295,7 +300,7 @@ fn training_learns_resumes_and_round_trips() {
         a.normalisers.features.transform(row);
     }
     let mut expected = vec![0.0; 12];
-    FastPredictor::new(&a.transformer)
+    Predictor::new(&a.network)
         .unwrap()
         .predict(&source, &mut expected);
     for u in expected.chunks_exact_mut(2) {
@@ -481,5 +486,52 @@ fn training_learns_resumes_and_round_trips() {
     std::fs::remove_file(&config).unwrap();
     let err = TrainedModel::load(&whole).unwrap_err().to_string();
     assert!(err.contains("config.json"), "{err}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn the_one_pass_mlp_learns_and_its_fast_path_matches() {
+    let root = scratch("mlp");
+    let data = tiny_dataset(&root.join("data"));
+    let settings = TrainSettings {
+        architecture: Architecture::Mlp,
+        d_model: 64,
+        encoder_layers: 2,
+        dropout: 0.0,
+        ..tiny_settings(30)
+    };
+    let out = root.join("model");
+    let outcome = train(&data, &settings, &out, &mut |_| {}).unwrap();
+    let card = &outcome.card;
+    assert_eq!(card.model.architecture, Architecture::Mlp);
+    assert!(
+        card.best_validation_loss < 0.5 * card.mean_baseline_loss,
+        "validation {} vs mean baseline {}",
+        card.best_validation_loss,
+        card.mean_baseline_loss
+    );
+    // One pass: the run-time loss is the teacher-forced one.
+    assert_eq!(
+        card.autoregressive_validation_loss,
+        Some(card.best_validation_loss)
+    );
+    let model = TrainedModel::load(&out).unwrap();
+    let src = random((1, 3, 5), 4);
+    let expected = model
+        .network
+        .predict(&src)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let mut fast = vec![0.0; 12];
+    Predictor::new(&model.network).unwrap().predict(
+        &src.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        &mut fast,
+    );
+    for (a, b) in fast.iter().zip(&expected) {
+        assert!((a - b).abs() < 1e-5, "{fast:?} vs {expected:?}");
+    }
     std::fs::remove_dir_all(&root).unwrap();
 }

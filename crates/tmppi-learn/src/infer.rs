@@ -805,7 +805,7 @@ impl FastPredictor {
     }
 }
 
-/// The MLP's batch-1 path: each layer a [`Dense`] product (ReLU after the hidden ones),
+/// The MLP's batch-1 path: each layer a dense matrix–vector product (ReLU after the hidden ones),
 /// every buffer allocated in [`FastMlp::new`].
 #[derive(Debug, Clone)]
 pub struct FastMlp {

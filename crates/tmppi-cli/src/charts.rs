@@ -9,7 +9,7 @@ use plotters::prelude::*;
 
 use crate::plot::{FAMILY, register_font};
 
-/// Colours of the series, in order (MPPI blue, TransformerMPPI orange, …).
+/// Colours of the series without a colour of their own, in order.
 const COLOURS: [RGBColor; 7] = [
     RGBColor(40, 90, 200),
     RGBColor(230, 120, 20),
@@ -19,6 +19,22 @@ const COLOURS: [RGBColor; 7] = [
     RGBColor(20, 170, 190),
     RGBColor(120, 120, 120),
 ];
+
+/// The one colour of each method, the same in every figure (also the map's paths), and
+/// distinct for every method; other series take [`COLOURS`] by position.
+pub fn colour_of(name: &str, position: usize) -> RGBColor {
+    match name {
+        "MPPI" => RGBColor(40, 90, 200),
+        "TransformerMPPI" => RGBColor(230, 120, 20),
+        "MPPI+shift" => RGBColor(40, 160, 70),
+        "TransformerMPPI+candidate" => RGBColor(200, 30, 30),
+        "Teacher-TMPPI" => RGBColor(150, 80, 190),
+        "Teacher-TMPPI+candidate" => RGBColor(20, 170, 190),
+        "MPPI-compute-matched" => RGBColor(110, 110, 110),
+        "MPPI+shift-compute-matched" => RGBColor(160, 130, 40),
+        _ => COLOURS[position % COLOURS.len()],
+    }
+}
 
 /// Axis titles and the chart's title.
 pub struct Labels<'a> {
@@ -122,27 +138,40 @@ where
         .map_err(error)
 }
 
-/// The legend, upper right.
-fn legend<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>) -> Result<()>
+/// Width of the legend beside a chart (pixels).
+const LEGEND_WIDTH: u32 = 250;
+
+/// Splits a chart's area into the plot and, on its right, the legend's panel, so that
+/// the legend never covers the data.
+fn plot_and_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+) -> (DrawingArea<DB, Shift>, DrawingArea<DB, Shift>) {
+    let width = area.dim_in_pixel().0;
+    area.split_horizontally(width.saturating_sub(LEGEND_WIDTH))
+}
+
+/// The legend in its panel: a swatch and the name of each series, top down.
+fn legend_panel<DB: DrawingBackend>(
+    panel: &DrawingArea<DB, Shift>,
+    entries: impl Iterator<Item = (String, RGBColor)>,
+) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FAMILY, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(error)
+    for (i, (name, colour)) in entries.enumerate() {
+        let y = 60 + 24 * i as i32;
+        panel
+            .draw(&Rectangle::new([(8, y - 6), (28, y + 6)], colour.filled()))
+            .map_err(error)?;
+        panel
+            .draw(&Text::new(name, (36, y - 8), (FAMILY, 14).into_font()))
+            .map_err(error)?;
+    }
+    Ok(())
 }
 
-fn top_of(values: impl Iterator<Item = f64>) -> f64 {
-    let top = values.filter(|v| v.is_finite()).fold(0.0f64, f64::max);
-    if top > 0.0 { top * 1.15 } else { 1.0 }
-}
-
-/// Grouped bars with 95% error bars, one group per category.
+/// Grouped dots with their 95% intervals, one group per category, on an axis scaled to
+/// the data.
 pub fn bars(
     stem: &Path,
     labels: &Labels,
@@ -162,37 +191,40 @@ where
     DB::ErrorType: 'static,
 {
     area.fill(&WHITE).map_err(error)?;
-    let top = top_of(
+    let (plot, panel) = plot_and_legend(area);
+    // The axis spans the values and their intervals (not from zero), so that
+    // differences of a few per cent are visible.
+    let ends = || {
         series
             .iter()
-            .flat_map(|s| s.values.iter().flatten().map(|(v, h)| v + h.max(0.0))),
-    );
+            .flat_map(|s| s.values.iter().flatten())
+            .flat_map(|&(v, h)| {
+                let h = if h.is_finite() { h } else { 0.0 };
+                [v - h, v + h]
+            })
+    };
+    let lo = ends().fold(f64::INFINITY, f64::min);
+    let hi = ends().fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
+    let pad = ((hi - lo) * 0.1).max(1e-3);
     let n = categories.len() as f64;
-    let mut chart = ChartBuilder::on(area)
+    let mut chart = ChartBuilder::on(&plot)
         .caption(labels.title, (FAMILY, 20))
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(70)
-        .build_cartesian_2d(-0.5..n - 0.5, 0.0..top)
+        .build_cartesian_2d(-0.5..n - 0.5, (lo - pad)..(hi + pad))
         .map_err(error)?;
     category_axis(&mut chart, categories, labels)?;
     let width = 0.8 / series.len().max(1) as f64;
     for (s_index, s) in series.iter().enumerate() {
-        let colour = COLOURS[s_index % COLOURS.len()];
+        let colour = colour_of(&s.name, s_index);
         let offset = -0.4 + width * (s_index as f64 + 0.5);
-        let bars = s.values.iter().enumerate().filter_map(|(i, v)| {
+        let dots = s.values.iter().enumerate().filter_map(|(i, v)| {
             let (value, _) = (*v)?;
-            let x = i as f64 + offset;
-            Some(Rectangle::new(
-                [(x - width * 0.45, 0.0), (x + width * 0.45, value)],
-                colour.mix(0.8).filled(),
-            ))
+            Some(Circle::new((i as f64 + offset, value), 5, colour.filled()))
         });
-        chart
-            .draw_series(bars)
-            .map_err(error)?
-            .label(s.name.clone())
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], colour.filled()));
+        chart.draw_series(dots).map_err(error)?;
         let whiskers = s.values.iter().enumerate().filter_map(|(i, v)| {
             let (value, half) = (*v)?;
             if !half.is_finite() {
@@ -201,12 +233,18 @@ where
             let x = i as f64 + offset;
             Some(PathElement::new(
                 vec![(x, value - half), (x, value + half)],
-                BLACK.stroke_width(2),
+                colour.stroke_width(2),
             ))
         });
         chart.draw_series(whiskers).map_err(error)?;
     }
-    legend(&mut chart)?;
+    legend_panel(
+        &panel,
+        series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.name.clone(), colour_of(&s.name, i))),
+    )?;
     area.present().map_err(error)?;
     Ok(())
 }
@@ -238,6 +276,7 @@ where
     DB::ErrorType: 'static,
 {
     area.fill(&WHITE).map_err(error)?;
+    let (plot, panel) = plot_and_legend(area);
     let all: Vec<f64> = series
         .iter()
         .flat_map(|s| s.values.iter().flatten().copied())
@@ -250,7 +289,7 @@ where
     let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
     let pad = ((hi - lo) * 0.1).max(1.0);
     let n = categories.len() as f64;
-    let mut chart = ChartBuilder::on(area)
+    let mut chart = ChartBuilder::on(&plot)
         .caption(labels.title, (FAMILY, 20))
         .margin(15)
         .x_label_area_size(45)
@@ -260,7 +299,7 @@ where
     category_axis(&mut chart, categories, labels)?;
     let width = 0.8 / series.len().max(1) as f64;
     for (s_index, s) in series.iter().enumerate() {
-        let colour = COLOURS[s_index % COLOURS.len()];
+        let colour = colour_of(&s.name, s_index);
         let offset = -0.4 + width * (s_index as f64 + 0.5);
         let mut elements: Vec<DynElement<'static, DB, (f64, f64)>> = Vec::new();
         for (i, values) in s.values.iter().enumerate() {
@@ -307,7 +346,13 @@ where
             .label(s.name.clone())
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], colour.filled()));
     }
-    legend(&mut chart)?;
+    legend_panel(
+        &panel,
+        series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.name.clone(), colour_of(&s.name, i))),
+    )?;
     area.present().map_err(error)?;
     Ok(())
 }
@@ -326,6 +371,7 @@ where
     DB::ErrorType: 'static,
 {
     area.fill(&WHITE).map_err(error)?;
+    let (plot, panel) = plot_and_legend(area);
     let points = || series.iter().flat_map(|s| s.points.iter().chain(&s.marked));
     let (x0, x1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
         (a.min(p.0), b.max(p.0))
@@ -340,22 +386,34 @@ where
     };
     let (y0, y1) = if y0.is_finite() { (y0, y1) } else { (0.0, 1.0) };
     let pad = ((y1 - y0) * 0.1).max(1e-3);
-    let mut chart = ChartBuilder::on(area)
+    let mut chart = ChartBuilder::on(&plot)
         .caption(labels.title, (FAMILY, 20))
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(70)
         .build_cartesian_2d(x0 - 0.5..x1 + 0.5, (y0 - pad)..(y1 + pad))
         .map_err(error)?;
+    // Counts (epochs, obstacles) are labelled as whole numbers.
+    let whole = series
+        .iter()
+        .flat_map(|s| s.points.iter().chain(&s.marked))
+        .all(|p| p.0.fract() == 0.0);
     chart
         .configure_mesh()
         .x_desc(labels.x)
         .y_desc(labels.y)
+        .x_label_formatter(&|x| {
+            if whole {
+                format!("{x:.0}")
+            } else {
+                format!("{x}")
+            }
+        })
         .label_style((FAMILY, 15))
         .draw()
         .map_err(error)?;
     for (i, s) in series.iter().enumerate() {
-        let colour = COLOURS[i % COLOURS.len()];
+        let colour = colour_of(&s.name, i);
         chart
             .draw_series(LineSeries::new(s.points.clone(), colour.stroke_width(2)))
             .map_err(error)?
@@ -374,7 +432,13 @@ where
             )
             .map_err(error)?;
     }
-    legend(&mut chart)?;
+    legend_panel(
+        &panel,
+        series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.name.clone(), colour_of(&s.name, i))),
+    )?;
     area.present().map_err(error)?;
     Ok(())
 }
@@ -404,6 +468,7 @@ where
     DB::ErrorType: 'static,
 {
     area.fill(&WHITE).map_err(error)?;
+    let (plot, panel) = plot_and_legend(area);
     let all = || series.iter().flat_map(|s| s.points.iter());
     let fold = |f: fn(&(f64, f64, usize)) -> f64| {
         all()
@@ -422,7 +487,7 @@ where
     };
     let (y0, y1) = if y0.is_finite() { (y0, y1) } else { (0.0, 1.0) };
     let pad = ((y1 - y0) * 0.08).max(1e-3);
-    let mut chart = ChartBuilder::on(area)
+    let mut chart = ChartBuilder::on(&plot)
         .caption(labels.title, (FAMILY, 20))
         .margin(15)
         .x_label_area_size(45)
@@ -438,7 +503,7 @@ where
         .draw()
         .map_err(error)?;
     for (i, s) in series.iter().enumerate() {
-        let colour = COLOURS[i % COLOURS.len()];
+        let colour = colour_of(&s.name, i);
         let xy: Vec<(f64, f64)> = s.points.iter().map(|p| (p.0, p.1)).collect();
         let drawn = if s.line {
             chart
@@ -470,14 +535,13 @@ where
             }))
             .map_err(error)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FAMILY, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(error)?;
+    legend_panel(
+        &panel,
+        series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.name.clone(), colour_of(&s.name, i))),
+    )?;
     area.present().map_err(error)?;
     Ok(())
 }

@@ -1189,15 +1189,29 @@ fn report_figures(r: &mut String, figures: &[Figure]) {
 /// A line on a model for the report.
 fn describe_model(what: &str, model: &TrainedModel) -> String {
     let c = &model.card;
-    let autoregressive = c.autoregressive_validation_loss.map_or(String::new(), |l| {
-        format!(", {l:.5} decoding autoregressively")
-    });
+    let m = &c.model;
+    let network = match m.architecture {
+        tmppi_learn::model::Architecture::Transformer => format!(
+            "a transformer: {} encoder + {} decoder layers, d = {}",
+            m.encoder_layers, m.decoder_layers, m.d_model
+        ),
+        tmppi_learn::model::Architecture::Mlp => format!(
+            "a one-pass MLP: {} hidden layers of {}",
+            m.encoder_layers, m.d_model
+        ),
+    };
+    let (trained, run_time) = match m.architecture {
+        tmppi_learn::model::Architecture::Transformer => (
+            " teacher-forced",
+            c.autoregressive_validation_loss.map_or(String::new(), |l| {
+                format!(", {l:.5} decoding autoregressively")
+            }),
+        ),
+        tmppi_learn::model::Architecture::Mlp => ("", String::new()),
+    };
     format!(
-        "{what}: `{}` ({} encoder + {} decoder layers, d = {}, {:?} features, loss δ = {}, trained {} epochs; best validation loss {:.5} teacher-forced{autoregressive}, against {:.5} for predicting the mean).",
+        "{what}: `{}` ({network}, {:?} features, loss δ = {}, trained {} epochs; best validation loss {:.5}{trained}{run_time}, against {:.5} for predicting the mean).",
         model.dir.display(),
-        c.model.encoder_layers,
-        c.model.decoder_layers,
-        c.model.d_model,
         c.features,
         c.training.huber_delta,
         c.epochs_run,

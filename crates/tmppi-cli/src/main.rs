@@ -25,7 +25,7 @@ struct Cli {
 }
 
 /// The tasks, as the registry in tmppi-envs lists them.
-pub use tmppi_envs::task::TaskKind as Task;
+pub use tmppi_envs::registry::TaskKind as Task;
 
 /// A registered task's name.
 pub fn parse_task(text: &str) -> Result<Task, String> {

@@ -396,13 +396,8 @@ where
                 PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2))
             });
     }
-    let path_colours = [
-        RGBColor(40, 90, 200),
-        RGBColor(230, 120, 20),
-        RGBColor(40, 160, 70),
-    ];
     for (i, (label, path)) in scene.paths.iter().enumerate() {
-        let colour = path_colours[i % path_colours.len()];
+        let colour = crate::charts::colour_of(label, i);
         chart
             .draw_series(LineSeries::new(points(path), colour.stroke_width(2)))
             .map_err(err)?

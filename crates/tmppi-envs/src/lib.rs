@@ -34,6 +34,7 @@ pub mod nav2d;
 pub mod obstacles;
 pub mod point;
 pub mod racing;
+pub mod registry;
 pub mod task;
 pub mod track;
 

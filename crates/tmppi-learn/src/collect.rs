@@ -18,6 +18,7 @@ use crate::dataset::{
     Dataset, Examples, FORMAT_VERSION, MANIFEST, MAX_TRAINING_MAPS, Manifest, ShardEntry,
     TRAINING_SEED_BASE, write_shard,
 };
+pub use crate::dataset::{DriverRecord, TeacherStats};
 use crate::files::{FolderKind, claim_folder, read_verified};
 use crate::history::FeatureHistory;
 use crate::train::{Labels, TrainedModel};
@@ -70,68 +71,6 @@ impl TeacherSettings {
             warm_start: WarmStartKind::Shift,
             ..mppi.clone()
         }
-    }
-}
-
-/// What labelling one shard's maps with the teacher measured: sums, so shards add up.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct TeacherStats {
-    /// States labelled.
-    pub labels: usize,
-    /// Of them, states where no teacher sample had a finite cost, so the label is the
-    /// teacher's previous plan.
-    #[serde(default)]
-    pub no_finite_cost: usize,
-    /// Σ of the teacher's effective sample size (last iteration).
-    pub ess_sum: f64,
-    /// Σ of the teacher's planning time (s).
-    pub seconds: f64,
-    /// States labelled twice (by the second teacher).
-    pub pairs: usize,
-    /// Per control entry of the plan (H × m): Σ (label − second label)² over the pairs.
-    pub pair_sq_diff: Vec<f64>,
-    /// Per control entry: Σ label over the pairs.
-    pub pair_sum: Vec<f64>,
-    /// Per control entry: Σ label² over the pairs.
-    pub pair_sq_sum: Vec<f64>,
-}
-
-impl TeacherStats {
-    /// Adds `other` in.
-    pub fn add(&mut self, other: &TeacherStats) {
-        self.labels += other.labels;
-        self.no_finite_cost += other.no_finite_cost;
-        self.ess_sum += other.ess_sum;
-        self.seconds += other.seconds;
-        self.pairs += other.pairs;
-        for (a, b) in [
-            (&mut self.pair_sq_diff, &other.pair_sq_diff),
-            (&mut self.pair_sum, &other.pair_sum),
-            (&mut self.pair_sq_sum, &other.pair_sq_sum),
-        ] {
-            a.resize(b.len().max(a.len()), 0.0);
-            for (x, y) in a.iter_mut().zip(b) {
-                *x += y;
-            }
-        }
-    }
-
-    /// The share of the label variance that the labelling noise leaves explainable,
-    /// 1 − ½ E[(a − b)²] / Var(a), averaged over the plan's entries: the best R² any
-    /// model of these labels can reach (None without pairs).
-    pub fn explainable_share(&self) -> Option<f64> {
-        let n = self.pairs as f64;
-        if self.pairs < 2 {
-            return None;
-        }
-        let shares: Vec<f64> = (0..self.pair_sum.len())
-            .filter_map(|j| {
-                let mean = self.pair_sum[j] / n;
-                let var = self.pair_sq_sum[j] / n - mean * mean;
-                (var > 1e-12).then(|| 1.0 - 0.5 * self.pair_sq_diff[j] / n / var)
-            })
-            .collect();
-        (!shares.is_empty()).then(|| shares.iter().sum::<f64>() / shares.len() as f64)
     }
 }
 
@@ -214,18 +153,6 @@ pub struct Driver {
     /// The model.
     pub model: TrainedModel,
     /// K it plans with.
-    pub samples: usize,
-}
-
-/// The driver a dataset was collected with, in its manifest.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DriverRecord {
-    /// The model folder.
-    pub model: String,
-    /// The SHA-256 of its `config.json` (which holds its files' checksums).
-    pub config_sha256: String,
-    /// K it planned with.
     pub samples: usize,
 }
 

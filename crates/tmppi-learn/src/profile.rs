@@ -9,7 +9,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use tmppi_envs::task::TaskKind;
+use tmppi_envs::registry::TaskKind;
 
 use crate::LearnError;
 pub use crate::collect::CollectSettings;

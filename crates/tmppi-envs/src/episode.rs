@@ -255,6 +255,20 @@ pub trait Observer<E: Env, P> {
 }
 
 /// Runs one episode of `env` with `policy` (already reset) to its end.
+///
+/// ```
+/// use tmppi::Controller;
+/// use tmppi_envs::episode::{Env, run_episode};
+/// use tmppi_envs::nav2d::{NavConfig, NavEnv};
+///
+/// let mut env = NavEnv::new(NavConfig::default(), 1_000_000)?;
+/// let mut mppi = env.planner(tmppi::MppiConfig { samples: 100, ..env.default_mppi() })?;
+/// mppi.reset(1_000_000);
+/// let outcome = run_episode(&mut env, &mut mppi, &mut [])?;
+/// assert!(outcome.steps > 0 && outcome.steps <= env.step_budget());
+/// assert_eq!(outcome.planning_ms.len(), outcome.steps);
+/// # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
+/// ```
 pub fn run_episode<E: Env, P: Policy<E>>(
     env: &mut E,
     policy: &mut P,

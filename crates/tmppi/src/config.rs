@@ -113,21 +113,25 @@ impl Default for MppiConfig {
 }
 
 impl MppiConfig {
-    /// Plain MPPI, as pytorch_mppi and most texts define it, for controls with noise
-    /// standard deviations `sigma` (one per control; pytorch_mppi's `noise_sigma` is a
-    /// covariance, so its diagonal `c` is σ = √c here): K = 1000, H = 20, λ = 1, every
-    /// sample around the mean, the control-cost term on, the plan shifted between steps
-    /// with zeros appended (`u_init`), one iteration, no smoothing. (`Default` is the
-    /// TransformerMPPI study's setting instead.)
+    /// Plain MPPI with pytorch_mppi's defaults, for controls with noise standard
+    /// deviations `sigma` (one per control; pytorch_mppi's `noise_sigma` is a covariance,
+    /// so its diagonal `c` is σ = √c here): K = 100 (`num_samples`), H = 15 (`horizon`),
+    /// λ = 1, every sample around the mean, the control-cost term on, the plan shifted
+    /// between steps with zeros appended (`u_init`), one iteration, no smoothing. Where
+    /// it differs from pytorch_mppi: the noise is drawn from tmppi's own counter-based
+    /// streams (`Controller::reset(seed)`), and `reset` starts from a zero plan where
+    /// pytorch_mppi draws one from the noise. (`Default` is the TransformerMPPI study's
+    /// setting instead.)
     ///
     /// ```
     /// let config = tmppi::MppiConfig::plain(&[0.5]);
-    /// assert_eq!((config.samples, config.exploration, config.u_init.as_slice()), (1000, 0.0, &[0.0][..]));
+    /// assert_eq!((config.samples, config.horizon), (100, 15));
+    /// assert_eq!((config.exploration, config.u_init.as_slice()), (0.0, &[0.0][..]));
     /// ```
     pub fn plain(sigma: &[Real]) -> Self {
         Self {
-            samples: 1000,
-            horizon: 20,
+            samples: 100,
+            horizon: 15,
             temperature: 1.0,
             noise_sigma: sigma.to_vec(),
             exploration: 0.0,
@@ -279,7 +283,8 @@ mod tests {
         plain.validate(1).unwrap();
         assert_eq!(plain.warm_start, WarmStartKind::Shift);
         assert!(plain.control_cost && plain.exploration == 0.0);
-        assert_eq!(plain.mean_samples(), 1000);
+        // pytorch_mppi's defaults: num_samples = 100, horizon = 15.
+        assert_eq!((plain.mean_samples(), plain.horizon), (100, 15));
         // Sized for one control: a two-control problem names both fields.
         assert_eq!(field_of(plain.validate(2).unwrap_err()), "noise_sigma");
         let bad = MppiConfig {

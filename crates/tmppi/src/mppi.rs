@@ -147,6 +147,42 @@ impl Solution {
 /// one pass. Blocks run in parallel on the current rayon pool, in chunks of `chunk_size`
 /// samples (rounded up to whole blocks), and every reduction runs in a fixed order, so a
 /// seed gives bit-identical plans for any number of threads.
+///
+/// ```
+/// use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Num, Stage, Status};
+///
+/// struct Line; // x' = x + 0.1·u, |u| ≤ 1
+/// impl Dynamics for Line {
+///     fn state_dim(&self) -> usize { 1 }
+///     fn control_dim(&self) -> usize { 1 }
+///     fn control_bounds(&self) -> ControlBounds { ControlBounds::new(&[(-1.0, 1.0)]) }
+///     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) { next[0] = x[0] + u[0] * 0.1; }
+/// }
+/// struct Target; // reach x = 1
+/// impl Cost for Target {
+///     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> { Stage::new((x[0] - 1.0).square()) }
+/// }
+///
+/// let config = MppiConfig { samples: 200, horizon: 10, noise_sigma: vec![0.5], threads: Some(1), ..Default::default() };
+/// let mut mppi = Mppi::new(config.clone(), Line, Target)?;
+/// mppi.reset(42);
+/// let mut x = 0.0;
+/// for _ in 0..30 {
+///     let u = mppi.command(&[x])?[0];
+///     x += u * 0.1;
+/// }
+/// assert!((x - 1.0).abs() < 0.1, "x = {x}");
+/// assert_eq!(mppi.solution().status, Status::Planned);
+/// // The same seed gives the same plan, whatever the thread count.
+/// let mut one = Mppi::new(config.clone(), Line, Target)?;
+/// let mut two = Mppi::new(MppiConfig { threads: Some(2), ..config }, Line, Target)?;
+/// one.reset(7);
+/// two.reset(7);
+/// assert_eq!(one.command(&[0.3])?, two.command(&[0.3])?);
+/// // A state with NaN is an error, never a NaN plan.
+/// assert!(one.command(&[f32::NAN]).is_err());
+/// # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
+/// ```
 pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     config: MppiConfig,
     dynamics: D,

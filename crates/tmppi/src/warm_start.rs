@@ -6,6 +6,45 @@ use crate::{Real, WarmStartKind};
 ///
 /// The built-in ones ([`Previous`], [`Shift`], [`Zero`]) look only at the last plan; a
 /// learned one (the transformer of `tmppi-learn`) keeps its own history.
+///
+/// A warm start that always starts from a fixed guess, and offers the previous plan as a
+/// candidate, so that the planner samples around whichever is cheaper:
+///
+/// ```
+/// use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Num, Real, Stage, WarmStart};
+///
+/// struct Guess { plan: Vec<Real>, previous: Vec<Real> }
+/// impl WarmStart for Guess {
+///     fn propose(&mut self, _state: &[Real], previous: &[Real], _m: usize, mean: &mut [Real]) {
+///         mean.copy_from_slice(&self.plan);
+///         self.previous.copy_from_slice(previous);
+///     }
+///     fn max_candidates(&self) -> usize { 1 }
+///     fn candidates(&self) -> &[Real] { &self.previous }
+/// }
+///
+/// struct Line;
+/// impl Dynamics for Line {
+///     fn state_dim(&self) -> usize { 1 }
+///     fn control_dim(&self) -> usize { 1 }
+///     fn control_bounds(&self) -> ControlBounds { ControlBounds::new(&[(-1.0, 1.0)]) }
+///     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) { next[0] = x[0] + u[0] * 0.1; }
+/// }
+/// struct Target;
+/// impl Cost for Target {
+///     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> { Stage::new((x[0] - 1.0).square()) }
+/// }
+///
+/// let config = MppiConfig { samples: 64, horizon: 10, noise_sigma: vec![0.5], ..Default::default() };
+/// let guess = Guess { plan: vec![1.0; 10], previous: vec![0.0; 10] };
+/// let mut mppi = Mppi::new(config, Line, Target)?.with_warm_start(guess);
+/// mppi.reset(1);
+/// let u = mppi.command(&[0.0])?[0];
+/// assert!(u > 0.0, "heads for x = 1");
+/// // The guess (candidate 0, the mean) or the previous plan (candidate 1) was sampled around.
+/// assert!(mppi.solution().chosen_candidate <= 1);
+/// # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
+/// ```
 pub trait WarmStart: Send {
     /// Writes the mean for planning from `state` into `mean`, given the `previous` plan
     /// (same shape as `mean`; zeros after a reset). `control_dim` is m.

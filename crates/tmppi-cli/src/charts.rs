@@ -150,21 +150,27 @@ fn plot_and_legend<DB: DrawingBackend>(
     area.split_horizontally(width.saturating_sub(LEGEND_WIDTH))
 }
 
-/// The legend in its panel: a swatch and the name of each series, top down.
-fn legend_panel<DB: DrawingBackend>(
+/// The legend in its panel: a swatch of each series' colour ([`colour_of`]) and its
+/// name, top down.
+fn legend_panel<'a, DB: DrawingBackend>(
     panel: &DrawingArea<DB, Shift>,
-    entries: impl Iterator<Item = (String, RGBColor)>,
+    names: impl Iterator<Item = &'a str>,
 ) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
-    for (i, (name, colour)) in entries.enumerate() {
+    for (i, name) in names.enumerate() {
+        let colour = colour_of(name, i);
         let y = 60 + 24 * i as i32;
         panel
             .draw(&Rectangle::new([(8, y - 6), (28, y + 6)], colour.filled()))
             .map_err(error)?;
         panel
-            .draw(&Text::new(name, (36, y - 8), (FAMILY, 14).into_font()))
+            .draw(&Text::new(
+                name.to_string(),
+                (36, y - 8),
+                (FAMILY, 14).into_font(),
+            ))
             .map_err(error)?;
     }
     Ok(())
@@ -238,13 +244,7 @@ where
         });
         chart.draw_series(whiskers).map_err(error)?;
     }
-    legend_panel(
-        &panel,
-        series
-            .iter()
-            .enumerate()
-            .map(|(i, s)| (s.name.clone(), colour_of(&s.name, i))),
-    )?;
+    legend_panel(&panel, series.iter().map(|s| s.name.as_str()))?;
     area.present().map_err(error)?;
     Ok(())
 }
@@ -340,19 +340,9 @@ where
                 elements.push(Circle::new((x, v), 2, colour.filled()).into_dyn());
             }
         }
-        chart
-            .draw_series(elements)
-            .map_err(error)?
-            .label(s.name.clone())
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], colour.filled()));
+        chart.draw_series(elements).map_err(error)?;
     }
-    legend_panel(
-        &panel,
-        series
-            .iter()
-            .enumerate()
-            .map(|(i, s)| (s.name.clone(), colour_of(&s.name, i))),
-    )?;
+    legend_panel(&panel, series.iter().map(|s| s.name.as_str()))?;
     area.present().map_err(error)?;
     Ok(())
 }
@@ -416,11 +406,7 @@ where
         let colour = colour_of(&s.name, i);
         chart
             .draw_series(LineSeries::new(s.points.clone(), colour.stroke_width(2)))
-            .map_err(error)?
-            .label(s.name.clone())
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
+            .map_err(error)?;
         chart
             .draw_series(s.points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
             .map_err(error)?;
@@ -432,13 +418,7 @@ where
             )
             .map_err(error)?;
     }
-    legend_panel(
-        &panel,
-        series
-            .iter()
-            .enumerate()
-            .map(|(i, s)| (s.name.clone(), colour_of(&s.name, i))),
-    )?;
+    legend_panel(&panel, series.iter().map(|s| s.name.as_str()))?;
     area.present().map_err(error)?;
     Ok(())
 }
@@ -505,24 +485,19 @@ where
     for (i, s) in series.iter().enumerate() {
         let colour = colour_of(&s.name, i);
         let xy: Vec<(f64, f64)> = s.points.iter().map(|p| (p.0, p.1)).collect();
-        let drawn = if s.line {
+        if s.line {
             chart
                 .draw_series(LineSeries::new(xy.clone(), colour.stroke_width(2)))
-                .map_err(error)?
+                .map_err(error)?;
+            chart
+                .draw_series(xy.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                .map_err(error)?;
         } else {
             chart
                 .draw_series(
                     xy.iter()
                         .map(|&p| TriangleMarker::new(p, 8, colour.filled())),
                 )
-                .map_err(error)?
-        };
-        drawn.label(s.name.clone()).legend(move |(x, y)| {
-            PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
-        });
-        if s.line {
-            chart
-                .draw_series(xy.iter().map(|&p| Circle::new(p, 3, colour.filled())))
                 .map_err(error)?;
         }
         chart
@@ -535,13 +510,32 @@ where
             }))
             .map_err(error)?;
     }
-    legend_panel(
-        &panel,
-        series
-            .iter()
-            .enumerate()
-            .map(|(i, s)| (s.name.clone(), colour_of(&s.name, i))),
-    )?;
+    legend_panel(&panel, series.iter().map(|s| s.name.as_str()))?;
     area.present().map_err(error)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::colour_of;
+
+    #[test]
+    fn every_method_has_a_colour_of_its_own_in_every_figure() {
+        let methods = tmppi_learn::eval::Method::ALL;
+        let colours: Vec<(u8, u8, u8)> = methods
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                let c = colour_of(m.name(), i);
+                (c.0, c.1, c.2)
+            })
+            .collect();
+        for (i, a) in colours.iter().enumerate() {
+            for (j, b) in colours.iter().enumerate().take(i) {
+                assert_ne!(a, b, "{} and {}", methods[i].name(), methods[j].name());
+            }
+        }
+        // The same method keeps its colour whatever its position in a figure.
+        assert_eq!(colour_of("MPPI", 0), colour_of("MPPI", 5));
+    }
 }

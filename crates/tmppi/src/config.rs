@@ -85,8 +85,10 @@ pub struct MppiConfig {
     /// [`crate::Mppi::sampled_states`] (K × H × n more memory; off by default).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub record_rollouts: bool,
-    /// The widest vector unit the rollouts may use; the CPU's own are detected at run
-    /// time (default: the widest it has). The plans do not depend on it.
+    /// A cap: the widest vector unit the rollouts may use. The default, `avx512`, means
+    /// "the widest the CPU has", so it reads `Avx512` even on a CPU without AVX-512; the
+    /// unit the planner really runs on is [`crate::Mppi::vector_unit`] (printed by its
+    /// name with `{}`: `avx512`, `avx2` or `baseline`). The plans do not depend on it.
     #[serde(default, skip_serializing_if = "VectorUnit::is_default")]
     pub vector_unit: VectorUnit,
 }

@@ -436,7 +436,28 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     }
 
     /// The vector unit the rollouts run on: the widest the CPU has, up to
-    /// [`MppiConfig::vector_unit`].
+    /// [`MppiConfig::vector_unit`] (a cap).
+    ///
+    /// ```
+    /// # use tmppi::{ControlBounds, Cost, Dynamics, Mppi, MppiConfig, Num, Stage, VectorUnit};
+    /// # struct Line;
+    /// # impl Dynamics for Line {
+    /// #     fn state_dim(&self) -> usize { 1 }
+    /// #     fn control_dim(&self) -> usize { 1 }
+    /// #     fn control_bounds(&self) -> ControlBounds { ControlBounds::new(&[(-1.0, 1.0)]) }
+    /// #     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) { next[0] = x[0] + u[0]; }
+    /// # }
+    /// # struct Zero;
+    /// # impl Cost for Zero {
+    /// #     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> { Stage::new(x[0] * 0.0) }
+    /// # }
+    /// let mppi = Mppi::new(MppiConfig { noise_sigma: vec![1.0], ..Default::default() }, Line, Zero)?;
+    /// // The unit in use, by its real name: never one the CPU lacks.
+    /// let name = mppi.vector_unit().to_string();
+    /// assert_eq!(mppi.vector_unit(), VectorUnit::Avx512.available());
+    /// assert!(["avx512", "avx2", "baseline"].contains(&name.as_str()));
+    /// # Ok::<(), tmppi::ConfigError>(())
+    /// ```
     pub fn vector_unit(&self) -> crate::VectorUnit {
         self.simd.unit()
     }

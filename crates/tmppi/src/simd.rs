@@ -49,6 +49,13 @@ impl VectorUnit {
     }
 }
 
+/// Its name ([`VectorUnit::name`]): `avx512`, `avx2` or `baseline`.
+impl std::fmt::Display for VectorUnit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 impl std::str::FromStr for VectorUnit {
     type Err = String;
     /// `avx512`, `avx2` or `baseline` ([`VectorUnit::name`]).

@@ -966,10 +966,18 @@ fn compute_match<E: Env>(
     make_env: &impl EnvFactory<E>,
     mppi: &MppiConfig,
     models: &Models<'_>,
+    timed: &[StepTime],
 ) -> Result<ComputeMatch, LearnError> {
     let smallest = settings.smallest_samples();
     let method = models.best();
-    let time = |method, samples| time_per_step(settings, method, samples, make_env, mppi, models);
+    // A (method, K) the front already timed is not timed again.
+    let time = |method, samples| match timed
+        .iter()
+        .find(|t| (t.method, t.samples) == (method, samples))
+    {
+        Some(t) => Ok(t.ms),
+        None => time_per_step(settings, method, samples, make_env, mppi, models),
+    };
     let method_ms = time(method, smallest)?;
     let matched = |baseline: Method| -> Result<MatchedK, LearnError> {
         let mut fit = MatchedK {
@@ -1012,10 +1020,10 @@ fn compute_match<E: Env>(
 }
 
 /// Timings each time per step is the fastest of.
-const TIMING_REPEATS: usize = 3;
+pub const TIMING_REPEATS: usize = 3;
 
 /// The most steps a timing runs.
-const TIMING_STEPS: usize = 60;
+pub const TIMING_STEPS: usize = 60;
 
 /// The most samples the compute-matched MPPI is given.
 const MAX_MATCHED_SAMPLES: usize = 1 << 17;
@@ -1094,7 +1102,8 @@ pub fn evaluate<E: Env>(
                 })
             })
             .collect::<Result<Vec<_>, LearnError>>()?;
-        Ok((times, compute_match(settings, &make_env, mppi, models)?))
+        let matched = compute_match(settings, &make_env, mppi, models, &times)?;
+        Ok((times, matched))
     })?;
     let matched: Vec<Job> = (0..settings.episodes)
         .flat_map(|episode| {

@@ -237,20 +237,22 @@ impl Profile {
             let section = |prefix: &str, result: Result<(), LearnError>| {
                 result.map_err(|e| in_profile(source, text, &format!("{name}.{prefix}"), e))
             };
+            let invalid = |field: &str, reason: String| {
+                let e = LearnError::InvalidConfig {
+                    field: field.into(),
+                    reason,
+                };
+                in_profile(source, text, &format!("{name}."), e)
+            };
             section("", task.collect.validate())?;
             section("", task.train.validate())?;
             section("", task.eval.validate())?;
             if task.collect.teacher.is_some() {
-                return Err(in_profile(
-                    source,
-                    text,
-                    "",
-                    LearnError::InvalidConfig {
-                        field: format!("{name}.collect.teacher"),
-                        reason: "the study's collection has no teacher; the teacher's dataset is \
+                return Err(invalid(
+                    "collect.teacher",
+                    "the study's collection has no teacher; the teacher's dataset is \
                              `[TASK.teacher.collect]` with `[TASK.teacher.collect.teacher]`"
-                            .into(),
-                    },
+                        .into(),
                 ));
             }
             if let Some(t) = &task.teacher {
@@ -259,32 +261,22 @@ impl Profile {
                 if let Some(d) = &t.dagger {
                     let maps = (d.rounds + 1).saturating_mul(t.collect.maps);
                     if d.rounds == 0 || d.samples == 0 || maps > crate::dataset::MAX_TRAINING_MAPS {
-                        return Err(in_profile(
-                            source,
-                            text,
-                            "",
-                            LearnError::InvalidConfig {
-                                field: format!("{name}.teacher.dagger"),
-                                reason: format!(
-                                    "rounds and samples must be at least 1, and the rounds' maps \
+                        return Err(invalid(
+                            "teacher.dagger",
+                            format!(
+                                "rounds and samples must be at least 1, and the rounds' maps \
                                  ((rounds + 1) × maps = {maps}) at most {}",
-                                    crate::dataset::MAX_TRAINING_MAPS
-                                ),
-                            },
+                                crate::dataset::MAX_TRAINING_MAPS
+                            ),
                         ));
                     }
                 }
                 if t.collect.teacher.is_none() {
-                    return Err(in_profile(
-                        source,
-                        text,
-                        "",
-                        LearnError::InvalidConfig {
-                            field: format!("{name}.teacher.collect.teacher"),
-                            reason: "is required: the teacher's samples, iterations, temperature \
+                    return Err(invalid(
+                        "teacher.collect.teacher",
+                        "is required: the teacher's samples, iterations, temperature \
                                  and repeat_every"
-                                .into(),
-                        },
+                            .into(),
                     ));
                 }
             }

@@ -472,13 +472,16 @@ where
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(70)
-        .build_cartesian_2d((x0..x1).log_scale(), (y0 - pad)..(y1 + pad))
+        .build_cartesian_2d(
+            (x0..x1).log_scale().with_key_points(log_ticks(x0, x1)),
+            (y0 - pad)..(y1 + pad),
+        )
         .map_err(error)?;
     chart
         .configure_mesh()
         .x_desc(labels.x)
         .y_desc(labels.y)
-        .x_label_formatter(&|x| format!("{x:.3}"))
+        .x_label_formatter(&|x| significant(*x, 2))
         .label_style((FAMILY, 15))
         .draw()
         .map_err(error)?;
@@ -500,13 +503,15 @@ where
                 )
                 .map_err(error)?;
         }
+        // The label beside its marker, not on it.
         chart
             .draw_series(s.points.iter().map(|&(x, y, k)| {
-                Text::new(
-                    format!("{k}"),
-                    (x, y),
-                    (FAMILY, 12).into_font().color(&colour),
-                )
+                EmptyElement::at((x, y))
+                    + Text::new(
+                        format!("{k}"),
+                        (7, -14),
+                        (FAMILY, 12).into_font().color(&colour),
+                    )
             }))
             .map_err(error)?;
     }
@@ -515,9 +520,54 @@ where
     Ok(())
 }
 
+/// Ticks for a log axis over [lo, hi]: the 1–2–5 steps of every decade inside it, or
+/// (where fewer than three fall inside, as on a narrow range) six geometric steps.
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let first = lo.log10().floor() as i32;
+    let last = hi.log10().ceil() as i32;
+    let ticks: Vec<f64> = (first..=last)
+        .flat_map(|e| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(e)))
+        .filter(|t| (lo..=hi).contains(t))
+        .collect();
+    if ticks.len() >= 3 {
+        return ticks;
+    }
+    (0..6)
+        .map(|i| lo * (hi / lo).powf((i as f64 + 0.5) / 6.0))
+        .collect()
+}
+
+/// `x` with `digits` significant digits (no exponent).
+fn significant(x: f64, digits: i32) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let decimals = (digits - 1 - x.abs().log10().floor() as i32).max(0) as usize;
+    format!("{x:.decimals$}")
+}
+
 #[cfg(test)]
 mod tests {
-    use super::colour_of;
+    use super::{colour_of, log_ticks, significant};
+
+    #[test]
+    fn log_axes_get_ticks_on_narrow_and_wide_ranges() {
+        let wide = log_ticks(0.004, 0.9);
+        let expected = [0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5];
+        assert_eq!(wide.len(), expected.len());
+        assert!(
+            wide.iter()
+                .zip(expected)
+                .all(|(t, e)| (t / e - 1.0).abs() < 1e-9)
+        );
+        let narrow = log_ticks(1.4, 3.1);
+        assert_eq!(narrow.len(), 6);
+        assert!(narrow.iter().all(|t| (1.4..=3.1).contains(t)));
+        assert!(narrow.windows(2).all(|w| w[0] < w[1]));
+        assert_eq!(significant(1.8692, 2), "1.9");
+        assert_eq!(significant(0.0406, 2), "0.041");
+        assert_eq!(significant(12.3, 2), "12");
+    }
 
     #[test]
     fn every_method_has_a_colour_of_its_own_in_every_figure() {

@@ -119,11 +119,14 @@ pub struct StepResult {
 
 /// A task in closed loop: the true state, the world around it, and the planning problem
 /// for the current instant.
-pub trait Env {
+///
+/// An env and its problem own their data (`Send + 'static`), so a planner of one can be
+/// moved to another thread or boxed behind a type-erased handle (the Python bindings).
+pub trait Env: Send + 'static {
     /// The dynamics the planner rolls out.
-    type Dynamics: Dynamics;
+    type Dynamics: Dynamics + Send + 'static;
     /// The planning cost (updated before every planning step).
-    type Cost: Cost;
+    type Cost: Cost + Send + 'static;
 
     /// The task's name (`nav2d`, `racing`).
     fn name(&self) -> &'static str;

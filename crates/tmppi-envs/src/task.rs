@@ -49,7 +49,7 @@ pub struct MapView {
 /// A task: a factory of seeded episodes.
 pub trait Task: Sync + Sized {
     /// Its episodes.
-    type Env: Env + Send;
+    type Env: Env;
     /// Its name in the registry, on the command line and in files.
     const NAME: &'static str;
     /// The task for `options`; options that do not apply are errors naming them.

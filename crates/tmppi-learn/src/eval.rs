@@ -420,15 +420,16 @@ fn run_policy<E: Env, P: Policy<E> + InferenceTime>(
 }
 
 /// A policy that plans with an MPPI solver inside: MPPI itself, or a learned method's
-/// (what a picture of sampled rollouts needs).
-pub trait MppiPolicy<E: Env>: Policy<E> + InferenceTime {
+/// (what a picture of sampled rollouts needs). It owns its data, so it can be boxed and
+/// moved between threads.
+pub trait MppiPolicy<E: Env>: Policy<E> + InferenceTime + Send + 'static {
     /// The warm start of its solver.
     type Warm: WarmStart;
     /// Its solver.
     fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, Self::Warm>;
 }
 
-impl<E: Env, W: WarmStart> MppiPolicy<E> for Mppi<E::Dynamics, E::Cost, W> {
+impl<E: Env, W: WarmStart + 'static> MppiPolicy<E> for Mppi<E::Dynamics, E::Cost, W> {
     type Warm = W;
     fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, W> {
         self

@@ -1,0 +1,55 @@
+//! Python bindings of tmppi: the module `tmppi._tmppi`, wrapped by the Python package
+//! `tmppi` (`python/tmppi/`), which adds numpy arrays, gymnasium spaces and keyword
+//! defaults.
+//!
+//! Arrays cross the boundary as little-endian `float32` bytes (`np.frombuffer` on the
+//! Python side), so the module needs no numpy at build time. Rust work (planning, whole
+//! episodes, loading) runs with the GIL released; the planner's rayon threads never
+//! call Python.
+
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyBytes;
+use tmppi::Real;
+
+mod env;
+mod learn;
+
+/// Any error of the Rust side, as Python's `ValueError` with the message.
+pub(crate) fn error(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// The `float32` values of `bytes` (little-endian, as numpy writes them on x86 and ARM).
+pub(crate) fn floats(bytes: &[u8], what: &str) -> PyResult<Vec<Real>> {
+    if !bytes.len().is_multiple_of(4) {
+        return Err(error(format!(
+            "{what}: {} bytes is not a whole number of float32 values",
+            bytes.len()
+        )));
+    }
+    Ok(bytes
+        .chunks_exact(4)
+        .map(|b| Real::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// `values` as little-endian `float32` bytes.
+pub(crate) fn bytes<'py>(py: Python<'py>, values: &[Real]) -> Bound<'py, PyBytes> {
+    let raw: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    PyBytes::new(py, &raw)
+}
+
+/// The module.
+#[pymodule]
+fn _tmppi(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_class::<env::Env>()?;
+    m.add_class::<env::Planner>()?;
+    m.add_class::<learn::Dataset>()?;
+    m.add_class::<learn::Model>()?;
+    m.add_function(wrap_pyfunction!(env::run_episode, m)?)?;
+    m.add_function(wrap_pyfunction!(env::tasks, m)?)?;
+    m.add_function(wrap_pyfunction!(env::methods, m)?)?;
+    Ok(())
+}

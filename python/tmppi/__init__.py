@@ -1,0 +1,375 @@
+"""tmppi from Python: the study's tasks as gymnasium environments, the MPPI planner
+over them (and TransformerMPPI with a trained model), datasets and models.
+
+MPPI samples K noisy control sequences around a mean plan, rolls each out through the
+dynamics, and averages them with weights exp(-cost / lambda). Dynamics, costs and the
+planner run in Rust; arrays come back as float32 numpy arrays.
+
+    import tmppi
+    env = tmppi.make("nav2d")
+    planner = tmppi.Planner(env, samples=500)
+    episode = tmppi.run_episode(env, planner, seed=3)   # = `tmppi run --seed 3 --samples 500`
+    episode.termination, episode.steps, episode.states.shape
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import _tmppi
+from ._tmppi import tasks, methods
+
+__version__ = _tmppi.__version__
+
+__all__ = [
+    "make",
+    "TaskEnv",
+    "Planner",
+    "Episode",
+    "run_episode",
+    "Dataset",
+    "Model",
+    "tasks",
+    "methods",
+]
+
+try:  # gymnasium is optional: without it the envs have no spaces, and work the same.
+    import gymnasium as _gym
+
+    _EnvBase: Any = _gym.Env
+except ImportError:  # pragma: no cover - exercised only without gymnasium
+    _gym = None
+    _EnvBase = object
+
+
+def _floats(data: bytes, shape: tuple[int, ...]) -> np.ndarray:
+    """float32 bytes from the Rust side as an array of `shape` (a writable copy)."""
+    return np.frombuffer(data, dtype=np.float32).reshape(shape).copy()
+
+
+def _vector(x: Any, length: int, what: str) -> bytes:
+    """`x` as `length` finite float32 values (bytes), or a ValueError naming `what`."""
+    a = np.asarray(x, dtype=np.float32)
+    if a.shape != (length,):
+        raise ValueError(f"{what} must have shape ({length},), not {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} has a non-finite entry: {a}")
+    return np.ascontiguousarray(a).tobytes()
+
+
+class TaskEnv(_EnvBase):
+    """An episode of a built-in task as a gymnasium environment.
+
+    The observation is the true state (float32); the reward is minus the stage cost;
+    an episode terminates on success or collision and is truncated on timeout.
+    `reset(seed=S)` gives the map of `tmppi run --seed S`.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        task: str = "nav2d",
+        moving_obstacles: int = 0,
+        predict_motion: bool = False,
+        track: str | None = None,
+        track_scale: float | None = None,
+        heading_indicator: bool = False,
+    ) -> None:
+        self.core = _tmppi.Env(
+            task,
+            0,
+            moving_obstacles,
+            predict_motion,
+            None if track is None else str(track),
+            track_scale,
+            heading_indicator,
+        )
+        self.task = task
+        self.map_seed = 0
+        lower, upper = self.core.bounds
+        self.control_lower = np.asarray(lower, dtype=np.float32)
+        self.control_upper = np.asarray(upper, dtype=np.float32)
+        self.state_dim = len(self.core.state_names)
+        self.control_dim = len(self.core.control_names)
+        if _gym is not None:
+            from gymnasium import spaces
+
+            # Bounds may be infinite (an unbounded control): the space says so.
+            self.action_space = spaces.Box(self.control_lower, self.control_upper, dtype=np.float32)
+            self.observation_space = spaces.Box(
+                -np.inf, np.inf, shape=(self.state_dim,), dtype=np.float32
+            )
+
+    @property
+    def state(self) -> np.ndarray:
+        """The true state, (n,)."""
+        return _floats(self.core.state(), (self.state_dim,))
+
+    @property
+    def state_names(self) -> list[str]:
+        return self.core.state_names
+
+    @property
+    def control_names(self) -> list[str]:
+        return self.core.control_names
+
+    @property
+    def obstacles(self) -> np.ndarray:
+        """The obstacle centres now, (N, 2)."""
+        centres, _, _ = self.core.obstacles()
+        return _floats(centres, (-1, 2))
+
+    @property
+    def obstacle_radius(self) -> float:
+        return self.core.obstacles()[1]
+
+    def features(self, layout: str = "study") -> np.ndarray:
+        """The feature vector the learned warm start sees (`study` or `robot-frame`)."""
+        return np.frombuffer(self.core.features(layout), dtype=np.float32).copy()
+
+    def _info(self) -> dict[str, Any]:
+        return {"steps": self.core.steps, "map_seed": self.map_seed}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Starts the episode of map `seed` (a random map from the env's generator
+        without one); returns (observation, info)."""
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed {seed!r}: map seeds are whole numbers >= 0")
+        if _gym is not None:
+            super().reset(seed=seed)
+        if seed is None:
+            rng = self.np_random if _gym is not None else np.random.default_rng()
+            seed = int(rng.integers(0, 2**62))
+        self.map_seed = int(seed)
+        self.core.reset(self.map_seed)
+        return self.state, self._info()
+
+    def step(self, action):
+        """Applies `action` (clamped to the bounds) for one step; returns (observation,
+        reward = -stage cost, terminated, truncated, info)."""
+        cost, progress = self.core.step(_vector(action, self.control_dim, "action"))
+        info = self._info()
+        info.update(progress=progress, stage_cost=cost)
+        terminated = progress in ("success", "collision")
+        truncated = progress == "timeout"
+        return self.state, -float(cost), terminated, truncated, info
+
+
+def make(task: str = "nav2d", **options: Any) -> TaskEnv:
+    """The task `task` (one of `tmppi.tasks()`) as a gymnasium environment.
+
+    Options: moving_obstacles, predict_motion, track (a track file, racing),
+    track_scale, heading_indicator (racing)."""
+    return TaskEnv(task, **options)
+
+
+def _core(env: Any) -> Any:
+    core = getattr(env, "core", env)
+    if not isinstance(core, _tmppi.Env):
+        raise TypeError(f"expected an env of tmppi.make, not {type(env).__name__}")
+    return core
+
+
+_LEARNED = {
+    ("study", "replace"): "TransformerMPPI",
+    ("study", "candidate"): "TransformerMPPI+candidate",
+    ("teacher", "replace"): "Teacher-TMPPI",
+    ("teacher", "candidate"): "Teacher-TMPPI+candidate",
+}
+
+
+class Planner:
+    """MPPI over a built-in task; with `model`, TransformerMPPI.
+
+    Settings left as None take the task's (the study's) values. `noise_std` is the
+    standard deviation per control dimension. `method` is a name of `tmppi.methods()`
+    (`MPPI`, `MPPI+shift`, ...); with a `model` it follows from the model's labels and
+    `proposal` (`replace`, the study's, or `candidate`). Further MPPI settings
+    (`iterations`, `smoothing`, `u_init`, ...) go in `**config`.
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        samples: int | None = None,
+        horizon: int | None = None,
+        temperature: float | None = None,
+        noise_std: Any = None,
+        exploration: float | None = None,
+        warm_start: str | None = None,
+        threads: int = 1,
+        record_rollouts: bool = False,
+        model: "Model | None" = None,
+        proposal: str | None = None,
+        method: str | None = None,
+        **config: Any,
+    ) -> None:
+        changes = dict(config)
+        for field, value in [
+            ("samples", samples),
+            ("horizon", horizon),
+            ("temperature", temperature),
+            ("exploration", exploration),
+            ("warm_start", warm_start),
+        ]:
+            if value is not None:
+                changes[field] = value
+        if noise_std is not None:
+            changes["noise_sigma"] = [float(s) for s in np.atleast_1d(noise_std)]
+        changes["threads"] = threads
+        changes["record_rollouts"] = bool(record_rollouts)
+        if model is not None:
+            learned = _LEARNED.get((model.labels, proposal or "replace"))
+            if learned is None:
+                raise ValueError(f"proposal {proposal!r}: it is 'replace' or 'candidate'")
+            if method is not None and method != learned:
+                raise ValueError(f"method {method!r} does not use a {model.labels} model")
+            method = learned
+        elif proposal is not None:
+            raise ValueError("proposal needs a model")
+        self.env_task = _core(env).name
+        self.core = _tmppi.Planner(
+            _core(env),
+            method or "MPPI",
+            json.dumps(changes),
+            None if model is None else model.core,
+        )
+        self.config = json.loads(self.core.config)
+        self.method = self.core.method
+        self._env = env
+
+    def reset(self, seed: int) -> None:
+        """Forgets the plan and reseeds the noise (as `tmppi run --seed` does)."""
+        self.core.reset(seed)
+
+    def command(self, env: Any = None) -> np.ndarray:
+        """Brings the cost to `env`'s instant, plans, and returns the control, (m,)."""
+        env = self._env if env is None else env
+        u = self.core.command(_core(env))
+        return np.frombuffer(u, dtype=np.float32).copy()
+
+    @property
+    def solution(self) -> dict[str, Any]:
+        """The last planning step: plan (H, m), status, min_cost, mean_cost, ess,
+        collision_share, finite_samples, chosen_candidate, planning_ms."""
+        s = self.core.solution()
+        s["plan"] = _floats(s["plan"], (-1, s["control_dim"]))
+        return s
+
+    @property
+    def costs(self) -> np.ndarray:
+        """The sample costs of the last iteration, (K,)."""
+        return np.frombuffer(self.core.costs(), dtype=np.float32).copy()
+
+    @property
+    def weights(self) -> np.ndarray:
+        """The sample weights of the last iteration, (K,)."""
+        return np.frombuffer(self.core.weights(), dtype=np.float32).copy()
+
+    def sampled_states(self) -> np.ndarray:
+        """The states each sample reached, (K, H, n); needs record_rollouts=True."""
+        states = self.core.sampled_states()
+        if states is None:
+            raise ValueError("make the planner with record_rollouts=True to keep the rollouts")
+        k, h = self.config["samples"], self.config["horizon"]
+        return _floats(states, (k, h, -1))
+
+
+@dataclass
+class Episode:
+    """A whole episode: how it ended, its steps and cost, the planning time of each
+    step (ms), the states ((T + 1, n): the first, then after every step) and the
+    controls applied ((T, m))."""
+
+    termination: str
+    steps: int
+    cost: float
+    planning_ms: np.ndarray
+    states: np.ndarray
+    controls: np.ndarray
+
+    @property
+    def success(self) -> bool:
+        return self.termination == "success"
+
+
+def run_episode(env: Any, planner: Planner, seed: int | None = None) -> Episode:
+    """Runs an episode to its end, the whole closed loop in Rust (the GIL released).
+
+    With `seed`, the env is reset to map `seed` and the planner's noise is seeded with
+    it, as `tmppi run --seed` does; without, the episode goes on from where the env is
+    (it must not have stepped) with the planner as it is."""
+    core = _core(env)
+    if seed is not None:
+        if hasattr(env, "reset") and env is not core:
+            env.reset(seed=seed)
+        else:
+            core.reset(seed)
+        planner.reset(seed)
+    d = _tmppi.run_episode(core, planner.core)
+    n, m = len(core.state_names), len(core.control_names)
+    return Episode(
+        termination=d["termination"],
+        steps=d["steps"],
+        cost=d["cost"],
+        planning_ms=np.asarray(d["planning_ms"]),
+        states=_floats(d["states"], (-1, n)),
+        controls=_floats(d["controls"], (-1, m)),
+    )
+
+
+class Dataset:
+    """A finished dataset of `tmppi collect`; every file is checked on opening."""
+
+    def __init__(self, core: Any) -> None:
+        self.core = core
+        n, k, f, h, m = core.shape
+        self.features = _floats(core.features(), (n, k, f))
+        self.plans = _floats(core.plans(), (n, h, m))
+        self.map_seed = np.asarray(core.map_seed, dtype=np.int64)
+        self.step = np.asarray(core.step, dtype=np.int64)
+        self.manifest = json.loads(core.manifest)
+
+    @staticmethod
+    def open(path: Any) -> "Dataset":
+        return Dataset(_tmppi.Dataset.open(str(path)))
+
+    def __len__(self) -> int:
+        return len(self.step)
+
+    def split(self, validation: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+        """Training and validation indices, split by map as `tmppi train` splits."""
+        train, val = self.core.split(validation)
+        return np.asarray(train, dtype=np.int64), np.asarray(val, dtype=np.int64)
+
+
+class Model:
+    """A trained model of `tmppi train`; every file is checked on loading."""
+
+    def __init__(self, core: Any) -> None:
+        self.core = core
+        self.history, self.feature_dim, self.horizon, self.control_dim = core.shape
+        self.labels = core.labels
+        self.features = core.features
+        self.task = core.task
+        self.card = json.loads(core.card)
+
+    @staticmethod
+    def load(path: Any) -> "Model":
+        return Model(_tmppi.Model.load(str(path)))
+
+    def predict(self, window: Any) -> np.ndarray:
+        """The plan (H, m) for a window of feature vectors (k, F), oldest first:
+        normalise, predict, map back and clamp to the bounds, as the planner does."""
+        w = np.asarray(window, dtype=np.float32)
+        if w.shape != (self.history, self.feature_dim):
+            raise ValueError(
+                f"window must have shape ({self.history}, {self.feature_dim}), not {w.shape}"
+            )
+        plan = self.core.predict(np.ascontiguousarray(w).tobytes())
+        return _floats(plan, (self.horizon, self.control_dim))

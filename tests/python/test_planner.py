@@ -1,0 +1,89 @@
+"""The planner over the built-in tasks, against the binary."""
+
+import numpy as np
+import pytest
+
+import tmppi
+from conftest import cli, read_trajectory
+
+
+@pytest.mark.parametrize("task, seed, samples", [("nav2d", 3, 500), ("racing", 2, 10000)])
+def test_run_episode_is_tmppi_run_bit_for_bit(tmppi_bin, tmp_path, task, seed, samples):
+    cli(tmppi_bin, "run", "--task", task, "--seed", seed, "--samples", samples, "--out", tmp_path / "run")
+    env = tmppi.make(task)
+    planner = tmppi.Planner(env, samples=samples)
+    episode = tmppi.run_episode(env, planner, seed=seed)
+    expected = read_trajectory(tmp_path / "run", env.state_dim)
+    assert episode.states.shape == expected.shape
+    assert episode.states.tobytes() == expected.tobytes()
+    assert episode.steps == len(expected) - 1
+    assert episode.controls.shape == (episode.steps, env.control_dim)
+    assert len(episode.planning_ms) == episode.steps
+
+
+def test_plans_do_not_depend_on_the_thread_count():
+    plans = []
+    for threads in [1, 2]:
+        env = tmppi.make("nav2d", moving_obstacles=3)
+        env.reset(seed=11)
+        planner = tmppi.Planner(env, samples=300, threads=threads)
+        planner.reset(11)
+        for _ in range(5):
+            u = planner.command(env)
+            env.step(u)
+        plans.append(planner.solution["plan"])
+    assert plans[0].tobytes() == plans[1].tobytes()
+
+
+def test_the_solution_costs_weights_and_rollouts():
+    env = tmppi.make("nav2d")
+    env.reset(seed=1)
+    planner = tmppi.Planner(env, samples=64, horizon=10, record_rollouts=True)
+    planner.reset(1)
+    u = planner.command(env)
+    assert u.shape == (2,) and np.all(u >= env.control_lower) and np.all(u <= env.control_upper)
+    s = planner.solution
+    assert s["plan"].shape == (10, 2) and s["status"] == "planned"
+    np.testing.assert_array_equal(s["plan"][0], u)
+    assert planner.costs.shape == (64,) and planner.weights.shape == (64,)
+    assert abs(float(planner.weights.sum()) - 1.0) < 1e-4
+    assert s["min_cost"] == pytest.approx(float(planner.costs.min()))
+    assert planner.sampled_states().shape == (64, 10, env.state_dim)
+    without = tmppi.Planner(env, samples=64)
+    without.reset(1)
+    without.command(env)
+    with pytest.raises(ValueError, match="record_rollouts"):
+        without.sampled_states()
+
+
+def test_bad_planner_settings_are_clear_errors():
+    env = tmppi.make("nav2d")
+    with pytest.raises(ValueError, match="samples"):
+        tmppi.Planner(env, samples=0)
+    with pytest.raises(ValueError, match="unknown field `samplez`"):
+        tmppi.Planner(env, samplez=10)
+    with pytest.raises(ValueError, match="warm_start|variant"):
+        tmppi.Planner(env, warm_start="sideways")
+    with pytest.raises(ValueError, match="is not a method"):
+        tmppi.Planner(env, method="PPO")
+    with pytest.raises(ValueError, match="needs the study's model"):
+        tmppi.Planner(env, method="TransformerMPPI")
+    with pytest.raises(ValueError, match="proposal needs a model"):
+        tmppi.Planner(env, proposal="candidate")
+    racing = tmppi.make("racing")
+    planner = tmppi.Planner(racing, samples=16)
+    with pytest.raises(ValueError, match="made for another task"):
+        planner.command(env)
+    with pytest.raises(TypeError):
+        tmppi.Planner(object())
+
+
+def test_run_episode_refuses_an_env_that_has_stepped():
+    env = tmppi.make("point")
+    env.reset(seed=0)
+    planner = tmppi.Planner(env, samples=32)
+    env.step(np.zeros(env.control_dim))
+    with pytest.raises(ValueError, match="reset the env first"):
+        tmppi.run_episode(env, planner)
+    episode = tmppi.run_episode(env, planner, seed=0)
+    assert episode.steps > 0

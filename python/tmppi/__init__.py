@@ -47,18 +47,17 @@ except ImportError:  # pragma: no cover - exercised only without gymnasium
 
 
 def _floats(data: bytes, shape: tuple[int, ...]) -> np.ndarray:
-    """float32 bytes from the Rust side as an array of `shape` (a writable copy)."""
-    return np.frombuffer(data, dtype=np.float32).reshape(shape).copy()
+    """float32 bytes from the Rust side as a writable array of `shape`."""
+    return np.frombuffer(bytearray(data), dtype=np.float32).reshape(shape)
 
 
 def _vector(x: Any, length: int, what: str) -> bytes:
-    """`x` as `length` finite float32 values (bytes), or a ValueError naming `what`."""
+    """`x` as `length` float32 values (bytes), or a ValueError naming `what` (the Rust
+    side refuses non-finite values)."""
     a = np.asarray(x, dtype=np.float32)
     if a.shape != (length,):
         raise ValueError(f"{what} must have shape ({length},), not {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{what} has a non-finite entry: {a}")
-    return np.ascontiguousarray(a).tobytes()
+    return a.tobytes()
 
 
 class TaskEnv(_EnvBase):
@@ -130,7 +129,7 @@ class TaskEnv(_EnvBase):
 
     def features(self, layout: str = "study") -> np.ndarray:
         """The feature vector the learned warm start sees (`study` or `robot-frame`)."""
-        return np.frombuffer(self.core.features(layout), dtype=np.float32).copy()
+        return _floats(self.core.features(layout), (-1,))
 
     def _info(self) -> dict[str, Any]:
         return {"steps": self.core.steps, "map_seed": self.map_seed}
@@ -250,8 +249,7 @@ class Planner:
     def command(self, env: Any = None) -> np.ndarray:
         """Brings the cost to `env`'s instant, plans, and returns the control, (m,)."""
         env = self._env if env is None else env
-        u = self.core.command(_core(env))
-        return np.frombuffer(u, dtype=np.float32).copy()
+        return np.frombuffer(bytearray(self.core.command(_core(env))), dtype=np.float32)
 
     @property
     def solution(self) -> dict[str, Any]:
@@ -264,12 +262,12 @@ class Planner:
     @property
     def costs(self) -> np.ndarray:
         """The sample costs of the last iteration, (K,)."""
-        return np.frombuffer(self.core.costs(), dtype=np.float32).copy()
+        return _floats(self.core.costs(), (-1,))
 
     @property
     def weights(self) -> np.ndarray:
         """The sample weights of the last iteration, (K,)."""
-        return np.frombuffer(self.core.weights(), dtype=np.float32).copy()
+        return _floats(self.core.weights(), (-1,))
 
     def sampled_states(self) -> np.ndarray:
         """The states each sample reached, (K, H, n); needs record_rollouts=True."""

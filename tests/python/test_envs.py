@@ -68,7 +68,7 @@ def test_bad_input_is_a_clear_error():
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(2,\)"):
         env.step(np.zeros(3))
-    with pytest.raises(ValueError, match="non-finite"):
+    with pytest.raises(ValueError, match=r"control\[0\] is NaN"):
         env.step([np.nan, 0.0])
     with pytest.raises(ValueError, match="seed"):
         env.reset(seed=-1)

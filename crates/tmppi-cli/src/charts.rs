@@ -467,11 +467,13 @@ where
     };
     let (y0, y1) = if y0.is_finite() { (y0, y1) } else { (0.0, 1.0) };
     let pad = ((y1 - y0) * 0.08).max(1e-3);
+    // As many decimals as the range needs (a cost of 13 700 needs none).
+    let y_decimals = (2.0 - (y1 - y0 + 2.0 * pad).log10().floor()).clamp(0.0, 4.0) as usize;
     let mut chart = ChartBuilder::on(&plot)
         .caption(labels.title, (FAMILY, 20))
         .margin(15)
         .x_label_area_size(45)
-        .y_label_area_size(70)
+        .y_label_area_size(85)
         .build_cartesian_2d(
             (x0..x1).log_scale().with_key_points(log_ticks(x0, x1)),
             (y0 - pad)..(y1 + pad),
@@ -482,6 +484,7 @@ where
         .x_desc(labels.x)
         .y_desc(labels.y)
         .x_label_formatter(&|x| significant(*x, 2))
+        .y_label_formatter(&|y| format!("{y:.y_decimals$}"))
         .label_style((FAMILY, 15))
         .draw()
         .map_err(error)?;

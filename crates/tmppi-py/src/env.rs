@@ -578,7 +578,7 @@ impl Planner {
 
 /// The task's MPPI settings with the fields of the JSON object `changes` replaced; an
 /// unknown field or a bad value is an error naming it.
-fn merged_config(defaults: MppiConfig, changes: &str) -> PyResult<MppiConfig> {
+pub(crate) fn merged_config(defaults: MppiConfig, changes: &str) -> PyResult<MppiConfig> {
     let changes: serde_json::Value =
         serde_json::from_str(changes).map_err(|e| error(format!("config: {e}")))?;
     let serde_json::Value::Object(changes) = changes else {

@@ -12,6 +12,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyBytes;
 use tmppi::Real;
 
+mod batch;
 mod env;
 mod learn;
 
@@ -46,6 +47,7 @@ fn _tmppi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<env::Env>()?;
     m.add_class::<env::Planner>()?;
+    m.add_class::<batch::CallbackPlanner>()?;
     m.add_class::<learn::Dataset>()?;
     m.add_class::<learn::Model>()?;
     m.add_function(wrap_pyfunction!(env::run_episode, m)?)?;

@@ -63,6 +63,7 @@
 //! # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
 //! ```
 
+mod batch;
 mod config;
 pub mod demo;
 pub mod fastmath;
@@ -75,8 +76,11 @@ pub mod smoothing;
 mod warm_start;
 pub mod weights;
 
+pub use batch::{BatchMppi, BatchProblem};
 pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
-pub use mppi::{Controller, Mppi, Solution, StateError, Status, available_memory, planning_memory};
+pub use mppi::{
+    Controller, Mppi, PlanError, Solution, StateError, Status, available_memory, planning_memory,
+};
 pub use num::{Flags, LANES, Lanes, Mask, Num, Stage};
 pub use problem::{ControlBounds, Cost, Dynamics, LaneMismatch, check_lanes};
 pub use simd::VectorUnit;

@@ -69,6 +69,18 @@ pub enum StateError {
     },
 }
 
+/// Why a planning step failed: a bad state, or an error of the problem that evaluated
+/// the samples ([`crate::BatchProblem`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError<E> {
+    /// The state cannot be planned from.
+    #[error(transparent)]
+    State(StateError),
+    /// The problem failed (a callback's error).
+    #[error("the problem failed: {0}")]
+    Problem(E),
+}
+
 /// What happened in the last planning step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Status {
@@ -226,6 +238,8 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     smoothing_input: Vec<Real>,
     smoothing_output: Vec<Real>,
     solution: Solution,
+    /// The plan before the current step, restored if the step fails.
+    backup: Vec<Real>,
     /// The planner's own thread pool ([`MppiConfig::threads`] above 1), built once.
     pool: Option<rayon::ThreadPool>,
     /// Whether the planning step runs on the calling thread alone (`threads` = 1).
@@ -304,6 +318,7 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             smoothing_input: vec![0.0; (half_window + h) * m],
             smoothing_output: vec![0.0; (half_window + h) * m],
             solution: Solution::new(h, m),
+            backup: vec![0.0; hm],
             serial: config.threads == Some(1),
             pool: match config.threads {
                 Some(t) if t > 1 => Some(
@@ -429,6 +444,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             smoothing_input: self.smoothing_input,
             smoothing_output: self.smoothing_output,
             solution: self.solution,
+            backup: self.backup,
             pool: self.pool,
             serial: self.serial,
             simd: self.simd,
@@ -684,9 +700,136 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         best
     }
 
-    /// Samples, rolls out and weights once around `self.mean`; returns whether any
-    /// sample had a finite cost (then `solution.plan` holds the new weighted mean).
-    fn iterate(&mut self, iteration: u64) -> bool {
+    /// One planning step from `state`: the warm start's mean (or the cheapest candidate),
+    /// then per iteration `roll_out` (the samples drawn, rolled out and scored) and the
+    /// weighted average. An error of `roll_out` leaves the planner as it was before the
+    /// step (its plan, diagnostics and step counter).
+    fn plan<E>(
+        &mut self,
+        state: &[Real],
+        mut roll_out: impl FnMut(&mut Self, u64) -> Result<(), E>,
+    ) -> Result<&[Real], PlanError<E>> {
+        self.check_state(state).map_err(PlanError::State)?;
+        let started = Instant::now();
+        self.state.copy_from_slice(state);
+        let m = self.control_dim;
+        self.warm_start
+            .propose(state, &self.solution.plan, m, &mut self.mean);
+        let mut status = Status::Planned;
+        if self.mean.iter().any(|x| !x.is_finite()) {
+            self.mean.copy_from_slice(&self.solution.plan);
+            status = Status::WarmStartRejected;
+        }
+        self.solution.chosen_candidate = self.choose_candidate();
+        self.backup.copy_from_slice(&self.solution.plan);
+        for iteration in 0..self.config.iterations {
+            if iteration > 0 {
+                self.mean.copy_from_slice(&self.solution.plan);
+            }
+            if let Err(e) = roll_out(self, iteration as u64) {
+                self.solution.plan.copy_from_slice(&self.backup);
+                return Err(PlanError::Problem(e));
+            }
+            if !self.average() {
+                status = Status::NoFiniteCost;
+                break;
+            }
+        }
+        // Remember the applied control for smoothing: shift the history left by one.
+        let a = self.applied.len();
+        if a > 0 {
+            self.applied.copy_within(m.., 0);
+            self.applied[a - m..].copy_from_slice(&self.solution.plan[..m]);
+            self.applied_count = (self.applied_count + 1).min(a / m);
+        }
+        self.step += 1;
+        self.solution.status = status;
+        self.solution.planning_time = started.elapsed();
+        Ok(&self.solution.plan[..m])
+    }
+
+    /// One planning step from `state` with `problem` evaluating the rollouts, time-major,
+    /// on the calling thread, in place of the planner's own dynamics and cost (which
+    /// only give the dimensions and bounds); `buffers` are the step's K × n and K × m
+    /// arrays. The samples are drawn exactly as [`Controller::command`] draws them.
+    pub(crate) fn plan_batched<P: crate::BatchProblem>(
+        &mut self,
+        state: &[Real],
+        problem: &mut P,
+        buffers: &mut crate::batch::Buffers,
+    ) -> Result<&[Real], PlanError<P::Error>> {
+        self.plan(state, |mppi, iteration| {
+            mppi.roll_out_batched(iteration, problem, buffers)
+        })
+    }
+
+    /// [`Self::roll_out`] through a [`crate::BatchProblem`]: every block of samples drawn,
+    /// then per horizon step one call for every sample's next state and one for their
+    /// stage costs. No sample collides.
+    fn roll_out_batched<P: crate::BatchProblem>(
+        &mut self,
+        iteration: u64,
+        problem: &mut P,
+        buffers: &mut crate::batch::Buffers,
+    ) -> Result<(), P::Error> {
+        let (hm, m, n) = (self.mean.len(), self.control_dim, self.state_dim);
+        let k = self.config.samples;
+        let mut samples = std::mem::take(&mut self.samples);
+        let mut costs = std::mem::take(&mut self.costs);
+        let rollout = self.rollout(iteration);
+        let crate::batch::Buffers {
+            states,
+            next,
+            controls,
+            stage,
+            around_mean,
+        } = buffers;
+        for (b, v) in samples.chunks_exact_mut(hm).enumerate() {
+            around_mean[b] = rollout.draw(b * LANES, v);
+        }
+        for x in states.chunks_exact_mut(n) {
+            x.copy_from_slice(rollout.state);
+        }
+        costs.fill(0.0);
+        let result = (|| {
+            for t in 0..hm / m {
+                for (j, u) in controls.chunks_exact_mut(m).enumerate() {
+                    let block = &samples[(j / LANES) * hm..];
+                    for (i, u_i) in u.iter_mut().enumerate() {
+                        *u_i = block[t * m + i][j % LANES];
+                    }
+                }
+                problem.step(t, states, controls, next)?;
+                problem.stage_costs(t, next, controls, stage)?;
+                for (total, &c) in costs[..k].iter_mut().zip(stage.iter()) {
+                    *total += c;
+                }
+                std::mem::swap(states, next);
+            }
+            if problem.terminal_costs(states, stage)? {
+                for (total, &c) in costs[..k].iter_mut().zip(stage.iter()) {
+                    *total += c;
+                }
+            }
+            Ok(())
+        })();
+        if result.is_ok() && rollout.control_cost.is_some() {
+            for (b, v) in samples.chunks_exact(hm).enumerate() {
+                let mut term = Lanes::ZERO;
+                rollout.add_control_cost(v, &around_mean[b], &mut term);
+                for (l, total) in costs[b * LANES..(b + 1) * LANES].iter_mut().enumerate() {
+                    *total += term[l];
+                }
+            }
+        }
+        (self.samples, self.costs) = (samples, costs);
+        self.collided.fill(false);
+        result
+    }
+
+    /// Samples and rolls out once around `self.mean` with the problem's own dynamics
+    /// and cost: the samples, their costs and collision flags.
+    fn roll_out(&mut self, iteration: u64) {
         let hm = self.mean.len();
         let blocks_per_chunk = self.config.chunk_size.div_ceil(LANES);
         let per_block = self.scratch_per_block;
@@ -732,6 +875,13 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         }
         (self.samples, self.costs, self.collided, self.rollout_states) =
             (samples, costs, collided, states);
+    }
+
+    /// Weights the rolled-out samples and averages them; returns whether any sample had
+    /// a finite cost (then `solution.plan` holds the new weighted mean).
+    fn average(&mut self) -> bool {
+        let hm = self.mean.len();
+        let simd = self.simd;
         let m = self.control_dim;
 
         let k = self.config.samples;
@@ -832,20 +982,15 @@ struct Rollout<'a, D, C> {
     control_dim: usize,
 }
 
-impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
-    /// Draws the block of samples `first ..= first + LANES − 1` into `v` (clamped), rolls
-    /// them out and returns their costs S and collision flags.
+impl<D, C> Rollout<'_, D, C> {
+    /// Draws the block of samples `first ..= first + LANES − 1` into `v` (clamped, the
+    /// pinned plans in their rows); returns 1 for the lanes sampled around the mean and 0
+    /// for the pure-noise ones.
     #[inline(always)]
-    fn block(
-        &self,
-        first: usize,
-        v: &mut [Lanes],
-        scratch: &mut [Lanes],
-    ) -> (Lanes, [bool; LANES]) {
+    fn draw(&self, first: usize, v: &mut [Lanes]) -> Lanes {
         let m = self.control_dim;
         let keys = each(|l| stream_key(self.seed, self.step, self.iteration, (first + l) as u64));
         fill_normal_lanes(&keys, v);
-        // 1 for the lanes sampled around the mean, 0 for the pure-noise ones.
         let around_mean = Lanes::from_fn(|l| {
             if first + l < self.mean_samples {
                 1.0
@@ -876,7 +1021,44 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
                 }
             }
         }
+        around_mean
+    }
 
+    /// Adds the control-cost term λ Σ_t U_tᵀ Σ⁻¹ ε_t (ε the effective, post-clamp noise
+    /// V − centre) of the block `v` to `total`, if it is on.
+    #[inline(always)]
+    fn add_control_cost(&self, v: &[Lanes], around_mean: &Lanes, total: &mut Lanes) {
+        let Some(lambda) = self.control_cost else {
+            return;
+        };
+        let m = self.control_dim;
+        let mut term = Lanes::ZERO;
+        for (u_t, mean_t) in v.chunks_exact(m).zip(self.mean.chunks_exact(m)) {
+            for i in 0..m {
+                let scale = mean_t[i] * self.inverse_variance[i];
+                for l in 0..LANES {
+                    term[l] += scale * (u_t[i][l] - around_mean[l] * mean_t[i]);
+                }
+            }
+        }
+        for l in 0..LANES {
+            total[l] += lambda * term[l];
+        }
+    }
+}
+
+impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
+    /// Draws the block of samples `first ..= first + LANES − 1` into `v` (clamped), rolls
+    /// them out and returns their costs S and collision flags.
+    #[inline(always)]
+    fn block(
+        &self,
+        first: usize,
+        v: &mut [Lanes],
+        scratch: &mut [Lanes],
+    ) -> (Lanes, [bool; LANES]) {
+        let m = self.control_dim;
+        let around_mean = self.draw(first, v);
         let n = self.state.len();
         let (pair, record) = scratch.split_at_mut(2 * n);
         let (mut current, mut next) = pair.split_at_mut(n);
@@ -896,22 +1078,7 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
             std::mem::swap(&mut current, &mut next);
         }
         total += self.cost.terminal_lanes(current);
-
-        if let Some(lambda) = self.control_cost {
-            // λ Σ_t U_tᵀ Σ⁻¹ ε_t with ε the effective (post-clamp) noise V − centre.
-            let mut term = Lanes::ZERO;
-            for (u_t, mean_t) in v.chunks_exact(m).zip(self.mean.chunks_exact(m)) {
-                for i in 0..m {
-                    let scale = mean_t[i] * self.inverse_variance[i];
-                    for l in 0..LANES {
-                        term[l] += scale * (u_t[i][l] - around_mean[l] * mean_t[i]);
-                    }
-                }
-            }
-            for l in 0..LANES {
-                total[l] += lambda * term[l];
-            }
-        }
+        self.add_control_cost(v, &around_mean, &mut total);
         (total, collided.to_bools())
     }
 }
@@ -1018,38 +1185,14 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Controller for Mppi<D, C, W> {
     }
 
     fn command(&mut self, state: &[Real]) -> Result<&[Real], StateError> {
-        self.check_state(state)?;
-        let started = Instant::now();
-        self.state.copy_from_slice(state);
-        let m = self.control_dim;
-        self.warm_start
-            .propose(state, &self.solution.plan, m, &mut self.mean);
-        let mut status = Status::Planned;
-        if self.mean.iter().any(|x| !x.is_finite()) {
-            self.mean.copy_from_slice(&self.solution.plan);
-            status = Status::WarmStartRejected;
-        }
-        self.solution.chosen_candidate = self.choose_candidate();
-        for iteration in 0..self.config.iterations {
-            if iteration > 0 {
-                self.mean.copy_from_slice(&self.solution.plan);
-            }
-            if !self.iterate(iteration as u64) {
-                status = Status::NoFiniteCost;
-                break;
-            }
-        }
-        // Remember the applied control for smoothing: shift the history left by one.
-        let a = self.applied.len();
-        if a > 0 {
-            self.applied.copy_within(m.., 0);
-            self.applied[a - m..].copy_from_slice(&self.solution.plan[..m]);
-            self.applied_count = (self.applied_count + 1).min(a / m);
-        }
-        self.step += 1;
-        self.solution.status = status;
-        self.solution.planning_time = started.elapsed();
-        Ok(&self.solution.plan[..m])
+        let native = |mppi: &mut Self, iteration| {
+            mppi.roll_out(iteration);
+            Ok::<(), std::convert::Infallible>(())
+        };
+        self.plan(state, native).map_err(|e| match e {
+            PlanError::State(e) => e,
+            PlanError::Problem(never) => match never {},
+        })
     }
 
     fn solution(&self) -> &Solution {

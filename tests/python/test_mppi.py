@@ -1,0 +1,121 @@
+"""tmppi.MPPI: your own model as numpy callbacks, pytorch_mppi's way."""
+
+import numpy as np
+import pytest
+
+import tmppi
+
+DT = np.float32(0.1)
+
+
+def point_dynamics(x, u):
+    """The built-in `point` task's dynamics (crates/tmppi-envs/src/point.rs), in numpy."""
+    nxt = np.empty_like(x)
+    nxt[:, 0] = x[:, 0] + x[:, 2] * DT
+    nxt[:, 1] = x[:, 1] + x[:, 3] * DT
+    nxt[:, 2] = x[:, 2] + u[:, 0] * DT
+    nxt[:, 3] = x[:, 3] + u[:, 1] * DT
+    return nxt
+
+
+def point_cost(x, u):
+    """The `point` task's stage cost, in the same float32 operations."""
+    off = ~((np.abs(x[:, 0]) < 5.0) & (np.abs(x[:, 1]) < 5.0))
+    distance = np.sqrt((x[:, 0] - 3.0) * (x[:, 0] - 3.0) + (x[:, 1] - 2.0) * (x[:, 1] - 2.0))
+    speed = np.sqrt(x[:, 2] * x[:, 2] + x[:, 3] * x[:, 3])
+    penalty = np.where(off, np.float32(10_000.0), np.float32(0.0))
+    return distance + speed * 0.1 + penalty
+
+
+@pytest.mark.parametrize("control_cost", [False, True])
+def test_a_model_equal_to_a_built_in_one_gives_the_planners_plan(control_cost):
+    env = tmppi.make("point")
+    env.reset(seed=0)
+    native = tmppi.Planner(env, warm_start="shift", control_cost=control_cost)
+    c = native.config
+    ours = tmppi.MPPI(
+        point_dynamics, point_cost, nx=4, noise_sigma=np.diag(np.square(c["noise_sigma"])),
+        num_samples=c["samples"], horizon=c["horizon"], lambda_=c["temperature"],
+        u_min=env.control_lower, u_max=env.control_upper, seed=5,
+        exploration=c["exploration"], control_cost=control_cost,
+    )
+    native.reset(5)
+    for _ in range(8):
+        u_native = native.command(env)
+        u_ours = ours.command(env.state)
+        assert u_ours.tobytes() == u_native.tobytes()
+        assert ours.U.tobytes() == native.solution["plan"].tobytes()
+        assert ours.cost_total.tobytes() == native.costs.tobytes()
+        assert ours.omega.tobytes() == native.weights.tobytes()
+        env.step(u_native)
+
+
+def test_it_reaches_a_goal_and_reports_its_samples():
+    goal = np.array([1.0, -0.5], dtype=np.float32)
+    mppi = tmppi.MPPI(
+        lambda x, u: x + u * 0.1,
+        lambda x, u: np.sum((x - goal) ** 2, axis=1),
+        nx=2, noise_sigma=np.eye(2) * 0.25, num_samples=256, horizon=12,
+        u_min=-1.0, u_max=1.0, terminal_state_cost=lambda x: 10 * np.sum((x - goal) ** 2, axis=1),
+    )
+    x = np.zeros(2, dtype=np.float32)
+    for _ in range(80):
+        x = x + mppi.command(x) * 0.1
+    assert np.linalg.norm(x - goal) < 0.1, x
+    assert mppi.U.shape == (12, 2) and mppi.perturbed_action.shape == (256, 12, 2)
+    assert np.all(np.abs(mppi.perturbed_action) <= 1.0)
+    assert mppi.cost_total.shape == (256,) and abs(float(mppi.omega.sum()) - 1.0) < 1e-4
+    assert mppi.solution["status"] == "planned"
+
+
+def test_the_same_seed_gives_the_same_plans_and_reset_starts_again():
+    def make():
+        return tmppi.MPPI(
+            lambda x, u, t: x + u, lambda x, u, t: (x[:, 0] - 1.0) ** 2 + 0.01 * t,
+            nx=1, noise_sigma=[[0.5]], num_samples=64, horizon=5, step_dependent_dynamics=True, seed=3,
+        )
+    a, b = make(), make()
+    first = [a.command([0.2]).copy() for _ in range(3)]
+    assert [b.command([0.2]).tobytes() for _ in range(3)] == [u.tobytes() for u in first]
+    a.reset()
+    assert a.command([0.2]).tobytes() == first[0].tobytes()
+
+
+def test_a_callbacks_error_propagates_and_leaves_the_planner_as_it_was():
+    calls = {"n": 0}
+
+    def flaky(x, u):
+        calls["n"] += 1
+        if calls["n"] == 6:  # the second command's second step (H = 4)
+            raise RuntimeError("the model broke")
+        return x + u
+
+    mppi = tmppi.MPPI(flaky, lambda x, u: x[:, 0] ** 2, nx=1, noise_sigma=[[1.0]], num_samples=16, horizon=4)
+    mppi.command([1.0])
+    plan = mppi.U.copy()
+    with pytest.raises(RuntimeError, match="the model broke"):
+        mppi.command([1.0])
+    assert mppi.U.tobytes() == plan.tobytes()
+    mppi.command([1.0])  # it goes on
+
+
+def test_bad_models_and_settings_are_clear_errors():
+    ok = dict(nx=2, noise_sigma=np.eye(2), num_samples=8, horizon=3)
+    cost = lambda x, u: np.zeros(len(x))  # noqa: E731
+    with pytest.raises(ValueError, match=r"dynamics returned shape \(8, 3\)"):
+        tmppi.MPPI(lambda x, u: np.zeros((len(x), 3)), cost, **ok).command([0, 0])
+    with pytest.raises(ValueError, match=r"running_cost returned shape \(8, 1\)"):
+        tmppi.MPPI(lambda x, u: x, lambda x, u: np.zeros((8, 1)), **ok).command([0, 0])
+    with pytest.raises(TypeError, match="must return numbers"):
+        tmppi.MPPI(lambda x, u: x, lambda x, u: np.array(["a"] * 8), **ok).command([0, 0])
+    with pytest.raises(ValueError, match="diagonal"):
+        tmppi.MPPI(lambda x, u: x, cost, nx=2, noise_sigma=[[1, 0.5], [0.5, 1]])
+    with pytest.raises(ValueError, match="positive"):
+        tmppi.MPPI(lambda x, u: x, cost, nx=2, noise_sigma=np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="samples"):
+        tmppi.MPPI(lambda x, u: x, cost, nx=2, noise_sigma=np.eye(2), num_samples=0)
+    mppi = tmppi.MPPI(lambda x, u: x, cost, **ok)
+    with pytest.raises(ValueError, match=r"shape \(2,\)"):
+        mppi.command([0, 0, 0])
+    with pytest.raises(ValueError, match="NaN|non-finite"):
+        mppi.command([np.nan, 0])

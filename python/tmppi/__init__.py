@@ -469,8 +469,11 @@ class MPPI:
 
     @property
     def solution(self) -> dict[str, Any]:
-        """Status, min and mean cost, ESS, finite samples and the planning time (ms)."""
-        return self.core.solution()
+        """The last step: plan (T, m), status, min and mean cost, ESS, finite samples and
+        the planning time (ms, the callbacks' included)."""
+        s = self.core.solution()
+        s["plan"] = _floats(s["plan"], (-1, s["control_dim"]))
+        return s
 
 
 class Dataset:

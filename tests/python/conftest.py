@@ -11,61 +11,16 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
-# Every stage of navigation in seconds (the Rust end-to-end tests' tiny profile).
-TINY_PROFILE = """
-name = "tiny"
 
-[nav2d.collect]
-maps = 3
-samples = 16
-maps_per_shard = 2
-
-[nav2d.train]
-d_model = 16
-heads = 2
-encoder_layers = 1
-decoder_layers = 1
-feed_forward = 32
-dropout = 0.1
-batch_size = 64
-learning_rate = 1e-3
-epochs = 2
-patience = 5
-seed = 0
-huber_delta = 1.0
-
-[nav2d.eval]
-episodes = 2
-samples = [16, 32]
-moving_obstacles = [0, 3]
-
-[nav2d.teacher.collect]
-maps = 3
-samples = 16
-maps_per_shard = 2
-features = "robot-frame"
-
-[nav2d.teacher.collect.teacher]
-samples = 64
-iterations = 2
-temperature = 1.0
-repeat_every = 4
-
-[nav2d.teacher.train]
-architecture = "mlp"
-d_model = 16
-heads = 2
-encoder_layers = 1
-decoder_layers = 1
-feed_forward = 32
-dropout = 0.0
-batch_size = 64
-learning_rate = 1e-3
-epochs = 2
-patience = 5
-seed = 0
-huber_delta = 0.0
-"""
+def tiny_profile() -> str:
+    """The Rust end-to-end tests' tiny profile, its teacher on robot-frame features with the
+    one-pass MLP (as the quick profile's)."""
+    text = (ROOT / "crates" / "tmppi-cli" / "tests" / "common" / "tiny.toml").read_text()
+    teacher = text.index("[nav2d.teacher.collect]")
+    text = text[:teacher] + text[teacher:].replace(
+        "maps_per_shard = 2", 'maps_per_shard = 2\nfeatures = "robot-frame"', 1
+    )
+    return text.replace("[nav2d.teacher.train]", '[nav2d.teacher.train]\narchitecture = "mlp"')
 
 
 @pytest.fixture(scope="session")
@@ -95,7 +50,7 @@ def tiny(tmp_path_factory, tmppi_bin):
     """A tiny navigation dataset, the study's model and the teacher's model on it."""
     root = tmp_path_factory.mktemp("tiny")
     profile = root / "tiny.toml"
-    profile.write_text(TINY_PROFILE)
+    profile.write_text(tiny_profile())
     data, model = root / "data", root / "model"
     teacher_data, teacher_model = root / "data-teacher", root / "model-teacher"
     cli(tmppi_bin, "collect", "--task", "nav2d", "--profile", profile, "--out", data)

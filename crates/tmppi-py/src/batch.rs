@@ -8,7 +8,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use tmppi::{BatchMppi, BatchProblem, ControlBounds, MppiConfig, PlanError, Real};
 
-use crate::env::merged_config;
+use crate::env::{merged_config, solution_dict};
 use crate::{bytes, error, floats};
 
 /// The Python object whose methods evaluate the rollouts: `step(t, states, controls)`
@@ -156,18 +156,9 @@ impl CallbackPlanner {
         Ok(bytes(py, &all))
     }
 
-    /// Status, min and mean cost, effective sample size, finite samples, planning ms.
+    /// The last planning step (as `Planner.solution`; nothing collides).
     fn solution<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let inner = self.lock()?;
-        let s = inner.solution();
-        let d = PyDict::new(py);
-        d.set_item("status", format!("{:?}", s.status).to_lowercase())?;
-        d.set_item("min_cost", s.min_cost)?;
-        d.set_item("mean_cost", s.mean_cost)?;
-        d.set_item("ess", s.effective_sample_size)?;
-        d.set_item("finite_samples", s.finite_samples)?;
-        d.set_item("planning_ms", s.planning_time.as_secs_f64() * 1e3)?;
-        Ok(d)
+        solution_dict(py, self.lock()?.solution())
     }
 
     /// The settings (JSON).

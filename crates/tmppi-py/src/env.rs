@@ -520,24 +520,9 @@ impl Planner {
         Ok(bytes(py, &control))
     }
 
-    /// The last planning step: plan (float32 bytes, H × m), status, min and mean cost,
-    /// effective sample size, collision share, finite samples, chosen candidate and the
-    /// planning time in ms.
+    /// The last planning step ([`solution_dict`]).
     fn solution<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let policy = lock(&self.policy, "planner")?;
-        let s = policy.solution();
-        let d = PyDict::new(py);
-        d.set_item("plan", bytes(py, &s.plan))?;
-        d.set_item("control_dim", s.control_dim)?;
-        d.set_item("status", format!("{:?}", s.status).to_lowercase())?;
-        d.set_item("min_cost", s.min_cost)?;
-        d.set_item("mean_cost", s.mean_cost)?;
-        d.set_item("ess", s.effective_sample_size)?;
-        d.set_item("collision_share", s.collision_share)?;
-        d.set_item("finite_samples", s.finite_samples)?;
-        d.set_item("chosen_candidate", s.chosen_candidate)?;
-        d.set_item("planning_ms", s.planning_time.as_secs_f64() * 1e3)?;
-        Ok(d)
+        solution_dict(py, lock(&self.policy, "planner")?.solution())
     }
 
     /// The sample costs of the last iteration (float32 bytes, K).
@@ -574,6 +559,24 @@ impl Planner {
     fn task(&self) -> &'static str {
         self.task
     }
+}
+
+/// A planning step's solution for Python: plan (float32 bytes, H × m), control_dim,
+/// status, min and mean cost, effective sample size, collision share, finite samples,
+/// chosen candidate and the planning time in ms.
+pub(crate) fn solution_dict<'py>(py: Python<'py>, s: &Solution) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("plan", bytes(py, &s.plan))?;
+    d.set_item("control_dim", s.control_dim)?;
+    d.set_item("status", format!("{:?}", s.status).to_lowercase())?;
+    d.set_item("min_cost", s.min_cost)?;
+    d.set_item("mean_cost", s.mean_cost)?;
+    d.set_item("ess", s.effective_sample_size)?;
+    d.set_item("collision_share", s.collision_share)?;
+    d.set_item("finite_samples", s.finite_samples)?;
+    d.set_item("chosen_candidate", s.chosen_candidate)?;
+    d.set_item("planning_ms", s.planning_time.as_secs_f64() * 1e3)?;
+    Ok(d)
 }
 
 /// The task's MPPI settings with the fields of the JSON object `changes` replaced; an

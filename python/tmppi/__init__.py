@@ -375,8 +375,8 @@ class MPPI:
 
     The sampling, weights and mean run in Rust (the same noise streams as the built-in
     planner: a model equal to a built-in one gives its plan); the callbacks run on the
-    calling thread, two calls per horizon step. An exception in a callback propagates
-    and leaves the planner as it was.
+    calling thread, two calls per horizon step. An exception in a callback propagates;
+    the plan stays as it was, and the next command plans that step again.
     """
 
     def __init__(

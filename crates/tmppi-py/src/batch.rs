@@ -108,8 +108,8 @@ impl CallbackPlanner {
     }
 
     /// Plans from `state` (float32 bytes) with `callbacks` evaluating the rollouts and
-    /// returns the control (float32 bytes). An exception of a callback propagates and
-    /// leaves the planner as it was.
+    /// returns the control (float32 bytes). An exception of a callback propagates; the
+    /// plan and the step counter stay as they were.
     fn command<'py>(
         &self,
         py: Python<'py>,

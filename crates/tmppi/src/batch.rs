@@ -45,8 +45,8 @@ use crate::{
 /// Dynamics and a cost evaluated for all K samples at once, one step of the horizon at a
 /// time. Arrays are row-major: states K × n, controls K × m, costs K.
 pub trait BatchProblem {
-    /// What a failed evaluation returns (it ends the planning step, which leaves the
-    /// planner as it was).
+    /// What a failed evaluation returns (it ends the planning step, which keeps the
+    /// plan and the step counter as they were).
     type Error;
     /// Writes every sample's next state from its state and control at horizon step `t`.
     fn step(
@@ -155,7 +155,7 @@ impl BatchMppi {
     }
 
     /// Plans from `state` with `problem` and returns the control to apply now. An error
-    /// of the problem (or a bad state) leaves the planner as it was.
+    /// of the problem (or a bad state) keeps the plan and the step counter as they were.
     pub fn command<P: BatchProblem>(
         &mut self,
         state: &[Real],

@@ -702,8 +702,9 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
 
     /// One planning step from `state`: the warm start's mean (or the cheapest candidate),
     /// then per iteration `roll_out` (the samples drawn, rolled out and scored) and the
-    /// weighted average. An error of `roll_out` leaves the planner as it was before the
-    /// step (its plan, diagnostics and step counter).
+    /// weighted average. An error of `roll_out` ends the step and keeps the plan and the
+    /// step counter as they were (so the next step draws the noise the failed one drew);
+    /// the samples, costs and weights are the failed step's.
     fn plan<E>(
         &mut self,
         state: &[Real],

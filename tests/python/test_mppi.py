@@ -99,6 +99,20 @@ def test_a_callbacks_error_propagates_and_leaves_the_planner_as_it_was():
     mppi.command([1.0])  # it goes on
 
 
+def test_a_callback_that_calls_its_own_planner_is_an_error_not_a_hang():
+    holder = {}
+
+    def cost(x, u):
+        holder["mppi"].U  # the plan, read from inside the planner's own step
+        return x[:, 0] ** 2
+
+    mppi = tmppi.MPPI(lambda x, u: x + u, cost, nx=1, noise_sigma=[[1.0]], num_samples=8, horizon=3)
+    holder["mppi"] = mppi
+    with pytest.raises(ValueError, match="in use: it cannot be called from inside its own step"):
+        mppi.command([1.0])
+    assert mppi.U.shape == (3, 1)  # usable again afterwards
+
+
 def test_bad_models_and_settings_are_clear_errors():
     ok = dict(nx=2, noise_sigma=np.eye(2), num_samples=8, horizon=3)
     cost = lambda x, u: np.zeros(len(x))  # noqa: E731

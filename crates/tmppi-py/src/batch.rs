@@ -8,7 +8,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use tmppi::{BatchMppi, BatchProblem, ControlBounds, MppiConfig, PlanError, Real};
 
-use crate::env::{merged_config, solution_dict};
+use crate::env::{lock, merged_config, solution_dict};
 use crate::{bytes, error, floats};
 
 /// The Python object whose methods evaluate the rollouts: `step(t, states, controls)`
@@ -176,8 +176,6 @@ impl CallbackPlanner {
 
 impl CallbackPlanner {
     fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, BatchMppi>> {
-        self.inner
-            .lock()
-            .map_err(|_| error("the planner is broken by an earlier panic"))
+        lock(&self.inner, "planner")
     }
 }

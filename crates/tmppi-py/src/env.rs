@@ -300,10 +300,21 @@ pub struct Env {
     live: Mutex<Box<dyn DynEnv>>,
 }
 
-/// Locks a mutex; a panic while it was held left it poisoned, which is an error.
-fn lock<'a, T: ?Sized>(m: &'a Mutex<T>, what: &str) -> PyResult<MutexGuard<'a, T>> {
-    m.lock()
-        .map_err(|_| error(format!("the {what} is broken by an earlier panic")))
+/// Locks a mutex without waiting: it is held only while its object plans or steps, so
+/// a held lock means a call from inside that work (a callback of the planner's own
+/// step) or from another thread at the same time, and waiting would deadlock (the
+/// holder may need the GIL this thread holds). A panic while it was held left it
+/// poisoned; both are errors.
+pub(crate) fn lock<'a, T: ?Sized>(m: &'a Mutex<T>, what: &str) -> PyResult<MutexGuard<'a, T>> {
+    m.try_lock().map_err(|e| match e {
+        std::sync::TryLockError::WouldBlock => error(format!(
+            "the {what} is in use: it cannot be called from inside its own step (a callback) \
+             or from two threads at once"
+        )),
+        std::sync::TryLockError::Poisoned(_) => {
+            error(format!("the {what} is broken by an earlier panic"))
+        }
+    })
 }
 
 impl Env {

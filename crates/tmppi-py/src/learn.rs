@@ -154,10 +154,7 @@ impl Model {
                 window[i]
             )));
         }
-        let mut guard = self
-            .pipeline
-            .lock()
-            .map_err(|_| error("the model is broken by an earlier panic"))?;
+        let mut guard = crate::env::lock(&self.pipeline, "model")?;
         let pipeline: &mut TransformerWarmStart = &mut guard;
         let plan = py.detach(|| pipeline.plan_for(&window).to_vec());
         Ok(bytes(py, &plan))

@@ -14,7 +14,9 @@ planner run in Rust; arrays come back as float32 numpy arrays.
 
 from __future__ import annotations
 
+import csv
 import json
+import pathlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,6 +36,10 @@ __all__ = [
     "run_episode",
     "Dataset",
     "Model",
+    "Evaluation",
+    "collect",
+    "train",
+    "evaluate",
     "tasks",
     "methods",
 ]
@@ -45,6 +51,9 @@ try:  # gymnasium is optional: without it the envs have no spaces, and work the 
 except ImportError:  # pragma: no cover - exercised only without gymnasium
     _gym = None
     _EnvBase = object
+
+
+_F32 = np.dtype(np.float32)
 
 
 def _floats(data: bytes, shape: tuple[int, ...]) -> np.ndarray:
@@ -242,6 +251,7 @@ class Planner:
         self.config = json.loads(self.core.config)
         self.method = self.core.method
         self._env = env
+        self._env_core = _core(env)
 
     def reset(self, seed: int) -> None:
         """Forgets the plan and reseeds the noise (as `tmppi run --seed` does)."""
@@ -249,8 +259,8 @@ class Planner:
 
     def command(self, env: Any = None) -> np.ndarray:
         """Brings the cost to `env`'s instant, plans, and returns the control, (m,)."""
-        env = self._env if env is None else env
-        return np.frombuffer(bytearray(self.core.command(_core(env))), dtype=np.float32)
+        core = self._env_core if env is None or env is self._env else _core(env)
+        return np.frombuffer(self.core.command(core), _F32).copy()
 
     @property
     def solution(self) -> dict[str, Any]:
@@ -487,10 +497,13 @@ class Dataset:
         self.map_seed = np.asarray(core.map_seed, dtype=np.int64)
         self.step = np.asarray(core.step, dtype=np.int64)
         self.manifest = json.loads(core.manifest)
+        self.path: pathlib.Path | None = None
 
     @staticmethod
     def open(path: Any) -> "Dataset":
-        return Dataset(_tmppi.Dataset.open(str(path)))
+        ds = Dataset(_tmppi.Dataset.open(str(path)))
+        ds.path = pathlib.Path(path)
+        return ds
 
     def __len__(self) -> int:
         return len(self.step)
@@ -511,10 +524,13 @@ class Model:
         self.features = core.features
         self.task = core.task
         self.card = json.loads(core.card)
+        self.path: pathlib.Path | None = None
 
     @staticmethod
     def load(path: Any) -> "Model":
-        return Model(_tmppi.Model.load(str(path)))
+        model = Model(_tmppi.Model.load(str(path)))
+        model.path = pathlib.Path(path)
+        return model
 
     def predict(self, window: Any) -> np.ndarray:
         """The plan (H, m) for a window of feature vectors (k, F), oldest first:
@@ -526,3 +542,107 @@ class Model:
             )
         plan = self.core.predict(np.ascontiguousarray(w).tobytes())
         return _floats(plan, (self.horizon, self.control_dim))
+
+
+class Evaluation:
+    """A finished folder of `tmppi eval`: `report` (report.md), `episodes` (every
+    episode, from episodes.csv), and every other CSV by name with `table`."""
+
+    def __init__(self, path: Any) -> None:
+        self.path = pathlib.Path(path)
+        self.report = (self.path / "report.md").read_text()
+        self.episodes = self.table("episodes")
+
+    def table(self, name: str) -> list[dict[str, str]]:
+        """The rows of NAME.csv (e.g. `paired`, `front`, `predicted_vs_mppi`), as
+        written: one dict of strings per row."""
+        with open(self.path / f"{name}.csv", newline="") as f:
+            return list(csv.DictReader(f))
+
+
+def _flags(**options: Any) -> list[str]:
+    """Command-line flags of the keyword arguments given (None: left out; True: the
+    flag alone; a list: comma-separated)."""
+    args: list[str] = []
+    for name, value in options.items():
+        if value is None or value is False:
+            continue
+        args.append("--" + name.replace("_", "-"))
+        if value is True:
+            continue
+        if isinstance(value, (list, tuple)):
+            args.append(",".join(str(v) for v in value))
+        else:
+            args.append(str(value))
+    return args
+
+
+def _command(name: str, **options: Any) -> pathlib.Path:
+    out = _tmppi.command([name, *_flags(**options)])
+    assert out is not None, f"tmppi {name} wrote no folder"
+    return pathlib.Path(out)
+
+
+def collect(
+    task: str,
+    *,
+    out: Any = None,
+    profile: Any = "quick",
+    maps: int | None = None,
+    samples: int | None = None,
+    teacher: bool = False,
+) -> Dataset:
+    """`tmppi collect`: MPPI on the profile's training maps, recording the feature
+    history and plan of every step, into `out` (default runs/data-TASK-PROFILE). An
+    unfinished folder resumes; a finished one is verified and returned. Ctrl-C stops it
+    at the next map, ready to resume. Returns the dataset, opened and verified."""
+    path = _command("collect", task=task, out=out, profile=profile, maps=maps,
+                    samples=samples, teacher=teacher)
+    return Dataset.open(path)
+
+
+def train(
+    data: Any,
+    *,
+    out: Any = None,
+    profile: Any = "quick",
+    epochs: int | None = None,
+) -> Model:
+    """`tmppi train` on a dataset folder (or several, a list, as DAgger rounds), into
+    `out` (default runs/model-TASK-PROFILE). An unfinished folder resumes from its last
+    epoch; Ctrl-C stops it at the next batch. Returns the model, loaded and verified."""
+    folders = data if isinstance(data, (list, tuple)) else [data]
+    args = ["train"]
+    for d in folders:
+        args += ["--data", str(d.path if isinstance(d, Dataset) else d)]
+    args += _flags(out=out, profile=profile, epochs=epochs)
+    return Model.load(_tmppi.command(args))
+
+
+def evaluate(
+    task: str,
+    model: Any,
+    *,
+    out: Any = None,
+    profile: Any = "quick",
+    teacher_model: Any = None,
+    episodes: int | None = None,
+    samples: list[int] | None = None,
+    moving: list[int] | None = None,
+    first_seed: int | None = None,
+    track: Any = None,
+    track_scale: float | None = None,
+) -> Evaluation:
+    """`tmppi eval`: every method on the same held-out maps, the compute-matched
+    baselines, the CSVs, pictures and report, into `out` (default
+    runs/eval-TASK-PROFILE). A finished folder of the same evaluation is verified and
+    returned; Ctrl-C stops it at the next episode. Returns the evaluation."""
+
+    def folder(m: Any) -> Any:
+        return m.path if isinstance(m, Model) else m
+
+    path = _command("eval", task=task, model=folder(model), out=out, profile=profile,
+                    teacher_model=folder(teacher_model), episodes=episodes,
+                    samples=samples, moving=moving, first_seed=first_seed, track=track,
+                    track_scale=track_scale)
+    return Evaluation(path)

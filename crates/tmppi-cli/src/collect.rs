@@ -70,8 +70,8 @@ fn progress_bar(maps: usize, what: &str) -> ProgressBar {
     )
 }
 
-/// `tmppi collect`.
-pub fn run(args: &CollectArgs) -> Result<()> {
+/// `tmppi collect`; returns the dataset folder.
+pub fn run(args: &CollectArgs) -> Result<PathBuf> {
     let profile = Profile::resolve(&args.profile)?;
     let task_name = args.task.name();
     let mut settings = profile
@@ -150,7 +150,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
             "stopped early: run again to resume"
         }
     );
-    Ok(())
+    Ok(out)
 }
 
 /// `tmppi collect` for any registered task: no moving obstacles, the task's own MPPI

@@ -88,8 +88,8 @@ pub fn settings(args: &EvalArgs, profile: &Profile) -> Result<EvalSettings> {
     Ok(s)
 }
 
-/// `tmppi eval`.
-pub fn run(args: &EvalArgs) -> Result<()> {
+/// `tmppi eval`; returns the evaluation folder.
+pub fn run(args: &EvalArgs) -> Result<PathBuf> {
     let profile = Profile::resolve(&args.profile)?;
     let settings = settings(args, &profile)?;
     let out = args.out.clone().unwrap_or_else(|| {
@@ -109,7 +109,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         args.teacher_model.as_deref(),
         &settings,
         &out,
-    )
+    )?;
+    Ok(out)
 }
 
 /// Runs the evaluation of `task` with the model in `model_dir` and writes everything
@@ -274,7 +275,7 @@ fn fmt_paired(p: &Paired, digits: usize) -> String {
 }
 
 /// The CSV files of an evaluation ([`write_csvs`]).
-const CSV_FILES: [&str; 8] = [
+const CSV_FILES: [&str; 9] = [
     "front.csv",
     "episodes.csv",
     "by_samples.csv",
@@ -282,6 +283,7 @@ const CSV_FILES: [&str; 8] = [
     "paired.csv",
     "per_episode.csv",
     "predicted_vs_mppi.csv",
+    "predicted_input.csv",
     "trajectories.csv",
 ];
 
@@ -471,6 +473,15 @@ struct PredictedRow {
     mppi: Real,
 }
 
+/// A row of predicted_input.csv: the model's input window of predicted_vs_mppi.csv.
+#[derive(serde::Serialize)]
+struct InputRow {
+    history_step: usize,
+    feature: usize,
+    #[serde(serialize_with = "shortest")]
+    value: Real,
+}
+
 /// A row of trajectories.csv.
 #[derive(serde::Serialize)]
 struct TrajectoryRow<'a> {
@@ -627,6 +638,18 @@ fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
                 control: i % mdim,
                 predicted,
                 mppi,
+            }),
+    )?;
+    write_rows(
+        out,
+        "predicted_input.csv",
+        ev.predicted_input
+            .iter()
+            .enumerate()
+            .map(|(i, &value)| InputRow {
+                history_step: i / ev.feature_dim,
+                feature: i % ev.feature_dim,
+                value,
             }),
     )?;
     write_rows(
@@ -1273,7 +1296,7 @@ fn write_report(
     report_figures(&mut r, figures);
     let _ = writeln!(
         r,
-        "## Files\n\n`episodes.csv` (every episode), `by_samples.csv`, `by_moving.csv`, `paired.csv`, `per_episode.csv`, `predicted_vs_mppi.csv`, `trajectories.csv`, `settings.json`."
+        "## Files\n\n`episodes.csv` (every episode), `by_samples.csv`, `by_moving.csv`, `paired.csv`, `per_episode.csv`, `predicted_vs_mppi.csv` (with its input window, `predicted_input.csv`), `trajectories.csv`, `settings.json`."
     );
     write_atomic(&out.join("report.md"), r.as_bytes())?;
     Ok(())

@@ -54,8 +54,8 @@ struct StageTime {
     skipped: bool,
 }
 
-/// `tmppi reproduce`.
-pub fn run(args: &ReproduceArgs) -> Result<()> {
+/// `tmppi reproduce`; returns the reproduction folder.
+pub fn run(args: &ReproduceArgs) -> Result<PathBuf> {
     let profile = Profile::resolve(&args.profile)?;
     let out = args
         .out
@@ -118,7 +118,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         "reproduction finished in {total:.0} s; see {}",
         out.join("report.md").display()
     );
-    Ok(())
+    Ok(out)
 }
 
 /// Each stage folder's `fingerprint.json`: the hash of what the stage was run from (its
@@ -280,7 +280,7 @@ impl Stages<'_> {
             FolderKind::Dataset,
             &data,
             collect_sha,
-            &mut || crate::collect::run(&args),
+            &mut || crate::collect::run(&args).map(drop),
         )?;
         // The next stage reads the dataset: its task first, then its checksums.
         let manifest = tmppi_learn::dataset::Manifest::load(&data)?;
@@ -321,6 +321,7 @@ impl Stages<'_> {
                 epochs: None,
                 out: Some(model.to_path_buf()),
             })
+            .map(drop)
         })?;
         Ok(train_sha)
     }

@@ -202,8 +202,8 @@ pub fn parse_seeds(text: &str) -> Result<Seeds, String> {
     Ok(Seeds(seeds))
 }
 
-/// `tmppi run`.
-pub fn run(args: &RunArgs) -> Result<()> {
+/// `tmppi run`; returns the output folder.
+pub fn run(args: &RunArgs) -> Result<PathBuf> {
     if let Some(threads) = args.threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -243,7 +243,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
             out: &out,
             model: model.as_ref(),
         },
-    )?
+    )??;
+    Ok(out)
 }
 
 /// `tmppi run` for any registered task.

@@ -28,8 +28,8 @@ pub struct TrainArgs {
     pub out: Option<PathBuf>,
 }
 
-/// `tmppi train`.
-pub fn run(args: &TrainArgs) -> Result<()> {
+/// `tmppi train`; returns the model folder.
+pub fn run(args: &TrainArgs) -> Result<PathBuf> {
     let profile = Profile::resolve(&args.profile)?;
     let parts = args
         .data
@@ -84,7 +84,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             card.best_validation_loss,
             card.best_epoch
         );
-        return Ok(());
+        return Ok(out);
     }
     let h = &outcome.history;
     let epoch_points =
@@ -147,5 +147,5 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         card.examples[0],
         card.examples[1]
     );
-    Ok(())
+    Ok(out)
 }

@@ -504,6 +504,7 @@ pub fn collect<E: Env>(
         let results: Vec<MapExamples> = seeds
             .par_iter()
             .map(|&seed| {
+                crate::interrupt::check()?;
                 let repeat = (seed - TRAINING_SEED_BASE).is_multiple_of(repeat_every as u64);
                 let teacher = manifest.teacher.as_ref().map(|t| (t, repeat));
                 let driver = request.driver.as_ref();

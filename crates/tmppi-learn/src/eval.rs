@@ -615,6 +615,8 @@ pub struct Evaluation {
     pub predicted: Vec<Real>,
     /// MPPI's plan for that history.
     pub mppi_plan: Vec<Real>,
+    /// That history: the model's input window, k × F.
+    pub predicted_input: Vec<Real>,
     /// The step of that example.
     pub predicted_step: usize,
     /// Which model made the prediction: `teacher` when there is a teacher's model, else
@@ -622,6 +624,8 @@ pub struct Evaluation {
     pub predicted_by: String,
     /// m.
     pub control_dim: usize,
+    /// F, the features per step of the model's window.
+    pub feature_dim: usize,
     /// The compute-matched comparison: the learned method, its time per step and the K
     /// MPPI and MPPI+shift were given for the same time.
     pub compute_match: ComputeMatch,
@@ -950,6 +954,7 @@ fn run_jobs<E: Env>(
 ) -> Result<Vec<Driven>, LearnError> {
     jobs.par_iter()
         .map(|&job| {
+            crate::interrupt::check()?;
             let r = run_job(job, make_env, mppi, models);
             progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
             r
@@ -1169,8 +1174,9 @@ pub fn evaluate<E: Env>(
     let bounds = make_env(settings.first_seed, 0)?
         .dynamics()
         .control_bounds();
+    let predicted_input = examples.features[step * kf..(step + 1) * kf].to_vec();
     let predicted = TransformerWarmStart::new(model, bounds, Proposal::Replace)?
-        .plan_for(&examples.features[step * kf..(step + 1) * kf])
+        .plan_for(&predicted_input)
         .to_vec();
     let mut episodes: Vec<EpisodeResult> = results.into_iter().map(|(r, _)| r).collect();
     episodes.sort_by_key(|r| (r.samples, r.moving_obstacles, r.episode, r.method));
@@ -1181,6 +1187,7 @@ pub fn evaluate<E: Env>(
         trajectories,
         predicted,
         mppi_plan: examples.plans[step * hm..(step + 1) * hm].to_vec(),
+        predicted_input,
         predicted_step: step,
         predicted_by: if models.teacher.is_some() {
             "teacher"
@@ -1189,6 +1196,7 @@ pub fn evaluate<E: Env>(
         }
         .into(),
         control_dim: c.control_dim,
+        feature_dim: c.feature_dim,
         compute_match,
         step_times,
     })

@@ -38,6 +38,7 @@ pub mod eval;
 pub mod files;
 pub mod history;
 pub mod infer;
+pub mod interrupt;
 pub mod model;
 pub mod normalise;
 pub mod profile;
@@ -191,6 +192,10 @@ pub enum LearnError {
     /// A state the planner cannot plan from.
     #[error(transparent)]
     State(#[from] tmppi::StateError),
+    /// Stopped on request ([`interrupt::request`]); a run with the same arguments
+    /// resumes.
+    #[error("interrupted; run it again with the same arguments to resume")]
+    Interrupted,
 }
 
 impl LearnError {

@@ -669,6 +669,7 @@ fn train_pass(
     let batches = order.len().div_ceil(settings.batch_size);
     let started = Instant::now();
     for (i, chunk) in order.chunks(settings.batch_size).enumerate() {
+        crate::interrupt::check()?;
         let index = Tensor::from_slice(chunk, chunk.len(), &Device::Cpu).map_err(compute)?;
         let mut step = || -> candle_core::Result<f64> {
             let src = split.src.index_select(&index, 0)?;

@@ -13,6 +13,7 @@ use pyo3::types::PyBytes;
 use tmppi::Real;
 
 mod batch;
+mod commands;
 mod env;
 mod learn;
 
@@ -51,6 +52,7 @@ fn _tmppi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<learn::Dataset>()?;
     m.add_class::<learn::Model>()?;
     m.add_function(wrap_pyfunction!(env::run_episode, m)?)?;
+    m.add_function(wrap_pyfunction!(commands::command, m)?)?;
     m.add_function(wrap_pyfunction!(env::tasks, m)?)?;
     m.add_function(wrap_pyfunction!(env::methods, m)?)?;
     Ok(())

@@ -1,0 +1,87 @@
+"""`tmppi.collect`, `train` and `evaluate`: the binary's commands in-process, with its
+files and guarantees."""
+
+import csv
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import tmppi
+from conftest import tiny_profile
+
+
+@pytest.fixture
+def profile(tmp_path):
+    path = tmp_path / "tiny.toml"
+    path.write_text(tiny_profile())
+    return path
+
+
+def test_collect_and_train_make_what_the_binary_makes(tiny, profile, tmp_path):
+    ds = tmppi.collect("nav2d", out=tmp_path / "data", profile=profile)
+    cli = tmppi.Dataset.open(tiny["data"])
+    assert ds.path == tmp_path / "data"
+    assert ds.features.tobytes() == cli.features.tobytes()
+    assert ds.plans.tobytes() == cli.plans.tobytes()
+    # A finished folder is verified and returned, not collected again.
+    again = tmppi.collect("nav2d", out=tmp_path / "data", profile=profile)
+    assert again.plans.tobytes() == ds.plans.tobytes()
+    model = tmppi.train(ds, out=tmp_path / "model", profile=profile)
+    reference = tmppi.Model.load(tiny["model"])
+    for window in ds.features[:5]:
+        assert model.predict(window).tobytes() == reference.predict(window).tobytes()
+
+
+def test_the_prediction_of_an_evaluation_is_the_models(tiny, profile, tmp_path):
+    ev = tmppi.evaluate(
+        "nav2d", tiny["model"], teacher_model=tiny["teacher_model"], out=tmp_path / "eval",
+        profile=profile,
+    )
+    assert "MPPI" in ev.report and {r["method"] for r in ev.episodes} >= {"MPPI", "TransformerMPPI"}
+    # The evaluation's prediction is the teacher's (it has one), for the window it wrote.
+    teacher = tmppi.Model.load(tiny["teacher_model"])
+    window = np.zeros((teacher.history, teacher.feature_dim), dtype=np.float32)
+    for row in ev.table("predicted_input"):
+        window[int(row["history_step"]), int(row["feature"])] = np.float32(row["value"])
+    plan = teacher.predict(window)
+    rows = ev.table("predicted_vs_mppi")
+    assert len(rows) == plan.size
+    for row in rows:
+        assert plan[int(row["horizon_step"]), int(row["control"])] == np.float32(row["predicted"])
+
+
+def test_bad_arguments_are_value_errors_naming_them(tiny, profile, tmp_path):
+    with pytest.raises(ValueError, match="nav3d"):
+        tmppi.collect("nav3d", out=tmp_path / "x")
+    with pytest.raises(ValueError, match="maps"):
+        tmppi.collect("nav2d", out=tmp_path / "x", maps=0)
+    with pytest.raises(ValueError, match="nothing"):
+        tmppi.train(tmp_path / "nothing", out=tmp_path / "m")
+    # A dataset folder is not an evaluation's.
+    with pytest.raises(ValueError, match="dataset"):
+        tmppi.evaluate("nav2d", tiny["model"], out=tiny["data"], profile=profile)
+    assert tmppi.Dataset.open(tiny["data"]).plans.size > 0
+
+
+def test_ctrl_c_stops_training_and_the_same_call_resumes_it_exactly(profile, tmp_path):
+    text = profile.read_text().replace("epochs = 2\npatience = 5", "epochs = 40\npatience = 1000", 1)
+    profile.write_text(text)
+    ds = tmppi.collect("nav2d", out=tmp_path / "data", profile=profile)
+    timer = threading.Timer(0.8, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    started = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        tmppi.train(ds, out=tmp_path / "model", profile=profile)
+    assert time.monotonic() - started < 3.0, "it stopped at the next batch, not at the end"
+    timer.cancel()
+    with pytest.raises(ValueError):  # unfinished: no model yet
+        tmppi.Model.load(tmp_path / "model")
+    resumed = tmppi.train(ds, out=tmp_path / "model", profile=profile)
+    whole = tmppi.train(ds, out=tmp_path / "whole", profile=profile)
+    assert resumed.card["epochs_run"] == whole.card["epochs_run"] == 40
+    for window in ds.features[:5]:
+        assert resumed.predict(window).tobytes() == whole.predict(window).tobytes()

@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use tmppi::{Controller, Dynamics, Mppi, MppiConfig, Real, VectorUnit};
+use std::time::Duration;
+
+use tmppi::{Controller, Dynamics, Mppi, MppiConfig, PhaseTimes, Real, VectorUnit};
 use tmppi_envs::episode::{Env, Policy, Progress};
 use tmppi_envs::nav2d::{self, NavConfig, NavCost, NavEnv};
 use tmppi_envs::obstacles::ReachableDiscs;
@@ -79,11 +81,11 @@ fn time_user(samples: usize, threads: usize, steps: usize, unit: VectorUnit) -> 
             } else {
                 next
             };
-            Ok(mppi.solution().planning_time)
+            Ok(StepSample::of(&mppi))
         })
     })?;
     let timing = Timing {
-        times,
+        steps: times,
         horizon,
         vector_unit: mppi.vector_unit(),
     };
@@ -132,13 +134,70 @@ struct Row {
     p90_ms: f64,
     ns_per_sample_step: f64,
     core_ns_per_sample_step: f64,
+    /// Where a step's time goes, in ns per sample-step (medians over the steps).
+    split: Split,
+}
+
+/// The split of a planning step, ns per sample-step, each part's median over the timed
+/// steps: drawing the samples (timed alone, [`Mppi::time_noise`]), rolling them out and
+/// scoring them (the fused pass less the drawing), the weights, the weighted sum, and
+/// the rest (proposal, candidates, bookkeeping: the median step less the parts).
+#[derive(serde::Serialize, Clone, Copy)]
+struct Split {
+    noise: f64,
+    rollout_and_cost: f64,
+    weights: f64,
+    sum: f64,
+    rest: f64,
+}
+
+/// One timed step: its planning time, the engine's split of it, and the drawing alone.
+#[derive(Clone, Copy)]
+struct StepSample {
+    planning: Duration,
+    phases: PhaseTimes,
+    noise: Duration,
+}
+
+impl StepSample {
+    /// The step of `mppi` that just planned.
+    fn of<D: Dynamics, C: tmppi::Cost, W: tmppi::WarmStart>(mppi: &Mppi<D, C, W>) -> Self {
+        let s = mppi.solution();
+        Self {
+            planning: s.planning_time,
+            phases: s.phases,
+            noise: mppi.time_noise(),
+        }
+    }
 }
 
 impl Row {
     /// The row of `problem` from its sorted step times (ms).
     fn new(problem: &'static str, timing: Timing, samples: usize, threads: usize) -> Self {
-        let (median, p90) = (quantile(&timing.times, 0.5), quantile(&timing.times, 0.9));
-        let per = median * 1e6 / (samples * timing.horizon) as f64;
+        let ms = |f: &dyn Fn(&StepSample) -> Duration| {
+            let mut v: Vec<f64> = timing
+                .steps
+                .iter()
+                .map(|s| f(s).as_secs_f64() * 1e3)
+                .collect();
+            v.sort_by(f64::total_cmp);
+            v
+        };
+        let times = ms(&|s| s.planning);
+        let (median, p90) = (quantile(&times, 0.5), quantile(&times, 0.9));
+        let to_ns = 1e6 / (samples * timing.horizon) as f64;
+        let per = median * to_ns;
+        let part = |f: &dyn Fn(&StepSample) -> Duration| quantile(&ms(f), 0.5) * to_ns;
+        let noise = part(&|s| s.noise);
+        let rolled = part(&|s| s.phases.roll_out);
+        let (weights, sum) = (part(&|s| s.phases.weights), part(&|s| s.phases.sum));
+        let split = Split {
+            noise,
+            rollout_and_cost: rolled - noise,
+            weights,
+            sum,
+            rest: per - rolled - weights - sum,
+        };
         Self {
             problem,
             samples,
@@ -149,13 +208,14 @@ impl Row {
             p90_ms: p90,
             ns_per_sample_step: per,
             core_ns_per_sample_step: per * threads as f64,
+            split,
         }
     }
 }
 
-/// Planning-step times (ms, sorted) of one setting.
+/// The timed planning steps of one setting.
 struct Timing {
-    times: Vec<f64>,
+    steps: Vec<StepSample>,
     horizon: usize,
     vector_unit: VectorUnit,
 }
@@ -164,20 +224,15 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-/// The planning times (ms, sorted) of `steps` calls of `step` (one closed-loop step,
-/// returning its planning time), after 10 warm-up calls.
+/// `steps` calls of `step` (one closed-loop step), after 10 warm-up calls.
 fn step_times(
     steps: usize,
-    mut step: impl FnMut() -> Result<std::time::Duration>,
-) -> Result<Vec<f64>> {
+    mut step: impl FnMut() -> Result<StepSample>,
+) -> Result<Vec<StepSample>> {
     for _ in 0..10 {
         step()?;
     }
-    let mut times = (0..steps)
-        .map(|_| Ok(step()?.as_secs_f64() * 1e3))
-        .collect::<Result<Vec<f64>>>()?;
-    times.sort_by(f64::total_cmp);
-    Ok(times)
+    (0..steps).map(|_| step()).collect()
 }
 
 /// A rayon pool of `threads`.
@@ -210,10 +265,10 @@ fn time_planning<E: Env>(
         if env.step(&u).progress != Progress::Running {
             env = make()?;
         }
-        Ok(mppi.solution().planning_time)
+        Ok(StepSample::of(&mppi))
     })?;
     Ok(Timing {
-        times,
+        steps: times,
         horizon,
         vector_unit: mppi.vector_unit(),
     })
@@ -488,6 +543,19 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             r.p90_ms,
             r.ns_per_sample_step,
             r.core_ns_per_sample_step
+        );
+    }
+    out.push_str(
+        "\nWhere a one-thread step goes, ns per sample-step (medians; the noise timed alone, \
+         the rollout and cost = the fused pass less it, the rest = proposal, candidates, \
+         bookkeeping):\n\n| problem | K | noise | rollout + cost | weights | sum | rest |\n|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows.iter().filter(|r| r.threads == 1) {
+        let s = &r.split;
+        let _ = writeln!(
+            out,
+            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            r.problem, r.samples, s.noise, s.rollout_and_cost, s.weights, s.sum, s.rest
         );
     }
     if !inference.is_empty() {

@@ -169,6 +169,44 @@ impl WarmStart for TransformerWarmStart {
 }
 
 /// TransformerMPPI: the transformer proposes the mean, one MPPI iteration refines it.
+///
+/// A model folder of `tmppi train` (or of [`train`](crate::train::train), as here on a
+/// two-map dataset) loads with its checksums checked, and drives an episode:
+///
+/// ```
+/// use tmppi::{Controller, MppiConfig};
+/// use tmppi_envs::episode::{Env, run_episode};
+/// use tmppi_envs::nav2d::{NavConfig, NavEnv};
+/// use tmppi_learn::collect::{CollectRequest, collect};
+/// use tmppi_learn::dataset::Dataset;
+/// use tmppi_learn::profile::CollectSettings;
+/// use tmppi_learn::train::{TrainSettings, TrainedModel, train};
+/// use tmppi_learn::warm_start::{Proposal, TransformerMppi};
+///
+/// let dir = std::env::temp_dir().join(format!("tmppi-doc-transformer-mppi-{}", std::process::id()));
+/// # let _ = std::fs::remove_dir_all(&dir);
+/// let nav = |seed| NavEnv::new(NavConfig::default(), seed);
+/// # let settings = CollectSettings { maps: 2, samples: 16, maps_per_shard: 2, teacher: None, features: Default::default() };
+/// # let request = CollectRequest {
+/// #     task: "nav2d".into(), profile: "doc".into(), settings, first_map: 0,
+/// #     mppi: MppiConfig { samples: 16, ..nav(0)?.default_mppi() },
+/// #     task_config: serde_json::to_value(NavConfig::default())?, stop_after_shards: None, driver: None,
+/// # };
+/// # collect(&request, &dir.join("data"), nav, &|_| {})?;
+/// # let tiny = TrainSettings { d_model: 16, heads: 2, encoder_layers: 1, decoder_layers: 1, feed_forward: 32, epochs: 1, ..TrainSettings::default() };
+/// # train(&Dataset::open(&dir.join("data"))?, &tiny, &dir.join("model"), &mut |_| {})?;
+/// // The model folder of `tmppi train --out DIR/model` (made above, hidden).
+/// let model = TrainedModel::load(&dir.join("model"))?;
+/// let mut env = nav(1_000_000)?;
+/// let config = MppiConfig { samples: 50, ..env.default_mppi() };
+/// // Its plan a candidate beside MPPI's own (`Proposal::Replace` is the study's).
+/// let mut planner = TransformerMppi::new(&env, config, &model, Proposal::Candidate)?;
+/// planner.reset(1_000_000);
+/// let outcome = run_episode(&mut env, &mut planner, &mut [])?;
+/// assert!(outcome.steps > 0);
+/// # std::fs::remove_dir_all(&dir)?;
+/// # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
+/// ```
 pub struct TransformerMppi<E: Env> {
     mppi: Mppi<E::Dynamics, E::Cost, TransformerWarmStart>,
     layout: FeatureLayout,

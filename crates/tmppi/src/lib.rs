@@ -79,7 +79,8 @@ pub mod weights;
 pub use batch::{BatchMppi, BatchProblem};
 pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
 pub use mppi::{
-    Controller, Mppi, PlanError, Solution, StateError, Status, available_memory, planning_memory,
+    Controller, Mppi, PhaseTimes, PlanError, Solution, StateError, Status, available_memory,
+    planning_memory,
 };
 pub use num::{Flags, LANES, Lanes, Mask, Num, Stage};
 pub use problem::{ControlBounds, Cost, Dynamics, LaneMismatch, check_lanes};

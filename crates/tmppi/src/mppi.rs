@@ -121,6 +121,22 @@ pub struct Solution {
     pub rejected_candidates: usize,
     /// Wall-clock time of the whole planning step.
     pub planning_time: Duration,
+    /// Where that time went.
+    pub phases: PhaseTimes,
+}
+
+/// The parts of a planning step's wall-clock time, summed over its iterations. What
+/// they leave of [`Solution::planning_time`] is the warm start's proposal, the
+/// candidates' scoring and the bookkeeping.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PhaseTimes {
+    /// Drawing the samples, rolling them out and scoring them (fused, block by block;
+    /// [`Mppi::time_noise`] times the drawing alone).
+    pub roll_out: Duration,
+    /// The weights exp(−(S − min S) / λ), normalised.
+    pub weights: Duration,
+    /// The weighted sum of the samples, the smoothing and the clamp.
+    pub sum: Duration,
 }
 
 impl Solution {
@@ -137,6 +153,7 @@ impl Solution {
             chosen_candidate: 0,
             rejected_candidates: 0,
             planning_time: Duration::ZERO,
+            phases: PhaseTimes::default(),
         }
     }
 
@@ -723,11 +740,15 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         }
         self.solution.chosen_candidate = self.choose_candidate();
         self.backup.copy_from_slice(&self.solution.plan);
+        self.solution.phases = PhaseTimes::default();
         for iteration in 0..self.config.iterations {
             if iteration > 0 {
                 self.mean.copy_from_slice(&self.solution.plan);
             }
-            if let Err(e) = roll_out(self, iteration as u64) {
+            let rolling = Instant::now();
+            let rolled = roll_out(self, iteration as u64);
+            self.solution.phases.roll_out += rolling.elapsed();
+            if let Err(e) = rolled {
                 self.solution.plan.copy_from_slice(&self.backup);
                 return Err(PlanError::Problem(e));
             }
@@ -886,11 +907,13 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         let m = self.control_dim;
 
         let k = self.config.samples;
+        let weighing = Instant::now();
         let stats = softmax_weights(
             &self.costs[..k],
             self.config.temperature,
             &mut self.weights[..k],
         );
+        self.solution.phases.weights += weighing.elapsed();
         let collisions = self.collided[..k].iter().filter(|&&c| c).count();
         let s = &mut self.solution;
         s.finite_samples = stats.finite;
@@ -901,6 +924,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         if stats.finite == 0 {
             return false;
         }
+        let summing = Instant::now();
 
         // U* = Σ_k w_k V_k: SUM_LANES partial sums per entry over fixed blocks of samples
         // (in parallel for large sums), then the blocks and sums in order. The blocks do
@@ -950,7 +974,27 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         // A convex combination of clamped samples lies inside the bounds up to rounding
         // (and smoothing may overshoot): clamp so the plan is always admissible.
         self.bounds.clamp(plan);
+        self.solution.phases.sum += summing.elapsed();
         true
+    }
+
+    /// Draws the last iteration's samples again as the planning step drew them (the
+    /// counter-based normals, the mean, the clamp), on this thread and into a buffer of
+    /// its own, and returns how long that took: the noise's part of
+    /// [`PhaseTimes::roll_out`], for `tmppi bench`'s split of a step. Changes nothing.
+    pub fn time_noise(&self) -> Duration {
+        let mut samples = vec![Lanes::ZERO; self.samples.len()];
+        let mut rollout = self.rollout(self.config.iterations as u64 - 1);
+        // The step counter has moved on to the next step.
+        rollout.step = self.step.saturating_sub(1);
+        let started = Instant::now();
+        self.simd.run(Draws {
+            rollout: &rollout,
+            samples: &mut samples,
+        });
+        let elapsed = started.elapsed();
+        std::hint::black_box(&samples);
+        elapsed
     }
 }
 
@@ -1113,6 +1157,24 @@ impl<D: Dynamics, C: Cost> Kernel for Blocks<'_, '_, D, C> {
         {
             let (block_cost, block_hit) = self.rollout.block((self.first + b) * LANES, v, scratch);
             (*cost, *hit) = (block_cost.0, block_hit);
+        }
+    }
+}
+
+/// Every block of samples drawn ([`Rollout::draw`]) and nothing else, for
+/// [`Mppi::time_noise`].
+struct Draws<'a, 'r, D, C> {
+    rollout: &'a Rollout<'r, D, C>,
+    samples: &'a mut [Lanes],
+}
+
+impl<D, C> Kernel for Draws<'_, '_, D, C> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let hm = self.rollout.mean.len();
+        for (b, v) in self.samples.chunks_exact_mut(hm).enumerate() {
+            std::hint::black_box(self.rollout.draw(b * LANES, v));
         }
     }
 }

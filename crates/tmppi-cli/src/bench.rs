@@ -85,6 +85,7 @@ fn time_user(samples: usize, threads: usize, steps: usize, unit: VectorUnit) -> 
         })
     })?;
     let timing = Timing {
+        noise: noise_times(&mppi, steps),
         steps: times,
         horizon,
         vector_unit: mppi.vector_unit(),
@@ -105,6 +106,10 @@ pub struct BenchArgs {
     /// Thread counts to time (default: 1 and 2).
     #[arg(long, value_delimiter = ',', value_parser = crate::parse_threads)]
     pub threads: Option<Vec<usize>>,
+    /// Sample counts to time each task at, comma-separated (default: the quick profile's
+    /// evaluated K).
+    #[arg(long, value_delimiter = ',', value_parser = crate::parse_positive)]
+    pub samples: Option<Vec<usize>>,
     /// Timed planning steps per setting (after 10 warm-up steps), at least 1.
     #[arg(long, default_value_t = 60, value_parser = crate::parse_positive)]
     pub steps: usize,
@@ -151,12 +156,11 @@ struct Split {
     rest: f64,
 }
 
-/// One timed step: its planning time, the engine's split of it, and the drawing alone.
+/// One timed step: its planning time and the engine's split of it.
 #[derive(Clone, Copy)]
 struct StepSample {
     planning: Duration,
     phases: PhaseTimes,
-    noise: Duration,
 }
 
 impl StepSample {
@@ -166,29 +170,30 @@ impl StepSample {
         Self {
             planning: s.planning_time,
             phases: s.phases,
-            noise: mppi.time_noise(),
         }
     }
+}
+
+/// `steps` timings of drawing the last step's samples alone ([`Mppi::time_noise`]), after
+/// the timed steps (between them, they would lengthen the pauses in which a pool's
+/// workers fall asleep).
+fn noise_times<D: Dynamics, C: tmppi::Cost, W: tmppi::WarmStart>(
+    mppi: &Mppi<D, C, W>,
+    steps: usize,
+) -> Vec<Duration> {
+    (0..steps).map(|_| mppi.time_noise()).collect()
 }
 
 impl Row {
     /// The row of `problem` from its sorted step times (ms).
     fn new(problem: &'static str, timing: Timing, samples: usize, threads: usize) -> Self {
-        let ms = |f: &dyn Fn(&StepSample) -> Duration| {
-            let mut v: Vec<f64> = timing
-                .steps
-                .iter()
-                .map(|s| f(s).as_secs_f64() * 1e3)
-                .collect();
-            v.sort_by(f64::total_cmp);
-            v
-        };
+        let ms = |f: &dyn Fn(&StepSample) -> Duration| sorted_ms(timing.steps.iter().map(f));
         let times = ms(&|s| s.planning);
         let (median, p90) = (quantile(&times, 0.5), quantile(&times, 0.9));
         let to_ns = 1e6 / (samples * timing.horizon) as f64;
         let per = median * to_ns;
         let part = |f: &dyn Fn(&StepSample) -> Duration| quantile(&ms(f), 0.5) * to_ns;
-        let noise = part(&|s| s.noise);
+        let noise = quantile(&sorted_ms(timing.noise.iter().copied()), 0.5) * to_ns;
         let rolled = part(&|s| s.phases.roll_out);
         let (weights, sum) = (part(&|s| s.phases.weights), part(&|s| s.phases.sum));
         let split = Split {
@@ -213,9 +218,18 @@ impl Row {
     }
 }
 
+/// Durations in ms, sorted.
+fn sorted_ms(durations: impl Iterator<Item = Duration>) -> Vec<f64> {
+    let mut v: Vec<f64> = durations.map(|d| d.as_secs_f64() * 1e3).collect();
+    v.sort_by(f64::total_cmp);
+    v
+}
+
 /// The timed planning steps of one setting.
 struct Timing {
     steps: Vec<StepSample>,
+    /// The drawing of the samples alone, timed as often.
+    noise: Vec<Duration>,
     horizon: usize,
     vector_unit: VectorUnit,
 }
@@ -268,6 +282,7 @@ fn time_planning<E: Env>(
         Ok(StepSample::of(&mppi))
     })?;
     Ok(Timing {
+        noise: noise_times(&mppi, steps),
         steps: times,
         horizon,
         vector_unit: mppi.vector_unit(),
@@ -489,10 +504,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let mut rows = Vec::new();
     for &task in &tasks {
         let visitor = TimeTask {
-            samples: quick
-                .task(task.name())
-                .ok()
-                .map(|p| p.eval.samples.as_slice()),
+            samples: args.samples.as_deref().or_else(|| {
+                quick
+                    .task(task.name())
+                    .ok()
+                    .map(|p| p.eval.samples.as_slice())
+            }),
             threads: &threads,
             steps: args.steps,
             vector_unit: args.vector_unit,

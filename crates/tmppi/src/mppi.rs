@@ -1222,13 +1222,29 @@ fn block_sums(partial: &mut [Sums], samples: &[Lanes], weights: &[Real]) {
             count += 1;
         }
     }
-    // Entry by entry, accumulating over the runs in order: the inner loop carries the sum,
-    // so the compiler vectorises across the lanes (not across entries, which would need
-    // transposes).
-    for (j, p) in partial.iter_mut().enumerate() {
+    // Entry by entry, accumulating over the runs in order (the order fixes the bits): the
+    // compiler vectorises across the lanes, and ENTRIES entries at once keep that many
+    // independent sums in flight instead of one chain of dependent additions.
+    const ENTRIES: usize = 8;
+    let active = &active[..count];
+    let (groups, rest) = partial.as_chunks_mut::<ENTRIES>();
+    for (g, p) in groups.iter_mut().enumerate() {
+        let mut sums = [[0.0; SUM_LANES]; ENTRIES];
+        for &(w, v, half) in active {
+            for (e, sum) in sums.iter_mut().enumerate() {
+                let lanes = &v[g * ENTRIES + e][half * SUM_LANES..(half + 1) * SUM_LANES];
+                for l in 0..SUM_LANES {
+                    sum[l] += w[l] * lanes[l];
+                }
+            }
+        }
+        *p = sums;
+    }
+    let first = groups.len() * ENTRIES;
+    for (j, p) in rest.iter_mut().enumerate() {
         let mut sum = [0.0; SUM_LANES];
-        for &(w, v, half) in &active[..count] {
-            let lanes = &v[j][half * SUM_LANES..(half + 1) * SUM_LANES];
+        for &(w, v, half) in active {
+            let lanes = &v[first + j][half * SUM_LANES..(half + 1) * SUM_LANES];
             for l in 0..SUM_LANES {
                 sum[l] += w[l] * lanes[l];
             }

@@ -8,7 +8,7 @@
 //! state. pytorch_mppi's example: K = 100, H = 15, λ = 1, `noise_sigma = 10` (a
 //! covariance, so σ = √10 here), plan shifted with zeros, control-cost term on.
 //!
-//! Run with `cargo run --release -p tmppi --example pendulum [-- K]` (K defaults to the
+//! Run with `cargo run --release -p tmppi --example pendulum [-- K [--threads N|none]]` (K defaults to the
 //! example's 100). `bench/peers/pendulum.py` runs the same closed loop with
 //! pytorch_mppi from the same starts and compares the two (see the README).
 
@@ -83,16 +83,25 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
             .map_err(|e| format!("K must be a count: {k:?}: {e}"))?,
         None => 100,
     };
-    let config = MppiConfig {
-        samples,
-        horizon: 15,
-        ..MppiConfig::plain(&[10f32.sqrt()])
-    };
-    let mut mppi = Mppi::new(config, Pendulum, Upright)?;
     let option = |name: &str| {
         let i = args.iter().position(|a| a == name)?;
         args.get(i + 1).cloned()
     };
+    // `--threads N` (MppiConfig::threads = Some(N)) or `--threads none` (the caller's
+    // rayon pool, the plain config's default).
+    let plain = MppiConfig::plain(&[10f32.sqrt()]);
+    let threads = match option("--threads").as_deref() {
+        None => plain.threads,
+        Some("none") => None,
+        Some(n) => Some(n.parse().map_err(|e| format!("--threads {n:?}: {e}"))?),
+    };
+    let config = MppiConfig {
+        samples,
+        horizon: 15,
+        threads,
+        ..plain
+    };
+    let mut mppi = Mppi::new(config, Pendulum, Upright)?;
     if let Some(file) = option("--starts") {
         let seeds: u64 = option("--seeds").unwrap_or("5".into()).parse()?;
         let text = std::fs::read_to_string(&file).map_err(|e| format!("{file}: {e}"))?;
@@ -114,8 +123,10 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         return Ok(());
     }
     // Hanging down, swinging: pytorch_mppi's start.
+    let mut planning_ms = 0.0;
     let (cost, upright, x) = episode(&mut mppi, [PI, 1.0], 0, |step, x, mppi| {
         let s = mppi.solution();
+        planning_ms += s.planning_time.as_secs_f64() * 1e3 / 200.0;
         if step % 20 == 0 {
             println!(
                 "step {step:3}  angle from top {:6.2} rad  torque {:5.2}  min cost {:8.2}  ESS {:6.1}  {:.3} ms",
@@ -128,7 +139,7 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         }
     })?;
     println!(
-        "K = {samples}: final angle from top {:.3} rad; cost {cost:.1}; upright over the last 20 steps: {upright}",
+        "K = {samples}, threads {threads:?}: final angle from top {:.3} rad; cost {cost:.1}; upright over the last 20 steps: {upright}; {planning_ms:.4} ms per step",
         x[0].wrap_angle()
     );
     if !upright {

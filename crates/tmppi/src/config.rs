@@ -41,7 +41,26 @@ impl Default for SmoothingConfig {
     }
 }
 
-/// Settings of the MPPI planner. `Default` gives the study's values for navigation.
+/// Settings of the MPPI planner. `Default` gives the study's values for navigation;
+/// [`MppiConfig::plain`] pytorch_mppi's. Change what you need and let `Mppi::new`
+/// check it:
+///
+/// ```
+/// use tmppi::{MppiConfig, WarmStartKind};
+///
+/// let config = MppiConfig {
+///     samples: 1000,
+///     horizon: 15,
+///     noise_sigma: vec![0.5, 0.2],
+///     warm_start: WarmStartKind::Shift,
+///     threads: Some(1),
+///     ..MppiConfig::default()
+/// };
+/// assert!(config.validate(2).is_ok());
+/// // A bad field is an error that names it.
+/// let bad = MppiConfig { temperature: -1.0, ..config };
+/// assert!(bad.validate(2).unwrap_err().to_string().contains("temperature"));
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MppiConfig {

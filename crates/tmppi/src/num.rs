@@ -52,6 +52,18 @@ pub const LANES: usize = 16;
 
 /// A number for a model's arithmetic: [`Real`] for one sample, [`Lanes`] for
 /// [`LANES`] samples at once. See the [module docs](self).
+///
+/// ```
+/// use tmppi::{Lanes, Num, Real};
+///
+/// // One function for both: a clamped speed, branch-free.
+/// fn speed<R: Num>(vx: R, vy: R) -> R {
+///     (vx.square() + vy.square()).sqrt().min(3.0)
+/// }
+/// assert_eq!(speed(3.0 as Real, 4.0), 3.0);
+/// let lanes = speed(Lanes::from_fn(|l| l as Real * 0.1), Lanes::splat(0.0));
+/// assert_eq!(lanes.lane(5), speed(0.5 as Real, 0.0));
+/// ```
 pub trait Num:
     Copy
     + Debug

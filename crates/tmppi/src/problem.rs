@@ -66,6 +66,32 @@ impl ControlBounds {
 /// checks), with `R = Lanes` [`LANES`] samples at once (the planner's rollouts), and the
 /// two agree bit for bit. Implementations are pure (`&self`) and `Sync`, so rollouts
 /// run in parallel.
+///
+/// ```
+/// use tmppi::{ControlBounds, Dynamics, Lanes, Num, Real};
+///
+/// /// A double integrator: x = [position, velocity], u = [acceleration].
+/// struct Cart;
+///
+/// impl Dynamics for Cart {
+///     fn state_dim(&self) -> usize { 2 }
+///     fn control_dim(&self) -> usize { 1 }
+///     fn control_bounds(&self) -> ControlBounds { ControlBounds::new(&[(-1.0, 1.0)]) }
+///     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
+///         next[0] = x[0] + x[1] * 0.1; // constants on the right
+///         next[1] = x[1] + u[0] * 0.1;
+///     }
+/// }
+///
+/// let mut next = [0.0; 2];
+/// Cart.step(&[1.0, 2.0], &[0.5], 0, &mut next);
+/// assert_eq!(next, [1.2, 2.05]);
+/// // The same code on 16 samples at once gives the same bits lane by lane.
+/// let (x, u) = ([Lanes::splat(1.0), Lanes::splat(2.0)], [Lanes::splat(0.5)]);
+/// let mut lanes = [Lanes::splat(0.0); 2];
+/// Cart.step(&x, &u, 0, &mut lanes);
+/// assert_eq!(lanes[1].lane(7), next[1]);
+/// ```
 pub trait Dynamics: Sync {
     /// Length of the state vector.
     fn state_dim(&self) -> usize;
@@ -96,7 +122,26 @@ pub trait Dynamics: Sync {
 /// The cost of one rolled-out sample: S = Σ_t c(x_{t+1}, u_t, t) + φ(x_H), the planner
 /// adding up the stages.
 ///
-/// Written once against [`Num`], like [`Dynamics::step`].
+/// Written once against [`Num`], like [`Dynamics::step`]: branches become masks and
+/// [`Num::select`].
+///
+/// ```
+/// use tmppi::{Cost, Num, Stage};
+///
+/// /// Distance to x = 1, plus 100 where |x| > 2 (a collision).
+/// struct Reach;
+///
+/// impl Cost for Reach {
+///     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
+///         let off = x[0].abs().gt(2.0);
+///         Stage::with_collision((x[0] - 1.0).abs() + R::select(off, 100.0, 0.0), off)
+///     }
+/// }
+///
+/// assert_eq!(Reach.stage(&[0.5f32], &[0.0], 0).cost, 0.5);
+/// let hit = Reach.stage(&[3.0f32], &[0.0], 0);
+/// assert!(hit.collided && hit.cost == 102.0);
+/// ```
 pub trait Cost: Sync {
     /// Stage cost of the state `next` reached by applying `control` at horizon step `t`
     /// (`t` = 0 for the first control of the plan, so `next` is x_{t+1}), and where that

@@ -114,11 +114,13 @@ fn category_axis<'a, DB: DrawingBackend + 'a>(
     chart: &mut Chart<'a, DB>,
     categories: &[String],
     labels: &Labels,
+    y_span: f64,
 ) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
     let cats = categories.to_vec();
+    let decimals = y_decimals(y_span);
     chart
         .configure_mesh()
         .disable_x_mesh()
@@ -133,10 +135,22 @@ where
         })
         .x_desc(labels.x)
         .y_desc(labels.y)
+        .y_label_formatter(&|y| format!("{y:.decimals$}"))
         .label_style((FAMILY, 15))
         .draw()
         .map_err(error)
 }
+
+/// The decimals a y axis spanning `span` needs for its labels (about ten ticks, a tenth
+/// of the span apart) to differ, and no more: costs of 17 700–18 100 need none, success
+/// shares of 0–1 one, losses of 0–0.5 two.
+fn y_decimals(span: f64) -> usize {
+    (1.0 - span.log10().floor()).clamp(0.0, 4.0) as usize
+}
+
+/// Width of the y axis's labels and title (pixels): room for "17 850" and the title
+/// beside it.
+const Y_LABEL_AREA: u32 = 85;
 
 /// Width of the legend beside a chart (pixels).
 const LEGEND_WIDTH: u32 = 250;
@@ -218,10 +232,10 @@ where
         .caption(labels.title, (FAMILY, 20))
         .margin(15)
         .x_label_area_size(45)
-        .y_label_area_size(70)
+        .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(-0.5..n - 0.5, (lo - pad)..(hi + pad))
         .map_err(error)?;
-    category_axis(&mut chart, categories, labels)?;
+    category_axis(&mut chart, categories, labels, hi - lo + 2.0 * pad)?;
     let width = 0.8 / series.len().max(1) as f64;
     for (s_index, s) in series.iter().enumerate() {
         let colour = colour_of(&s.name, s_index);
@@ -293,10 +307,10 @@ where
         .caption(labels.title, (FAMILY, 20))
         .margin(15)
         .x_label_area_size(45)
-        .y_label_area_size(70)
+        .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(-0.5..n - 0.5, (lo - pad)..(hi + pad))
         .map_err(error)?;
-    category_axis(&mut chart, categories, labels)?;
+    category_axis(&mut chart, categories, labels, hi - lo + 2.0 * pad)?;
     let width = 0.8 / series.len().max(1) as f64;
     for (s_index, s) in series.iter().enumerate() {
         let colour = colour_of(&s.name, s_index);
@@ -380,7 +394,7 @@ where
         .caption(labels.title, (FAMILY, 20))
         .margin(15)
         .x_label_area_size(45)
-        .y_label_area_size(70)
+        .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(x0 - 0.5..x1 + 0.5, (y0 - pad)..(y1 + pad))
         .map_err(error)?;
     // Counts (epochs, obstacles) are labelled as whole numbers.
@@ -388,17 +402,22 @@ where
         .iter()
         .flat_map(|s| s.points.iter().chain(&s.marked))
         .all(|p| p.0.fract() == 0.0);
+    let decimals = y_decimals(y1 - y0 + 2.0 * pad);
     chart
         .configure_mesh()
         .x_desc(labels.x)
         .y_desc(labels.y)
         .x_label_formatter(&|x| {
-            if whole {
+            if !whole {
+                format!("{x}")
+            } else if (x - x.round()).abs() < 1e-9 {
                 format!("{x:.0}")
             } else {
-                format!("{x}")
+                // A tick between two counts gets no label (it would repeat one).
+                String::new()
             }
         })
+        .y_label_formatter(&|y| format!("{y:.decimals$}"))
         .label_style((FAMILY, 15))
         .draw()
         .map_err(error)?;
@@ -467,13 +486,12 @@ where
     };
     let (y0, y1) = if y0.is_finite() { (y0, y1) } else { (0.0, 1.0) };
     let pad = ((y1 - y0) * 0.08).max(1e-3);
-    // As many decimals as the range needs (a cost of 13 700 needs none).
-    let y_decimals = (2.0 - (y1 - y0 + 2.0 * pad).log10().floor()).clamp(0.0, 4.0) as usize;
+    let decimals = y_decimals(y1 - y0 + 2.0 * pad);
     let mut chart = ChartBuilder::on(&plot)
         .caption(labels.title, (FAMILY, 20))
         .margin(15)
         .x_label_area_size(45)
-        .y_label_area_size(85)
+        .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(
             (x0..x1).log_scale().with_key_points(log_ticks(x0, x1)),
             (y0 - pad)..(y1 + pad),
@@ -484,7 +502,7 @@ where
         .x_desc(labels.x)
         .y_desc(labels.y)
         .x_label_formatter(&|x| significant(*x, 2))
-        .y_label_formatter(&|y| format!("{y:.y_decimals$}"))
+        .y_label_formatter(&|y| format!("{y:.decimals$}"))
         .label_style((FAMILY, 15))
         .draw()
         .map_err(error)?;
@@ -551,7 +569,15 @@ fn significant(x: f64, digits: i32) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::{colour_of, log_ticks, significant};
+    use super::{colour_of, log_ticks, significant, y_decimals};
+
+    #[test]
+    fn y_labels_take_the_decimals_their_span_needs() {
+        assert_eq!(y_decimals(450.0), 0); // racing costs
+        assert_eq!(y_decimals(1.2), 1); // success shares
+        assert_eq!(y_decimals(0.5), 2); // losses
+        assert_eq!(y_decimals(1e-6), 4);
+    }
 
     #[test]
     fn log_axes_get_ticks_on_narrow_and_wide_ranges() {

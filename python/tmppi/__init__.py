@@ -312,7 +312,8 @@ def run_episode(env: Any, planner: Planner, seed: int | None = None) -> Episode:
 
     With `seed`, the env is reset to map `seed` and the planner's noise is seeded with
     it, as `tmppi run --seed` does; without, the episode goes on from where the env is
-    (it must not have stepped) with the planner as it is."""
+    (it must not have stepped) with the planner as it is. Ctrl-C stops it within 50 ms
+    with `KeyboardInterrupt`; the env is left mid-episode (run it again with a seed)."""
     core = _core(env)
     if seed is not None:
         if hasattr(env, "reset") and env is not core:

@@ -87,3 +87,28 @@ def test_run_episode_refuses_an_env_that_has_stepped():
         tmppi.run_episode(env, planner)
     episode = tmppi.run_episode(env, planner, seed=0)
     assert episode.steps > 0
+
+
+def test_ctrl_c_stops_an_episode_and_leaves_env_and_planner_usable():
+    import os
+    import signal
+    import threading
+    import time
+
+    env = tmppi.make("racing")
+    planner = tmppi.Planner(env, samples=5000)
+    timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    started = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        tmppi.run_episode(env, planner, seed=2)
+    stopped = time.monotonic() - started
+    timer.cancel()
+    assert stopped < 0.3 + 0.5, f"stopped {stopped:.2f} s after the start, not within 50 ms of the signal"
+    # Mid-episode: going on without a seed is refused; with a seed it is the seed's episode.
+    with pytest.raises(ValueError, match="reset"):
+        tmppi.run_episode(env, planner)
+    again = tmppi.run_episode(env, planner, seed=2)
+    other = tmppi.make("racing")
+    fresh = tmppi.run_episode(other, tmppi.Planner(other, samples=5000), seed=2)
+    assert again.states.tobytes() == fresh.states.tobytes()

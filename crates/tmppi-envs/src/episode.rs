@@ -255,9 +255,15 @@ pub trait Observer<E: Env, P> {
     fn on_step(&mut self, record: &StepRecord<'_>, env: &E) {}
     /// When the episode has ended.
     fn on_end(&mut self, outcome: &EpisodeOutcome, env: &E) {}
+    /// Asked after every step that leaves the episode running: `true` stops it there,
+    /// its outcome's termination [`Progress::Running`] (a host's Ctrl-C, a time limit).
+    fn stop(&mut self) -> bool {
+        false
+    }
 }
 
-/// Runs one episode of `env` with `policy` (already reset) to its end.
+/// Runs one episode of `env` with `policy` (already reset) to its end, or until an
+/// observer asks it to stop ([`Observer::stop`]).
 ///
 /// ```
 /// use tmppi::Controller;
@@ -312,6 +318,9 @@ pub fn run_episode<E: Env, P: Policy<E>>(
         }
         if result.progress != Progress::Running {
             break result.progress;
+        }
+        if observers.iter_mut().any(|o| o.stop()) {
+            break Progress::Running;
         }
     };
     let outcome = EpisodeOutcome {

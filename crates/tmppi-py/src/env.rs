@@ -5,6 +5,7 @@
 use std::any::Any;
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
 
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -91,6 +92,8 @@ pub(crate) struct Driven {
     outcome: EpisodeOutcome,
     states: Vec<Real>,
     controls: Vec<Real>,
+    /// The signal's error (Ctrl-C's `KeyboardInterrupt`) that stopped the episode.
+    interrupted: Option<PyErr>,
 }
 
 /// A method's policy for envs of type `E`, whatever its type.
@@ -105,12 +108,17 @@ pub(crate) trait AnyPolicy<E: TaskEnv>: Send + 'static {
     fn run(&mut self, env: &mut E) -> Result<Driven, StateError>;
 }
 
-/// Records the states and controls of an episode.
-#[derive(Default)]
+/// Records the states and controls of an episode, and stops it on Ctrl-C: every
+/// [`SIGNAL_POLL`] it takes the GIL back for a moment to run Python's signal handlers.
 struct Trajectory {
     states: Vec<Real>,
     controls: Vec<Real>,
+    last_look: Instant,
+    interrupted: Option<PyErr>,
 }
+
+/// How often a running episode looks at Python's signals.
+const SIGNAL_POLL: Duration = Duration::from_millis(50);
 
 impl<E: TaskEnv, P> Observer<E, P> for Trajectory {
     fn on_start(&mut self, env: &E) {
@@ -119,6 +127,14 @@ impl<E: TaskEnv, P> Observer<E, P> for Trajectory {
     fn on_step(&mut self, record: &StepRecord<'_>, env: &E) {
         self.states.extend_from_slice(env.state());
         self.controls.extend_from_slice(record.control);
+    }
+    fn stop(&mut self) -> bool {
+        if self.last_look.elapsed() < SIGNAL_POLL {
+            return false;
+        }
+        self.last_look = Instant::now();
+        self.interrupted = Python::attach(|py| py.check_signals()).err();
+        self.interrupted.is_some()
     }
 }
 
@@ -151,12 +167,18 @@ impl<E: TaskEnv, P: MppiPolicy<E>> AnyPolicy<E> for P {
         Some(all)
     }
     fn run(&mut self, env: &mut E) -> Result<Driven, StateError> {
-        let mut trajectory = Trajectory::default();
+        let mut trajectory = Trajectory {
+            states: Vec::new(),
+            controls: Vec::new(),
+            last_look: Instant::now(),
+            interrupted: None,
+        };
         let outcome = tmppi_envs::episode::run_episode(env, self, &mut [&mut trajectory])?;
         Ok(Driven {
             outcome,
             states: trajectory.states,
             controls: trajectory.controls,
+            interrupted: trajectory.interrupted,
         })
     }
 }
@@ -619,6 +641,9 @@ pub fn run_episode<'py>(
     let mut policy = lock(&planner.policy, "planner")?;
     let (live, policy): (&mut dyn DynEnv, &mut dyn PolicyHandle) = (&mut **live, &mut **policy);
     let driven = py.detach(|| live.run(policy)).map_err(error)?;
+    if let Some(signal) = driven.interrupted {
+        return Err(signal);
+    }
     let d = PyDict::new(py);
     let o = &driven.outcome;
     d.set_item("termination", progress_name(o.termination))?;

@@ -4,9 +4,9 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Duration;
 
 use anyhow::{Context, Result};
-use std::time::Duration;
 
 use tmppi::{Controller, Dynamics, Mppi, MppiConfig, PhaseTimes, Real, VectorUnit};
 use tmppi_envs::episode::{Env, Policy, Progress};

@@ -10,16 +10,12 @@
 
 use std::path::PathBuf;
 use std::sync::mpsc;
-use std::time::Duration;
 
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use tmppi_learn::interrupt;
 
-use crate::error;
-
-/// How often the waiting thread looks at Python's signals.
-const SIGNAL_POLL: Duration = Duration::from_millis(50);
+use crate::{SIGNAL_POLL, error};
 
 /// Runs `tmppi ARGS…` and returns the folder it wrote (`None` for the commands that
 /// write none).

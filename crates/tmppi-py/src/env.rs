@@ -5,7 +5,7 @@
 use std::any::Any;
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -19,7 +19,7 @@ use tmppi_learn::eval::{Method, MppiPolicy, WithPolicy, with_policy};
 use tmppi_learn::train::TrainedModel;
 
 use crate::learn::Model;
-use crate::{bytes, error, floats};
+use crate::{SIGNAL_POLL, bytes, error, floats};
 
 /// An episode of some task, whatever its type.
 pub(crate) trait DynEnv: Send {
@@ -116,9 +116,6 @@ struct Trajectory {
     last_look: Instant,
     interrupted: Option<PyErr>,
 }
-
-/// How often a running episode looks at Python's signals.
-const SIGNAL_POLL: Duration = Duration::from_millis(50);
 
 impl<E: TaskEnv, P> Observer<E, P> for Trajectory {
     fn on_start(&mut self, env: &E) {

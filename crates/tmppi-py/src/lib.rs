@@ -17,6 +17,10 @@ mod commands;
 mod env;
 mod learn;
 
+/// How often a long call (a command, a whole episode) looks at Python's signals, so
+/// that Ctrl-C stops it.
+pub(crate) const SIGNAL_POLL: std::time::Duration = std::time::Duration::from_millis(50);
+
 /// Any error of the Rust side, as Python's `ValueError` with the message.
 pub(crate) fn error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())

@@ -1,11 +1,14 @@
 #!/usr/bin/env python3
 """What a second thread gives the planning step: `tmppi bench --threads 1,2` at the
-given K, ROUNDS times (a noisy machine changes speed between rounds, so each round's
-ratio compares two timings taken seconds apart), with the load average before each
-round. Prints a Markdown table: per K, each round's 1-thread / 2-thread median, the
-ratios and their median.
+given K, ROUNDS times for each binary (alternated, so that two builds compared side by
+side see the same minutes), with the load average before each round. Each bench run
+interleaves the 1- and 2-thread planners in turns of 10 steps and reports the paired
+speed-up (the median over turns of the 1-thread median over the 2-thread one); this
+prints, per binary and K, the median and quartiles of that over the rounds, the median
+2-thread step, and the median step after a pause (the first of each turn).
 
-    python3 bench/threads.py [--task nav2d] [--samples 200,500,1000] [--rounds 5]
+    python3 bench/threads.py [--task nav2d] [--samples 200,500,1000] [--rounds 20]
+                             [--bin PATH [--bin PATH ...]]
 """
 
 import argparse
@@ -20,31 +23,39 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 p.add_argument("--task", default="nav2d")
 p.add_argument("--samples", default="200,500,1000")
-p.add_argument("--rounds", type=int, default=5)
+p.add_argument("--rounds", type=int, default=20)
 p.add_argument("--steps", type=int, default=200)
-p.add_argument("--bin", default=str(ROOT / "target" / "release" / "tmppi"))
+p.add_argument("--bin", action="append", help="tmppi binaries (default: this checkout's release build)")
 args = p.parse_args()
+bins = args.bin or [str(ROOT / "target" / "release" / "tmppi")]
 
-ratios, loads = {}, []
+results, loads = {b: {} for b in bins}, []
 for _ in range(args.rounds):
     loads.append(os.getloadavg()[0])
-    out = subprocess.run(
-        [args.bin, "bench", "--task", args.task, "--threads", "1,2", "--samples", args.samples,
-         "--steps", str(args.steps), "--json"],
-        capture_output=True, text=True, check=True,
-    ).stdout
-    rows = json.loads(out)["planning"]
-    ms = {(r["samples"], r["threads"]): r["median_ms"] for r in rows}
-    for k in sorted({r["samples"] for r in rows}):
-        ratios.setdefault(k, []).append((ms[(k, 1)], ms[(k, 2)]))
+    for b in bins:
+        out = subprocess.run(
+            [b, "bench", "--task", args.task, "--threads", "1,2", "--samples", args.samples,
+             "--steps", str(args.steps), "--json"],
+            capture_output=True, text=True, check=True,
+        ).stdout
+        for r in json.loads(out)["planning"]:
+            if r["threads"] == 2:
+                results[b].setdefault(r["samples"], []).append(r)
+
+
+def quartiles(xs):
+    q = statistics.quantiles(xs, n=4) if len(xs) > 1 else [xs[0]] * 3
+    return q[0], statistics.median(xs), q[2]
+
 
 cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
-print(f"{cpu}, {os.cpu_count()} cores, {args.task}, {args.rounds} rounds, "
-      f"load average before each round: {', '.join(f'{l:.2f}' for l in loads)}\n")
-print("| K | 1 thread ms | 2 threads ms | speed-up per round | median speed-up |")
+print(f"{cpu}, {os.cpu_count()} cores, {args.task}, {args.rounds} rounds, load average before "
+      f"the rounds: {min(loads):.2f}–{max(loads):.2f}\n")
+print("| binary | K | paired speed-up: median (quartiles) | 2 threads ms | 2 threads after a pause ms |")
 print("|---|---|---|---|---|")
-for k, pairs in ratios.items():
-    one = statistics.median(a for a, _ in pairs)
-    two = statistics.median(b for _, b in pairs)
-    per = [a / b for a, b in pairs]
-    print(f"| {k} | {one:.4f} | {two:.4f} | {', '.join(f'{r:.2f}' for r in per)} | {statistics.median(per):.2f} |")
+for b in bins:
+    for k, rows in results[b].items():
+        lo, mid, hi = quartiles([r["paired_speedup"] for r in rows])
+        ms = statistics.median(r["median_ms"] for r in rows)
+        pause = statistics.median(r["after_pause_ms"] for r in rows)
+        print(f"| {b} | {k} | {mid:.2f} ({lo:.2f}–{hi:.2f}) | {ms:.4f} | {pause:.4f} |")

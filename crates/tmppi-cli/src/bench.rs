@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 use tmppi::{Controller, Dynamics, Mppi, MppiConfig, PhaseTimes, Real, VectorUnit};
 use tmppi_envs::episode::{Env, Policy, Progress};
@@ -57,40 +57,46 @@ pub fn parse_bench_task(text: &str) -> Result<BenchSelection, String> {
 /// K at which the user problem is timed.
 const USER_SAMPLES: [usize; 4] = [100, 500, 1000, 10_000];
 
-/// Times the user problem ([`tmppi::demo`]) in closed loop, as the tasks are timed: on
-/// a rayon pool of `threads`, the planner on the pool it is called on.
-fn time_user(samples: usize, threads: usize, steps: usize, unit: VectorUnit) -> Result<Row> {
+/// Times the user problem ([`tmppi::demo`]) in closed loop at each thread count, as
+/// the tasks are timed ([`interleaved`]).
+fn time_user(
+    samples: usize,
+    threads: &[usize],
+    steps: usize,
+    unit: VectorUnit,
+) -> Result<Vec<Row>> {
     use tmppi::demo::{RingDiscs, START, Unicycle};
-    let config = MppiConfig {
-        samples,
-        vector_unit: unit,
-        ..MppiConfig::default()
-    };
-    let horizon = config.horizon;
-    let mut mppi = Mppi::new(config, Unicycle, RingDiscs::default())?;
-    mppi.reset(0);
-    let mut x = START;
-    let times = pool(threads)?.install(|| {
-        step_times(steps, || {
-            let u = mppi.command(&x)?.to_vec();
-            let mut next: [Real; 3] = [0.0; 3];
-            Unicycle.step(&x, &u, 0, &mut next);
-            // Back to the start near the goal, so every step plans a real approach.
-            x = if (next[0] - 9.0).hypot(next[1] - 9.0) < 0.5 {
-                START
-            } else {
-                next
-            };
-            Ok(StepSample::of(&mppi))
-        })
+    let mut runs = Vec::new();
+    for &t in threads {
+        let config = MppiConfig {
+            samples,
+            threads: Some(t),
+            vector_unit: unit,
+            ..MppiConfig::default()
+        };
+        let mut mppi = Mppi::new(config, Unicycle, RingDiscs::default())?;
+        mppi.reset(0);
+        runs.push((mppi, START));
+    }
+    let times = interleaved(steps, &mut runs, |(mppi, x)| {
+        let u = mppi.command(x)?.to_vec();
+        let mut next: [Real; 3] = [0.0; 3];
+        Unicycle.step(x, &u, 0, &mut next);
+        // Back to the start near the goal, so every step plans a real approach.
+        *x = if (next[0] - 9.0).hypot(next[1] - 9.0) < 0.5 {
+            START
+        } else {
+            next
+        };
+        Ok(StepSample::of(mppi))
     })?;
-    let timing = Timing {
-        noise: noise_times(&mppi, steps),
-        steps: times,
-        horizon,
-        vector_unit: mppi.vector_unit(),
-    };
-    Ok(Row::new("user", timing, samples, threads))
+    Ok(rows(
+        "user",
+        samples,
+        threads,
+        runs.iter().map(|(m, _)| m),
+        times,
+    ))
 }
 
 /// Options of `tmppi bench`.
@@ -110,7 +116,9 @@ pub struct BenchArgs {
     /// evaluated K).
     #[arg(long, value_delimiter = ',', value_parser = crate::parse_positive)]
     pub samples: Option<Vec<usize>>,
-    /// Timed planning steps per setting (after 10 warm-up steps), at least 1.
+    /// Timed back-to-back planning steps per setting, at least 1. The settings of a task
+    /// and K take turns, 10 steps each (after one untimed turn): the first step of a
+    /// turn is timed apart ("after a pause").
     #[arg(long, default_value_t = 60, value_parser = crate::parse_positive)]
     pub steps: usize,
     /// Print JSON instead of a table.
@@ -139,6 +147,11 @@ struct Row {
     p90_ms: f64,
     ns_per_sample_step: f64,
     core_ns_per_sample_step: f64,
+    /// The median over the rounds of the one-thread run's median step time over this
+    /// run's in the same round (absent without a one-thread run).
+    paired_speedup: Option<f64>,
+    /// The median time of a step after a pause (the first of each round).
+    after_pause_ms: f64,
     /// Where a step's time goes, in ns per sample-step (medians over the steps).
     split: Split,
 }
@@ -185,8 +198,15 @@ fn noise_times<D: Dynamics, C: tmppi::Cost, W: tmppi::WarmStart>(
 }
 
 impl Row {
-    /// The row of `problem` from its sorted step times (ms).
-    fn new(problem: &'static str, timing: Timing, samples: usize, threads: usize) -> Self {
+    /// The row of `problem` from its step times; `one_thread`: the one-thread run's,
+    /// round by round, for the paired speed-up.
+    fn new(
+        problem: &'static str,
+        timing: &Timing,
+        samples: usize,
+        threads: usize,
+        one_thread: Option<&Timing>,
+    ) -> Self {
         let ms = |f: &dyn Fn(&StepSample) -> Duration| sorted_ms(timing.steps.iter().map(f));
         let times = ms(&|s| s.planning);
         let (median, p90) = (quantile(&times, 0.5), quantile(&times, 0.9));
@@ -213,6 +233,22 @@ impl Row {
             p90_ms: p90,
             ns_per_sample_step: per,
             core_ns_per_sample_step: per * threads as f64,
+            paired_speedup: one_thread.map(|one| {
+                let round_medians = |t: &Timing| -> Vec<f64> {
+                    let rounds = t.steps.chunks(ROUND - 1);
+                    rounds
+                        .map(|r| quantile(&sorted_ms(r.iter().map(|s| s.planning)), 0.5))
+                        .collect()
+                };
+                let pairs = round_medians(one).into_iter().zip(round_medians(timing));
+                let mut ratios: Vec<f64> = pairs.map(|(a, b)| a / b).collect();
+                ratios.sort_by(f64::total_cmp);
+                quantile(&ratios, 0.5)
+            }),
+            after_pause_ms: quantile(
+                &sorted_ms(timing.after_pause.iter().map(|s| s.planning)),
+                0.5,
+            ),
             split,
         }
     }
@@ -227,7 +263,10 @@ fn sorted_ms(durations: impl Iterator<Item = Duration>) -> Vec<f64> {
 
 /// The timed planning steps of one setting.
 struct Timing {
+    /// Back-to-back steps, in rounds of [`ROUND`] − 1.
     steps: Vec<StepSample>,
+    /// The first step of each round, after a pause.
+    after_pause: Vec<StepSample>,
     /// The drawing of the samples alone, timed as often.
     noise: Vec<Duration>,
     horizon: usize,
@@ -238,55 +277,74 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-/// `steps` calls of `step` (one closed-loop step), after 10 warm-up calls.
-fn step_times(
-    steps: usize,
-    mut step: impl FnMut() -> Result<StepSample>,
-) -> Result<Vec<StepSample>> {
-    for _ in 0..10 {
-        step()?;
-    }
-    (0..steps).map(|_| step()).collect()
-}
+/// Closed-loop steps each run takes in a row in a round of [`interleaved`]. The first
+/// follows a pause (the other runs' turns, in which a pool's idle threads may fall
+/// asleep) and is timed apart; the rest are back to back, as in a control loop.
+const ROUND: usize = 10;
 
-/// A rayon pool of `threads`.
-fn pool(threads: usize) -> Result<rayon::ThreadPool> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("thread pool")
-}
-
-/// Times `steps` planning steps of MPPI with `samples` on the env `make()` builds, in
-/// closed loop (a finished episode starts again), after 10 warm-up steps.
-fn time_planning<E: Env>(
-    make: &dyn Fn() -> Result<E>,
-    samples: usize,
+/// Rounds in which each of `runs` takes [`ROUND`] closed-loop steps (`step`) in a row,
+/// in turn, after one untimed round, until each has `steps` back-to-back steps timed:
+/// each run's [`Timing`] samples. Interleaved, so that the runs see the same minutes of
+/// a machine whose speed drifts and a round's steps can be compared in pairs; the order
+/// alternates between rounds, so that no run always follows the same one.
+fn interleaved<R>(
     steps: usize,
-    vector_unit: VectorUnit,
-) -> Result<Timing> {
-    let mut env = make()?;
-    let config = MppiConfig {
-        samples,
-        vector_unit,
-        ..env.default_mppi()
-    };
-    let horizon = config.horizon;
-    let mut mppi = env.planner(config)?;
-    mppi.reset(0);
-    let times = step_times(steps, || {
-        let u = mppi.act(&env)?.to_vec();
-        if env.step(&u).progress != Progress::Running {
-            env = make()?;
+    runs: &mut [R],
+    mut step: impl FnMut(&mut R) -> Result<StepSample>,
+) -> Result<Vec<(Vec<StepSample>, Vec<StepSample>)>> {
+    let rounds = steps.div_ceil(ROUND - 1);
+    let mut times = vec![(Vec::new(), Vec::new()); runs.len()];
+    for round in 0..=rounds {
+        let order: Vec<usize> = if round % 2 == 0 {
+            (0..runs.len()).collect()
+        } else {
+            (0..runs.len()).rev().collect()
+        };
+        for i in order {
+            let (back_to_back, after_pause) = &mut times[i];
+            for j in 0..ROUND {
+                let sample = step(&mut runs[i])?;
+                match (round, j) {
+                    (0, _) => {}
+                    (_, 0) => after_pause.push(sample),
+                    _ => back_to_back.push(sample),
+                }
+            }
         }
-        Ok(StepSample::of(&mppi))
-    })?;
-    Ok(Timing {
-        noise: noise_times(&mppi, steps),
-        steps: times,
-        horizon,
-        vector_unit: mppi.vector_unit(),
-    })
+    }
+    Ok(times)
+}
+
+/// The rows of `problem` at K = `samples`, one per thread count of `threads`, from the
+/// interleaved step times of the runs' planners (`planners`, in the same order).
+fn rows<'a, D, C, W>(
+    problem: &'static str,
+    samples: usize,
+    threads: &[usize],
+    planners: impl Iterator<Item = &'a Mppi<D, C, W>>,
+    times: Vec<(Vec<StepSample>, Vec<StepSample>)>,
+) -> Vec<Row>
+where
+    D: Dynamics + 'a,
+    C: tmppi::Cost + 'a,
+    W: tmppi::WarmStart + 'a,
+{
+    let timings: Vec<Timing> = planners
+        .zip(times)
+        .map(|(mppi, (steps, after_pause))| Timing {
+            noise: noise_times(mppi, steps.len()),
+            horizon: mppi.config().horizon,
+            vector_unit: mppi.vector_unit(),
+            steps,
+            after_pause,
+        })
+        .collect();
+    let one_thread = threads.iter().position(|&t| t == 1).map(|i| &timings[i]);
+    threads
+        .iter()
+        .zip(&timings)
+        .map(|(&t, timing)| Row::new(problem, timing, samples, t, one_thread))
+        .collect()
 }
 
 /// Plans `env` in closed loop with K = [`EXPORT_SAMPLES`] until a step where samples
@@ -433,21 +491,37 @@ impl TaskVisitor for TimeTask<'_> {
     type Output = Result<Vec<Row>>;
 
     fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Result<Vec<Row>> {
-        let make = || Ok(task.episode(EVALUATION_SEED_BASE, 0)?);
+        let make = || -> Result<T::Env> { Ok(task.episode(EVALUATION_SEED_BASE, 0)?) };
         let samples = match self.samples {
             Some(k) => k.to_vec(),
             None => vec![make()?.default_mppi().samples],
         };
-        let mut rows = Vec::new();
-        for &t in self.threads {
-            let pool = pool(t)?;
-            for &k in &samples {
-                let timing =
-                    pool.install(|| time_planning(&make, k, self.steps, self.vector_unit))?;
-                rows.push(Row::new(T::NAME, timing, k, t));
+        let mut out = Vec::new();
+        for &k in &samples {
+            let mut runs = Vec::new();
+            for &t in self.threads {
+                let env = make()?;
+                let config = MppiConfig {
+                    samples: k,
+                    threads: Some(t),
+                    vector_unit: self.vector_unit,
+                    ..env.default_mppi()
+                };
+                let mut mppi = env.planner(config)?;
+                mppi.reset(0);
+                runs.push((env, mppi));
             }
+            let times = interleaved(self.steps, &mut runs, |(env, mppi)| {
+                let u = mppi.act(env)?.to_vec();
+                if env.step(&u).progress != Progress::Running {
+                    *env = make()?;
+                }
+                Ok(StepSample::of(mppi))
+            })?;
+            let planners = runs.iter().map(|(_, m)| m);
+            out.extend(rows(T::NAME, k, self.threads, planners, times));
         }
-        Ok(rows)
+        Ok(out)
     }
 }
 
@@ -517,10 +591,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         rows.extend(task.visit(&TaskOptions::default(), visitor)??);
     }
     if matches!(args.task, BenchSelection::User | BenchSelection::All) {
-        for &t in &threads {
-            for k in USER_SAMPLES {
-                rows.push(time_user(k, t, args.steps, args.vector_unit)?);
-            }
+        for k in USER_SAMPLES {
+            rows.extend(time_user(k, &threads, args.steps, args.vector_unit)?);
         }
     }
 
@@ -545,12 +617,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         return print_stdout(&(text + "\n"));
     }
     let mut out = String::from(
-        "| problem | K | H | threads | vector unit | median ms | p90 ms | ns per sample-step | per-core ns |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| problem | K | H | threads | vector unit | median ms | p90 ms | ns per sample-step | per-core ns | × 1 thread, paired | after a pause ms |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in &rows {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.1} | {:.1} |",
+            "| {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.1} | {:.1} | {} | {:.3} |",
             r.problem,
             r.samples,
             r.horizon,
@@ -559,7 +631,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             r.median_ms,
             r.p90_ms,
             r.ns_per_sample_step,
-            r.core_ns_per_sample_step
+            r.core_ns_per_sample_step,
+            r.paired_speedup
+                .map_or_else(|| "–".to_string(), |x| format!("{x:.2}")),
+            r.after_pause_ms
         );
     }
     out.push_str(

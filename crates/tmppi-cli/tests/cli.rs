@@ -811,7 +811,7 @@ fn reproduce_runs_every_stage_and_resumes() {
 
 #[test]
 fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
-    for (task, problem, rows) in [("point", "point", 1), ("user", "user", 4)] {
+    for (task, problem, threads, rows) in [("point", "point", "1,2", 2), ("user", "user", "1", 4)] {
         let o = tmppi(&[
             "bench",
             "--task",
@@ -819,7 +819,7 @@ fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
             "--steps",
             "1",
             "--threads",
-            "1",
+            threads,
             "--json",
         ]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -828,9 +828,16 @@ fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
         assert_eq!(planning.len(), rows, "{json}");
         for row in planning {
             assert_eq!(row["problem"], problem);
-            assert_eq!(row["threads"], 1);
             assert!(row["ns_per_sample_step"].as_f64().unwrap() > 0.0);
+            assert!(row["after_pause_ms"].as_f64().unwrap() > 0.0);
             assert!(["avx512", "avx2", "baseline"].contains(&row["vector_unit"].as_str().unwrap()));
+            // The one-thread run against itself, round by round, is exactly 1.
+            let speedup = row["paired_speedup"].as_f64().unwrap();
+            match row["threads"].as_u64().unwrap() {
+                1 => assert_eq!(speedup, 1.0),
+                2 => assert!(speedup.is_finite() && speedup > 0.0, "{row}"),
+                t => panic!("a row of {t} threads"),
+            }
         }
     }
     // A narrower vector unit is used when asked for; an unknown one is refused.

@@ -85,8 +85,9 @@ pub struct MppiConfig {
     pub smoothing: SmoothingConfig,
     /// MPPI iterations per control step (each refines the previous one's plan).
     pub iterations: usize,
-    /// Samples per parallel work item. Results do not depend on it or on the thread
-    /// count; it only trades scheduling overhead against load balance.
+    /// Samples per parallel work item, at most (the items are split in equal halves
+    /// down to this size). Results do not depend on it or on the thread count; it only
+    /// trades scheduling overhead against load balance.
     pub chunk_size: usize,
     /// What the `shift` warm start appends after shifting the plan (one control, m
     /// entries; pytorch_mppi's `u_init`). Empty (the default): the last control is
@@ -94,10 +95,12 @@ pub struct MppiConfig {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub u_init: Vec<Real>,
     /// Threads of the planning step. `Some(1)`: the calling thread alone, no pool;
-    /// `Some(t)`: the planner's own pool of t threads, started once in
-    /// [`crate::Mppi::new`] (each parallel section is handed to it and back, some
-    /// microseconds); `None` (the default): the rayon pool it is called on (all cores,
-    /// unless the caller installs another). The plans do not depend on it.
+    /// `Some(t)`: the calling thread and t − 1 helper threads of the planner's own
+    /// pool, started once in [`crate::Mppi::new`]; a helper spins about a millisecond
+    /// for the next section before it sleeps, so that the steps of a control loop find
+    /// it awake (a sleeping one costs a wake-up, 0.1 ms on some virtual machines);
+    /// `None` (the default): the rayon pool it is called on (all cores, unless the
+    /// caller installs another). The plans do not depend on it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub threads: Option<usize>,
     /// Keep the states every sample of the last iteration reached, for

@@ -17,8 +17,9 @@
 //! [`Controller`], and [`Solution`] reports the plan with its diagnostics (status,
 //! min/mean cost, effective sample size, collision share, planning time).
 //!
-//! The planning step allocates nothing, runs the samples in parallel on the current
-//! rayon pool, and gives bit-identical plans for a seed whatever the thread count: each
+//! The planning step allocates nothing, runs the samples in parallel (on the planner's
+//! own threads or the rayon pool it is called on), and gives bit-identical plans for a
+//! seed whatever the thread count: each
 //! sample draws from its own counter-based stream keyed by (seed, step, iteration,
 //! sample), and every reduction runs in a fixed order.
 //!
@@ -73,6 +74,7 @@ pub mod num;
 mod problem;
 pub mod simd;
 pub mod smoothing;
+mod threads;
 mod warm_start;
 pub mod weights;
 

@@ -2,12 +2,11 @@
 
 use std::time::{Duration, Instant};
 
-use rayon::prelude::*;
-
 use crate::noise::{fill_normal_lanes, stream_key};
 use crate::num::{Mask, Num, each};
 use crate::simd::{Dispatch, Kernel};
 use crate::smoothing::SavitzkyGolay;
+use crate::threads::{Parts, Threads};
 use crate::weights::Softmax;
 use crate::{
     ConfigError, ControlBounds, Cost, Dynamics, Flags, LANES, Lanes, MppiConfig, Real, WarmStart,
@@ -29,7 +28,7 @@ type Sums = [Real; SUM_LANES];
 
 /// Sample entries (K × H × m) from which the weighted mean is summed in parallel: below,
 /// the sum takes a few microseconds, less than handing it to the workers and back.
-const PARALLEL_REDUCTION: usize = 1 << 16;
+const PARALLEL_REDUCTION: usize = 1 << 12;
 
 /// A controller in closed loop: reset with a seed, then a command per state, with the
 /// last step's solution. [`Mppi`] implements it, whatever its warm start (so
@@ -173,9 +172,10 @@ impl Solution {
 /// Every buffer is allocated in [`Mppi::new`]; a planning step allocates nothing. The
 /// samples live in blocks of [`LANES`] in structure-of-arrays layout; each block is drawn,
 /// clamped, rolled out ([`Dynamics::step_lanes`]) and scored ([`Cost::stage_lanes`]) in
-/// one pass. Blocks run in parallel on the current rayon pool, in chunks of `chunk_size`
-/// samples (rounded up to whole blocks), and every reduction runs in a fixed order, so a
-/// seed gives bit-identical plans for any number of threads.
+/// one pass. Blocks run in parallel ([`MppiConfig::threads`]: the calling thread, the
+/// planner's own pool or the rayon pool it is called on) in work items of at most
+/// `chunk_size` samples (rounded up to whole blocks), and every reduction runs in a fixed
+/// order, so a seed gives bit-identical plans for any number of threads.
 ///
 /// ```
 /// use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Num, Stage, Status};
@@ -257,10 +257,9 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     solution: Solution,
     /// The plan before the current step, restored if the step fails.
     backup: Vec<Real>,
-    /// The planner's own thread pool ([`MppiConfig::threads`] above 1), built once.
-    pool: Option<rayon::ThreadPool>,
-    /// Whether the planning step runs on the calling thread alone (`threads` = 1).
-    serial: bool,
+    /// Where the parallel sections run ([`MppiConfig::threads`]); an own pool is
+    /// started once, here.
+    threads: Threads,
     /// The vector unit of the rollouts and the reduction ([`MppiConfig::vector_unit`]).
     simd: Dispatch,
 }
@@ -336,19 +335,7 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             smoothing_output: vec![0.0; (half_window + h) * m],
             solution: Solution::new(h, m),
             backup: vec![0.0; hm],
-            serial: config.threads == Some(1),
-            pool: match config.threads {
-                Some(t) if t > 1 => Some(
-                    rayon::ThreadPoolBuilder::new()
-                        .num_threads(t)
-                        .build()
-                        .map_err(|e| ConfigError::Invalid {
-                            field: "threads".into(),
-                            reason: format!("cannot start {t} threads: {e}"),
-                        })?,
-                ),
-                _ => None,
-            },
+            threads: Threads::new(config.threads),
             simd: Dispatch::new(config.vector_unit),
             bounds,
             dynamics,
@@ -462,8 +449,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             smoothing_output: self.smoothing_output,
             solution: self.solution,
             backup: self.backup,
-            pool: self.pool,
-            serial: self.serial,
+            threads: self.threads,
             simd: self.simd,
         }
     }
@@ -852,7 +838,6 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     /// Samples and rolls out once around `self.mean` with the problem's own dynamics
     /// and cost: the samples, their costs and collision flags.
     fn roll_out(&mut self, iteration: u64) {
-        let hm = self.mean.len();
         let blocks_per_chunk = self.config.chunk_size.div_ceil(LANES);
         let per_block = self.scratch_per_block;
         let (mut samples, mut costs, mut collided, mut states) = (
@@ -863,38 +848,23 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         );
         let rollout = self.rollout(iteration);
         let simd = self.simd;
-        // One work item: its blocks of samples drawn, rolled out and scored in order, in
-        // code compiled for the vector unit.
-        let chunk = |c: usize,
-                     samples: &mut [Lanes],
-                     costs: &mut [Real],
-                     collided: &mut [bool],
-                     states: &mut [Lanes]| {
-            simd.run(Blocks {
-                rollout: &rollout,
-                first: c * blocks_per_chunk,
-                per_block,
-                samples,
-                costs,
-                collided,
-                states,
-            })
+        let blocks = Blocks {
+            rollout: &rollout,
+            first: 0,
+            per_block,
+            samples: &mut samples,
+            costs: &mut costs,
+            collided: &mut collided,
+            states: &mut states,
         };
-        if self.serial || samples.len() <= blocks_per_chunk * hm {
-            // One thread, or a single work item: all of it here, in order (handing it to
-            // a pool would only add the workers' wake-up).
-            chunk(0, &mut samples, &mut costs, &mut collided, &mut states);
-        } else {
-            on_pool(self.pool.as_ref(), || {
-                samples
-                    .par_chunks_mut(blocks_per_chunk * hm)
-                    .zip(costs.par_chunks_mut(blocks_per_chunk * LANES))
-                    .zip(collided.par_chunks_mut(blocks_per_chunk * LANES))
-                    .zip(states.par_chunks_mut(blocks_per_chunk * per_block))
-                    .enumerate()
-                    .for_each(|(c, (((s, co), cl), st))| chunk(c, s, co, cl, st))
-            });
-        }
+        // Work items of `blocks_per_chunk` blocks, each drawn, rolled out and scored in
+        // order in code compiled for the vector unit.
+        let chunks = Chunks {
+            blocks,
+            per_chunk: blocks_per_chunk,
+        };
+        self.threads
+            .run(chunks, &|c: Chunks<'_, '_, D, C>| simd.run(c.blocks));
         (self.samples, self.costs, self.collided, self.rollout_states) =
             (samples, costs, collided, states);
     }
@@ -930,28 +900,17 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         // (in parallel for large sums), then the blocks and sums in order. The blocks do
         // not follow `chunk_size`, so neither the thread count nor the chunking changes a
         // bit of the plan. Runs of samples whose weights are all zero are skipped.
-        let reduce = |partial: &mut [Sums], samples: &[Lanes], weights: &[Real]| {
-            simd.run(WeightedSums {
-                partial,
-                samples,
-                weights,
-                hm,
-            })
+        let sums = WeightedSums {
+            partial: &mut self.partial_sums,
+            samples: &self.samples,
+            weights: &self.weights,
+            hm,
         };
-        let (partial_sums, samples, weights) =
-            (&mut self.partial_sums, &self.samples, &self.weights);
-        if self.serial || samples.len() * LANES < PARALLEL_REDUCTION {
-            // All of it here, not on a pool: a small sum costs less than waking the
-            // workers.
-            reduce(partial_sums, samples, weights);
+        if self.samples.len() * LANES < PARALLEL_REDUCTION {
+            // All of it here: a small sum costs less than handing it out and back.
+            simd.run(sums);
         } else {
-            on_pool(self.pool.as_ref(), || {
-                partial_sums
-                    .par_chunks_mut(hm)
-                    .zip(samples.par_chunks(REDUCTION_BLOCK / LANES * hm))
-                    .zip(weights.par_chunks(REDUCTION_BLOCK))
-                    .for_each(|((partial, samples), weights)| reduce(partial, samples, weights))
-            });
+            self.threads.run(sums, &|s: WeightedSums| simd.run(s));
         }
         let plan = &mut self.solution.plan;
         plan.fill(0.0);
@@ -1000,15 +959,6 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         let elapsed = started.elapsed();
         std::hint::black_box(&samples);
         elapsed
-    }
-}
-
-/// Runs `work` on `pool` (the planner's own, [`MppiConfig::threads`]) or, without one,
-/// on the current rayon pool.
-fn on_pool<R: Send>(pool: Option<&rayon::ThreadPool>, work: impl FnOnce() -> R + Send) -> R {
-    match pool {
-        Some(p) => p.install(work),
-        None => work(),
     }
 }
 
@@ -1166,6 +1116,63 @@ impl<D: Dynamics, C: Cost> Kernel for Blocks<'_, '_, D, C> {
     }
 }
 
+impl<'a, D, C> Blocks<'a, '_, D, C> {
+    /// The first `count` blocks, and the rest.
+    fn split_at(self, count: usize) -> (Self, Self) {
+        let hm = self.rollout.mean.len();
+        let (samples, later_samples) = self.samples.split_at_mut(count * hm);
+        let (costs, later_costs) = self.costs.split_at_mut(count * LANES);
+        let (collided, later_collided) = self.collided.split_at_mut(count * LANES);
+        let (states, later_states) = self.states.split_at_mut(count * self.per_block);
+        let first = Self {
+            samples,
+            costs,
+            collided,
+            states,
+            ..self
+        };
+        let rest = Self {
+            first: self.first + count,
+            samples: later_samples,
+            costs: later_costs,
+            collided: later_collided,
+            states: later_states,
+            ..self
+        };
+        (first, rest)
+    }
+}
+
+/// [`Blocks`] as parallel work items of `per_chunk` blocks (the last may have fewer).
+struct Chunks<'a, 'r, D, C> {
+    blocks: Blocks<'a, 'r, D, C>,
+    per_chunk: usize,
+}
+
+impl<D: Dynamics, C: Cost> Parts for Chunks<'_, '_, D, C> {
+    fn count(&self) -> usize {
+        (self.blocks.costs.len() / LANES).div_ceil(self.per_chunk)
+    }
+
+    /// Splits at the block nearest the share `mid / count` rather than at a chunk's
+    /// edge, so that the halves are equal to a block and no item exceeds `per_chunk`.
+    fn split(self, mid: usize) -> (Self, Self) {
+        let (per_chunk, count) = (self.per_chunk, self.count());
+        let blocks = self.blocks.costs.len() / LANES;
+        let (first, rest) = self.blocks.split_at(blocks * mid / count);
+        (
+            Self {
+                blocks: first,
+                per_chunk,
+            },
+            Self {
+                blocks: rest,
+                per_chunk,
+            },
+        )
+    }
+}
+
 /// Every block of samples drawn ([`Rollout::draw`]) and nothing else, for
 /// [`Mppi::time_noise`].
 struct Draws<'a, 'r, D, C> {
@@ -1208,6 +1215,35 @@ impl Kernel for WeightedSums<'_> {
         {
             block_sums(partial, samples, weights);
         }
+    }
+}
+
+impl Parts for WeightedSums<'_> {
+    fn count(&self) -> usize {
+        self.partial.len() / self.hm
+    }
+
+    fn split(self, mid: usize) -> (Self, Self) {
+        let hm = self.hm;
+        let (partial, later_partial) = self.partial.split_at_mut(mid * hm);
+        let samples_at = (mid * REDUCTION_BLOCK / LANES * hm).min(self.samples.len());
+        let (samples, later_samples) = self.samples.split_at(samples_at);
+        let weights_at = (mid * REDUCTION_BLOCK).min(self.weights.len());
+        let (weights, later_weights) = self.weights.split_at(weights_at);
+        (
+            Self {
+                partial,
+                samples,
+                weights,
+                hm,
+            },
+            Self {
+                partial: later_partial,
+                samples: later_samples,
+                weights: later_weights,
+                hm,
+            },
+        )
     }
 }
 

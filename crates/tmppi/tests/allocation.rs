@@ -26,9 +26,9 @@ impl Cost for Goal {
     }
 }
 
-#[test]
-fn planning_steps_allocate_nothing() {
-    let config = MppiConfig {
+/// The test's planner config, on `threads`.
+fn config(threads: Option<usize>) -> MppiConfig {
+    MppiConfig {
         samples: 1000,
         chunk_size: 32,
         iterations: 2,
@@ -38,30 +38,46 @@ fn planning_steps_allocate_nothing() {
             enabled: true,
             ..Default::default()
         },
+        threads,
         ..Default::default()
-    };
-    let pool = counting::counted_pool(2);
-    let mut mppi = Mppi::new(config, Unicycle, Goal).unwrap();
+    }
+}
+
+/// Allocations in 100 closed-loop planning steps of `mppi`, after 20 to warm up (a
+/// pool's deques reach their working size).
+fn allocations_in_steps(mppi: &mut Mppi<Unicycle, Goal>) -> usize {
     mppi.reset(3);
-    let allocated = pool.install(|| {
-        let mut x = [-9.0, -9.0, 0.8];
-        let mut next = [0.0; 3];
-        // Warm up: the pool's deques reach their working size.
-        for _ in 0..20 {
-            let u = mppi.command(&x).unwrap();
-            Unicycle.step(&x, u, 0, &mut next);
-            x = next;
+    let mut x = [-9.0, -9.0, 0.8];
+    let mut next = [0.0; 3];
+    let mut before = 0;
+    for step in 0..120 {
+        if step == 20 {
+            before = allocations();
         }
-        let before = allocations();
-        for _ in 0..100 {
-            let u = mppi.command(&x).unwrap();
-            Unicycle.step(&x, u, 0, &mut next);
-            x = next;
-        }
-        allocations() - before
-    });
+        let u = mppi.command(&x).unwrap();
+        Unicycle.step(&x, u, 0, &mut next);
+        x = next;
+    }
+    allocations() - before
+}
+
+#[test]
+fn planning_steps_allocate_nothing() {
+    // On the rayon pool it is called on (every thread of the pool counted) ...
+    let pool = counting::counted_pool(2);
+    let mut mppi = Mppi::new(config(None), Unicycle, Goal).unwrap();
+    let allocated = pool.install(|| allocations_in_steps(&mut mppi));
     assert_eq!(
         allocated, 0,
         "{allocated} allocations in 100 planning steps"
+    );
+    // ... and on its own pool: the calling thread, which joins the sections and works on
+    // half of them (the helpers' allocations are not counted).
+    counting::count_this_thread();
+    let mut mppi = Mppi::new(config(Some(2)), Unicycle, Goal).unwrap();
+    let allocated = allocations_in_steps(&mut mppi);
+    assert_eq!(
+        allocated, 0,
+        "{allocated} allocations in 100 steps on the own pool"
     );
 }

@@ -780,6 +780,41 @@ fn the_planners_own_pool_gives_the_same_plans() {
     assert!(err.contains("threads"), "{err}");
 }
 
+/// A cost that panics at one horizon step of every rollout.
+struct Panics;
+
+impl Cost for Panics {
+    fn stage<R: Num>(&self, x: &[R], _: &[R], t: usize) -> Stage<R> {
+        assert!(t != 5, "the cost panicked");
+        Stage::new(x[0] * 0.0)
+    }
+}
+
+#[test]
+fn a_panic_in_a_parallel_rollout_reaches_the_caller() {
+    // The own pool would abort the process if a panic reached its threads; the planner
+    // catches it and hands it on, as rayon does.
+    for threads in [None, Some(1), Some(2), Some(3)] {
+        let config = MppiConfig {
+            samples: 300,
+            chunk_size: 16,
+            threads,
+            ..Default::default()
+        };
+        let mut mppi = Mppi::new(config, Unicycle, Panics).unwrap();
+        mppi.reset(1);
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            mppi.command(&[0.0, 0.0, 0.0]).map(<[Real]>::to_vec)
+        }));
+        let payload = caught.expect_err("the panic reached the caller");
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied());
+        assert_eq!(message, Some("the cost panicked"), "threads: {threads:?}");
+    }
+}
+
 #[test]
 fn recorded_rollouts_are_the_states_each_sample_reached() {
     let x = [-9.0, -9.0, 0.8];

@@ -4,7 +4,7 @@
 //!
 //! Arrays cross the boundary as little-endian `float32` bytes (`np.frombuffer` on the
 //! Python side), so the module needs no numpy at build time. Rust work (planning, whole
-//! episodes, loading) runs with the GIL released; the planner's rayon threads never
+//! episodes, loading) runs with the GIL released; the planner's helper threads never
 //! call Python.
 
 use pyo3::exceptions::PyValueError;

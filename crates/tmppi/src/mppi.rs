@@ -857,8 +857,8 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             collided: &mut collided,
             states: &mut states,
         };
-        // Work items of `blocks_per_chunk` blocks, each drawn, rolled out and scored in
-        // order in code compiled for the vector unit.
+        // Work items of at most `blocks_per_chunk` blocks, each drawn, rolled out and
+        // scored in order in code compiled for the vector unit.
         let chunks = Chunks {
             blocks,
             per_chunk: blocks_per_chunk,
@@ -1143,7 +1143,7 @@ impl<'a, D, C> Blocks<'a, '_, D, C> {
     }
 }
 
-/// [`Blocks`] as parallel work items of `per_chunk` blocks (the last may have fewer).
+/// [`Blocks`] as parallel work items of at most `per_chunk` blocks.
 struct Chunks<'a, 'r, D, C> {
     blocks: Blocks<'a, 'r, D, C>,
     per_chunk: usize,

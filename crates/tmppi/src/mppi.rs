@@ -335,7 +335,7 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             smoothing_output: vec![0.0; (half_window + h) * m],
             solution: Solution::new(h, m),
             backup: vec![0.0; hm],
-            threads: Threads::new(config.threads),
+            threads: Threads::new(config.threads)?,
             simd: Dispatch::new(config.vector_unit),
             bounds,
             dynamics,

@@ -19,6 +19,8 @@ use std::any::Any;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::Mutex;
 
+use crate::ConfigError;
+
 /// Work that splits into independent parts, in order.
 pub(crate) trait Parts: Send + Sized {
     /// How many parts.
@@ -42,24 +44,34 @@ pub(crate) enum Threads {
 }
 
 impl Threads {
-    /// The threads of [`crate::MppiConfig::threads`] (validated: not `Some(0)`).
-    pub(crate) fn new(threads: Option<usize>) -> Self {
-        match threads {
-            Some(1) => Self::Calling,
-            Some(t) => Self::Own(
-                micropool::ThreadPoolBuilder::default()
-                    .num_threads(t - 1)
-                    .idle_spin_cycles(IDLE_SPIN)
-                    .spawn_handler(|i, run| {
-                        std::thread::Builder::new()
-                            .name(format!("tmppi-planner-{i}"))
-                            .spawn(run)
-                            .expect("the operating system refused to start a planner thread")
-                    })
-                    .build(),
-            ),
-            None => Self::Rayon,
-        }
+    /// The threads of [`crate::MppiConfig::threads`] (validated: 1 to 1024, or `None`);
+    /// an error if the operating system refuses to start a helper.
+    pub(crate) fn new(threads: Option<usize>) -> Result<Self, ConfigError> {
+        let t = match threads {
+            None => return Ok(Self::Rayon),
+            Some(1) => return Ok(Self::Calling),
+            Some(t) => t,
+        };
+        let build = || {
+            micropool::ThreadPoolBuilder::default()
+                .num_threads(t - 1)
+                .idle_spin_cycles(IDLE_SPIN)
+                .spawn_handler(|i, run| {
+                    std::thread::Builder::new()
+                        .name(format!("tmppi-planner-{i}"))
+                        .spawn(run)
+                        .expect("the operating system refused to start a planner thread")
+                })
+                .build()
+        };
+        // The pool's builder takes no error from the spawn handler, so the refusal comes
+        // back as a panic.
+        catch_unwind(build)
+            .map(Self::Own)
+            .map_err(|_| ConfigError::Invalid {
+                field: "threads".into(),
+                reason: format!("cannot start {t} threads"),
+            })
     }
 
     /// Runs `work` on runs of consecutive parts of `parts` that together cover them once,

@@ -233,18 +233,7 @@ impl Row {
             p90_ms: p90,
             ns_per_sample_step: per,
             core_ns_per_sample_step: per * threads as f64,
-            paired_speedup: one_thread.map(|one| {
-                let round_medians = |t: &Timing| -> Vec<f64> {
-                    let rounds = t.steps.chunks(ROUND - 1);
-                    rounds
-                        .map(|r| quantile(&sorted_ms(r.iter().map(|s| s.planning)), 0.5))
-                        .collect()
-                };
-                let pairs = round_medians(one).into_iter().zip(round_medians(timing));
-                let mut ratios: Vec<f64> = pairs.map(|(a, b)| a / b).collect();
-                ratios.sort_by(f64::total_cmp);
-                quantile(&ratios, 0.5)
-            }),
+            paired_speedup: one_thread.map(|one| paired_speedup(one, timing)),
             after_pause_ms: quantile(
                 &sorted_ms(timing.after_pause.iter().map(|s| s.planning)),
                 0.5,
@@ -252,6 +241,21 @@ impl Row {
             split,
         }
     }
+}
+
+/// The median over the rounds of `one`'s median step time over `other`'s in the same
+/// round.
+fn paired_speedup(one: &Timing, other: &Timing) -> f64 {
+    let round_medians = |t: &Timing| -> Vec<f64> {
+        let rounds = t.steps.chunks(ROUND - 1);
+        rounds
+            .map(|r| quantile(&sorted_ms(r.iter().map(|s| s.planning)), 0.5))
+            .collect()
+    };
+    let pairs = round_medians(one).into_iter().zip(round_medians(other));
+    let mut ratios: Vec<f64> = pairs.map(|(a, b)| a / b).collect();
+    ratios.sort_by(f64::total_cmp);
+    quantile(&ratios, 0.5)
 }
 
 /// Durations in ms, sorted.
@@ -283,7 +287,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 const ROUND: usize = 10;
 
 /// Rounds in which each of `runs` takes [`ROUND`] closed-loop steps (`step`) in a row,
-/// in turn, after one untimed round, until each has `steps` back-to-back steps timed:
+/// in turn, after one untimed round, until each has at least `steps` back-to-back steps:
 /// each run's [`Timing`] samples. Interleaved, so that the runs see the same minutes of
 /// a machine whose speed drifts and a round's steps can be compared in pairs; the order
 /// alternates between rounds, so that no run always follows the same one.

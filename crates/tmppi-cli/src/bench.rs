@@ -212,8 +212,9 @@ impl Row {
         let (median, p90) = (quantile(&times, 0.5), quantile(&times, 0.9));
         let to_ns = 1e6 / (samples * timing.horizon) as f64;
         let per = median * to_ns;
-        let part = |f: &dyn Fn(&StepSample) -> Duration| quantile(&ms(f), 0.5) * to_ns;
-        let noise = quantile(&sorted_ms(timing.noise.iter().copied()), 0.5) * to_ns;
+        let part =
+            |f: &dyn Fn(&StepSample) -> Duration| median_ms(timing.steps.iter().map(f)) * to_ns;
+        let noise = median_ms(timing.noise.iter().copied()) * to_ns;
         let rolled = part(&|s| s.phases.roll_out);
         let (weights, sum) = (part(&|s| s.phases.weights), part(&|s| s.phases.sum));
         let split = Split {
@@ -234,10 +235,7 @@ impl Row {
             ns_per_sample_step: per,
             core_ns_per_sample_step: per * threads as f64,
             paired_speedup: one_thread.map(|one| paired_speedup(one, timing)),
-            after_pause_ms: quantile(
-                &sorted_ms(timing.after_pause.iter().map(|s| s.planning)),
-                0.5,
-            ),
+            after_pause_ms: median_ms(timing.after_pause.iter().map(|s| s.planning)),
             split,
         }
     }
@@ -249,20 +247,27 @@ fn paired_speedup(one: &Timing, other: &Timing) -> f64 {
     let round_medians = |t: &Timing| -> Vec<f64> {
         let rounds = t.steps.chunks(ROUND - 1);
         rounds
-            .map(|r| quantile(&sorted_ms(r.iter().map(|s| s.planning)), 0.5))
+            .map(|r| median_ms(r.iter().map(|s| s.planning)))
             .collect()
     };
     let pairs = round_medians(one).into_iter().zip(round_medians(other));
-    let mut ratios: Vec<f64> = pairs.map(|(a, b)| a / b).collect();
-    ratios.sort_by(f64::total_cmp);
-    quantile(&ratios, 0.5)
+    quantile(&sorted(pairs.map(|(a, b)| a / b).collect()), 0.5)
+}
+
+/// `values`, sorted.
+fn sorted(mut values: Vec<f64>) -> Vec<f64> {
+    values.sort_by(f64::total_cmp);
+    values
 }
 
 /// Durations in ms, sorted.
 fn sorted_ms(durations: impl Iterator<Item = Duration>) -> Vec<f64> {
-    let mut v: Vec<f64> = durations.map(|d| d.as_secs_f64() * 1e3).collect();
-    v.sort_by(f64::total_cmp);
-    v
+    sorted(durations.map(|d| d.as_secs_f64() * 1e3).collect())
+}
+
+/// The median of durations, in ms.
+fn median_ms(durations: impl Iterator<Item = Duration>) -> f64 {
+    quantile(&sorted_ms(durations), 0.5)
 }
 
 /// The timed planning steps of one setting.

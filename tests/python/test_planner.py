@@ -97,14 +97,18 @@ def test_ctrl_c_stops_an_episode_and_leaves_env_and_planner_usable(ctrl_c):
 
     env = tmppi.make("racing")
     planner = tmppi.Planner(env, samples=5000)
-    timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
+    # Reset outside the timer: building a racing map takes 0.2 s or more, and a signal
+    # during the reset would stop the test before the episode had begun.
+    env.reset(seed=2)
+    planner.reset(2)
+    timer = threading.Timer(0.1, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     started = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
-        tmppi.run_episode(env, planner, seed=2)
+        tmppi.run_episode(env, planner)
     stopped = time.monotonic() - started
     timer.cancel()
-    assert stopped < 0.3 + 0.5, f"stopped {stopped:.2f} s after the start, not within 50 ms of the signal"
+    assert stopped < 0.1 + 0.5, f"stopped {stopped:.2f} s after the start, not within 50 ms of the signal"
     # Mid-episode: going on without a seed is refused; with a seed it is the seed's episode.
     with pytest.raises(ValueError, match="reset"):
         tmppi.run_episode(env, planner)

@@ -47,7 +47,7 @@ pub struct MapView {
 }
 
 /// A task: a factory of seeded episodes.
-pub trait Task: Sync + Sized {
+pub trait Task: Send + Sync + Sized + 'static {
     /// Its episodes.
     type Env: Env;
     /// Its name in the registry, on the command line and in files.

@@ -23,6 +23,8 @@ use crate::{SIGNAL_POLL, bytes, error, floats};
 
 /// An episode of some task, whatever its type.
 pub(crate) trait DynEnv: Send {
+    /// Starts the episode of `seed` of the same task from its first state.
+    fn reset(&mut self, seed: u64) -> Result<(), String>;
     fn name(&self) -> &'static str;
     fn state(&self) -> &[Real];
     fn steps(&self) -> usize;
@@ -194,9 +196,13 @@ impl<E: TaskEnv> WithPolicy<E> for Boxed {
     }
 }
 
-/// An env of a concrete task type, and where its episode stands.
-struct Live<E> {
-    env: E,
+/// An episode of a concrete task type, where it stands, and the task that makes the
+/// next one (so that a reset does not build the task again: a racing track's lane
+/// field takes 0.2 s).
+struct Live<T: Task> {
+    task: T,
+    moving_obstacles: usize,
+    env: T::Env,
     progress: Progress,
 }
 
@@ -214,7 +220,13 @@ fn policy_of<'a, E: TaskEnv>(
     })
 }
 
-impl<E: TaskEnv> DynEnv for Live<E> {
+impl<T: Task> DynEnv for Live<T> {
+    fn reset(&mut self, seed: u64) -> Result<(), String> {
+        let env = self.task.episode(seed, self.moving_obstacles);
+        self.env = env.map_err(|e| e.to_string())?;
+        self.progress = Progress::Running;
+        Ok(())
+    }
     fn name(&self) -> &'static str {
         self.env.name()
     }
@@ -302,11 +314,14 @@ impl TaskVisitor for Episode {
         let env = task
             .episode(self.seed, self.moving)
             .map_err(|e| e.to_string())?;
+        let description = task.describe().to_string();
         let live = Live {
+            task,
+            moving_obstacles: self.moving,
             env,
             progress: Progress::Running,
         };
-        Ok((Box::new(live), task.describe().to_string()))
+        Ok((Box::new(live), description))
     }
 }
 
@@ -314,7 +329,6 @@ impl TaskVisitor for Episode {
 #[pyclass(module = "tmppi._tmppi")]
 pub struct Env {
     kind: TaskKind,
-    options: TaskOptions,
     description: String,
     live: Mutex<Box<dyn DynEnv>>,
 }
@@ -334,20 +348,6 @@ pub(crate) fn lock<'a, T: ?Sized>(m: &'a Mutex<T>, what: &str) -> PyResult<Mutex
             error(format!("the {what} is broken by an earlier panic"))
         }
     })
-}
-
-impl Env {
-    fn build(
-        kind: TaskKind,
-        options: &TaskOptions,
-        seed: u64,
-    ) -> PyResult<(Box<dyn DynEnv>, String)> {
-        let episode = Episode {
-            seed,
-            moving: options.moving_obstacles,
-        };
-        kind.visit(options, episode).map_err(error)?.map_err(error)
-    }
 }
 
 #[pymethods]
@@ -374,10 +374,16 @@ impl Env {
             track: track.map(|t| (t, track_scale.unwrap_or(1.0))),
             heading_indicator,
         };
-        let (live, description) = Self::build(kind, &options, seed)?;
+        let episode = Episode {
+            seed,
+            moving: moving_obstacles,
+        };
+        let (live, description) = kind
+            .visit(&options, episode)
+            .map_err(error)?
+            .map_err(error)?;
         Ok(Self {
             kind,
-            options,
             description,
             live: Mutex::new(live),
         })
@@ -385,9 +391,9 @@ impl Env {
 
     /// Starts the episode of `seed` again from its first state.
     fn reset(&self, py: Python<'_>, seed: u64) -> PyResult<()> {
-        let (live, _) = py.detach(|| Self::build(self.kind, &self.options, seed))?;
-        *lock(&self.live, "env")? = live;
-        Ok(())
+        let mut live = lock(&self.live, "env")?;
+        let live: &mut dyn DynEnv = &mut **live;
+        py.detach(|| live.reset(seed)).map_err(error)
     }
 
     /// Applies a control (float32 bytes; clamped to the bounds) for one step: the stage

@@ -85,9 +85,11 @@ pub struct MppiConfig {
     pub smoothing: SmoothingConfig,
     /// MPPI iterations per control step (each refines the previous one's plan).
     pub iterations: usize,
-    /// Samples per parallel work item, at most (the items are split in equal halves
-    /// down to this size). Results do not depend on it or on the thread count; it only
-    /// trades scheduling overhead against load balance.
+    /// Samples per parallel work item, at most: with `threads: None` the items are
+    /// split in equal halves down to this size, for rayon's threads to steal; on the
+    /// planner's own pool each thread takes one run of consecutive items. Results do
+    /// not depend on it or on the thread count; it only trades scheduling overhead
+    /// against load balance.
     pub chunk_size: usize,
     /// What the `shift` warm start appends after shifting the plan (one control, m
     /// entries; pytorch_mppi's `u_init`). Empty (the default): the last control is

@@ -6,18 +6,24 @@
 //! and the halves joined, on one of:
 //!
 //! - the calling thread alone (`Some(1)`);
-//! - the rayon pool the planner is called on (`None`): `rayon::join`, so a planner
-//!   inside a rayon pool's work (episodes in parallel) shares that pool's threads;
+//! - the rayon pool the planner is called on (`None`): `rayon::join`, down to single
+//!   parts, for the pool's threads to steal, so a planner inside a rayon pool's work
+//!   (episodes in parallel) shares that pool's threads;
 //! - the planner's own pool (`Some(t)`, t ≥ 2): t − 1 helper threads of a `micropool`
 //!   pool, started once, and the calling thread, which works on the section too instead
-//!   of sleeping until the helpers are done. A helper that runs out of work spins a
-//!   while before it sleeps, so that steps in a control loop find it awake: handing a
-//!   section to a sleeping thread and back costs a wake-up of each side, which on a
-//!   virtual machine can take longer than a small step.
+//!   of sleeping until the helpers are done. The parts are split into t runs of
+//!   consecutive parts, one per thread, at the same shares in every section, so the
+//!   weighted sum mostly reads the samples from the cache of the core that drew them
+//!   (split down to single parts, the threads took parts by chance and the sum on two
+//!   threads took longer than on one). A helper that runs out of work spins about a
+//!   millisecond before it sleeps, so that steps in a control loop find it awake:
+//!   handing a section to a sleeping thread and back costs a wake-up of each side,
+//!   which on a virtual machine can take longer than a small step.
 
 use std::any::Any;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
-use std::sync::Mutex;
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
 
 use crate::ConfigError;
 
@@ -29,9 +35,34 @@ pub(crate) trait Parts: Send + Sized {
     fn split(self, mid: usize) -> (Self, Self);
 }
 
-/// How long (pause instructions) a helper of the planner's own pool spins for more work
-/// before it sleeps: about 1 ms at the 140 cycles of a pause on recent Intel cores.
-const IDLE_SPIN: usize = 15_000;
+/// How long a helper of the planner's own pool spins for more work before it sleeps.
+/// Waking a sleeping helper takes 0.05–0.25 ms on a virtual machine, longer than a small
+/// section, and a helper that wakes to find its work done by the caller sleeps again
+/// at once (the pool spins only after it found work), so it would miss every section
+/// until one outlasts its wake-up.
+const IDLE_SPIN: Duration = Duration::from_millis(1);
+
+/// [`IDLE_SPIN`] in pause instructions (the pool counts its spin in them), timed once
+/// per process: a pause takes 7 ns on one Xeon and 70 ns on another.
+fn idle_spin_pauses() -> usize {
+    static PAUSES: OnceLock<usize> = OnceLock::new();
+    *PAUSES.get_or_init(|| {
+        const PROBE: u32 = 1000;
+        // The fastest of three, so that an interrupt does not lengthen the estimate.
+        let fastest = (0..3)
+            .map(|_| {
+                let started = Instant::now();
+                for _ in 0..PROBE {
+                    std::hint::spin_loop();
+                }
+                started.elapsed()
+            })
+            .min()
+            .unwrap_or_default();
+        let per_pause = (fastest / PROBE).max(Duration::from_nanos(1));
+        (IDLE_SPIN.as_nanos() / per_pause.as_nanos()).clamp(1_000, 10_000_000) as usize
+    })
+}
 
 /// The threads of the planning step's parallel sections.
 pub(crate) enum Threads {
@@ -55,7 +86,7 @@ impl Threads {
         let build = || {
             micropool::ThreadPoolBuilder::default()
                 .num_threads(t - 1)
-                .idle_spin_cycles(IDLE_SPIN)
+                .idle_spin_cycles(idle_spin_pauses())
                 .spawn_handler(|i, run| {
                     std::thread::Builder::new()
                         .name(format!("tmppi-planner-{i}"))
@@ -81,7 +112,10 @@ impl Threads {
     pub(crate) fn run<P: Parts>(&self, parts: P, work: &(impl Fn(P) + Sync)) {
         match self {
             Self::Calling => work(parts),
-            Self::Rayon => split_join(Joiner::Rayon, parts, work),
+            Self::Rayon => {
+                let n = parts.count();
+                split_join(Joiner::Rayon, parts, work, n)
+            }
             Self::Own(pool) => {
                 let panicked: Mutex<Option<Box<dyn Any + Send>>> = Mutex::new(None);
                 let guarded = |part: P| {
@@ -90,7 +124,7 @@ impl Threads {
                         first.get_or_insert(payload);
                     }
                 };
-                split_join(Joiner::Own(pool), parts, &guarded);
+                split_join(Joiner::Own(pool), parts, &guarded, pool.num_threads() + 1);
                 if let Some(payload) = panicked.into_inner().unwrap_or_else(|e| e.into_inner()) {
                     resume_unwind(payload);
                 }
@@ -106,17 +140,76 @@ enum Joiner<'a> {
     Own(&'a micropool::ThreadPool),
 }
 
-/// Splits `parts` in halves down to single parts, the halves joined by `joiner`.
-fn split_join<P: Parts>(joiner: Joiner<'_>, parts: P, work: &(impl Fn(P) + Sync)) {
+/// Splits `parts` into `ways` runs of consecutive parts (shares of the count as equal
+/// as whole parts allow), in halves, the halves joined by `joiner`.
+fn split_join<P: Parts>(joiner: Joiner<'_>, parts: P, work: &(impl Fn(P) + Sync), ways: usize) {
     let n = parts.count();
-    if n <= 1 {
+    if n <= 1 || ways <= 1 {
         return work(parts);
     }
-    let (first, rest) = parts.split(n / 2);
-    let first = move || split_join(joiner, first, work);
-    let rest = move || split_join(joiner, rest, work);
+    let first_ways = ways / 2;
+    let mid = (n * first_ways / ways).max(1);
+    let (first, rest) = parts.split(mid);
+    let first = move || split_join(joiner, first, work, first_ways);
+    let rest = move || split_join(joiner, rest, work, ways - first_ways);
     match joiner {
         Joiner::Rayon => _ = rayon::join(first, rest),
         Joiner::Own(pool) => _ = pool.join(first, rest),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::ops::Range;
+
+    /// Parts `start..end`, one per index.
+    struct Span(Range<usize>);
+
+    impl Parts for Span {
+        fn count(&self) -> usize {
+            self.0.len()
+        }
+        fn split(self, mid: usize) -> (Self, Self) {
+            let at = self.0.start + mid;
+            (Self(self.0.start..at), Self(at..self.0.end))
+        }
+    }
+
+    /// The runs `split_join` hands to `work`, in order.
+    fn runs(n: usize, ways: usize) -> Vec<Range<usize>> {
+        let seen = Mutex::new(Vec::new());
+        split_join(
+            Joiner::Rayon,
+            Span(0..n),
+            &|s: Span| seen.lock().unwrap().push(s.0),
+            ways,
+        );
+        let mut runs = seen.into_inner().unwrap();
+        runs.sort_by_key(|r| r.start);
+        runs
+    }
+
+    #[test]
+    fn a_section_splits_into_one_run_per_thread_covering_every_part_once() {
+        for n in 1..40 {
+            for ways in 1..9 {
+                let runs = runs(n, ways);
+                assert_eq!(runs.len(), n.min(ways), "n {n} ways {ways}: {runs:?}");
+                assert_eq!(runs[0].start, 0);
+                assert_eq!(runs.last().unwrap().end, n);
+                assert!(runs.windows(2).all(|w| w[0].end == w[1].start), "{runs:?}");
+                let (short, long) = (
+                    runs.iter().map(|r| r.len()).min().unwrap(),
+                    runs.iter().map(|r| r.len()).max().unwrap(),
+                );
+                assert!(
+                    short >= 1 && long - short <= 1,
+                    "n {n} ways {ways}: {runs:?}"
+                );
+            }
+        }
+        // Rayon's split: down to single parts.
+        assert_eq!(runs(7, 7).len(), 7);
     }
 }

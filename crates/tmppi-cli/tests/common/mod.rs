@@ -13,9 +13,12 @@ pub fn tmppi(args: &[&str]) -> Output {
         .expect("the binary runs")
 }
 
-/// A new empty folder for one test (`what` names the test file, `name` the test).
+/// A new empty folder for one test (`what` names the test file, `name` the test), in
+/// Cargo's `target/tmp`: the previous run's is removed first, so a failed test's files
+/// stay for a look until the next run and nothing gathers in the system's temporary
+/// folder.
 pub fn scratch(what: &str, name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tmppi-{what}-test-{}-{name}", std::process::id()));
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("tmppi-{what}-{name}"));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir

@@ -5,9 +5,10 @@ mod model;
 
 use std::path::PathBuf;
 
-/// A fresh (absent) scratch folder of this test process, unique per `name`.
+/// A fresh (absent) scratch folder for the test `name`, in Cargo's `target/tmp` (the
+/// previous run's removed first, so nothing gathers in the system's temporary folder).
 pub fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tmppi-learn-{}-{name}", std::process::id()));
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("tmppi-learn-{name}"));
     let _ = std::fs::remove_dir_all(&dir);
     dir
 }

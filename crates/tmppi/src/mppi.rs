@@ -998,20 +998,14 @@ impl<D, C> Rollout<'_, D, C> {
                 0.0
             }
         });
-        let per_control = || {
-            let bounds = self.bounds.lower.iter().zip(&self.bounds.upper);
-            bounds.zip(self.sigma)
-        };
-        for (u_t, mean_t) in v.chunks_exact_mut(m).zip(self.mean.chunks_exact(m)) {
-            for ((u, &mean), ((&lo, &hi), &sigma)) in u_t.iter_mut().zip(mean_t).zip(per_control())
-            {
-                for l in 0..LANES {
-                    // (The mean is finite, so 0 · mean = 0.) `clamp` compiles to one
-                    // min and one max per lane.
-                    let centre = around_mean[l] * mean;
-                    u[l] = (centre + sigma * u[l]).clamp(lo, hi);
-                }
-            }
+        // The common control counts with the count known to the compiler, which then
+        // keeps each control's σ and bounds in registers across the horizon.
+        match m {
+            1 => self.centre_and_clamp::<1>(&around_mean, v),
+            2 => self.centre_and_clamp::<2>(&around_mean, v),
+            3 => self.centre_and_clamp::<3>(&around_mean, v),
+            4 => self.centre_and_clamp::<4>(&around_mean, v),
+            _ => self.centre_and_clamp_any(m, &around_mean, v),
         }
         if first * v.len() < self.pinned.len() {
             let rows = self.pinned.chunks_exact(v.len()).skip(first).take(LANES);
@@ -1022,6 +1016,44 @@ impl<D, C> Rollout<'_, D, C> {
             }
         }
         around_mean
+    }
+
+    /// V = clamp(centre + σ ε) for a block of normals ε (`v`, H × M lane vectors), the
+    /// centre the mean in the lanes sampled around it and 0 in the others.
+    #[inline(always)]
+    fn centre_and_clamp<const M: usize>(&self, around_mean: &Lanes, v: &mut [Lanes]) {
+        let (lower, upper) = (&self.bounds.lower[..M], &self.bounds.upper[..M]);
+        let sigma = &self.sigma[..M];
+        let (v, mean) = (v.as_chunks_mut::<M>().0, self.mean.as_chunks::<M>().0);
+        for (u_t, mean_t) in v.iter_mut().zip(mean) {
+            for i in 0..M {
+                centre_and_clamp(
+                    &mut u_t[i],
+                    around_mean,
+                    mean_t[i],
+                    sigma[i],
+                    lower[i],
+                    upper[i],
+                );
+            }
+        }
+    }
+
+    /// [`Self::centre_and_clamp`] for any control count `m`.
+    fn centre_and_clamp_any(&self, m: usize, around_mean: &Lanes, v: &mut [Lanes]) {
+        let (lower, upper) = (&self.bounds.lower, &self.bounds.upper);
+        for (u_t, mean_t) in v.chunks_exact_mut(m).zip(self.mean.chunks_exact(m)) {
+            for i in 0..m {
+                centre_and_clamp(
+                    &mut u_t[i],
+                    around_mean,
+                    mean_t[i],
+                    self.sigma[i],
+                    lower[i],
+                    upper[i],
+                );
+            }
+        }
     }
 
     /// Adds the control-cost term λ Σ_t U_tᵀ Σ⁻¹ ε_t (ε the effective, post-clamp noise
@@ -1044,6 +1076,25 @@ impl<D, C> Rollout<'_, D, C> {
         for l in 0..LANES {
             total[l] += lambda * term[l];
         }
+    }
+}
+
+/// One control's entry of a block: u = clamp(centre + σ u), the centre the mean where
+/// `around_mean` is 1 and 0 where it is 0.
+#[inline(always)]
+fn centre_and_clamp(
+    u: &mut Lanes,
+    around_mean: &Lanes,
+    mean: Real,
+    sigma: Real,
+    lo: Real,
+    hi: Real,
+) {
+    for l in 0..LANES {
+        // (The mean is finite, so 0 · mean = 0.) `clamp` compiles to one min and one
+        // max per lane.
+        let centre = around_mean[l] * mean;
+        u[l] = (centre + sigma * u[l]).clamp(lo, hi);
     }
 }
 

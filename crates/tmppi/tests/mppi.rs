@@ -888,3 +888,80 @@ fn check_lanes_finds_a_slip_in_hand_written_lanes() {
     // The correct model passes, every case on every vector unit.
     tmppi::check_lanes(&d, &position_cost(), &states, &controls, 0).unwrap();
 }
+
+/// x' = x + u dt in m dimensions, control i bounded to [−0.3 − 0.1 i, 0.2 + 0.1 i].
+struct Integrator {
+    m: usize,
+}
+
+impl Dynamics for Integrator {
+    fn state_dim(&self) -> usize {
+        self.m
+    }
+    fn control_dim(&self) -> usize {
+        self.m
+    }
+    fn control_bounds(&self) -> ControlBounds {
+        let bounds: Vec<_> = (0..self.m)
+            .map(|i| (-0.3 - 0.1 * i as Real, 0.2 + 0.1 * i as Real))
+            .collect();
+        ControlBounds::new(&bounds)
+    }
+    fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
+        for ((n, &x), &u) in next.iter_mut().zip(x).zip(u) {
+            *n = x + u * DT;
+        }
+    }
+}
+
+/// Σ x².
+struct SquaredNorm;
+
+impl Cost for SquaredNorm {
+    fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> {
+        Stage::new(x.iter().fold(R::splat(0.0), |s, &x| s + x * x))
+    }
+}
+
+#[test]
+fn every_sample_is_the_clamped_noise_around_its_centre_for_any_control_count() {
+    // Control counts 1–4 take the planner's unrolled paths, 5 and 6 the general one; 37
+    // samples end in a partial lane block.
+    for m in 1..=6 {
+        let sigma: Vec<Real> = (0..m).map(|i| 0.5 + 0.25 * i as Real).collect();
+        let config = MppiConfig {
+            samples: 37,
+            horizon: 5,
+            exploration: 0.3,
+            noise_sigma: sigma.clone(),
+            ..Default::default()
+        };
+        let mean_samples = config.mean_samples();
+        let (lower, upper) = (
+            Integrator { m }.control_bounds().lower,
+            Integrator { m }.control_bounds().upper,
+        );
+        let control: Vec<Real> = (0..m).map(|i| 0.05 * i as Real).collect();
+        let mut mppi = Mppi::new(config, Integrator { m }, SquaredNorm)
+            .unwrap()
+            .with_warm_start(Box::new(Constant(control.clone())));
+        mppi.reset(11);
+        mppi.command(&vec![0.1; m]).unwrap();
+        let (mut sample, mut normals) = (vec![0.0; 5 * m], vec![0.0; 5 * m]);
+        for k in 0..37 {
+            mppi.sample(k, &mut sample);
+            tmppi::noise::NormalStream::new(tmppi::noise::stream_key(11, 0, 0, k as u64))
+                .fill(&mut normals);
+            for (j, (&v, &e)) in sample.iter().zip(&normals).enumerate() {
+                let i = j % m;
+                let centre = if k < mean_samples { control[i] } else { 0.0 };
+                let expected = (centre + sigma[i] * e).clamp(lower[i], upper[i]);
+                assert_eq!(
+                    v.to_bits(),
+                    expected.to_bits(),
+                    "m {m}, sample {k}, entry {j}: {v} against {expected}"
+                );
+            }
+        }
+    }
+}

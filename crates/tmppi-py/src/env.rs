@@ -3,6 +3,7 @@
 //! [`PolicyHandle`] that only an env of its own type can drive).
 
 use std::any::Any;
+use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard};
 use std::time::Instant;
@@ -333,7 +334,8 @@ pub struct Env {
     live: Mutex<Box<dyn DynEnv>>,
 }
 
-/// Locks a mutex without waiting: it is held only while its object plans or steps, so
+/// Locks a mutex without waiting: it is held only while its object plans, steps or
+/// resets, so
 /// a held lock means a call from inside that work (a callback of the planner's own
 /// step) or from another thread at the same time, and waiting would deadlock (the
 /// holder may need the GIL this thread holds). A panic while it was held left it
@@ -393,7 +395,15 @@ impl Env {
     fn reset(&self, py: Python<'_>, seed: u64) -> PyResult<()> {
         let mut live = lock(&self.live, "env")?;
         let live: &mut dyn DynEnv = &mut **live;
-        py.detach(|| live.reset(seed)).map_err(error)
+        // A panic in the task's code must not poison the env: the episode is replaced
+        // only once it is built, so on a panic the env is the one before.
+        let reset = || catch_unwind(AssertUnwindSafe(|| live.reset(seed)));
+        match py.detach(reset) {
+            Ok(result) => result.map_err(error),
+            Err(_) => Err(error(format!(
+                "building the episode of seed {seed} failed (a panic)"
+            ))),
+        }
     }
 
     /// Applies a control (float32 bytes; clamped to the bounds) for one step: the stage

@@ -12,8 +12,10 @@
 //! - the planner's own pool (`Some(t)`, t ≥ 2): t − 1 helper threads of a `micropool`
 //!   pool, started once, and the calling thread, which works on the section too instead
 //!   of sleeping until the helpers are done. The parts are split into t runs of
-//!   consecutive parts, one per thread, at the same shares in every section, so the
-//!   weighted sum mostly reads the samples from the cache of the core that drew them
+//!   consecutive parts, one per thread, at the same shares in every section (to a
+//!   chunk of the rollouts and a block of the sum: at the default `chunk_size` of 64
+//!   to a lane block or two), so the weighted sum mostly reads the samples from the
+//!   cache of the core that drew them
 //!   (split down to single parts, the threads took parts by chance and the sum on two
 //!   threads took longer than on one). A helper that runs out of work spins about a
 //!   millisecond before it sleeps, so that steps in a control loop find it awake:
@@ -59,8 +61,8 @@ fn idle_spin_pauses() -> usize {
             })
             .min()
             .unwrap_or_default();
-        let per_pause = (fastest / PROBE).max(Duration::from_nanos(1));
-        (IDLE_SPIN.as_nanos() / per_pause.as_nanos()).clamp(1_000, 10_000_000) as usize
+        let probe_ns = fastest.as_nanos().max(1);
+        (IDLE_SPIN.as_nanos() * u128::from(PROBE) / probe_ns).clamp(1_000, 10_000_000) as usize
     })
 }
 
@@ -176,15 +178,10 @@ mod tests {
         }
     }
 
-    /// The runs `split_join` hands to `work`, in order.
-    fn runs(n: usize, ways: usize) -> Vec<Range<usize>> {
+    /// The runs `threads` hands to `work` for `n` parts, in order.
+    fn runs(threads: &Threads, n: usize) -> Vec<Range<usize>> {
         let seen = Mutex::new(Vec::new());
-        split_join(
-            Joiner::Rayon,
-            Span(0..n),
-            &|s: Span| seen.lock().unwrap().push(s.0),
-            ways,
-        );
+        threads.run(Span(0..n), &|s: Span| seen.lock().unwrap().push(s.0));
         let mut runs = seen.into_inner().unwrap();
         runs.sort_by_key(|r| r.start);
         runs
@@ -192,10 +189,11 @@ mod tests {
 
     #[test]
     fn a_section_splits_into_one_run_per_thread_covering_every_part_once() {
-        for n in 1..40 {
-            for ways in 1..9 {
-                let runs = runs(n, ways);
-                assert_eq!(runs.len(), n.min(ways), "n {n} ways {ways}: {runs:?}");
+        for t in 2..6 {
+            let own = Threads::new(Some(t)).unwrap();
+            for n in 1..40 {
+                let runs = runs(&own, n);
+                assert_eq!(runs.len(), n.min(t), "n {n} threads {t}: {runs:?}");
                 assert_eq!(runs[0].start, 0);
                 assert_eq!(runs.last().unwrap().end, n);
                 assert!(runs.windows(2).all(|w| w[0].end == w[1].start), "{runs:?}");
@@ -205,11 +203,15 @@ mod tests {
                 );
                 assert!(
                     short >= 1 && long - short <= 1,
-                    "n {n} ways {ways}: {runs:?}"
+                    "n {n} threads {t}: {runs:?}"
                 );
             }
         }
-        // Rayon's split: down to single parts.
-        assert_eq!(runs(7, 7).len(), 7);
+        // On rayon: down to single parts, for its threads to steal.
+        assert_eq!(
+            runs(&Threads::Rayon, 9),
+            (0..9).map(|i| i..i + 1).collect::<Vec<_>>()
+        );
+        assert_eq!(runs(&Threads::Calling, 9), vec![Range { start: 0, end: 9 }]);
     }
 }

@@ -16,7 +16,9 @@ pub fn tmppi(args: &[&str]) -> Output {
 /// A new empty folder for one test (`what` names the test file, `name` the test), in
 /// Cargo's `target/tmp`: the previous run's is removed first, so a failed test's files
 /// stay for a look until the next run and nothing gathers in the system's temporary
-/// folder.
+/// folder. The names are unique within one run of the tests: two runs at once in one
+/// checkout (a debug and a release one, or a runner with a process per test) would
+/// share them.
 pub fn scratch(what: &str, name: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("tmppi-{what}-{name}"));
     let _ = std::fs::remove_dir_all(&dir);

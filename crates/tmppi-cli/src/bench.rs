@@ -3,7 +3,6 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Result;
@@ -15,7 +14,6 @@ use tmppi_envs::obstacles::ReachableDiscs;
 use tmppi_envs::racing::{self, Circuit, RacingConfig, RacingCost, RacingEnv};
 use tmppi_envs::registry::TaskKind;
 use tmppi_envs::task::{TaskOptions, TaskVisitor};
-use tmppi_envs::track::Track;
 use tmppi_learn::HISTORY;
 use tmppi_learn::dataset::EVALUATION_SEED_BASE;
 use tmppi_learn::infer::benchmark;
@@ -578,8 +576,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             export_step(NavEnv::new(NavConfig::default(), seed)?, describe_nav, dir)?;
         }
         if tasks.contains(&TaskKind::Racing) {
-            let circuit = Arc::new(Circuit::new(Track::builtin()));
-            let env = RacingEnv::new(RacingConfig::default(), circuit, seed)?;
+            let env = RacingEnv::new(RacingConfig::default(), Circuit::builtin(), seed)?;
             export_step(env, describe_racing, dir)?;
         }
     }

@@ -16,7 +16,7 @@
 //! [`RacingConfig::heading_indicator`] offers a heading-error indicator instead
 //! (|wrap(θ − θr)| > 45° costs 5000), off by default.
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use serde::{Deserialize, Serialize};
 use tmppi::fastmath::sin_cos;
@@ -112,6 +112,15 @@ impl Circuit {
         let half_size = MAP_HALF_SIZE + crate::field::CELL;
         let lane = ClearanceField::of_capsules(half_size, LANE_HALF_WIDTH, segments);
         Self { track, lane }
+    }
+
+    /// The built-in track's circuit, built once per process and shared (its lane field
+    /// takes 0.2 s to build and 4 MB to hold).
+    pub fn builtin() -> Arc<Self> {
+        static BUILTIN: OnceLock<Arc<Circuit>> = OnceLock::new();
+        BUILTIN
+            .get_or_init(|| Arc::new(Self::new(Track::builtin())))
+            .clone()
     }
 
     /// The lane's clearance field, the planner's lane test.
@@ -310,16 +319,16 @@ impl Task for RacingTask {
     const NAME: &'static str = "racing";
 
     fn from_options(options: &TaskOptions) -> Result<Self, EnvError> {
-        let (track, source) = match &options.track {
+        let (circuit, source) = match &options.track {
             Some((path, scale)) => (
-                Track::from_csv_path(path, *scale)?,
+                Arc::new(Circuit::new(Track::from_csv_path(path, *scale)?)),
                 path.display().to_string(),
             ),
-            None => (Track::builtin(), "built-in".to_string()),
+            None => (Circuit::builtin(), "built-in".to_string()),
         };
         Ok(Self {
             options: options.clone(),
-            circuit: Arc::new(Circuit::new(track)),
+            circuit,
             source,
         })
     }
@@ -604,7 +613,7 @@ mod tests {
     use tmppi::noise::Stream;
 
     fn circuit() -> Arc<Circuit> {
-        Arc::new(Circuit::new(Track::builtin()))
+        Circuit::builtin()
     }
 
     #[test]

@@ -3,13 +3,10 @@
 //!
 //! A counting global allocator is process-wide, so this test has a binary of its own.
 
-use std::sync::Arc;
-
 use tmppi::{Controller, Mppi, MppiConfig};
 use tmppi_envs::episode::{Env, Policy, Progress};
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
-use tmppi_envs::track::Track;
 
 #[path = "../../tmppi/tests/support/counting.rs"]
 mod counting;
@@ -69,7 +66,7 @@ fn planning_allocates_nothing() {
         NavEnv::new(config, 3).unwrap()
     };
     assert_eq!(allocations_while_planning(nav, 300), 0, "navigation");
-    let circuit = Arc::new(Circuit::new(Track::builtin()));
+    let circuit = Circuit::builtin();
     let racing = || {
         let config = RacingConfig {
             moving_obstacles: 5,

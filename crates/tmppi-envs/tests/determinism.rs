@@ -2,13 +2,10 @@
 //! every vector unit (AVX-512, AVX2, baseline: those this CPU has) give bit-identical
 //! plans, costs and weights.
 
-use std::sync::Arc;
-
 use tmppi::{Controller, Mppi, MppiConfig, VectorUnit};
 use tmppi_envs::episode::{Env, Policy};
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
-use tmppi_envs::track::Track;
 
 /// The bits of every plan, cost and weight over `steps` closed-loop steps.
 fn trace<E>(env: E, samples: usize, chunk_size: usize, threads: usize) -> Vec<u32>
@@ -77,7 +74,7 @@ fn navigation_plans_do_not_depend_on_threads_or_chunks() {
 
 #[test]
 fn racing_plans_do_not_depend_on_threads_or_chunks() {
-    let circuit = Arc::new(Circuit::new(Track::builtin()));
+    let circuit = Circuit::builtin();
     let env = || RacingEnv::new(RacingConfig::default(), circuit.clone(), 2).unwrap();
     let reference = trace(env(), 517, 256, 1);
     assert_eq!(trace(env(), 517, 256, 2), reference);
@@ -96,7 +93,7 @@ fn plans_do_not_depend_on_the_vector_unit() {
         };
         NavEnv::new(config, 5).unwrap()
     };
-    let circuit = Arc::new(Circuit::new(Track::builtin()));
+    let circuit = Circuit::builtin();
     let racing = || RacingEnv::new(RacingConfig::default(), circuit.clone(), 2).unwrap();
     let (nav_reference, racing_reference) = (
         trace_on(nav(), 203, 64, 1, VectorUnit::Baseline),

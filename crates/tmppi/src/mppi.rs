@@ -1001,11 +1001,11 @@ impl<D, C> Rollout<'_, D, C> {
         // The common control counts with the count known to the compiler, which then
         // keeps each control's σ and bounds in registers across the horizon.
         match m {
-            1 => self.centre_and_clamp::<1>(&around_mean, v),
-            2 => self.centre_and_clamp::<2>(&around_mean, v),
-            3 => self.centre_and_clamp::<3>(&around_mean, v),
-            4 => self.centre_and_clamp::<4>(&around_mean, v),
-            _ => self.centre_and_clamp_any(m, &around_mean, v),
+            1 => self.centre_and_clamp(1, &around_mean, v),
+            2 => self.centre_and_clamp(2, &around_mean, v),
+            3 => self.centre_and_clamp(3, &around_mean, v),
+            4 => self.centre_and_clamp(4, &around_mean, v),
+            _ => self.centre_and_clamp(m, &around_mean, v),
         }
         if first * v.len() < self.pinned.len() {
             let rows = self.pinned.chunks_exact(v.len()).skip(first).take(LANES);
@@ -1018,37 +1018,23 @@ impl<D, C> Rollout<'_, D, C> {
         around_mean
     }
 
-    /// V = clamp(centre + σ ε) for a block of normals ε (`v`, H × M lane vectors), the
-    /// centre the mean in the lanes sampled around it and 0 in the others.
+    /// V = clamp(centre + σ ε) for a block of normals ε (`v`, H × m lane vectors), the
+    /// centre the mean in the lanes sampled around it and 0 in the others. Inlined, so
+    /// that a constant `m` compiles to code for that count.
     #[inline(always)]
-    fn centre_and_clamp<const M: usize>(&self, around_mean: &Lanes, v: &mut [Lanes]) {
-        let (lower, upper) = (&self.bounds.lower[..M], &self.bounds.upper[..M]);
-        let sigma = &self.sigma[..M];
-        let (v, mean) = (v.as_chunks_mut::<M>().0, self.mean.as_chunks::<M>().0);
-        for (u_t, mean_t) in v.iter_mut().zip(mean) {
-            for i in 0..M {
-                centre_and_clamp(
+    fn centre_and_clamp(&self, m: usize, around_mean: &Lanes, v: &mut [Lanes]) {
+        let (lower, upper, sigma) = (
+            &self.bounds.lower[..m],
+            &self.bounds.upper[..m],
+            &self.sigma[..m],
+        );
+        for (u_t, mean_t) in v.chunks_exact_mut(m).zip(self.mean.chunks_exact(m)) {
+            for i in 0..m {
+                centre_and_clamp_entry(
                     &mut u_t[i],
                     around_mean,
                     mean_t[i],
                     sigma[i],
-                    lower[i],
-                    upper[i],
-                );
-            }
-        }
-    }
-
-    /// [`Self::centre_and_clamp`] for any control count `m`.
-    fn centre_and_clamp_any(&self, m: usize, around_mean: &Lanes, v: &mut [Lanes]) {
-        let (lower, upper) = (&self.bounds.lower, &self.bounds.upper);
-        for (u_t, mean_t) in v.chunks_exact_mut(m).zip(self.mean.chunks_exact(m)) {
-            for i in 0..m {
-                centre_and_clamp(
-                    &mut u_t[i],
-                    around_mean,
-                    mean_t[i],
-                    self.sigma[i],
                     lower[i],
                     upper[i],
                 );
@@ -1082,7 +1068,7 @@ impl<D, C> Rollout<'_, D, C> {
 /// One control's entry of a block: u = clamp(centre + σ u), the centre the mean where
 /// `around_mean` is 1 and 0 where it is 0.
 #[inline(always)]
-fn centre_and_clamp(
+fn centre_and_clamp_entry(
     u: &mut Lanes,
     around_mean: &Lanes,
     mean: Real,

@@ -15,9 +15,8 @@
 //!   consecutive parts, one per thread, at the same shares in every section (to a
 //!   chunk of the rollouts and a block of the sum: at the default `chunk_size` of 64
 //!   to a lane block or two), so the weighted sum mostly reads the samples from the
-//!   cache of the core that drew them
-//!   (split down to single parts, the threads took parts by chance and the sum on two
-//!   threads took longer than on one). A helper that runs out of work spins about a
+//!   cache of the core that drew them (split down to single parts, the threads took
+//!   parts by chance and the sum on two threads took longer than on one). A helper that runs out of work spins about a
 //!   millisecond before it sleeps, so that steps in a control loop find it awake:
 //!   handing a section to a sleeping thread and back costs a wake-up of each side,
 //!   which on a virtual machine can take longer than a small step.

@@ -925,7 +925,7 @@ impl Cost for SquaredNorm {
 
 #[test]
 fn every_sample_is_the_clamped_noise_around_its_centre_for_any_control_count() {
-    // Control counts 1–4 take the planner's unrolled paths, 5 and 6 the general one; 37
+    // Control counts 1–4 take the planner's paths compiled per count, 5 and 6 the general one; 37
     // samples end in a partial lane block.
     for m in 1..=6 {
         let sigma: Vec<Real> = (0..m).map(|i| 0.5 + 0.25 * i as Real).collect();

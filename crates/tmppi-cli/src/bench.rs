@@ -160,9 +160,10 @@ struct Row {
 }
 
 /// The split of a planning step, ns per sample-step, each part's median over the timed
-/// steps: drawing the samples (timed alone, [`Mppi::time_noise`]), rolling them out and
-/// scoring them (the fused pass less the drawing), the weights, the weighted sum, and
-/// the rest (proposal, candidates, bookkeeping: the median step less the parts).
+/// steps: drawing the samples (timed alone, [`Mppi::time_noise`]), rolling them out,
+/// scoring them and weighing each block (the fused pass less the drawing), the blocks'
+/// weights combined, their weighted sums combined (with the smoothing and the clamp),
+/// and the rest (proposal, candidates, bookkeeping: the median step less the parts).
 #[derive(serde::Serialize, Clone, Copy)]
 struct Split {
     noise: f64,
@@ -671,8 +672,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     }
     out.push_str(
         "\nWhere a one-thread step goes, ns per sample-step (medians; the noise timed alone, \
-         the rollout and cost = the fused pass less it, the rest = proposal, candidates, \
-         bookkeeping):\n\n| problem | K | noise | rollout + cost | weights | sum | rest |\n|---|---|---|---|---|---|---|\n",
+         the rollout and cost = the fused pass less it, each block weighed and summed in \
+         it too; weights and sum = the blocks' shares combined; the rest = proposal, \
+         candidates, bookkeeping):\n\n| problem | K | noise | rollout + cost | weights | sum | rest |\n|---|---|---|---|---|---|---|\n",
     );
     for r in rows.iter().filter(|r| r.threads == 1) {
         let s = &r.split;

@@ -7,28 +7,20 @@ use crate::num::{Mask, Num, each};
 use crate::simd::{Dispatch, Kernel};
 use crate::smoothing::SavitzkyGolay;
 use crate::threads::{Parts, Threads};
-use crate::weights::Softmax;
+use crate::weights::{BlockShare, combine, pairwise_sum, weigh_block};
 use crate::{
     ConfigError, ControlBounds, Cost, Dynamics, Flags, LANES, Lanes, MppiConfig, Real, WarmStart,
 };
 
-/// Samples per block of the weighted-mean reduction (fixed, so results never depend on
-/// the configured chunk size; a multiple of [`LANES`]).
-const REDUCTION_BLOCK: usize = 64;
+/// Lanes of a block's weighted sum Σ e_k V_k per entry: lane l holds samples l and
+/// l + 8 of the block, (e V)_l + (e V)_{l+8} (one vertical addition of vector halves).
+/// The sum over the blocks keeps the lanes apart until the end: a sum across the lanes
+/// of a vector takes a shuffle per step, and per block and entry it cost more than the
+/// rest of the weighted sum.
+const FOLDED: usize = LANES / 2;
 
-/// Width of the weighted-mean reduction's partial sums: sample k adds into lane k mod 8
-/// of its block's sums, whatever [`LANES`] is (so the plans are the same bits as when
-/// the rollouts ran 8 lanes wide).
-const SUM_LANES: usize = 8;
-
-const _: () = assert!(LANES.is_multiple_of(SUM_LANES) && REDUCTION_BLOCK.is_multiple_of(LANES));
-
-/// Per-lane partial sums of the weighted mean.
-type Sums = [Real; SUM_LANES];
-
-/// Sample entries (K × H × m) from which the weighted mean is summed in parallel: below,
-/// the sum takes a few microseconds, less than handing it to the workers and back.
-const PARALLEL_REDUCTION: usize = 1 << 12;
+/// One entry of a block's weighted sum, in [`FOLDED`] lanes.
+type Folded = [Real; FOLDED];
 
 /// A controller in closed loop: reset with a seed, then a command per state, with the
 /// last step's solution. [`Mppi`] implements it, whatever its warm start (so
@@ -141,11 +133,12 @@ pub struct Solution {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct PhaseTimes {
     /// Drawing the samples, rolling them out and scoring them (fused, block by block;
-    /// [`Mppi::time_noise`] times the drawing alone).
+    /// [`Mppi::time_noise`] times the drawing alone), then weighing each block and
+    /// summing its samples against its own minimum cost ([`crate::weights`]).
     pub roll_out: Duration,
-    /// The weights exp(−(S − min S) / λ), normalised.
+    /// The blocks' weights combined and the weights exp(−(S − min S) / λ) normalised.
     pub weights: Duration,
-    /// The weighted sum of the samples, the smoothing and the clamp.
+    /// The blocks' weighted sums combined into the plan, the smoothing and the clamp.
     pub sum: Duration,
 }
 
@@ -251,17 +244,22 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     /// (b, t·m + i, l) being control i at step t of sample b·LANES + l.
     samples: Vec<Lanes>,
     /// Sample costs, collision flags and weights, padded to whole blocks (the padding
-    /// lanes are rolled out but never weighted).
+    /// lanes are rolled out but never weighted). Between the rollouts and the average,
+    /// `weights` holds each block's e_k ([`crate::weights`]).
     costs: Vec<Real>,
     collided: Vec<bool>,
     weights: Vec<Real>,
+    /// Each block's share of the weighting, and its weighted sum Σ e_k V_k (H × m
+    /// entries, folded).
+    shares: Vec<BlockShare>,
+    block_sums: Vec<Folded>,
+    /// The plan's sum over the blocks, per folded lane (H × m).
+    plan_sums: Vec<Folded>,
     /// Per block of samples: two lane states (n lane vectors each) for the rollout, and
     /// with `record_rollouts` the H states it reached (H × n lane vectors).
     rollout_states: Vec<Lanes>,
     /// Lane vectors of `rollout_states` per block.
     scratch_per_block: usize,
-    /// Per-lane weighted sums of each block of `REDUCTION_BLOCK` samples, H × m each.
-    partial_sums: Vec<Sums>,
     /// The last applied controls (oldest first) for smoothing, and how many are valid.
     applied: Vec<Real>,
     applied_count: usize,
@@ -316,7 +314,6 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
         let lane_blocks = k.div_ceil(LANES);
         let scratch_per_block = scratch_per_block(&config, n);
         let padded = lane_blocks * LANES;
-        let blocks = k.div_ceil(REDUCTION_BLOCK);
         let half_window = config.smoothing.window / 2;
         let smoother = config
             .smoothing
@@ -339,9 +336,11 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             costs: vec![0.0; padded],
             collided: vec![false; padded],
             weights: vec![0.0; padded],
+            shares: vec![BlockShare::default(); lane_blocks],
+            block_sums: vec![[0.0; FOLDED]; lane_blocks * hm],
+            plan_sums: vec![[0.0; FOLDED]; hm],
             rollout_states: vec![Lanes::ZERO; lane_blocks * scratch_per_block],
             scratch_per_block,
-            partial_sums: vec![[0.0; SUM_LANES]; blocks * hm],
             applied: vec![0.0; half_window * m],
             applied_count: 0,
             smoothing_input: vec![0.0; (half_window + h) * m],
@@ -365,14 +364,16 @@ pub fn planning_memory(config: &MppiConfig, m: usize, n: usize) -> Option<u64> {
     let lanes = k.div_ceil(LANES).checked_mul(LANES)? as u64;
     let real = std::mem::size_of::<Real>() as u64;
     // Samples (K × H × m), costs, flags and weights (K each), rollout states (2 n per
-    // sample, and H × n more with recorded rollouts) and the partial sums (H × m per
-    // block of samples, SUM_LANES each).
+    // sample, and H × n more with recorded rollouts), and per block of samples its share
+    // of the weighting and its weighted sum (H × m).
     let states = scratch_per_block(config, n) as u64;
-    let per_sample = (h as u64).checked_mul(m as u64)?.checked_add(3 + states)?;
-    let sums = (k.div_ceil(REDUCTION_BLOCK) as u64).checked_mul((h * m * SUM_LANES) as u64)?;
+    let hm = (h as u64).checked_mul(m as u64)?;
+    let per_sample = hm.checked_add(3 + states)?;
+    let share = (std::mem::size_of::<BlockShare>() as u64).div_ceil(real);
+    let per_block = hm.checked_add(share)?;
     lanes
         .checked_mul(per_sample)?
-        .checked_add(sums)?
+        .checked_add((lanes / LANES as u64).checked_mul(per_block)?)?
         .checked_mul(real)
 }
 
@@ -455,7 +456,9 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             weights: self.weights,
             rollout_states: self.rollout_states,
             scratch_per_block: self.scratch_per_block,
-            partial_sums: self.partial_sums,
+            shares: self.shares,
+            block_sums: self.block_sums,
+            plan_sums: self.plan_sums,
             applied: self.applied,
             applied_count: self.applied_count,
             smoothing_input: self.smoothing_input,
@@ -693,7 +696,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             ..self.rollout(0)
         };
         let (mut costs, mut collided) = ([0.0; LANES], [false; LANES]);
-        self.simd.run(Blocks {
+        self.simd.run(&mut Blocks {
             rollout: &rollout,
             first: 0,
             per_block: self.scratch_per_block,
@@ -844,6 +847,21 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
                 }
             }
         }
+        if result.is_ok() {
+            self.simd.run(Weigh {
+                first: 0,
+                samples: &samples,
+                costs: &costs,
+                shares: Shares {
+                    sample_count: k,
+                    inv_temperature: 1.0 / self.config.temperature,
+                    hm,
+                    exps: &mut self.weights,
+                    blocks: &mut self.shares,
+                    sums: &mut self.block_sums,
+                },
+            });
+        }
         (self.samples, self.costs) = (samples, costs);
         self.collided.fill(false);
         result
@@ -860,6 +878,11 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             std::mem::take(&mut self.collided),
             std::mem::take(&mut self.rollout_states),
         );
+        let (mut exps, mut block_shares, mut sums) = (
+            std::mem::take(&mut self.weights),
+            std::mem::take(&mut self.shares),
+            std::mem::take(&mut self.block_sums),
+        );
         let rollout = self.rollout(iteration);
         let simd = self.simd;
         let blocks = Blocks {
@@ -871,18 +894,28 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             collided: &mut collided,
             states: &mut states,
         };
+        let shares = Shares {
+            sample_count: self.config.samples,
+            inv_temperature: 1.0 / self.config.temperature,
+            hm: self.mean.len(),
+            exps: &mut exps,
+            blocks: &mut block_shares,
+            sums: &mut sums,
+        };
         // Work items of at most `blocks_per_chunk` blocks, each drawn, rolled out and
-        // scored in order in code compiled for the vector unit.
+        // scored in order, then weighed, in code compiled for the vector unit.
         let chunks = Chunks {
             blocks,
+            shares,
             per_chunk: blocks_per_chunk,
         };
         let helped = self
             .threads
-            .run(chunks, &|c: Chunks<'_, '_, D, C>| simd.run(c.blocks));
+            .run(chunks, &|c: Chunks<'_, '_, D, C>| c.run(simd));
         self.count_section(helped);
         (self.samples, self.costs, self.collided, self.rollout_states) =
             (samples, costs, collided, states);
+        (self.weights, self.shares, self.block_sums) = (exps, block_shares, sums);
     }
 
     /// Counts a parallel section in the solution, if the own pool shared it out
@@ -894,20 +927,18 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         }
     }
 
-    /// Weights the rolled-out samples and averages them; returns whether any sample had
-    /// a finite cost (then `solution.plan` holds the new weighted mean).
+    /// Weights the rolled-out samples and averages them, from the blocks' shares of the
+    /// weighting and their weighted sums ([`crate::weights`]); returns whether any sample
+    /// had a finite cost (then `solution.plan` holds the new weighted mean).
     fn average(&mut self) -> bool {
-        let hm = self.mean.len();
-        let simd = self.simd;
-        let m = self.control_dim;
-
+        let (hm, m, simd) = (self.mean.len(), self.control_dim, self.simd);
         let k = self.config.samples;
         let weighing = Instant::now();
-        let stats = simd.run(Softmax {
-            costs: &self.costs[..k],
-            temperature: self.config.temperature,
-            weights: &mut self.weights[..k],
-        });
+        let stats = combine(&mut self.shares, 1.0 / self.config.temperature);
+        let exps = self.weights.as_chunks_mut::<LANES>().0;
+        for (block, share) in exps.iter_mut().zip(&self.shares) {
+            share.normalise(block);
+        }
         self.solution.phases.weights += weighing.elapsed();
         let collisions = self.collided[..k].iter().filter(|&&c| c).count();
         let s = &mut self.solution;
@@ -920,33 +951,13 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             return false;
         }
         let summing = Instant::now();
-
-        // U* = Σ_k w_k V_k: SUM_LANES partial sums per entry over fixed blocks of samples
-        // (in parallel for large sums), then the blocks and sums in order. The blocks do
-        // not follow `chunk_size`, so neither the thread count nor the chunking changes a
-        // bit of the plan. Runs of samples whose weights are all zero are skipped.
-        let sums = WeightedSums {
-            partial: &mut self.partial_sums,
-            samples: &self.samples,
-            weights: &self.weights,
-            hm,
-        };
-        if self.samples.len() * LANES < PARALLEL_REDUCTION {
-            // All of it here: a small sum costs less than handing it out and back.
-            simd.run(sums);
-        } else {
-            let helped = self.threads.run(sums, &|s: WeightedSums| simd.run(s));
-            self.count_section(helped);
-        }
+        simd.run(PlanSum {
+            shares: &self.shares,
+            block_sums: &self.block_sums,
+            sums: &mut self.plan_sums,
+            plan: &mut self.solution.plan,
+        });
         let plan = &mut self.solution.plan;
-        plan.fill(0.0);
-        for partial in self.partial_sums.chunks_exact(hm) {
-            for (p, x) in plan.iter_mut().zip(partial) {
-                for &lane in x.iter() {
-                    *p += lane;
-                }
-            }
-        }
         if let Some(sg) = &self.smoother {
             let a = self.applied_count * m;
             let input = &mut self.smoothing_input[..a + hm];
@@ -1160,7 +1171,7 @@ struct Blocks<'a, 'r, D, C> {
     states: &'a mut [Lanes],
 }
 
-impl<D: Dynamics, C: Cost> Kernel for Blocks<'_, '_, D, C> {
+impl<D: Dynamics, C: Cost> Kernel for &mut Blocks<'_, '_, D, C> {
     type Output = ();
     #[inline(always)]
     fn run(self) {
@@ -1206,10 +1217,115 @@ impl<'a, D, C> Blocks<'a, '_, D, C> {
     }
 }
 
-/// [`Blocks`] as parallel work items of at most `per_chunk` blocks.
+/// Lane blocks of samples weighed ([`Shares::weigh`]): `samples` holds their controls (H ×
+/// m lane vectors each), `costs` their costs; the first is block `first`.
+struct Weigh<'a> {
+    first: usize,
+    samples: &'a [Lanes],
+    costs: &'a [Real],
+    shares: Shares<'a>,
+}
+
+impl Kernel for Weigh<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(mut self) {
+        for (b, (v, cost)) in self
+            .samples
+            .chunks_exact(self.shares.hm)
+            .zip(self.costs.as_chunks().0)
+            .enumerate()
+        {
+            self.shares.weigh(b, (self.first + b) * LANES, cost, v);
+        }
+    }
+}
+
+/// Where a run of lane blocks goes as each is weighed ([`crate::weights`]): its e_k, its
+/// share of the weighting and its weighted sum Σ e_k V_k.
+struct Shares<'a> {
+    /// K: the lanes of later samples (the last block's padding) get no weight.
+    sample_count: usize,
+    /// 1/λ.
+    inv_temperature: Real,
+    /// H × m.
+    hm: usize,
+    /// `LANES` per block.
+    exps: &'a mut [Real],
+    /// One per block.
+    blocks: &'a mut [BlockShare],
+    /// H × m per block.
+    sums: &'a mut [Folded],
+}
+
+impl Shares<'_> {
+    /// Weighs block `b` of the run, whose first sample is `first`, from its costs and
+    /// its samples `v` (H × m lane vectors).
+    #[inline(always)]
+    fn weigh(&mut self, b: usize, first: usize, costs: &[Real; LANES], v: &[Lanes]) {
+        let valid = self.sample_count.saturating_sub(first).min(LANES);
+        let (share, exps) = weigh_block(costs, valid, self.inv_temperature);
+        self.exps.as_chunks_mut::<LANES>().0[b] = exps;
+        let sums = &mut self.sums[b * self.hm..(b + 1) * self.hm];
+        if share.finite() == 0 {
+            sums.fill([0.0; FOLDED]);
+        } else {
+            for (sum, u) in sums.iter_mut().zip(v) {
+                // Each entry's lanes as vectors: `u` hidden from the optimiser (which
+                // would otherwise vectorise across the entries, a load per lane), and the
+                // result built in a local (a store into `sums` might alias `u`, as far as
+                // the compiler knows).
+                let u = std::hint::black_box(u);
+                let mut folded = [0.0; FOLDED];
+                for l in 0..FOLDED {
+                    folded[l] = exps[l] * u[l] + exps[l + FOLDED] * u[l + FOLDED];
+                }
+                *sum = folded;
+            }
+        }
+        self.blocks[b] = share;
+    }
+
+    /// The first `count` blocks, and the rest.
+    fn split_at(self, count: usize) -> (Self, Self) {
+        let (exps, later_exps) = self.exps.split_at_mut(count * LANES);
+        let (blocks, later_blocks) = self.blocks.split_at_mut(count);
+        let (sums, later_sums) = self.sums.split_at_mut(count * self.hm);
+        let first = Self {
+            exps,
+            blocks,
+            sums,
+            ..self
+        };
+        let rest = Self {
+            exps: later_exps,
+            blocks: later_blocks,
+            sums: later_sums,
+            ..self
+        };
+        (first, rest)
+    }
+}
+
+/// [`Blocks`] and their [`Shares`] as parallel work items of at most `per_chunk` blocks.
 struct Chunks<'a, 'r, D, C> {
     blocks: Blocks<'a, 'r, D, C>,
+    shares: Shares<'a>,
     per_chunk: usize,
+}
+
+impl<D: Dynamics, C: Cost> Chunks<'_, '_, D, C> {
+    /// Draws, rolls out and scores the blocks, then weighs them (while their samples are
+    /// in this core's cache), each in code compiled for `simd`'s vector unit.
+    fn run(mut self, simd: Dispatch) {
+        simd.run(&mut self.blocks);
+        simd.run(Weigh {
+            first: self.blocks.first,
+            samples: self.blocks.samples,
+            costs: self.blocks.costs,
+            shares: self.shares,
+        });
+    }
 }
 
 impl<D: Dynamics, C: Cost> Parts for Chunks<'_, '_, D, C> {
@@ -1222,18 +1338,92 @@ impl<D: Dynamics, C: Cost> Parts for Chunks<'_, '_, D, C> {
     fn split(self, mid: usize) -> (Self, Self) {
         let (per_chunk, count) = (self.per_chunk, self.count());
         let blocks = self.blocks.costs.len() / LANES;
-        let (first, rest) = self.blocks.split_at(blocks * mid / count);
+        let at = blocks * mid / count;
+        let (first, rest) = self.blocks.split_at(at);
+        let (first_shares, rest_shares) = self.shares.split_at(at);
         (
             Self {
                 blocks: first,
+                shares: first_shares,
                 per_chunk,
             },
             Self {
                 blocks: rest,
+                shares: rest_shares,
                 per_chunk,
             },
         )
     }
+}
+
+/// U* = Σ_b c_b Σ_{k∈b} e_k V_k: per entry and folded lane over the blocks in order
+/// (into `sums`), then the lanes of each entry ([`pairwise_sum`]). A block of weight 0
+/// adds zeros.
+struct PlanSum<'a> {
+    shares: &'a [BlockShare],
+    block_sums: &'a [Folded],
+    /// H × m.
+    sums: &'a mut [Folded],
+    plan: &'a mut [Real],
+}
+
+/// Blocks of [`PlanSum`] taken at a time: their sums (H × m × 32 bytes each) stay in the
+/// core's cache while every entry's run over them reads them.
+const TILE: usize = 64;
+
+/// Entries of [`PlanSum`] summed at a time: that many independent chains of additions
+/// over the blocks instead of one.
+const ENTRIES: usize = 4;
+
+impl Kernel for PlanSum<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let hm = self.plan.len();
+        self.sums.fill([0.0; FOLDED]);
+        for (shares, block_sums) in self
+            .shares
+            .chunks(TILE)
+            .zip(self.block_sums.chunks(TILE * hm))
+        {
+            let (groups, rest) = self.sums.as_chunks_mut::<ENTRIES>();
+            let first = groups.len() * ENTRIES;
+            for (g, sums) in groups.iter_mut().enumerate() {
+                add_blocks(sums, shares, block_sums, hm, g * ENTRIES);
+            }
+            for (j, sum) in rest.iter_mut().enumerate() {
+                add_blocks(std::array::from_mut(sum), shares, block_sums, hm, first + j);
+            }
+        }
+        for (p, &sum) in self.plan.iter_mut().zip(self.sums.iter()) {
+            *p = pairwise_sum(sum);
+        }
+    }
+}
+
+/// Adds c_b times entries `first ..= first + N − 1` of each block's sums to `sums`, over
+/// the blocks in order: N entries' lanes as one flat run, so that the compiler's vectors
+/// hold consecutive lanes, not one lane of each entry.
+#[inline(always)]
+fn add_blocks<const N: usize>(
+    sums: &mut [Folded; N],
+    shares: &[BlockShare],
+    block_sums: &[Folded],
+    hm: usize,
+    first: usize,
+) {
+    let mut sum = *sums;
+    for (share, block) in shares.iter().zip(block_sums.chunks_exact(hm)) {
+        let c = share.scale();
+        let x: &[Folded; N] = block[first..first + N].try_into().expect("N entries");
+        let (sum, x) = (sum.as_flattened_mut(), x.as_flattened());
+        for i in 0..N * FOLDED {
+            sum[i] += c * x[i];
+        }
+    }
+    // (Hidden: otherwise the compiler keeps the sums transposed for the lane sums that
+    // follow, and pays a shuffle per lane in every block instead.)
+    *sums = std::hint::black_box(sum);
 }
 
 /// Every block of samples drawn ([`Rollout::draw`]) and nothing else, for
@@ -1251,109 +1441,6 @@ impl<D, C> Kernel for Draws<'_, '_, D, C> {
         for (b, v) in self.samples.chunks_exact_mut(hm).enumerate() {
             std::hint::black_box(self.rollout.draw(b * LANES, v));
         }
-    }
-}
-
-/// The weighted sums Σ w_k V_k of consecutive blocks of [`REDUCTION_BLOCK`] samples
-/// (a work item), block by block into `partial`: H × m entries of [`SUM_LANES`] sums each
-/// per block, sample k into sum k mod 8.
-struct WeightedSums<'a> {
-    partial: &'a mut [Sums],
-    samples: &'a [Lanes],
-    weights: &'a [Real],
-    /// H × m.
-    hm: usize,
-}
-
-impl Kernel for WeightedSums<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn run(self) {
-        let hm = self.hm;
-        let blocks = self.partial.chunks_exact_mut(hm);
-        let samples = self.samples.chunks(REDUCTION_BLOCK / LANES * hm);
-        for ((partial, samples), weights) in blocks
-            .zip(samples)
-            .zip(self.weights.chunks(REDUCTION_BLOCK))
-        {
-            block_sums(partial, samples, weights);
-        }
-    }
-}
-
-impl Parts for WeightedSums<'_> {
-    fn count(&self) -> usize {
-        self.partial.len() / self.hm
-    }
-
-    fn split(self, mid: usize) -> (Self, Self) {
-        let hm = self.hm;
-        let (partial, later_partial) = self.partial.split_at_mut(mid * hm);
-        let samples_at = (mid * REDUCTION_BLOCK / LANES * hm).min(self.samples.len());
-        let (samples, later_samples) = self.samples.split_at(samples_at);
-        let weights_at = (mid * REDUCTION_BLOCK).min(self.weights.len());
-        let (weights, later_weights) = self.weights.split_at(weights_at);
-        (
-            Self {
-                partial,
-                samples,
-                weights,
-                hm,
-            },
-            Self {
-                partial: later_partial,
-                samples: later_samples,
-                weights: later_weights,
-                hm,
-            },
-        )
-    }
-}
-
-/// One block's part of [`WeightedSums`].
-#[inline(always)]
-fn block_sums(partial: &mut [Sums], samples: &[Lanes], weights: &[Real]) {
-    const HALVES: usize = LANES / SUM_LANES;
-    let hm = partial.len();
-    // The runs of SUM_LANES samples with a non-zero weight, in order: (weights, the lane
-    // block's controls, the run's first lane in it).
-    let mut active = [(&[0.0; SUM_LANES], &samples[..0], 0); REDUCTION_BLOCK / SUM_LANES];
-    let mut count = 0;
-    for (run, w) in weights.as_chunks::<SUM_LANES>().0.iter().enumerate() {
-        if w.iter().any(|&x| x != 0.0) {
-            let block = run / HALVES;
-            active[count] = (w, &samples[block * hm..(block + 1) * hm], run % HALVES);
-            count += 1;
-        }
-    }
-    // Entry by entry, accumulating over the runs in order (the order fixes the bits): the
-    // compiler vectorises across the lanes, and ENTRIES entries at once keep that many
-    // independent sums in flight instead of one chain of dependent additions.
-    const ENTRIES: usize = 8;
-    let active = &active[..count];
-    let (groups, rest) = partial.as_chunks_mut::<ENTRIES>();
-    for (g, p) in groups.iter_mut().enumerate() {
-        let mut sums = [[0.0; SUM_LANES]; ENTRIES];
-        for &(w, v, half) in active {
-            for (e, sum) in sums.iter_mut().enumerate() {
-                let lanes = &v[g * ENTRIES + e][half * SUM_LANES..(half + 1) * SUM_LANES];
-                for l in 0..SUM_LANES {
-                    sum[l] += w[l] * lanes[l];
-                }
-            }
-        }
-        *p = sums;
-    }
-    let first = groups.len() * ENTRIES;
-    for (j, p) in rest.iter_mut().enumerate() {
-        let mut sum = [0.0; SUM_LANES];
-        for &(w, v, half) in active {
-            let lanes = &v[first + j][half * SUM_LANES..(half + 1) * SUM_LANES];
-            for l in 0..SUM_LANES {
-                sum[l] += w[l] * lanes[l];
-            }
-        }
-        *p = sum;
     }
 }
 

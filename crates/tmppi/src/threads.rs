@@ -12,11 +12,8 @@
 //! - the planner's own pool (`Some(t)`, t ≥ 2): t − 1 helper threads of a `micropool`
 //!   pool, started once, and the calling thread, which works on the section too instead
 //!   of sleeping until the helpers are done. The parts are split into t runs of
-//!   consecutive parts, one per thread, at the same shares in every section (to a
-//!   chunk of the rollouts and a block of the sum: at the default `chunk_size` of 64
-//!   to a lane block or two), so the weighted sum mostly reads the samples from the
-//!   cache of the core that drew them (split down to single parts, the threads took
-//!   parts by chance and the sum on two threads took longer than on one). A helper that runs out of work spins about a
+//!   consecutive parts, one per thread (to a lane block), so that a section is handed
+//!   out once and back once. A helper that runs out of work spins about a
 //!   millisecond before it sleeps, so that steps in a control loop find it awake:
 //!   handing a section to a sleeping thread and back costs a wake-up of each side,
 //!   which on a virtual machine can take longer than a small step.

@@ -1,7 +1,21 @@
-//! The MPPI weights w_k = exp(−(S_k − min S)/λ) / Σ_j exp(−(S_j − min S)/λ).
+//! The MPPI weights w_k = exp(−(S_k − min S)/λ) / Σ_j exp(−(S_j − min S)/λ), a block
+//! of [`LANES`] samples at a time.
+//!
+//! Block b is weighed on its own, against its own minimum m_b: e_k = exp(−(S_k − m_b)/λ)
+//! and Z_b = Σ_{k∈b} e_k. Combining the blocks then needs only these shares: with
+//! m = min_b m_b, s_b = exp(−(m_b − m)/λ) and Z = Σ_b s_b Z_b, the weight of sample k in
+//! block b is w_k = e_k · c_b with c_b = s_b / Z, which is the formula above (the factors
+//! multiply to exp(−(S_k − m)/λ) / Z). So the planner weighs a block, and takes its
+//! weighted sum of samples Σ_{k∈b} e_k V_k, as soon as it is scored, on the thread that
+//! scored it and while its samples are in that core's cache; what is left for after all
+//! the blocks is a sum over blocks, not over samples. The blocks are the rollouts' lane
+//! blocks, and every sum runs in a fixed order, so neither the thread count nor the
+//! vector unit changes a bit.
+
+use std::ops::Add;
 
 use crate::simd::{Dispatch, Kernel};
-use crate::{LANES, Real, VectorUnit};
+use crate::{LANES, Lanes, Num, Real, VectorUnit};
 
 /// Summary of one weighting: what the diagnostics report.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -22,9 +36,10 @@ pub struct WeightStats {
 /// finite even when every cost is huge; non-finite costs get weight zero. If no cost is
 /// finite, every weight is zero and `finite == 0` in the returned stats.
 ///
-/// The work runs in blocks of [`LANES`] costs, compiled for the CPU's widest vector unit
-/// ([`Dispatch`]): exp is a branch-free polynomial ([`exp_nonpositive`]) and the sums are
-/// f64, one per lane, added in a fixed order, so every unit gives the same bits.
+/// The work runs in blocks of [`LANES`] costs (see the [module docs](self)), compiled
+/// for the CPU's widest vector unit ([`Dispatch`]): exp is a branch-free polynomial
+/// ([`exp_nonpositive`]) and the sums are f64, added in a fixed order, so every unit
+/// gives the same bits, and the planner's weights are these.
 ///
 /// # Panics
 /// If `costs` and `weights` differ in length.
@@ -36,11 +51,11 @@ pub fn softmax_weights(costs: &[Real], temperature: Real, weights: &mut [Real]) 
     })
 }
 
-/// [`softmax_weights`] as a kernel, for the planner's own vector unit.
-pub(crate) struct Softmax<'a> {
-    pub costs: &'a [Real],
-    pub temperature: Real,
-    pub weights: &'a mut [Real],
+/// [`softmax_weights`] as a kernel, for a given vector unit.
+struct Softmax<'a> {
+    costs: &'a [Real],
+    temperature: Real,
+    weights: &'a mut [Real],
 }
 
 impl Kernel for Softmax<'_> {
@@ -53,85 +68,186 @@ impl Kernel for Softmax<'_> {
             weights.len(),
             "costs and weights differ in length"
         );
-        // The count, the minimum and the sum of the finite costs.
-        let (mut finite, mut min_cost, mut sum) =
-            ([0u32; LANES], [Real::INFINITY; LANES], [0.0f64; LANES]);
-        for block in blocks(costs) {
-            for l in 0..LANES {
-                let ok = block[l].is_finite();
-                finite[l] += u32::from(ok);
-                min_cost[l] = min_cost[l].min(if ok { block[l] } else { Real::INFINITY });
-                sum[l] += if ok { f64::from(block[l]) } else { 0.0 };
-            }
-        }
-        let finite = finite.iter().map(|&n| n as usize).sum::<usize>();
-        let min_cost = min_cost.into_iter().fold(Real::INFINITY, Real::min);
-        if finite == 0 {
-            weights.fill(0.0);
-            return WeightStats {
-                finite,
-                min_cost,
-                mean_cost: Real::NAN,
-                effective_sample_size: 0.0,
-            };
-        }
-        // exp(−(S − min S)/λ), and its sum. 1/λ overflows to ∞ for λ below 3·10⁻³⁹, so
-        // the minimum's argument is 0 by choice, not 0 · ∞ (the weights are then those
-        // of λ → 0: the minimum's).
         let inv_temperature = 1.0 / self.temperature;
-        let mut normaliser = [0.0f64; LANES];
-        let mut exps = [0.0; LANES];
-        for (b, block) in blocks(costs).enumerate() {
-            for l in 0..LANES {
-                let gap = block[l] - min_cost;
-                let x = if gap > 0.0 {
-                    -gap * inv_temperature
-                } else {
-                    0.0
-                };
-                let e = exp_nonpositive(x);
-                exps[l] = if block[l].is_finite() { e } else { 0.0 };
-                normaliser[l] += f64::from(exps[l]);
-            }
-            let out = &mut weights[b * LANES..];
-            let n = out.len().min(LANES);
-            out[..n].copy_from_slice(&exps[..n]);
+        let (full, rest) = costs.as_chunks::<LANES>();
+        let (full_weights, rest_weights) = weights.as_chunks_mut::<LANES>();
+        let mut shares: Vec<BlockShare> = full
+            .iter()
+            .zip(full_weights.iter_mut())
+            .map(|(c, w)| {
+                let (share, exps) = weigh_block(c, LANES, inv_temperature);
+                *w = exps;
+                share
+            })
+            .collect();
+        // The last, partial block padded with +∞ (a cost that counts for nothing).
+        let mut last = [Real::INFINITY; LANES];
+        last[..rest.len()].copy_from_slice(rest);
+        let (last_share, mut last_exps) = weigh_block(&last, rest.len(), inv_temperature);
+        if !rest.is_empty() {
+            shares.push(last_share);
         }
-        // Normalised (the normaliser is ≥ 1: the minimum contributes exp(0)), and Σ w².
-        let inv = 1.0 / normaliser.iter().sum::<f64>();
-        let mut sum_sq = [0.0f64; LANES];
-        let (full, rest) = weights.as_chunks_mut::<LANES>();
-        for block in full {
-            for l in 0..LANES {
-                let v = f64::from(block[l]) * inv;
-                block[l] = v as Real;
-                sum_sq[l] += v * v;
-            }
+        let stats = combine(&mut shares, inv_temperature);
+        for (block, share) in full_weights.iter_mut().zip(&shares) {
+            share.normalise(block);
         }
-        for (w, sq) in rest.iter_mut().zip(&mut sum_sq) {
-            let v = f64::from(*w) * inv;
-            *w = v as Real;
-            *sq += v * v;
+        if let Some(share) = shares.get(full.len()) {
+            share.normalise(&mut last_exps);
+            rest_weights.copy_from_slice(&last_exps[..rest.len()]);
         }
-        WeightStats {
-            finite,
-            min_cost,
-            mean_cost: (sum.iter().sum::<f64>() / finite as f64) as Real,
-            effective_sample_size: (1.0 / sum_sq.iter().sum::<f64>()) as Real,
+        stats
+    }
+}
+
+/// One block's share of the weighting ([`weigh_block`]), and after [`combine`] the
+/// factor that turns its e_k into weights.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct BlockShare {
+    /// The block's smallest finite cost m_b (+∞ if it has none).
+    min_cost: Real,
+    /// How many of its costs are finite.
+    finite: u32,
+    /// Z_b = Σ e_k, Σ e_k² and the sum of its finite costs.
+    normaliser: f64,
+    square_sum: f64,
+    cost_sum: f64,
+    /// c_b = s_b / Z, once combined: w_k = e_k · c_b (0 for a block without a finite cost).
+    scale: Real,
+}
+
+impl BlockShare {
+    /// How many of the block's costs are finite.
+    #[inline(always)]
+    pub(crate) fn finite(&self) -> u32 {
+        self.finite
+    }
+
+    /// The block's weight factor c_b (valid after [`combine`]).
+    #[inline(always)]
+    pub(crate) fn scale(&self) -> Real {
+        self.scale
+    }
+
+    /// Turns the block's e_k into its weights w_k = e_k · c_b, in place.
+    #[inline(always)]
+    pub(crate) fn normalise(&self, exps: &mut [Real]) {
+        for e in exps {
+            *e *= self.scale;
         }
     }
 }
 
-/// `costs` in blocks of [`LANES`], the last one padded with +∞ (a cost that counts for
-/// nothing).
+/// Weighs one block of costs against its own minimum: returns its share and its
+/// e_k = exp(−(S_k − m_b)/λ) (0 for a non-finite cost and for the lanes from `valid` on,
+/// the padding past the last sample). `inv_temperature` is 1/λ; where
+/// it is ∞ (λ below 3·10⁻³⁹) the minimum's e_k is 1 by choice, not exp(0 · ∞), giving
+/// the weights of λ → 0: the minimum's.
 #[inline(always)]
-fn blocks(costs: &[Real]) -> impl Iterator<Item = [Real; LANES]> + '_ {
-    let (full, rest) = costs.as_chunks::<LANES>();
-    let mut last = [Real::INFINITY; LANES];
-    last[..rest.len()].copy_from_slice(rest);
-    full.iter()
-        .copied()
-        .chain((!rest.is_empty()).then_some(last))
+pub(crate) fn weigh_block(
+    costs: &[Real; LANES],
+    valid: usize,
+    inv_temperature: Real,
+) -> (BlockShare, [Real; LANES]) {
+    // In lane operations with float masks (with bools the compiler branches per lane).
+    let costs = Lanes(*costs);
+    let lane = Lanes::from_fn(|l| l as Real);
+    let counted = lane.lt(valid as Real) & costs.abs().lt(Real::INFINITY);
+    let finite_costs = Lanes::select(counted, costs, Real::INFINITY);
+    let min_cost = pairwise(finite_costs.0, |a, b| if a < b { a } else { b });
+    let gap = finite_costs - min_cost;
+    let exponent = Lanes::select(gap.gt(0.0), -gap * inv_temperature, 0.0);
+    let mut e = [0.0; LANES];
+    for l in 0..LANES {
+        e[l] = exp_nonpositive(exponent[l]);
+    }
+    let exps = Lanes::select(counted, Lanes(e), 0.0);
+    let finite_costs = Lanes::select(counted, costs, 0.0);
+    let e64: [f64; LANES] = std::array::from_fn(|l| f64::from(exps[l]));
+    let share = BlockShare {
+        min_cost,
+        finite: pairwise_sum(Lanes::select(counted, 1.0, 0.0).0) as u32,
+        normaliser: pairwise_sum(e64),
+        square_sum: pairwise_sum(e64.map(|e| e * e)),
+        cost_sum: pairwise_sum(finite_costs.0.map(f64::from)),
+        scale: 0.0,
+    };
+    (share, exps.0)
+}
+
+/// −gap/λ for a gap ≥ 0 above a minimum, and exactly 0 at the minimum (or below it: a
+/// NaN or −∞ gap, whose e_k the caller discards), so that 0 · ∞ never occurs.
+#[inline(always)]
+fn exponent(gap: Real, inv_temperature: Real) -> Real {
+    if gap > 0.0 {
+        -gap * inv_temperature
+    } else {
+        0.0
+    }
+}
+
+/// Combines the blocks' shares, in order: sets each block's weight factor c_b and
+/// returns the weighting's summary (with every factor 0 when no cost is finite).
+pub(crate) fn combine(blocks: &mut [BlockShare], inv_temperature: Real) -> WeightStats {
+    let finite = blocks.iter().map(|b| b.finite as usize).sum::<usize>();
+    let min_cost = blocks
+        .iter()
+        .map(|b| b.min_cost)
+        .fold(Real::INFINITY, Real::min);
+    if finite == 0 {
+        blocks.iter_mut().for_each(|b| b.scale = 0.0);
+        return WeightStats {
+            finite,
+            min_cost,
+            mean_cost: Real::NAN,
+            effective_sample_size: 0.0,
+        };
+    }
+    // s_b, and Z = Σ s_b Z_b (≥ 1: the minimum's block has s_b = 1 and Z_b ≥ 1).
+    let mut normaliser = 0.0;
+    for b in blocks.iter_mut() {
+        b.scale = if b.finite == 0 {
+            0.0
+        } else {
+            exp_nonpositive(exponent(b.min_cost - min_cost, inv_temperature))
+        };
+        normaliser += f64::from(b.scale) * b.normaliser;
+    }
+    let inv = 1.0 / normaliser;
+    let (mut square_sum, mut cost_sum) = (0.0, 0.0);
+    for b in blocks.iter_mut() {
+        let c = f64::from(b.scale) * inv;
+        b.scale = c as Real;
+        square_sum += c * c * b.square_sum;
+        cost_sum += b.cost_sum;
+    }
+    WeightStats {
+        finite,
+        min_cost,
+        mean_cost: (cost_sum / finite as f64) as Real,
+        effective_sample_size: (1.0 / square_sum) as Real,
+    }
+}
+
+/// Σ x in a fixed pairwise order (the upper half added to the lower half lane by lane,
+/// down to one lane; N a power of two): the same bits on every vector unit, and log₂ N
+/// dependent additions instead of N − 1.
+#[inline(always)]
+pub(crate) fn pairwise_sum<T: Copy + Add<Output = T>, const N: usize>(x: [T; N]) -> T {
+    pairwise(x, |a, b| a + b)
+}
+
+/// x folded with `op` in the order of [`pairwise_sum`].
+#[inline(always)]
+fn pairwise<T: Copy, const N: usize>(mut x: [T; N], op: impl Fn(T, T) -> T) -> T {
+    const { assert!(N.is_power_of_two()) };
+    let mut n = N;
+    while n > 1 {
+        n /= 2;
+        for i in 0..n {
+            x[i] = op(x[i], x[i + n]);
+        }
+    }
+    x[0]
 }
 
 /// eˣ for x ≤ 0 (NaN for NaN), branch-free: x = n ln 2 + r with |r| ≤ ln 2 / 2 (n by the
@@ -153,16 +269,16 @@ pub fn exp_nonpositive(x: Real) -> Real {
     let low = (1.0 + r) + r2 * (0.5 + r * (1.0 / 6.0));
     let high = (1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0 + r * (1.0 / 5040.0));
     let p = low + r4 * high;
-    // n ∈ [−124, 0]: 2ⁿ is a normal float whose exponent field is n + 127.
-    let scale = Real::from_bits(((n as i32 + 127) as u32) << 23);
+    // n ∈ [−124, 0]: 2ⁿ is a normal float whose exponent field is n + 127. `shifted` is
+    // 1.5·2²³ + n, whose bits are those of 1.5·2²³ plus n (an `as` cast would cost the
+    // vectorisation: it saturates).
+    let scale = Real::from_bits(shifted.to_bits().wrapping_sub(ROUNDING.to_bits() - 127) << 23);
     let e = p * scale;
-    if x < -86.0 {
-        0.0
-    } else if x.is_nan() {
-        x
-    } else {
-        e
-    }
+    // 0 below −86 and x for NaN, in bit masks (with bools the compiler branches, which
+    // keeps a loop of it over lanes from vectorising).
+    let below = 0u32.wrapping_sub(u32::from(x < -86.0));
+    let nan = 0u32.wrapping_sub(u32::from(x.is_nan()));
+    Real::from_bits((e.to_bits() & !below & !nan) | (x.to_bits() & nan))
 }
 
 #[cfg(test)]

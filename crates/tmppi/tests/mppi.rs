@@ -182,6 +182,44 @@ fn one_and_two_threads_give_bit_identical_plans() {
 }
 
 #[test]
+fn the_plan_is_the_weighted_mean_of_the_samples() {
+    // The blocks' weighted sums combined (PlanSum) against Σ_k w_k V_k in f64 from the
+    // planner's own weights and samples, at a K that ends in a partial block, with the
+    // smoothing off (the plan is then that mean, clamped).
+    for (samples, temperature) in [(300, 1.0), (300, 50.0), (17, 0.05)] {
+        let config = MppiConfig {
+            samples,
+            temperature,
+            smoothing: SmoothingConfig {
+                enabled: false,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let hm = config.horizon * 2;
+        let mut mppi = Mppi::new(config, Unicycle, Discs::new()).unwrap();
+        mppi.reset(5);
+        mppi.command(&[-9.0, -9.0, 0.8]).unwrap();
+        let mut mean = vec![0.0f64; hm];
+        let mut v = vec![0.0; hm];
+        for (k, &w) in mppi.weights().iter().enumerate() {
+            mppi.sample(k, &mut v);
+            for (m, &x) in mean.iter_mut().zip(&v) {
+                *m += f64::from(w) * f64::from(x);
+            }
+        }
+        let total: f64 = mppi.weights().iter().map(|&w| f64::from(w)).sum();
+        assert!((total - 1.0).abs() < 1e-5, "weights sum to {total}");
+        for (j, (&got, &want)) in mppi.solution().plan.iter().zip(&mean).enumerate() {
+            assert!(
+                (f64::from(got) - want).abs() < 1e-5,
+                "K = {samples}, λ = {temperature}, entry {j}: {got} against {want}"
+            );
+        }
+    }
+}
+
+#[test]
 fn another_seed_gives_another_plan() {
     let config = MppiConfig {
         samples: 100,
@@ -563,6 +601,48 @@ proptest! {
     }
 
     #[test]
+    fn weights_match_the_direct_formula(
+        costs in prop::collection::vec(
+            prop_oneof![
+                8 => 0.0f32..1.0e3,
+                2 => 1.0e4f32..1.0e5,
+                1 => Just(Real::INFINITY),
+                1 => Just(Real::NAN),
+            ],
+            1..300,
+        ),
+        temperature in 1.0e-2f32..1.0e3,
+    ) {
+        // Block by block against each block's own minimum, then combined: the weights,
+        // the mean cost and the effective sample size of exp(−(S − min S)/λ) / Z in f64.
+        let mut w = vec![0.0; costs.len()];
+        let stats = softmax_weights(&costs, temperature, &mut w);
+        let finite: Vec<f64> = costs.iter().filter(|c| c.is_finite()).map(|&c| f64::from(c)).collect();
+        prop_assert_eq!(stats.finite, finite.len());
+        if finite.is_empty() {
+            prop_assert!(w.iter().all(|&x| x == 0.0));
+            return Ok(());
+        }
+        let min = finite.iter().copied().fold(f64::INFINITY, f64::min);
+        let e: Vec<f64> = costs
+            .iter()
+            .map(|&c| if c.is_finite() { (-(f64::from(c) - min) / f64::from(temperature)).exp() } else { 0.0 })
+            .collect();
+        let z: f64 = e.iter().sum();
+        for (k, (&got, &e)) in w.iter().zip(&e).enumerate() {
+            let want = e / z;
+            prop_assert!(
+                (f64::from(got) - want).abs() <= 1e-7 + 2e-6 * want,
+                "sample {}: {} against {}", k, got, want
+            );
+        }
+        let mean = finite.iter().sum::<f64>() / finite.len() as f64;
+        prop_assert!((f64::from(stats.mean_cost) - mean).abs() <= 1e-5 * mean.abs().max(1.0));
+        let ess = z * z / e.iter().map(|e| e * e).sum::<f64>();
+        prop_assert!((f64::from(stats.effective_sample_size) - ess).abs() <= 1e-4 * ess);
+    }
+
+    #[test]
     fn weights_ignore_a_constant_shift(
         costs in prop::collection::vec(0u32..100_000, 1..200),
         shift in -1_000_000i32..1_000_000,
@@ -782,9 +862,9 @@ fn the_planners_own_pool_gives_the_same_plans() {
 
 #[test]
 fn the_own_pools_sections_are_counted() {
-    // H = 20, m = 2. K = 300: five chunks of rollouts and 12 000 entries, so the
-    // weighted sum (five blocks) is a section too. K = 64: one chunk and a small sum,
-    // nothing to share out.
+    // H = 20, m = 2. K = 300: five chunks of rollouts, one section per iteration (each
+    // block is weighed and summed in it; what is left after it is serial). K = 64: one
+    // chunk, nothing to share out.
     let count = |samples: usize, threads: Option<usize>, iterations: usize| {
         let config = MppiConfig {
             samples,
@@ -799,8 +879,8 @@ fn the_own_pools_sections_are_counted() {
         assert!(s.helped_sections <= s.pool_sections);
         s.pool_sections
     };
-    assert_eq!(count(300, Some(2), 1), 2);
-    assert_eq!(count(300, Some(3), 2), 4);
+    assert_eq!(count(300, Some(2), 1), 1);
+    assert_eq!(count(300, Some(3), 2), 2);
     assert_eq!(count(64, Some(2), 2), 0);
     assert_eq!(count(300, Some(1), 2), 0);
     assert_eq!(pool(2).install(|| count(300, None, 1)), 0);

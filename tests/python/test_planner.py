@@ -54,8 +54,8 @@ def test_the_solution_costs_weights_and_rollouts():
     without.command(env)
     with pytest.raises(ValueError, match="record_rollouts"):
         without.sampled_states()
-    # On its own pool: one section per iteration (the rollouts, two chunks of 64; this
-    # sum is too small to hand out), which a helper may or may not have taken part in.
+    # On its own pool: one section per iteration (the rollouts, two chunks of 64, each
+    # weighed in it), which a helper may or may not have taken part in.
     pooled = tmppi.Planner(env, samples=128, horizon=10, threads=2)
     pooled.reset(1)
     pooled.command(env)

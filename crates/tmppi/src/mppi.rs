@@ -115,11 +115,11 @@ pub struct Solution {
     /// Where that time went.
     pub phases: PhaseTimes,
     /// The step's parallel sections shared out on the planner's own pool (`threads:
-    /// Some(t)`, t ≥ 2): per iteration the rollouts (of the native planner; a
-    /// [`crate::BatchProblem`]'s run on the caller) and, where it is large, the weighted
-    /// sum, each where it has more than one part (more samples than `chunk_size`, more
-    /// than one block of the sum). 0 on one thread and on rayon. Like the other fields,
-    /// kept from the last step when a step is refused before planning.
+    /// Some(t)`, t ≥ 2): one per iteration, the rollouts with their blocks' weights and
+    /// weighted sums (of the native planner; a [`crate::BatchProblem`]'s run on the
+    /// caller), where it has more than one part (more samples than `chunk_size`). 0 on
+    /// one thread and on rayon. Like the other fields, kept from the last step when a
+    /// step is refused before planning.
     pub pool_sections: u32,
     /// How many of [`Self::pool_sections`] a helper thread took part in. Well below
     /// them, the helpers were asleep when the sections came (steps further apart than
@@ -364,16 +364,19 @@ pub fn planning_memory(config: &MppiConfig, m: usize, n: usize) -> Option<u64> {
     let lanes = k.div_ceil(LANES).checked_mul(LANES)? as u64;
     let real = std::mem::size_of::<Real>() as u64;
     // Samples (K × H × m), costs, flags and weights (K each), rollout states (2 n per
-    // sample, and H × n more with recorded rollouts), and per block of samples its share
-    // of the weighting and its weighted sum (H × m).
+    // sample, and H × n more with recorded rollouts), per block of samples its share of
+    // the weighting and its weighted sum (H × m folded entries), and the plan's sum over
+    // the blocks (H × m folded entries).
     let states = scratch_per_block(config, n) as u64;
     let hm = (h as u64).checked_mul(m as u64)?;
     let per_sample = hm.checked_add(3 + states)?;
     let share = (std::mem::size_of::<BlockShare>() as u64).div_ceil(real);
-    let per_block = hm.checked_add(share)?;
+    let folded = hm.checked_mul(FOLDED as u64)?;
+    let per_block = folded.checked_add(share)?;
     lanes
         .checked_mul(per_sample)?
         .checked_add((lanes / LANES as u64).checked_mul(per_block)?)?
+        .checked_add(folded)?
         .checked_mul(real)
 }
 
@@ -1315,8 +1318,8 @@ struct Chunks<'a, 'r, D, C> {
 }
 
 impl<D: Dynamics, C: Cost> Chunks<'_, '_, D, C> {
-    /// Draws, rolls out and scores the blocks, then weighs them (while their samples are
-    /// in this core's cache), each in code compiled for `simd`'s vector unit.
+    /// Draws, rolls out and scores the blocks, then weighs them (their samples in this
+    /// core's cache, if not in its L1), each in code compiled for `simd`'s vector unit.
     fn run(mut self, simd: Dispatch) {
         simd.run(&mut self.blocks);
         simd.run(Weigh {
@@ -1467,5 +1470,48 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Controller for Mppi<D, C, W> {
 
     fn solution(&self) -> &Solution {
         &self.solution
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::size_of_val;
+
+    #[test]
+    fn planning_memory_counts_every_buffer_of_the_step() {
+        for (samples, horizon, record_rollouts) in
+            [(1, 1, false), (300, 30, false), (1000, 50, true)]
+        {
+            let config = MppiConfig {
+                samples,
+                horizon,
+                record_rollouts,
+                ..Default::default()
+            };
+            let mppi = Mppi::new(
+                config.clone(),
+                crate::demo::Unicycle,
+                crate::demo::RingDiscs::default(),
+            )
+            .unwrap();
+            let allocated = [
+                size_of_val(&mppi.samples[..]),
+                size_of_val(&mppi.costs[..]),
+                size_of_val(&mppi.collided[..]),
+                size_of_val(&mppi.weights[..]),
+                size_of_val(&mppi.rollout_states[..]),
+                size_of_val(&mppi.shares[..]),
+                size_of_val(&mppi.block_sums[..]),
+                size_of_val(&mppi.plan_sums[..]),
+            ]
+            .iter()
+            .sum::<usize>() as u64;
+            let counted = planning_memory(&config, 2, 3).unwrap();
+            assert!(
+                counted >= allocated && counted <= allocated + allocated / 10,
+                "K = {samples}, H = {horizon}: {counted} bytes counted, {allocated} allocated"
+            );
+        }
     }
 }

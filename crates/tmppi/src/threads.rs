@@ -1,7 +1,7 @@
 //! Where the planning step's parallel sections run ([`crate::MppiConfig::threads`]).
 //!
-//! A section is a list of independent parts (chunks of samples, blocks of the weighted
-//! sum) that write disjoint buffers, so the plans never depend on which thread ran
+//! A section is a list of independent parts (chunks of samples, each rolled out and
+//! weighed) that write disjoint buffers, so the plans never depend on which thread ran
 //! which part, nor on how many there were. The parts are split in halves recursively
 //! and the halves joined, on one of:
 //!

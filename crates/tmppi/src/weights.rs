@@ -6,9 +6,9 @@
 //! m = min_b m_b, s_b = exp(−(m_b − m)/λ) and Z = Σ_b s_b Z_b, the weight of sample k in
 //! block b is w_k = e_k · c_b with c_b = s_b / Z, which is the formula above (the factors
 //! multiply to exp(−(S_k − m)/λ) / Z). So the planner weighs a block, and takes its
-//! weighted sum of samples Σ_{k∈b} e_k V_k, as soon as it is scored, on the thread that
-//! scored it and while its samples are in that core's cache; what is left for after all
-//! the blocks is a sum over blocks, not over samples. The blocks are the rollouts' lane
+//! weighted sum of samples Σ_{k∈b} e_k V_k, in the parallel section that rolled it
+//! out, on the same thread (after that thread's run of blocks); what is left for after
+//! all the blocks is a sum over blocks, not over samples. The blocks are the rollouts' lane
 //! blocks, and every sum runs in a fixed order, so neither the thread count nor the
 //! vector unit changes a bit.
 
@@ -39,7 +39,8 @@ pub struct WeightStats {
 /// The work runs in blocks of [`LANES`] costs (see the [module docs](self)), compiled
 /// for the CPU's widest vector unit ([`Dispatch`]): exp is a branch-free polynomial
 /// ([`exp_nonpositive`]) and the sums are f64, added in a fixed order, so every unit
-/// gives the same bits, and the planner's weights are these.
+/// gives the same bits, and the planner's weights are these. Allocates one block share
+/// per 16 costs (the planner's own buffers are allocated once).
 ///
 /// # Panics
 /// If `costs` and `weights` differ in length.
@@ -319,6 +320,52 @@ mod tests {
         let s = softmax_weights(&costs, 1.0e-40, &mut w);
         assert_eq!(w, [0.0, 0.5, 0.0, 0.5]);
         assert_eq!(s.effective_sample_size, 2.0);
+    }
+
+    #[test]
+    fn a_tiny_temperature_shares_the_weight_among_minima_in_different_blocks() {
+        let mut costs = [5.0; 17];
+        (costs[3], costs[16]) = (1.0, 1.0);
+        let mut w = [1.0; 17];
+        let s = softmax_weights(&costs, 1.0e-40, &mut w);
+        let mut expected = [0.0; 17];
+        (expected[3], expected[16]) = (0.5, 0.5);
+        assert_eq!(w, expected);
+        assert_eq!(s.effective_sample_size, 2.0);
+    }
+
+    #[test]
+    fn exp_gives_the_bits_of_its_earlier_form() {
+        // The form before the bit masks: a saturating cast and branches.
+        fn earlier(x: Real) -> Real {
+            const ROUNDING: Real = 12_582_912.0;
+            let clamped = x.max(-86.0);
+            let n = (clamped * std::f32::consts::LOG2_E + ROUNDING) - ROUNDING;
+            let r = (clamped - n * 0.693_145_75) - n * 1.428_606_8e-6;
+            let (r2, r4) = (r * r, r * r * (r * r));
+            let low = (1.0 + r) + r2 * (0.5 + r * (1.0 / 6.0));
+            let high = (1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0 + r * (1.0 / 5040.0));
+            let e = (low + r4 * high) * Real::from_bits(((n as i32 + 127) as u32) << 23);
+            if x < -86.0 {
+                0.0
+            } else if x.is_nan() {
+                x
+            } else {
+                e
+            }
+        }
+        // Every non-positive float (and the NaNs with the sign bit), in a stride, and +0.
+        for bits in (0x8000_0000u32..=u32::MAX)
+            .step_by(61)
+            .chain([0, 0x8000_0000, u32::MAX])
+        {
+            let x = Real::from_bits(bits);
+            assert_eq!(
+                exp_nonpositive(x).to_bits(),
+                earlier(x).to_bits(),
+                "x = {x:e} ({bits:#x})"
+            );
+        }
     }
 
     #[test]

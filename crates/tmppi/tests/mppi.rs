@@ -181,6 +181,62 @@ fn one_and_two_threads_give_bit_identical_plans() {
     }
 }
 
+/// The unicycle's goal cost, and +∞ past x = −8.95 (so that whole blocks of samples
+/// can have no finite cost).
+struct Cliff;
+
+impl Cost for Cliff {
+    fn stage<R: Num>(&self, x: &[R], _: &[R], _: usize) -> Stage<R> {
+        let wall = R::select(x[0].gt(-8.95), Real::INFINITY, 0.0);
+        Stage::new((x[0] - 9.0).square() + (x[1] - 9.0).square() + wall)
+    }
+}
+
+#[test]
+fn the_planners_weights_are_softmax_weights_of_its_costs_bit_for_bit() {
+    // Weighed block by block inside the rollouts' section, on any threads and chunking,
+    // the planner's weights and statistics are `softmax_weights` of its costs.
+    for samples in [1, 16, 17, 300] {
+        for temperature in [1.0, 1.0e-40] {
+            for threads in [Some(1), Some(3), None] {
+                let config = MppiConfig {
+                    samples,
+                    temperature,
+                    threads,
+                    chunk_size: 16,
+                    ..Default::default()
+                };
+                let mut mppi = Mppi::new(config, Unicycle, Cliff).unwrap();
+                mppi.reset(9);
+                pool(2)
+                    .install(|| mppi.command(&[-9.0, -9.0, 0.3]))
+                    .unwrap();
+                let mut w = vec![0.0; samples];
+                let stats = softmax_weights(mppi.costs(), temperature, &mut w);
+                let case = format!("K = {samples}, λ = {temperature}, threads {threads:?}");
+                let bits = |x: &[Real]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(mppi.weights()), bits(&w), "{case}");
+                let s = mppi.solution();
+                assert_eq!(s.finite_samples, stats.finite, "{case}");
+                assert_eq!(s.min_cost.to_bits(), stats.min_cost.to_bits(), "{case}");
+                assert_eq!(s.mean_cost.to_bits(), stats.mean_cost.to_bits(), "{case}");
+                assert_eq!(
+                    s.effective_sample_size.to_bits(),
+                    stats.effective_sample_size.to_bits(),
+                    "{case}"
+                );
+                if samples == 300 {
+                    let infinite = mppi.costs().iter().filter(|c| c.is_infinite()).count();
+                    assert!(
+                        infinite >= 16,
+                        "{case}: only {infinite} samples hit the wall"
+                    );
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn the_plan_is_the_weighted_mean_of_the_samples() {
     // The blocks' weighted sums combined (PlanSum) against Σ_k w_k V_k in f64 from the
@@ -605,13 +661,16 @@ proptest! {
         costs in prop::collection::vec(
             prop_oneof![
                 8 => 0.0f32..1.0e3,
+                2 => -1.0e3f32..0.0,
                 2 => 1.0e4f32..1.0e5,
+                1 => Just(1.0e30),
                 1 => Just(Real::INFINITY),
+                1 => Just(Real::NEG_INFINITY),
                 1 => Just(Real::NAN),
             ],
             1..300,
         ),
-        temperature in 1.0e-2f32..1.0e3,
+        temperature in 1.0e-3f32..1.0e3,
     ) {
         // Block by block against each block's own minimum, then combined: the weights,
         // the mean cost and the effective sample size of exp(−(S − min S)/λ) / Z in f64.

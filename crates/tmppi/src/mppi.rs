@@ -1361,7 +1361,9 @@ impl<D: Dynamics, C: Cost> Parts for Chunks<'_, '_, D, C> {
 
 /// U* = Σ_b c_b Σ_{k∈b} e_k V_k: per entry and folded lane over the blocks in order
 /// (into `sums`), then the lanes of each entry ([`pairwise_sum`]). A block of weight 0
-/// adds zeros.
+/// is skipped: it would add exact zeros (the sums start at +0 and never become −0, so
+/// adding ±0 changes no bit), and at racing's K = 10000 all but a few dozen of the 625
+/// blocks weigh 0.
 struct PlanSum<'a> {
     shares: &'a [BlockShare],
     block_sums: &'a [Folded],
@@ -1418,6 +1420,9 @@ fn add_blocks<const N: usize>(
     let mut sum = *sums;
     for (share, block) in shares.iter().zip(block_sums.chunks_exact(hm)) {
         let c = share.scale();
+        if c == 0.0 {
+            continue;
+        }
         let x: &[Folded; N] = block[first..first + N].try_into().expect("N entries");
         let (sum, x) = (sum.as_flattened_mut(), x.as_flattened());
         for i in 0..N * FOLDED {

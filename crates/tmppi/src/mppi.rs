@@ -1269,10 +1269,9 @@ impl Shares<'_> {
         let valid = self.sample_count.saturating_sub(first).min(LANES);
         let (share, exps) = weigh_block(costs, valid, self.inv_temperature);
         self.exps.as_chunks_mut::<LANES>().0[b] = exps;
-        let sums = &mut self.sums[b * self.hm..(b + 1) * self.hm];
-        if share.finite() == 0 {
-            sums.fill([0.0; FOLDED]);
-        } else {
+        // A block without a finite cost weighs 0, and the plan's sum skips it unread.
+        if share.finite() > 0 {
+            let sums = &mut self.sums[b * self.hm..(b + 1) * self.hm];
             for (sum, u) in sums.iter_mut().zip(v) {
                 // Each entry's lanes as vectors: `u` hidden from the optimiser (which
                 // would otherwise vectorise across the entries, a load per lane), and the

@@ -155,11 +155,10 @@ pub(crate) fn weigh_block(
     let counted = lane.lt(valid as Real) & costs.abs().lt(Real::INFINITY);
     let finite_costs = Lanes::select(counted, costs, Real::INFINITY);
     let min_cost = pairwise(finite_costs.0, |a, b| if a < b { a } else { b });
-    let gap = finite_costs - min_cost;
-    let exponent = Lanes::select(gap.gt(0.0), -gap * inv_temperature, 0.0);
+    let x = exponent(finite_costs - min_cost, inv_temperature);
     let mut e = [0.0; LANES];
     for l in 0..LANES {
-        e[l] = exp_nonpositive(exponent[l]);
+        e[l] = exp_nonpositive(x[l]);
     }
     let exps = Lanes::select(counted, Lanes(e), 0.0);
     let finite_costs = Lanes::select(counted, costs, 0.0);
@@ -176,14 +175,11 @@ pub(crate) fn weigh_block(
 }
 
 /// −gap/λ for a gap ≥ 0 above a minimum, and exactly 0 at the minimum (or below it: a
-/// NaN or −∞ gap, whose e_k the caller discards), so that 0 · ∞ never occurs.
+/// NaN or −∞ gap, whose e_k the caller discards), so that 0 · ∞ never occurs: one gap
+/// or a block's lanes.
 #[inline(always)]
-fn exponent(gap: Real, inv_temperature: Real) -> Real {
-    if gap > 0.0 {
-        -gap * inv_temperature
-    } else {
-        0.0
-    }
+fn exponent<R: Num>(gap: R, inv_temperature: Real) -> R {
+    R::select(gap.gt(0.0), -gap * inv_temperature, 0.0)
 }
 
 /// Combines the blocks' shares, in order: sets each block's weight factor c_b and

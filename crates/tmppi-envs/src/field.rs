@@ -152,8 +152,8 @@ impl ClearanceField {
         let mut k = [0; LANES];
         let (mut alpha, mut beta) = (Lanes::ZERO, Lanes::ZERO);
         for l in 0..LANES {
-            let u = (x[l] + half) * (1.0 / CELL);
-            let v = (y[l] + half) * (1.0 / CELL);
+            let u = x[l].mul_add(1.0 / CELL, half * (1.0 / CELL));
+            let v = y[l].mul_add(1.0 / CELL, half * (1.0 / CELL));
             // All ones on the field, else 0; the comparisons are false for NaN, so a NaN
             // point is off the field. (Bit masks, not bools: with bools the compiler
             // turns the selects below into branches.)
@@ -170,7 +170,7 @@ impl ClearanceField {
             let (fu, fv) = (u.floor(), v.floor());
             // On the field, ⌊v⌋·cells + ⌊u⌋ < cells² < 2²³ is exact in f32, and adding
             // 2²³ puts it in the mantissa bits (an `as` cast would not vectorise).
-            let index = (fv * cells + fu + 8_388_608.0).to_bits() - 0x4B00_0000;
+            let index = fv.mul_add(cells, fu + 8_388_608.0).to_bits() - 0x4B00_0000;
             k[l] = (index & inside) | (off_field & !inside);
             alpha[l] = u - fu;
             beta[l] = v - fv;
@@ -196,9 +196,9 @@ impl ClearanceField {
         for l in 0..LANES {
             let w = cell[l];
             let (f00, f10, f01, f11) = (corner(w, 0), corner(w, 1), corner(w, 2), corner(w, 3));
-            let lower = f00 + alpha[l] * (f10 - f00);
-            let upper = f01 + alpha[l] * (f11 - f01);
-            clearance[l] = (lower + beta[l] * (upper - lower)) * STEP;
+            let lower = alpha[l].mul_add(f10 - f00, f00);
+            let upper = alpha[l].mul_add(f11 - f01, f01);
+            clearance[l] = beta[l].mul_add(upper - lower, lower) * STEP;
         }
         clearance
     }

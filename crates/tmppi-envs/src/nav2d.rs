@@ -93,9 +93,13 @@ impl Dynamics for NavDynamics {
     #[inline(always)]
     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) {
         let (s, c) = x[2].sin_cos();
-        next[0] = (x[0] + u[0] * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
-        next[1] = (x[1] + u[0] * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
-        next[2] = (x[2] + u[1] * DT).wrap_angle();
+        next[0] = (u[0] * c)
+            .mul_add(DT, x[0])
+            .clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[1] = (u[0] * s)
+            .mul_add(DT, x[1])
+            .clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[2] = u[1].mul_add(DT, x[2]).wrap_angle();
     }
 }
 

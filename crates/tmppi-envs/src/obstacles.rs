@@ -242,11 +242,11 @@ impl ReachableDiscs {
         // The nearest squared distance to a disc, then one comparison.
         let mut nearest = R::splat(Real::INFINITY);
         for (&cx, &cy) in self.xs[..n].iter().zip(&self.ys[..n]) {
-            nearest = nearest.min((px - cx).square() + (py - cy).square());
+            nearest = nearest.min(squared_distance(px - cx, py - cy));
         }
         let [ox, oy] = self.origin;
         // "Not within reach", so that a NaN point counts as a collision.
-        let far = !((px - ox).square() + (py - oy).square()).le(self.reach_sq[t]);
+        let far = !squared_distance(px - ox, py - oy).le(self.reach_sq[t]);
         far | nearest.le(self.radius_sq)
     }
 }
@@ -271,10 +271,16 @@ pub(crate) fn predicted_hits<R: Num>(
     hit
 }
 
+/// dx² + dy² (one multiply and one fused multiply-add).
+#[inline(always)]
+fn squared_distance<R: Num>(dx: R, dy: R) -> R {
+    dx.mul_add(dx, dy.square())
+}
+
 /// Distance from the points (px, py) to `centre`.
 #[inline(always)]
 pub fn distance_to<R: Num>(px: R, py: R, centre: [Real; 2]) -> R {
-    ((px - centre[0]).square() + (py - centre[1]).square()).sqrt()
+    squared_distance(px - centre[0], py - centre[1]).sqrt()
 }
 
 /// Euclidean distance between two points.

@@ -178,13 +178,19 @@ impl Dynamics for RacingDynamics {
         let (s, c) = th.sin_cos();
         let d = u[1].clamp(-MAX_STEER, MAX_STEER);
         let d2 = d * d;
-        let tan = d + d
-            * d2
-            * ((d2 * ((d2 * ((d2 * (62.0 / 2835.0)) + 17.0 / 315.0)) + 2.0 / 15.0)) + 1.0 / 3.0);
-        next[0] = (x[0] + v * c * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
-        next[1] = (x[1] + v * s * DT).clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
-        next[2] = (th + v * tan / WHEELBASE * DT).wrap_angle();
-        next[3] = (v + u[0] * DT).clamp(-MAX_SPEED, MAX_SPEED);
+        let series = d2
+            .mul_add(62.0 / 2835.0, 17.0 / 315.0)
+            .mul_add(d2, 2.0 / 15.0)
+            .mul_add(d2, 1.0 / 3.0);
+        let tan = (d * d2).mul_add(series, d);
+        next[0] = (v * c)
+            .mul_add(DT, x[0])
+            .clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[1] = (v * s)
+            .mul_add(DT, x[1])
+            .clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        next[2] = (v * tan).mul_add(DT / WHEELBASE, th).wrap_angle();
+        next[3] = u[0].mul_add(DT, v).clamp(-MAX_SPEED, MAX_SPEED);
     }
 }
 
@@ -216,10 +222,11 @@ impl Frame {
     #[inline(always)]
     fn tracking_cost<R: Num>(&self, [px, py, th, v]: [R; 4], heading_indicator: bool) -> R {
         let (dx, dy) = (px - self.x, py - self.y);
-        let contouring = dx * self.sin - dy * self.cos;
-        let lag = dx * -self.cos - dy * self.sin;
+        let contouring = dx.mul_add(self.sin, dy * -self.cos);
+        let lag = dx.mul_add(-self.cos, dy * -self.sin);
         let speed = v - MAX_SPEED;
-        let cost = contouring * 2.0 * contouring + lag * 3.0 * lag + speed * 2.0 * speed;
+        let cost =
+            (contouring * 2.0).mul_add(contouring, (lag * 3.0).mul_add(lag, speed * 2.0 * speed));
         let penalty = if heading_indicator {
             let off_heading = (th - self.heading).wrap_angle().abs().gt(HEADING_LIMIT);
             R::select(off_heading, HEADING_PENALTY, 0.0)

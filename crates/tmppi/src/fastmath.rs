@@ -36,12 +36,20 @@ const PIO2_3: Real = 7.549_79e-8;
 pub(crate) fn sin_cos_reduced(r: Real) -> (Real, Real) {
     let r2 = r * r;
     let r4 = r2 * r2;
-    let sin = r + r
-        * r2
-        * ((-1.0 / 6.0 + r2 * (1.0 / 120.0)) + r4 * (-1.0 / 5040.0 + r2 * (1.0 / 362_880.0)));
-    let cos = 1.0
-        + r2 * ((-0.5 + r2 * (1.0 / 24.0))
-            + r4 * ((-1.0 / 720.0 + r2 * (1.0 / 40_320.0)) + r4 * (-1.0 / 3_628_800.0)));
+    let sin = (r * r2).mul_add(
+        r4.mul_add(
+            r2.mul_add(1.0 / 362_880.0, -1.0 / 5040.0),
+            r2.mul_add(1.0 / 120.0, -1.0 / 6.0),
+        ),
+        r,
+    );
+    let cos = r2.mul_add(
+        r4.mul_add(
+            r4.mul_add(-1.0 / 3_628_800.0, r2.mul_add(1.0 / 40_320.0, -1.0 / 720.0)),
+            r2.mul_add(1.0 / 24.0, -0.5),
+        ),
+        1.0,
+    );
     (sin, cos)
 }
 
@@ -67,10 +75,10 @@ const ROUNDING: Real = 12_582_912.0;
 #[inline(always)]
 pub fn sin_cos(x: Real) -> (Real, Real) {
     // q = round(2x/π); its low two bits (the quadrant) are the mantissa's low bits.
-    let shifted = x * std::f32::consts::FRAC_2_PI + ROUNDING;
+    let shifted = x.mul_add(std::f32::consts::FRAC_2_PI, ROUNDING);
     let quadrant = shifted.to_bits() & 3;
     let q = shifted - ROUNDING;
-    let r = ((x - q * PIO2_1) - q * PIO2_2) - q * PIO2_3;
+    let r = (-q).mul_add(PIO2_3, (-q).mul_add(PIO2_2, (-q).mul_add(PIO2_1, x)));
     // |r| ≤ π/4 up to rounding unless x is so large that the reduction failed; keep the
     // polynomials in range then (NaN fails the comparison and stays NaN).
     let r = if r.abs() > 1.0 { 0.0 } else { r };
@@ -84,7 +92,7 @@ pub fn sin_cos(x: Real) -> (Real, Real) {
 pub fn wrap_angle(a: Real) -> Real {
     use std::f32::consts::{PI, TAU};
     let turns = ((a + PI) * (1.0 / TAU)).floor();
-    let w = a - turns * TAU;
+    let w = (-turns).mul_add(TAU, a);
     // Rounding can leave w a hair outside [−π, π).
     let w = if w >= PI { w - TAU } else { w };
     if w < -PI { w + TAU } else { w }

@@ -1095,7 +1095,7 @@ impl<D, C> Rollout<'_, D, C> {
             for i in 0..m {
                 let scale = mean_t[i] * self.inverse_variance[i];
                 for l in 0..LANES {
-                    term[l] += scale * (u_t[i][l] - around_mean[l] * mean_t[i]);
+                    term[l] = scale.mul_add(u_t[i][l] - around_mean[l] * mean_t[i], term[l]);
                 }
             }
         }
@@ -1120,7 +1120,7 @@ fn centre_and_clamp_entry(
         // (The mean is finite, so 0 · mean = 0.) `clamp` compiles to one min and one
         // max per lane.
         let centre = around_mean[l] * mean;
-        u[l] = (centre + sigma * u[l]).clamp(lo, hi);
+        u[l] = sigma.mul_add(u[l], centre).clamp(lo, hi);
     }
 }
 
@@ -1280,7 +1280,7 @@ impl Shares<'_> {
                 let u = std::hint::black_box(u);
                 let mut folded = [0.0; FOLDED];
                 for l in 0..FOLDED {
-                    folded[l] = exps[l] * u[l] + exps[l + FOLDED] * u[l + FOLDED];
+                    folded[l] = exps[l + FOLDED].mul_add(u[l + FOLDED], exps[l] * u[l]);
                 }
                 *sum = folded;
             }
@@ -1425,7 +1425,7 @@ fn add_blocks<const N: usize>(
         let x: &[Folded; N] = block[first..first + N].try_into().expect("N entries");
         let (sum, x) = (sum.as_flattened_mut(), x.as_flattened());
         for i in 0..N * FOLDED {
-            sum[i] += c * x[i];
+            sum[i] = c.mul_add(x[i], sum[i]);
         }
     }
     // (Hidden: otherwise the compiler keeps the sums transposed for the lane sums that

@@ -159,9 +159,9 @@ fn ln_unit(x: Real) -> Real {
     let y = m - 1.0;
     let y2 = y * y;
     let y4 = y2 * y2;
-    let low = (P[0] + P[1] * y) + y2 * (P[2] + P[3] * y);
-    let high = (P[4] + P[5] * y) + y2 * (P[6] + P[7] * y);
-    exponent * std::f32::consts::LN_2 + y * (low + y4 * high)
+    let low = y2.mul_add(P[3].mul_add(y, P[2]), P[1].mul_add(y, P[0]));
+    let high = y2.mul_add(P[7].mul_add(y, P[6]), P[5].mul_add(y, P[4]));
+    exponent.mul_add(std::f32::consts::LN_2, y * y4.mul_add(high, low))
 }
 
 /// Box–Muller on a radial and an angular 24-bit integer: u₁ ∈ (0, 1] from the first,

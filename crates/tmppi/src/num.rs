@@ -29,6 +29,8 @@
 //!   of `f32::sin`, `rem_euclid` and other calls into libm, which run one lane at a time
 //!   (`floor` is one instruction on AVX2 and AVX-512, a libm call on the SSE2 baseline);
 //! - constants on the right: `x * 2.0`, `x + DT` (an `R` times a [`Real`]);
+//! - multiply-adds as [`Num::mul_add`]: `v.mul_add(DT, x)` for `x + v * DT` is one
+//!   instruction and one rounding, where Rust keeps the written form as two;
 //! - `#[inline(always)]` on the model's `step` and `stage`: the planner compiles its
 //!   rollouts for the CPU's widest vector unit at run time ([`crate::VectorUnit`]), and
 //!   only code inlined into them gets it.
@@ -126,6 +128,11 @@ pub trait Num:
     /// Per lane, `yes` where `mask` is set, else `no`.
     fn select(mask: Self::Mask, yes: impl Into<Self>, no: impl Into<Self>) -> Self;
 
+    /// self · a + b with one rounding (IEEE's fused multiply-add, [`f32::mul_add`]): one
+    /// instruction on AVX2, AVX-512 and NEON, and libm's `fmaf` on the SSE2 baseline
+    /// (slow there, the same bits). Rust never fuses a written `x * a + b` (two
+    /// roundings), so a model's multiply-adds run as two instructions unless written so.
+    fn mul_add(self, a: impl Into<Self>, b: impl Into<Self>) -> Self;
     /// |x|.
     fn abs(self) -> Self;
     /// √x (IEEE, exact rounding).
@@ -263,6 +270,10 @@ impl Num for Real {
     #[inline(always)]
     fn select(mask: bool, yes: impl Into<Self>, no: impl Into<Self>) -> Self {
         if mask { yes.into() } else { no.into() }
+    }
+    #[inline(always)]
+    fn mul_add(self, a: impl Into<Self>, b: impl Into<Self>) -> Self {
+        Real::mul_add(self, a.into(), b.into())
     }
     #[inline(always)]
     fn abs(self) -> Self {
@@ -453,6 +464,11 @@ impl Num for Lanes {
     fn select(mask: Mask, yes: impl Into<Self>, no: impl Into<Self>) -> Self {
         let (yes, no) = (yes.into(), no.into());
         Self(each(|l| if mask.0[l] != 0.0 { yes.0[l] } else { no.0[l] }))
+    }
+    #[inline(always)]
+    fn mul_add(self, a: impl Into<Self>, b: impl Into<Self>) -> Self {
+        let (a, b) = (a.into(), b.into());
+        Self(each(|l| self.0[l].mul_add(a.0[l], b.0[l])))
     }
     #[inline(always)]
     fn abs(self) -> Self {

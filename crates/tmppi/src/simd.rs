@@ -5,8 +5,10 @@
 //! a function with wider vector features enabled (pulp's `vectorize`, which holds the
 //! one `unsafe` call after checking the CPU), the same loops become wider instructions.
 //! The arithmetic is the same IEEE operations in every path (Rust never contracts a·b + c
-//! into an FMA, and the fast-math functions are exact or branch-free), so the plans are
-//! bit for bit the same whichever unit runs them; a test pins it.
+//! into an FMA on its own; the fused multiply-adds are written out, [`crate::Num::mul_add`],
+//! one instruction on AVX2 and AVX-512 and libm's correctly rounded `fmaf` on the SSE2
+//! baseline; the fast-math functions are exact or branch-free), so the plans are bit for
+//! bit the same whichever unit runs them; a test pins it.
 
 use serde::{Deserialize, Serialize};
 

@@ -1117,7 +1117,8 @@ fn every_sample_is_the_clamped_noise_around_its_centre_for_any_control_count() {
             for (j, (&v, &e)) in sample.iter().zip(&normals).enumerate() {
                 let i = j % m;
                 let centre = if k < mean_samples { control[i] } else { 0.0 };
-                let expected = (centre + sigma[i] * e).clamp(lower[i], upper[i]);
+                // centre + σε with one rounding (a fused multiply-add).
+                let expected = sigma[i].mul_add(e, centre).clamp(lower[i], upper[i]);
                 assert_eq!(
                     v.to_bits(),
                     expected.to_bits(),

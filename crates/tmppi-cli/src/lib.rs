@@ -237,11 +237,28 @@ fn dispatch(command: Command) -> Result<Option<PathBuf>> {
 /// The binary: parses the process's arguments (`--help` and `--version` print and
 /// exit), runs the command, prints an error as `error: …`.
 pub fn main() -> ExitCode {
-    match dispatch(Cli::parse().command) {
+    let command = Cli::parse().command;
+    if !matches!(command, Command::Dataset(_)) {
+        note_the_baseline();
+    }
+    match dispatch(command) {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// Says, on an x86-64 CPU without AVX2 and FMA, that the planner runs on the SSE2
+/// baseline: the same plans, but a libm call per multiply-add.
+fn note_the_baseline() {
+    if cfg!(target_arch = "x86_64")
+        && tmppi::VectorUnit::default().available() == tmppi::VectorUnit::Baseline
+    {
+        eprintln!(
+            "note: this CPU has no AVX2 and FMA, so the planner runs on the SSE2 baseline: \
+             the same plans, 6-9x slower than on AVX2 (docs/performance.md)"
+        );
     }
 }

@@ -258,7 +258,7 @@ fn note_the_baseline() {
     {
         eprintln!(
             "note: this CPU has no AVX2 and FMA, so the planner runs on the SSE2 baseline: \
-             the same plans, 6-9x slower than on AVX2 (docs/performance.md)"
+             the same plans, many times slower than on AVX2 (docs/performance.md)"
         );
     }
 }

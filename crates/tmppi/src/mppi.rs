@@ -698,14 +698,10 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             control_cost: None,
             ..self.rollout(0)
         };
-        let (mut costs, mut collided) = ([0.0; LANES], [false; LANES]);
-        self.simd.run(&mut Blocks {
+        let (costs, _) = self.simd.run(Candidates {
             rollout: &rollout,
-            first: 0,
-            per_block: self.scratch_per_block,
+            rows,
             samples: &mut v[..hm],
-            costs: &mut costs,
-            collided: &mut collided,
             states: &mut scratch[..self.scratch_per_block],
         });
         (self.samples, self.rollout_states) = (v, scratch);
@@ -1134,8 +1130,20 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
         v: &mut [Lanes],
         scratch: &mut [Lanes],
     ) -> (Lanes, [bool; LANES]) {
-        let m = self.control_dim;
         let around_mean = self.draw(first, v);
+        self.roll(v, &around_mean, scratch)
+    }
+
+    /// Rolls out the drawn block `v` and returns its costs S and collision flags
+    /// (`around_mean` as [`Rollout::draw`] returned it).
+    #[inline(always)]
+    fn roll(
+        &self,
+        v: &[Lanes],
+        around_mean: &Lanes,
+        scratch: &mut [Lanes],
+    ) -> (Lanes, [bool; LANES]) {
+        let m = self.control_dim;
         let n = self.state.len();
         let (pair, record) = scratch.split_at_mut(2 * n);
         let (mut current, mut next) = pair.split_at_mut(n);
@@ -1155,8 +1163,35 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
             std::mem::swap(&mut current, &mut next);
         }
         total += self.cost.terminal_lanes(current);
-        self.add_control_cost(v, &around_mean, &mut total);
+        self.add_control_cost(v, around_mean, &mut total);
         (total, collided.to_bools())
+    }
+}
+
+/// The warm start's candidates ([`Mppi::choose_candidate`]), rolled out in one lane
+/// block without noise: lane l holds pinned row l, the lanes past the `rows` rows repeat
+/// the last (their costs are not read). Nothing is drawn, since every lane read is a
+/// pinned row.
+struct Candidates<'a, 'r, D, C> {
+    rollout: &'a Rollout<'r, D, C>,
+    rows: usize,
+    /// H × m lane vectors.
+    samples: &'a mut [Lanes],
+    states: &'a mut [Lanes],
+}
+
+impl<D: Dynamics, C: Cost> Kernel for Candidates<'_, '_, D, C> {
+    type Output = (Lanes, [bool; LANES]);
+    #[inline(always)]
+    fn run(self) -> Self::Output {
+        let hm = self.samples.len();
+        for l in 0..LANES {
+            let row = &self.rollout.pinned[l.min(self.rows - 1) * hm..][..hm];
+            for (u, &x) in self.samples.iter_mut().zip(row) {
+                u[l] = x;
+            }
+        }
+        self.rollout.roll(self.samples, &Lanes::ZERO, self.states)
     }
 }
 

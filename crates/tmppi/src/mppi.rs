@@ -1412,7 +1412,7 @@ const TILE: usize = 64;
 
 /// Entries of [`PlanSum`] summed at a time: that many independent chains of additions
 /// over the blocks instead of one.
-const ENTRIES: usize = 4;
+const ENTRIES: usize = 8;
 
 impl Kernel for PlanSum<'_> {
     type Output = ();

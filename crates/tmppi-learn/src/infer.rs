@@ -20,7 +20,8 @@
 //! - the second feed-forward product skips the rows of hidden units the ReLU zeroed.
 //!
 //! [`FastMlp`] is the same for the one-pass MLP ([`crate::model::Mlp`]): its layers as
-//! transposed matrix–vector products; [`Predictor`] is either, as the model is.
+//! transposed matrix–vector products, each after the first skipping the rows of the
+//! inputs its ReLU zeroed; [`Predictor`] is either, as the model is.
 
 use std::time::Instant;
 
@@ -814,6 +815,8 @@ pub struct FastMlp {
     head: Dense,
     a: Vec<f32>,
     b: Vec<f32>,
+    /// Indices of a hidden layer's nonzero entries, d.
+    nonzero: Vec<usize>,
 }
 
 impl FastMlp {
@@ -834,6 +837,7 @@ impl FastMlp {
             head,
             a: vec![0.0; d],
             b: vec![0.0; d],
+            nonzero: vec![0; d],
             config: c,
         })
     }
@@ -861,12 +865,19 @@ impl FastMlp {
             .expect("an MLP has a hidden layer");
         first.apply(src, &mut self.a);
         relu(&mut self.a);
+        // After a ReLU about half the inputs are zero: the later layers read only the
+        // rows of the others (their weights come from L2, so the rows skipped are the
+        // time saved).
         for layer in rest {
-            layer.apply(&self.a, &mut self.b);
+            layer
+                .w
+                .apply_sparse(&layer.b, &self.a, &mut self.b, &mut self.nonzero);
             relu(&mut self.b);
             std::mem::swap(&mut self.a, &mut self.b);
         }
-        self.head.apply(&self.a, out);
+        self.head
+            .w
+            .apply_sparse(&self.head.b, &self.a, out, &mut self.nonzero);
     }
 }
 

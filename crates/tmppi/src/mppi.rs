@@ -1171,7 +1171,7 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
 /// The warm start's candidates ([`Mppi::choose_candidate`]), rolled out in one lane
 /// block without noise: lane l holds pinned row l, the lanes past the `rows` rows repeat
 /// the last (their costs are not read). Nothing is drawn, since every lane read is a
-/// pinned row.
+/// pinned row, and the control-cost term is off here, so no lane is "around the mean".
 struct Candidates<'a, 'r, D, C> {
     rollout: &'a Rollout<'r, D, C>,
     rows: usize,

@@ -1046,9 +1046,7 @@ impl<D, C> Rollout<'_, D, C> {
         if first * v.len() < self.pinned.len() {
             let rows = self.pinned.chunks_exact(v.len()).skip(first).take(LANES);
             for (l, row) in rows.enumerate() {
-                for (u, &x) in v.iter_mut().zip(row) {
-                    u[l] = x;
-                }
+                set_lane(v, l, row);
             }
         }
         around_mean
@@ -1098,6 +1096,14 @@ impl<D, C> Rollout<'_, D, C> {
         for l in 0..LANES {
             total[l] += lambda * term[l];
         }
+    }
+}
+
+/// Writes the plan `row` (H × m) into lane `l` of the block `v`.
+#[inline(always)]
+fn set_lane(v: &mut [Lanes], l: usize, row: &[Real]) {
+    for (u, &x) in v.iter_mut().zip(row) {
+        u[l] = x;
     }
 }
 
@@ -1187,9 +1193,7 @@ impl<D: Dynamics, C: Cost> Kernel for Candidates<'_, '_, D, C> {
         let hm = self.samples.len();
         for l in 0..LANES {
             let row = &self.rollout.pinned[l.min(self.rows - 1) * hm..][..hm];
-            for (u, &x) in self.samples.iter_mut().zip(row) {
-                u[l] = x;
-            }
+            set_lane(self.samples, l, row);
         }
         self.rollout.roll(self.samples, &Lanes::ZERO, self.states)
     }

@@ -5,7 +5,11 @@ side see the same minutes), with the load average before each round. Each bench 
 interleaves the 1- and 2-thread planners in turns of 10 steps and reports the paired
 speed-up (the median over turns of the 1-thread median over the 2-thread one); this
 prints, per binary and K, the median and quartiles of that over the rounds, the median
-2-thread step, and the median step after a pause (the first of each turn).
+2-thread step, and the median step after a pause (the first of each turn). Each bench
+run also times a round trip between two spinning threads before and after its timings
+(the longer of the two is the run's); on a virtual machine it moves with where the host
+runs the vCPUs, and the speed-up with it, so the speed-up is also given over the rounds
+whose round trip stayed short.
 
     python3 bench/threads.py [--task nav2d] [--samples 200,500,1000] [--rounds 20]
                              [--bin PATH [--bin PATH ...]]
@@ -29,6 +33,10 @@ p.add_argument("--bin", action="append", help="tmppi binaries (default: this che
 args = p.parse_args()
 bins = args.bin or [str(ROOT / "target" / "release" / "tmppi")]
 
+# The 2-vCPU development VM showed two modes: round trips of 75-85 ns, and of 430-470 ns
+# (the vCPUs far apart), in which two threads give far less.
+SHORT_ROUND_TRIP_NS = 200
+
 results, loads = {b: {} for b in bins}, []
 for _ in range(args.rounds):
     loads.append(os.getloadavg()[0])
@@ -38,9 +46,12 @@ for _ in range(args.rounds):
              "--steps", str(args.steps), "--json"],
             capture_output=True, text=True, check=True,
         ).stdout
-        for r in json.loads(out)["planning"]:
+        bench = json.loads(out)
+        trips = bench.get("cross_cpu_round_trip_ns") or {}
+        trip = max((t for t in trips.values() if t is not None), default=None)
+        for r in bench["planning"]:
             if r["threads"] == 2:
-                results[b].setdefault(r["samples"], []).append(r)
+                results[b].setdefault(r["samples"], []).append(dict(r, round_trip_ns=trip))
 
 
 def quartiles(xs):
@@ -51,8 +62,8 @@ def quartiles(xs):
 cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
 print(f"{cpu}, {os.cpu_count()} cores, {args.task}, {args.rounds} rounds, load average before "
       f"the rounds: {min(loads):.2f}–{max(loads):.2f}\n")
-print("| binary | K | paired speed-up: median (quartiles) | rounds below 1.2× | sections a helper took part in: median (lowest) | 2 threads ms | 2 threads after a pause ms |")
-print("|---|---|---|---|---|---|---|")
+print(f"| binary | K | paired speed-up: median (quartiles) | rounds below 1.2× | round trip ns: median (longest) | speed-up where the round trip < {SHORT_ROUND_TRIP_NS} ns: median (rounds) | sections a helper took part in: median (lowest) | 2 threads ms | 2 threads after a pause ms |")
+print("|---|---|---|---|---|---|---|---|---|")
 for b in bins:
     for k, rows in results[b].items():
         lo, mid, hi = quartiles([r["paired_speedup"] for r in rows])
@@ -62,4 +73,10 @@ for b in bins:
         # Builds before the count have no share.
         shares = [r["helped_share"] for r in rows if r.get("helped_share") is not None]
         helped = f"{statistics.median(shares):.0%} ({min(shares):.0%})" if shares else "–"
-        print(f"| {b} | {k} | {mid:.2f} ({lo:.2f}–{hi:.2f}) | {slow} of {len(rows)} | {helped} | {ms:.4f} | {pause:.4f} |")
+        # Builds before the round trip have none.
+        trips = [r["round_trip_ns"] for r in rows if r["round_trip_ns"] is not None]
+        trip = f"{statistics.median(trips):.0f} ({max(trips):.0f})" if trips else "–"
+        short = [r["paired_speedup"] for r in rows
+                 if r["round_trip_ns"] is not None and r["round_trip_ns"] < SHORT_ROUND_TRIP_NS]
+        in_short = f"{statistics.median(short):.2f} ({len(short)})" if short else "–"
+        print(f"| {b} | {k} | {mid:.2f} ({lo:.2f}–{hi:.2f}) | {slow} of {len(rows)} | {trip} | {in_short} | {helped} | {ms:.4f} | {pause:.4f} |")

@@ -3,7 +3,8 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use anyhow::Result;
 
@@ -291,6 +292,64 @@ fn sorted_ms(durations: impl Iterator<Item = Duration>) -> Vec<f64> {
 /// The median of durations, in ms.
 fn median_ms(durations: impl Iterator<Item = Duration>) -> f64 {
     quantile(&sorted_ms(durations), 0.5)
+}
+
+/// The median time of a round trip between two threads spinning on one atomic, in ns:
+/// one thread's store seen by the other, and its answer seen back (batches of 100 round
+/// trips, the median batch). It is the least that handing a parallel section to a
+/// helper and back can cost on this machine in this minute, and on a virtual machine it
+/// moves: 75–85 ns on the 2-vCPU development VM in its good minutes, 430–470 in its bad
+/// ones, in which a second thread gives the planner far less. `None` with fewer than 2
+/// CPUs (the threads would take turns), or if the other thread did not answer within
+/// 0.2 s.
+fn cross_cpu_round_trip_ns() -> Option<f64> {
+    const BATCHES: usize = 200;
+    const PER_BATCH: u64 = 100;
+    const STOP: u64 = u64::MAX;
+    if std::thread::available_parallelism().map_or(true, |n| n.get() < 2) {
+        return None;
+    }
+    let turn = AtomicU64::new(0);
+    let deadline = Instant::now() + Duration::from_millis(200);
+    let mut batches = Vec::with_capacity(BATCHES);
+    std::thread::scope(|scope| {
+        // The other thread answers each odd value with the next even one.
+        scope.spawn(|| {
+            loop {
+                match turn.load(Ordering::Acquire) {
+                    STOP => return,
+                    v if v % 2 == 1 => turn.store(v + 1, Ordering::Release),
+                    _ => std::hint::spin_loop(),
+                }
+            }
+        });
+        let mut v = 0;
+        'timing: for _ in 0..BATCHES {
+            let started = Instant::now();
+            for _ in 0..PER_BATCH {
+                turn.store(v + 1, Ordering::Release);
+                v += 2;
+                let mut spins = 0u32;
+                while turn.load(Ordering::Acquire) != v {
+                    std::hint::spin_loop();
+                    spins = spins.wrapping_add(1);
+                    if spins.is_multiple_of(4096) && Instant::now() > deadline {
+                        break 'timing;
+                    }
+                }
+            }
+            batches.push(started.elapsed().as_secs_f64() * 1e9 / PER_BATCH as f64);
+        }
+        turn.store(STOP, Ordering::Release);
+    });
+    (batches.len() == BATCHES).then(|| quantile(&sorted(batches), 0.5))
+}
+
+/// [`cross_cpu_round_trip_ns`] before and after a benchmark's timings.
+#[derive(serde::Serialize, Clone, Copy)]
+struct RoundTrips {
+    before: Option<f64>,
+    after: Option<f64>,
 }
 
 /// The timed planning steps of one setting.
@@ -606,6 +665,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         }
     }
     let quick = Profile::resolve("quick")?;
+    let several = threads.iter().any(|&t| t > 1);
+    let round_trip_before = several.then(cross_cpu_round_trip_ns).flatten();
     let mut rows = Vec::new();
     for &task in &tasks {
         let visitor = TimeTask {
@@ -641,10 +702,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         }
     }
 
+    let round_trips = several.then(|| RoundTrips {
+        before: round_trip_before,
+        after: cross_cpu_round_trip_ns(),
+    });
     if args.json {
-        let text = serde_json::to_string_pretty(
-            &serde_json::json!({ "planning": rows, "inference": inference }),
-        )?;
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "planning": rows,
+            "inference": inference,
+            "cross_cpu_round_trip_ns": round_trips,
+        }))?;
         return print_stdout(&(text + "\n"));
     }
     let mut out = String::from(
@@ -668,6 +735,18 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             percent(r.helped_share),
             r.after_pause_ms,
             percent(r.helped_share_after_pause),
+        );
+    }
+    if let Some(RoundTrips { before, after }) = round_trips {
+        let ns = |x: Option<f64>| x.map_or_else(|| "–".to_string(), |x| format!("{x:.0} ns"));
+        let _ = writeln!(
+            out,
+            "\nA round trip between two threads spinning on one atomic (the least a hand-off \
+             to a helper and back costs): {} before these timings, {} after; on a virtual \
+             machine it moves with where the host runs its CPUs, and two threads help less \
+             where it is long.",
+            ns(before),
+            ns(after)
         );
     }
     out.push_str(

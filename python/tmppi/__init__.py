@@ -17,15 +17,21 @@ from __future__ import annotations
 import csv
 import json
 import pathlib
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from . import _tmppi
-from ._tmppi import tasks, methods
+from ._tmppi import tasks, methods, vector_unit
 
 __version__ = _tmppi.__version__
+
+# The planner gives the same plans on every vector unit, but on an x86-64 CPU without
+# AVX2 and FMA many times slower: say so rather than be silently slow.
+if _tmppi.slow_baseline_warning() is not None:
+    warnings.warn(_tmppi.slow_baseline_warning(), RuntimeWarning, stacklevel=2)
 
 __all__ = [
     "make",
@@ -42,6 +48,7 @@ __all__ = [
     "evaluate",
     "tasks",
     "methods",
+    "vector_unit",
 ]
 
 try:  # gymnasium is optional: without it the envs have no spaces, and work the same.

@@ -253,12 +253,7 @@ pub fn main() -> ExitCode {
 /// Says, on an x86-64 CPU without AVX2 and FMA, that the planner runs on the SSE2
 /// baseline: the same plans, but a libm call per multiply-add.
 fn note_the_baseline() {
-    if cfg!(target_arch = "x86_64")
-        && tmppi::VectorUnit::default().available() == tmppi::VectorUnit::Baseline
-    {
-        eprintln!(
-            "note: this CPU has no AVX2 and FMA, so the planner runs on the SSE2 baseline: \
-             the same plans, many times slower than on AVX2 (docs/performance.md)"
-        );
+    if let Some(warning) = tmppi::VectorUnit::slow_baseline_warning() {
+        eprintln!("note: {warning}");
     }
 }

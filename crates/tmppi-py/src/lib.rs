@@ -46,6 +46,19 @@ pub(crate) fn bytes<'py>(py: Python<'py>, values: &[Real]) -> Bound<'py, PyBytes
     PyBytes::new(py, &raw)
 }
 
+/// The vector unit the planners run on, on this CPU: `avx512`, `avx2` or `baseline`.
+#[pyfunction]
+fn vector_unit() -> &'static str {
+    tmppi::VectorUnit::default().available().name()
+}
+
+/// The warning for a CPU that leaves the planner the slow baseline (x86-64 without AVX2
+/// and FMA), or `None`.
+#[pyfunction]
+fn slow_baseline_warning() -> Option<&'static str> {
+    tmppi::VectorUnit::slow_baseline_warning()
+}
+
 /// The module.
 #[pymodule]
 fn _tmppi(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -58,6 +71,8 @@ fn _tmppi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(env::run_episode, m)?)?;
     m.add_function(wrap_pyfunction!(commands::command, m)?)?;
     m.add_function(wrap_pyfunction!(env::tasks, m)?)?;
+    m.add_function(wrap_pyfunction!(vector_unit, m)?)?;
+    m.add_function(wrap_pyfunction!(slow_baseline_warning, m)?)?;
     m.add_function(wrap_pyfunction!(env::methods, m)?)?;
     Ok(())
 }

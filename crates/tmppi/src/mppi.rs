@@ -851,14 +851,13 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
                 first: 0,
                 samples: &samples,
                 costs: &costs,
-                shares: Shares {
-                    sample_count: k,
-                    inv_temperature: 1.0 / self.config.temperature,
+                shares: Shares::new(
+                    &self.config,
                     hm,
-                    exps: &mut self.weights,
-                    blocks: &mut self.shares,
-                    sums: &mut self.block_sums,
-                },
+                    &mut self.weights,
+                    &mut self.shares,
+                    &mut self.block_sums,
+                ),
             });
         }
         (self.samples, self.costs) = (samples, costs);
@@ -893,14 +892,13 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             collided: &mut collided,
             states: &mut states,
         };
-        let shares = Shares {
-            sample_count: self.config.samples,
-            inv_temperature: 1.0 / self.config.temperature,
-            hm: self.mean.len(),
-            exps: &mut exps,
-            blocks: &mut block_shares,
-            sums: &mut sums,
-        };
+        let shares = Shares::new(
+            &self.config,
+            self.mean.len(),
+            &mut exps,
+            &mut block_shares,
+            &mut sums,
+        );
         // Work items of at most `blocks_per_chunk` blocks, each drawn, rolled out and
         // scored in order, then weighed, in code compiled for the vector unit.
         let chunks = Chunks {
@@ -1300,7 +1298,26 @@ struct Shares<'a> {
     sums: &'a mut [Folded],
 }
 
-impl Shares<'_> {
+impl<'a> Shares<'a> {
+    /// Where the blocks of a step's K = `config.samples` samples (H × m = `hm` entries
+    /// each) are weighed at `config.temperature`.
+    fn new(
+        config: &MppiConfig,
+        hm: usize,
+        exps: &'a mut [Real],
+        blocks: &'a mut [BlockShare],
+        sums: &'a mut [Folded],
+    ) -> Self {
+        Self {
+            sample_count: config.samples,
+            inv_temperature: 1.0 / config.temperature,
+            hm,
+            exps,
+            blocks,
+            sums,
+        }
+    }
+
     /// Weighs block `b` of the run, whose first sample is `first`, from its costs and
     /// its samples `v` (H × m lane vectors).
     #[inline(always)]

@@ -52,6 +52,16 @@ impl VectorUnit {
     pub fn available(self) -> Self {
         Dispatch::new(self).unit()
     }
+
+    /// A warning for the user where this CPU leaves the planner the slow baseline: on
+    /// x86-64 without AVX2 and FMA, where every multiply-add is a libm call. `None`
+    /// elsewhere (aarch64's baseline, NEON, has the fused multiply-add).
+    pub fn slow_baseline_warning() -> Option<&'static str> {
+        (cfg!(target_arch = "x86_64") && Self::default().available() == Self::Baseline).then_some(
+            "this CPU has no AVX2 and FMA, so the planner runs on the SSE2 baseline: the same \
+             plans, many times slower than on AVX2 (docs/performance.md)",
+        )
+    }
 }
 
 /// Its name ([`VectorUnit::name`]): `avx512`, `avx2` or `baseline`.

@@ -33,8 +33,8 @@ p.add_argument("--bin", action="append", help="tmppi binaries (default: this che
 args = p.parse_args()
 bins = args.bin or [str(ROOT / "target" / "release" / "tmppi")]
 
-# The 2-vCPU development VM showed two modes: round trips of 75-85 ns, and of 430-470 ns
-# (the vCPUs far apart), in which two threads give far less.
+# The 2-vCPU development VM showed round trips of 60-85 ns in its good minutes, and of
+# 250-470 ns in others (the vCPUs far apart), in which two threads give far less.
 SHORT_ROUND_TRIP_NS = 200
 
 results, loads = {b: {} for b in bins}, []

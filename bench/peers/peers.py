@@ -274,19 +274,33 @@ def time_numpy(task, samples, warmup, calls):
 
 
 def time_tmppi(binary, task, samples):
-    """tmppi's median and p90 ms per thread count at K = `samples`: one `tmppi bench`."""
-    out = subprocess.run(
-        [binary, "bench", "--task", task.name, "--samples", str(samples), "--threads", "1,2", "--json"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    return {r["threads"]: (r["median_ms"], r["p90_ms"]) for r in json.loads(out)["planning"]}
+    """tmppi's median and p90 ms per thread count at K = `samples`, and the longer of the
+    round trips between two spinning threads it timed before and after (ns; None from a
+    build without them): one `tmppi bench`."""
+    out = json.loads(
+        subprocess.run(
+            [binary, "bench", "--task", task.name, "--samples", str(samples), "--threads", "1,2", "--json"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    )
+    times = {r["threads"]: (r["median_ms"], r["p90_ms"]) for r in out["planning"]}
+    return times, longest_round_trip(out)
+
+
+def longest_round_trip(bench):
+    """The longer of a `tmppi bench --json` run's two round trips (ns), or None."""
+    trips = (bench.get("cross_cpu_round_trip_ns") or {}).values()
+    return max((t for t in trips if t is not None), default=None)
 
 
 def tmppi_beside(task, samples, before, after):
     """tmppi's timing rows at K = `samples` from the runs just before and just after the
-    peers' rows of that K: the mean of the two medians, the larger p90."""
+    peers' rows of that K: the mean of the two medians, the larger p90, the longest round
+    trip."""
+    (before, trip_before), (after, trip_after) = before, after
+    trips = [t for t in (trip_before, trip_after) if t is not None]
     rows = []
     for threads in sorted(before):
         (b, bp), (a, ap) = before[threads], after[threads]
@@ -308,6 +322,7 @@ def tmppi_beside(task, samples, before, after):
                 "ns_per_sample_step": median * 1e6 / (samples * task.horizon),
                 "before_ms": b,
                 "after_ms": a,
+                "round_trip_ns": max(trips, default=None),
             }
         )
     return rows
@@ -370,6 +385,7 @@ def ours_rows(path):
     """tmppi's planning rows from `tmppi bench --json`, as timing rows."""
     with open(path) as f:
         data = json.load(f)
+    trip = longest_round_trip(data)
     rows = []
     for r in data["planning"]:
         rows.append(
@@ -382,6 +398,7 @@ def ours_rows(path):
                 "median_ms": r["median_ms"],
                 "p90_ms": r["p90_ms"],
                 "ns_per_sample_step": r["ns_per_sample_step"],
+                "round_trip_ns": trip,
             }
         )
     return rows
@@ -425,6 +442,25 @@ def markdown_table(peer_rows, tmppi_rows):
                 f"| {r['p90_ms']:.3f} | {r['ns_per_sample_step']:.1f} | {same} | {ratio} | {others} |"
             )
     return "\n".join(lines)
+
+
+def round_trip_note(tmppi_rows):
+    """A line on the round trips between two spinning threads that tmppi's timings saw
+    (longest per K): where they are long, the host runs the two CPUs far apart and
+    tmppi's 2-thread rows (and so "× vs tmppi best") lose much of their gain."""
+    trips = {}
+    for r in tmppi_rows:
+        if r.get("round_trip_ns") is not None:
+            trips[(r["problem"], r["samples"])] = r["round_trip_ns"]
+    if not trips:
+        return "\nRound trips between two threads: not timed by this tmppi build."
+    listed = ", ".join(f"{p} K = {k}: {t:.0f} ns" for (p, k), t in sorted(trips.items(), key=lambda x: (TASKS.index(x[0][0]), x[0][1])))
+    return (
+        f"\nRound trips between two threads spinning on one atomic, timed by `tmppi bench` "
+        f"around tmppi's rows (the longer of before and after): {listed}. About 60-85 ns where "
+        "the host runs the two CPUs close; 250-470 ns where it runs them far apart, and then "
+        "two threads give tmppi far less."
+    )
 
 
 def machine_info():
@@ -504,6 +540,7 @@ def main():
     tmppi_rows = [r for r in tmppi_rows if r["problem"] in names]
     if peer_rows or tmppi_rows:
         print(markdown_table(peer_rows, tmppi_rows))
+        print(round_trip_note(tmppi_rows))
         print(
             "\n× = the peer's median over tmppi's: same threads compares equal thread counts "
             "(numpy is single-threaded: against tmppi on 1 thread); best is tmppi's fastest. "

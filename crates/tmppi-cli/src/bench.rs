@@ -298,8 +298,8 @@ fn median_ms(durations: impl Iterator<Item = Duration>) -> f64 {
 /// one thread's store seen by the other, and its answer seen back (batches of 100 round
 /// trips, the median batch). It is the least that handing a parallel section to a
 /// helper and back can cost on this machine in this minute, and on a virtual machine it
-/// moves: 75–85 ns on the 2-vCPU development VM in its good minutes, 430–470 in its bad
-/// ones, in which a second thread gives the planner far less. `None` with fewer than 2
+/// moves: 60–85 ns on the 2-vCPU development VM in its good minutes, 250–470 in others,
+/// in which a second thread gives the planner far less. `None` with fewer than 2
 /// CPUs (the threads would take turns), or if the other thread did not answer within
 /// 0.2 s.
 fn cross_cpu_round_trip_ns() -> Option<f64> {

@@ -396,7 +396,9 @@ impl QuantileNormaliser {
         if pos >= last as f64 {
             return q[last];
         }
-        let k = pos.floor() as usize;
+        // pos ≥ 0, so truncating is flooring: the conversion is one instruction, where
+        // `floor` is a libm call on the SSE2 baseline this crate is built for.
+        let k = pos as usize;
         let t = pos - k as f64;
         let (a, b) = (f64::from(q[k]), f64::from(q[k + 1]));
         (a + t * (b - a)).clamp(a, b) as f32

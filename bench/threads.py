@@ -33,8 +33,8 @@ p.add_argument("--bin", action="append", help="tmppi binaries (default: this che
 args = p.parse_args()
 bins = args.bin or [str(ROOT / "target" / "release" / "tmppi")]
 
-# The 2-vCPU development VM showed round trips of 60-85 ns in its good minutes, and of
-# 250-470 ns in others (the vCPUs far apart), in which two threads give far less.
+# Between the round trips of the development VM's good minutes and those of its others,
+# in which two threads give far less (docs/performance.md, "The host's modes").
 SHORT_ROUND_TRIP_NS = 200
 
 results, loads = {b: {} for b in bins}, []

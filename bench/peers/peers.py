@@ -446,20 +446,28 @@ def markdown_table(peer_rows, tmppi_rows):
 
 def round_trip_note(tmppi_rows):
     """A line on the round trips between two spinning threads that tmppi's timings saw
-    (longest per K): where they are long, the host runs the two CPUs far apart and
-    tmppi's 2-thread rows (and so "× vs tmppi best") lose much of their gain."""
-    trips = {}
-    for r in tmppi_rows:
-        if r.get("round_trip_ns") is not None:
-            trips[(r["problem"], r["samples"])] = r["round_trip_ns"]
-    if not trips:
-        return "\nRound trips between two threads: not timed by this tmppi build."
-    listed = ", ".join(f"{p} K = {k}: {t:.0f} ns" for (p, k), t in sorted(trips.items(), key=lambda x: (TASKS.index(x[0][0]), x[0][1])))
+    (the longest per K): where they are long, the host runs the two CPUs far apart and
+    tmppi's 2-thread rows (and so "× vs tmppi best") lose much of their gain. Empty
+    without tmppi rows."""
+    if not tmppi_rows:
+        return ""
+    trips = {(r["problem"], r["samples"]): r.get("round_trip_ns") for r in tmppi_rows}
+    timed = {key: t for key, t in trips.items() if t is not None}
+    if not timed:
+        return (
+            "\nRound trips between two threads: none in tmppi's rows (a build from before "
+            "they were timed, or tmppi timed on one thread only)."
+        )
+    if len(set(timed.values())) == 1:
+        listed = f"{next(iter(timed.values())):.0f} ns (one `tmppi bench` run)"
+    else:
+        order = sorted(timed, key=lambda key: (TASKS.index(key[0]), key[1]))
+        listed = ", ".join(f"{p} K = {k}: {timed[(p, k)]:.0f} ns" for p, k in order)
     return (
         f"\nRound trips between two threads spinning on one atomic, timed by `tmppi bench` "
-        f"around tmppi's rows (the longer of before and after): {listed}. About 60-85 ns where "
-        "the host runs the two CPUs close; 250-470 ns where it runs them far apart, and then "
-        "two threads give tmppi far less."
+        f"around tmppi's rows (the longer of before and after): {listed}. Short where the "
+        "host runs the two CPUs close, several times longer where it runs them far apart, "
+        "and then two threads give tmppi far less (docs/performance.md, \"The host's modes\")."
     )
 
 
@@ -540,7 +548,8 @@ def main():
     tmppi_rows = [r for r in tmppi_rows if r["problem"] in names]
     if peer_rows or tmppi_rows:
         print(markdown_table(peer_rows, tmppi_rows))
-        print(round_trip_note(tmppi_rows))
+        if note := round_trip_note(tmppi_rows):
+            print(note)
         print(
             "\n× = the peer's median over tmppi's: same threads compares equal thread counts "
             "(numpy is single-threaded: against tmppi on 1 thread); best is tmppi's fastest. "

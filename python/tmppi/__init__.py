@@ -30,8 +30,9 @@ __version__ = _tmppi.__version__
 
 # The planner gives the same plans on every vector unit, but on an x86-64 CPU without
 # AVX2 and FMA many times slower: say so rather than be silently slow.
-if _tmppi.slow_baseline_warning() is not None:
-    warnings.warn(_tmppi.slow_baseline_warning(), RuntimeWarning, stacklevel=2)
+_slow_baseline = _tmppi.slow_baseline_warning()
+if _slow_baseline is not None:
+    warnings.warn(_slow_baseline, RuntimeWarning)
 
 __all__ = [
     "make",

@@ -24,17 +24,25 @@ def test_run_episode_is_tmppi_run_bit_for_bit(tmppi_bin, tmp_path, task, seed, s
 def test_the_vector_unit_is_the_one_tmppi_bench_reports(tmppi_bin):
     import json
     import platform
+    import subprocess
+    import sys
 
     r = cli(tmppi_bin, "bench", "--task", "point", "--steps", 1, "--threads", 1, "--json")
     assert tmppi.vector_unit() == json.loads(r.stdout)["planning"][0]["vector_unit"]
-    # The warning (at import here, on stderr from the binary) is given exactly where the
-    # planner is left the slow baseline.
+    # The warning, at import (in a fresh interpreter) and on the binary's stderr, is
+    # given exactly where the planner is left the slow baseline.
     slow = tmppi.vector_unit() == "baseline" and platform.machine().lower() in ("x86_64", "amd64")
     warning = tmppi._tmppi.slow_baseline_warning()
+    imported = subprocess.run(
+        [sys.executable, "-W", "always::RuntimeWarning", "-c", "import tmppi"],
+        capture_output=True, text=True, check=True,
+    )
     if slow:
         assert warning is not None and f"note: {warning}" in r.stderr
+        assert warning in imported.stderr and "RuntimeWarning" in imported.stderr
     else:
         assert warning is None and "SSE2 baseline" not in r.stderr
+        assert "SSE2 baseline" not in imported.stderr
 
 
 def test_plans_do_not_depend_on_the_thread_count():

@@ -294,15 +294,18 @@ fn median_ms(durations: impl Iterator<Item = Duration>) -> f64 {
     quantile(&sorted_ms(durations), 0.5)
 }
 
+/// How long [`cross_cpu_round_trip_ns`] may take.
+const ROUND_TRIP_DEADLINE: Duration = Duration::from_millis(200);
+
 /// The median time of a round trip between two threads spinning on one atomic, in ns:
 /// one thread's store seen by the other, and its answer seen back (batches of 100 round
 /// trips, the median batch). It is the least that handing a parallel section to a
-/// helper and back can cost on this machine in this minute, and on a virtual machine it
-/// moves: 60–85 ns on the 2-vCPU development VM in its good minutes, 250–470 in others,
-/// in which a second thread gives the planner far less. `None` with fewer than 2
-/// CPUs (the threads would take turns), or if the other thread did not answer within
-/// 0.2 s.
-fn cross_cpu_round_trip_ns() -> Option<f64> {
+/// helper and back can cost on this machine in this minute; on a virtual machine it
+/// moves with where the host runs the vCPUs, and a second thread gives the planner far
+/// less where it is long (docs/performance.md, "The host's modes"). `None` with fewer
+/// than 2 CPUs (the threads would take turns), if the other thread cannot be started,
+/// or if fewer than a tenth of the batches were done by `deadline`.
+fn cross_cpu_round_trip_ns(deadline: Duration) -> Option<f64> {
     const BATCHES: usize = 200;
     const PER_BATCH: u64 = 100;
     const STOP: u64 = u64::MAX;
@@ -310,21 +313,27 @@ fn cross_cpu_round_trip_ns() -> Option<f64> {
         return None;
     }
     let turn = AtomicU64::new(0);
-    let deadline = Instant::now() + Duration::from_millis(200);
+    let deadline = Instant::now() + deadline;
     let mut batches = Vec::with_capacity(BATCHES);
-    std::thread::scope(|scope| {
-        // The other thread answers each odd value with the next even one.
-        scope.spawn(|| {
+    let started = std::thread::scope(|scope| {
+        // The other thread answers each odd value with the next even one, and only that
+        // value: a compare-exchange, so that an answer can never overwrite the stop.
+        let answering = std::thread::Builder::new().spawn_scoped(scope, || {
             loop {
                 match turn.load(Ordering::Acquire) {
                     STOP => return,
-                    v if v % 2 == 1 => turn.store(v + 1, Ordering::Release),
+                    v if v % 2 == 1 => {
+                        _ = turn.compare_exchange(v, v + 1, Ordering::AcqRel, Ordering::Acquire);
+                    }
                     _ => std::hint::spin_loop(),
                 }
             }
         });
+        if answering.is_err() {
+            return false;
+        }
         let mut v = 0;
-        'timing: for _ in 0..BATCHES {
+        'timing: while batches.len() < BATCHES && Instant::now() < deadline {
             let started = Instant::now();
             for _ in 0..PER_BATCH {
                 turn.store(v + 1, Ordering::Release);
@@ -341,8 +350,9 @@ fn cross_cpu_round_trip_ns() -> Option<f64> {
             batches.push(started.elapsed().as_secs_f64() * 1e9 / PER_BATCH as f64);
         }
         turn.store(STOP, Ordering::Release);
+        true
     });
-    (batches.len() == BATCHES).then(|| quantile(&sorted(batches), 0.5))
+    (started && batches.len() >= BATCHES / 10).then(|| quantile(&sorted(batches), 0.5))
 }
 
 /// [`cross_cpu_round_trip_ns`] before and after a benchmark's timings.
@@ -666,7 +676,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     }
     let quick = Profile::resolve("quick")?;
     let several = threads.iter().any(|&t| t > 1);
-    let round_trip_before = several.then(cross_cpu_round_trip_ns).flatten();
+    let round_trip_before = several
+        .then(|| cross_cpu_round_trip_ns(ROUND_TRIP_DEADLINE))
+        .flatten();
     let mut rows = Vec::new();
     for &task in &tasks {
         let visitor = TimeTask {
@@ -704,7 +716,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
 
     let round_trips = several.then(|| RoundTrips {
         before: round_trip_before,
-        after: cross_cpu_round_trip_ns(),
+        after: cross_cpu_round_trip_ns(ROUND_TRIP_DEADLINE),
     });
     if args.json {
         let text = serde_json::to_string_pretty(&serde_json::json!({
@@ -775,4 +787,27 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         }
     }
     print_stdout(&out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_round_trip_ends_by_its_deadline_and_is_a_time_where_timed() {
+        // With no time at all nothing is timed, and it returns: the answering thread
+        // stops (else the scope would never end).
+        assert_eq!(cross_cpu_round_trip_ns(Duration::ZERO), None);
+        // With time to spare on two CPUs, a round trip (a generous deadline: on a busy
+        // machine the other thread may wait for a CPU between answers).
+        let started = Instant::now();
+        let ns = cross_cpu_round_trip_ns(Duration::from_secs(30));
+        assert!(started.elapsed() < Duration::from_secs(40));
+        if std::thread::available_parallelism().map_or(1, |n| n.get()) >= 2 {
+            let ns = ns.expect("20 batches of 100 round trips in 30 s");
+            assert!(ns > 0.0 && ns < 1e7, "{ns} ns a round trip");
+        } else {
+            assert_eq!(ns, None);
+        }
+    }
 }

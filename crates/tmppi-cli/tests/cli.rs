@@ -841,7 +841,8 @@ fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
         }
         // With two threads among the counts, the round trip between two spinning threads
         // before and after the timings (null where it could not be timed: one CPU, or
-        // the other thread not running within 0.2 s on a busy machine); with one, none.
+        // the other thread not running within 0.2 s on a busy machine; the function
+        // itself is tested in bench.rs); with one, none.
         let trips = &json["cross_cpu_round_trip_ns"];
         if threads == "1" {
             assert!(trips.is_null(), "{json}");
@@ -849,7 +850,7 @@ fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
             for when in ["before", "after"] {
                 let ns = trips.get(when).unwrap_or_else(|| panic!("{json}"));
                 assert!(
-                    ns.is_null() || ns.as_f64().is_some_and(|ns| ns > 0.0 && ns < 2e8),
+                    ns.is_null() || ns.as_f64().is_some_and(|ns| ns > 0.0 && ns < 1e7),
                     "{when}: {ns}"
                 );
             }

@@ -841,8 +841,8 @@ fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
         }
         // With two threads among the counts, the round trip between two spinning threads
         // before and after the timings (null where it could not be timed: one CPU, or
-        // the other thread not running within 0.2 s on a busy machine; the function
-        // itself is tested in bench.rs); with one, none.
+        // too few round trips done in 0.2 s on a busy machine; the function itself is
+        // tested in bench.rs); with one, none.
         let trips = &json["cross_cpu_round_trip_ns"];
         if threads == "1" {
             assert!(trips.is_null(), "{json}");

@@ -71,8 +71,8 @@ enum Command {
     /// The whole study for a task: collect → train → eval → report, resuming finished
     /// stages.
     Reproduce(reproduce::ReproduceArgs),
-    /// Time planning steps (navigation, racing; 1 and 2 threads) and the transformer's
-    /// batch-1 inference.
+    /// Time planning steps (navigation, racing; 1 and 2 threads), the transformer's
+    /// batch-1 inference, and with 2 threads the round trip between two CPUs.
     Bench(bench::BenchArgs),
     /// Inspect a dataset.
     #[command(subcommand)]

@@ -3,38 +3,11 @@
 
 use std::path::Path;
 
-use anyhow::{Result, anyhow};
+use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::plot::{FAMILY, register_font};
-
-/// Colours of the series without a colour of their own, in order.
-const COLOURS: [RGBColor; 7] = [
-    RGBColor(40, 90, 200),
-    RGBColor(230, 120, 20),
-    RGBColor(40, 160, 70),
-    RGBColor(180, 40, 40),
-    RGBColor(140, 80, 180),
-    RGBColor(20, 170, 190),
-    RGBColor(120, 120, 120),
-];
-
-/// The one colour of each method, the same in every figure (also the map's paths), and
-/// distinct for every method; other series take [`COLOURS`] by position.
-pub fn colour_of(name: &str, position: usize) -> RGBColor {
-    match name {
-        "MPPI" => RGBColor(40, 90, 200),
-        "TransformerMPPI" => RGBColor(230, 120, 20),
-        "MPPI+shift" => RGBColor(40, 160, 70),
-        "TransformerMPPI+candidate" => RGBColor(200, 30, 30),
-        "Teacher-TMPPI" => RGBColor(150, 80, 190),
-        "Teacher-TMPPI+candidate" => RGBColor(20, 170, 190),
-        "MPPI-compute-matched" => RGBColor(110, 110, 110),
-        "MPPI+shift-compute-matched" => RGBColor(160, 130, 40),
-        _ => COLOURS[position % COLOURS.len()],
-    }
-}
+use crate::style::{FAMILY, colour_of, drawing_error, render};
 
 /// Axis titles and the chart's title.
 pub struct Labels<'a> {
@@ -73,36 +46,6 @@ pub struct LineSeriesData {
     pub marked: Vec<(f64, f64)>,
 }
 
-/// Writes `stem.png` and `stem.svg` with `draw(area, args…)` (also used by `plot.rs`).
-macro_rules! render {
-    ($stem:expr, $size:expr, $draw:ident ( $($arg:expr),* )) => {{
-        register_font();
-        for extension in ["png", "svg"] {
-            let path = $stem.with_extension(extension);
-            let tmp = tmppi_learn::files::temporary_picture_path(&$stem, extension);
-            let drawn = if extension == "svg" {
-                $draw(&SVGBackend::new(&tmp, $size).into_drawing_area(), $($arg),*)
-            } else {
-                $draw(&BitMapBackend::new(&tmp, $size).into_drawing_area(), $($arg),*)
-            };
-            let written = drawn.and_then(|()| {
-                tmppi_learn::files::rename_durably(&tmp, &path).map_err(anyhow::Error::from)
-            });
-            if let Err(e) = written {
-                let _ = std::fs::remove_file(&tmp);
-                return Err(e.context(format!("cannot write {}", path.display())));
-            }
-        }
-        Ok(())
-    }};
-}
-
-fn error<E: std::error::Error + Send + Sync + 'static>(
-    e: DrawingAreaErrorKind<E>,
-) -> anyhow::Error {
-    anyhow!("drawing failed: {e}")
-}
-
 type Chart<'a, DB> = ChartContext<
     'a,
     DB,
@@ -138,7 +81,7 @@ where
         .y_label_formatter(&|y| format!("{y:.decimals$}"))
         .label_style((FAMILY, 15))
         .draw()
-        .map_err(error)
+        .map_err(drawing_error)
 }
 
 /// The decimals a y axis spanning `span` needs for its labels (about ten ticks, a tenth
@@ -178,14 +121,14 @@ where
         let y = 60 + 24 * i as i32;
         panel
             .draw(&Rectangle::new([(8, y - 6), (28, y + 6)], colour.filled()))
-            .map_err(error)?;
+            .map_err(drawing_error)?;
         panel
             .draw(&Text::new(
                 name.to_string(),
                 (36, y - 8),
                 (FAMILY, 14).into_font(),
             ))
-            .map_err(error)?;
+            .map_err(drawing_error)?;
     }
     Ok(())
 }
@@ -210,7 +153,7 @@ fn draw_bars<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    area.fill(&WHITE).map_err(error)?;
+    area.fill(&WHITE).map_err(drawing_error)?;
     let (plot, panel) = plot_and_legend(area);
     // The axis spans the values and their intervals (not from zero), so that
     // differences of a few per cent are visible.
@@ -234,7 +177,7 @@ where
         .x_label_area_size(45)
         .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(-0.5..n - 0.5, (lo - pad)..(hi + pad))
-        .map_err(error)?;
+        .map_err(drawing_error)?;
     category_axis(&mut chart, categories, labels, hi - lo + 2.0 * pad)?;
     let width = 0.8 / series.len().max(1) as f64;
     for (s_index, s) in series.iter().enumerate() {
@@ -244,7 +187,7 @@ where
             let (value, _) = (*v)?;
             Some(Circle::new((i as f64 + offset, value), 5, colour.filled()))
         });
-        chart.draw_series(dots).map_err(error)?;
+        chart.draw_series(dots).map_err(drawing_error)?;
         let whiskers = s.values.iter().enumerate().filter_map(|(i, v)| {
             let (value, half) = (*v)?;
             if !half.is_finite() {
@@ -256,10 +199,10 @@ where
                 colour.stroke_width(2),
             ))
         });
-        chart.draw_series(whiskers).map_err(error)?;
+        chart.draw_series(whiskers).map_err(drawing_error)?;
     }
     legend_panel(&panel, series.iter().map(|s| s.name.as_str()))?;
-    area.present().map_err(error)?;
+    area.present().map_err(drawing_error)?;
     Ok(())
 }
 
@@ -289,7 +232,7 @@ fn draw_boxes<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    area.fill(&WHITE).map_err(error)?;
+    area.fill(&WHITE).map_err(drawing_error)?;
     let (plot, panel) = plot_and_legend(area);
     let all: Vec<f64> = series
         .iter()
@@ -309,7 +252,7 @@ where
         .x_label_area_size(45)
         .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(-0.5..n - 0.5, (lo - pad)..(hi + pad))
-        .map_err(error)?;
+        .map_err(drawing_error)?;
     category_axis(&mut chart, categories, labels, hi - lo + 2.0 * pad)?;
     let width = 0.8 / series.len().max(1) as f64;
     for (s_index, s) in series.iter().enumerate() {
@@ -354,10 +297,10 @@ where
                 elements.push(Circle::new((x, v), 2, colour.filled()).into_dyn());
             }
         }
-        chart.draw_series(elements).map_err(error)?;
+        chart.draw_series(elements).map_err(drawing_error)?;
     }
     legend_panel(&panel, series.iter().map(|s| s.name.as_str()))?;
-    area.present().map_err(error)?;
+    area.present().map_err(drawing_error)?;
     Ok(())
 }
 
@@ -374,7 +317,7 @@ fn draw_lines<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    area.fill(&WHITE).map_err(error)?;
+    area.fill(&WHITE).map_err(drawing_error)?;
     let (plot, panel) = plot_and_legend(area);
     let points = || series.iter().flat_map(|s| s.points.iter().chain(&s.marked));
     let (x0, x1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
@@ -396,7 +339,7 @@ where
         .x_label_area_size(45)
         .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(x0 - 0.5..x1 + 0.5, (y0 - pad)..(y1 + pad))
-        .map_err(error)?;
+        .map_err(drawing_error)?;
     // Counts (epochs, obstacles) are labelled as whole numbers.
     let whole = series
         .iter()
@@ -420,25 +363,25 @@ where
         .y_label_formatter(&|y| format!("{y:.decimals$}"))
         .label_style((FAMILY, 15))
         .draw()
-        .map_err(error)?;
+        .map_err(drawing_error)?;
     for (i, s) in series.iter().enumerate() {
         let colour = colour_of(&s.name, i);
         chart
             .draw_series(LineSeries::new(s.points.clone(), colour.stroke_width(2)))
-            .map_err(error)?;
+            .map_err(drawing_error)?;
         chart
             .draw_series(s.points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
-            .map_err(error)?;
+            .map_err(drawing_error)?;
         chart
             .draw_series(
                 s.marked
                     .iter()
                     .map(|&p| Cross::new(p, 6, colour.stroke_width(2))),
             )
-            .map_err(error)?;
+            .map_err(drawing_error)?;
     }
     legend_panel(&panel, series.iter().map(|s| s.name.as_str()))?;
-    area.present().map_err(error)?;
+    area.present().map_err(drawing_error)?;
     Ok(())
 }
 
@@ -466,7 +409,7 @@ fn draw_front<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    area.fill(&WHITE).map_err(error)?;
+    area.fill(&WHITE).map_err(drawing_error)?;
     let (plot, panel) = plot_and_legend(area);
     let all = || series.iter().flat_map(|s| s.points.iter());
     let fold = |f: fn(&(f64, f64, usize)) -> f64| {
@@ -496,7 +439,7 @@ where
             (x0..x1).log_scale().with_key_points(log_ticks(x0, x1)),
             (y0 - pad)..(y1 + pad),
         )
-        .map_err(error)?;
+        .map_err(drawing_error)?;
     chart
         .configure_mesh()
         .x_desc(labels.x)
@@ -505,24 +448,24 @@ where
         .y_label_formatter(&|y| format!("{y:.decimals$}"))
         .label_style((FAMILY, 15))
         .draw()
-        .map_err(error)?;
+        .map_err(drawing_error)?;
     for (i, s) in series.iter().enumerate() {
         let colour = colour_of(&s.name, i);
         let xy: Vec<(f64, f64)> = s.points.iter().map(|p| (p.0, p.1)).collect();
         if s.line {
             chart
                 .draw_series(LineSeries::new(xy.clone(), colour.stroke_width(2)))
-                .map_err(error)?;
+                .map_err(drawing_error)?;
             chart
                 .draw_series(xy.iter().map(|&p| Circle::new(p, 3, colour.filled())))
-                .map_err(error)?;
+                .map_err(drawing_error)?;
         } else {
             chart
                 .draw_series(
                     xy.iter()
                         .map(|&p| TriangleMarker::new(p, 8, colour.filled())),
                 )
-                .map_err(error)?;
+                .map_err(drawing_error)?;
         }
         // The label beside its marker, not on it.
         chart
@@ -534,10 +477,10 @@ where
                         (FAMILY, 12).into_font().color(&colour),
                     )
             }))
-            .map_err(error)?;
+            .map_err(drawing_error)?;
     }
     legend_panel(&panel, series.iter().map(|s| s.name.as_str()))?;
-    area.present().map_err(error)?;
+    area.present().map_err(drawing_error)?;
     Ok(())
 }
 

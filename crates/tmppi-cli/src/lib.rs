@@ -10,7 +10,6 @@
 //! ```
 
 mod bench;
-#[macro_use]
 mod charts;
 mod collect;
 mod eval;
@@ -18,6 +17,7 @@ mod files;
 mod plot;
 mod reproduce;
 mod run;
+mod style;
 mod train;
 
 use std::path::PathBuf;

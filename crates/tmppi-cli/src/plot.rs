@@ -1,36 +1,16 @@
 //! Pictures of a task's map: obstacles, track, trajectory, sampled rollouts and plans.
-//!
-//! Text uses a bundled font (DejaVu Sans, see `assets/`), so no system font library is
-//! needed.
 
 use std::path::Path;
-use std::sync::Once;
 
-use anyhow::{Result, anyhow};
+use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use plotters::style::FontStyle;
 use tmppi::Real;
 
-/// The bundled font.
-const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+use crate::style::{FAMILY, colour_of, drawing_error, render};
+
 /// Height of the legend strip above the map, as a share of the map's half size.
 const LEGEND_STRIP: f64 = 0.3;
-/// The family name the pictures use.
-pub const FAMILY: &str = "sans-serif";
-
-/// Registers the bundled font once per process.
-pub fn register_font() {
-    static ONCE: Once = Once::new();
-    ONCE.call_once(|| {
-        for style in [FontStyle::Normal, FontStyle::Bold] {
-            // The bytes are a valid TrueType font shipped with the crate.
-            plotters::style::register_font(FAMILY, style, FONT)
-                .unwrap_or_else(|_| panic!("the bundled font does not load"));
-        }
-    });
-}
-
 /// The sampled rollouts and the plan at one step.
 #[derive(Debug, Clone)]
 pub struct Snapshot {
@@ -163,11 +143,6 @@ pub fn draw_scene(scene: &Scene, stem: &Path) -> Result<()> {
     // canvas is taller by that much so the map keeps its aspect ratio.
     let size = (1000, (1000.0 + 915.0 * LEGEND_STRIP / 2.0) as u32);
     render!(stem, size, draw_on(scene))
-}
-
-/// A drawing error as the commands report it.
-fn drawing_error<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> anyhow::Error {
-    anyhow!("drawing failed: {e}")
 }
 
 /// The map's chart: metres on both axes.
@@ -397,7 +372,7 @@ where
             });
     }
     for (i, (label, path)) in scene.paths.iter().enumerate() {
-        let colour = crate::charts::colour_of(label, i);
+        let colour = colour_of(label, i);
         chart
             .draw_series(LineSeries::new(points(path), colour.stroke_width(2)))
             .map_err(err)?

@@ -8,8 +8,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use tmppi::{BatchMppi, BatchProblem, ControlBounds, MppiConfig, PlanError, Real};
 
-use crate::env::{lock, merged_config, solution_dict};
-use crate::{bytes, error, floats};
+use crate::env::{merged_config, solution_dict};
+use crate::{bytes, error, floats, lock};
 
 /// The Python object whose methods evaluate the rollouts: `step(t, states, controls)`
 /// and `stage_costs(t, states, controls)` return float32 bytes (K × n, K),

@@ -5,7 +5,7 @@
 use std::any::Any;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::PathBuf;
-use std::sync::{Mutex, MutexGuard};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use pyo3::prelude::*;
@@ -20,7 +20,7 @@ use tmppi_learn::eval::{Method, MppiPolicy, WithPolicy, with_policy};
 use tmppi_learn::train::TrainedModel;
 
 use crate::learn::Model;
-use crate::{SIGNAL_POLL, bytes, error, floats};
+use crate::{SIGNAL_POLL, bytes, error, floats, lock};
 
 /// An episode of some task, whatever its type.
 pub(crate) trait DynEnv: Send {
@@ -332,24 +332,6 @@ pub struct Env {
     kind: TaskKind,
     description: String,
     live: Mutex<Box<dyn DynEnv>>,
-}
-
-/// Locks a mutex without waiting: it is held only while its object plans, steps or
-/// resets, so
-/// a held lock means a call from inside that work (a callback of the planner's own
-/// step) or from another thread at the same time, and waiting would deadlock (the
-/// holder may need the GIL this thread holds). A panic while it was held left it
-/// poisoned; both are errors.
-pub(crate) fn lock<'a, T: ?Sized>(m: &'a Mutex<T>, what: &str) -> PyResult<MutexGuard<'a, T>> {
-    m.try_lock().map_err(|e| match e {
-        std::sync::TryLockError::WouldBlock => error(format!(
-            "the {what} is in use: it cannot be called from inside its own step (a callback) \
-             or from two threads at once"
-        )),
-        std::sync::TryLockError::Poisoned(_) => {
-            error(format!("the {what} is broken by an earlier panic"))
-        }
-    })
 }
 
 #[pymethods]

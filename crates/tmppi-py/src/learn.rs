@@ -154,7 +154,7 @@ impl Model {
                 window[i]
             )));
         }
-        let mut guard = crate::env::lock(&self.pipeline, "model")?;
+        let mut guard = crate::lock(&self.pipeline, "model")?;
         let pipeline: &mut TransformerWarmStart = &mut guard;
         let plan = py.detach(|| pipeline.plan_for(&window).to_vec());
         Ok(bytes(py, &plan))

@@ -7,6 +7,8 @@
 //! episodes, loading) runs with the GIL released; the planner's helper threads never
 //! call Python.
 
+use std::sync::{Mutex, MutexGuard};
+
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
@@ -44,6 +46,24 @@ pub(crate) fn floats(bytes: &[u8], what: &str) -> PyResult<Vec<Real>> {
 pub(crate) fn bytes<'py>(py: Python<'py>, values: &[Real]) -> Bound<'py, PyBytes> {
     let raw: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
     PyBytes::new(py, &raw)
+}
+
+/// Locks a mutex without waiting: it is held only while its object plans, steps or
+/// resets, so a
+/// held lock means a call from inside that work (a callback of the planner's own
+/// step) or from another thread at the same time, and waiting would deadlock (the
+/// holder may need the GIL this thread holds). A panic while it was held left it
+/// poisoned; both are errors.
+pub(crate) fn lock<'a, T: ?Sized>(m: &'a Mutex<T>, what: &str) -> PyResult<MutexGuard<'a, T>> {
+    m.try_lock().map_err(|e| match e {
+        std::sync::TryLockError::WouldBlock => error(format!(
+            "the {what} is in use: it cannot be called from inside its own step (a callback) \
+             or from two threads at once"
+        )),
+        std::sync::TryLockError::Poisoned(_) => {
+            error(format!("the {what} is broken by an earlier panic"))
+        }
+    })
 }
 
 /// The vector unit the planners run on, on this CPU: `avx512`, `avx2` or `baseline`.

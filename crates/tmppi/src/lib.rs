@@ -64,7 +64,6 @@
 //! # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
 //! ```
 
-mod batch;
 mod config;
 pub mod demo;
 pub mod fastmath;
@@ -78,11 +77,10 @@ mod threads;
 mod warm_start;
 pub mod weights;
 
-pub use batch::{BatchMppi, BatchProblem};
 pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
 pub use mppi::{
-    Controller, Mppi, PhaseTimes, PlanError, Solution, StateError, Status, available_memory,
-    planning_memory,
+    BatchMppi, BatchProblem, Controller, Mppi, PhaseTimes, PlanError, Solution, StateError, Status,
+    available_memory, planning_memory,
 };
 pub use num::{Flags, LANES, Lanes, Mask, Num, Stage};
 pub use problem::{ControlBounds, Cost, Dynamics, LaneMismatch, check_lanes};

@@ -36,10 +36,11 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-use crate::mppi::PlanError;
+use super::PlanError;
+use super::reduce::{Shares, Weigh};
 use crate::{
     ConfigError, ControlBounds, Controller, Cost, Dynamics, LANES, Lanes, Mppi, MppiConfig, Num,
-    Real, Solution, Stage,
+    Real, Solution, Stage, WarmStart,
 };
 
 /// Dynamics and a cost evaluated for all K samples at once, one step of the horizon at a
@@ -74,13 +75,13 @@ pub trait BatchProblem {
 }
 
 /// The arrays of a batched planning step, allocated once.
-pub(crate) struct Buffers {
-    pub(crate) states: Vec<Real>,
-    pub(crate) next: Vec<Real>,
-    pub(crate) controls: Vec<Real>,
-    pub(crate) stage: Vec<Real>,
+struct Buffers {
+    states: Vec<Real>,
+    next: Vec<Real>,
+    controls: Vec<Real>,
+    stage: Vec<Real>,
     /// Per block of samples, which lanes are sampled around the mean.
-    pub(crate) around_mean: Vec<Lanes>,
+    around_mean: Vec<Lanes>,
 }
 
 /// The dimensions and bounds of a batched problem, as the planner's own dynamics. Its
@@ -192,6 +193,101 @@ impl BatchMppi {
     /// The control bounds.
     pub fn bounds(&self) -> &ControlBounds {
         self.mppi.bounds()
+    }
+}
+
+impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
+    /// One planning step from `state` with `problem` evaluating the rollouts, time-major,
+    /// on the calling thread, in place of the planner's own dynamics and cost (which
+    /// only give the dimensions and bounds); `buffers` are the step's K × n and K × m
+    /// arrays. The samples are drawn exactly as [`Controller::command`] draws them.
+    fn plan_batched<P: BatchProblem>(
+        &mut self,
+        state: &[Real],
+        problem: &mut P,
+        buffers: &mut Buffers,
+    ) -> Result<&[Real], PlanError<P::Error>> {
+        self.plan(state, |mppi, iteration| {
+            mppi.roll_out_batched(iteration, problem, buffers)
+        })
+    }
+
+    /// [`Self::roll_out`] through a [`BatchProblem`]: every block of samples drawn,
+    /// then per horizon step one call for every sample's next state and one for their
+    /// stage costs. No sample collides.
+    fn roll_out_batched<P: BatchProblem>(
+        &mut self,
+        iteration: u64,
+        problem: &mut P,
+        buffers: &mut Buffers,
+    ) -> Result<(), P::Error> {
+        let (hm, m, n) = (self.mean.len(), self.control_dim, self.state_dim);
+        let k = self.config.samples;
+        let mut samples = std::mem::take(&mut self.samples);
+        let mut costs = std::mem::take(&mut self.costs);
+        let rollout = self.rollout(iteration);
+        let Buffers {
+            states,
+            next,
+            controls,
+            stage,
+            around_mean,
+        } = buffers;
+        for (b, v) in samples.chunks_exact_mut(hm).enumerate() {
+            around_mean[b] = rollout.draw(b * LANES, v);
+        }
+        for x in states.chunks_exact_mut(n) {
+            x.copy_from_slice(rollout.state);
+        }
+        costs.fill(0.0);
+        let result = (|| {
+            for t in 0..hm / m {
+                for (j, u) in controls.chunks_exact_mut(m).enumerate() {
+                    let block = &samples[(j / LANES) * hm..];
+                    for (i, u_i) in u.iter_mut().enumerate() {
+                        *u_i = block[t * m + i][j % LANES];
+                    }
+                }
+                problem.step(t, states, controls, next)?;
+                problem.stage_costs(t, next, controls, stage)?;
+                for (total, &c) in costs[..k].iter_mut().zip(stage.iter()) {
+                    *total += c;
+                }
+                std::mem::swap(states, next);
+            }
+            if problem.terminal_costs(states, stage)? {
+                for (total, &c) in costs[..k].iter_mut().zip(stage.iter()) {
+                    *total += c;
+                }
+            }
+            Ok(())
+        })();
+        if result.is_ok() && rollout.control_cost.is_some() {
+            for (b, v) in samples.chunks_exact(hm).enumerate() {
+                let mut term = Lanes::ZERO;
+                rollout.add_control_cost(v, &around_mean[b], &mut term);
+                for (l, total) in costs[b * LANES..(b + 1) * LANES].iter_mut().enumerate() {
+                    *total += term[l];
+                }
+            }
+        }
+        if result.is_ok() {
+            self.simd.run(Weigh {
+                first: 0,
+                samples: &samples,
+                costs: &costs,
+                shares: Shares::new(
+                    &self.config,
+                    hm,
+                    &mut self.weights,
+                    &mut self.shares,
+                    &mut self.block_sums,
+                ),
+            });
+        }
+        (self.samples, self.costs) = (samples, costs);
+        self.collided.fill(false);
+        result
     }
 }
 

@@ -1,0 +1,773 @@
+//! The MPPI controller: [`Mppi`] and its planning step.
+//!
+//! The step's parts live in child modules, one concept each: [`solution`] what a step
+//! returns, `memory` what its buffers take, `rollout` the lane kernels that draw, roll
+//! out and score the samples, `reduce` the weighing and the plan's sum, and `batched`
+//! the path where a [`BatchProblem`] evaluates the samples instead.
+
+mod batched;
+mod memory;
+mod reduce;
+mod rollout;
+mod solution;
+
+pub use batched::{BatchMppi, BatchProblem};
+pub use memory::{available_memory, planning_memory};
+pub use solution::{Controller, PhaseTimes, PlanError, Solution, StateError, Status};
+
+use std::time::{Duration, Instant};
+
+use crate::simd::Dispatch;
+use crate::smoothing::SavitzkyGolay;
+use crate::threads::Threads;
+use crate::weights::{BlockShare, combine};
+use crate::{
+    ConfigError, ControlBounds, Cost, Dynamics, LANES, Lanes, MppiConfig, Real, WarmStart,
+};
+use memory::{check_memory, scratch_per_block};
+use reduce::{PlanSum, Shares};
+use rollout::{Blocks, Candidates, Chunks, Draws, Rollout};
+
+/// Lanes of a block's weighted sum Σ e_k V_k per entry: lane l holds samples l and
+/// l + 8 of the block, (e V)_l + (e V)_{l+8} (one vertical addition of vector halves).
+/// The sum over the blocks keeps the lanes apart until the end: a sum across the lanes
+/// of a vector takes a shuffle per step, and per block and entry it cost more than the
+/// rest of the weighted sum.
+const FOLDED: usize = LANES / 2;
+
+/// One entry of a block's weighted sum, in [`FOLDED`] lanes.
+type Folded = [Real; FOLDED];
+
+/// Model predictive path integral control.
+///
+/// Every buffer is allocated in [`Mppi::new`]; a planning step allocates nothing. The
+/// samples live in blocks of [`LANES`] in structure-of-arrays layout; each block is drawn,
+/// clamped, rolled out ([`Dynamics::step_lanes`]) and scored ([`Cost::stage_lanes`]) in
+/// one pass. Blocks run in parallel ([`MppiConfig::threads`]: the calling thread, the
+/// planner's own pool or the rayon pool it is called on) in work items of at most
+/// `chunk_size` samples (rounded up to whole blocks), and every reduction runs in a fixed
+/// order, so a seed gives bit-identical plans for any number of threads.
+///
+/// ```
+/// use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Num, Stage, Status};
+///
+/// struct Line; // x' = x + 0.1·u, |u| ≤ 1
+/// impl Dynamics for Line {
+///     fn state_dim(&self) -> usize { 1 }
+///     fn control_dim(&self) -> usize { 1 }
+///     fn control_bounds(&self) -> ControlBounds { ControlBounds::new(&[(-1.0, 1.0)]) }
+///     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) { next[0] = x[0] + u[0] * 0.1; }
+/// }
+/// struct Target; // reach x = 1
+/// impl Cost for Target {
+///     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> { Stage::new((x[0] - 1.0).square()) }
+/// }
+///
+/// let config = MppiConfig { samples: 200, horizon: 10, noise_sigma: vec![0.5], threads: Some(1), ..Default::default() };
+/// let mut mppi = Mppi::new(config.clone(), Line, Target)?;
+/// mppi.reset(42);
+/// let mut x = 0.0;
+/// for _ in 0..30 {
+///     let u = mppi.command(&[x])?[0];
+///     x += u * 0.1;
+/// }
+/// assert!((x - 1.0).abs() < 0.1, "x = {x}");
+/// assert_eq!(mppi.solution().status, Status::Planned);
+/// // The same seed gives the same plan, whatever the thread count.
+/// let mut one = Mppi::new(config.clone(), Line, Target)?;
+/// let mut two = Mppi::new(MppiConfig { threads: Some(2), ..config }, Line, Target)?;
+/// one.reset(7);
+/// two.reset(7);
+/// assert_eq!(one.command(&[0.3])?, two.command(&[0.3])?);
+/// // A state with NaN is an error, never a NaN plan.
+/// assert!(one.command(&[f32::NAN]).is_err());
+/// # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
+/// ```
+pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
+    config: MppiConfig,
+    dynamics: D,
+    cost: C,
+    bounds: ControlBounds,
+    warm_start: W,
+    smoother: Option<SavitzkyGolay>,
+    state_dim: usize,
+    control_dim: usize,
+    mean_samples: usize,
+    /// 1/σ² per control dimension, for the control-cost term.
+    inverse_variance: Vec<Real>,
+    seed: u64,
+    step: u64,
+    /// x0 of the current step.
+    state: Vec<Real>,
+    /// U of the current iteration, H × m.
+    mean: Vec<Real>,
+    /// The warm start's mean and candidates, clamped, H × m each (empty for a warm start
+    /// without candidates), and how many of them the current step scores.
+    pinned: Vec<Real>,
+    pinned_count: usize,
+    /// The clamped samples V in blocks of `LANES`: block b holds H × m lane vectors, entry
+    /// (b, t·m + i, l) being control i at step t of sample b·LANES + l.
+    samples: Vec<Lanes>,
+    /// Sample costs, collision flags and weights, padded to whole blocks (the padding
+    /// lanes are rolled out but never weighted). Between the rollouts and the average,
+    /// `weights` holds each block's e_k ([`crate::weights`]).
+    costs: Vec<Real>,
+    collided: Vec<bool>,
+    weights: Vec<Real>,
+    /// Each block's share of the weighting, and its weighted sum Σ e_k V_k (H × m
+    /// entries, folded).
+    shares: Vec<BlockShare>,
+    block_sums: Vec<Folded>,
+    /// The plan's sum over the blocks, per folded lane (H × m).
+    plan_sums: Vec<Folded>,
+    /// Per block of samples: two lane states (n lane vectors each) for the rollout, and
+    /// with `record_rollouts` the H states it reached (H × n lane vectors).
+    rollout_states: Vec<Lanes>,
+    /// Lane vectors of `rollout_states` per block.
+    scratch_per_block: usize,
+    /// The last applied controls (oldest first) for smoothing, and how many are valid.
+    applied: Vec<Real>,
+    applied_count: usize,
+    smoothing_input: Vec<Real>,
+    smoothing_output: Vec<Real>,
+    solution: Solution,
+    /// The plan before the current step, restored if the step fails.
+    backup: Vec<Real>,
+    /// Where the parallel sections run ([`MppiConfig::threads`]); an own pool is
+    /// started once, here.
+    threads: Threads,
+    /// The vector unit of the rollouts and the reduction ([`MppiConfig::vector_unit`]).
+    simd: Dispatch,
+}
+
+impl<D: Dynamics, C: Cost> Mppi<D, C> {
+    /// Builds the controller with the config's built-in warm start, validating `config`
+    /// against `dynamics` and allocating every buffer of the planning step. The sampling
+    /// seed is 0 until [`Controller::reset`].
+    pub fn new(config: MppiConfig, dynamics: D, cost: C) -> Result<Self, ConfigError> {
+        let n = dynamics.state_dim();
+        let m = dynamics.control_dim();
+        config.validate(m)?;
+        let bounds = dynamics.control_bounds();
+        if bounds.lower.len() != m || bounds.upper.len() != m {
+            return Err(ConfigError::DimensionMismatch {
+                field: "control_bounds".into(),
+                expected: m,
+                found: bounds.lower.len().min(bounds.upper.len()),
+            });
+        }
+        for i in 0..m {
+            let (lo, hi) = (bounds.lower[i], bounds.upper[i]);
+            if lo.is_nan() || hi.is_nan() || lo > hi {
+                return Err(ConfigError::Invalid {
+                    field: format!("control_bounds[{i}]"),
+                    reason: format!("lower {lo} must not exceed upper {hi}"),
+                });
+            }
+        }
+        for (field, dim) in [("state_dim", n), ("control_dim", m)] {
+            if dim == 0 {
+                return Err(ConfigError::Invalid {
+                    field: field.into(),
+                    reason: "must be at least 1".into(),
+                });
+            }
+        }
+        let (k, h) = (config.samples, config.horizon);
+        check_memory(&config, m, n)?;
+        let hm = h * m;
+        let lane_blocks = k.div_ceil(LANES);
+        let scratch_per_block = scratch_per_block(&config, n);
+        let padded = lane_blocks * LANES;
+        let half_window = config.smoothing.window / 2;
+        let smoother = config
+            .smoothing
+            .enabled
+            .then(|| SavitzkyGolay::new(config.smoothing.window, config.smoothing.order));
+        Ok(Self {
+            warm_start: config.warm_start.build(&config.u_init),
+            mean_samples: config.mean_samples(),
+            inverse_variance: config.noise_sigma.iter().map(|s| 1.0 / (s * s)).collect(),
+            smoother,
+            state_dim: n,
+            control_dim: m,
+            seed: 0,
+            step: 0,
+            state: vec![0.0; n],
+            mean: vec![0.0; hm],
+            pinned: Vec::new(),
+            pinned_count: 0,
+            samples: vec![Lanes::ZERO; lane_blocks * hm],
+            costs: vec![0.0; padded],
+            collided: vec![false; padded],
+            weights: vec![0.0; padded],
+            shares: vec![BlockShare::default(); lane_blocks],
+            block_sums: vec![[0.0; FOLDED]; lane_blocks * hm],
+            plan_sums: vec![[0.0; FOLDED]; hm],
+            rollout_states: vec![Lanes::ZERO; lane_blocks * scratch_per_block],
+            scratch_per_block,
+            applied: vec![0.0; half_window * m],
+            applied_count: 0,
+            smoothing_input: vec![0.0; (half_window + h) * m],
+            smoothing_output: vec![0.0; (half_window + h) * m],
+            solution: Solution::new(h, m),
+            backup: vec![0.0; hm],
+            threads: Threads::new(config.threads)?,
+            simd: Dispatch::new(config.vector_unit),
+            bounds,
+            dynamics,
+            cost,
+            config,
+        })
+    }
+}
+
+impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
+    /// Replaces the warm start (e.g. with a learned one). The config's `warm_start`
+    /// field is then ignored.
+    pub fn with_warm_start<V: WarmStart>(self, warm_start: V) -> Mppi<D, C, V> {
+        let candidates = warm_start.max_candidates();
+        assert!(
+            candidates <= crate::MAX_CANDIDATES,
+            "a warm start may offer at most MAX_CANDIDATES = {} candidates, not {candidates}",
+            crate::MAX_CANDIDATES
+        );
+        let pinned = match candidates {
+            0 => Vec::new(),
+            c => vec![0.0; (1 + c) * self.mean.len()],
+        };
+        Mppi {
+            pinned,
+            pinned_count: 0,
+            config: self.config,
+            dynamics: self.dynamics,
+            cost: self.cost,
+            bounds: self.bounds,
+            warm_start,
+            smoother: self.smoother,
+            state_dim: self.state_dim,
+            control_dim: self.control_dim,
+            mean_samples: self.mean_samples,
+            inverse_variance: self.inverse_variance,
+            seed: self.seed,
+            step: self.step,
+            state: self.state,
+            mean: self.mean,
+            samples: self.samples,
+            costs: self.costs,
+            collided: self.collided,
+            weights: self.weights,
+            rollout_states: self.rollout_states,
+            scratch_per_block: self.scratch_per_block,
+            shares: self.shares,
+            block_sums: self.block_sums,
+            plan_sums: self.plan_sums,
+            applied: self.applied,
+            applied_count: self.applied_count,
+            smoothing_input: self.smoothing_input,
+            smoothing_output: self.smoothing_output,
+            solution: self.solution,
+            backup: self.backup,
+            threads: self.threads,
+            simd: self.simd,
+        }
+    }
+
+    /// The vector unit the rollouts run on: the widest the CPU has, up to
+    /// [`MppiConfig::vector_unit`] (a cap).
+    ///
+    /// ```
+    /// # use tmppi::{ControlBounds, Cost, Dynamics, Mppi, MppiConfig, Num, Stage, VectorUnit};
+    /// # struct Line;
+    /// # impl Dynamics for Line {
+    /// #     fn state_dim(&self) -> usize { 1 }
+    /// #     fn control_dim(&self) -> usize { 1 }
+    /// #     fn control_bounds(&self) -> ControlBounds { ControlBounds::new(&[(-1.0, 1.0)]) }
+    /// #     fn step<R: Num>(&self, x: &[R], u: &[R], _t: usize, next: &mut [R]) { next[0] = x[0] + u[0]; }
+    /// # }
+    /// # struct Zero;
+    /// # impl Cost for Zero {
+    /// #     fn stage<R: Num>(&self, x: &[R], _u: &[R], _t: usize) -> Stage<R> { Stage::new(x[0] * 0.0) }
+    /// # }
+    /// let mppi = Mppi::new(MppiConfig { noise_sigma: vec![1.0], ..Default::default() }, Line, Zero)?;
+    /// // The unit in use, by its real name: never one the CPU lacks.
+    /// let name = mppi.vector_unit().to_string();
+    /// assert_eq!(mppi.vector_unit(), VectorUnit::Avx512.available());
+    /// assert!(["avx512", "avx2", "baseline"].contains(&name.as_str()));
+    /// # Ok::<(), tmppi::ConfigError>(())
+    /// ```
+    pub fn vector_unit(&self) -> crate::VectorUnit {
+        self.simd.unit()
+    }
+
+    /// The warm start.
+    pub fn warm_start(&self) -> &W {
+        &self.warm_start
+    }
+
+    /// The warm start, e.g. to feed a learned one its context before a step.
+    pub fn warm_start_mut(&mut self) -> &mut W {
+        &mut self.warm_start
+    }
+
+    /// The validated configuration.
+    pub fn config(&self) -> &MppiConfig {
+        &self.config
+    }
+
+    /// The dynamics.
+    pub fn dynamics(&self) -> &D {
+        &self.dynamics
+    }
+
+    /// The dynamics, for updating them between steps.
+    pub fn dynamics_mut(&mut self) -> &mut D {
+        &mut self.dynamics
+    }
+
+    /// The cost.
+    pub fn cost(&self) -> &C {
+        &self.cost
+    }
+
+    /// The cost, for updating it between steps (moving obstacles, a new reference).
+    pub fn cost_mut(&mut self) -> &mut C {
+        &mut self.cost
+    }
+
+    /// The control bounds every sample is clamped to.
+    pub fn bounds(&self) -> &ControlBounds {
+        &self.bounds
+    }
+
+    /// The mean U of the last iteration (H × m): the warm start's proposal after a
+    /// one-iteration step.
+    pub fn mean(&self) -> &[Real] {
+        &self.mean
+    }
+
+    /// K: samples per iteration.
+    pub fn sample_count(&self) -> usize {
+        self.config.samples
+    }
+
+    /// Copies the clamped sample V_k of the last iteration (H × m row-major) into `out`.
+    pub fn sample(&self, k: usize, out: &mut [Real]) {
+        let hm = self.mean.len();
+        let block = &self.samples[k / LANES * hm..(k / LANES + 1) * hm];
+        for (o, lanes) in out.iter_mut().zip(block) {
+            *o = lanes[k % LANES];
+        }
+    }
+
+    /// The sample costs S of the last iteration.
+    pub fn costs(&self) -> &[Real] {
+        &self.costs[..self.config.samples]
+    }
+
+    /// The sample weights of the last iteration.
+    pub fn weights(&self) -> &[Real] {
+        &self.weights[..self.config.samples]
+    }
+
+    /// Whether each sample's rollout collided in the last iteration.
+    pub fn collided(&self) -> &[bool] {
+        &self.collided[..self.config.samples]
+    }
+
+    /// Copies the states sample `k` of the last iteration reached (H × n, after each
+    /// control) into `out`, without simulating again; false (and `out` untouched) unless
+    /// [`MppiConfig::record_rollouts`] is on.
+    pub fn sampled_states(&self, k: usize, out: &mut [Real]) -> bool {
+        let n = self.state_dim;
+        if !self.config.record_rollouts {
+            return false;
+        }
+        let per_block = self.scratch_per_block;
+        let record =
+            &self.rollout_states[k / LANES * per_block + 2 * n..(k / LANES + 1) * per_block];
+        for (o, lanes) in out.iter_mut().zip(record) {
+            *o = lanes[k % LANES];
+        }
+        true
+    }
+
+    /// Rolls out `controls` (H × m) from `state` and writes the H visited states
+    /// (H × n, after each control) into `states`. For pictures and diagnostics; not on
+    /// the planning path.
+    pub fn rollout_states(&self, state: &[Real], controls: &[Real], states: &mut [Real]) {
+        let n = self.state_dim;
+        let m = self.control_dim;
+        let mut current = state.to_vec();
+        for (t, (u, next)) in controls
+            .chunks_exact(m)
+            .zip(states.chunks_exact_mut(n))
+            .enumerate()
+        {
+            self.dynamics.step(&current, u, t, next);
+            current.copy_from_slice(next);
+        }
+    }
+
+    fn check_state(&self, state: &[Real]) -> Result<(), StateError> {
+        if state.len() != self.state_dim {
+            return Err(StateError::Dimension {
+                expected: self.state_dim,
+                found: state.len(),
+            });
+        }
+        match state.iter().position(|x| !x.is_finite()) {
+            Some(index) => Err(StateError::NonFinite {
+                index,
+                value: state[index],
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// What the rollouts of `iteration` read; the first iteration's first samples are the
+    /// pinned plans.
+    fn rollout(&self, iteration: u64) -> Rollout<'_, D, C> {
+        let pinned = match iteration {
+            0 => &self.pinned[..self.pinned_count * self.mean.len()],
+            _ => &[],
+        };
+        Rollout {
+            dynamics: &self.dynamics,
+            cost: &self.cost,
+            bounds: &self.bounds,
+            sigma: &self.config.noise_sigma,
+            inverse_variance: &self.inverse_variance,
+            control_cost: self.config.control_cost.then_some(self.config.temperature),
+            mean: &self.mean,
+            pinned,
+            state: &self.state,
+            mean_samples: self.mean_samples,
+            seed: self.seed,
+            step: self.step,
+            iteration,
+            control_dim: self.control_dim,
+        }
+    }
+
+    /// Scores the warm start's mean and candidates without noise and makes the cheapest
+    /// the mean (ties and non-finite costs keep the earlier one); returns its index.
+    fn choose_candidate(&mut self) -> usize {
+        let hm = self.mean.len();
+        self.pinned_count = 0;
+        if self.pinned.is_empty() {
+            return 0;
+        }
+        let offered = self.warm_start.candidates();
+        let capacity = self.pinned.len() / hm - 1;
+        assert!(
+            offered.len().is_multiple_of(hm) && offered.len() / hm <= capacity,
+            "the warm start offered {} values: candidates must be whole plans of H × m = {hm}, \
+             at most its max_candidates() = {capacity}",
+            offered.len()
+        );
+        let rows = 1 + offered.len() / hm;
+        self.pinned[..hm].copy_from_slice(&self.mean);
+        self.bounds.clamp(&mut self.pinned[..hm]);
+        // A candidate that is not finite is never a sample (a NaN would reach the plan
+        // through a zero weight): its row repeats the mean's, it is not chosen, and it is
+        // counted.
+        let mut rejected = [false; crate::MAX_CANDIDATES + 1];
+        self.solution.rejected_candidates = 0;
+        for (i, candidate) in offered.chunks_exact(hm).enumerate() {
+            let (mean, rest) = self.pinned.split_at_mut(hm);
+            let row = &mut rest[i * hm..(i + 1) * hm];
+            if candidate.iter().all(|x| x.is_finite()) {
+                row.copy_from_slice(candidate);
+                self.bounds.clamp(row);
+            } else {
+                row.copy_from_slice(mean);
+                rejected[i + 1] = true;
+                self.solution.rejected_candidates += 1;
+            }
+        }
+        self.pinned_count = rows;
+        // One block of samples holds them all; its buffers are free until `iterate`. The
+        // plans are compared on their cost alone, without the control-cost term (which
+        // depends on their offset from the mean).
+        let (mut v, mut scratch) = (
+            std::mem::take(&mut self.samples),
+            std::mem::take(&mut self.rollout_states),
+        );
+        let rollout = Rollout {
+            control_cost: None,
+            ..self.rollout(0)
+        };
+        let (costs, _) = self.simd.run(Candidates {
+            rollout: &rollout,
+            rows,
+            samples: &mut v[..hm],
+            states: &mut scratch[..self.scratch_per_block],
+        });
+        (self.samples, self.rollout_states) = (v, scratch);
+        let mut best = 0;
+        for (i, &c) in costs.iter().enumerate().take(rows) {
+            if !rejected[i] && c.is_finite() && (!costs[best].is_finite() || c < costs[best]) {
+                best = i;
+            }
+        }
+        if best != 0 {
+            self.mean
+                .copy_from_slice(&self.pinned[best * hm..(best + 1) * hm]);
+        }
+        best
+    }
+
+    /// One planning step from `state`: the warm start's mean (or the cheapest candidate),
+    /// then per iteration `roll_out` (the samples drawn, rolled out and scored) and the
+    /// weighted average. An error of `roll_out` ends the step and keeps the plan and the
+    /// step counter as they were (so the next step draws the noise the failed one drew);
+    /// the samples, costs and weights are the failed step's.
+    fn plan<E>(
+        &mut self,
+        state: &[Real],
+        mut roll_out: impl FnMut(&mut Self, u64) -> Result<(), E>,
+    ) -> Result<&[Real], PlanError<E>> {
+        self.check_state(state).map_err(PlanError::State)?;
+        let started = Instant::now();
+        self.state.copy_from_slice(state);
+        let m = self.control_dim;
+        self.warm_start
+            .propose(state, &self.solution.plan, m, &mut self.mean);
+        let mut status = Status::Planned;
+        if self.mean.iter().any(|x| !x.is_finite()) {
+            self.mean.copy_from_slice(&self.solution.plan);
+            status = Status::WarmStartRejected;
+        }
+        self.solution.chosen_candidate = self.choose_candidate();
+        self.backup.copy_from_slice(&self.solution.plan);
+        self.solution.phases = PhaseTimes::default();
+        (self.solution.pool_sections, self.solution.helped_sections) = (0, 0);
+        for iteration in 0..self.config.iterations {
+            if iteration > 0 {
+                self.mean.copy_from_slice(&self.solution.plan);
+            }
+            let rolling = Instant::now();
+            let rolled = roll_out(self, iteration as u64);
+            self.solution.phases.roll_out += rolling.elapsed();
+            if let Err(e) = rolled {
+                self.solution.plan.copy_from_slice(&self.backup);
+                return Err(PlanError::Problem(e));
+            }
+            if !self.average() {
+                status = Status::NoFiniteCost;
+                break;
+            }
+        }
+        // Remember the applied control for smoothing: shift the history left by one.
+        let a = self.applied.len();
+        if a > 0 {
+            self.applied.copy_within(m.., 0);
+            self.applied[a - m..].copy_from_slice(&self.solution.plan[..m]);
+            self.applied_count = (self.applied_count + 1).min(a / m);
+        }
+        self.step += 1;
+        self.solution.status = status;
+        self.solution.planning_time = started.elapsed();
+        Ok(&self.solution.plan[..m])
+    }
+
+    /// Samples and rolls out once around `self.mean` with the problem's own dynamics
+    /// and cost: the samples, their costs and collision flags.
+    fn roll_out(&mut self, iteration: u64) {
+        let blocks_per_chunk = self.config.chunk_size.div_ceil(LANES);
+        let per_block = self.scratch_per_block;
+        let (mut samples, mut costs, mut collided, mut states) = (
+            std::mem::take(&mut self.samples),
+            std::mem::take(&mut self.costs),
+            std::mem::take(&mut self.collided),
+            std::mem::take(&mut self.rollout_states),
+        );
+        let (mut exps, mut block_shares, mut sums) = (
+            std::mem::take(&mut self.weights),
+            std::mem::take(&mut self.shares),
+            std::mem::take(&mut self.block_sums),
+        );
+        let rollout = self.rollout(iteration);
+        let simd = self.simd;
+        let blocks = Blocks {
+            rollout: &rollout,
+            first: 0,
+            per_block,
+            samples: &mut samples,
+            costs: &mut costs,
+            collided: &mut collided,
+            states: &mut states,
+        };
+        let shares = Shares::new(
+            &self.config,
+            self.mean.len(),
+            &mut exps,
+            &mut block_shares,
+            &mut sums,
+        );
+        // Work items of at most `blocks_per_chunk` blocks, each drawn, rolled out and
+        // scored in order, then weighed, in code compiled for the vector unit.
+        let chunks = Chunks {
+            blocks,
+            shares,
+            per_chunk: blocks_per_chunk,
+        };
+        let helped = self
+            .threads
+            .run(chunks, &|c: Chunks<'_, '_, D, C>| c.run(simd));
+        self.count_section(helped);
+        (self.samples, self.costs, self.collided, self.rollout_states) =
+            (samples, costs, collided, states);
+        (self.weights, self.shares, self.block_sums) = (exps, block_shares, sums);
+    }
+
+    /// Counts a parallel section in the solution, if the own pool shared it out
+    /// ([`Threads::run`]'s answer).
+    fn count_section(&mut self, helped: Option<bool>) {
+        if let Some(helped) = helped {
+            self.solution.pool_sections += 1;
+            self.solution.helped_sections += u32::from(helped);
+        }
+    }
+
+    /// Weights the rolled-out samples and averages them, from the blocks' shares of the
+    /// weighting and their weighted sums ([`crate::weights`]); returns whether any sample
+    /// had a finite cost (then `solution.plan` holds the new weighted mean).
+    fn average(&mut self) -> bool {
+        let (hm, m, simd) = (self.mean.len(), self.control_dim, self.simd);
+        let k = self.config.samples;
+        let weighing = Instant::now();
+        let stats = combine(&mut self.shares, 1.0 / self.config.temperature);
+        let exps = self.weights.as_chunks_mut::<LANES>().0;
+        for (block, share) in exps.iter_mut().zip(&self.shares) {
+            share.normalise(block);
+        }
+        self.solution.phases.weights += weighing.elapsed();
+        let collisions = self.collided[..k].iter().filter(|&&c| c).count();
+        let s = &mut self.solution;
+        s.finite_samples = stats.finite;
+        s.min_cost = stats.min_cost;
+        s.mean_cost = stats.mean_cost;
+        s.effective_sample_size = stats.effective_sample_size;
+        s.collision_share = collisions as Real / k as Real;
+        if stats.finite == 0 {
+            return false;
+        }
+        let summing = Instant::now();
+        simd.run(PlanSum {
+            shares: &self.shares,
+            block_sums: &self.block_sums,
+            sums: &mut self.plan_sums,
+            plan: &mut self.solution.plan,
+        });
+        let plan = &mut self.solution.plan;
+        if let Some(sg) = &self.smoother {
+            let a = self.applied_count * m;
+            let input = &mut self.smoothing_input[..a + hm];
+            input[..a].copy_from_slice(&self.applied[self.applied.len() - a..]);
+            input[a..].copy_from_slice(plan);
+            let output = &mut self.smoothing_output[..a + hm];
+            sg.smooth(input, m, output);
+            plan.copy_from_slice(&output[a..]);
+        }
+        // A convex combination of clamped samples lies inside the bounds up to rounding
+        // (and smoothing may overshoot): clamp so the plan is always admissible.
+        self.bounds.clamp(plan);
+        self.solution.phases.sum += summing.elapsed();
+        true
+    }
+
+    /// Draws the last iteration's samples again as the planning step drew them (the
+    /// counter-based normals, the mean, the clamp), on this thread and into a buffer of
+    /// its own, and returns how long that took: the noise's part of
+    /// [`PhaseTimes::roll_out`], for `tmppi bench`'s split of a step. Changes nothing.
+    pub fn time_noise(&self) -> Duration {
+        let mut samples = vec![Lanes::ZERO; self.samples.len()];
+        let mut rollout = self.rollout(self.config.iterations as u64 - 1);
+        // The step counter has moved on to the next step.
+        rollout.step = self.step.saturating_sub(1);
+        // Once untimed, so the buffer's pages are mapped and the caches warm as in a step.
+        self.simd.run(Draws {
+            rollout: &rollout,
+            samples: &mut samples,
+        });
+        let started = Instant::now();
+        self.simd.run(Draws {
+            rollout: &rollout,
+            samples: &mut samples,
+        });
+        let elapsed = started.elapsed();
+        std::hint::black_box(&samples);
+        elapsed
+    }
+}
+
+impl<D: Dynamics, C: Cost, W: WarmStart> Controller for Mppi<D, C, W> {
+    fn reset(&mut self, seed: u64) {
+        self.seed = seed;
+        self.step = 0;
+        self.applied_count = 0;
+        self.warm_start.reset();
+        let h = self.solution.horizon();
+        self.solution = Solution::new(h, self.control_dim);
+    }
+
+    fn command(&mut self, state: &[Real]) -> Result<&[Real], StateError> {
+        let native = |mppi: &mut Self, iteration| {
+            mppi.roll_out(iteration);
+            Ok::<(), std::convert::Infallible>(())
+        };
+        self.plan(state, native).map_err(|e| match e {
+            PlanError::State(e) => e,
+            PlanError::Problem(never) => match never {},
+        })
+    }
+
+    fn solution(&self) -> &Solution {
+        &self.solution
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::size_of_val;
+
+    #[test]
+    fn planning_memory_counts_every_buffer_of_the_step() {
+        for (samples, horizon, record_rollouts) in
+            [(1, 1, false), (300, 30, false), (1000, 50, true)]
+        {
+            let config = MppiConfig {
+                samples,
+                horizon,
+                record_rollouts,
+                ..Default::default()
+            };
+            let mppi = Mppi::new(
+                config.clone(),
+                crate::demo::Unicycle,
+                crate::demo::RingDiscs::default(),
+            )
+            .unwrap();
+            let allocated = [
+                size_of_val(&mppi.samples[..]),
+                size_of_val(&mppi.costs[..]),
+                size_of_val(&mppi.collided[..]),
+                size_of_val(&mppi.weights[..]),
+                size_of_val(&mppi.rollout_states[..]),
+                size_of_val(&mppi.shares[..]),
+                size_of_val(&mppi.block_sums[..]),
+                size_of_val(&mppi.plan_sums[..]),
+            ]
+            .iter()
+            .sum::<usize>() as u64;
+            let counted = planning_memory(&config, 2, 3).unwrap();
+            assert!(
+                counted >= allocated && counted <= allocated + allocated / 10,
+                "K = {samples}, H = {horizon}: {counted} bytes counted, {allocated} allocated"
+            );
+        }
+    }
+}

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 
 use tmppi::{Controller, Dynamics, Mppi, MppiConfig, PhaseTimes, Real, VectorUnit};
-use tmppi_envs::episode::{Env, Policy, Progress};
+use tmppi_envs::episode::{Env, Policy, Termination};
 use tmppi_envs::nav2d::{self, NavConfig, NavCost, NavEnv};
 use tmppi_envs::obstacles::ReachableDiscs;
 use tmppi_envs::racing::{self, Circuit, RacingConfig, RacingCost, RacingEnv};
@@ -476,7 +476,7 @@ fn export_step<E: Env>(
         if step == EXPORT_STEPS || (step >= 4 && collisions >= 0.05) {
             break;
         }
-        if env.step(&u).progress != Progress::Running {
+        if env.step(&u).termination != Termination::Running {
             anyhow::bail!("the {} episode ended before the exported step", env.name());
         }
     }
@@ -614,7 +614,7 @@ impl TaskVisitor for TimeTask<'_> {
             }
             let times = interleaved(self.steps, &mut runs, |(env, mppi)| {
                 let u = mppi.act(env)?.to_vec();
-                if env.step(&u).progress != Progress::Running {
+                if env.step(&u).termination != Termination::Running {
                     *env = make()?;
                 }
                 Ok(StepSample::of(mppi))

@@ -543,7 +543,7 @@ mod tests {
 
     #[test]
     fn every_method_has_a_colour_of_its_own_in_every_figure() {
-        let methods = tmppi_learn::eval::Method::ALL;
+        let methods = tmppi_learn::method::Method::ALL;
         let colours: Vec<(u8, u8, u8)> = methods
             .iter()
             .enumerate()

@@ -10,8 +10,9 @@ use tmppi::Real;
 use tmppi_envs::episode::Env;
 use tmppi_envs::task::{TaskOptions, TaskVisitor};
 use tmppi_learn::eval::{
-    EpisodeResult, EvalSettings, Evaluation, Method, Models, SettingSummary, check_inputs, evaluate,
+    EpisodeResult, EvalSettings, Evaluation, Models, SettingSummary, check_inputs, evaluate,
 };
+use tmppi_learn::method::Method;
 use tmppi_learn::profile::Profile;
 use tmppi_learn::stats::{MeanCi, Paired, Rate};
 use tmppi_learn::train::TrainedModel;

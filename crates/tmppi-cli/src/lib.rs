@@ -132,7 +132,7 @@ pub(crate) struct RunArgs {
     /// `TransformerMPPI+candidate` with --model; `Teacher-TMPPI`,
     /// `Teacher-TMPPI+candidate` with --teacher-model).
     #[arg(long, default_value = "MPPI", value_parser = parse_method)]
-    pub method: tmppi_learn::eval::Method,
+    pub method: tmppi_learn::method::Method,
     /// The study's model folder (from `tmppi train`), for the TransformerMPPI methods.
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -143,8 +143,8 @@ pub(crate) struct RunArgs {
 
 /// A method of the evaluation, by name; the compute-matched baselines are MPPI and
 /// MPPI+shift at another K, so `run` takes those instead.
-pub(crate) fn parse_method(text: &str) -> Result<tmppi_learn::eval::Method, String> {
-    let method = tmppi_learn::eval::Method::from_name(text).map_err(|e| e.to_string())?;
+pub(crate) fn parse_method(text: &str) -> Result<tmppi_learn::method::Method, String> {
+    let method = tmppi_learn::method::Method::from_name(text).map_err(|e| e.to_string())?;
     if method.is_matched() {
         return Err(format!(
             "`{text}` is MPPI or MPPI+shift at the compute-matched K: run `MPPI` or `MPPI+shift` with that --samples"

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use tmppi::{Controller, MppiConfig, Real};
 use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, StepRecord, run_episode};
 use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
-use tmppi_learn::eval::{MppiPolicy, WithPolicy, with_policy};
+use tmppi_learn::method::BoxedPolicy;
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 use tmppi_learn::train::{Labels, TrainedModel};
 
@@ -49,18 +49,20 @@ impl Recorder {
     }
 }
 
-fn xy(states: &[Real], n: usize) -> Vec<[Real; 2]> {
-    states.chunks_exact(n).map(|x| [x[0], x[1]]).collect()
+/// The positions of `states` (one after another) of `env`'s task.
+fn positions<E: Env>(env: &E, states: &[Real]) -> Vec<[Real; 2]> {
+    let n = env.state().len();
+    states.chunks_exact(n).map(|x| env.position_of(x)).collect()
 }
 
-impl<E: Env, P: MppiPolicy<E>> Observer<E, P> for Recorder {
+impl<E: Env> Observer<E, BoxedPolicy<E>> for Recorder {
     fn on_start(&mut self, env: &E) {
         self.obstacles.push(env.obstacles().centres().to_vec());
     }
 
-    fn on_plan(&mut self, index: usize, env: &E, policy: &P) {
-        let mppi = policy.mppi();
-        let s = mppi.solution();
+    fn on_plan(&mut self, index: usize, env: &E, policy: &BoxedPolicy<E>) {
+        let mppi = policy.sampler();
+        let s = policy.solution();
         self.diagnostics = format!(
             "{},{},{},{},{:?}",
             s.min_cost, s.mean_cost, s.effective_sample_size, s.collision_share, s.status
@@ -70,12 +72,12 @@ impl<E: Env, P: MppiPolicy<E>> Observer<E, P> for Recorder {
         }
         let state = env.state();
         let n = state.len();
-        let plan = &mppi.solution().plan;
+        let plan = &s.plan;
         let hm = plan.len();
         let horizon = hm / mppi.bounds().dim();
         let mut states = vec![0.0; horizon * n];
         mppi.rollout_states(state, plan, &mut states);
-        let planned = xy(&states, n);
+        let planned = positions(env, &states);
         let k = mppi.sample_count();
         let stride = (k / ROLLOUTS_DRAWN).max(1);
         let mut sample = vec![0.0; hm];
@@ -85,12 +87,12 @@ impl<E: Env, P: MppiPolicy<E>> Observer<E, P> for Recorder {
             .map(|s| {
                 mppi.sample(s, &mut sample);
                 mppi.rollout_states(state, &sample, &mut states);
-                xy(&states, n)
+                positions(env, &states)
             })
             .collect();
         self.snapshots.push(Snapshot {
             step: index,
-            position: [state[0], state[1]],
+            position: env.position(),
             rollouts,
             plan: planned,
         });
@@ -107,7 +109,7 @@ impl<E: Env, P: MppiPolicy<E>> Observer<E, P> for Recorder {
             ",{},{:.4},{:?},{}",
             record.result.stage_cost,
             record.planning_time.as_secs_f64() * 1e3,
-            record.result.progress,
+            record.result.termination,
             self.diagnostics
         );
         self.states.push(record.state.to_vec());
@@ -156,7 +158,7 @@ struct Summary<'a, C: serde::Serialize> {
     mppi: &'a MppiConfig,
     task_config: &'a C,
     track: Option<serde_json::Value>,
-    termination: tmppi_envs::episode::Progress,
+    termination: tmppi_envs::episode::Termination,
     success: bool,
     collision: bool,
     steps: usize,
@@ -226,7 +228,7 @@ pub fn run(args: &RunArgs) -> Result<PathBuf> {
     };
     // The model of the method's role (the study's or the teacher's), if it is learned.
     let folder = match args.method.learned() {
-        Some((Labels::Study, _)) => args.model.as_ref(),
+        Some((Labels::Collector, _)) => args.model.as_ref(),
         Some((Labels::Teacher, _)) => args.teacher_model.as_ref(),
         None => None,
     };
@@ -273,7 +275,7 @@ impl TaskVisitor for RunVisitor<'_> {
 #[derive(serde::Serialize)]
 struct EpisodeRow {
     seed: u64,
-    termination: tmppi_envs::episode::Progress,
+    termination: tmppi_envs::episode::Termination,
     steps: usize,
     cost: f64,
     mean_planning_ms: f64,
@@ -314,9 +316,10 @@ where
 {
     // Everything is checked before the folder is touched: the first episode's env and
     // the MPPI settings (buffer sizes included).
-    let mut probe = make(args.seeds.as_ref().map_or(args.seed, |s| s.0[0]))?;
+    let probe = make(args.seeds.as_ref().map_or(args.seed, |s| s.0[0]))?;
     let config = mppi_config(args, &probe);
-    with_policy(args.method, &mut probe, config.clone(), model, Check)
+    args.method
+        .policy(&probe, config.clone(), model)
         .with_context(|| format!("cannot plan with {}", args.method.name()))?;
     let budget = probe.step_budget();
     if let Some(late) = args.snapshots.iter().flatten().find(|&&s| s >= budget) {
@@ -498,43 +501,6 @@ fn mppi_config<E: Env>(args: &RunArgs, env: &E) -> MppiConfig {
     }
 }
 
-/// Builds a method's policy and drops it: the check that it can plan, before anything
-/// is written.
-struct Check;
-
-impl<E: Env> WithPolicy<E> for Check {
-    type Output = ();
-    fn with<P: MppiPolicy<E>>(
-        self,
-        _env: &mut E,
-        _policy: P,
-    ) -> Result<(), tmppi_learn::LearnError> {
-        Ok(())
-    }
-}
-
-/// Runs an episode with the policy, recording what the files and the picture need.
-struct Drive<'a> {
-    seed: u64,
-    recorder: &'a mut Recorder,
-    progress: &'a mut Progressbar,
-}
-
-impl<E: Env> WithPolicy<E> for Drive<'_> {
-    type Output = Result<EpisodeOutcome>;
-    fn with<P: MppiPolicy<E>>(
-        self,
-        env: &mut E,
-        mut policy: P,
-    ) -> Result<Result<EpisodeOutcome>, tmppi_learn::LearnError> {
-        policy.reset(self.seed);
-        Ok(
-            run_episode(env, &mut policy, &mut [self.recorder, self.progress])
-                .context("the episode could not go on"),
-        )
-    }
-}
-
 /// Runs the episode of `seed` in `env` with `args.method` (and `model`, for a learned
 /// one) and writes its files to `out`; `show_steps` draws a progress bar over its steps.
 #[allow(clippy::too_many_arguments)]
@@ -571,12 +537,10 @@ fn run_task<E: Env, C: serde::Serialize>(
     };
     let mut progress = Progressbar(bar);
     let initial_scene = scene(&env);
-    let drive = Drive {
-        seed,
-        recorder: &mut recorder,
-        progress: &mut progress,
-    };
-    let outcome = with_policy(args.method, &mut env, config.clone(), model, drive)??;
+    let mut policy = args.method.policy(&env, config.clone(), model)?;
+    policy.reset(seed);
+    let outcome = run_episode(&mut env, &mut policy, &mut [&mut recorder, &mut progress])
+        .context("the episode could not go on")?;
 
     // trajectory.csv
     let mut csv = String::from("step");

@@ -9,6 +9,7 @@ use std::sync::Once;
 use anyhow::anyhow;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
+use tmppi_learn::method::Method;
 
 /// The bundled font.
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
@@ -41,20 +42,16 @@ const COLOURS: [RGBColor; 7] = [
 /// The one colour of each method, the same in every figure (also the map's paths), and
 /// distinct for every method; other series take [`COLOURS`] by position.
 pub fn colour_of(name: &str, position: usize) -> RGBColor {
-    match name {
-        "MPPI" => RGBColor(40, 90, 200),
-        "TransformerMPPI" => RGBColor(230, 120, 20),
-        "MPPI+shift" => RGBColor(40, 160, 70),
-        "TransformerMPPI+candidate" => RGBColor(200, 30, 30),
-        "Teacher-TMPPI" => RGBColor(150, 80, 190),
-        "Teacher-TMPPI+candidate" => RGBColor(20, 170, 190),
-        "MPPI-compute-matched" => RGBColor(110, 110, 110),
-        "MPPI+shift-compute-matched" => RGBColor(160, 130, 40),
-        _ => COLOURS[position % COLOURS.len()],
+    match Method::from_name(name) {
+        Ok(method) => {
+            let [r, g, b] = method.colour();
+            RGBColor(r, g, b)
+        }
+        Err(_) => COLOURS[position % COLOURS.len()],
     }
 }
 
-/// Writes `stem.png` and `stem.svg` with `draw(area, args…)` .
+/// Writes `stem.png` and `stem.svg` with `draw(area, args…)`.
 macro_rules! render {
     ($stem:expr, $size:expr, $draw:ident ( $($arg:expr),* )) => {{
         $crate::style::register_font();

@@ -19,7 +19,7 @@ use std::error::Error;
 
 use tmppi::noise::Stream;
 use tmppi::{ControlBounds, Controller, Cost, Dynamics, MppiConfig, Num, Real, Stage};
-use tmppi_envs::episode::{Env, Progress, StepResult, run_episode};
+use tmppi_envs::episode::{Env, StepResult, Termination, run_episode};
 use tmppi_envs::obstacles::{Obstacles, Placement};
 use tmppi_envs::task::{MapView, Task, TaskOptions};
 use tmppi_envs::{COLLISION_PENALTY, EnvError};
@@ -120,18 +120,18 @@ impl Env for ParkEnv {
         let [gx, gy] = self.cost.goal;
         let parked =
             ((next[0] - gx).powi(2) + (next[1] - gy).powi(2)).sqrt() < 0.3 && next[3].abs() < 0.3;
-        let progress = if stage.collided {
-            Progress::Collision
+        let termination = if stage.collided {
+            Termination::Collision
         } else if parked {
-            Progress::Success
+            Termination::Success
         } else if self.steps >= self.step_budget() {
-            Progress::Timeout
+            Termination::Timeout
         } else {
-            Progress::Running
+            Termination::Running
         };
         StepResult {
             stage_cost: stage.cost,
-            progress,
+            termination,
         }
     }
 

@@ -13,7 +13,7 @@ use tmppi::{
 /// How a step left the episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum Progress {
+pub enum Termination {
     /// The episode goes on.
     Running,
     /// The goal was reached (navigation) or the lap completed (racing).
@@ -114,7 +114,7 @@ pub struct StepResult {
     /// Stage cost of the new state (collision penalty included).
     pub stage_cost: Real,
     /// Where the episode stands after the step.
-    pub progress: Progress,
+    pub termination: Termination,
 }
 
 /// A task in closed loop: the true state, the world around it, and the planning problem
@@ -136,8 +136,19 @@ pub trait Env: Send + 'static {
     fn state_names(&self) -> &'static [&'static str];
     /// Names of the control entries, with units.
     fn control_names(&self) -> &'static [&'static str];
-    /// The obstacles now.
-    fn obstacles(&self) -> &Obstacles;
+    /// Where `state` puts the robot in the plane (paths, pictures, robot-frame
+    /// features): by default its first two entries.
+    fn position_of(&self, state: &[Real]) -> [Real; 2] {
+        [state[0], state[1]]
+    }
+    /// Where the robot is now.
+    fn position(&self) -> [Real; 2] {
+        self.position_of(self.state())
+    }
+    /// The obstacles now (none by default).
+    fn obstacles(&self) -> &Obstacles {
+        Obstacles::none()
+    }
     /// Steps executed so far.
     fn steps(&self) -> usize;
     /// The step budget.
@@ -218,7 +229,7 @@ pub struct StepRecord<'a> {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeOutcome {
     /// `success`, `collision` or `timeout`.
-    pub termination: Progress,
+    pub termination: Termination,
     /// Steps executed.
     pub steps: usize,
     /// Sum of the stage costs of the executed steps.
@@ -230,12 +241,12 @@ pub struct EpisodeOutcome {
 impl EpisodeOutcome {
     /// Whether the episode succeeded.
     pub fn success(&self) -> bool {
-        self.termination == Progress::Success
+        self.termination == Termination::Success
     }
 
     /// Whether the episode ended in a collision.
     pub fn collision(&self) -> bool {
-        self.termination == Progress::Collision
+        self.termination == Termination::Collision
     }
 
     /// Mean planning time per step, in milliseconds.
@@ -256,7 +267,7 @@ pub trait Observer<E: Env, P> {
     /// When the episode has ended.
     fn on_end(&mut self, outcome: &EpisodeOutcome, env: &E) {}
     /// Asked after every step that leaves the episode running: `true` stops it there,
-    /// its outcome's termination [`Progress::Running`] (a host's Ctrl-C, a time limit).
+    /// its outcome's termination [`Termination::Running`] (a host's Ctrl-C, a time limit).
     fn stop(&mut self) -> bool {
         false
     }
@@ -316,11 +327,11 @@ pub fn run_episode<E: Env, P: Policy<E>>(
         for o in observers.iter_mut() {
             o.on_step(&record, env);
         }
-        if result.progress != Progress::Running {
-            break result.progress;
+        if result.termination != Termination::Running {
+            break result.termination;
         }
         if observers.iter_mut().any(|o| o.stop()) {
-            break Progress::Running;
+            break Termination::Running;
         }
     };
     let outcome = EpisodeOutcome {

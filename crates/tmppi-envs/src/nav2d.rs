@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use tmppi::noise::{Stream, mix64};
 use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Num, Real, Stage};
 
-use crate::episode::{Env, Progress, StepResult};
+use crate::episode::{Env, StepResult, Termination};
 use crate::obstacles::{
     Obstacles, Placement, ReachableDiscs, distance, distance_to, predicted_hits,
 };
@@ -305,18 +305,18 @@ impl Env for NavEnv {
         self.steps += 1;
         let p = [next[0], next[1]];
         let hit = collides(p, &self.obstacles);
-        let progress = if hit {
-            Progress::Collision
+        let termination = if hit {
+            Termination::Collision
         } else if distance(p, GOAL) < GOAL_TOLERANCE {
-            Progress::Success
+            Termination::Success
         } else if self.steps >= STEP_BUDGET {
-            Progress::Timeout
+            Termination::Timeout
         } else {
-            Progress::Running
+            Termination::Running
         };
         StepResult {
             stage_cost: stage_cost(p[0], p[1], hit),
-            progress,
+            termination,
         }
     }
 
@@ -518,24 +518,24 @@ mod tests {
         let r = env.step(&[1.0, 0.0]);
         let p = [env.state()[0], env.state()[1]];
         assert!((r.stage_cost - distance(p, GOAL)).abs() < 1e-5);
-        assert_eq!(r.progress, Progress::Running);
+        assert_eq!(r.termination, Termination::Running);
         // Driving into the map edge is a collision.
         let mut env = NavEnv::new(NavConfig::default(), 0).unwrap();
         env.state = [-9.95, 0.0, std::f32::consts::PI];
         let r = env.step(&[2.0, 0.0]);
-        assert_eq!(r.progress, Progress::Collision);
+        assert_eq!(r.termination, Termination::Collision);
         assert!(r.stage_cost > COLLISION_PENALTY);
         // Next to the goal is a success.
         let mut env = NavEnv::new(NavConfig::default(), 0).unwrap();
         env.state = [8.7, 8.7, START_HEADING];
-        assert_eq!(env.step(&[1.0, 0.0]).progress, Progress::Success);
+        assert_eq!(env.step(&[1.0, 0.0]).termination, Termination::Success);
         // Standing still runs out of time.
         let mut env = NavEnv::new(NavConfig::default(), 0).unwrap();
-        let mut last = Progress::Running;
+        let mut last = Termination::Running;
         for _ in 0..STEP_BUDGET {
-            last = env.step(&[0.0, 0.0]).progress;
+            last = env.step(&[0.0, 0.0]).termination;
         }
-        assert_eq!(last, Progress::Timeout);
+        assert_eq!(last, Termination::Timeout);
     }
 
     #[test]

@@ -31,7 +31,20 @@ pub struct Obstacles {
     velocities: Vec<[Real; 2]>,
 }
 
+/// The obstacles of a task without any ([`Obstacles::none`]).
+static NONE: Obstacles = Obstacles {
+    radius: 0.0,
+    map_half_size: 0.0,
+    centres: Vec::new(),
+    velocities: Vec::new(),
+};
+
 impl Obstacles {
+    /// No obstacles: what [`crate::episode::Env::obstacles`] gives by default.
+    pub fn none() -> &'static Obstacles {
+        &NONE
+    }
+
     /// Places `placement.count` discs from `rng`: a candidate centre is rejected when it
     /// lies within 2r (inclusive) of an accepted centre, or when its disc contains
     /// `keep_clear`. Each of the first `moving` discs draws its speed U(0.1, 0.5) m/s

@@ -9,7 +9,7 @@ use serde::Serialize;
 use tmppi::noise::Stream;
 use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Num, Real, Stage};
 
-use crate::episode::{Env, Progress, StepResult};
+use crate::episode::{Env, StepResult, Termination};
 use crate::obstacles::{Obstacles, Placement};
 use crate::task::{MapView, Task, TaskOptions};
 use crate::{COLLISION_PENALTY, DT, EnvError};
@@ -116,18 +116,18 @@ impl Env for PointEnv {
         } = PointCost.stage(&next, &u, 0);
         let near = ((next[0] - GOAL[0]).powi(2) + (next[1] - GOAL[1]).powi(2)).sqrt() < TOLERANCE;
         let slow = (next[2] * next[2] + next[3] * next[3]).sqrt() < SLOW;
-        let progress = if off {
-            Progress::Collision
+        let termination = if off {
+            Termination::Collision
         } else if near && slow {
-            Progress::Success
+            Termination::Success
         } else if self.steps >= self.step_budget() {
-            Progress::Timeout
+            Termination::Timeout
         } else {
-            Progress::Running
+            Termination::Running
         };
         StepResult {
             stage_cost,
-            progress,
+            termination,
         }
     }
 

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use tmppi::fastmath::sin_cos;
 use tmppi::{ControlBounds, Cost, Dynamics, Flags, MppiConfig, Num, Real, Stage};
 
-use crate::episode::{Env, Progress, StepResult};
+use crate::episode::{Env, StepResult, Termination};
 use crate::field::ClearanceField;
 use crate::nav2d::placement_stream;
 use crate::obstacles::{DISC_MARGIN, Obstacles, Placement, ReachableDiscs, predicted_hits};
@@ -542,18 +542,18 @@ impl Env for RacingEnv {
         let hit = self.collides(p);
         let stage = tracking_cost(&next, self.reference(1), self.config.heading_indicator)
             + if hit { COLLISION_PENALTY } else { 0.0 };
-        let progress = if hit {
-            Progress::Collision
+        let termination = if hit {
+            Termination::Collision
         } else if self.progress >= track.length() - LAP_TOLERANCE {
-            Progress::Success
+            Termination::Success
         } else if self.steps >= STEP_BUDGET {
-            Progress::Timeout
+            Termination::Timeout
         } else {
-            Progress::Running
+            Termination::Running
         };
         StepResult {
             stage_cost: stage,
-            progress,
+            termination,
         }
     }
 
@@ -780,11 +780,11 @@ mod tests {
             let moved = distance([before[0], before[1]], [after[0], after[1]]);
             // Each step moves the car 1 m (teleport) + 0.8 m (driving at 8 m/s).
             assert!(moved < 2.0, "reference jumped {moved} m");
-            if r.progress == Progress::Success {
+            if r.termination == Termination::Success {
                 assert!(env.progress() >= track.length() - LAP_TOLERANCE);
                 return;
             }
-            assert_eq!(r.progress, Progress::Running);
+            assert_eq!(r.termination, Termination::Running);
         }
         panic!("the lap never completed; progress {last_progress}");
     }
@@ -820,13 +820,13 @@ mod tests {
         let s = env.state;
         // Head perpendicular to the track at top speed: off the lane within a second.
         env.state = [s[0], s[1], s[2] + std::f32::consts::FRAC_PI_2, 8.0];
-        let mut last = Progress::Running;
+        let mut last = Termination::Running;
         for _ in 0..10 {
-            last = env.step(&[0.0, 0.0]).progress;
-            if last != Progress::Running {
+            last = env.step(&[0.0, 0.0]).termination;
+            if last != Termination::Running {
                 break;
             }
         }
-        assert_eq!(last, Progress::Collision);
+        assert_eq!(last, Termination::Collision);
     }
 }

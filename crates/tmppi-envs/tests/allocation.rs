@@ -4,7 +4,7 @@
 //! A counting global allocator is process-wide, so this test has a binary of its own.
 
 use tmppi::{Controller, Mppi, MppiConfig};
-use tmppi_envs::episode::{Env, Policy, Progress};
+use tmppi_envs::episode::{Env, Policy, Termination};
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_envs::racing::{Circuit, RacingConfig, RacingEnv};
 
@@ -46,7 +46,7 @@ where
             }
             u.clear();
             u.extend_from_slice(command);
-            if env.step(&u).progress != Progress::Running {
+            if env.step(&u).termination != Termination::Running {
                 env = make();
             }
         }

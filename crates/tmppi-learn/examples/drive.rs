@@ -17,7 +17,7 @@ use tmppi::Controller;
 use tmppi_envs::episode::{Env, run_episode};
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_learn::train::TrainedModel;
-use tmppi_learn::warm_start::{Proposal, TransformerMppi};
+use tmppi_learn::warm_start::{LearnedMppi, Proposal};
 
 fn main() -> Result<(), Box<dyn Error + Send + Sync>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -34,7 +34,7 @@ fn main() -> Result<(), Box<dyn Error + Send + Sync>> {
         ..env.default_mppi()
     };
     // Refuses a model of another task, feature layout or horizon.
-    let mut policy = TransformerMppi::new(&env, config, &model, Proposal::Candidate)?;
+    let mut policy = LearnedMppi::new(&env, config, &model, Proposal::Candidate)?;
     policy.reset(seed);
     let outcome = run_episode(&mut env, &mut policy, &mut [])?;
     println!(

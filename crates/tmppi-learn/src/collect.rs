@@ -22,7 +22,7 @@ pub use crate::dataset::{DriverRecord, TeacherStats};
 use crate::files::{FolderKind, claim_folder, read_verified};
 use crate::history::FeatureHistory;
 use crate::train::{Labels, TrainedModel};
-use crate::warm_start::{Proposal, TransformerMppi};
+use crate::warm_start::{LearnedMppi, Proposal};
 use crate::{HISTORY, LearnError};
 
 /// Settings of data collection for one task (every field is required in a profile).
@@ -305,7 +305,7 @@ pub fn collect_map<E: Env>(
                 samples: d.samples,
                 ..mppi.clone()
             };
-            let mut policy = TransformerMppi::new(&env, config, &d.model, Proposal::Candidate)?;
+            let mut policy = LearnedMppi::new(&env, config, &d.model, Proposal::Candidate)?;
             policy.reset(seed);
             run_episode(&mut env, &mut policy, &mut [&mut recorder])?
         }

@@ -8,116 +8,19 @@ use std::time::Duration;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use tmppi::{Dynamics, Mppi, MppiConfig, PreviousOrShift, Real, Status, WarmStart};
+use tmppi::{Dynamics, MppiConfig, Real, Status};
 use tmppi_envs::EnvError;
-use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, Policy, StepRecord, run_episode};
+use tmppi_envs::episode::{
+    Env, EpisodeOutcome, Observer, Policy, StepRecord, Termination, run_episode,
+};
 
 use crate::LearnError;
 use crate::collect::collect_map;
 use crate::dataset::EVALUATION_SEED_BASE;
+use crate::method::{BoxedPolicy, Method};
 use crate::stats::{MeanCi, Paired, Rate};
 use crate::train::{Labels, TrainedModel};
-use crate::warm_start::{Proposal, TransformerMppi, TransformerWarmStart};
-
-/// The methods compared. The learned ones use the study's model (trained on the
-/// collecting MPPI's plans) or the teacher's model (trained on a strong offline
-/// teacher's plans, [`crate::collect::TeacherSettings`]), and use its plan as the mean
-/// ([`Proposal::Replace`]) or as a candidate ([`Proposal::Candidate`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-pub enum Method {
-    /// MPPI warm-started from its previous plan (the study's baseline).
-    #[serde(rename = "MPPI")]
-    Mppi,
-    /// The study's TransformerMPPI: the study's model proposes the mean, one MPPI
-    /// iteration refines it.
-    #[serde(rename = "TransformerMPPI")]
-    TransformerMppi,
-    /// MPPI with its previous plan shifted as a candidate (no model): what the candidate
-    /// mechanism buys on its own.
-    #[serde(rename = "MPPI+shift")]
-    MppiShift,
-    /// The study's model, its plan a candidate.
-    #[serde(rename = "TransformerMPPI+candidate")]
-    TransformerCandidate,
-    /// The teacher's model, its plan the mean.
-    #[serde(rename = "Teacher-TMPPI")]
-    Teacher,
-    /// The teacher's model, its plan a candidate.
-    #[serde(rename = "Teacher-TMPPI+candidate")]
-    TeacherCandidate,
-    /// MPPI with as many samples as fit in the best learned variant's time per step.
-    #[serde(rename = "MPPI-compute-matched")]
-    MppiMatched,
-    /// MPPI+shift with as many samples as fit in the best learned variant's time per
-    /// step: the compute-matched baseline is the better of the two.
-    #[serde(rename = "MPPI+shift-compute-matched")]
-    MppiShiftMatched,
-}
-
-impl Method {
-    /// Every method, in table order.
-    pub const ALL: [Method; 8] = [
-        Method::Mppi,
-        Method::TransformerMppi,
-        Method::MppiShift,
-        Method::TransformerCandidate,
-        Method::Teacher,
-        Method::TeacherCandidate,
-        Method::MppiMatched,
-        Method::MppiShiftMatched,
-    ];
-
-    /// The method of a name in tables and files (`MPPI`, `Teacher-TMPPI+candidate`, …).
-    pub fn from_name(name: &str) -> Result<Self, LearnError> {
-        Self::ALL
-            .into_iter()
-            .find(|m| m.name() == name)
-            .ok_or_else(|| LearnError::InvalidConfig {
-                field: "method".into(),
-                reason: format!(
-                    "`{name}` is not a method; the methods are {}",
-                    Self::ALL.map(Method::name).join(", ")
-                ),
-            })
-    }
-
-    /// The name in tables and files.
-    pub fn name(self) -> &'static str {
-        match self {
-            Method::Mppi => "MPPI",
-            Method::TransformerMppi => "TransformerMPPI",
-            Method::MppiShift => "MPPI+shift",
-            Method::TransformerCandidate => "TransformerMPPI+candidate",
-            Method::Teacher => "Teacher-TMPPI",
-            Method::TeacherCandidate => "Teacher-TMPPI+candidate",
-            Method::MppiMatched => "MPPI-compute-matched",
-            Method::MppiShiftMatched => "MPPI+shift-compute-matched",
-        }
-    }
-
-    /// The model it uses and how, if any.
-    pub fn learned(self) -> Option<(Labels, Proposal)> {
-        match self {
-            Method::TransformerMppi => Some((Labels::Study, Proposal::Replace)),
-            Method::TransformerCandidate => Some((Labels::Study, Proposal::Candidate)),
-            Method::Teacher => Some((Labels::Teacher, Proposal::Replace)),
-            Method::TeacherCandidate => Some((Labels::Teacher, Proposal::Candidate)),
-            Method::Mppi | Method::MppiShift | Method::MppiMatched | Method::MppiShiftMatched => {
-                None
-            }
-        }
-    }
-
-    /// Whether it is one of the two compute-matched baselines.
-    pub fn is_matched(self) -> bool {
-        matches!(self, Method::MppiMatched | Method::MppiShiftMatched)
-    }
-
-    /// Whether it plans with the shifted previous plan as a candidate.
-    fn shifts(self) -> bool {
-        matches!(self, Method::MppiShift | Method::MppiShiftMatched)
-    }
-}
+use crate::warm_start::{LearnedWarmStart, Proposal};
 
 /// The models an evaluation compares: the study's, and optionally the teacher's.
 pub struct Models<'a> {
@@ -131,7 +34,7 @@ impl Models<'_> {
     /// The model of a role, if given.
     pub fn get(&self, role: Labels) -> Option<&TrainedModel> {
         match role {
-            Labels::Study => Some(self.study),
+            Labels::Collector => Some(self.study),
             Labels::Teacher => self.teacher,
         }
     }
@@ -141,16 +44,13 @@ impl Models<'_> {
     /// an error naming the folder.
     pub fn check_roles(&self) -> Result<(), LearnError> {
         for (role, model) in [
-            (Labels::Study, Some(self.study)),
+            (Labels::Collector, Some(self.study)),
             (Labels::Teacher, self.teacher),
         ] {
             let Some(model) = model else { continue };
             if model.card.labels != role {
                 return Err(LearnError::InvalidConfig {
-                    field: match role {
-                        Labels::Study => "model".into(),
-                        Labels::Teacher => "teacher_model".into(),
-                    },
+                    field: role.model_argument().into(),
                     reason: format!(
                         "{} was trained on {}, but this role needs a model trained on {}",
                         model.dir.display(),
@@ -309,27 +209,9 @@ pub struct EpisodeResult {
     pub seeded_learned: usize,
 }
 
-/// Something that knows how long its last model inference took.
-pub trait InferenceTime {
-    /// The last step's inference time (zero without a model).
-    fn inference_time(&self) -> Duration;
-}
-
-impl<D, C, W: WarmStart> InferenceTime for Mppi<D, C, W> {
-    fn inference_time(&self) -> Duration {
-        Duration::ZERO
-    }
-}
-
-impl<E: Env> InferenceTime for TransformerMppi<E> {
-    fn inference_time(&self) -> Duration {
-        self.mppi().warm_start().last_inference()
-    }
-}
-
-/// Sums inference time, counts rejected proposals and the seeds of the sampling, and
-/// records positions per step.
-struct Timer {
+/// An episode's trace: its inference time summed, its rejected proposals and the seeds
+/// of its sampling counted, and the positions it passed through.
+struct EpisodeTrace {
     method: Method,
     inference: Duration,
     rejected: usize,
@@ -338,11 +220,11 @@ struct Timer {
     path: Vec<[Real; 2]>,
 }
 
-impl<E: Env, P: Policy<E> + InferenceTime> Observer<E, P> for Timer {
+impl<E: Env> Observer<E, BoxedPolicy<E>> for EpisodeTrace {
     fn on_start(&mut self, env: &E) {
-        self.path.push([env.state()[0], env.state()[1]]);
+        self.path.push(env.position());
     }
-    fn on_plan(&mut self, _index: usize, _env: &E, policy: &P) {
+    fn on_plan(&mut self, _index: usize, _env: &E, policy: &BoxedPolicy<E>) {
         self.inference += policy.inference_time();
         let s = policy.solution();
         let rejected = s.status == Status::WarmStartRejected;
@@ -356,7 +238,7 @@ impl<E: Env, P: Policy<E> + InferenceTime> Observer<E, P> for Timer {
         self.seeded[seed] += 1;
     }
     fn on_step(&mut self, _record: &StepRecord<'_>, env: &E) {
-        self.path.push([env.state()[0], env.state()[1]]);
+        self.path.push(env.position());
     }
 }
 
@@ -381,13 +263,13 @@ impl<E, F: Fn(u64, usize) -> Result<E, EnvError> + Sync> EnvFactory<E> for F {}
 type Driven = (EpisodeResult, Vec<[Real; 2]>);
 
 /// Runs `policy` through an episode of `env` for `job`.
-fn run_policy<E: Env, P: Policy<E> + InferenceTime>(
+fn run_policy<E: Env>(
     job: Job,
     seed: u64,
     env: &mut E,
-    mut policy: P,
+    mut policy: BoxedPolicy<E>,
 ) -> Result<Driven, LearnError> {
-    let mut timer = Timer {
+    let mut trace = EpisodeTrace {
         method: job.method,
         inference: Duration::ZERO,
         rejected: 0,
@@ -395,9 +277,9 @@ fn run_policy<E: Env, P: Policy<E> + InferenceTime>(
         path: Vec::new(),
     };
     policy.reset(seed);
-    let outcome: EpisodeOutcome = run_episode(env, &mut policy, &mut [&mut timer])?;
+    let outcome: EpisodeOutcome = run_episode(env, &mut policy, &mut [&mut trace])?;
     let steps = outcome.steps.max(1) as f64;
-    let inference_ms = timer.inference.as_secs_f64() * 1e3 / steps;
+    let inference_ms = trace.inference.as_secs_f64() * 1e3 / steps;
     let result = EpisodeResult {
         seed,
         episode: job.episode,
@@ -411,151 +293,32 @@ fn run_policy<E: Env, P: Policy<E> + InferenceTime>(
         cost: outcome.cost,
         inference_ms,
         mppi_ms: (outcome.mean_planning_ms() - inference_ms).max(0.0),
-        rejected_proposals: timer.rejected,
-        seeded_previous: timer.seeded[0],
-        seeded_shifted: timer.seeded[1],
-        seeded_learned: timer.seeded[2],
+        rejected_proposals: trace.rejected,
+        seeded_previous: trace.seeded[0],
+        seeded_shifted: trace.seeded[1],
+        seeded_learned: trace.seeded[2],
     };
-    Ok((result, timer.path))
+    Ok((result, trace.path))
 }
 
-/// A policy that plans with an MPPI solver inside: MPPI itself, or a learned method's
-/// (what a picture of sampled rollouts needs). It owns its data, so it can be boxed and
-/// moved between threads.
-pub trait MppiPolicy<E: Env>: Policy<E> + InferenceTime + Send + 'static {
-    /// The warm start of its solver.
-    type Warm: WarmStart;
-    /// Its solver.
-    fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, Self::Warm>;
-}
-
-impl<E: Env, W: WarmStart + 'static> MppiPolicy<E> for Mppi<E::Dynamics, E::Cost, W> {
-    type Warm = W;
-    fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, W> {
-        self
-    }
-}
-
-impl<E: Env> MppiPolicy<E> for TransformerMppi<E> {
-    type Warm = TransformerWarmStart;
-    fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, TransformerWarmStart> {
-        TransformerMppi::mppi(self)
-    }
-}
-
-/// What to do with a method's policy, whatever its type.
-pub trait WithPolicy<E: Env> {
-    /// What it gives.
-    type Output;
-    /// Does it, with the policy of `env`.
-    fn with<P: MppiPolicy<E>>(self, env: &mut E, policy: P) -> Result<Self::Output, LearnError>;
-}
-
-/// Builds the policy of `method` for `env` (MPPI at `config`; a learned method with its
-/// model from `models`) and hands it to `then`: the one place a method becomes a
-/// policy, for the evaluation and for `tmppi run --method`.
-pub fn with_policy<E: Env, W: WithPolicy<E>>(
-    method: Method,
-    env: &mut E,
-    config: MppiConfig,
-    model: Option<&TrainedModel>,
-    then: W,
-) -> Result<W::Output, LearnError> {
-    match method.learned() {
-        Some((role, proposal)) => {
-            let model = model.ok_or_else(|| LearnError::InvalidConfig {
-                field: match role {
-                    Labels::Study => "model".into(),
-                    Labels::Teacher => "teacher_model".into(),
-                },
-                reason: format!(
-                    "{} needs {}",
-                    method.name(),
-                    match role {
-                        Labels::Study => "the study's model",
-                        Labels::Teacher => "the teacher's model",
-                    }
-                ),
-            })?;
-            if model.card.labels != role {
-                return Err(LearnError::InvalidConfig {
-                    field: "model".into(),
-                    reason: format!(
-                        "{} needs a model trained on {}, but {} was trained on {}",
-                        method.name(),
-                        role.describe(),
-                        model.dir.display(),
-                        model.card.labels.describe()
-                    ),
-                });
-            }
-            let policy = TransformerMppi::new(&*env, config, model, proposal)?;
-            then.with(env, policy)
-        }
-        None if method.shifts() => {
-            let policy = env
-                .planner(config)?
-                .with_warm_start(Box::new(PreviousOrShift::default()) as Box<dyn WarmStart>);
-            then.with(env, policy)
-        }
-        None => {
-            let policy = env.planner(config)?;
-            then.with(env, policy)
-        }
-    }
-}
-
-/// Builds the policy of `job` on its map and hands it to `then`.
-fn with_job_policy<E: Env, W: WithPolicy<E>>(
+/// The env of `job`'s map and the policy of its method on it.
+fn job_policy<E: Env>(
     job: Job,
     make_env: &impl EnvFactory<E>,
     mppi: &MppiConfig,
     models: &Models<'_>,
-    then: W,
-) -> Result<W::Output, LearnError> {
-    let mut env = make_env(job.seed, job.moving)?;
+) -> Result<(E, BoxedPolicy<E>), LearnError> {
+    let env = make_env(job.seed, job.moving)?;
     let config = MppiConfig {
         samples: job.planner_samples,
         ..mppi.clone()
     };
-    let model = job.method.learned().and_then(|(role, _)| models.get(role));
-    with_policy(job.method, &mut env, config, model, then)
-}
-
-/// Runs the job's episode.
-struct Episode(Job);
-
-impl<E: Env> WithPolicy<E> for Episode {
-    type Output = Driven;
-    fn with<P: MppiPolicy<E>>(self, env: &mut E, policy: P) -> Result<Driven, LearnError> {
-        run_policy(self.0, self.0.seed, env, policy)
-    }
-}
-
-/// Times the job's decisions: the mean time of [`Policy::act`] over up to
-/// [`TIMING_STEPS`] steps of its episode, the first (cold) one left out.
-struct StepTimer(Job);
-
-impl<E: Env> WithPolicy<E> for StepTimer {
-    type Output = f64;
-    fn with<P: MppiPolicy<E>>(self, env: &mut E, mut policy: P) -> Result<f64, LearnError> {
-        policy.reset(self.0.seed);
-        let (mut total, mut timed) = (Duration::ZERO, 0u32);
-        let mut control = Vec::new();
-        for step in 0..TIMING_STEPS {
-            let started = std::time::Instant::now();
-            control.clear();
-            control.extend_from_slice(policy.act(env)?);
-            if step > 0 {
-                total += started.elapsed();
-                timed += 1;
-            }
-            if env.step(&control).progress != tmppi_envs::episode::Progress::Running {
-                break;
-            }
-        }
-        Ok(total.as_secs_f64() * 1e3 / f64::from(timed.max(1)))
-    }
+    let model = job
+        .method
+        .learned()
+        .and_then(|(labels, _)| models.get(labels));
+    let policy = job.method.policy(&env, config, model)?;
+    Ok((env, policy))
 }
 
 fn run_job<E: Env>(
@@ -564,7 +327,33 @@ fn run_job<E: Env>(
     mppi: &MppiConfig,
     models: &Models<'_>,
 ) -> Result<Driven, LearnError> {
-    with_job_policy(job, make_env, mppi, models, Episode(job))
+    let (mut env, policy) = job_policy(job, make_env, mppi, models)?;
+    run_policy(job, job.seed, &mut env, policy)
+}
+
+/// The mean time of `policy`'s decisions ([`Policy::act`]) over up to [`TIMING_STEPS`]
+/// steps of the episode of `seed` in `env`, the first (cold) one left out (ms).
+fn time_decisions<E: Env>(
+    seed: u64,
+    env: &mut E,
+    mut policy: BoxedPolicy<E>,
+) -> Result<f64, LearnError> {
+    policy.reset(seed);
+    let (mut total, mut timed) = (Duration::ZERO, 0u32);
+    let mut control = Vec::new();
+    for step in 0..TIMING_STEPS {
+        let started = std::time::Instant::now();
+        control.clear();
+        control.extend_from_slice(policy.act(env)?);
+        if step > 0 {
+            total += started.elapsed();
+            timed += 1;
+        }
+        if env.step(&control).termination != Termination::Running {
+            break;
+        }
+    }
+    Ok(total.as_secs_f64() * 1e3 / f64::from(timed.max(1)))
 }
 
 /// The time per decision of `method` at K = `samples` (ms): the fastest of
@@ -588,13 +377,8 @@ fn time_per_step<E: Env>(
     };
     let mut best = f64::INFINITY;
     for _ in 0..TIMING_REPEATS {
-        best = best.min(with_job_policy(
-            job,
-            make_env,
-            mppi,
-            models,
-            StepTimer(job),
-        )?);
+        let (mut env, policy) = job_policy(job, make_env, mppi, models)?;
+        best = best.min(time_decisions(job.seed, &mut env, policy)?);
     }
     Ok(best)
 }
@@ -1175,7 +959,7 @@ pub fn evaluate<E: Env>(
         .dynamics()
         .control_bounds();
     let predicted_input = examples.features[step * kf..(step + 1) * kf].to_vec();
-    let predicted = TransformerWarmStart::new(model, bounds, Proposal::Replace)?
+    let predicted = LearnedWarmStart::new(model, bounds, Proposal::Replace)?
         .plan_for(&predicted_input)
         .to_vec();
     let mut episodes: Vec<EpisodeResult> = results.into_iter().map(|(r, _)| r).collect();

@@ -16,8 +16,11 @@
 //!   training with exact resumption, [`infer`]: the batch-1 inference path with a
 //!   key/value cache;
 //! - [`warm_start`]: the learned warm start (the one normalise → predict → inverse →
-//!   clamp pipeline) and TransformerMPPI;
+//!   clamp pipeline, whatever network it carries) and [`warm_start::LearnedMppi`];
+//! - [`method`]: the methods compared, and the one edge where a method becomes a policy
+//!   ([`method::Method::policy`], a [`method::BoxedPolicy`]);
 //! - [`eval`] and [`stats`]: the evaluation jobs and their statistics;
+//! - [`interrupt`]: a process-wide stop request, checked per map, batch and episode;
 //! - [`profile`]: the study's `quick` and `paper` settings as data; [`files`]: the
 //!   atomic writer, checksums, folder markers and locks.
 //!
@@ -39,6 +42,7 @@ pub mod files;
 pub mod history;
 pub mod infer;
 pub mod interrupt;
+pub mod method;
 pub mod model;
 pub mod normalise;
 pub mod profile;

@@ -3,7 +3,7 @@
 //! episodes.
 
 use serde::{Deserialize, Serialize};
-use tmppi_envs::episode::{EpisodeOutcome, Progress};
+use tmppi_envs::episode::{EpisodeOutcome, Termination};
 
 /// A mean with its 95% confidence interval.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -183,12 +183,12 @@ impl OutcomeSummary {
     pub fn of<'a>(outcomes: impl IntoIterator<Item = &'a EpisodeOutcome>) -> Self {
         let outcomes: Vec<&EpisodeOutcome> = outcomes.into_iter().collect();
         let n = outcomes.len();
-        let count = |p: Progress| outcomes.iter().filter(|o| o.termination == p).count();
+        let count = |p: Termination| outcomes.iter().filter(|o| o.termination == p).count();
         let successes: Vec<&&EpisodeOutcome> = outcomes.iter().filter(|o| o.success()).collect();
         Self {
             successes: Rate::of(successes.len(), n),
-            collisions: Rate::of(count(Progress::Collision), n),
-            timeouts: Rate::of(count(Progress::Timeout), n),
+            collisions: Rate::of(count(Termination::Collision), n),
+            timeouts: Rate::of(count(Termination::Timeout), n),
             cost: MeanCi::of(&successes.iter().map(|o| o.cost).collect::<Vec<_>>()),
             steps: MeanCi::of(&successes.iter().map(|o| o.steps as f64).collect::<Vec<_>>()),
             planning_ms: MeanCi::of(
@@ -214,10 +214,10 @@ mod tests {
             planning_ms: vec![0.5, 1.5],
         };
         let set = [
-            episode(Progress::Success, 140, 1800.0),
-            episode(Progress::Success, 150, 2000.0),
-            episode(Progress::Collision, 20, 10_500.0),
-            episode(Progress::Timeout, 150, 3000.0),
+            episode(Termination::Success, 140, 1800.0),
+            episode(Termination::Success, 150, 2000.0),
+            episode(Termination::Collision, 20, 10_500.0),
+            episode(Termination::Timeout, 150, 3000.0),
         ];
         let s = OutcomeSummary::of(&set);
         assert_eq!(s.successes, Rate::of(2, 4));

@@ -181,8 +181,10 @@ impl TrainSettings {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Labels {
-    /// The collecting MPPI's own plans, as in the study (TransformerMPPI).
-    Study,
+    /// The collecting MPPI's own plans, as in the study (TransformerMPPI); `study` on
+    /// disk.
+    #[serde(rename = "study")]
+    Collector,
     /// A strong offline teacher's plans (`collect --teacher`; Teacher-TMPPI).
     Teacher,
 }
@@ -190,13 +192,33 @@ pub enum Labels {
 impl Labels {
     /// The labels of a dataset with or without a teacher.
     pub fn of_dataset(teacher: bool) -> Self {
-        if teacher { Self::Teacher } else { Self::Study }
+        if teacher {
+            Self::Teacher
+        } else {
+            Self::Collector
+        }
+    }
+
+    /// The argument that gives a model of these labels to an evaluation.
+    pub fn model_argument(self) -> &'static str {
+        match self {
+            Labels::Collector => "model",
+            Labels::Teacher => "teacher_model",
+        }
+    }
+
+    /// The role of a model of these labels, in words.
+    pub fn model_role(self) -> &'static str {
+        match self {
+            Labels::Collector => "the study's model",
+            Labels::Teacher => "the teacher's model",
+        }
     }
 
     /// What they are, in words.
     pub fn describe(self) -> &'static str {
         match self {
-            Labels::Study => "the study's labels (the collecting MPPI's own plans)",
+            Labels::Collector => "the study's labels (the collecting MPPI's own plans)",
             Labels::Teacher => "the teacher's labels (a `collect --teacher` dataset)",
         }
     }

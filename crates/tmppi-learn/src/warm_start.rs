@@ -37,7 +37,7 @@ pub enum Proposal {
 
 /// The transformer as a [`WarmStart`]: features → normalise → predict →
 /// inverse-normalise → clamp to the bounds.
-pub struct TransformerWarmStart {
+pub struct LearnedWarmStart {
     proposal: Proposal,
     /// With [`Proposal::Candidate`]: the previous plan shifted, then the learned plan.
     candidates: Vec<Real>,
@@ -54,7 +54,7 @@ pub struct TransformerWarmStart {
     last_inference: Duration,
 }
 
-impl TransformerWarmStart {
+impl LearnedWarmStart {
     /// The warm start of a trained model for controls within `bounds`, its plan used as
     /// `proposal` says.
     pub fn new(
@@ -138,7 +138,7 @@ impl TransformerWarmStart {
     }
 }
 
-impl WarmStart for TransformerWarmStart {
+impl WarmStart for LearnedWarmStart {
     fn propose(&mut self, _state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
         let started = Instant::now();
         self.source.copy_from_slice(self.history.window());
@@ -181,7 +181,7 @@ impl WarmStart for TransformerWarmStart {
 /// use tmppi_learn::dataset::Dataset;
 /// use tmppi_learn::profile::CollectSettings;
 /// use tmppi_learn::train::{TrainSettings, TrainedModel, train};
-/// use tmppi_learn::warm_start::{Proposal, TransformerMppi};
+/// use tmppi_learn::warm_start::{Proposal, LearnedMppi};
 ///
 /// let dir = std::env::temp_dir().join(format!("tmppi-doc-transformer-mppi-{}", std::process::id()));
 /// # let _ = std::fs::remove_dir_all(&dir);
@@ -200,20 +200,20 @@ impl WarmStart for TransformerWarmStart {
 /// let mut env = nav(1_000_000)?;
 /// let config = MppiConfig { samples: 50, ..env.default_mppi() };
 /// // Its plan a candidate beside MPPI's own (`Proposal::Replace` is the study's).
-/// let mut planner = TransformerMppi::new(&env, config, &model, Proposal::Candidate)?;
+/// let mut planner = LearnedMppi::new(&env, config, &model, Proposal::Candidate)?;
 /// planner.reset(1_000_000);
 /// let outcome = run_episode(&mut env, &mut planner, &mut [])?;
 /// assert!(outcome.steps > 0);
 /// # std::fs::remove_dir_all(&dir)?;
 /// # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
 /// ```
-pub struct TransformerMppi<E: Env> {
-    mppi: Mppi<E::Dynamics, E::Cost, TransformerWarmStart>,
+pub struct LearnedMppi<E: Env> {
+    mppi: Mppi<E::Dynamics, E::Cost, LearnedWarmStart>,
     layout: FeatureLayout,
     features: Vec<Real>,
 }
 
-impl<E: Env> TransformerMppi<E> {
+impl<E: Env> LearnedMppi<E> {
     /// TransformerMPPI for `env` with MPPI settings `config` (one iteration, as in the
     /// study) and a trained model that must fit the task, its plan used as `proposal`
     /// says.
@@ -226,7 +226,7 @@ impl<E: Env> TransformerMppi<E> {
         let dynamics = env.dynamics();
         let dim = model.card.features.dim(env)?;
         model.check_fits(env.name(), dim, dynamics.control_dim(), config.horizon)?;
-        let warm_start = TransformerWarmStart::new(model, dynamics.control_bounds(), proposal)?;
+        let warm_start = LearnedWarmStart::new(model, dynamics.control_bounds(), proposal)?;
         let mppi = Mppi::new(
             config,
             dynamics,
@@ -241,12 +241,12 @@ impl<E: Env> TransformerMppi<E> {
     }
 
     /// The MPPI solver inside.
-    pub fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, TransformerWarmStart> {
+    pub fn mppi(&self) -> &Mppi<E::Dynamics, E::Cost, LearnedWarmStart> {
         &self.mppi
     }
 }
 
-impl<E: Env> Controller for TransformerMppi<E> {
+impl<E: Env> Controller for LearnedMppi<E> {
     fn reset(&mut self, seed: u64) {
         self.mppi.reset(seed);
     }
@@ -262,7 +262,7 @@ impl<E: Env> Controller for TransformerMppi<E> {
     }
 }
 
-impl<E: Env> Policy<E> for TransformerMppi<E> {
+impl<E: Env> Policy<E> for LearnedMppi<E> {
     fn act(&mut self, env: &E) -> Result<&[Real], StateError> {
         self.layout.write(env, &mut self.features);
         self.mppi.warm_start_mut().observe(&self.features);

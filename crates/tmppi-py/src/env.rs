@@ -12,11 +12,11 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use tmppi::{ControlBounds, Controller, Dynamics, MppiConfig, Real, Solution, StateError};
 use tmppi_envs::episode::{
-    Env as TaskEnv, EpisodeOutcome, FeatureLayout, Observer, Progress, StepRecord,
+    Env as TaskEnv, EpisodeOutcome, FeatureLayout, Observer, StepRecord, Termination,
 };
 use tmppi_envs::registry::TaskKind;
 use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
-use tmppi_learn::eval::{Method, MppiPolicy, WithPolicy, with_policy};
+use tmppi_learn::method::{BoxedPolicy, Method, MethodPolicy, Sampler};
 use tmppi_learn::train::TrainedModel;
 
 use crate::learn::Model;
@@ -37,8 +37,8 @@ pub(crate) trait DynEnv: Send {
     fn features(&self, layout: FeatureLayout) -> Result<Vec<Real>, String>;
     fn default_mppi(&self) -> MppiConfig;
     /// Where the episode stands after the last step.
-    fn progress(&self) -> Progress;
-    fn step(&mut self, control: &[Real]) -> (Real, Progress);
+    fn progress(&self) -> Termination;
+    fn step(&mut self, control: &[Real]) -> (Real, Termination);
     /// The policy of `method` for envs of this type.
     fn policy(
         &mut self,
@@ -53,40 +53,41 @@ pub(crate) trait DynEnv: Send {
     fn run(&mut self, policy: &mut dyn PolicyHandle) -> Result<Driven, String>;
 }
 
-/// A policy, whatever its task: what needs no env.
+/// A method's policy, whatever its task: what needs no env. It is the
+/// [`BoxedPolicy`] of the env type it was made for, which takes it back by downcasting
+/// ([`policy_of`]).
 pub(crate) trait PolicyHandle: Send {
     fn reset(&mut self, seed: u64);
     fn solution(&self) -> &Solution;
-    fn costs(&self) -> &[Real];
-    fn weights(&self) -> &[Real];
-    /// The states every sample reached (K × H × n), if recorded.
-    fn sampled_states(&self) -> Option<Vec<Real>>;
-    /// Itself, for the env of its type to take back ([`Handle`]).
+    fn sampler(&self) -> &dyn Sampler;
     fn as_any(&mut self) -> &mut dyn Any;
 }
 
-/// The policy of a method for envs of type `E`.
-struct Handle<E: TaskEnv>(Box<dyn AnyPolicy<E>>);
-
-impl<E: TaskEnv> PolicyHandle for Handle<E> {
+impl<E: TaskEnv> PolicyHandle for BoxedPolicy<E> {
     fn reset(&mut self, seed: u64) {
-        self.0.reset(seed);
+        Controller::reset(self, seed);
     }
     fn solution(&self) -> &Solution {
-        self.0.solution()
+        Controller::solution(self)
     }
-    fn costs(&self) -> &[Real] {
-        self.0.costs()
-    }
-    fn weights(&self) -> &[Real] {
-        self.0.weights()
-    }
-    fn sampled_states(&self) -> Option<Vec<Real>> {
-        self.0.sampled_states()
+    fn sampler(&self) -> &dyn Sampler {
+        MethodPolicy::sampler(&**self)
     }
     fn as_any(&mut self) -> &mut dyn Any {
         self
     }
+}
+
+/// The states every sample of the last iteration reached (K × H × n), if recorded.
+pub(crate) fn sampled_states(sampler: &dyn Sampler) -> Option<Vec<Real>> {
+    let per_sample = sampler.config().horizon * sampler.state_dim();
+    let mut all = vec![0.0; sampler.sample_count() * per_sample];
+    for (k, out) in all.chunks_exact_mut(per_sample).enumerate() {
+        if !sampler.sampled_states(k, out) {
+            return None;
+        }
+    }
+    Some(all)
 }
 
 /// A whole episode: its outcome, the states (the first, then after every step) and the
@@ -97,18 +98,6 @@ pub(crate) struct Driven {
     controls: Vec<Real>,
     /// The signal's error (Ctrl-C's `KeyboardInterrupt`) that stopped the episode.
     interrupted: Option<PyErr>,
-}
-
-/// A method's policy for envs of type `E`, whatever its type.
-pub(crate) trait AnyPolicy<E: TaskEnv>: Send + 'static {
-    fn reset(&mut self, seed: u64);
-    fn act(&mut self, env: &E) -> Result<&[Real], StateError>;
-    fn solution(&self) -> &Solution;
-    fn costs(&self) -> &[Real];
-    fn weights(&self) -> &[Real];
-    /// The states every sample reached (K × H × n), if recorded.
-    fn sampled_states(&self) -> Option<Vec<Real>>;
-    fn run(&mut self, env: &mut E) -> Result<Driven, StateError>;
 }
 
 /// Records the states and controls of an episode, and stops it on Ctrl-C: every
@@ -138,63 +127,21 @@ impl<E: TaskEnv, P> Observer<E, P> for Trajectory {
     }
 }
 
-impl<E: TaskEnv, P: MppiPolicy<E>> AnyPolicy<E> for P {
-    fn reset(&mut self, seed: u64) {
-        Controller::reset(self, seed);
-    }
-    fn act(&mut self, env: &E) -> Result<&[Real], StateError> {
-        tmppi_envs::episode::Policy::act(self, env)
-    }
-    fn solution(&self) -> &Solution {
-        Controller::solution(self)
-    }
-    fn costs(&self) -> &[Real] {
-        self.mppi().costs()
-    }
-    fn weights(&self) -> &[Real] {
-        self.mppi().weights()
-    }
-    fn sampled_states(&self) -> Option<Vec<Real>> {
-        let mppi = self.mppi();
-        let n = mppi.dynamics().state_dim();
-        let per_sample = mppi.config().horizon * n;
-        let mut all = vec![0.0; mppi.sample_count() * per_sample];
-        for (k, out) in all.chunks_exact_mut(per_sample).enumerate() {
-            if !mppi.sampled_states(k, out) {
-                return None;
-            }
-        }
-        Some(all)
-    }
-    fn run(&mut self, env: &mut E) -> Result<Driven, StateError> {
-        let mut trajectory = Trajectory {
-            states: Vec::new(),
-            controls: Vec::new(),
-            last_look: Instant::now(),
-            interrupted: None,
-        };
-        let outcome = tmppi_envs::episode::run_episode(env, self, &mut [&mut trajectory])?;
-        Ok(Driven {
-            outcome,
-            states: trajectory.states,
-            controls: trajectory.controls,
-            interrupted: trajectory.interrupted,
-        })
-    }
-}
-
-/// Boxes a method's policy.
-struct Boxed;
-
-impl<E: TaskEnv> WithPolicy<E> for Boxed {
-    type Output = Box<dyn AnyPolicy<E>>;
-    fn with<P: MppiPolicy<E>>(
-        self,
-        _env: &mut E,
-        policy: P,
-    ) -> Result<Self::Output, tmppi_learn::LearnError> {
-        Ok(Box::new(policy))
-    }
+/// Runs the episode of `env` to its end with `policy`, recording it.
+fn drive<E: TaskEnv>(env: &mut E, policy: &mut BoxedPolicy<E>) -> Result<Driven, StateError> {
+    let mut trajectory = Trajectory {
+        states: Vec::new(),
+        controls: Vec::new(),
+        last_look: Instant::now(),
+        interrupted: None,
+    };
+    let outcome = tmppi_envs::episode::run_episode(env, policy, &mut [&mut trajectory])?;
+    Ok(Driven {
+        outcome,
+        states: trajectory.states,
+        controls: trajectory.controls,
+        interrupted: trajectory.interrupted,
+    })
 }
 
 /// An episode of a concrete task type, where it stands, and the task that makes the
@@ -204,16 +151,16 @@ struct Live<T: Task> {
     task: T,
     moving_obstacles: usize,
     env: T::Env,
-    progress: Progress,
+    progress: Termination,
 }
 
 /// The policy inside `policy`, which must have been made for envs of type `E`.
 fn policy_of<'a, E: TaskEnv>(
     policy: &'a mut dyn PolicyHandle,
     env: &E,
-) -> Result<&'a mut Box<dyn AnyPolicy<E>>, String> {
-    let handle = policy.as_any().downcast_mut::<Handle<E>>();
-    handle.map(|h| &mut h.0).ok_or_else(|| {
+) -> Result<&'a mut BoxedPolicy<E>, String> {
+    let handle = policy.as_any().downcast_mut::<BoxedPolicy<E>>();
+    handle.ok_or_else(|| {
         format!(
             "this planner was made for another task than `{}`: make it with this env",
             env.name()
@@ -225,7 +172,7 @@ impl<T: Task> DynEnv for Live<T> {
     fn reset(&mut self, seed: u64) -> Result<(), String> {
         let env = self.task.episode(seed, self.moving_obstacles);
         self.env = env.map_err(|e| e.to_string())?;
-        self.progress = Progress::Running;
+        self.progress = Termination::Running;
         Ok(())
     }
     fn name(&self) -> &'static str {
@@ -261,13 +208,13 @@ impl<T: Task> DynEnv for Live<T> {
     fn default_mppi(&self) -> MppiConfig {
         self.env.default_mppi()
     }
-    fn progress(&self) -> Progress {
+    fn progress(&self) -> Termination {
         self.progress
     }
-    fn step(&mut self, control: &[Real]) -> (Real, Progress) {
+    fn step(&mut self, control: &[Real]) -> (Real, Termination) {
         let r = self.env.step(control);
-        self.progress = r.progress;
-        (r.stage_cost, r.progress)
+        self.progress = r.termination;
+        (r.stage_cost, r.termination)
     }
     fn policy(
         &mut self,
@@ -275,12 +222,13 @@ impl<T: Task> DynEnv for Live<T> {
         config: MppiConfig,
         model: Option<&TrainedModel>,
     ) -> Result<Box<dyn PolicyHandle>, String> {
-        let policy = with_policy(method, &mut self.env, config, model, Boxed)
+        let policy = method
+            .policy(&self.env, config, model)
             .map_err(|e| format!("cannot plan with {}: {e}", method.name()))?;
-        Ok(Box::new(Handle(policy)))
+        Ok(Box::new(policy))
     }
     fn act(&mut self, policy: &mut dyn PolicyHandle) -> Result<Vec<Real>, String> {
-        if self.progress != Progress::Running {
+        if self.progress != Termination::Running {
             return Err("the episode has ended: reset the env first".into());
         }
         let policy = policy_of(policy, &self.env)?;
@@ -297,7 +245,7 @@ impl<T: Task> DynEnv for Live<T> {
             ));
         }
         let policy = policy_of(policy, &self.env)?;
-        let driven = policy.run(&mut self.env).map_err(|e| e.to_string())?;
+        let driven = drive(&mut self.env, policy).map_err(|e| e.to_string())?;
         self.progress = driven.outcome.termination;
         Ok(driven)
     }
@@ -320,7 +268,7 @@ impl TaskVisitor for Episode {
             task,
             moving_obstacles: self.moving,
             env,
-            progress: Progress::Running,
+            progress: Termination::Running,
         };
         Ok((Box::new(live), description))
     }
@@ -408,7 +356,7 @@ impl Env {
                 control[i]
             )));
         }
-        if live.progress() != Progress::Running {
+        if live.progress() != Termination::Running {
             return Err(error(format!(
                 "the episode has ended ({}): reset the env first",
                 progress_name(live.progress())
@@ -491,7 +439,7 @@ impl Env {
     }
 }
 
-fn progress_name(p: Progress) -> String {
+fn progress_name(p: Termination) -> String {
     format!("{p:?}").to_lowercase()
 }
 
@@ -555,18 +503,21 @@ impl Planner {
 
     /// The sample costs of the last iteration (float32 bytes, K).
     fn costs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
-        Ok(bytes(py, lock(&self.policy, "planner")?.costs()))
+        Ok(bytes(py, lock(&self.policy, "planner")?.sampler().costs()))
     }
 
     /// The sample weights of the last iteration (float32 bytes, K).
     fn weights<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
-        Ok(bytes(py, lock(&self.policy, "planner")?.weights()))
+        Ok(bytes(
+            py,
+            lock(&self.policy, "planner")?.sampler().weights(),
+        ))
     }
 
     /// The states every sample reached (float32 bytes, K × H × n), or None unless the
     /// planner was made with `record_rollouts`.
     fn sampled_states<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyBytes>>> {
-        let states = lock(&self.policy, "planner")?.sampled_states();
+        let states = sampled_states(lock(&self.policy, "planner")?.sampler());
         Ok(states.map(|v| bytes(py, &v)))
     }
 

@@ -12,7 +12,7 @@ use tmppi_envs::episode::Env as _;
 use tmppi_envs::registry::TaskKind;
 use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
 use tmppi_learn::train::TrainedModel;
-use tmppi_learn::warm_start::{Proposal, TransformerWarmStart};
+use tmppi_learn::warm_start::{LearnedWarmStart, Proposal};
 
 use crate::{bytes, error, floats};
 
@@ -86,8 +86,8 @@ impl Dataset {
 #[pyclass(module = "tmppi._tmppi")]
 pub struct Model {
     trained: TrainedModel,
-    /// The pipeline of [`TransformerWarmStart::plan_for`] (it keeps buffers).
-    pipeline: Mutex<TransformerWarmStart>,
+    /// The pipeline of [`LearnedWarmStart::plan_for`] (it keeps buffers).
+    pipeline: Mutex<LearnedWarmStart>,
 }
 
 impl Model {
@@ -120,7 +120,7 @@ impl Model {
                 let bounds = kind
                     .visit(&TaskOptions::default(), Bounds)
                     .map_err(|e| e.to_string())??;
-                let pipeline = TransformerWarmStart::new(&trained, bounds, Proposal::Replace)
+                let pipeline = LearnedWarmStart::new(&trained, bounds, Proposal::Replace)
                     .map_err(|e| e.to_string())?;
                 Ok((trained, pipeline))
             })
@@ -155,7 +155,7 @@ impl Model {
             )));
         }
         let mut guard = crate::lock(&self.pipeline, "model")?;
-        let pipeline: &mut TransformerWarmStart = &mut guard;
+        let pipeline: &mut LearnedWarmStart = &mut guard;
         let plan = py.detach(|| pipeline.plan_for(&window).to_vec());
         Ok(bytes(py, &plan))
     }

@@ -15,7 +15,7 @@ use tmppi_learn::train::{
     EpochReport, TrainEvent, TrainRun, TrainSettings, TrainedModel, WritePoint, train,
     train_with_hook,
 };
-use tmppi_learn::warm_start::{Proposal, TransformerWarmStart};
+use tmppi_learn::warm_start::{LearnedWarmStart, Proposal};
 
 fn small_config() -> TransformerConfig {
     TransformerConfig {
@@ -289,7 +289,7 @@ fn training_learns_resumes_and_round_trips() {
 
     // The warm start: history → normalise → predict → inverse → clamp, as by hand.
     let bounds = ControlBounds::new(&[(-0.2, 0.9), (-0.5, 0.3)]);
-    let mut warm = TransformerWarmStart::new(&a, bounds.clone(), Proposal::Replace).unwrap();
+    let mut warm = LearnedWarmStart::new(&a, bounds.clone(), Proposal::Replace).unwrap();
     let features = [0.3, -0.2, 0.5, 0.1, -0.7];
     warm.observe(&features);
     let mut mean = vec![0.0; 12];
@@ -309,11 +309,11 @@ fn training_learns_resumes_and_round_trips() {
     bounds.clamp(&mut expected);
     assert_eq!(mean, expected);
     assert!(warm.candidates().is_empty());
-    assert!(TransformerWarmStart::new(&a, ControlBounds::unbounded(3), Proposal::Replace).is_err());
+    assert!(LearnedWarmStart::new(&a, ControlBounds::unbounded(3), Proposal::Replace).is_err());
 
     // As a candidate: the mean is the previous plan; the candidates are that plan shifted
     // and the same learned plan.
-    let mut warm = TransformerWarmStart::new(&a, bounds.clone(), Proposal::Candidate).unwrap();
+    let mut warm = LearnedWarmStart::new(&a, bounds.clone(), Proposal::Candidate).unwrap();
     warm.observe(&features);
     let previous: Vec<f32> = (0..12).map(|i| i as f32 * 0.01).collect();
     warm.propose(&[], &previous, 2, &mut mean);

@@ -571,27 +571,10 @@ class Evaluation:
             return list(csv.DictReader(f))
 
 
-def _flags(**options: Any) -> list[str]:
-    """Command-line flags of the keyword arguments given (None: left out; True: the
-    flag alone; a list: comma-separated)."""
-    args: list[str] = []
-    for name, value in options.items():
-        if value is None or value is False:
-            continue
-        args.append("--" + name.replace("_", "-"))
-        if value is True:
-            continue
-        if isinstance(value, (list, tuple)):
-            args.append(",".join(str(v) for v in value))
-        else:
-            args.append(str(value))
-    return args
-
-
-def _command(name: str, **options: Any) -> pathlib.Path:
-    out = _tmppi.command([name, *_flags(**options)])
-    assert out is not None, f"tmppi {name} wrote no folder"
-    return pathlib.Path(out)
+def _folder(path: Any) -> Any:
+    """A folder argument as the bindings take it: a Dataset's or Model's own path, or
+    the path given (None stays None)."""
+    return path.path if isinstance(path, (Dataset, Model)) else path
 
 
 def collect(
@@ -607,8 +590,8 @@ def collect(
     history and plan of every step, into `out` (default runs/data-TASK-PROFILE). An
     unfinished folder resumes; a finished one is verified and returned. Ctrl-C stops it
     at the next map, ready to resume. Returns the dataset, opened and verified."""
-    path = _command("collect", task=task, out=out, profile=profile, maps=maps,
-                    samples=samples, teacher=teacher)
+    path = _tmppi.collect(task, out=out, profile=str(profile), maps=maps, samples=samples,
+                          teacher=teacher)
     return Dataset.open(path)
 
 
@@ -623,11 +606,9 @@ def train(
     `out` (default runs/model-TASK-PROFILE). An unfinished folder resumes from its last
     epoch; Ctrl-C stops it at the next batch. Returns the model, loaded and verified."""
     folders = data if isinstance(data, (list, tuple)) else [data]
-    args = ["train"]
-    for d in folders:
-        args += ["--data", str(d.path if isinstance(d, Dataset) else d)]
-    args += _flags(out=out, profile=profile, epochs=epochs)
-    return Model.load(_tmppi.command(args))
+    path = _tmppi.train([_folder(d) for d in folders], out=out, profile=str(profile),
+                        epochs=epochs)
+    return Model.load(path)
 
 
 def evaluate(
@@ -648,12 +629,8 @@ def evaluate(
     baselines, the CSVs, pictures and report, into `out` (default
     runs/eval-TASK-PROFILE). A finished folder of the same evaluation is verified and
     returned; Ctrl-C stops it at the next episode. Returns the evaluation."""
-
-    def folder(m: Any) -> Any:
-        return m.path if isinstance(m, Model) else m
-
-    path = _command("eval", task=task, model=folder(model), out=out, profile=profile,
-                    teacher_model=folder(teacher_model), episodes=episodes,
-                    samples=samples, moving=moving, first_seed=first_seed, track=track,
-                    track_scale=track_scale)
+    path = _tmppi.evaluate(task, _folder(model), out=out, profile=str(profile),
+                           teacher_model=_folder(teacher_model), episodes=episodes,
+                           samples=samples, moving=moving, first_seed=first_seed,
+                           track=track, track_scale=track_scale)
     return Evaluation(path)

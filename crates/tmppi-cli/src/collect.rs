@@ -5,15 +5,15 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use tmppi::{MppiConfig, Real};
+use tmppi::Real;
 use tmppi_envs::episode::Env;
 use tmppi_envs::task::{TaskOptions, TaskVisitor};
 use tmppi_learn::collect::{CollectProgress, CollectRequest, Driver, collect};
-use tmppi_learn::dataset::{Dataset, Manifest};
+use tmppi_learn::dataset::Dataset;
 use tmppi_learn::profile::Profile;
 use tmppi_learn::train::TrainedModel;
 
-use crate::Task;
+use crate::{Task, check_counts};
 
 /// Prints to stdout; a closed pipe (`| head`) ends quietly.
 pub fn print_stdout(text: &str) -> Result<()> {
@@ -24,9 +24,12 @@ pub fn print_stdout(text: &str) -> Result<()> {
     }
 }
 
-/// Options of `tmppi collect`.
+/// `tmppi collect` as a job: a dataset of a task's MPPI (or teacher) plans on seeded
+/// training maps. Plain data: clap fills it from the command line, a library caller
+/// from [`Default`]; [`CollectJob::run`] resolves the profile and runs it on the
+/// registered task, [`CollectJob::run_task`] on a task of the caller's own.
 #[derive(clap::Args, Debug, Clone)]
-pub struct CollectArgs {
+pub struct CollectJob {
     /// The task.
     #[arg(long, value_parser = crate::parse_task)]
     pub task: Task,
@@ -61,6 +64,22 @@ pub struct CollectArgs {
     pub stop_after_shards: Option<usize>,
 }
 
+impl Default for CollectJob {
+    fn default() -> Self {
+        Self {
+            task: Task::Nav2d,
+            profile: "quick".into(),
+            maps: None,
+            samples: None,
+            out: None,
+            teacher: false,
+            driver: None,
+            round: None,
+            stop_after_shards: None,
+        }
+    }
+}
+
 fn progress_bar(maps: usize, what: &str) -> ProgressBar {
     ProgressBar::new(maps as u64).with_style(
         ProgressStyle::with_template(&format!(
@@ -70,109 +89,123 @@ fn progress_bar(maps: usize, what: &str) -> ProgressBar {
     )
 }
 
-/// `tmppi collect`; returns the dataset folder.
-pub fn run(args: &CollectArgs) -> Result<PathBuf> {
-    let profile = Profile::resolve(&args.profile)?;
-    let task_name = args.task.name();
-    let mut settings = profile
-        .task(task_name)?
-        .collect_settings(args.teacher)?
-        .clone();
-    settings.maps = args.maps.unwrap_or(settings.maps);
-    settings.samples = args.samples.unwrap_or(settings.samples);
-    let driver = match (&args.driver, args.round) {
-        (Some(dir), Some(round)) => {
-            let dagger = profile.task(task_name)?.dagger_settings()?;
-            let model = TrainedModel::load(dir)
-                .with_context(|| format!("cannot load the driver {}", dir.display()))?;
-            Some((
-                Driver {
-                    model,
-                    samples: dagger.samples,
-                },
-                round,
-            ))
-        }
-        _ => None,
-    };
-    let out = args.out.clone().unwrap_or_else(|| {
-        let suffix = match (&driver, args.teacher) {
-            (Some((_, round)), _) => format!("-dagger-{round}"),
-            (None, true) => "-teacher".into(),
-            (None, false) => String::new(),
+impl CollectJob {
+    /// Collects on the registered task `self.task` with the profile `self.profile`
+    /// names; returns the dataset folder.
+    pub fn run(&self) -> Result<PathBuf> {
+        let profile = Profile::resolve(&self.profile)?;
+        self.task.visit(
+            &TaskOptions::default(),
+            CollectVisitor {
+                job: self,
+                profile: &profile,
+            },
+        )?
+    }
+
+    /// Collects on `task`, any [`tmppi_envs::task::Task`] (`self.task` is not read),
+    /// with its settings from `profile` (its section named [`Task::NAME`]); no moving
+    /// obstacles, the task's own MPPI settings with the profile's K. Returns the
+    /// dataset folder.
+    ///
+    /// [`Task::NAME`]: tmppi_envs::task::Task::NAME
+    pub fn run_task<T: tmppi_envs::task::Task>(
+        &self,
+        task: T,
+        profile: &Profile,
+    ) -> Result<PathBuf> {
+        check_counts(&[
+            ("maps", self.maps),
+            ("samples", self.samples),
+            ("round", self.round),
+        ])?;
+        let task_name = T::NAME;
+        let mut settings = profile
+            .task(task_name)?
+            .collect_settings(self.teacher)?
+            .clone();
+        settings.maps = self.maps.unwrap_or(settings.maps);
+        settings.samples = self.samples.unwrap_or(settings.samples);
+        let driver = match (&self.driver, self.round) {
+            (Some(dir), Some(round)) => {
+                let dagger = profile.task(task_name)?.dagger_settings()?;
+                let model = TrainedModel::load(dir)
+                    .with_context(|| format!("cannot load the driver {}", dir.display()))?;
+                Some((
+                    Driver {
+                        model,
+                        samples: dagger.samples,
+                    },
+                    round,
+                ))
+            }
+            (Some(_), None) => anyhow::bail!("driver: a DAgger driver needs its round"),
+            _ => None,
         };
-        PathBuf::from(format!("runs/data-{task_name}-{}{suffix}", profile.name))
-    });
-    let bar = progress_bar(settings.maps, &format!("collect {task_name}"));
-    let show = |p: CollectProgress| {
-        if let Some(notice) = &p.notice {
-            // On stderr whether or not it is a terminal (a hidden bar prints nothing).
-            bar.suspend(|| eprintln!("{notice}"));
-            return;
-        }
-        bar.set_position(p.maps_done as u64);
-        bar.set_message(p.examples.to_string());
-    };
-    let request = |mppi: MppiConfig, task_config: serde_json::Value| CollectRequest {
-        task: task_name.into(),
-        profile: profile.name.clone(),
-        settings: settings.clone(),
-        mppi,
-        task_config,
-        stop_after_shards: args.stop_after_shards,
-        first_map: driver
-            .as_ref()
-            .map_or(0, |(_, round)| round * settings.maps),
-        driver: driver.as_ref().map(|(d, _)| d.clone()),
-    };
-    let started = std::time::Instant::now();
-    let manifest = args.task.visit(
-        &TaskOptions::default(),
-        CollectVisitor {
-            request: &request,
-            out: &out,
-            show: &show,
-        },
-    )??;
-    bar.finish();
-    let successes: usize = manifest.shards.iter().map(|s| s.successes).sum();
-    let maps: usize = manifest.shards.iter().map(|s| s.map_seeds.len()).sum();
-    eprintln!(
-        "{}: {} of {} shards, {maps} maps ({successes} successful episodes), {} examples in {:.1} s; {}",
-        out.display(),
-        manifest.shards.len(),
-        manifest.shard_count(),
-        manifest.examples(),
-        started.elapsed().as_secs_f64(),
-        if manifest.complete {
-            "complete"
-        } else {
-            "stopped early: run again to resume"
-        }
-    );
-    Ok(out)
-}
-
-/// `tmppi collect` for any registered task: no moving obstacles, the task's own MPPI
-/// settings with the profile's K.
-struct CollectVisitor<'a, R: Fn(MppiConfig, serde_json::Value) -> CollectRequest> {
-    request: &'a R,
-    out: &'a Path,
-    show: &'a (dyn Fn(CollectProgress) + Sync),
-}
-
-impl<R: Fn(MppiConfig, serde_json::Value) -> CollectRequest> TaskVisitor for CollectVisitor<'_, R> {
-    type Output = Result<Manifest>;
-
-    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Result<Manifest> {
+        let out = self.out.clone().unwrap_or_else(|| {
+            let suffix = match (&driver, self.teacher) {
+                (Some((_, round)), _) => format!("-dagger-{round}"),
+                (None, true) => "-teacher".into(),
+                (None, false) => String::new(),
+            };
+            PathBuf::from(format!("runs/data-{task_name}-{}{suffix}", profile.name))
+        });
+        let bar = progress_bar(settings.maps, &format!("collect {task_name}"));
+        let show = |p: CollectProgress| {
+            if let Some(notice) = &p.notice {
+                // On stderr whether or not it is a terminal (a hidden bar prints nothing).
+                bar.suspend(|| eprintln!("{notice}"));
+                return;
+            }
+            bar.set_position(p.maps_done as u64);
+            bar.set_message(p.examples.to_string());
+        };
         let probe = task.episode(0, 0)?;
-        let request = (self.request)(probe.default_mppi(), task.describe());
-        Ok(collect(
-            &request,
-            self.out,
-            |seed| task.episode(seed, 0),
-            self.show,
-        )?)
+        let request = CollectRequest {
+            task: task_name.into(),
+            profile: profile.name.clone(),
+            settings: settings.clone(),
+            mppi: probe.default_mppi(),
+            task_config: task.describe(),
+            stop_after_shards: self.stop_after_shards,
+            first_map: driver
+                .as_ref()
+                .map_or(0, |(_, round)| round * settings.maps),
+            driver: driver.as_ref().map(|(d, _)| d.clone()),
+        };
+        let started = std::time::Instant::now();
+        let manifest = collect(&request, &out, |seed| task.episode(seed, 0), &show)?;
+        bar.finish();
+        let successes: usize = manifest.shards.iter().map(|s| s.successes).sum();
+        let maps: usize = manifest.shards.iter().map(|s| s.map_seeds.len()).sum();
+        eprintln!(
+            "{}: {} of {} shards, {maps} maps ({successes} successful episodes), {} examples in {:.1} s; {}",
+            out.display(),
+            manifest.shards.len(),
+            manifest.shard_count(),
+            manifest.examples(),
+            started.elapsed().as_secs_f64(),
+            if manifest.complete {
+                "complete"
+            } else {
+                "stopped early: run again to resume"
+            }
+        );
+        Ok(out)
+    }
+}
+
+/// [`CollectJob::run_task`] for a registered task.
+struct CollectVisitor<'a> {
+    job: &'a CollectJob,
+    profile: &'a Profile,
+}
+
+impl TaskVisitor for CollectVisitor<'_> {
+    type Output = Result<PathBuf>;
+
+    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Result<PathBuf> {
+        self.job.run_task(task, self.profile)
     }
 }
 

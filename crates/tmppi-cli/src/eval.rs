@@ -17,21 +17,23 @@ use tmppi_learn::profile::Profile;
 use tmppi_learn::stats::{MeanCi, Paired, Rate};
 use tmppi_learn::train::TrainedModel;
 
-use crate::Task;
 use crate::charts::{
     BarSeries, BoxSeries, FrontSeries, Labels, LineSeriesData, bars, boxes, front as front_chart,
     lines,
 };
 use crate::files::{write_atomic, write_json};
 use crate::plot::{Scene, draw_scene};
+use crate::{Task, check_counts};
 use tmppi_learn::files::{
-    FolderClaim, FolderKind, FolderState, claim_folder, finished_state, mark_finished,
-    mark_unfinished,
+    FolderKind, FolderState, claim_folder, finished_state, mark_finished, mark_unfinished,
 };
 
-/// Options of `tmppi eval`.
+/// `tmppi eval` as a job: every method on the same held-out maps of a task, the
+/// compute-matched baselines, the CSVs, pictures and report. Plain data (see
+/// [`crate::jobs`]); [`EvalJob::run`] resolves the profile and runs it on the registered
+/// task, [`EvalJob::run_task`] on a task of the caller's own.
 #[derive(clap::Args, Debug, Clone)]
-pub struct EvalArgs {
+pub struct EvalJob {
     /// The task.
     #[arg(long, value_parser = crate::parse_task)]
     pub task: Task,
@@ -71,160 +73,182 @@ pub struct EvalArgs {
     pub out: Option<PathBuf>,
 }
 
-/// The evaluation settings `args` ask for.
-pub fn settings(args: &EvalArgs, profile: &Profile) -> Result<EvalSettings> {
-    let mut s = profile.task(args.task.name())?.eval.clone();
-    if let Some(e) = args.episodes {
-        s.episodes = e;
-    }
-    if let Some(k) = &args.samples {
-        s.samples = k.clone();
-    }
-    if let Some(m) = &args.moving {
-        s.moving_obstacles = m.clone();
-    }
-    if let Some(seed) = args.first_seed {
-        s.first_seed = seed;
-    }
-    Ok(s)
-}
-
-/// `tmppi eval`; returns the evaluation folder.
-pub fn run(args: &EvalArgs) -> Result<PathBuf> {
-    let profile = Profile::resolve(&args.profile)?;
-    let settings = settings(args, &profile)?;
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from(format!("runs/eval-{}-{}", args.task.name(), profile.name))
-    });
-    let options = TaskOptions {
-        track: args
-            .track
-            .clone()
-            .map(|path| (path, args.track_scale.unwrap_or(1.0))),
-        ..TaskOptions::default()
-    };
-    evaluate_task(
-        args.task,
-        &options,
-        &args.model,
-        args.teacher_model.as_deref(),
-        &settings,
-        &out,
-    )?;
-    Ok(out)
-}
-
-/// Runs the evaluation of `task` with the model in `model_dir` and writes everything
-/// into `out`.
-pub fn evaluate_task(
-    task: Task,
-    options: &TaskOptions,
-    model_dir: &Path,
-    teacher_dir: Option<&Path>,
-    settings: &EvalSettings,
-    out: &Path,
-) -> Result<()> {
-    let load = |dir: &Path| -> Result<TrainedModel> {
-        let model = TrainedModel::load(dir)
-            .with_context(|| format!("cannot load the model {}", dir.display()))?;
-        if model.card.task != task.name() {
-            bail!(
-                "the model in {} was trained for `{}`, not `{}`",
-                dir.display(),
-                model.card.task,
-                task.name()
-            );
+impl Default for EvalJob {
+    fn default() -> Self {
+        Self {
+            task: Task::Nav2d,
+            model: PathBuf::new(),
+            teacher_model: None,
+            profile: "quick".into(),
+            episodes: None,
+            samples: None,
+            moving: None,
+            track: None,
+            track_scale: None,
+            first_seed: None,
+            out: None,
         }
-        Ok(model)
-    };
-    let study = load(model_dir)?;
-    let teacher = teacher_dir.map(load).transpose()?;
-    let models = Models {
-        study: &study,
-        teacher: teacher.as_ref(),
-    };
-    // What the folder's finished record must match: the settings and the models.
-    let request = serde_json::json!({
-        "task": task.name(),
-        "settings": settings,
-        "model": study.config_sha256,
-        "teacher_model": teacher.as_ref().map(|t| &t.config_sha256),
-        "track": options.track.as_ref().map(|(path, scale)| (path.display().to_string(), scale)),
-    });
-    let bar = ProgressBar::new(0).with_style(
-        ProgressStyle::with_template(&format!(
-            "eval {} [{{bar:30}}] {{pos}}/{{len}} episodes ({{elapsed}}, ETA {{eta}})",
-            task.name()
-        ))
-        .expect("valid template"),
-    );
-    let show = |done: usize, total: usize| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    };
-    let started = std::time::Instant::now();
-    let ran = task.visit(
-        options,
-        EvalVisitor {
-            settings,
-            models: &models,
-            show: &show,
-            out,
-            request: &request,
-        },
-    )??;
-    let Some((evaluation, scene, _claim)) = ran else {
-        eprintln!(
-            "{}: already done: {} holds this evaluation, every file verified",
-            task.name(),
-            out.display()
-        );
-        return Ok(());
-    };
-    bar.finish();
-    let seconds = started.elapsed().as_secs_f64();
-    write_json(&out.join("settings.json"), settings)?;
-    let mut files = write_outputs(task, &models, &evaluation, scene, out, seconds)?;
-    files.push("settings.json".into());
-    mark_finished(out, &request, &files)?;
-    eprintln!(
-        "{}: {} episodes in {seconds:.0} s; report in {}",
-        task.name(),
-        evaluation.episodes.len(),
-        out.join("report.md").display()
-    );
-    Ok(())
+    }
 }
 
-/// `tmppi eval` for any registered task: every input checked, then the folder claimed
-/// (`None` if it already holds this evaluation, finished), then every method on the
-/// same held-out maps, and the scene of the first one for the pictures.
+impl EvalJob {
+    /// The evaluation settings of `task` in `profile` with this job's overrides.
+    pub fn settings(&self, profile: &Profile, task: &str) -> Result<EvalSettings> {
+        check_counts(&[("episodes", self.episodes)])?;
+        let positive = |name, list: &Option<Vec<usize>>| -> Result<()> {
+            match list {
+                Some(l) if l.is_empty() || (name == "samples" && l.contains(&0)) => {
+                    anyhow::bail!(
+                        "{name}: give at least one count{}",
+                        if name == "samples" {
+                            ", none of them 0"
+                        } else {
+                            ""
+                        }
+                    )
+                }
+                _ => Ok(()),
+            }
+        };
+        positive("samples", &self.samples)?;
+        positive("moving", &self.moving)?;
+        let mut s = profile.task(task)?.eval.clone();
+        if let Some(e) = self.episodes {
+            s.episodes = e;
+        }
+        if let Some(k) = &self.samples {
+            s.samples = k.clone();
+        }
+        if let Some(m) = &self.moving {
+            s.moving_obstacles = m.clone();
+        }
+        if let Some(seed) = self.first_seed {
+            s.first_seed = seed;
+        }
+        Ok(s)
+    }
+
+    /// Evaluates on the registered task `self.task`, with the profile `self.profile`
+    /// names; returns the evaluation folder.
+    pub fn run(&self) -> Result<PathBuf> {
+        self.run_with(&Profile::resolve(&self.profile)?)
+    }
+
+    /// [`EvalJob::run`] with a profile already resolved.
+    pub fn run_with(&self, profile: &Profile) -> Result<PathBuf> {
+        if self.track_scale.is_some() && self.track.is_none() {
+            anyhow::bail!("track_scale: it scales a track, and no track is given");
+        }
+        let options = TaskOptions {
+            track: self
+                .track
+                .clone()
+                .map(|path| (path, self.track_scale.unwrap_or(1.0))),
+            ..TaskOptions::default()
+        };
+        self.task
+            .visit(&options, EvalVisitor { job: self, profile })?
+    }
+
+    /// Evaluates on `task`, any [`tmppi_envs::task::Task`] (`self.task`, `track` and
+    /// `track_scale` are not read: the task is given), with its settings from `profile`
+    /// (its section named after the task); returns the evaluation folder, into which it
+    /// writes everything.
+    pub fn run_task<T: tmppi_envs::task::Task>(
+        &self,
+        task: T,
+        profile: &Profile,
+    ) -> Result<PathBuf> {
+        let name = T::NAME;
+        let settings = self.settings(profile, name)?;
+        let out = self
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("runs/eval-{name}-{}", profile.name)));
+        let load = |dir: &Path| -> Result<TrainedModel> {
+            let model = TrainedModel::load(dir)
+                .with_context(|| format!("cannot load the model {}", dir.display()))?;
+            if model.card.task != name {
+                bail!(
+                    "the model in {} was trained for `{}`, not `{name}`",
+                    dir.display(),
+                    model.card.task,
+                );
+            }
+            Ok(model)
+        };
+        let study = load(&self.model)?;
+        let teacher = self.teacher_model.as_deref().map(load).transpose()?;
+        let models = Models {
+            study: &study,
+            teacher: teacher.as_ref(),
+        };
+        // What the folder's finished record must match: the settings and the models.
+        let track = self
+            .track
+            .as_ref()
+            .map(|path| (path.display().to_string(), self.track_scale.unwrap_or(1.0)));
+        let request = serde_json::json!({
+            "task": name,
+            "settings": &settings,
+            "model": study.config_sha256,
+            "teacher_model": teacher.as_ref().map(|t| &t.config_sha256),
+            "track": track,
+        });
+        let bar = ProgressBar::new(0).with_style(
+            ProgressStyle::with_template(&format!(
+                "eval {name} [{{bar:30}}] {{pos}}/{{len}} episodes ({{elapsed}}, ETA {{eta}})",
+            ))
+            .expect("valid template"),
+        );
+        let show = |done: usize, total: usize| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        };
+        let started = std::time::Instant::now();
+        let make = |seed, moving| task.episode(seed, moving);
+        let env = make(settings.first_seed, 0)?;
+        let mppi = env.default_mppi();
+        // Everything is checked before the folder is touched.
+        check_inputs(&settings, &mppi, &models, &make)?;
+        let _claim = claim_folder(&out, FolderKind::Evaluation)?;
+        if finished_state(&out, &request)? == FolderState::Done {
+            eprintln!(
+                "{name}: already done: {} holds this evaluation, every file verified",
+                out.display()
+            );
+            return Ok(out);
+        }
+        mark_unfinished(&out)?;
+        let evaluation = evaluate(&settings, &mppi, &models, make, &show)?;
+        let scene = Scene::of_map(&task.map(), env.obstacles().radius())
+            .with_obstacles(env.obstacles().centres().to_vec(), Vec::new());
+        bar.finish();
+        let seconds = started.elapsed().as_secs_f64();
+        write_json(&out.join("settings.json"), &settings)?;
+        let mut files = write_outputs(name, &models, &evaluation, scene, &out, seconds)?;
+        files.push("settings.json".into());
+        mark_finished(&out, &request, &files)?;
+        eprintln!(
+            "{name}: {} episodes in {seconds:.0} s; report in {}",
+            evaluation.episodes.len(),
+            out.join("report.md").display()
+        );
+        Ok(out)
+    }
+}
+
+/// [`EvalJob::run_task`] for a registered task.
 struct EvalVisitor<'a> {
-    settings: &'a EvalSettings,
-    models: &'a Models<'a>,
-    show: &'a (dyn Fn(usize, usize) + Sync),
-    out: &'a Path,
-    request: &'a serde_json::Value,
+    job: &'a EvalJob,
+    profile: &'a Profile,
 }
 
 impl TaskVisitor for EvalVisitor<'_> {
-    type Output = Result<Option<(Evaluation, Scene, FolderClaim)>>;
+    type Output = Result<PathBuf>;
 
-    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Self::Output {
-        let make = |seed, moving| task.episode(seed, moving);
-        let env = make(self.settings.first_seed, 0)?;
-        let mppi = env.default_mppi();
-        // Everything is checked before the folder is touched.
-        check_inputs(self.settings, &mppi, self.models, &make)?;
-        let claim = claim_folder(self.out, FolderKind::Evaluation)?;
-        if finished_state(self.out, self.request)? == FolderState::Done {
-            return Ok(None);
-        }
-        mark_unfinished(self.out)?;
-        let evaluation = evaluate(self.settings, &mppi, self.models, make, self.show)?;
-        let scene = Scene::of_map(&task.map(), env.obstacles().radius())
-            .with_obstacles(env.obstacles().centres().to_vec(), Vec::new());
-        Ok(Some((evaluation, scene, claim)))
+    fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Result<PathBuf> {
+        self.job.run_task(task, self.profile)
     }
 }
 
@@ -291,7 +315,7 @@ const CSV_FILES: [&str; 9] = [
 /// Writes everything an evaluation produced: the CSVs, the pictures, the report;
 /// returns the names of the files written.
 fn write_outputs(
-    task: Task,
+    task: &str,
     models: &Models<'_>,
     ev: &Evaluation,
     scene: Scene,
@@ -678,7 +702,7 @@ struct Figure {
 type Drawn<'a> = dyn FnMut(&str, &str) -> PathBuf + 'a;
 
 /// The study's pictures, PNG and SVG, for every method; returns what was drawn.
-fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result<Vec<Figure>> {
+fn draw_figures(task: &str, ev: &Evaluation, scene: Scene, out: &Path) -> Result<Vec<Figure>> {
     let mut figures = Vec::new();
     let mut drawn = |stem: &str, caption: &str| {
         figures.push(Figure {
@@ -687,7 +711,7 @@ fn draw_figures(task: Task, ev: &Evaluation, scene: Scene, out: &Path) -> Result
         });
         out.join(stem)
     };
-    let t = task.name();
+    let t = task;
     draw_front_figures(t, ev, &mut drawn)?;
     draw_sample_figures(t, ev, &mut drawn)?;
     draw_episode_figures(t, ev, &mut drawn)?;
@@ -920,12 +944,12 @@ fn draw_moving_figures(t: &str, ev: &Evaluation, drawn: &mut Drawn<'_>) -> Resul
 /// The held-out example (predicted against MPPI's controls) and the methods' paths on
 /// the first evaluation map; `drawn(stem, caption)` records each and gives its path.
 fn draw_example_figures(
-    task: Task,
+    task: &str,
     ev: &Evaluation,
     scene: Scene,
     drawn: &mut Drawn<'_>,
 ) -> Result<()> {
-    let t = task.name();
+    let t = task;
     let smallest = ev.settings.smallest_samples();
     let mdim = ev.control_dim;
     for d in 0..mdim {
@@ -1246,7 +1270,7 @@ fn describe_model(what: &str, model: &TrainedModel) -> String {
 
 /// report.md: the verdicts, the tables, the figures and the files.
 fn write_report(
-    task: Task,
+    task: &str,
     models: &Models<'_>,
     ev: &Evaluation,
     figures: &[Figure],
@@ -1255,7 +1279,7 @@ fn write_report(
 ) -> Result<()> {
     let s = &ev.settings;
     let smallest = s.smallest_samples();
-    let t = task.name();
+    let t = task;
     let mut r = String::new();
     let _ = writeln!(r, "# TransformerMPPI, its learned variants and MPPI: {t}\n");
     report_rejections(&mut r, ev);

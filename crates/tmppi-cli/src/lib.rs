@@ -1,11 +1,13 @@
-//! The `tmppi` command-line tool: glue around the tmppi crates, as a library so that
-//! the Python module runs its commands with the same guarantees (locks, checksums,
-//! resumption) and files as the binary.
+//! The `tmppi` command-line tool: glue around the tmppi crates, and as a library its
+//! commands as typed [`jobs`], so that the Python module and a Rust caller run them
+//! with the same guarantees (locks, checksums, resumption) and files as the binary.
 //!
 //! ```no_run
+//! use tmppi_cli::jobs::CollectJob;
+//!
 //! // `tmppi collect --task nav2d --maps 2 --out runs/data`, from code:
-//! let out = tmppi_cli::run_command(["tmppi", "collect", "--task", "nav2d", "--maps", "2", "--out", "runs/data"])?;
-//! assert_eq!(out.as_deref(), Some(std::path::Path::new("runs/data")));
+//! let job = CollectJob { maps: Some(2), out: Some("runs/data".into()), ..Default::default() };
+//! assert_eq!(job.run()?, std::path::Path::new("runs/data"));
 //! # Ok::<(), anyhow::Error>(())
 //! ```
 
@@ -22,6 +24,18 @@ mod train;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+/// The commands as typed jobs: plain data with defaults (clap fills them from the
+/// command line, a library caller with `..Default::default()`), each run by `run()`
+/// on a registered task, or by `run_task` on a task of the caller's own. The Python
+/// module and `tmppi reproduce` build them; no command line is involved.
+pub mod jobs {
+    pub use crate::collect::CollectJob;
+    pub use crate::eval::EvalJob;
+    pub use crate::reproduce::{ReproduceJob, TaskSet};
+    pub use crate::run::{RunJob, Seeds};
+    pub use crate::train::TrainJob;
+}
 
 use anyhow::Result;
 
@@ -58,87 +72,25 @@ enum Command {
     /// Run one episode of a task with MPPI at the study's settings and write its
     /// trajectory (CSV), a summary (JSON) and a picture (PNG, SVG); or, with --seeds, a
     /// set of episodes in parallel with a table of success rates.
-    Run(RunArgs),
+    Run(run::RunJob),
     /// Collect a dataset: MPPI on many seeded training maps, recording the feature
     /// history and the plan at every step. Resumes an interrupted collection.
-    Collect(collect::CollectArgs),
+    Collect(collect::CollectJob),
     /// Train the transformer on a dataset: teacher forcing, Huber loss, Adam, early
     /// stopping on the validation loss. Resumes an interrupted run.
-    Train(train::TrainArgs),
+    Train(train::TrainJob),
     /// Evaluate TransformerMPPI against MPPI on held-out maps: CSVs, the study's
     /// pictures and a report.
-    Eval(eval::EvalArgs),
+    Eval(eval::EvalJob),
     /// The whole study for a task: collect → train → eval → report, resuming finished
     /// stages.
-    Reproduce(reproduce::ReproduceArgs),
+    Reproduce(reproduce::ReproduceJob),
     /// Time planning steps (navigation, racing; 1 and 2 threads), the transformer's
     /// batch-1 inference, and with 2 threads the round trip between two CPUs.
     Bench(bench::BenchArgs),
     /// Inspect a dataset.
     #[command(subcommand)]
     Dataset(DatasetCommand),
-}
-
-/// Options of `tmppi run`.
-#[derive(clap::Args, Debug, Clone)]
-pub(crate) struct RunArgs {
-    /// The task (`nav2d`, `racing`: every registered task).
-    #[arg(long, value_parser = parse_task)]
-    pub task: Task,
-    /// K, samples per planning step (default: the study's largest, 500 for nav2d,
-    /// 10000 for racing).
-    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
-    pub samples: Option<usize>,
-    /// H, the planning horizon (default: 20 for nav2d, 25 for racing).
-    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
-    pub horizon: Option<usize>,
-    /// The episode seed: map, obstacle motion and MPPI noise.
-    #[arg(long, default_value_t = 0, conflicts_with = "seeds", allow_hyphen_values = true, value_parser = parse_seed)]
-    pub seed: u64,
-    /// Run a set of episodes in parallel instead of one: a range `A-B` (inclusive), a
-    /// list `1,5,9`, or both (`0-9,20`). Each episode gets its folder `seed-N` in the
-    /// output folder, with `summary.csv` / `summary.json` of the set beside them.
-    #[arg(long, value_parser = run::parse_seeds)]
-    pub seeds: Option<run::Seeds>,
-    /// How many obstacles move.
-    #[arg(long, default_value_t = 0, allow_hyphen_values = true, value_parser = parse_count)]
-    pub dynamic: usize,
-    /// Predict moving obstacles at constant velocity inside the rollouts.
-    #[arg(long)]
-    pub predict_motion: bool,
-    /// Racing: a track CSV (`x_m,y_m,w_tr_right_m,w_tr_left_m`) instead of the built-in
-    /// track.
-    #[arg(long)]
-    pub track: Option<PathBuf>,
-    /// Racing: scale the track by this factor (to fit a real circuit into the map;
-    /// needs --track).
-    #[arg(long, requires = "track")]
-    pub track_scale: Option<f32>,
-    /// Racing: add the heading-error indicator to the cost.
-    #[arg(long)]
-    pub heading_indicator: bool,
-    /// Steps at which the picture shows sampled rollouts and the plan (default: five
-    /// evenly spaced over the step budget).
-    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = parse_count)]
-    pub snapshots: Option<Vec<usize>>,
-    /// Output folder (default: runs/run-TASK-sSEED, or runs/run-TASK-sA-B for a set).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Rayon threads, 1 to 4 × the cores (default: all cores).
-    #[arg(long, value_parser = parse_threads)]
-    pub threads: Option<usize>,
-    /// The method that drives the episode, by its name in the evaluation's tables:
-    /// `MPPI` (the default), `MPPI+shift`, or a learned one (`TransformerMPPI`,
-    /// `TransformerMPPI+candidate` with --model; `Teacher-TMPPI`,
-    /// `Teacher-TMPPI+candidate` with --teacher-model).
-    #[arg(long, default_value = "MPPI", value_parser = parse_method)]
-    pub method: tmppi_learn::method::Method,
-    /// The study's model folder (from `tmppi train`), for the TransformerMPPI methods.
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// The teacher's model folder, for the Teacher-TMPPI methods.
-    #[arg(long)]
-    pub teacher_model: Option<PathBuf>,
 }
 
 /// A method of the evaluation, by name; the compute-matched baselines are MPPI and
@@ -196,6 +148,15 @@ pub(crate) fn parse_threads(text: &str) -> Result<usize, String> {
     }
 }
 
+/// Refuses a count of 0 among `counts` (what the command line's parser refuses too),
+/// naming it: a library caller's job is checked as a command line is.
+pub(crate) fn check_counts(counts: &[(&str, Option<usize>)]) -> Result<()> {
+    match counts.iter().find(|(_, count)| *count == Some(0)) {
+        Some((name, _)) => anyhow::bail!("{name}: must be at least 1, not 0"),
+        None => Ok(()),
+    }
+}
+
 /// A count of at least 1.
 pub(crate) fn parse_positive(text: &str) -> Result<usize, String> {
     match whole_number::<usize>(text, "a count ≥ 1")? {
@@ -218,11 +179,11 @@ where
 
 fn dispatch(command: Command) -> Result<Option<PathBuf>> {
     Ok(match command {
-        Command::Run(args) => Some(run::run(&args)?),
-        Command::Collect(args) => Some(collect::run(&args)?),
-        Command::Train(args) => Some(train::run(&args)?),
-        Command::Eval(args) => Some(eval::run(&args)?),
-        Command::Reproduce(args) => Some(reproduce::run(&args)?),
+        Command::Run(job) => Some(job.run()?),
+        Command::Collect(job) => Some(job.run()?),
+        Command::Train(job) => Some(job.run()?),
+        Command::Eval(job) => Some(job.run()?),
+        Command::Reproduce(job) => Some(job.run()?),
         Command::Bench(args) => {
             bench::run(&args)?;
             None

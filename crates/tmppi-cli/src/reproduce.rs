@@ -7,10 +7,10 @@ use std::time::Instant;
 use anyhow::Result;
 
 use crate::Task;
-use crate::collect::CollectArgs;
-use crate::eval::{EvalArgs, evaluate_task, settings};
+use crate::collect::CollectJob;
+use crate::eval::EvalJob;
 use crate::files::{write_atomic, write_json};
-use crate::train::TrainArgs;
+use crate::train::TrainJob;
 use tmppi_learn::files::{FolderKind, claim_folder, sha256_hex, sha256_of_file};
 use tmppi_learn::profile::Profile;
 
@@ -32,9 +32,10 @@ pub fn parse_task_set(text: &str) -> Result<TaskSet, String> {
     }
 }
 
-/// Options of `tmppi reproduce`.
+/// `tmppi reproduce` as a job: the whole study for a task, composed of the other jobs
+/// (collect, train, eval), resuming finished stages.
 #[derive(clap::Args, Debug, Clone)]
-pub struct ReproduceArgs {
+pub struct ReproduceJob {
     /// The task, or `all` (also `both`).
     #[arg(long, default_value = "nav2d", value_parser = parse_task_set)]
     pub task: TaskSet,
@@ -54,8 +55,24 @@ struct StageTime {
     skipped: bool,
 }
 
-/// `tmppi reproduce`; returns the reproduction folder.
-pub fn run(args: &ReproduceArgs) -> Result<PathBuf> {
+impl Default for ReproduceJob {
+    fn default() -> Self {
+        Self {
+            task: TaskSet::One(Task::Nav2d),
+            profile: "quick".into(),
+            out: None,
+        }
+    }
+}
+
+impl ReproduceJob {
+    /// Runs every stage not yet finished; returns the reproduction folder.
+    pub fn run(&self) -> Result<PathBuf> {
+        reproduce(self)
+    }
+}
+
+fn reproduce(args: &ReproduceJob) -> Result<PathBuf> {
     let profile = Profile::resolve(&args.profile)?;
     let out = args
         .out
@@ -264,7 +281,7 @@ impl Stages<'_> {
     fn collect_and_train(
         &mut self,
         names: [&str; 2],
-        args: CollectArgs,
+        args: CollectJob,
         collect_sha: &str,
         earlier: &[PathBuf],
         train_settings: &tmppi_learn::train::TrainSettings,
@@ -280,7 +297,7 @@ impl Stages<'_> {
             FolderKind::Dataset,
             &data,
             collect_sha,
-            &mut || crate::collect::run(&args).map(drop),
+            &mut || args.run().map(drop),
         )?;
         // The next stage reads the dataset: its task first, then its checksums.
         let manifest = tmppi_learn::dataset::Manifest::load(&data)?;
@@ -315,12 +332,13 @@ impl Stages<'_> {
             all => fingerprint(&("train", collect_sha, train_settings, all))?,
         };
         self.run(names[1], FolderKind::Model, model, &train_sha, &mut || {
-            crate::train::run(&TrainArgs {
+            TrainJob {
                 data: datasets.clone(),
                 profile: args.profile.clone(),
                 epochs: None,
                 out: Some(model.to_path_buf()),
-            })
+            }
+            .run()
             .map(drop)
         })?;
         Ok(train_sha)
@@ -336,18 +354,15 @@ fn reproduce_task(
 ) -> Result<()> {
     let settings_of = profile.task(task.name())?;
     let mut stages = Stages { task, times };
-    let collect_args =
-        |out: PathBuf, teacher: bool, driver: Option<(PathBuf, usize)>| CollectArgs {
-            task,
-            profile: profile_arg.into(),
-            maps: None,
-            samples: None,
-            out: Some(out),
-            teacher,
-            round: driver.as_ref().map(|d| d.1),
-            driver: driver.map(|d| d.0),
-            stop_after_shards: None,
-        };
+    let collect_args = |out: PathBuf, teacher: bool, driver: Option<(PathBuf, usize)>| CollectJob {
+        task,
+        profile: profile_arg.into(),
+        out: Some(out),
+        teacher,
+        round: driver.as_ref().map(|d| d.1),
+        driver: driver.map(|d| d.0),
+        ..CollectJob::default()
+    };
     // The study's dataset and model.
     let (data, model) = (dir.join("data"), dir.join("model"));
     let collect_sha = fingerprint(&("collect", task.name(), &settings_of.collect))?;
@@ -407,36 +422,22 @@ fn reproduce_task(
         teacher_model = Some(last);
     }
     let eval = dir.join("eval");
-    let eval_args = EvalArgs {
+    let eval_job = EvalJob {
         task,
         model: model.clone(),
         teacher_model: teacher_model.clone(),
         profile: profile_arg.into(),
-        episodes: None,
-        samples: None,
-        moving: None,
-        first_seed: None,
-        track: None,
-        track_scale: None,
         out: Some(eval.clone()),
+        ..EvalJob::default()
     };
-    let eval_settings = settings(&eval_args, profile)?;
+    let eval_settings = eval_job.settings(profile, task.name())?;
     let eval_sha = fingerprint(&("eval", &eval_settings, &eval_inputs))?;
     stages.run(
         "eval",
         FolderKind::Evaluation,
         &eval,
         &eval_sha,
-        &mut || {
-            evaluate_task(
-                task,
-                &tmppi_envs::task::TaskOptions::default(),
-                &model,
-                teacher_model.as_deref(),
-                &eval_settings,
-                &eval,
-            )
-        },
+        &mut || eval_job.run_with(profile).map(drop),
     )?;
     Ok(())
 }

@@ -15,7 +15,7 @@ use tmppi_learn::train::{Labels, TrainedModel};
 
 use tmppi_learn::files::{FolderKind, claim_episode_folder, claim_folder};
 
-use crate::RunArgs;
+use crate::check_counts;
 use crate::collect::print_stdout;
 use crate::files::{write_atomic, write_json};
 use crate::plot::{Scene, Snapshot, draw_scene};
@@ -151,7 +151,7 @@ impl<E: Env, P> Observer<E, P> for Progressbar {
 /// What `summary.json` holds.
 #[derive(serde::Serialize)]
 struct Summary<'a, C: serde::Serialize> {
-    task: crate::Task,
+    task: &'static str,
     seed: u64,
     method: &'static str,
     model: Option<String>,
@@ -204,70 +204,162 @@ pub fn parse_seeds(text: &str) -> Result<Seeds, String> {
     Ok(Seeds(seeds))
 }
 
-/// `tmppi run`; returns the output folder.
-pub fn run(args: &RunArgs) -> Result<PathBuf> {
-    if let Some(threads) = args.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build_global()
-            .context("cannot set up the thread pool")?;
+/// `tmppi run` as a job: one episode of a task (or a set of them) with a method, its
+/// trajectory, summary and picture. Plain data (see [`crate::jobs`]); [`RunJob::run`]
+/// runs it on the registered task, [`RunJob::run_task`] on a task of the caller's own.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunJob {
+    /// The task (`nav2d`, `racing`: every registered task).
+    #[arg(long, value_parser = crate::parse_task)]
+    pub task: crate::Task,
+    /// K, samples per planning step (default: the study's largest, 500 for nav2d,
+    /// 10000 for racing).
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
+    pub samples: Option<usize>,
+    /// H, the planning horizon (default: 20 for nav2d, 25 for racing).
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_positive)]
+    pub horizon: Option<usize>,
+    /// The episode seed: map, obstacle motion and MPPI noise.
+    #[arg(long, default_value_t = 0, conflicts_with = "seeds", allow_hyphen_values = true, value_parser = crate::parse_seed)]
+    pub seed: u64,
+    /// Run a set of episodes in parallel instead of one: a range `A-B` (inclusive), a
+    /// list `1,5,9`, or both (`0-9,20`). Each episode gets its folder `seed-N` in the
+    /// output folder, with `summary.csv` / `summary.json` of the set beside them.
+    #[arg(long, value_parser = parse_seeds)]
+    pub seeds: Option<Seeds>,
+    /// How many obstacles move.
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true, value_parser = crate::parse_count)]
+    pub dynamic: usize,
+    /// Predict moving obstacles at constant velocity inside the rollouts.
+    #[arg(long)]
+    pub predict_motion: bool,
+    /// Racing: a track CSV (`x_m,y_m,w_tr_right_m,w_tr_left_m`) instead of the built-in
+    /// track.
+    #[arg(long)]
+    pub track: Option<PathBuf>,
+    /// Racing: scale the track by this factor (to fit a real circuit into the map;
+    /// needs --track).
+    #[arg(long, requires = "track")]
+    pub track_scale: Option<f32>,
+    /// Racing: add the heading-error indicator to the cost.
+    #[arg(long)]
+    pub heading_indicator: bool,
+    /// Steps at which the picture shows sampled rollouts and the plan (default: five
+    /// evenly spaced over the step budget).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = crate::parse_count)]
+    pub snapshots: Option<Vec<usize>>,
+    /// Output folder (default: runs/run-TASK-sSEED, or runs/run-TASK-sA-B for a set).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Rayon threads, 1 to 4 × the cores (default: all cores).
+    #[arg(long, value_parser = crate::parse_threads)]
+    pub threads: Option<usize>,
+    /// The method that drives the episode, by its name in the evaluation's tables:
+    /// `MPPI` (the default), `MPPI+shift`, or a learned one (`TransformerMPPI`,
+    /// `TransformerMPPI+candidate` with --model; `Teacher-TMPPI`,
+    /// `Teacher-TMPPI+candidate` with --teacher-model).
+    #[arg(long, default_value = "MPPI", value_parser = crate::parse_method)]
+    pub method: tmppi_learn::method::Method,
+    /// The study's model folder (from `tmppi train`), for the TransformerMPPI methods.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The teacher's model folder, for the Teacher-TMPPI methods.
+    #[arg(long)]
+    pub teacher_model: Option<PathBuf>,
+}
+
+impl Default for RunJob {
+    fn default() -> Self {
+        Self {
+            task: crate::Task::Nav2d,
+            samples: None,
+            horizon: None,
+            seed: 0,
+            seeds: None,
+            dynamic: 0,
+            predict_motion: false,
+            track: None,
+            track_scale: None,
+            heading_indicator: false,
+            snapshots: None,
+            out: None,
+            threads: None,
+            method: tmppi_learn::method::Method::Mppi,
+            model: None,
+            teacher_model: None,
+        }
     }
-    let task = args.task.name();
-    let out = args.out.clone().unwrap_or_else(|| match &args.seeds {
-        Some(Seeds(s)) => PathBuf::from(format!("runs/run-{task}-s{}-{}", s[0], s[s.len() - 1])),
-        None => PathBuf::from(format!("runs/run-{task}-s{}", args.seed)),
-    });
-    let options = TaskOptions {
-        moving_obstacles: args.dynamic,
-        predict_motion: args.predict_motion,
-        track: args
-            .track
-            .clone()
-            .map(|path| (path, args.track_scale.unwrap_or(1.0))),
-        heading_indicator: args.heading_indicator,
-    };
-    // The model of the method's role (the study's or the teacher's), if it is learned.
-    let folder = match args.method.learned() {
-        Some((Labels::Collector, _)) => args.model.as_ref(),
-        Some((Labels::Teacher, _)) => args.teacher_model.as_ref(),
-        None => None,
-    };
-    let model = folder
-        .map(|dir| {
-            TrainedModel::load(dir)
-                .with_context(|| format!("cannot load the model {}", dir.display()))
-        })
-        .transpose()?;
-    args.task.visit(
-        &options,
-        RunVisitor {
-            args,
-            out: &out,
-            model: model.as_ref(),
-        },
-    )??;
-    Ok(out)
 }
 
-/// `tmppi run` for any registered task.
-struct RunVisitor<'a> {
-    args: &'a RunArgs,
-    out: &'a Path,
-    model: Option<&'a TrainedModel>,
-}
+impl RunJob {
+    /// Runs the episode (or the set) on the registered task `self.task`; returns the
+    /// output folder.
+    pub fn run(&self) -> Result<PathBuf> {
+        if self.track_scale.is_some() && self.track.is_none() {
+            anyhow::bail!("track_scale: it scales a track, and no track is given");
+        }
+        let options = TaskOptions {
+            moving_obstacles: self.dynamic,
+            predict_motion: self.predict_motion,
+            track: self
+                .track
+                .clone()
+                .map(|path| (path, self.track_scale.unwrap_or(1.0))),
+            heading_indicator: self.heading_indicator,
+        };
+        self.task.visit(&options, RunVisitor { job: self })?
+    }
 
-impl TaskVisitor for RunVisitor<'_> {
-    type Output = Result<()>;
-
-    fn visit<T: Task>(self, task: T) -> Result<()> {
+    /// Runs the episode (or the set) on `task`, any [`Task`] (`self.task` and the task
+    /// options `predict_motion`, `track`, `track_scale` and `heading_indicator` are not
+    /// read: the task is given; `dynamic` is); returns the output folder.
+    pub fn run_task<T: Task>(&self, task: T) -> Result<PathBuf> {
+        check_counts(&[("samples", self.samples), ("horizon", self.horizon)])?;
+        if let Some(threads) = self.threads {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build_global()
+                .context("cannot set up the thread pool")?;
+        }
+        let name = T::NAME;
+        let out = self.out.clone().unwrap_or_else(|| match &self.seeds {
+            Some(Seeds(s)) => {
+                PathBuf::from(format!("runs/run-{name}-s{}-{}", s[0], s[s.len() - 1]))
+            }
+            None => PathBuf::from(format!("runs/run-{name}-s{}", self.seed)),
+        });
+        // The model of the method's role (the study's or the teacher's), if it is learned.
+        let folder = match self.method.learned() {
+            Some((Labels::Collector, _)) => self.model.as_ref(),
+            Some((Labels::Teacher, _)) => self.teacher_model.as_ref(),
+            None => None,
+        };
+        let model = folder
+            .map(|dir| {
+                TrainedModel::load(dir)
+                    .with_context(|| format!("cannot load the model {}", dir.display()))
+            })
+            .transpose()?;
         let described = task.describe();
         let track = described.get("track").cloned();
         let map = task.map();
-        let make = |seed| Ok(task.episode(seed, self.args.dynamic)?);
+        let make = |seed| Ok(task.episode(seed, self.dynamic)?);
         let scene = |env: &T::Env| Scene::of_map(&map, env.obstacles().radius());
-        run_set(
-            self.args, self.out, self.model, make, &described, track, scene,
-        )
+        run_set(self, &out, model.as_ref(), make, &described, track, scene)?;
+        Ok(out)
+    }
+}
+
+/// [`RunJob::run_task`] for a registered task.
+struct RunVisitor<'a> {
+    job: &'a RunJob,
+}
+
+impl TaskVisitor for RunVisitor<'_> {
+    type Output = Result<PathBuf>;
+
+    fn visit<T: Task>(self, task: T) -> Result<PathBuf> {
+        self.job.run_task(task)
     }
 }
 
@@ -302,7 +394,7 @@ impl EpisodeRow {
 /// Runs the episode of `args.seed`, or with `--seeds` every episode of the set in
 /// parallel (a progress bar over episodes), then writes and prints the set's summary.
 fn run_set<E, C>(
-    args: &RunArgs,
+    args: &RunJob,
     out: &Path,
     model: Option<&TrainedModel>,
     make: impl Fn(u64) -> Result<E> + Sync,
@@ -317,6 +409,7 @@ where
     // Everything is checked before the folder is touched: the first episode's env and
     // the MPPI settings (buffer sizes included).
     let probe = make(args.seeds.as_ref().map_or(args.seed, |s| s.0[0]))?;
+    let name = probe.name();
     let config = mppi_config(args, &probe);
     args.method
         .policy(&probe, config.clone(), model)
@@ -324,8 +417,7 @@ where
     let budget = probe.step_budget();
     if let Some(late) = args.snapshots.iter().flatten().find(|&&s| s >= budget) {
         anyhow::bail!(
-            "--snapshots {late}: an episode of {} has steps 0 to {} (its step budget is {budget})",
-            args.task.name(),
+            "--snapshots {late}: an episode of {name} has steps 0 to {} (its step budget is {budget})",
             budget - 1
         );
     }
@@ -351,8 +443,7 @@ where
             true,
         )?;
         eprintln!(
-            "{}: {:?}, {} steps, cost {:.1}, {:.3} ms per planning step; wrote {}",
-            args.task.name(),
+            "{name}: {:?}, {} steps, cost {:.1}, {:.3} ms per planning step; wrote {}",
             outcome.termination,
             outcome.steps,
             outcome.cost,
@@ -363,8 +454,7 @@ where
     };
     let bar = ProgressBar::new(seeds.len() as u64).with_style(
         ProgressStyle::with_template(&format!(
-            "{} {{bar:30}} {{pos}}/{{len}} episodes, {{elapsed}} (ETA {{eta}}) {{msg}}",
-            args.task.name()
+            "{name} {{bar:30}} {{pos}}/{{len}} episodes, {{elapsed}} (ETA {{eta}}) {{msg}}",
         ))
         .expect("valid template"),
     );
@@ -419,11 +509,11 @@ where
     }
     write_atomic(&out.join("summary.csv"), csv.as_bytes())?;
     let samples = config.samples;
-    let table = set_table(args.task.name(), samples, seeds.len(), &summary);
+    let table = set_table(name, samples, seeds.len(), &summary);
     write_json(
         &out.join("summary.json"),
         &serde_json::json!({
-            "task": args.task,
+            "task": name,
             "samples": samples,
             "task_config": task_config,
             "track": track,
@@ -492,7 +582,7 @@ fn set_table(task: &str, samples: usize, n: usize, s: &OutcomeSummary) -> String
 }
 
 /// The task's MPPI settings with `--samples` and `--horizon` applied.
-fn mppi_config<E: Env>(args: &RunArgs, env: &E) -> MppiConfig {
+fn mppi_config<E: Env>(args: &RunJob, env: &E) -> MppiConfig {
     let defaults = env.default_mppi();
     MppiConfig {
         samples: args.samples.unwrap_or(defaults.samples),
@@ -505,7 +595,7 @@ fn mppi_config<E: Env>(args: &RunArgs, env: &E) -> MppiConfig {
 /// one) and writes its files to `out`; `show_steps` draws a progress bar over its steps.
 #[allow(clippy::too_many_arguments)]
 fn run_task<E: Env, C: serde::Serialize>(
-    args: &RunArgs,
+    args: &RunJob,
     out: &Path,
     model: Option<&TrainedModel>,
     seed: u64,
@@ -594,7 +684,7 @@ fn run_task<E: Env, C: serde::Serialize>(
 
     let max_planning_ms = outcome.planning_ms.iter().cloned().fold(0.0, f64::max);
     let summary = Summary {
-        task: args.task,
+        task: env.name(),
         seed,
         method: args.method.name(),
         model: model.map(|m| m.dir.display().to_string()),

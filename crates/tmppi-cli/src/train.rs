@@ -1,18 +1,21 @@
 //! `tmppi train`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use tmppi_learn::dataset::Dataset;
 use tmppi_learn::profile::Profile;
-use tmppi_learn::train::{EpochReport, TrainEvent, TrainRun, train};
+use tmppi_learn::train::{EpochReport, TrainEvent, TrainOutcome, TrainRun, train};
 
 use crate::charts::{Labels, LineSeriesData, lines};
+use crate::check_counts;
 
-/// Options of `tmppi train`.
+/// `tmppi train` as a job: a model trained on datasets of any task. Plain data (see
+/// [`crate::jobs`]); [`TrainJob::run`] resolves the profile `self.profile` names,
+/// [`TrainJob::run_with`] takes a profile the caller made.
 #[derive(clap::Args, Debug, Clone)]
-pub struct TrainArgs {
+pub struct TrainJob {
     /// The dataset folder (from `tmppi collect`); repeat it to train on the union of
     /// several (DAgger rounds, on disjoint maps; the first one's normalisers are used).
     #[arg(long, required = true)]
@@ -28,9 +31,36 @@ pub struct TrainArgs {
     pub out: Option<PathBuf>,
 }
 
-/// `tmppi train`; returns the model folder.
-pub fn run(args: &TrainArgs) -> Result<PathBuf> {
-    let profile = Profile::resolve(&args.profile)?;
+impl Default for TrainJob {
+    fn default() -> Self {
+        Self {
+            data: Vec::new(),
+            profile: "quick".into(),
+            epochs: None,
+            out: None,
+        }
+    }
+}
+
+impl TrainJob {
+    /// Trains with the settings of the profile `self.profile` names; returns the model
+    /// folder.
+    pub fn run(&self) -> Result<PathBuf> {
+        self.run_with(&Profile::resolve(&self.profile)?)
+    }
+
+    /// Trains with the settings of `profile` for the datasets' task; returns the model
+    /// folder.
+    pub fn run_with(&self, profile: &Profile) -> Result<PathBuf> {
+        check_counts(&[("epochs", self.epochs)])?;
+        if self.data.is_empty() {
+            anyhow::bail!("data: give at least one dataset folder");
+        }
+        train_with(self, profile)
+    }
+}
+
+fn train_with(args: &TrainJob, profile: &Profile) -> Result<PathBuf> {
     let parts = args
         .data
         .iter()
@@ -86,6 +116,38 @@ pub fn run(args: &TrainArgs) -> Result<PathBuf> {
         );
         return Ok(out);
     }
+    draw_loss(&out, &outcome)?;
+    eprintln!(
+        "{}: {} epochs{} ({:.1} s each), best validation loss {:.5} at epoch {} vs {:.5} for predicting the mean ({}); {} training and {} validation examples",
+        out.display(),
+        card.epochs_run,
+        if outcome.run == TrainRun::Resumed {
+            " (resumed)"
+        } else {
+            ""
+        },
+        card.seconds_per_epoch,
+        card.best_validation_loss,
+        card.best_epoch,
+        card.mean_baseline_loss,
+        if card.best_validation_loss < card.mean_baseline_loss {
+            format!(
+                "{:.2}× lower",
+                card.mean_baseline_loss / card.best_validation_loss
+            )
+        } else {
+            "not better than the mean".to_string()
+        },
+        card.examples[0],
+        card.examples[1]
+    );
+    Ok(out)
+}
+
+/// `loss.png` and `loss.svg`: the training and validation losses per epoch, the kept
+/// weights marked, against predicting the mean.
+fn draw_loss(out: &Path, outcome: &TrainOutcome) -> Result<()> {
+    let card = &outcome.card;
     let h = &outcome.history;
     let epoch_points =
         |f: fn(&EpochReport) -> f64| h.iter().map(|r| (r.epoch as f64, f(r))).collect::<Vec<_>>();
@@ -122,30 +184,5 @@ pub fn run(args: &TrainArgs) -> Result<PathBuf> {
                 marked: Vec::new(),
             },
         ],
-    )?;
-    eprintln!(
-        "{}: {} epochs{} ({:.1} s each), best validation loss {:.5} at epoch {} vs {:.5} for predicting the mean ({}); {} training and {} validation examples",
-        out.display(),
-        card.epochs_run,
-        if outcome.run == TrainRun::Resumed {
-            " (resumed)"
-        } else {
-            ""
-        },
-        card.seconds_per_epoch,
-        card.best_validation_loss,
-        card.best_epoch,
-        card.mean_baseline_loss,
-        if card.best_validation_loss < card.mean_baseline_loss {
-            format!(
-                "{:.2}× lower",
-                card.mean_baseline_loss / card.best_validation_loss
-            )
-        } else {
-            "not better than the mean".to_string()
-        },
-        card.examples[0],
-        card.examples[1]
-    );
-    Ok(out)
+    )
 }

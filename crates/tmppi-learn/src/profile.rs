@@ -285,17 +285,19 @@ impl Profile {
     }
 
     /// The settings of task `task`; an unknown task, or one the profile leaves out, is
-    /// an error.
+    /// an error. (A profile read from a file holds registered tasks only; one built in
+    /// code may hold a task of the caller's own.)
     pub fn task(&self, task: &str) -> Result<&TaskProfile, LearnError> {
+        if let Some(settings) = self.tasks.get(task) {
+            return Ok(settings);
+        }
         task.parse::<TaskKind>()?;
-        self.tasks
-            .get(task)
-            .ok_or_else(|| LearnError::InvalidConfig {
-                field: format!("profile `{}`", self.name),
-                reason: format!(
-                    "defines no `[{task}.collect]`, `[{task}.train]`, `[{task}.eval]` settings"
-                ),
-            })
+        Err(LearnError::InvalidConfig {
+            field: format!("profile `{}`", self.name),
+            reason: format!(
+                "defines no `[{task}.collect]`, `[{task}.train]`, `[{task}.eval]` settings"
+            ),
+        })
     }
 }
 

@@ -89,7 +89,9 @@ fn _tmppi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<learn::Dataset>()?;
     m.add_class::<learn::Model>()?;
     m.add_function(wrap_pyfunction!(env::run_episode, m)?)?;
-    m.add_function(wrap_pyfunction!(commands::command, m)?)?;
+    m.add_function(wrap_pyfunction!(commands::collect, m)?)?;
+    m.add_function(wrap_pyfunction!(commands::train, m)?)?;
+    m.add_function(wrap_pyfunction!(commands::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(env::tasks, m)?)?;
     m.add_function(wrap_pyfunction!(vector_unit, m)?)?;
     m.add_function(wrap_pyfunction!(slow_baseline_warning, m)?)?;

@@ -8,21 +8,32 @@
 //!
 //! A task is three things: the [`Dynamics`] and the [`Cost`] (written once, for one
 //! sample and for the SIMD lanes, against [`Num`]), an [`Env`] (one episode's true
-//! state, its stepping and its ending), and a [`Task`] (seeded episodes). Every command
-//! of the tool is written against [`Task`]; registering one in the tool is one line in
-//! `crates/tmppi-envs/src/registry.rs` (see `point.rs`, the smallest registered task).
+//! state, its stepping and its ending), and a [`Task`] (seeded episodes). Every job of
+//! the tool is written against [`Task`], so this one, defined here and registered
+//! nowhere, goes through the whole pipeline as the built-in tasks do: [`pipeline`]
+//! collects MPPI's plans on its maps, trains a learned warm start on them, evaluates
+//! it against MPPI on held-out maps and drives an episode with it, through the typed
+//! jobs of [`tmppi_cli::jobs`] and a profile made in code. (Registering a task for the
+//! command line is one line in `crates/tmppi-envs/src/registry.rs`; see `point.rs`.)
 //!
-//! `cargo run --release -p tmppi-envs --example new_task [-- SEEDS]` drives MPPI on
-//! seeds 0..SEEDS (default 5) and prints each outcome.
+//! `cargo run --release -p tmppi-cli --example new_task [-- DIR]` runs it at tiny sizes
+//! (a minute on 2 cores) into DIR (default `runs/new-task`) and prints where each
+//! stage's files went; `crates/tmppi-cli/tests/new_task.rs` runs it too.
 
-use std::error::Error;
+use std::path::{Path, PathBuf};
 
 use tmppi::noise::Stream;
-use tmppi::{ControlBounds, Controller, Cost, Dynamics, MppiConfig, Num, Real, Stage};
-use tmppi_envs::episode::{Env, StepResult, Termination, run_episode};
-use tmppi_envs::obstacles::{Obstacles, Placement};
+use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Num, Real, Stage};
+use tmppi_cli::jobs::{CollectJob, EvalJob, RunJob, TrainJob};
+use tmppi_envs::episode::{Env, StepResult, Termination};
 use tmppi_envs::task::{MapView, Task, TaskOptions};
 use tmppi_envs::{COLLISION_PENALTY, EnvError};
+use tmppi_learn::collect::CollectSettings;
+use tmppi_learn::eval::EvalSettings;
+use tmppi_learn::method::Method;
+use tmppi_learn::model::Architecture;
+use tmppi_learn::profile::{Profile, TaskProfile};
+use tmppi_learn::train::TrainSettings;
 
 const DT: Real = 0.1;
 const HALF_SIZE: Real = 5.0;
@@ -68,11 +79,11 @@ impl Cost for ParkCost {
     }
 }
 
-/// One episode: at rest at the origin, facing +x.
+/// One episode: at rest at the origin, facing +x. No obstacles (the default of
+/// [`Env::obstacles`]).
 struct ParkEnv {
     state: [Real; 4],
     cost: ParkCost,
-    obstacles: Obstacles,
     steps: usize,
 }
 
@@ -91,9 +102,6 @@ impl Env for ParkEnv {
     }
     fn control_names(&self) -> &'static [&'static str] {
         &["accel_mps2", "yaw_rate_radps"]
-    }
-    fn obstacles(&self) -> &Obstacles {
-        &self.obstacles
     }
     fn steps(&self) -> usize {
         self.steps
@@ -166,21 +174,14 @@ impl Task for ParkTask {
     }
 
     fn episode(&self, seed: u64, moving_obstacles: usize) -> Result<ParkEnv, EnvError> {
+        TaskOptions::refuse(Self::NAME, "moving_obstacles", moving_obstacles > 0)?;
         let mut rng = Stream::new(seed);
         let angle = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI) as Real;
-        let none = Placement {
-            count: 0,
-            radius: 0.0,
-            region_half_size: HALF_SIZE,
-            max_tries: 1,
-            keep_clear: None,
-        };
         Ok(ParkEnv {
             state: [0.0; 4],
             cost: ParkCost {
                 goal: [3.5 * angle.cos(), 3.5 * angle.sin()],
             },
-            obstacles: Obstacles::place(&none, moving_obstacles, HALF_SIZE, &mut rng)?,
             steps: 0,
         })
     }
@@ -198,21 +199,98 @@ impl Task for ParkTask {
     }
 }
 
-fn main() -> Result<(), Box<dyn Error + Send + Sync>> {
-    let seeds: u64 = std::env::args().nth(1).map_or(Ok(5), |s| s.parse())?;
-    let task = ParkTask::from_options(&TaskOptions::default())?;
-    let mut successes = 0;
-    for seed in 0..seeds {
-        let mut env = task.episode(seed, 0)?;
-        let mut mppi = env.planner(env.default_mppi())?;
-        mppi.reset(seed);
-        let outcome = run_episode(&mut env, &mut mppi, &mut [])?;
-        successes += usize::from(outcome.success());
-        println!(
-            "seed {seed}: goal ({:+.2}, {:+.2}) m, {:?} after {} steps, cost {:.1}",
-            env.cost.goal[0], env.cost.goal[1], outcome.termination, outcome.steps, outcome.cost
-        );
+/// The settings of every stage, at tiny sizes: a profile made in code, with a section
+/// for this task (a profile file holds registered tasks only).
+fn tiny_profile() -> Profile {
+    let park = TaskProfile {
+        collect: CollectSettings {
+            maps: 6,
+            samples: 128,
+            maps_per_shard: 3,
+            ..CollectSettings::default()
+        },
+        train: TrainSettings {
+            architecture: Architecture::Mlp,
+            d_model: 32,
+            encoder_layers: 2,
+            dropout: 0.0,
+            batch_size: 64,
+            learning_rate: 1e-3,
+            epochs: 4,
+            huber_delta: 0.0,
+            ..TrainSettings::default()
+        },
+        eval: EvalSettings {
+            episodes: 3,
+            samples: vec![32],
+            moving_obstacles: vec![0],
+            ..EvalSettings::default()
+        },
+        teacher: None,
+    };
+    Profile {
+        name: "tiny".into(),
+        tasks: [(ParkTask::NAME.to_string(), park)].into(),
     }
-    println!("{successes} of {seeds} parked");
+}
+
+/// What [`pipeline`] made, one folder per stage.
+#[derive(Debug)]
+pub struct Made {
+    /// The dataset (`tmppi collect`'s files).
+    pub data: PathBuf,
+    /// The model (`tmppi train`'s).
+    pub model: PathBuf,
+    /// The evaluation (`tmppi eval`'s: CSVs, figures, report).
+    pub evaluation: PathBuf,
+    /// An episode driven by the learned warm start (`tmppi run --method
+    /// TransformerMPPI+candidate`'s).
+    pub episode: PathBuf,
+}
+
+/// Collect → train → evaluate → run for [`ParkTask`] into `dir`, through the typed
+/// jobs. Each stage resumes or verifies what an earlier call left in its folder.
+pub fn pipeline(dir: &Path) -> anyhow::Result<Made> {
+    let profile = tiny_profile();
+    let data = CollectJob {
+        out: Some(dir.join("data")),
+        ..CollectJob::default()
+    }
+    .run_task(ParkTask, &profile)?;
+    let model = TrainJob {
+        data: vec![data.clone()],
+        out: Some(dir.join("model")),
+        ..TrainJob::default()
+    }
+    .run_with(&profile)?;
+    let evaluation = EvalJob {
+        model: model.clone(),
+        out: Some(dir.join("eval")),
+        ..EvalJob::default()
+    }
+    .run_task(ParkTask, &profile)?;
+    let episode = RunJob {
+        method: Method::TransformerCandidate,
+        model: Some(model.clone()),
+        samples: Some(32),
+        seed: 1_000_000,
+        out: Some(dir.join("run")),
+        ..RunJob::default()
+    }
+    .run_task(ParkTask)?;
+    Ok(Made {
+        data,
+        model,
+        evaluation,
+        episode,
+    })
+}
+
+fn main() -> anyhow::Result<()> {
+    let dir = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "runs/new-task".into());
+    let made = pipeline(Path::new(&dir))?;
+    println!("{made:#?}");
     Ok(())
 }

@@ -654,6 +654,76 @@ impl TaskVisitor for ProfileModels<'_> {
     }
 }
 
+/// The timings as Markdown tables: the planning steps, the round trips, where a
+/// one-thread step goes, and the transformers' inference.
+fn render_tables(
+    rows: &[Row],
+    round_trips: Option<RoundTrips>,
+    inference: &[serde_json::Value],
+) -> String {
+    let mut out = String::from(
+        "| problem | K | H | threads | vector unit | median ms | p90 ms | ns per sample-step | per-core ns | × 1 thread, paired | helped | after a pause ms | helped after a pause |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.1} | {:.1} | {} | {} | {:.3} | {} |",
+            r.problem,
+            r.samples,
+            r.horizon,
+            r.threads,
+            r.vector_unit,
+            r.median_ms,
+            r.p90_ms,
+            r.ns_per_sample_step,
+            r.core_ns_per_sample_step,
+            r.paired_speedup
+                .map_or_else(|| "–".to_string(), |x| format!("{x:.2}")),
+            percent(r.helped_share),
+            r.after_pause_ms,
+            percent(r.helped_share_after_pause),
+        );
+    }
+    if let Some(RoundTrips { before, after }) = round_trips {
+        let ns = |x: Option<f64>| x.map_or_else(|| "–".to_string(), |x| format!("{x:.0} ns"));
+        let _ = writeln!(
+            out,
+            "\nA round trip between two threads spinning on one atomic (the least a hand-off \
+             to a helper and back costs): {} before these timings, {} after; on a virtual \
+             machine it moves with where the host runs its CPUs, and two threads help less \
+             where it is long.",
+            ns(before),
+            ns(after)
+        );
+    }
+    out.push_str(
+        "\nWhere a one-thread step goes, ns per sample-step (medians; the noise timed alone, \
+         the rollout and cost = the fused pass less it, each block weighed and summed in \
+         it too; weights and sum = the blocks' shares combined; the rest = proposal, \
+         candidates, bookkeeping):\n\n| problem | K | noise | rollout + cost | weights | sum | rest |\n|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows.iter().filter(|r| r.threads == 1) {
+        let s = &r.split;
+        let _ = writeln!(
+            out,
+            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            r.problem, r.samples, s.noise, s.rollout_and_cost, s.weights, s.sum, s.rest
+        );
+    }
+    if !inference.is_empty() {
+        out.push_str("\n| transformer (batch 1, H steps) | median ms |\n|---|---|\n");
+        for i in inference {
+            let _ = writeln!(
+                out,
+                "| {} | {:.3} |",
+                i["model"].as_str().unwrap_or(""),
+                i["median_ms"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+    }
+    out
+}
+
 /// `tmppi bench`.
 pub fn run(args: &BenchArgs) -> Result<()> {
     let threads = args.threads.clone().unwrap_or_else(|| vec![1, 2]);
@@ -726,67 +796,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         }))?;
         return print_stdout(&(text + "\n"));
     }
-    let mut out = String::from(
-        "| problem | K | H | threads | vector unit | median ms | p90 ms | ns per sample-step | per-core ns | × 1 thread, paired | helped | after a pause ms | helped after a pause |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    for r in &rows {
-        let _ = writeln!(
-            out,
-            "| {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.1} | {:.1} | {} | {} | {:.3} | {} |",
-            r.problem,
-            r.samples,
-            r.horizon,
-            r.threads,
-            r.vector_unit,
-            r.median_ms,
-            r.p90_ms,
-            r.ns_per_sample_step,
-            r.core_ns_per_sample_step,
-            r.paired_speedup
-                .map_or_else(|| "–".to_string(), |x| format!("{x:.2}")),
-            percent(r.helped_share),
-            r.after_pause_ms,
-            percent(r.helped_share_after_pause),
-        );
-    }
-    if let Some(RoundTrips { before, after }) = round_trips {
-        let ns = |x: Option<f64>| x.map_or_else(|| "–".to_string(), |x| format!("{x:.0} ns"));
-        let _ = writeln!(
-            out,
-            "\nA round trip between two threads spinning on one atomic (the least a hand-off \
-             to a helper and back costs): {} before these timings, {} after; on a virtual \
-             machine it moves with where the host runs its CPUs, and two threads help less \
-             where it is long.",
-            ns(before),
-            ns(after)
-        );
-    }
-    out.push_str(
-        "\nWhere a one-thread step goes, ns per sample-step (medians; the noise timed alone, \
-         the rollout and cost = the fused pass less it, each block weighed and summed in \
-         it too; weights and sum = the blocks' shares combined; the rest = proposal, \
-         candidates, bookkeeping):\n\n| problem | K | noise | rollout + cost | weights | sum | rest |\n|---|---|---|---|---|---|---|\n",
-    );
-    for r in rows.iter().filter(|r| r.threads == 1) {
-        let s = &r.split;
-        let _ = writeln!(
-            out,
-            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
-            r.problem, r.samples, s.noise, s.rollout_and_cost, s.weights, s.sum, s.rest
-        );
-    }
-    if !inference.is_empty() {
-        out.push_str("\n| transformer (batch 1, H steps) | median ms |\n|---|---|\n");
-        for i in &inference {
-            let _ = writeln!(
-                out,
-                "| {} | {:.3} |",
-                i["model"].as_str().unwrap_or(""),
-                i["median_ms"].as_f64().unwrap_or(f64::NAN)
-            );
-        }
-    }
-    print_stdout(&out)
+    print_stdout(&render_tables(&rows, round_trips, &inference))
 }
 
 #[cfg(test)]

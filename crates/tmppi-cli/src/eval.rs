@@ -555,6 +555,70 @@ fn write_rows<T: serde::Serialize>(
 }
 
 /// episodes.csv, by_samples.csv, by_moving.csv, paired.csv, per_episode.csv,
+/// Every method against MPPI at each setting of the sweeps, paired over the maps, for
+/// each quantity of [`PAIRED_QUANTITIES`] (`paired.csv`).
+fn paired_rows(ev: &Evaluation) -> Vec<PairedRow<'_>> {
+    let s = &ev.settings;
+    let mut paired = Vec::new();
+    for (k, n) in sweep_settings(s) {
+        for m in ev
+            .methods_in(k, n)
+            .into_iter()
+            .filter(|&m| m != Method::Mppi)
+        {
+            for (quantity, value) in PAIRED_QUANTITIES {
+                let p = ev.paired(m, Method::Mppi, k, n, value);
+                paired.push(PairedRow {
+                    samples: k,
+                    moving_obstacles: n,
+                    method: m.name(),
+                    quantity,
+                    pairs: p.difference.n,
+                    mean_method: p.mean_a,
+                    mean_mppi: p.mean_b,
+                    difference: p.difference.mean,
+                    ci_half: p.difference.half_width,
+                    verdict: p.verdict(),
+                });
+            }
+        }
+    }
+    paired
+}
+
+/// The learned model's plan against MPPI's on one recorded example
+/// (`predicted_vs_mppi.csv`), and the window it was given (`predicted_input.csv`).
+fn write_prediction(ev: &Evaluation, out: &Path) -> Result<()> {
+    let mdim = ev.control_dim;
+    write_rows(
+        out,
+        "predicted_vs_mppi.csv",
+        ev.predicted
+            .iter()
+            .zip(&ev.mppi_plan)
+            .enumerate()
+            .map(|(i, (&predicted, &mppi))| PredictedRow {
+                horizon_step: i / mdim,
+                control: i % mdim,
+                predicted,
+                mppi,
+            }),
+    )?;
+    write_rows(
+        out,
+        "predicted_input.csv",
+        ev.predicted_input
+            .iter()
+            .enumerate()
+            .map(|(i, &value)| InputRow {
+                history_step: i / ev.feature_dim,
+                feature: i % ev.feature_dim,
+                value,
+            }),
+    )?;
+    Ok(())
+}
+
 /// predicted_vs_mppi.csv, trajectories.csv and front.csv, each row type serialised.
 fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
     let s = &ev.settings;
@@ -610,31 +674,7 @@ fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
     let by_moving = s.moving_obstacles.iter().map(|&n| (smallest, n)).collect();
     write_rows(out, "by_moving.csv", summaries(by_moving))?;
 
-    let mut paired = Vec::new();
-    for (k, n) in sweep_settings(s) {
-        for m in ev
-            .methods_in(k, n)
-            .into_iter()
-            .filter(|&m| m != Method::Mppi)
-        {
-            for (quantity, value) in PAIRED_QUANTITIES {
-                let p = ev.paired(m, Method::Mppi, k, n, value);
-                paired.push(PairedRow {
-                    samples: k,
-                    moving_obstacles: n,
-                    method: m.name(),
-                    quantity,
-                    pairs: p.difference.n,
-                    mean_method: p.mean_a,
-                    mean_mppi: p.mean_b,
-                    difference: p.difference.mean,
-                    ci_half: p.difference.half_width,
-                    verdict: p.verdict(),
-                });
-            }
-        }
-    }
-    write_rows(out, "paired.csv", paired)?;
+    write_rows(out, "paired.csv", paired_rows(ev))?;
 
     let mut per = Vec::new();
     for &m in &ev.methods {
@@ -650,33 +690,7 @@ fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
     }
     write_rows(out, "per_episode.csv", per)?;
 
-    let mdim = ev.control_dim;
-    write_rows(
-        out,
-        "predicted_vs_mppi.csv",
-        ev.predicted
-            .iter()
-            .zip(&ev.mppi_plan)
-            .enumerate()
-            .map(|(i, (&predicted, &mppi))| PredictedRow {
-                horizon_step: i / mdim,
-                control: i % mdim,
-                predicted,
-                mppi,
-            }),
-    )?;
-    write_rows(
-        out,
-        "predicted_input.csv",
-        ev.predicted_input
-            .iter()
-            .enumerate()
-            .map(|(i, &value)| InputRow {
-                history_step: i / ev.feature_dim,
-                feature: i % ev.feature_dim,
-                value,
-            }),
-    )?;
+    write_prediction(ev, out)?;
     write_rows(
         out,
         "trajectories.csv",

@@ -210,6 +210,94 @@ where
 }
 
 /// The sampled rollouts and the plan at each snapshot step, labelled with the step;
+/// The obstacles (the moving ones orange, at their start) and the moving ones' paths
+/// to where they ended.
+fn draw_obstacles<DB: DrawingBackend>(chart: &mut MapChart<'_, DB>, scene: &Scene) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = drawing_error::<DB::ErrorType>;
+    let grey = RGBColor(120, 120, 120);
+    let moving = scene.obstacle_paths.len();
+    let orange = RGBColor(230, 120, 20);
+    chart
+        .draw_series(scene.obstacles.iter().enumerate().map(|(i, &c)| {
+            let colour = if i < moving {
+                orange.mix(0.35)
+            } else {
+                grey.mix(0.6)
+            };
+            Polygon::new(circle(c, scene.obstacle_radius), colour.filled())
+        }))
+        .map_err(err)?
+        .label(if moving > 0 {
+            "obstacles (orange: moving, at start)"
+        } else {
+            "obstacles"
+        })
+        .legend(move |(x, y)| {
+            Rectangle::new([(x, y - 5), (x + 20, y + 5)], grey.mix(0.6).filled())
+        });
+    for path in &scene.obstacle_paths {
+        chart
+            .draw_series(LineSeries::new(points(path), orange.stroke_width(2)))
+            .map_err(err)?;
+        if let Some(&last) = path.last() {
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    circle(last, scene.obstacle_radius),
+                    orange.mix(0.8).filled(),
+                )))
+                .map_err(err)?;
+        }
+    }
+    Ok(())
+}
+
+/// The driven trajectory, the other methods' paths (each in its colour) and the start.
+fn draw_paths<DB: DrawingBackend>(chart: &mut MapChart<'_, DB>, scene: &Scene) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = drawing_error::<DB::ErrorType>;
+    let green = RGBColor(20, 150, 60);
+    let blue = RGBColor(20, 60, 200);
+    if !scene.trajectory.is_empty() {
+        chart
+            .draw_series(LineSeries::new(
+                points(&scene.trajectory),
+                blue.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label("driven trajectory")
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2))
+            });
+    }
+    for (i, (label, path)) in scene.paths.iter().enumerate() {
+        let colour = colour_of(label, i);
+        chart
+            .draw_series(LineSeries::new(points(path), colour.stroke_width(2)))
+            .map_err(err)?
+            .label(label.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+    }
+    if let Some(s) = scene.start {
+        chart
+            .draw_series(std::iter::once(TriangleMarker::new(
+                (s[0] as f64, s[1] as f64),
+                9,
+                green.filled(),
+            )))
+            .map_err(err)?
+            .label("start")
+            .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, green.filled()));
+    }
+    Ok(())
+}
+
 /// `h` is the map's half-size (for the label offset).
 fn draw_snapshots<DB: DrawingBackend>(
     chart: &mut MapChart<'_, DB>,
@@ -292,7 +380,6 @@ where
         .draw()
         .map_err(err)?;
 
-    let grey = RGBColor(120, 120, 120);
     // The legend strip: blank, and the map's edge below it.
     chart
         .draw_series(std::iter::once(Rectangle::new(
@@ -310,39 +397,7 @@ where
         draw_lane(&mut chart, centre, *half_width)?;
     }
 
-    let moving = scene.obstacle_paths.len();
-    let orange = RGBColor(230, 120, 20);
-    chart
-        .draw_series(scene.obstacles.iter().enumerate().map(|(i, &c)| {
-            let colour = if i < moving {
-                orange.mix(0.35)
-            } else {
-                grey.mix(0.6)
-            };
-            Polygon::new(circle(c, scene.obstacle_radius), colour.filled())
-        }))
-        .map_err(err)?
-        .label(if moving > 0 {
-            "obstacles (orange: moving, at start)"
-        } else {
-            "obstacles"
-        })
-        .legend(move |(x, y)| {
-            Rectangle::new([(x, y - 5), (x + 20, y + 5)], grey.mix(0.6).filled())
-        });
-    for path in &scene.obstacle_paths {
-        chart
-            .draw_series(LineSeries::new(points(path), orange.stroke_width(2)))
-            .map_err(err)?;
-        if let Some(&last) = path.last() {
-            chart
-                .draw_series(std::iter::once(Polygon::new(
-                    circle(last, scene.obstacle_radius),
-                    orange.mix(0.8).filled(),
-                )))
-                .map_err(err)?;
-        }
-    }
+    draw_obstacles(&mut chart, scene)?;
 
     let green = RGBColor(20, 150, 60);
     if let Some((goal, r)) = scene.goal {
@@ -358,40 +413,7 @@ where
 
     draw_snapshots(&mut chart, &scene.snapshots, h)?;
 
-    let blue = RGBColor(20, 60, 200);
-    if !scene.trajectory.is_empty() {
-        chart
-            .draw_series(LineSeries::new(
-                points(&scene.trajectory),
-                blue.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label("driven trajectory")
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2))
-            });
-    }
-    for (i, (label, path)) in scene.paths.iter().enumerate() {
-        let colour = colour_of(label, i);
-        chart
-            .draw_series(LineSeries::new(points(path), colour.stroke_width(2)))
-            .map_err(err)?
-            .label(label.clone())
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
-    }
-    if let Some(s) = scene.start {
-        chart
-            .draw_series(std::iter::once(TriangleMarker::new(
-                (s[0] as f64, s[1] as f64),
-                9,
-                green.filled(),
-            )))
-            .map_err(err)?
-            .label("start")
-            .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, green.filled()));
-    }
+    draw_paths(&mut chart, scene)?;
 
     chart
         .configure_series_labels()

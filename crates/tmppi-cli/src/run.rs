@@ -431,7 +431,7 @@ where
     // (last), so a killed run never leaves files of two runs that look finished.
     remove_summaries(out)?;
     let Some(Seeds(seeds)) = &args.seeds else {
-        let outcome = run_task(
+        let outcome = run_one(
             args,
             out,
             model,
@@ -465,7 +465,7 @@ where
             let _claim = claim_episode_folder(&folder)?;
             remove_summaries(&folder)?;
             let env = make(seed)?;
-            let outcome = run_task(
+            let outcome = run_one(
                 args,
                 &folder,
                 model,
@@ -482,7 +482,19 @@ where
         })
         .collect::<Result<_>>()?;
     bar.finish_and_clear();
+    write_set_summary(out, name, config.samples, &outcomes, task_config, track)
+}
 
+/// A set's `summary.csv` (one row per episode) and `summary.json` (with the set's
+/// success rates), and its table on stdout.
+fn write_set_summary<C: serde::Serialize>(
+    out: &Path,
+    name: &str,
+    samples: usize,
+    outcomes: &[(u64, EpisodeOutcome)],
+    task_config: &C,
+    track: Option<serde_json::Value>,
+) -> Result<()> {
     let summary = OutcomeSummary::of(outcomes.iter().map(|(_, o)| o));
     let rows: Vec<EpisodeRow> = outcomes
         .iter()
@@ -508,8 +520,7 @@ where
         csv.push('\n');
     }
     write_atomic(&out.join("summary.csv"), csv.as_bytes())?;
-    let samples = config.samples;
-    let table = set_table(name, samples, seeds.len(), &summary);
+    let table = set_table(name, samples, outcomes.len(), &summary);
     write_json(
         &out.join("summary.json"),
         &serde_json::json!({
@@ -527,6 +538,37 @@ where
         rows.len(),
         out.display()
     );
+    Ok(())
+}
+
+/// An episode's `trajectory.csv` (the state, control, cost and diagnostics of every
+/// step) and `obstacles.csv` (every obstacle centre before each step and at the end).
+fn write_episode_tables<E: Env>(out: &Path, env: &E, recorder: &Recorder) -> Result<()> {
+    // trajectory.csv
+    let mut csv = String::from("step");
+    for name in env.state_names().iter().chain(env.control_names()) {
+        csv.push(',');
+        csv.push_str(name);
+    }
+    csv.push_str(",stage_cost,planning_ms,progress,min_sample_cost,mean_sample_cost,ess,collision_share,status\n");
+    csv.push_str(&recorder.rows);
+    write_atomic(&out.join("trajectory.csv"), csv.as_bytes())?;
+
+    // obstacles.csv: every centre before each step and at the end.
+    let mut obstacles_csv = String::from("step,obstacle,x_m,y_m,moving\n");
+    let moving = env.obstacles().moving();
+    for (step, centres) in recorder.obstacles.iter().enumerate() {
+        for (i, c) in centres.iter().enumerate() {
+            let _ = writeln!(
+                obstacles_csv,
+                "{step},{i},{},{},{}",
+                c[0],
+                c[1],
+                u8::from(i < moving)
+            );
+        }
+    }
+    write_atomic(&out.join("obstacles.csv"), obstacles_csv.as_bytes())?;
     Ok(())
 }
 
@@ -594,7 +636,7 @@ fn mppi_config<E: Env>(args: &RunJob, env: &E) -> MppiConfig {
 /// Runs the episode of `seed` in `env` with `args.method` (and `model`, for a learned
 /// one) and writes its files to `out`; `show_steps` draws a progress bar over its steps.
 #[allow(clippy::too_many_arguments)]
-fn run_task<E: Env, C: serde::Serialize>(
+fn run_one<E: Env, C: serde::Serialize>(
     args: &RunJob,
     out: &Path,
     model: Option<&TrainedModel>,
@@ -632,34 +674,11 @@ fn run_task<E: Env, C: serde::Serialize>(
     let outcome = run_episode(&mut env, &mut policy, &mut [&mut recorder, &mut progress])
         .context("the episode could not go on")?;
 
-    // trajectory.csv
-    let mut csv = String::from("step");
-    for name in env.state_names().iter().chain(env.control_names()) {
-        csv.push(',');
-        csv.push_str(name);
-    }
-    csv.push_str(",stage_cost,planning_ms,progress,min_sample_cost,mean_sample_cost,ess,collision_share,status\n");
-    csv.push_str(&recorder.rows);
-    write_atomic(&out.join("trajectory.csv"), csv.as_bytes())?;
-
-    // obstacles.csv: every centre before each step and at the end.
-    let mut obstacles_csv = String::from("step,obstacle,x_m,y_m,moving\n");
+    write_episode_tables(out, &env, &recorder)?;
     let moving = env.obstacles().moving();
-    for (step, centres) in recorder.obstacles.iter().enumerate() {
-        for (i, c) in centres.iter().enumerate() {
-            let _ = writeln!(
-                obstacles_csv,
-                "{step},{i},{},{},{}",
-                c[0],
-                c[1],
-                u8::from(i < moving)
-            );
-        }
-    }
-    write_atomic(&out.join("obstacles.csv"), obstacles_csv.as_bytes())?;
 
     // The picture.
-    let trajectory: Vec<[Real; 2]> = recorder.states.iter().map(|x| [x[0], x[1]]).collect();
+    let trajectory: Vec<[Real; 2]> = recorder.states.iter().map(|x| env.position_of(x)).collect();
     let start = trajectory[0];
     let paths: Vec<Vec<[Real; 2]>> = (0..moving)
         .map(|i| recorder.obstacles.iter().map(|c| c[i]).collect())

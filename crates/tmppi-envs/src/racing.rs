@@ -115,7 +115,7 @@ impl Circuit {
     }
 
     /// The built-in track's circuit, built once per process and shared (its lane field
-    /// takes 0.2 s to build and 4 MB to hold).
+    /// is the costliest part of a racing episode to build, and the largest to hold).
     pub fn builtin() -> Arc<Self> {
         static BUILTIN: OnceLock<Arc<Circuit>> = OnceLock::new();
         BUILTIN

@@ -414,13 +414,9 @@ fn drop_damaged_shards(
 }
 
 /// Collects (or resumes collecting) a dataset into `out`; `make_env(seed)` builds the
-/// episode of a map. Returns the manifest as it stands when it stops.
-pub fn collect<E: Env>(
-    request: &CollectRequest,
-    out: &Path,
-    make_env: impl Fn(u64) -> Result<E, EnvError> + Sync,
-    progress: &(dyn Fn(CollectProgress) + Sync),
-) -> Result<Manifest, LearnError> {
+/// Refuses a request that cannot be collected: settings out of range, a driver without
+/// a teacher or not trained on the teacher's labels, maps beyond the training seeds.
+fn check_request(request: &CollectRequest) -> Result<(), LearnError> {
     request.settings.validate()?;
     if request.driver.is_some() && request.settings.teacher.is_none() {
         return Err(LearnError::InvalidConfig {
@@ -448,6 +444,50 @@ pub fn collect<E: Env>(
             reason: format!("at most {MAX_TRAINING_MAPS} maps keep the seed ranges disjoint"),
         });
     }
+    Ok(())
+}
+
+/// Writes shard `index` of the maps `seeds` (their examples in `results`, in order) and
+/// records it in the manifest, saved.
+fn save_shard(
+    out: &Path,
+    manifest: &mut Manifest,
+    index: usize,
+    seeds: Vec<u64>,
+    results: &[MapExamples],
+) -> Result<(), LearnError> {
+    let mut shard = Examples::default();
+    let mut teacher: Option<TeacherStats> = None;
+    for map in results {
+        shard.extend(&map.examples);
+        if let Some(stats) = &map.teacher {
+            teacher.get_or_insert_default().add(stats);
+        }
+    }
+    let file = Manifest::shard_file(index);
+    let sha256 = write_shard(&out.join(&file), &shard, &manifest)?;
+    manifest.shards.push(ShardEntry {
+        index,
+        file,
+        map_seeds: seeds,
+        examples: shard.len(),
+        successes: results.iter().filter(|r| r.success).count(),
+        sha256,
+        teacher,
+    });
+    manifest.shards.sort_by_key(|s| s.index);
+    manifest.save(out)?;
+    Ok(())
+}
+
+/// episode of a map. Returns the manifest as it stands when it stops.
+pub fn collect<E: Env>(
+    request: &CollectRequest,
+    out: &Path,
+    make_env: impl Fn(u64) -> Result<E, EnvError> + Sync,
+    progress: &(dyn Fn(CollectProgress) + Sync),
+) -> Result<Manifest, LearnError> {
+    check_request(request)?;
     let requested = requested_manifest(request, &make_env(TRAINING_SEED_BASE)?)?;
     let _claim = claim_folder(out, FolderKind::Dataset)?;
     let mut manifest = if out.join(MANIFEST).exists() {
@@ -524,27 +564,7 @@ pub fn collect<E: Env>(
                 result
             })
             .collect::<Result<_, _>>()?;
-        let mut shard = Examples::default();
-        let mut teacher: Option<TeacherStats> = None;
-        for map in &results {
-            shard.extend(&map.examples);
-            if let Some(stats) = &map.teacher {
-                teacher.get_or_insert_default().add(stats);
-            }
-        }
-        let file = Manifest::shard_file(index);
-        let sha256 = write_shard(&out.join(&file), &shard, &manifest)?;
-        manifest.shards.push(ShardEntry {
-            index,
-            file,
-            map_seeds: seeds,
-            examples: shard.len(),
-            successes: results.iter().filter(|r| r.success).count(),
-            sha256,
-            teacher,
-        });
-        manifest.shards.sort_by_key(|s| s.index);
-        manifest.save(out)?;
+        save_shard(out, &mut manifest, index, seeds, &results)?;
         new_shards += 1;
     }
     Ok(Dataset::finish(out, manifest)?.manifest)

@@ -145,8 +145,8 @@ fn drive<E: TaskEnv>(env: &mut E, policy: &mut BoxedPolicy<E>) -> Result<Driven,
 }
 
 /// An episode of a concrete task type, where it stands, and the task that makes the
-/// next one (so that a reset does not build the task again: a racing track's lane
-/// field takes 0.2 s).
+/// next one (so that a reset does not build the task again, a racing track's lane
+/// field above all).
 struct Live<T: Task> {
     task: T,
     moving_obstacles: usize,

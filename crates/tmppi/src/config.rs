@@ -100,7 +100,7 @@ pub struct MppiConfig {
     /// `Some(t)`: the calling thread and t − 1 helper threads of the planner's own
     /// pool, started once in [`crate::Mppi::new`]; a helper spins about a millisecond
     /// for the next section before it sleeps, so that the steps of a control loop find
-    /// it awake (a sleeping one costs a wake-up, 0.1 ms on some virtual machines), and
+    /// it awake (a sleeping one costs a wake-up), and
     /// on Linux runs off the caller's CPU where it has one to spare
     /// ([`crate::Solution::helped_sections`] says whether they took part); `None` (the default): the rayon pool it is called on (all cores, unless the
     /// caller installs another). The plans do not depend on it.

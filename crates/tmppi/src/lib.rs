@@ -28,8 +28,8 @@
 //! [`LANES`] = 16 samples at once (`R = Lanes`, in structure-of-arrays layout), which the
 //! compiler turns into SIMD instructions for the widest vector unit the CPU has (chosen
 //! at run time, [`VectorUnit`]); the two agree bit for bit by construction, and the
-//! planner adds up the stages. Build with `--release` (a new user measured a debug build
-//! about 126× slower).
+//! planner adds up the stages. Build with `--release`: a debug build keeps the lane
+//! loops scalar and unrolled, and is orders of magnitude slower.
 //!
 //! ```
 //! use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Num, Stage};

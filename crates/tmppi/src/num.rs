@@ -320,7 +320,7 @@ pub struct Lanes(pub [Real; LANES]);
 /// One flag per lane (a [`Lanes`] comparison). Stored as 1.0 (set) or 0.0 in float
 /// lanes, with `|` a maximum and `&` a minimum: integer masks (or `bool`s) tempt the
 /// compiler to vectorise a loop of `hit |= …` across its iterations instead of across
-/// the lanes, which measured 2.6× slower on a loop over 15 discs.
+/// the lanes, which is slower.
 ///
 /// The field is private, so every lane is exactly 0.0 or 1.0 (never −0, NaN or anything
 /// else), which `!`, `&`, `|` and `select` rely on.

@@ -9,9 +9,9 @@
 //! one instruction on AVX2 and AVX-512 and libm's correctly rounded `fmaf` on the SSE2
 //! baseline; the fast-math functions are exact or branch-free), so the plans are bit for
 //! bit the same whichever unit runs them; a test pins it. The price is the baseline's
-//! speed: a libm call per multiply-add, which keeps its lane loops scalar (6–9× slower
-//! than the same loops without fused multiply-adds where the call reaches an FMA
-//! instruction, slower still where it computes in software).
+//! speed: a libm call per multiply-add, which keeps its lane loops scalar (several
+//! times slower than the same loops without fused multiply-adds, slower still where
+//! the call computes in software).
 
 use serde::{Deserialize, Serialize};
 

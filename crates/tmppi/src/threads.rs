@@ -23,9 +23,8 @@
 //! `sched_getcpu` before each section; the caller's CPUs read again and a
 //! `sched_setaffinity` per helper only when it changed). Without it a helper woken from
 //! its sleep could be put on the caller's own CPU, where it ran only when the caller
-//! was preempted: on the 2-vCPU development VM (whose kernel packs lightly loaded
-//! threads onto busy vCPUs) runs of hundreds of sections at K = 200 went by without the
-//! helper, and whole benchmark runs gave two threads 0.97×. Where the other CPUs are
+//! was preempted (a kernel may pack lightly loaded threads onto busy CPUs), and two
+//! threads gave no speed-up. Where the other CPUs are
 //! fewer than the helpers, the helpers may run on all of the caller's CPUs (crowded
 //! onto fewer, they would wait on each other in every section); a refused call leaves
 //! them where they were, until the caller next moves (the plans do not depend on it). A
@@ -54,14 +53,14 @@ thread_local! {
 }
 
 /// How long a helper of the planner's own pool spins for more work before it sleeps.
-/// Waking a sleeping helper takes 0.05–0.25 ms on a virtual machine, longer than a small
-/// section, and a helper that wakes to find its work done by the caller sleeps again
+/// Waking a sleeping helper can take longer than a small section (on a virtual machine
+/// above all), and a helper that wakes to find its work done by the caller sleeps again
 /// at once (the pool spins only after it found work), so it would miss every section
 /// until one outlasts its wake-up.
 const IDLE_SPIN: Duration = Duration::from_millis(1);
 
 /// [`IDLE_SPIN`] in pause instructions (the pool counts its spin in them), timed once
-/// per process: a pause takes 7 ns on one Xeon and 70 ns on another.
+/// per process: a pause's length differs tenfold between CPUs.
 fn idle_spin_pauses() -> usize {
     static PAUSES: OnceLock<usize> = OnceLock::new();
     *PAUSES.get_or_init(|| {

@@ -1,9 +1,100 @@
-//! The MPPI controller: [`Mppi`] and its planning step.
+//! The MPPI controller: `Mppi` and its planning step.
 //!
-//! The step's parts live in child modules, one concept each: [`solution`] what a step
+//! The step's parts live in child modules, one concept each: `solution` what a step
 //! returns, `memory` what its buffers take, `rollout` the lane kernels that draw, roll
 //! out and score the samples, `reduce` the weighing and the plan's sum, and `batched`
-//! the path where a [`BatchProblem`] evaluates the samples instead.
+//! the path where a `BatchProblem` evaluates the samples instead.
+//!
+//! # The planning step
+//!
+//! `Mppi::command(state)`:
+//!
+//! 1. checks the state (length, finiteness) — the only way `command` fails;
+//! 2. asks the `WarmStart` for the mean U (a non-finite proposal is replaced by the
+//!    previous plan, status `WarmStartRejected`); if the warm start offers candidates
+//!    (`WarmStart::candidates`, at most `MAX_CANDIDATES` = 7), `choose_candidate` scores
+//!    the mean and each candidate without noise in one lane block (`Candidates`, which
+//!    writes the `pinned` plans into the block and calls `Rollout::roll`) and makes the cheapest the mean (`Solution::chosen_candidate`); the
+//!    first iteration's first samples are then those plans, exactly;
+//! 3. per iteration, in parallel over chunks of `chunk_size` samples (rounded up to
+//!    blocks of `LANES` = 16): the samples of a block live in structure-of-arrays
+//!    layout (one `Lanes` = `[Real; 16]` per control entry and per state entry), so
+//!    every loop over the lanes compiles to SIMD. Lane l of block b is sample k = 16b + l;
+//!    it draws its noise from its own stream, seeded by `stream_key(seed, step,
+//!    iteration, k)` (`noise::fill_normal_lanes`: xoshiro128+ on 32-bit lanes, seeded
+//!    with two SplitMix64 words, Box–Muller with branch-free polynomials, the same bits
+//!    as the scalar `NormalStream::fill`), is
+//!    centred on U (or on zero for the last ρK samples) and clamped, and the block is
+//!    rolled out and scored in one pass, step by step: `Dynamics::step_lanes` then
+//!    `Cost::stage_lanes` (by default the model's generic `step::<Lanes>` and
+//!    `stage::<Lanes>`; the engine adds each `Stage`'s cost and ors its collision
+//!    flags), then `Cost::terminal_lanes` and the optional control-cost term. A work
+//!    item is a `Blocks` kernel run by `simd::Dispatch` (below);
+//! 4. weighs each block in the same section, after the thread's run of blocks is scored,
+//!    on the same thread and vector unit (`Weigh` kernel, `weights::weigh_block`): e_k = exp(−(S_k − m_b)/λ)
+//!    against the block's own minimum m_b (non-finite costs and padding → 0; a
+//!    branch-free polynomial exp), the block's Z_b = Σ e_k and its weighted sum
+//!    Σ e_k V_k per entry, folded to 8 lanes (`FOLDED`);
+//! 5. combines the blocks in order (`weights::combine`): with m = min m_b, the block
+//!    factor c_b = exp(−(m_b − m)/λ) / Σ_b exp(−(m_b − m)/λ) Z_b turns e_k into the
+//!    weights w_k = exp(−(S_k − m)/λ)/Z (none finite → previous plan kept, status
+//!    `NoFiniteCost`), and U* = Σ_b c_b Σ e_k V_k (`PlanSum`, per folded lane, then the
+//!    lanes pairwise) — every sum in a fixed order, so neither thread count, chunk size
+//!    nor the vector unit changes a bit, and the section's serial tail is a sum over
+//!    blocks, not samples;
+//! 6. optionally Savitzky–Golay smooths [last applied controls ‖ plan], clamps the plan.
+//!
+//! - `MppiConfig::threads` picks `threads::Threads`: `Some(1)` the calling thread alone;
+//!   `Some(n)` the planner's own `micropool` pool of n − 1 helpers, started in
+//!   `Mppi::new`, with the calling thread working too (helpers spin a while before they
+//!   sleep; a panic in a section is caught and handed on, since that pool would abort);
+//!   `None` `rayon::join` on the pool it is called on. A parallel section is a `Parts`
+//!   (the rollouts' `Chunks` of at most `chunk_size` samples, weighed as they go: one
+//!   section per iteration) split in equal halves and joined: on rayon down to single
+//!   parts, on the own pool into one run of consecutive parts per thread; the rollouts
+//!   run on the calling thread when they are a single work item.
+//!   `MppiConfig::record_rollouts` keeps each
+//!   block's H reached states next to its ping-pong scratch (`scratch_per_block`), read by
+//!   `Mppi::sampled_states`.
+//! - All buffers live in `Mppi` and are sized in `Mppi::new` (which refuses dimensions 0
+//!   and buffers beyond `available_memory()`);
+//!   `crates/tmppi/tests/allocation.rs` checks that 100 steps allocate nothing
+//!   (`crates/tmppi-envs/tests/allocation.rs` the same for the tasks).
+//! - Time-varying costs (moving obstacles, a racing reference) are updated between steps
+//!   through `Mppi::cost_mut()`; the cost sees the horizon index `t` of each stage.
+//! - `Mppi<D, C, W>` is generic over its warm start (`W = Box<dyn WarmStart>` by default,
+//!   built from `MppiConfig::warm_start`); `Mppi::with_warm_start` swaps in another one,
+//!   so the learned warm start needs no downcasting.
+//!
+//! # Speed without unsafe code in the project or nightly SIMD
+//!
+//! - `num`: the number type `Num` a model is written against, implemented by `Real` and
+//!   by `Lanes` (16 values; every operation a loop over the lanes of the scalar one, so
+//!   the two agree bit for bit), with masks (`Mask`: 0.0 / 1.0 in float lanes, `|` a
+//!   max and `&` a min — integer masks make the compiler vectorise a `hit |= …` loop
+//!   across its iterations instead of across the lanes), `select`, and the
+//!   fast-math functions. `problem::check_lanes` compares a model's lane path with its
+//!   scalar one.
+//! - `fastmath` (`sin_cos`, `wrap_angle`) and the noise's logarithm (`ln_unit`) are
+//!   straight-line arithmetic with selects instead of branches; field lookups compute the
+//!   cell index in SIMD (an f32 → integer conversion through the mantissa bits, since `as`
+//!   casts do not vectorise) and load one 32-bit cell per lane.
+//! - `simd`: the vector unit, chosen at run time. `Dispatch::new(config.vector_unit)`
+//!   checks the CPU once (pulp's `V4`/`V3`: AVX-512, AVX2; else the SSE2 baseline), and
+//!   `Dispatch::run(kernel)` runs a `Kernel` (`Blocks`, `Weigh`, `PlanSum`) inside a function
+//!   compiled with those features (pulp's `vectorize`, which holds the `unsafe` call).
+//!   Only code inlined into it gets the features, so the kernels, `Num`'s operations and
+//!   the models' `step`/`stage` are `#[inline(always)]` (a closure would not do: its
+//!   body is a function of its own). `Dispatch` and `Kernel` are public: tmppi-learn's
+//!   `infer` runs its two matrix products through them. There is no `target-cpu` flag
+//!   anywhere; the plans
+//!   are the same bits on every unit (Rust never contracts a·b + c into an FMA; `floor`
+//!   and `sqrt` are exact; `min`/`max` are compare-and-select, since `f32::min`'s choice
+//!   between −0 and +0 differs between scalar and vector code), which
+//!   `crates/tmppi-envs/tests/determinism.rs` and `crates/tmppi/tests/mppi.rs` pin.
+//! - The project's crates use one codegen unit (root `Cargo.toml`), so the generic
+//!   kernels, instantiated where they are used, are inlined the same way whatever else
+//!   the crate contains.
 
 mod batched;
 mod memory;

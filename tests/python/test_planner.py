@@ -148,3 +148,17 @@ def test_ctrl_c_stops_an_episode_and_leaves_env_and_planner_usable(ctrl_c):
     other = tmppi.make("racing")
     fresh = tmppi.run_episode(other, tmppi.Planner(other, samples=5000), seed=2)
     assert again.states.tobytes() == fresh.states.tobytes()
+
+
+def test_the_learned_methods_come_from_the_one_method_table():
+    from tmppi.planner import _LEARNED
+
+    assert _LEARNED == {
+        ("study", "replace"): "TransformerMPPI",
+        ("study", "candidate"): "TransformerMPPI+candidate",
+        ("teacher", "replace"): "Teacher-TMPPI",
+        ("teacher", "candidate"): "Teacher-TMPPI+candidate",
+    }
+    table = tmppi._tmppi.method_table()
+    assert [name for name, _, _ in table] == tmppi.methods()
+    assert len({tuple(colour) for _, _, colour in table}) == len(table), "a colour each"

@@ -615,3 +615,27 @@ pub fn tasks() -> Vec<&'static str> {
 pub fn methods() -> Vec<&'static str> {
     Method::ALL.iter().map(|m| m.name()).collect()
 }
+
+/// A learned method's model labels and proposal, or a baseline's nothing.
+type Learned = Option<(String, String)>;
+
+/// The method table ([`Method`]): each method's name, the labels of the model it needs
+/// and how its plan enters MPPI, as a model's card and `Planner(proposal=…)` spell them
+/// (none for the baselines), and its colour in the figures (RGB).
+#[pyfunction]
+pub fn method_table() -> PyResult<Vec<(&'static str, Learned, [u8; 3])>> {
+    let spelled = |value: serde_json::Value| value.as_str().map_or_else(String::new, String::from);
+    Method::ALL
+        .iter()
+        .map(|&m| {
+            let learned = match m.learned() {
+                Some((labels, proposal)) => Some((
+                    spelled(serde_json::to_value(labels).map_err(error)?),
+                    spelled(serde_json::to_value(proposal).map_err(error)?),
+                )),
+                None => None,
+            };
+            Ok((m.name(), learned, m.colour()))
+        })
+        .collect()
+}

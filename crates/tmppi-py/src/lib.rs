@@ -96,5 +96,6 @@ fn _tmppi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(vector_unit, m)?)?;
     m.add_function(wrap_pyfunction!(slow_baseline_warning, m)?)?;
     m.add_function(wrap_pyfunction!(env::methods, m)?)?;
+    m.add_function(wrap_pyfunction!(env::method_table, m)?)?;
     Ok(())
 }

@@ -1,0 +1,167 @@
+"""`MPPI`, the planner over your own model: pytorch_mppi's signature, numpy callbacks."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+
+from . import _tmppi
+from ._arrays import _floats, _vector
+
+__all__ = ["MPPI"]
+
+
+class _Callbacks:
+    """What the Rust planner calls to roll out all K samples one horizon step at a time:
+    the user's functions, with their results checked and named."""
+
+    def __init__(self, dynamics, running_cost, terminal_state_cost, step_dependent, k, n, m):
+        self.dynamics, self.running_cost = dynamics, running_cost
+        self.terminal_state_cost = terminal_state_cost
+        self.step_dependent = step_dependent
+        self.k, self.n, self.m = k, n, m
+
+    def _result(self, value, shape, name):
+        a = np.asarray(value)
+        if a.dtype.kind not in "fiub":
+            raise TypeError(f"{name} returned {a.dtype} values; it must return numbers")
+        if a.shape != shape:
+            raise ValueError(f"{name} returned shape {a.shape}; it must return {shape}")
+        return np.ascontiguousarray(a, dtype=np.float32).tobytes()
+
+    def _inputs(self, x, u):
+        x = np.frombuffer(x, dtype=np.float32).reshape(self.k, self.n)
+        return x, np.frombuffer(u, dtype=np.float32).reshape(self.k, self.m)
+
+    def step(self, t, x, u):
+        x, u = self._inputs(x, u)
+        nxt = self.dynamics(x, u, t) if self.step_dependent else self.dynamics(x, u)
+        return self._result(nxt, (self.k, self.n), "dynamics")
+
+    def stage_costs(self, t, x, u):
+        x, u = self._inputs(x, u)
+        c = self.running_cost(x, u, t) if self.step_dependent else self.running_cost(x, u)
+        return self._result(c, (self.k,), "running_cost")
+
+    def terminal_costs(self, x):
+        if self.terminal_state_cost is None:
+            return None
+        x = np.frombuffer(x, dtype=np.float32).reshape(self.k, self.n)
+        return self._result(self.terminal_state_cost(x), (self.k,), "terminal_state_cost")
+
+
+class MPPI:
+    """MPPI over your own model, with pytorch_mppi's signature and numpy instead of torch.
+
+    `dynamics(x, u) -> next` and `running_cost(x, u) -> cost` are batched: x is (K, nx),
+    u is (K, m), float32 (read-only); next is (K, nx), cost (K,) of the state reached.
+    With `step_dependent_dynamics=True` both also receive the horizon step t.
+    `terminal_state_cost(x) -> (K,)` sees the last states. `noise_sigma` is the noise
+    **covariance** (m, m), as in pytorch_mppi; it must be diagonal (tmppi draws
+    independent noise per control). `lambda_` is the temperature. As pytorch_mppi does,
+    `command` shifts the plan by one step first (appending `u_init`, zeros by default)
+    and adds the control cost lambda * U^T Sigma^-1 eps to every sample.
+
+    The sampling, weights and mean run in Rust (the same noise streams as the built-in
+    planner: a model equal to a built-in one gives its plan); the callbacks run on the
+    calling thread, two calls per horizon step. An exception in a callback propagates;
+    the plan stays as it was, and the next command plans that step again.
+    """
+
+    def __init__(
+        self,
+        dynamics,
+        running_cost,
+        nx: int,
+        noise_sigma,
+        num_samples: int = 100,
+        horizon: int = 15,
+        lambda_: float = 1.0,
+        u_min=None,
+        u_max=None,
+        u_init=None,
+        terminal_state_cost=None,
+        step_dependent_dynamics: bool = False,
+        seed: int = 0,
+        **config: Any,
+    ) -> None:
+        cov = np.atleast_2d(np.asarray(noise_sigma, dtype=np.float64))
+        m = cov.shape[0]
+        if cov.shape != (m, m):
+            raise ValueError(f"noise_sigma must be a square covariance, not shape {cov.shape}")
+        if np.any(cov != np.diag(np.diag(cov))):
+            raise ValueError("noise_sigma must be diagonal: tmppi draws independent noise per control")
+        if np.any(~np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
+            raise ValueError(f"noise_sigma's diagonal must be positive and finite, not {np.diag(cov)}")
+
+        def bound(b, fill, name):
+            if b is None:
+                return [fill] * m
+            b = np.broadcast_to(np.asarray(b, dtype=np.float64), (m,))
+            if np.any(np.isnan(b)):
+                raise ValueError(f"{name} has NaN: {b}")
+            return [float(v) for v in b]
+
+        lower, upper = bound(u_min, -np.inf, "u_min"), bound(u_max, np.inf, "u_max")
+        settings = {
+            "samples": int(num_samples),
+            "horizon": int(horizon),
+            "temperature": float(lambda_),
+            "noise_sigma": [float(s) for s in np.sqrt(np.diag(cov))],
+            "exploration": 0.0,
+            "warm_start": "shift",
+            "control_cost": True,
+            "threads": 1,
+        }
+        if u_init is not None:
+            settings["u_init"] = [float(v) for v in np.broadcast_to(np.asarray(u_init, np.float64), (m,))]
+        settings.update(config)
+        self.core = _tmppi.CallbackPlanner(json.dumps(settings), int(nx), lower, upper)
+        self.config = json.loads(self.core.config)
+        self.nx, self.nu = int(nx), m
+        self.K, self.T = self.config["samples"], self.config["horizon"]
+        self._callbacks = _Callbacks(
+            dynamics, running_cost, terminal_state_cost, step_dependent_dynamics, self.K, self.nx, m
+        )
+        self.seed = seed
+        self.core.reset(seed)
+
+    def command(self, state) -> np.ndarray:
+        """Shifts the plan, plans from `state` (nx,) and returns the first control (m,)."""
+        u = self.core.command(_vector(state, self.nx, "state"), self._callbacks)
+        return np.frombuffer(bytearray(u), dtype=np.float32)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forgets the plan (zeros) and reseeds the noise (the same seed without one)."""
+        self.seed = self.seed if seed is None else seed
+        self.core.reset(self.seed)
+
+    @property
+    def U(self) -> np.ndarray:
+        """The current plan, (T, m)."""
+        return _floats(self.core.plan(), (self.T, self.nu))
+
+    @property
+    def cost_total(self) -> np.ndarray:
+        """The last step's sample costs, (K,)."""
+        return _floats(self.core.costs(), (self.K,))
+
+    @property
+    def omega(self) -> np.ndarray:
+        """The last step's sample weights, (K,)."""
+        return _floats(self.core.weights(), (self.K,))
+
+    @property
+    def perturbed_action(self) -> np.ndarray:
+        """The last step's clamped samples, (K, T, m)."""
+        return _floats(self.core.samples(), (self.K, self.T, self.nu))
+
+    @property
+    def solution(self) -> dict[str, Any]:
+        """The last step: plan (T, m), status, min and mean cost, ESS, finite samples and
+        the planning time (ms, the callbacks' included)."""
+        s = self.core.solution()
+        s["plan"] = _floats(s["plan"], (-1, s["control_dim"]))
+        return s

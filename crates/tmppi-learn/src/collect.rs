@@ -465,7 +465,7 @@ fn save_shard(
         }
     }
     let file = Manifest::shard_file(index);
-    let sha256 = write_shard(&out.join(&file), &shard, &manifest)?;
+    let sha256 = write_shard(&out.join(&file), &shard, manifest)?;
     manifest.shards.push(ShardEntry {
         index,
         file,

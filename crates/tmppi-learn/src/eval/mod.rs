@@ -18,9 +18,12 @@ use crate::LearnError;
 use crate::collect::collect_map;
 use crate::dataset::EVALUATION_SEED_BASE;
 use crate::method::{BoxedPolicy, Method};
-use crate::stats::{MeanCi, Paired, Rate};
 use crate::train::{Labels, TrainedModel};
 use crate::warm_start::{LearnedWarmStart, Proposal};
+
+mod summary;
+
+pub use summary::{FrontPoint, GapClosed, SettingSummary};
 
 /// The models an evaluation compares: the study's, and optionally the teacher's.
 pub struct Models<'a> {
@@ -451,245 +454,6 @@ pub struct StepTime {
     pub ms: f64,
 }
 
-/// One method in one setting (K, moving obstacles), in numbers: computed here, once,
-/// and only rendered by the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct SettingSummary {
-    /// Successes, with the Wilson interval.
-    pub rate: Rate,
-    /// Episodes that ended in a collision.
-    pub collisions: usize,
-    /// Cost of the successful episodes, with the t interval.
-    pub cost: MeanCi,
-    /// Steps of the successful episodes, with the t interval.
-    pub steps: MeanCi,
-    /// Mean inference time per step (ms).
-    pub inference_ms: f64,
-    /// Mean MPPI time per step, inference excluded (ms).
-    pub mppi_ms: f64,
-    /// Rejected learned proposals, summed over the episodes.
-    pub rejected: usize,
-    /// Share of the steps whose sampling was centred on the learned plan.
-    pub learned_share: f64,
-}
-
-impl Evaluation {
-    /// The episodes of `method` at K = `samples` with `moving` obstacles, by episode.
-    pub fn select(&self, method: Method, samples: usize, moving: usize) -> Vec<&EpisodeResult> {
-        let mut v: Vec<&EpisodeResult> = self
-            .episodes
-            .iter()
-            .filter(|r| r.method == method && r.samples == samples && r.moving_obstacles == moving)
-            .collect();
-        v.sort_by_key(|r| r.episode);
-        v
-    }
-
-    /// The methods of the sweeps: all but the compute-matched baselines, which run at
-    /// the smallest K only.
-    pub fn swept_methods(&self) -> Vec<Method> {
-        self.methods
-            .iter()
-            .copied()
-            .filter(|m| !m.is_matched())
-            .collect()
-    }
-
-    /// The better of the two compute-matched baselines: more successes, then the lower
-    /// mean cost over the maps both solve.
-    pub fn better_matched(&self) -> Method {
-        let k = self.settings.smallest_samples();
-        let (a, b) = (Method::MppiMatched, Method::MppiShiftMatched);
-        let (ra, rb) = (self.summary(a, k, 0).rate, self.summary(b, k, 0).rate);
-        match ra.successes.cmp(&rb.successes) {
-            std::cmp::Ordering::Greater => a,
-            std::cmp::Ordering::Less => b,
-            std::cmp::Ordering::Equal => {
-                let p = self.paired(b, a, k, 0, |r| r.cost);
-                if p.difference.n > 0 && p.difference.mean < 0.0 {
-                    b
-                } else {
-                    a
-                }
-            }
-        }
-    }
-
-    /// The time per step of `method` at K = `samples`, if it was timed (a matched
-    /// baseline's is its matched K's).
-    pub fn step_ms(&self, method: Method, samples: usize) -> Option<f64> {
-        match method {
-            Method::MppiMatched => Some(self.compute_match.mppi.ms),
-            Method::MppiShiftMatched => Some(self.compute_match.shift.ms),
-            _ => self
-                .step_times
-                .iter()
-                .find(|t| t.method == method && t.samples == samples)
-                .map(|t| t.ms),
-        }
-    }
-
-    /// The methods with episodes in a setting, in table order.
-    pub fn methods_in(&self, samples: usize, moving: usize) -> Vec<Method> {
-        self.methods
-            .iter()
-            .copied()
-            .filter(|&m| !self.select(m, samples, moving).is_empty())
-            .collect()
-    }
-
-    /// The summary of `method` in one setting.
-    pub fn summary(&self, method: Method, samples: usize, moving: usize) -> SettingSummary {
-        let runs = self.select(method, samples, moving);
-        let ok: Vec<&&EpisodeResult> = runs.iter().filter(|r| r.success).collect();
-        let n = runs.len().max(1) as f64;
-        let steps: usize = runs.iter().map(|r| r.steps).sum();
-        SettingSummary {
-            rate: Rate::of(ok.len(), runs.len()),
-            collisions: runs.iter().filter(|r| r.collision).count(),
-            cost: MeanCi::of(&ok.iter().map(|r| r.cost).collect::<Vec<_>>()),
-            steps: MeanCi::of(&ok.iter().map(|r| r.steps as f64).collect::<Vec<_>>()),
-            inference_ms: runs.iter().map(|r| r.inference_ms).sum::<f64>() / n,
-            mppi_ms: runs.iter().map(|r| r.mppi_ms).sum::<f64>() / n,
-            rejected: runs.iter().map(|r| r.rejected_proposals).sum(),
-            learned_share: runs.iter().map(|r| r.seeded_learned).sum::<usize>() as f64
-                / steps.max(1) as f64,
-        }
-    }
-
-    /// The paired comparison `method` − `baseline` of `value` in one setting, over the
-    /// episodes where both succeeded.
-    pub fn paired(
-        &self,
-        method: Method,
-        baseline: Method,
-        samples: usize,
-        moving: usize,
-        value: fn(&EpisodeResult) -> f64,
-    ) -> Paired {
-        let side = |m| -> Vec<Option<f64>> {
-            self.select(m, samples, moving)
-                .iter()
-                .map(|r| r.success.then(|| value(r)))
-                .collect()
-        };
-        Paired::of(&side(method), &side(baseline))
-    }
-}
-
-/// A point of the cost–time front: a method at one K without moving obstacles, its
-/// time per step and its results.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct FrontPoint {
-    /// The method.
-    pub method: Method,
-    /// K (a matched baseline's own K).
-    pub samples: usize,
-    /// Its time per step (ms; one thread, undisturbed, the whole decision).
-    pub ms: f64,
-    /// Its results over the held-out maps.
-    pub summary: SettingSummary,
-}
-
-impl Evaluation {
-    /// Every method at every K it ran without moving obstacles, with its time per
-    /// step, by method then K; the compute-matched baselines at their own K.
-    pub fn front(&self) -> Vec<FrontPoint> {
-        let smallest = self.settings.smallest_samples();
-        let mut points: Vec<FrontPoint> = self
-            .step_times
-            .iter()
-            .map(|t| FrontPoint {
-                method: t.method,
-                samples: t.samples,
-                ms: t.ms,
-                summary: self.summary(t.method, t.samples, 0),
-            })
-            .collect();
-        for (method, m) in [
-            (Method::MppiMatched, self.compute_match.mppi),
-            (Method::MppiShiftMatched, self.compute_match.shift),
-        ] {
-            if !self.select(method, smallest, 0).is_empty() {
-                points.push(FrontPoint {
-                    method,
-                    samples: m.samples,
-                    ms: m.ms,
-                    summary: self.summary(method, smallest, 0),
-                });
-            }
-        }
-        points.sort_by_key(|p| (p.method, p.samples));
-        points
-    }
-
-    /// The best point of the front within `budget_ms` per step: the most successes,
-    /// then the lowest mean cost over the successful episodes (None if nothing fits).
-    pub fn best_within(&self, budget_ms: f64) -> Option<FrontPoint> {
-        self.front()
-            .into_iter()
-            .filter(|p| p.ms <= budget_ms && !p.method.is_matched())
-            .min_by(|a, b| {
-                b.summary
-                    .rate
-                    .successes
-                    .cmp(&a.summary.rate.successes)
-                    .then(a.summary.cost.mean.total_cmp(&b.summary.cost.mean))
-            })
-    }
-}
-
-/// How much of MPPI's own cost gap between two sample counts a method closes.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct GapClosed {
-    /// Maps where the method at the small K and MPPI at both K succeeded.
-    pub maps: usize,
-    /// MPPI's mean cost on them at the small K.
-    pub mppi_small: f64,
-    /// MPPI's mean cost on them at the large K.
-    pub mppi_large: f64,
-    /// The method's mean cost on them at the small K.
-    pub method: f64,
-    /// (mppi_small − method) / (mppi_small − mppi_large): 1 is as good as MPPI at the
-    /// large K.
-    pub share: f64,
-}
-
-impl Evaluation {
-    /// The share of MPPI's cost gap between K = `small` and K = `large` (no moving
-    /// obstacles) that `method` at K = `small` closes, over the maps all three solve
-    /// (None without such maps or without a gap).
-    pub fn gap_closed(&self, method: Method, small: usize, large: usize) -> Option<GapClosed> {
-        let cost = |m, k| -> Vec<Option<f64>> {
-            let mut by_map = vec![None; self.settings.episodes];
-            for r in self.select(m, k, 0) {
-                if r.success && r.episode < by_map.len() {
-                    by_map[r.episode] = Some(r.cost);
-                }
-            }
-            by_map
-        };
-        let (a, b, c) = (
-            cost(Method::Mppi, small),
-            cost(Method::Mppi, large),
-            cost(method, small),
-        );
-        let both: Vec<(f64, f64, f64)> = (0..a.len())
-            .filter_map(|i| Some((a[i]?, b[i]?, c[i]?)))
-            .collect();
-        let n = both.len() as f64;
-        let mean = |f: fn(&(f64, f64, f64)) -> f64| both.iter().map(f).sum::<f64>() / n;
-        let (small_cost, large_cost, method_cost) = (mean(|x| x.0), mean(|x| x.1), mean(|x| x.2));
-        (!both.is_empty() && small_cost > large_cost).then(|| GapClosed {
-            maps: both.len(),
-            mppi_small: small_cost,
-            mppi_large: large_cost,
-            method: method_cost,
-            share: (small_cost - method_cost) / (small_cost - large_cost),
-        })
-    }
-}
-
 /// The jobs of `methods` in every setting of the sweeps, at the front's further K, and
 /// of MPPI and MPPI+shift on the baseline ladder.
 fn jobs_of(settings: &EvalSettings, methods: &[Method]) -> Vec<Job> {
@@ -863,9 +627,59 @@ pub fn evaluate<E: Env>(
     let done = AtomicUsize::new(0);
     progress(0, total);
     let mut results = run_jobs(&jobs, &make_env, mppi, models, (&done, total), progress)?;
-    // Timed on one thread, as the evaluation's episodes run (each on one worker), one
-    // timing at a time: on a pool of several, a small K's step would mostly time the
-    // workers' wake-ups, and beside the episodes it would time their contention.
+    let (step_times, compute_match) = time_steps(settings, &jobs, &make_env, mppi, models)?;
+    let matched = matched_jobs(settings, &compute_match);
+    results.extend(run_jobs(
+        &matched,
+        &make_env,
+        mppi,
+        models,
+        (&done, total),
+        progress,
+    )?);
+
+    let trajectories = trajectories_of(&swept, &results, smallest);
+
+    let model = models.teacher.unwrap_or(models.study);
+    let example = held_out_example(settings, mppi, model, &make_env)?;
+    let c = &model.card.model;
+    let mut episodes: Vec<EpisodeResult> = results.into_iter().map(|(r, _)| r).collect();
+    episodes.sort_by_key(|r| (r.samples, r.moving_obstacles, r.episode, r.method));
+    Ok(Evaluation {
+        settings: settings.clone(),
+        methods,
+        episodes,
+        trajectories,
+        predicted: example.predicted,
+        mppi_plan: example.mppi_plan,
+        predicted_input: example.input,
+        predicted_step: example.step,
+        predicted_by: if models.teacher.is_some() {
+            "teacher"
+        } else {
+            "study"
+        }
+        .into(),
+        control_dim: c.control_dim,
+        feature_dim: c.feature_dim,
+        compute_match,
+        step_times,
+    })
+}
+
+/// The time per step of every (method, K) of `jobs` without moving obstacles
+/// ([`time_per_step`]), and the compute-matched K ([`compute_match`]).
+///
+/// Timed on one thread, as the evaluation's episodes run (each on one worker), one
+/// timing at a time: on a pool of several, a small K's step would mostly time the
+/// workers' wake-ups, and beside the episodes it would time their contention.
+fn time_steps<E: Env>(
+    settings: &EvalSettings,
+    jobs: &[Job],
+    make_env: &impl EnvFactory<E>,
+    mppi: &MppiConfig,
+    models: &Models<'_>,
+) -> Result<(Vec<StepTime>, ComputeMatch), LearnError> {
     let one_thread = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
@@ -880,11 +694,11 @@ pub fn evaluate<E: Env>(
         .collect();
     timed.sort();
     timed.dedup();
-    let (step_times, compute_match) = one_thread.install(|| -> Result<_, LearnError> {
+    one_thread.install(|| -> Result<_, LearnError> {
         let times = timed
             .iter()
             .map(|&(method, samples)| {
-                let ms = time_per_step(settings, method, samples, &make_env, mppi, models)?;
+                let ms = time_per_step(settings, method, samples, make_env, mppi, models)?;
                 Ok(StepTime {
                     method,
                     samples,
@@ -892,10 +706,16 @@ pub fn evaluate<E: Env>(
                 })
             })
             .collect::<Result<Vec<_>, LearnError>>()?;
-        let matched = compute_match(settings, &make_env, mppi, models, &times)?;
+        let matched = compute_match(settings, make_env, mppi, models, &times)?;
         Ok((times, matched))
-    })?;
-    let matched: Vec<Job> = (0..settings.episodes)
+    })
+}
+
+/// The jobs of the compute-matched baselines: on every map at the smallest K without
+/// moving obstacles, each planner with its matched K.
+fn matched_jobs(settings: &EvalSettings, compute_match: &ComputeMatch) -> Vec<Job> {
+    let smallest = settings.smallest_samples();
+    (0..settings.episodes)
         .flat_map(|episode| {
             [
                 (Method::MppiMatched, compute_match.mppi.samples),
@@ -910,17 +730,17 @@ pub fn evaluate<E: Env>(
                 seed: settings.first_seed + episode as u64,
             })
         })
-        .collect();
-    results.extend(run_jobs(
-        &matched,
-        &make_env,
-        mppi,
-        models,
-        (&done, total),
-        progress,
-    )?);
+        .collect()
+}
 
-    let trajectories = swept
+/// The path of each method of `swept` on the first map at the `smallest` K, no moving
+/// obstacles.
+fn trajectories_of(
+    swept: &[Method],
+    results: &[Driven],
+    smallest: usize,
+) -> Vec<(Method, Vec<[Real; 2]>)> {
+    swept
         .iter()
         .filter_map(|&m| {
             results
@@ -933,15 +753,36 @@ pub fn evaluate<E: Env>(
                 })
                 .map(|(_, path)| (m, path.clone()))
         })
-        .collect();
+        .collect()
+}
 
-    // One held-out example: MPPI (at the largest K) on the first evaluation map.
+/// One held-out example: a history of the first evaluation map, `model`'s prediction
+/// for it, and MPPI's plan for it.
+struct HeldOutExample {
+    /// The model's input window, k × F.
+    input: Vec<Real>,
+    /// The model's prediction, H × m.
+    predicted: Vec<Real>,
+    /// MPPI's plan, H × m.
+    mppi_plan: Vec<Real>,
+    /// The step of the episode.
+    step: usize,
+}
+
+/// MPPI (at the largest K) on the first evaluation map, recording `model`'s features:
+/// the example at step 20 (or the last), and `model`'s prediction for it.
+fn held_out_example<E: Env>(
+    settings: &EvalSettings,
+    mppi: &MppiConfig,
+    model: &TrainedModel,
+    make_env: &impl EnvFactory<E>,
+) -> Result<HeldOutExample, LearnError> {
+    let smallest = settings.smallest_samples();
     let largest = settings.samples.iter().copied().max().unwrap_or(smallest);
     let record_config = MppiConfig {
         samples: largest,
         ..mppi.clone()
     };
-    let model = models.teacher.unwrap_or(models.study);
     let layout = model.card.features;
     let examples = collect_map(
         settings.first_seed,
@@ -958,30 +799,14 @@ pub fn evaluate<E: Env>(
     let bounds = make_env(settings.first_seed, 0)?
         .dynamics()
         .control_bounds();
-    let predicted_input = examples.features[step * kf..(step + 1) * kf].to_vec();
+    let input = examples.features[step * kf..(step + 1) * kf].to_vec();
     let predicted = LearnedWarmStart::new(model, bounds, Proposal::Replace)?
-        .plan_for(&predicted_input)
+        .plan_for(&input)
         .to_vec();
-    let mut episodes: Vec<EpisodeResult> = results.into_iter().map(|(r, _)| r).collect();
-    episodes.sort_by_key(|r| (r.samples, r.moving_obstacles, r.episode, r.method));
-    Ok(Evaluation {
-        settings: settings.clone(),
-        methods,
-        episodes,
-        trajectories,
+    Ok(HeldOutExample {
+        input,
         predicted,
         mppi_plan: examples.plans[step * hm..(step + 1) * hm].to_vec(),
-        predicted_input,
-        predicted_step: step,
-        predicted_by: if models.teacher.is_some() {
-            "teacher"
-        } else {
-            "study"
-        }
-        .into(),
-        control_dim: c.control_dim,
-        feature_dim: c.feature_dim,
-        compute_match,
-        step_times,
+        step,
     })
 }

@@ -1,0 +1,117 @@
+//! Reading a track CSV (the racetrack-database convention): the header and the rows
+//! checked line by line, the points then built as any polyline is.
+
+use std::path::Path;
+
+use super::build::{check_scale, checked};
+use super::{CSV_HEADER, MAX_FILE_BYTES, MAX_INPUT_POINTS, Track, TrackError};
+use crate::Real;
+
+impl Track {
+    /// Loads a track from a CSV file (see [`Track::from_csv_str`] for the format), of
+    /// at most [`MAX_FILE_BYTES`].
+    pub fn from_csv_path(path: &Path, scale: Real) -> Result<Track, TrackError> {
+        use std::io::Read;
+        let io = |error| TrackError::Io {
+            path: path.to_path_buf(),
+            error,
+        };
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_FILE_BYTES + 1).read_to_end(&mut bytes))
+            .map_err(io)?;
+        if bytes.len() as u64 > MAX_FILE_BYTES {
+            return Err(TrackError::FileTooLarge {
+                path: path.to_path_buf(),
+                limit: MAX_FILE_BYTES,
+            });
+        }
+        let text = String::from_utf8(bytes).map_err(|e| {
+            io(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("not UTF-8 text: {e}"),
+            ))
+        })?;
+        Track::from_csv_str(&text, scale, &path.display().to_string())
+    }
+
+    /// Parses a track CSV: a header `x_m,y_m,w_tr_right_m,w_tr_left_m` (an optional
+    /// leading `#` and spaces around the names are allowed), then one row per
+    /// centre-line point with 4 finite numbers; empty lines are skipped and the widths
+    /// are ignored. The points are then processed as by [`Track::from_polyline`].
+    /// `source` names the text in error messages.
+    pub fn from_csv_str(text: &str, scale: Real, source: &str) -> Result<Track, TrackError> {
+        check_scale(scale, source)?;
+        checked(&parse_csv(text, source)?, scale, source)
+    }
+}
+
+/// The centre-line points of a track CSV, checked row by row (see
+/// [`Track::from_csv_str`]).
+pub(super) fn parse_csv(text: &str, source: &str) -> Result<Vec<[f64; 2]>, TrackError> {
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, line)| (i + 1, line))
+        .filter(|(_, line)| !line.trim().is_empty());
+    let expected = CSV_HEADER.join(",");
+    let Some((line, header)) = lines.next() else {
+        return Err(TrackError::BadHeader {
+            file: source.to_owned(),
+            line: 1,
+            found: "(empty file)".to_owned(),
+            expected,
+        });
+    };
+    let header = header.trim_start_matches('\u{feff}').trim();
+    let names = header.strip_prefix('#').unwrap_or(header);
+    if !names.split(',').map(str::trim).eq(CSV_HEADER) {
+        return Err(TrackError::BadHeader {
+            file: source.to_owned(),
+            line,
+            found: header.to_owned(),
+            expected,
+        });
+    }
+    let mut points = Vec::new();
+    for (line, row) in lines {
+        let cells: Vec<&str> = row.split(',').map(str::trim).collect();
+        if cells.len() != CSV_HEADER.len() {
+            return Err(TrackError::WrongCellCount {
+                file: source.to_owned(),
+                line,
+                found: cells.len(),
+                expected: CSV_HEADER.len(),
+            });
+        }
+        let mut values = [0.0_f64; 4];
+        for ((value, cell), column) in values.iter_mut().zip(&cells).zip(CSV_HEADER) {
+            *value = cell
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| TrackError::BadCell {
+                    file: source.to_owned(),
+                    line,
+                    column: column.to_owned(),
+                    text: (*cell).to_owned(),
+                })?;
+        }
+        if let Some(column) = (2..4).find(|&c| values[c] < 0.0) {
+            return Err(TrackError::NegativeWidth {
+                file: source.to_owned(),
+                line,
+                column: CSV_HEADER[column].to_owned(),
+                value: values[column],
+            });
+        }
+        points.push([values[0], values[1]]);
+        if points.len() > MAX_INPUT_POINTS {
+            return Err(TrackError::TooMuch {
+                file: source.to_owned(),
+                what: format!("more than {MAX_INPUT_POINTS} points (line {line})"),
+            });
+        }
+    }
+    Ok(points)
+}

@@ -165,18 +165,7 @@ pub(crate) fn parse_positive(text: &str) -> Result<usize, String> {
     }
 }
 
-/// Runs the command `args` name (the first is the program's name, as in
-/// `std::env::args`) and returns the folder it wrote, for the commands that write one
-/// (`run`, `collect`, `train`, `eval`, `reproduce`); `--help` and a bad argument are
-/// errors with clap's text.
-pub fn run_command<I, T>(args: I) -> Result<Option<PathBuf>>
-where
-    I: IntoIterator<Item = T>,
-    T: Into<std::ffi::OsString> + Clone,
-{
-    dispatch(Cli::try_parse_from(args)?.command)
-}
-
+/// Runs a parsed command; returns the folder it wrote, for the commands that write one.
 fn dispatch(command: Command) -> Result<Option<PathBuf>> {
     Ok(match command {
         Command::Run(job) => Some(job.run()?),

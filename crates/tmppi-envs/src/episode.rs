@@ -24,50 +24,6 @@ pub enum Termination {
     Timeout,
 }
 
-/// Which feature vector the learned warm start sees.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum FeatureLayout {
-    /// The study's: [state ‖ context] in absolute coordinates, obstacles in generation
-    /// order ([`Env::features`]).
-    #[default]
-    Study,
-    /// In the robot's frame: the goal or the lane ahead, and the nearest obstacles
-    /// sorted by distance ([`Env::robot_frame_features`]), which do not depend on where
-    /// on the map the robot is or in which order the obstacles were placed.
-    RobotFrame,
-}
-
-impl FeatureLayout {
-    /// Whether this is the study's layout (for `skip_serializing_if`).
-    pub fn is_study(&self) -> bool {
-        *self == FeatureLayout::Study
-    }
-
-    /// The length of `env`'s feature vector in this layout; an error if the task has
-    /// no such layout.
-    pub fn dim<E: Env>(self, env: &E) -> Result<usize, crate::EnvError> {
-        match self {
-            FeatureLayout::Study => Ok(env.feature_dim()),
-            FeatureLayout::RobotFrame => {
-                env.robot_frame_feature_dim()
-                    .ok_or_else(|| crate::EnvError::InvalidConfig {
-                        field: "features".into(),
-                        reason: format!("the task `{}` has no robot-frame layout", env.name()),
-                    })
-            }
-        }
-    }
-
-    /// Writes `env`'s feature vector in this layout (of length [`FeatureLayout::dim`]).
-    pub fn write<E: Env>(self, env: &E, out: &mut [Real]) {
-        match self {
-            FeatureLayout::Study => env.features(out),
-            FeatureLayout::RobotFrame => env.robot_frame_features(out),
-        }
-    }
-}
-
 /// The point `p` in the frame of a robot at `origin` heading `heading`: (forward, left).
 pub fn in_robot_frame(p: [Real; 2], origin: [Real; 2], heading: Real) -> [Real; 2] {
     let (s, c) = heading.sin_cos();
@@ -166,7 +122,7 @@ pub trait Env: Send + 'static {
     fn feature_dim(&self) -> usize;
     /// Writes the feature vector [state ‖ context] of the current instant.
     fn features(&self, out: &mut [Real]);
-    /// Length of the robot-frame feature vector ([`FeatureLayout::RobotFrame`]), if the
+    /// Length of the robot-frame feature vector (the learned warm start's robot-frame layout), if the
     /// task has one (none by default).
     fn robot_frame_feature_dim(&self) -> Option<usize> {
         None

@@ -540,10 +540,9 @@ mod tests {
 
     #[test]
     fn robot_frame_features_are_the_goal_then_the_nearest_obstacles() {
-        use crate::episode::FeatureLayout;
         let env = NavEnv::new(NavConfig::default(), 1).unwrap();
-        let mut f = vec![0.0; FeatureLayout::RobotFrame.dim(&env).unwrap()];
-        FeatureLayout::RobotFrame.write(&env, &mut f);
+        let mut f = vec![0.0; env.robot_frame_feature_dim().unwrap()];
+        env.robot_frame_features(&mut f);
         assert_eq!(f.len(), 19);
         // At the start, heading π/4 straight at the goal: 18√2 m ahead, bearing 0.
         assert!((f[0] - 18.0 * 2f32.sqrt()).abs() < 1e-3, "{f:?}");

@@ -12,7 +12,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tmppi::{Controller, Dynamics, Mppi, MppiConfig, Real, WarmStartKind};
 use tmppi_envs::EnvError;
-use tmppi_envs::episode::{Env, FeatureLayout, Observer, Policy, run_episode};
+use tmppi_envs::episode::{Env, Observer, Policy, run_episode};
+
+use crate::features::FeatureLayout;
 
 use crate::dataset::{
     Dataset, Examples, FORMAT_VERSION, MANIFEST, MAX_TRAINING_MAPS, Manifest, ShardEntry,
@@ -40,7 +42,7 @@ pub struct CollectSettings {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub teacher: Option<TeacherSettings>,
     /// The feature layout recorded (the study's by default).
-    #[serde(default, skip_serializing_if = "FeatureLayout::is_study")]
+    #[serde(default, skip_serializing_if = "FeatureLayout::is_absolute")]
     pub features: FeatureLayout,
 }
 
@@ -81,7 +83,7 @@ impl Default for CollectSettings {
             samples: 300,
             maps_per_shard: 4,
             teacher: None,
-            features: FeatureLayout::Study,
+            features: FeatureLayout::Absolute,
         }
     }
 }

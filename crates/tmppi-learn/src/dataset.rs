@@ -16,11 +16,11 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+use crate::features::FeatureLayout;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use tmppi::noise::mix64;
 use tmppi::{MppiConfig, Real};
-use tmppi_envs::episode::FeatureLayout;
 
 use crate::LearnError;
 use crate::files::{read_verified, sha256_hex, write_atomic};
@@ -149,7 +149,7 @@ pub struct Manifest {
     /// F: length of one feature vector.
     pub feature_dim: usize,
     /// The feature layout (the study's unless recorded).
-    #[serde(default, skip_serializing_if = "FeatureLayout::is_study")]
+    #[serde(default, skip_serializing_if = "FeatureLayout::is_absolute")]
     pub features: FeatureLayout,
     /// k: feature vectors per example.
     pub history: usize,

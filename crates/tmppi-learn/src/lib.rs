@@ -9,7 +9,8 @@
 //!   in parallel, resumable;
 //! - [`dataset`]: the format on disk (safetensors shards + a JSON manifest with their
 //!   checksums), the reader, and the deterministic split by map;
-//! - [`history`]: the sliding window of feature vectors;
+//! - [`features`]: which feature vector of a task the model sees; [`history`]: the
+//!   sliding window of feature vectors;
 //! - [`normalise`]: the per-feature quantile transform to [0, 1] and its inverse,
 //!   fitted on the training split ([`dataset::Normalisers`]);
 //! - [`model`]: the encoder–decoder transformer (candle), [`train`]: teacher-forced
@@ -38,6 +39,7 @@ use std::path::{Path, PathBuf};
 pub mod collect;
 pub mod dataset;
 pub mod eval;
+pub mod features;
 pub mod files;
 pub mod history;
 pub mod infer;

@@ -304,7 +304,7 @@ impl Profile {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tmppi_envs::episode::FeatureLayout;
+    use crate::features::FeatureLayout;
 
     #[test]
     fn built_in_profiles_have_the_studys_values() {

@@ -16,7 +16,9 @@ use tmppi::{
     ControlBounds, Controller, Dynamics, Mppi, MppiConfig, Real, Shift, Solution, StateError,
     WarmStart,
 };
-use tmppi_envs::episode::{Env, FeatureLayout, Policy};
+use tmppi_envs::episode::{Env, Policy};
+
+use crate::features::FeatureLayout;
 
 use crate::LearnError;
 use crate::dataset::Normalisers;

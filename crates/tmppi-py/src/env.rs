@@ -11,11 +11,10 @@ use std::time::Instant;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use tmppi::{ControlBounds, Controller, Dynamics, MppiConfig, Real, Solution, StateError};
-use tmppi_envs::episode::{
-    Env as TaskEnv, EpisodeOutcome, FeatureLayout, Observer, StepRecord, Termination,
-};
+use tmppi_envs::episode::{Env as TaskEnv, EpisodeOutcome, Observer, StepRecord, Termination};
 use tmppi_envs::registry::TaskKind;
 use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
+use tmppi_learn::features::FeatureLayout;
 use tmppi_learn::method::{BoxedPolicy, Method, MethodPolicy, Sampler};
 use tmppi_learn::train::TrainedModel;
 

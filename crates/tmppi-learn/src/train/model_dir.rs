@@ -5,10 +5,10 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
+use crate::features::FeatureLayout;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
-use tmppi_envs::episode::FeatureLayout;
 
 use super::{EpochReport, TrainOutcome, TrainRun, TrainSettings, TrainState, candle};
 use crate::LearnError;
@@ -102,7 +102,7 @@ pub struct ModelCard {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub more_datasets: Vec<String>,
     /// The feature layout it reads (the dataset's).
-    #[serde(default, skip_serializing_if = "FeatureLayout::is_study")]
+    #[serde(default, skip_serializing_if = "FeatureLayout::is_absolute")]
     pub features: FeatureLayout,
     /// Training and validation examples.
     pub examples: [usize; 2],

@@ -5,13 +5,14 @@ use std::path::Path;
 use crate::scratch;
 
 use tmppi::MppiConfig;
-use tmppi_envs::episode::{Env, FeatureLayout};
+use tmppi_envs::episode::Env;
 use tmppi_envs::nav2d::{NavConfig, NavEnv};
 use tmppi_learn::LearnError;
 use tmppi_learn::collect::{CollectRequest, TeacherSettings, collect, collect_map};
 use tmppi_learn::dataset::{
     Dataset, Manifest, NORMALISERS, Normalisers, VALIDATION_SHARE, validation_maps,
 };
+use tmppi_learn::features::FeatureLayout;
 use tmppi_learn::profile::CollectSettings;
 
 fn request(stop_after_shards: Option<usize>) -> CollectRequest {
@@ -161,7 +162,7 @@ fn a_teacher_labels_the_states_the_collecting_mppi_visits() {
     // the labels are the teacher's, not the driver's plans.
     let make = |seed| NavEnv::new(NavConfig::default(), seed);
     let seed = manifest.map_seeds[0];
-    let study = FeatureLayout::Study;
+    let study = FeatureLayout::Absolute;
     let driver = collect_map(seed, &manifest.mppi, None, study, None, &make).unwrap();
     let teach = Some((&teacher, true));
     let taught = collect_map(seed, &manifest.mppi, teach, study, None, &make).unwrap();

@@ -42,6 +42,7 @@ from .learn import (  # noqa: E402
 )
 from .mppi import MPPI, _Callbacks  # noqa: E402
 from .planner import _LEARNED, Planner, methods, run_episode  # noqa: E402
+from .trace import TraceError  # noqa: E402
 
 __all__ = [
     "make",
@@ -59,4 +60,5 @@ __all__ = [
     "tasks",
     "methods",
     "vector_unit",
+    "TraceError",
 ]

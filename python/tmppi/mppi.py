@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import warnings
 from typing import Any
 
 import numpy as np
 
 from . import _tmppi
 from ._arrays import _floats, _vector
+from .trace import TraceError, trace_model
 
 __all__ = ["MPPI"]
 
@@ -64,6 +66,14 @@ class MPPI:
     `command` shifts the plan by one step first (appending `u_init`, zeros by default)
     and adds the control cost lambda * U^T Sigma^-1 eps to every sample.
 
+    `compile` says how the model runs. With `"auto"` (the default) the functions are
+    traced once, with symbolic arrays in place of x and u, into programs that the
+    planner's lane kernels run in Rust with the GIL released, as fast as a model written
+    in Rust would nearly be; a model the tracer cannot follow (Python branching on a
+    value, a function it does not know) falls back to the callbacks, with one warning
+    saying why. `True` raises `tmppi.TraceError` instead; `False` always calls back.
+    `compiled` says which path runs.
+
     The sampling, weights and mean run in Rust (the same noise streams as the built-in
     planner: a model equal to a built-in one gives its plan); the callbacks run on the
     calling thread, two calls per horizon step. An exception in a callback propagates;
@@ -85,8 +95,11 @@ class MPPI:
         terminal_state_cost=None,
         step_dependent_dynamics: bool = False,
         seed: int = 0,
+        compile: bool | str = "auto",
         **config: Any,
     ) -> None:
+        if compile not in ("auto", True, False):
+            raise ValueError(f"compile must be 'auto', True or False, not {compile!r}")
         cov = np.atleast_2d(np.asarray(noise_sigma, dtype=np.float64))
         m = cov.shape[0]
         if cov.shape != (m, m):
@@ -118,7 +131,25 @@ class MPPI:
         if u_init is not None:
             settings["u_init"] = [float(v) for v in np.broadcast_to(np.asarray(u_init, np.float64), (m,))]
         settings.update(config)
-        self.core = _tmppi.CallbackPlanner(json.dumps(settings), int(nx), lower, upper)
+        model = None
+        if compile is not False:
+            try:
+                model = json.dumps(trace_model(dynamics, running_cost, terminal_state_cost,
+                                               int(nx), m, int(settings["samples"]),
+                                               step_dependent_dynamics))
+            except TraceError as e:
+                if compile is True:
+                    raise
+                warnings.warn(f"{e}; tmppi.MPPI calls the model back instead (compile=False "
+                              "says so without this warning)", RuntimeWarning, stacklevel=2)
+        try:
+            self.core = _tmppi.ModelPlanner(json.dumps(settings), int(nx), lower, upper, model)
+        except ValueError as e:
+            if model is None or "the traced" not in str(e) or compile is True:
+                raise
+            warnings.warn(f"{e}; tmppi.MPPI calls the model back instead", RuntimeWarning,
+                          stacklevel=2)
+            self.core = _tmppi.ModelPlanner(json.dumps(settings), int(nx), lower, upper)
         self.config = json.loads(self.core.config)
         self.nx, self.nu = int(nx), m
         self.K, self.T = self.config["samples"], self.config["horizon"]
@@ -128,9 +159,15 @@ class MPPI:
         self.seed = seed
         self.core.reset(seed)
 
+    @property
+    def compiled(self) -> bool:
+        """Whether the traced programs run (else the callbacks)."""
+        return self.core.compiled
+
     def command(self, state) -> np.ndarray:
         """Shifts the plan, plans from `state` (nx,) and returns the first control (m,)."""
-        u = self.core.command(_vector(state, self.nx, "state"), self._callbacks)
+        state = _vector(state, self.nx, "state")
+        u = self.core.command(state) if self.compiled else self.core.command(state, self._callbacks)
         return np.frombuffer(bytearray(u), dtype=np.float32)
 
     def reset(self, seed: int | None = None) -> None:

@@ -28,7 +28,8 @@ def point_cost(x, u):
 
 
 @pytest.mark.parametrize("control_cost", [False, True])
-def test_a_model_equal_to_a_built_in_one_gives_the_planners_plan(control_cost):
+@pytest.mark.parametrize("compile", [True, False])
+def test_a_model_equal_to_a_built_in_one_gives_the_planners_plan(control_cost, compile):
     env = tmppi.make("point")
     env.reset(seed=0)
     native = tmppi.Planner(env, warm_start="shift", control_cost=control_cost)
@@ -37,8 +38,9 @@ def test_a_model_equal_to_a_built_in_one_gives_the_planners_plan(control_cost):
         point_dynamics, point_cost, nx=4, noise_sigma=np.diag(np.square(c["noise_sigma"])),
         num_samples=c["samples"], horizon=c["horizon"], lambda_=c["temperature"],
         u_min=env.control_lower, u_max=env.control_upper, seed=5,
-        exploration=c["exploration"], control_cost=control_cost,
+        exploration=c["exploration"], control_cost=control_cost, compile=compile,
     )
+    assert ours.compiled == compile
     native.reset(5)
     for _ in range(8):
         u_native = native.command(env)
@@ -90,7 +92,8 @@ def test_a_callbacks_error_propagates_and_leaves_the_planner_as_it_was():
             raise RuntimeError("the model broke")
         return x + u
 
-    mppi = tmppi.MPPI(flaky, lambda x, u: x[:, 0] ** 2, nx=1, noise_sigma=[[1.0]], num_samples=16, horizon=4)
+    mppi = tmppi.MPPI(flaky, lambda x, u: x[:, 0] ** 2, nx=1, noise_sigma=[[1.0]], num_samples=16,
+                      horizon=4, compile=False)
     mppi.command([1.0])
     plan = mppi.U.copy()
     with pytest.raises(RuntimeError, match="the model broke"):
@@ -106,7 +109,8 @@ def test_a_callback_that_calls_its_own_planner_is_an_error_not_a_hang():
         holder["mppi"].U  # the plan, read from inside the planner's own step
         return x[:, 0] ** 2
 
-    mppi = tmppi.MPPI(lambda x, u: x + u, cost, nx=1, noise_sigma=[[1.0]], num_samples=8, horizon=3)
+    mppi = tmppi.MPPI(lambda x, u: x + u, cost, nx=1, noise_sigma=[[1.0]], num_samples=8, horizon=3,
+                      compile=False)
     holder["mppi"] = mppi
     with pytest.raises(ValueError, match="in use: it cannot be called from inside its own step"):
         mppi.command([1.0])
@@ -114,7 +118,8 @@ def test_a_callback_that_calls_its_own_planner_is_an_error_not_a_hang():
 
 
 def test_bad_models_and_settings_are_clear_errors():
-    ok = dict(nx=2, noise_sigma=np.eye(2), num_samples=8, horizon=3)
+    # The callbacks' own checks (the tracer's are in test_trace.py).
+    ok = dict(nx=2, noise_sigma=np.eye(2), num_samples=8, horizon=3, compile=False)
     cost = lambda x, u: np.zeros(len(x))  # noqa: E731
     with pytest.raises(ValueError, match=r"dynamics returned shape \(8, 3\)"):
         tmppi.MPPI(lambda x, u: np.zeros((len(x), 3)), cost, **ok).command([0, 0])
@@ -127,7 +132,7 @@ def test_bad_models_and_settings_are_clear_errors():
     with pytest.raises(ValueError, match="positive"):
         tmppi.MPPI(lambda x, u: x, cost, nx=2, noise_sigma=np.zeros((2, 2)))
     with pytest.raises(ValueError, match="samples"):
-        tmppi.MPPI(lambda x, u: x, cost, nx=2, noise_sigma=np.eye(2), num_samples=0)
+        tmppi.MPPI(lambda x, u: x, cost, nx=2, noise_sigma=np.eye(2), num_samples=0, compile=False)
     mppi = tmppi.MPPI(lambda x, u: x, cost, **ok)
     with pytest.raises(ValueError, match=r"shape \(2,\)"):
         mppi.command([0, 0, 0])

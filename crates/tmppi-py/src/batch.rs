@@ -1,12 +1,17 @@
-//! MPPI over your own model written in Python: [`CallbackPlanner`], the engine's
-//! [`BatchMppi`] with the rollouts evaluated by Python callbacks, one call per horizon
-//! step for every sample at once (`tmppi.MPPI` wraps it with pytorch_mppi's signature).
+//! MPPI over your own model written in Python: [`ModelPlanner`], with the model either
+//! traced into programs ([`tmppi::program`]) that the planner's lane kernels run, or
+//! evaluated by Python callbacks, one call per horizon step for every sample at once
+//! (the engine's [`BatchMppi`]). `tmppi.MPPI` wraps it with pytorch_mppi's signature.
 
 use std::sync::Mutex;
 
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
-use tmppi::{BatchMppi, BatchProblem, ControlBounds, MppiConfig, PlanError, Real};
+use serde::Deserialize;
+use tmppi::program::{Model, Op, Program, Reg};
+use tmppi::{
+    BatchMppi, BatchProblem, ControlBounds, Controller, Mppi, MppiConfig, PlanError, Real, Solution,
+};
 
 use crate::env::{merged_config, solution_dict};
 use crate::{bytes, error, floats, lock};
@@ -71,20 +76,117 @@ impl BatchProblem for Callbacks<'_, '_> {
     }
 }
 
-/// MPPI whose rollouts Python callbacks evaluate.
+/// How a [`ModelPlanner`] evaluates the rollouts.
+enum Engine {
+    /// The traced programs, in the native kernels.
+    Compiled(Box<Mppi<Model, Model>>),
+    /// The Python callbacks.
+    Callbacks(BatchMppi),
+}
+
+impl Engine {
+    fn reset(&mut self, seed: u64) {
+        match self {
+            Engine::Compiled(m) => m.reset(seed),
+            Engine::Callbacks(m) => m.reset(seed),
+        }
+    }
+    fn solution(&self) -> &Solution {
+        match self {
+            Engine::Compiled(m) => m.solution(),
+            Engine::Callbacks(m) => m.solution(),
+        }
+    }
+    fn config(&self) -> &MppiConfig {
+        match self {
+            Engine::Compiled(m) => m.config(),
+            Engine::Callbacks(m) => m.config(),
+        }
+    }
+    fn control_dim(&self) -> usize {
+        match self {
+            Engine::Compiled(m) => m.bounds().dim(),
+            Engine::Callbacks(m) => m.bounds().dim(),
+        }
+    }
+    fn costs(&self) -> &[Real] {
+        match self {
+            Engine::Compiled(m) => m.costs(),
+            Engine::Callbacks(m) => m.costs(),
+        }
+    }
+    fn weights(&self) -> &[Real] {
+        match self {
+            Engine::Compiled(m) => m.weights(),
+            Engine::Callbacks(m) => m.weights(),
+        }
+    }
+    fn sample(&self, k: usize, out: &mut [Real]) {
+        match self {
+            Engine::Compiled(m) => m.sample(k, out),
+            Engine::Callbacks(m) => m.sample(k, out),
+        }
+    }
+}
+
+/// A program as the tracer writes it (`python/tmppi/trace.py`), before validation.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TracedProgram {
+    ops: Vec<Op>,
+    outputs: Vec<Reg>,
+}
+
+/// A model as the tracer writes it.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TracedModel {
+    dynamics: TracedProgram,
+    stage: TracedProgram,
+    terminal: Option<TracedProgram>,
+}
+
+impl TracedModel {
+    /// The validated model, for states of `n` entries and controls within `bounds`.
+    fn build(self, n: usize, bounds: ControlBounds) -> Result<Model, String> {
+        let dims = (n, bounds.dim(), 0);
+        let program = |p: TracedProgram, what: &str| {
+            Program::new(p.ops, p.outputs, dims).map_err(|e| format!("the traced {what}: {e}"))
+        };
+        let dynamics = program(self.dynamics, "dynamics")?;
+        let stage = program(self.stage, "running_cost")?;
+        let terminal = self
+            .terminal
+            .map(|t| program(t, "terminal_state_cost"))
+            .transpose()?;
+        Model::new(dynamics, stage, terminal, bounds, Vec::new())
+            .map_err(|e| format!("the traced model: {e}"))
+    }
+}
+
+/// MPPI over a model of the user's: traced programs in the native kernels, or Python
+/// callbacks.
 #[pyclass(module = "tmppi._tmppi")]
-pub struct CallbackPlanner {
-    inner: Mutex<BatchMppi>,
+pub struct ModelPlanner {
+    inner: Mutex<Engine>,
     state_dim: usize,
 }
 
 #[pymethods]
-impl CallbackPlanner {
+impl ModelPlanner {
     /// The planner for states of `state_dim` entries and controls within
     /// [`lower`, `upper`], with `config` (JSON: fields of `MppiConfig` over its
-    /// defaults).
+    /// defaults); with `model` (JSON, the tracer's programs) it runs them natively, and
+    /// without it through the callbacks each `command` is given.
     #[new]
-    fn new(config: &str, state_dim: usize, lower: Vec<Real>, upper: Vec<Real>) -> PyResult<Self> {
+    #[pyo3(signature = (config, state_dim, lower, upper, model=None))]
+    fn new(
+        config: &str,
+        state_dim: usize,
+        lower: Vec<Real>,
+        upper: Vec<Real>,
+        model: Option<&str>,
+    ) -> PyResult<Self> {
         if lower.len() != upper.len() {
             return Err(error(format!(
                 "{} lower bounds but {} upper bounds",
@@ -94,11 +196,26 @@ impl CallbackPlanner {
         }
         let bounds = ControlBounds { lower, upper };
         let config = merged_config(MppiConfig::default(), config)?;
-        let inner = BatchMppi::new(config, state_dim, bounds).map_err(error)?;
+        let engine = match model {
+            Some(text) => {
+                let traced: TracedModel = serde_json::from_str(text)
+                    .map_err(|e| error(format!("the traced model: {e}")))?;
+                let model = traced.build(state_dim, bounds).map_err(error)?;
+                let mppi = Mppi::new(config, model.clone(), model).map_err(error)?;
+                Engine::Compiled(Box::new(mppi))
+            }
+            None => Engine::Callbacks(BatchMppi::new(config, state_dim, bounds).map_err(error)?),
+        };
         Ok(Self {
-            inner: Mutex::new(inner),
+            inner: Mutex::new(engine),
             state_dim,
         })
+    }
+
+    /// Whether the traced programs run (else the callbacks).
+    #[getter]
+    fn compiled(&self) -> PyResult<bool> {
+        Ok(matches!(*self.lock()?, Engine::Compiled(_)))
     }
 
     /// Forgets the plan and reseeds the sampling.
@@ -107,25 +224,33 @@ impl CallbackPlanner {
         Ok(())
     }
 
-    /// Plans from `state` (float32 bytes) with `callbacks` evaluating the rollouts and
-    /// returns the control (float32 bytes). An exception of a callback propagates; the
-    /// plan and the step counter stay as they were.
+    /// Plans from `state` (float32 bytes) and returns the control (float32 bytes): with
+    /// the traced programs (the GIL released), or with `callbacks` evaluating the
+    /// rollouts. An exception of a callback propagates; the plan and the step counter
+    /// stay as they were.
+    #[pyo3(signature = (state, callbacks=None))]
     fn command<'py>(
         &self,
         py: Python<'py>,
         state: &[u8],
-        callbacks: &Bound<'py, PyAny>,
+        callbacks: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyBytes>> {
         let state = floats(state, "state")?;
         let mut inner = self.lock()?;
-        let mut problem = Callbacks {
-            py,
-            object: callbacks,
-        };
-        match inner.command(&state, &mut problem) {
-            Ok(u) => Ok(bytes(py, u)),
-            Err(PlanError::State(e)) => Err(error(e)),
-            Err(PlanError::Problem(e)) => Err(e),
+        match (&mut *inner, callbacks) {
+            (Engine::Compiled(mppi), _) => {
+                let planned = py.detach(|| mppi.command(&state).map(<[Real]>::to_vec));
+                Ok(bytes(py, &planned.map_err(error)?))
+            }
+            (Engine::Callbacks(mppi), Some(object)) => {
+                let mut problem = Callbacks { py, object };
+                match mppi.command(&state, &mut problem) {
+                    Ok(u) => Ok(bytes(py, u)),
+                    Err(PlanError::State(e)) => Err(error(e)),
+                    Err(PlanError::Problem(e)) => Err(e),
+                }
+            }
+            (Engine::Callbacks(_), None) => Err(error("a planner over callbacks needs them")),
         }
     }
 
@@ -148,7 +273,7 @@ impl CallbackPlanner {
     fn samples<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
         let inner = self.lock()?;
         let c = inner.config();
-        let hm = c.horizon * inner.bounds().dim();
+        let hm = c.horizon * inner.control_dim();
         let mut all = vec![0.0; c.samples * hm];
         for (k, out) in all.chunks_exact_mut(hm).enumerate() {
             inner.sample(k, out);
@@ -174,8 +299,8 @@ impl CallbackPlanner {
     }
 }
 
-impl CallbackPlanner {
-    fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, BatchMppi>> {
+impl ModelPlanner {
+    fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, Engine>> {
         lock(&self.inner, "planner")
     }
 }

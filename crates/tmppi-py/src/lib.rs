@@ -85,7 +85,7 @@ fn _tmppi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<env::Env>()?;
     m.add_class::<env::Planner>()?;
-    m.add_class::<batch::CallbackPlanner>()?;
+    m.add_class::<batch::ModelPlanner>()?;
     m.add_class::<learn::Dataset>()?;
     m.add_class::<learn::Model>()?;
     m.add_function(wrap_pyfunction!(env::run_episode, m)?)?;

@@ -76,6 +76,7 @@ mod mppi;
 pub mod noise;
 pub mod num;
 mod problem;
+pub mod program;
 pub mod simd;
 pub mod smoothing;
 mod threads;

@@ -1,0 +1,555 @@
+//! A model as data: a flat list of operations over registers, evaluated over any
+//! [`Num`], so that a model traced in another language (the Python module's numpy
+//! tracer) runs inside the planner's native lane kernels, with the native noise,
+//! weights, candidates and threads, and the same bits on every vector unit.
+//!
+//! Operation i writes register i (single assignment); its operands are earlier
+//! registers. A [`Program`] is validated once, when it is made ([`Program::new`]): every
+//! operand refers to an earlier register, every input index is within its dimension,
+//! and the outputs exist. [`Model`] is three programs, the dynamics (n outputs: the next
+//! state), the stage cost (one output, on the state reached and the control) and an
+//! optional terminal cost, as a [`Dynamics`] and a [`Cost`].
+//!
+//! ```
+//! use tmppi::program::{Model, Op, Program};
+//! use tmppi::{ControlBounds, Controller, Mppi, MppiConfig};
+//!
+//! // x' = x + 0.1·u, stage cost (x' − 1)².
+//! let dynamics = Program::new(
+//!     vec![Op::State(0), Op::Control(0), Op::Const(0.1), Op::MulAdd(1, 2, 0)],
+//!     vec![3],
+//!     (1, 1, 0),
+//! )?;
+//! let stage = Program::new(
+//!     vec![Op::State(0), Op::Const(-1.0), Op::Add(0, 1), Op::Mul(2, 2)],
+//!     vec![3],
+//!     (1, 1, 0),
+//! )?;
+//! let model = Model::new(dynamics, stage, None, ControlBounds::new(&[(-1.0, 1.0)]), vec![])?;
+//! let config = MppiConfig { samples: 200, horizon: 10, noise_sigma: vec![0.5], ..Default::default() };
+//! let mut mppi = Mppi::new(config, model.clone(), model)?;
+//! mppi.reset(42);
+//! let mut x = 0.0;
+//! for _ in 0..40 {
+//!     x += mppi.command(&[x])?[0] * 0.1;
+//! }
+//! assert!((x - 1.0).abs() < 0.1, "x = {x}");
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+use crate::{ControlBounds, Cost, Dynamics, Num, Real, Stage};
+
+/// A register: the index of the operation that writes it.
+pub type Reg = u32;
+
+/// The most operations a program may hold: its registers live on the stack of each
+/// evaluation, one lane vector each.
+pub const MAX_OPERATIONS: usize = 512;
+
+/// One operation of a [`Program`]. Comparisons and the logical operations give 1.0
+/// (true) or 0.0 (false); [`Op::Select`] takes `yes` where its condition is not 0.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Op {
+    /// A constant.
+    Const(Real),
+    /// Entry i of the state.
+    State(u32),
+    /// Entry i of the control.
+    Control(u32),
+    /// Parameter i (set per episode, [`Model::params_mut`]).
+    Param(u32),
+    /// The horizon step t.
+    Step,
+    /// a + b.
+    Add(Reg, Reg),
+    /// a − b.
+    Sub(Reg, Reg),
+    /// a · b.
+    Mul(Reg, Reg),
+    /// a / b.
+    Div(Reg, Reg),
+    /// a · b + c, rounded once.
+    MulAdd(Reg, Reg, Reg),
+    /// −a.
+    Neg(Reg),
+    /// |a|.
+    Abs(Reg),
+    /// √a.
+    Sqrt(Reg),
+    /// ⌊a⌋.
+    Floor(Reg),
+    /// sin a ([`crate::fastmath::sin_cos`]).
+    Sin(Reg),
+    /// cos a.
+    Cos(Reg),
+    /// The smaller of a and b.
+    Min(Reg, Reg),
+    /// The larger of a and b.
+    Max(Reg, Reg),
+    /// a < b.
+    Lt(Reg, Reg),
+    /// a ≤ b.
+    Le(Reg, Reg),
+    /// a > b.
+    Gt(Reg, Reg),
+    /// a ≥ b.
+    Ge(Reg, Reg),
+    /// a and b (both not 0).
+    And(Reg, Reg),
+    /// a or b.
+    Or(Reg, Reg),
+    /// not a.
+    Not(Reg),
+    /// `yes` where `condition` is not 0, else `no`.
+    Select(Reg, Reg, Reg),
+}
+
+impl Op {
+    /// The registers it reads.
+    fn operands(&self) -> impl Iterator<Item = Reg> {
+        let (a, b, c) = match *self {
+            Op::Const(_) | Op::State(_) | Op::Control(_) | Op::Param(_) | Op::Step => {
+                (None, None, None)
+            }
+            Op::Neg(a) | Op::Abs(a) | Op::Sqrt(a) | Op::Floor(a) | Op::Sin(a) | Op::Cos(a) => {
+                (Some(a), None, None)
+            }
+            Op::Not(a) => (Some(a), None, None),
+            Op::Add(a, b)
+            | Op::Sub(a, b)
+            | Op::Mul(a, b)
+            | Op::Div(a, b)
+            | Op::Min(a, b)
+            | Op::Max(a, b)
+            | Op::Lt(a, b)
+            | Op::Le(a, b)
+            | Op::Gt(a, b)
+            | Op::Ge(a, b)
+            | Op::And(a, b)
+            | Op::Or(a, b) => (Some(a), Some(b), None),
+            Op::MulAdd(a, b, c) | Op::Select(a, b, c) => (Some(a), Some(b), Some(c)),
+        };
+        [a, b, c].into_iter().flatten()
+    }
+}
+
+/// Why a program or a model cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProgramError {
+    /// An operation reads a register not written before it.
+    #[error(
+        "operation {index} ({op:?}) reads register {register}, which no earlier operation writes"
+    )]
+    Operand {
+        /// The operation's index.
+        index: usize,
+        /// The operation.
+        op: Op,
+        /// The register read.
+        register: Reg,
+    },
+    /// An input index is beyond its dimension.
+    #[error("operation {index} ({op:?}) reads beyond the {dim} {what}")]
+    Input {
+        /// The operation's index.
+        index: usize,
+        /// The operation.
+        op: Op,
+        /// `state entries`, `control entries` or `parameters`.
+        what: &'static str,
+        /// Their count.
+        dim: usize,
+    },
+    /// An output names a register the program does not write, or the count is wrong.
+    #[error("{0}")]
+    Outputs(String),
+    /// A constant is NaN or infinite.
+    #[error("operation {index} is the constant {value}: constants must be finite")]
+    Constant {
+        /// The operation's index.
+        index: usize,
+        /// The value.
+        value: Real,
+    },
+    /// More operations than [`MAX_OPERATIONS`].
+    #[error("the program has {0} operations, more than the {MAX_OPERATIONS} a program may hold")]
+    TooLarge(usize),
+}
+
+/// A validated list of operations and the registers it outputs (see the module).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Program {
+    ops: Vec<Op>,
+    outputs: Vec<Reg>,
+}
+
+impl Program {
+    /// The program of `ops` with outputs `outputs`, for inputs of dimensions `(n, m,
+    /// parameters)`: validated (see [`ProgramError`]).
+    pub fn new(
+        ops: Vec<Op>,
+        outputs: Vec<Reg>,
+        (n, m, params): (usize, usize, usize),
+    ) -> Result<Self, ProgramError> {
+        if ops.len() > MAX_OPERATIONS {
+            return Err(ProgramError::TooLarge(ops.len()));
+        }
+        for (index, op) in ops.iter().enumerate() {
+            if let Some(register) = op.operands().find(|&r| r as usize >= index) {
+                return Err(ProgramError::Operand {
+                    index,
+                    op: *op,
+                    register,
+                });
+            }
+            let input = match *op {
+                Op::State(i) => Some((i, "state entries", n)),
+                Op::Control(i) => Some((i, "control entries", m)),
+                Op::Param(i) => Some((i, "parameters", params)),
+                Op::Const(value) if !value.is_finite() => {
+                    return Err(ProgramError::Constant { index, value });
+                }
+                _ => None,
+            };
+            if let Some((i, what, dim)) = input
+                && i as usize >= dim
+            {
+                return Err(ProgramError::Input {
+                    index,
+                    op: *op,
+                    what,
+                    dim,
+                });
+            }
+        }
+        if let Some(&r) = outputs.iter().find(|&&r| r as usize >= ops.len()) {
+            return Err(ProgramError::Outputs(format!(
+                "an output is register {r}, but the program writes {} registers",
+                ops.len()
+            )));
+        }
+        Ok(Self { ops, outputs })
+    }
+
+    /// The operations.
+    pub fn ops(&self) -> &[Op] {
+        &self.ops
+    }
+
+    /// The registers it outputs.
+    pub fn outputs(&self) -> &[Reg] {
+        &self.outputs
+    }
+
+    /// Evaluates the program on state `x`, control `u` (empty for a terminal cost),
+    /// horizon step `t` and parameters `p`, and writes its outputs into `out`.
+    #[inline(always)]
+    pub fn eval<R: Num>(&self, x: &[R], u: &[R], t: usize, p: &[Real], out: &mut [R]) {
+        // The registers on the stack, sized to the program in steps, so that a small
+        // program clears little.
+        match self.ops.len() {
+            0..=32 => self.eval_in::<R, 32>(x, u, t, p, out),
+            33..=128 => self.eval_in::<R, 128>(x, u, t, p, out),
+            _ => self.eval_in::<R, MAX_OPERATIONS>(x, u, t, p, out),
+        }
+    }
+
+    #[inline(always)]
+    fn eval_in<R: Num, const N: usize>(
+        &self,
+        x: &[R],
+        u: &[R],
+        t: usize,
+        p: &[Real],
+        out: &mut [R],
+    ) {
+        let mut r = [R::splat(0.0); N];
+        let flag = |b: R::Mask| R::select(b, 1.0, 0.0);
+        // False is 0 alone: NaN, like any other value, is true (as in numpy).
+        let is_zero = |a: R| a.ge(0.0) & a.le(0.0);
+        for (i, op) in self.ops.iter().enumerate() {
+            let g = |k: Reg| r[k as usize];
+            let value = match *op {
+                Op::Const(c) => R::splat(c),
+                Op::State(k) => x[k as usize],
+                Op::Control(k) => u[k as usize],
+                Op::Param(k) => R::splat(p[k as usize]),
+                Op::Step => R::splat(t as Real),
+                Op::Add(a, b) => g(a) + g(b),
+                Op::Sub(a, b) => g(a) - g(b),
+                Op::Mul(a, b) => g(a) * g(b),
+                Op::Div(a, b) => g(a) / g(b),
+                Op::MulAdd(a, b, c) => g(a).mul_add(g(b), g(c)),
+                Op::Neg(a) => -g(a),
+                Op::Abs(a) => g(a).abs(),
+                Op::Sqrt(a) => g(a).sqrt(),
+                Op::Floor(a) => g(a).floor(),
+                Op::Sin(a) => g(a).sin(),
+                Op::Cos(a) => g(a).cos(),
+                Op::Min(a, b) => g(a).min(g(b)),
+                Op::Max(a, b) => g(a).max(g(b)),
+                Op::Lt(a, b) => flag(g(a).lt(g(b))),
+                Op::Le(a, b) => flag(g(a).le(g(b))),
+                Op::Gt(a, b) => flag(g(a).gt(g(b))),
+                Op::Ge(a, b) => flag(g(a).ge(g(b))),
+                Op::And(a, b) => flag(!is_zero(g(a)) & !is_zero(g(b))),
+                Op::Or(a, b) => flag(!is_zero(g(a)) | !is_zero(g(b))),
+                Op::Not(a) => flag(is_zero(g(a))),
+                Op::Select(c, yes, no) => R::select(!is_zero(g(c)), g(yes), g(no)),
+            };
+            r[i] = value;
+        }
+        for (o, &k) in out.iter_mut().zip(&self.outputs) {
+            *o = r[k as usize];
+        }
+    }
+}
+
+/// A model of three programs (see the module): the dynamics, the stage cost and an
+/// optional terminal cost, with its control bounds and parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Model {
+    dynamics: Program,
+    stage: Program,
+    terminal: Option<Program>,
+    bounds: ControlBounds,
+    params: Vec<Real>,
+    state_dim: usize,
+}
+
+impl Model {
+    /// The model of these programs, checked against each other: the dynamics output a
+    /// state, each cost one value, and a terminal cost reads no control.
+    pub fn new(
+        dynamics: Program,
+        stage: Program,
+        terminal: Option<Program>,
+        bounds: ControlBounds,
+        params: Vec<Real>,
+    ) -> Result<Self, ProgramError> {
+        let state_dim = dynamics.outputs.len();
+        if state_dim == 0 {
+            return Err(ProgramError::Outputs(
+                "the dynamics output no state entry".into(),
+            ));
+        }
+        let reads = |p: &Program, f: fn(&Op) -> Option<u32>| {
+            p.ops
+                .iter()
+                .filter_map(f)
+                .map(|i| i as usize + 1)
+                .max()
+                .unwrap_or(0)
+        };
+        let programs = [Some(&dynamics), Some(&stage), terminal.as_ref()];
+        for program in programs.into_iter().flatten() {
+            let n = reads(program, |op| match op {
+                Op::State(i) => Some(*i),
+                _ => None,
+            });
+            let m = reads(program, |op| match op {
+                Op::Control(i) => Some(*i),
+                _ => None,
+            });
+            let p = reads(program, |op| match op {
+                Op::Param(i) => Some(*i),
+                _ => None,
+            });
+            if n > state_dim || m > bounds.dim() || p > params.len() {
+                return Err(ProgramError::Outputs(format!(
+                    "a program reads {n} state entries, {m} controls and {p} parameters; \
+                     the model has {state_dim}, {} and {}",
+                    bounds.dim(),
+                    params.len()
+                )));
+            }
+        }
+        for (what, program) in [
+            ("stage cost", Some(&stage)),
+            ("terminal cost", terminal.as_ref()),
+        ] {
+            if let Some(program) = program
+                && program.outputs.len() != 1
+            {
+                return Err(ProgramError::Outputs(format!(
+                    "the {what} outputs {} values, not one",
+                    program.outputs.len()
+                )));
+            }
+        }
+        if terminal.as_ref().is_some_and(|t| {
+            t.ops
+                .iter()
+                .any(|op| matches!(op, Op::Control(_) | Op::Step))
+        }) {
+            return Err(ProgramError::Outputs(
+                "the terminal cost reads a control or the step: it sees the last state alone"
+                    .into(),
+            ));
+        }
+        Ok(Self {
+            dynamics,
+            stage,
+            terminal,
+            bounds,
+            params,
+            state_dim,
+        })
+    }
+
+    /// The parameters, e.g. to move a goal between steps (the planner's
+    /// [`crate::Mppi::cost_mut`] and [`crate::Mppi::dynamics_mut`] reach them).
+    pub fn params_mut(&mut self) -> &mut [Real] {
+        &mut self.params
+    }
+}
+
+impl Dynamics for Model {
+    fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+    fn control_dim(&self) -> usize {
+        self.bounds.dim()
+    }
+    fn control_bounds(&self) -> ControlBounds {
+        self.bounds.clone()
+    }
+    #[inline(always)]
+    fn step<R: Num>(&self, state: &[R], control: &[R], t: usize, next: &mut [R]) {
+        self.dynamics.eval(state, control, t, &self.params, next);
+    }
+}
+
+impl Cost for Model {
+    #[inline(always)]
+    fn stage<R: Num>(&self, next: &[R], control: &[R], t: usize) -> Stage<R> {
+        let mut cost = [R::splat(0.0)];
+        self.stage.eval(next, control, t, &self.params, &mut cost);
+        Stage::new(cost[0])
+    }
+    #[inline(always)]
+    fn terminal<R: Num>(&self, last: &[R]) -> R {
+        let mut cost = [R::splat(0.0)];
+        if let Some(t) = &self.terminal {
+            t.eval(last, &[], 0, &self.params, &mut cost);
+        }
+        cost[0]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Lanes;
+
+    /// Every operation once, on inputs that reach both sides of each comparison.
+    fn every_op() -> Program {
+        use Op::*;
+        let ops = vec![
+            State(0),         // 0
+            State(1),         // 1
+            Control(0),       // 2
+            Param(0),         // 3
+            Step,             // 4
+            Const(0.5),       // 5
+            Add(0, 1),        // 6
+            Sub(0, 1),        // 7
+            Mul(0, 2),        // 8
+            Div(0, 5),        // 9
+            MulAdd(0, 1, 2),  // 10
+            Neg(0),           // 11
+            Abs(7),           // 12
+            Sqrt(12),         // 13
+            Floor(0),         // 14
+            Sin(0),           // 15
+            Cos(1),           // 16
+            Min(0, 1),        // 17
+            Max(0, 1),        // 18
+            Lt(0, 1),         // 19
+            Le(0, 1),         // 20
+            Gt(0, 1),         // 21
+            Ge(0, 1),         // 22
+            And(19, 21),      // 23
+            Or(19, 21),       // 24
+            Not(19),          // 25
+            Select(19, 3, 4), // 26
+        ];
+        let outputs = (6..ops.len() as Reg).collect();
+        Program::new(ops, outputs, (2, 1, 1)).unwrap()
+    }
+
+    #[test]
+    fn lanes_give_each_lane_what_one_sample_gives() {
+        let program = every_op();
+        let n = program.outputs().len();
+        let x = [
+            Lanes::from_fn(|l| l as Real * 0.37 - 2.0),
+            Lanes::from_fn(|l| 1.0 - l as Real * 0.21),
+        ];
+        let u = [Lanes::from_fn(|l| (l as Real).sin())];
+        let mut lanes = vec![Lanes::ZERO; n];
+        program.eval(&x, &u, 3, &[0.25], &mut lanes);
+        for l in 0..crate::LANES {
+            let mut one = vec![0.0; n];
+            program.eval(&[x[0][l], x[1][l]], &[u[0][l]], 3, &[0.25], &mut one);
+            for (j, v) in one.iter().enumerate() {
+                assert_eq!(v.to_bits(), lanes[j][l].to_bits(), "output {j}, lane {l}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_operations_compute_what_they_say() {
+        let mut out = vec![0.0; every_op().outputs().len()];
+        every_op().eval(&[-1.5, 2.0], &[3.0], 7, &[0.25], &mut out);
+        let want = [
+            0.5,
+            -3.5,
+            -4.5,
+            -3.0,
+            (-1.5f32).mul_add(2.0, 3.0),
+            1.5,
+            3.5,
+            3.5f32.sqrt(),
+            -2.0,
+            crate::fastmath::sin_cos(-1.5).0,
+            crate::fastmath::sin_cos(2.0).1,
+            -1.5,
+            2.0,
+            1.0,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+            0.0,
+            0.25,
+        ];
+        assert_eq!(out, want);
+    }
+
+    #[test]
+    fn bad_programs_are_refused_naming_what_is_wrong() {
+        let dims = (1, 1, 0);
+        let err = |ops, outputs| Program::new(ops, outputs, dims).unwrap_err().to_string();
+        assert!(err(vec![Op::Add(0, 0)], vec![0]).contains("reads register 0"));
+        assert!(err(vec![Op::State(1)], vec![0]).contains("beyond the 1 state entries"));
+        assert!(err(vec![Op::Param(0)], vec![0]).contains("parameters"));
+        assert!(err(vec![Op::Const(Real::NAN)], vec![0]).contains("must be finite"));
+        assert!(err(vec![Op::State(0)], vec![1]).contains("output is register 1"));
+        let big = vec![Op::Const(1.0); MAX_OPERATIONS + 1];
+        assert!(err(big, vec![0]).contains("more than"));
+        let line = Program::new(vec![Op::State(0)], vec![0, 0], dims).unwrap();
+        let bounds = ControlBounds::new(&[(-1.0, 1.0)]);
+        let stage_of_two = Model::new(line.clone(), line.clone(), None, bounds.clone(), vec![]);
+        assert!(
+            stage_of_two
+                .unwrap_err()
+                .to_string()
+                .contains("outputs 2 values")
+        );
+    }
+}

@@ -1,0 +1,154 @@
+"""`tmppi.MPPI` traces numpy models into programs the planner runs natively, and says
+plainly when it cannot."""
+
+import re
+import warnings
+
+import numpy as np
+import pytest
+
+import tmppi
+
+DT = 0.05
+
+
+def dynamics(x, u):
+    th, thdot = x[:, 0], x[:, 1]
+    u = np.clip(u[:, 0], -2.0, 2.0)
+    newthdot = np.clip(thdot + (15.0 * np.sin(th) + 3.0 * u) * DT, -8.0, 8.0)
+    return np.stack([th + newthdot * DT, newthdot], axis=1)
+
+
+def running_cost(x, u):
+    angle = ((x[:, 0] + np.pi) % (2 * np.pi)) - np.pi
+    return angle**2 + 0.1 * x[:, 1] ** 2 + 0.001 * u[:, 0] ** 2
+
+
+def pendulum(dyn=dynamics, cost=running_cost, **options):
+    settings = dict(nx=2, noise_sigma=[[10.0]], num_samples=200, horizon=15, u_min=[-2.0],
+                    u_max=[2.0], seed=1)
+    settings.update(options)
+    return tmppi.MPPI(dyn, cost, **settings)
+
+
+def test_a_traced_model_plans_as_its_callbacks_do_within_rounding():
+    traced, called = pendulum(), pendulum(compile=False)
+    assert traced.compiled and not called.compiled
+    x = np.array([np.pi, 0.5], dtype=np.float32)
+    for _ in range(20):
+        u = traced.command(x)
+        np.testing.assert_allclose(u, called.command(x), atol=1e-4)
+        np.testing.assert_allclose(traced.cost_total, called.cost_total, rtol=1e-4, atol=1e-3)
+        x = dynamics(x[None], u[None])[0].astype(np.float32)
+    # It swings up as the callbacks do: the same plans, far faster.
+    assert traced.solution["status"] == "planned"
+
+
+def test_the_step_and_a_terminal_cost_are_traced():
+    def step_dynamics(x, u, t):
+        return x + u * DT * (1.0 + t * 0.01)
+
+    def step_cost(x, u, t):
+        return (x[:, 0] - 1.0) ** 2 + t * 0.0
+
+    def terminal(x):
+        return 10.0 * np.abs(x[:, 0] - 1.0)
+
+    options = dict(nx=1, noise_sigma=[[0.5]], num_samples=100, horizon=10,
+                   step_dependent_dynamics=True, terminal_state_cost=terminal)
+    traced = tmppi.MPPI(step_dynamics, step_cost, **options)
+    called = tmppi.MPPI(step_dynamics, step_cost, compile=False, **options)
+    assert traced.compiled
+    for _ in range(5):
+        np.testing.assert_allclose(traced.command([0.0]), called.command([0.0]), atol=1e-4)
+
+
+def untraceable(case):
+    def branching(x, u):
+        if x[:, 0] > 0:
+            return x
+        return x + u
+
+    def unknown(x, u):
+        return np.exp(x) + u
+
+    def writes_input(x, u):
+        x[:, 0] = 0.0
+        return x
+
+    def batch_index(x, u):
+        return x[0] + u
+
+    def concrete(x, u):
+        return np.asarray(x) + u
+
+    def constant(x, u):
+        return np.zeros((x.shape[0], 2))
+
+    def wrong_shape(x, u):
+        return x[:, 0] + u[:, 0]
+
+    def nan(x, u):
+        return x * np.nan + u
+
+    calls = [0]
+
+    def changing(x, u):
+        calls[0] += 1
+        return x * float(calls[0]) + u
+
+    return {
+        "branching": (branching, "Python branches on a traced value"),
+        "unknown": (unknown, "np.exp is not supported"),
+        "writes_input": (writes_input, "writing into an input"),
+        "batch_index": (batch_index, "only the state/control axis"),
+        "concrete": (concrete, "turned into a concrete one"),
+        "constant": (constant, "not an array computed from its inputs"),
+        "wrong_shape": (wrong_shape, "must return (200, 2)"),
+        "nan": (nan, "is not finite"),
+        "changing": (changing, "on a second call"),
+    }[case]
+
+
+@pytest.mark.parametrize("case", ["branching", "unknown", "writes_input", "batch_index",
+                                  "concrete", "constant", "wrong_shape", "nan", "changing"])
+def test_what_cannot_be_traced_is_said_with_the_function_and_the_line(case):
+    model, message = untraceable(case)
+    dyn = lambda x, u: model(x, u)  # noqa: E731
+    dyn.__qualname__ = model.__qualname__
+    cost = lambda x, u: x[:, 0] ** 2  # noqa: E731
+    with pytest.raises(tmppi.TraceError, match=re.escape(message)) as raised:
+        pendulum(dyn if case != "wrong_shape" else model, cost, nx=2, compile=True)
+    text = str(raised.value)
+    assert case in text or model.__qualname__ in text, text
+    assert "line" in text, text
+
+
+def test_auto_falls_back_to_the_callbacks_and_says_so_once():
+    model, _ = untraceable("branching")
+    with pytest.warns(RuntimeWarning, match="calls the model back") as caught:
+        mppi = pendulum(model, running_cost)
+    assert len(caught) == 1 and not mppi.compiled
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert not pendulum(model, running_cost, compile=False).compiled
+    with pytest.raises(ValueError, match="compile"):
+        pendulum(compile="yes")
+
+
+def test_a_program_too_large_falls_back_and_division_by_zero_is_no_finite_cost():
+    def long(x, u):
+        for _ in range(600):
+            x = x + u * 0.0
+        return x
+
+    with pytest.warns(RuntimeWarning, match="more than the 512"):
+        assert not pendulum(long, running_cost).compiled
+
+    def divides(x, u):
+        return x[:, 0] / (x[:, 1] - x[:, 1])
+
+    mppi = pendulum(dynamics, divides)
+    assert mppi.compiled
+    mppi.command([0.0, 0.0])
+    assert mppi.solution["status"] == "nofinitecost"

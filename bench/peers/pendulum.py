@@ -9,9 +9,10 @@ wrap(theta)^2 + 0.1 thetadot^2 + 0.001 u^2 of the reached states.
 
 Prints, per K, both planners' mean episode cost, the paired difference over the starts
 (each start's mean over its seeds; t interval) and how many episodes end upright (the
-last 20 states within 0.1 rad). With `--python`, tmppi is `tmppi.MPPI` from Python with
-numpy callbacks (the module must be importable: `maturin develop`, or PYTHONPATH=python
-after it), and the table adds both planners' mean time per `command` (one thread).
+last 20 states within 0.1 rad). With `--python`, tmppi is `tmppi.MPPI` from Python over
+the numpy model, traced into the engine (with `--callbacks` too, called back instead;
+the module must be importable: `maturin develop`, or PYTHONPATH=python after it), and
+the table adds both planners' mean time per `command` (one thread).
 The two cannot give the same bits (other random
 numbers, float32 sin against tmppi's branch-free one), so "the same planner" means a
 paired difference whose interval contains zero, or is within a fraction of a percent.
@@ -63,12 +64,14 @@ def numpy_running_cost(state, action):
     return th ** 2 + 0.1 * state[:, 1] ** 2
 
 
-def python_episode(start, seed, samples):
-    """An episode with tmppi.MPPI at pytorch_mppi's settings; (cost, upright, ms/step)."""
+def python_episode(start, seed, samples, compile=True):
+    """An episode with tmppi.MPPI at pytorch_mppi's settings, traced (`compile`) or
+    called back; (cost, upright, ms/step)."""
     import tmppi
 
     mppi = tmppi.MPPI(numpy_dynamics, numpy_running_cost, 2, [[10.0]], num_samples=samples,
-                      horizon=15, lambda_=1.0, u_min=[-2.0], u_max=[2.0], seed=seed)
+                      horizon=15, lambda_=1.0, u_min=[-2.0], u_max=[2.0], seed=seed,
+                      compile=compile)
     x = np.array([start], dtype=np.float32)
     cost, upright, planning = 0.0, True, 0.0
     for step in range(200):
@@ -120,7 +123,9 @@ def main():
                     help="start hanging down (theta = pi + U[-0.2, 0.2]), where the planners "
                          "have to pump: the harder, more telling case")
     ap.add_argument("--python", action="store_true",
-                    help="tmppi is tmppi.MPPI with numpy callbacks, not the Rust example")
+                    help="tmppi is tmppi.MPPI over the numpy model, not the Rust example")
+    ap.add_argument("--callbacks", action="store_true",
+                    help="with --python: call the numpy model back instead of tracing it")
     args = ap.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(12345)
@@ -148,7 +153,7 @@ def main():
     print("|---|---|---|---|---|" + ("---|" if args.python else ""))
     for k in (int(s) for s in args.samples.split(",")):
         if args.python:
-            ours = {(i, s): python_episode(starts[i], s, k)
+            ours = {(i, s): python_episode(starts[i], s, k, not args.callbacks)
                     for i in range(args.starts) for s in range(args.seeds)}
         else:
             out = subprocess.run([str(binary), str(k), "--starts", starts_file, "--seeds",

@@ -37,6 +37,8 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+mod lower;
+
 use serde::{Deserialize, Serialize};
 
 use crate::{ControlBounds, Cost, Dynamics, Num, Real, Stage};
@@ -184,6 +186,9 @@ pub enum ProgramError {
 pub struct Program {
     ops: Vec<Op>,
     outputs: Vec<Reg>,
+    /// The operations lowered for evaluation ([`lower`]).
+    #[serde(skip)]
+    code: lower::Code,
 }
 
 impl Program {
@@ -231,7 +236,8 @@ impl Program {
                 ops.len()
             )));
         }
-        Ok(Self { ops, outputs })
+        let code = lower::Code::lower(&ops, &outputs);
+        Ok(Self { ops, outputs, code })
     }
 
     /// The operations.
@@ -249,61 +255,13 @@ impl Program {
     #[inline(always)]
     pub fn eval<R: Num>(&self, x: &[R], u: &[R], t: usize, p: &[Real], out: &mut [R]) {
         // The registers on the stack, sized to the program in steps, so that a small
-        // program clears little.
-        match self.ops.len() {
-            0..=32 => self.eval_in::<R, 32>(x, u, t, p, out),
-            33..=128 => self.eval_in::<R, 128>(x, u, t, p, out),
-            _ => self.eval_in::<R, MAX_OPERATIONS>(x, u, t, p, out),
-        }
-    }
-
-    #[inline(always)]
-    fn eval_in<R: Num, const N: usize>(
-        &self,
-        x: &[R],
-        u: &[R],
-        t: usize,
-        p: &[Real],
-        out: &mut [R],
-    ) {
-        let mut r = [R::splat(0.0); N];
-        let flag = |b: R::Mask| R::select(b, 1.0, 0.0);
-        // False is 0 alone: NaN, like any other value, is true (as in numpy).
-        let is_zero = |a: R| a.ge(0.0) & a.le(0.0);
-        for (i, op) in self.ops.iter().enumerate() {
-            let g = |k: Reg| r[k as usize];
-            let value = match *op {
-                Op::Const(c) => R::splat(c),
-                Op::State(k) => x[k as usize],
-                Op::Control(k) => u[k as usize],
-                Op::Param(k) => R::splat(p[k as usize]),
-                Op::Step => R::splat(t as Real),
-                Op::Add(a, b) => g(a) + g(b),
-                Op::Sub(a, b) => g(a) - g(b),
-                Op::Mul(a, b) => g(a) * g(b),
-                Op::Div(a, b) => g(a) / g(b),
-                Op::MulAdd(a, b, c) => g(a).mul_add(g(b), g(c)),
-                Op::Neg(a) => -g(a),
-                Op::Abs(a) => g(a).abs(),
-                Op::Sqrt(a) => g(a).sqrt(),
-                Op::Floor(a) => g(a).floor(),
-                Op::Sin(a) => g(a).sin(),
-                Op::Cos(a) => g(a).cos(),
-                Op::Min(a, b) => g(a).min(g(b)),
-                Op::Max(a, b) => g(a).max(g(b)),
-                Op::Lt(a, b) => flag(g(a).lt(g(b))),
-                Op::Le(a, b) => flag(g(a).le(g(b))),
-                Op::Gt(a, b) => flag(g(a).gt(g(b))),
-                Op::Ge(a, b) => flag(g(a).ge(g(b))),
-                Op::And(a, b) => flag(!is_zero(g(a)) & !is_zero(g(b))),
-                Op::Or(a, b) => flag(!is_zero(g(a)) | !is_zero(g(b))),
-                Op::Not(a) => flag(is_zero(g(a))),
-                Op::Select(c, yes, no) => R::select(!is_zero(g(c)), g(yes), g(no)),
-            };
-            r[i] = value;
-        }
-        for (o, &k) in out.iter_mut().zip(&self.outputs) {
-            *o = r[k as usize];
+        // program clears little (a program has at most as many as operations).
+        match self.code.registers() {
+            0..=16 => self.code.run(&mut [R::splat(0.0); 16], x, u, t, p, out),
+            17..=64 => self.code.run(&mut [R::splat(0.0); 64], x, u, t, p, out),
+            _ => self
+                .code
+                .run(&mut [R::splat(0.0); MAX_OPERATIONS], x, u, t, p, out),
         }
     }
 }
@@ -529,6 +487,30 @@ mod tests {
             0.25,
         ];
         assert_eq!(out, want);
+    }
+
+    #[test]
+    fn constant_operands_fold_or_ride_along_with_the_same_bits() {
+        let program = every_op();
+        let n = program.outputs().len();
+        let mut want = vec![0.0; n];
+        program.eval(&[-1.5, 2.0], &[3.0], 7, &[0.25], &mut want);
+        // The inputs as constants: some operations fold, others carry a constant.
+        for constants in [
+            vec![(0, -1.5)],
+            vec![(1, 2.0)],
+            vec![(0, -1.5), (1, 2.0), (2, 3.0)],
+        ] {
+            let mut ops = program.ops().to_vec();
+            for &(i, value) in &constants {
+                ops[i] = Op::Const(value);
+            }
+            let folded = Program::new(ops, program.outputs().to_vec(), (2, 1, 1)).unwrap();
+            let mut got = vec![0.0; n];
+            folded.eval(&[-1.5, 2.0], &[3.0], 7, &[0.25], &mut got);
+            let bits = |v: &[Real]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "{constants:?}");
+        }
     }
 
     #[test]

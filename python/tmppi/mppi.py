@@ -128,8 +128,9 @@ class MPPI:
             "control_cost": True,
             "threads": 1,
         }
-        if u_init is not None:
-            settings["u_init"] = [float(v) for v in np.broadcast_to(np.asarray(u_init, np.float64), (m,))]
+        # pytorch_mppi's default: zeros appended when the plan shifts.
+        u_init = np.zeros(m) if u_init is None else u_init
+        settings["u_init"] = [float(v) for v in np.broadcast_to(np.asarray(u_init, np.float64), (m,))]
         settings.update(config)
         model = None
         if compile is not False:
@@ -151,6 +152,7 @@ class MPPI:
                           stacklevel=2)
             self.core = _tmppi.ModelPlanner(json.dumps(settings), int(nx), lower, upper)
         self.config = json.loads(self.core.config)
+        self._compiled = self.core.compiled
         self.nx, self.nu = int(nx), m
         self.K, self.T = self.config["samples"], self.config["horizon"]
         self._callbacks = _Callbacks(
@@ -162,12 +164,16 @@ class MPPI:
     @property
     def compiled(self) -> bool:
         """Whether the traced programs run (else the callbacks)."""
-        return self.core.compiled
+        return self._compiled
 
     def command(self, state) -> np.ndarray:
         """Shifts the plan, plans from `state` (nx,) and returns the first control (m,)."""
         state = _vector(state, self.nx, "state")
-        u = self.core.command(state) if self.compiled else self.core.command(state, self._callbacks)
+        u = self.core.command(state) if self._compiled else self.core.command(state, self._callbacks)
+        if not self.core.planned:
+            warnings.warn("tmppi.MPPI: every rollout's cost was NaN or infinite, so the plan was "
+                          "kept as it was (solution['status'] is 'nofinitecost')", RuntimeWarning,
+                          stacklevel=2)
         return np.frombuffer(bytearray(u), dtype=np.float32)
 
     def reset(self, seed: int | None = None) -> None:

@@ -32,7 +32,7 @@ def point_cost(x, u):
 def test_a_model_equal_to_a_built_in_one_gives_the_planners_plan(control_cost, compile):
     env = tmppi.make("point")
     env.reset(seed=0)
-    native = tmppi.Planner(env, warm_start="shift", control_cost=control_cost)
+    native = tmppi.Planner(env, warm_start="shift", control_cost=control_cost, u_init=[0.0, 0.0])
     c = native.config
     ours = tmppi.MPPI(
         point_dynamics, point_cost, nx=4, noise_sigma=np.diag(np.square(c["noise_sigma"])),
@@ -50,6 +50,15 @@ def test_a_model_equal_to_a_built_in_one_gives_the_planners_plan(control_cost, c
         assert ours.cost_total.tobytes() == native.costs.tobytes()
         assert ours.omega.tobytes() == native.weights.tobytes()
         env.step(u_native)
+
+
+def test_the_plan_shifts_in_zeros_by_default_as_documented():
+    mppi = tmppi.MPPI(lambda x, u: x + u * 0.1, lambda x, u: (x[:, 0] - 1.0) ** 2, nx=1,
+                      noise_sigma=[[0.5]], num_samples=64, horizon=5)
+    assert mppi.config["u_init"] == [0.0]
+    given = tmppi.MPPI(lambda x, u: x + u * 0.1, lambda x, u: (x[:, 0] - 1.0) ** 2, nx=1,
+                       noise_sigma=[[0.5]], num_samples=64, horizon=5, u_init=[0.25])
+    assert given.config["u_init"] == [0.25]
 
 
 def test_it_reaches_a_goal_and_reports_its_samples():

@@ -148,7 +148,9 @@ def test_a_program_too_large_falls_back_and_division_by_zero_is_no_finite_cost()
     def divides(x, u):
         return x[:, 0] / (x[:, 1] - x[:, 1])
 
-    mppi = pendulum(dynamics, divides)
-    assert mppi.compiled
-    mppi.command([0.0, 0.0])
-    assert mppi.solution["status"] == "nofinitecost"
+    for compile in (True, False):
+        mppi = pendulum(dynamics, divides, compile=compile)
+        assert mppi.compiled == compile
+        with pytest.warns(RuntimeWarning, match="every rollout's cost was NaN or infinite"):
+            mppi.command([0.0, 0.0])
+        assert mppi.solution["status"] == "nofinitecost"

@@ -286,6 +286,12 @@ impl ModelPlanner {
         solution_dict(py, self.lock()?.solution())
     }
 
+    /// Whether the last step found a sample of finite cost (else the plan was kept).
+    #[getter]
+    fn planned(&self) -> PyResult<bool> {
+        Ok(self.lock()?.solution().status != tmppi::Status::NoFiniteCost)
+    }
+
     /// The settings (JSON).
     #[getter]
     fn config(&self) -> PyResult<String> {

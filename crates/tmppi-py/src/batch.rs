@@ -81,7 +81,7 @@ enum Engine {
     /// The traced programs, in the native kernels.
     Compiled(Box<Mppi<Model, Model>>),
     /// The Python callbacks.
-    Callbacks(BatchMppi),
+    Callbacks(Box<BatchMppi>),
 }
 
 impl Engine {
@@ -204,7 +204,9 @@ impl ModelPlanner {
                 let mppi = Mppi::new(config, model.clone(), model).map_err(error)?;
                 Engine::Compiled(Box::new(mppi))
             }
-            None => Engine::Callbacks(BatchMppi::new(config, state_dim, bounds).map_err(error)?),
+            None => Engine::Callbacks(Box::new(
+                BatchMppi::new(config, state_dim, bounds).map_err(error)?,
+            )),
         };
         Ok(Self {
             inner: Mutex::new(engine),

@@ -68,20 +68,30 @@ def test_bad_arguments_are_value_errors_naming_them(tiny, profile, tmp_path):
 
 
 def test_ctrl_c_stops_training_and_the_same_call_resumes_it_exactly(profile, tmp_path, ctrl_c):
-    text = profile.read_text().replace("epochs = 2\npatience = 5", "epochs = 40\npatience = 1000", 1)
+    text = profile.read_text().replace("epochs = 2\npatience = 5", "epochs = 100\npatience = 1000", 1)
     profile.write_text(text)
     ds = tmppi.collect("nav2d", out=tmp_path / "data", profile=profile)
-    timer = threading.Timer(0.8, lambda: os.kill(os.getpid(), signal.SIGINT))
-    timer.start()
+    model = tmp_path / "model"
+
+    def interrupt_after_the_first_epoch():
+        # On the training's own progress, not a fixed delay: a fast machine trains the
+        # tiny model whole in less than any delay chosen here.
+        deadline = time.monotonic() + 60
+        while not list(model.glob("checkpoint-*")) and time.monotonic() < deadline:
+            time.sleep(0.001)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    watcher = threading.Thread(target=interrupt_after_the_first_epoch, daemon=True)
     started = time.monotonic()
+    watcher.start()
     with pytest.raises(KeyboardInterrupt):
-        tmppi.train(ds, out=tmp_path / "model", profile=profile)
+        tmppi.train(ds, out=model, profile=profile)
     assert time.monotonic() - started < 3.0, "it stopped at the next batch, not at the end"
-    timer.cancel()
+    watcher.join()
     with pytest.raises(ValueError):  # unfinished: no model yet
-        tmppi.Model.load(tmp_path / "model")
-    resumed = tmppi.train(ds, out=tmp_path / "model", profile=profile)
+        tmppi.Model.load(model)
+    resumed = tmppi.train(ds, out=model, profile=profile)
     whole = tmppi.train(ds, out=tmp_path / "whole", profile=profile)
-    assert resumed.card["epochs_run"] == whole.card["epochs_run"] == 40
+    assert resumed.card["epochs_run"] == whole.card["epochs_run"] == 100
     for window in ds.features[:5]:
         assert resumed.predict(window).tobytes() == whole.predict(window).tobytes()

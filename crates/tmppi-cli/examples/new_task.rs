@@ -26,7 +26,7 @@ use tmppi::noise::Stream;
 use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Num, Real, Stage};
 use tmppi_cli::jobs::{CollectJob, EvalJob, RunJob, TrainJob};
 use tmppi_envs::episode::{Env, StepResult, Termination};
-use tmppi_envs::task::{MapView, Task, TaskOptions};
+use tmppi_envs::task::{MapView, Task, refuse};
 use tmppi_envs::{COLLISION_PENALTY, EnvError};
 use tmppi_learn::collect::CollectSettings;
 use tmppi_learn::eval::EvalSettings;
@@ -165,16 +165,16 @@ struct ParkTask;
 
 impl Task for ParkTask {
     type Env = ParkEnv;
+    /// It has no options.
+    type Options = serde_json::Map<String, serde_json::Value>;
     const NAME: &'static str = "park";
 
-    fn from_options(options: &TaskOptions) -> Result<Self, EnvError> {
-        TaskOptions::refuse(Self::NAME, "track", options.track.is_some())?;
-        TaskOptions::refuse(Self::NAME, "moving_obstacles", options.moving_obstacles > 0)?;
+    fn new(_options: Self::Options) -> Result<Self, EnvError> {
         Ok(Self)
     }
 
     fn episode(&self, seed: u64, moving_obstacles: usize) -> Result<ParkEnv, EnvError> {
-        TaskOptions::refuse(Self::NAME, "moving_obstacles", moving_obstacles > 0)?;
+        refuse(Self::NAME, "moving_obstacles", moving_obstacles > 0)?;
         let mut rng = Stream::new(seed);
         let angle = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI) as Real;
         Ok(ParkEnv {

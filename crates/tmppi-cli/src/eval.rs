@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use tmppi::Real;
 use tmppi_envs::episode::Env;
-use tmppi_envs::task::{TaskOptions, TaskVisitor};
+use tmppi_envs::task::TaskVisitor;
 use tmppi_learn::eval::{
     EpisodeResult, EvalSettings, Evaluation, Models, SettingSummary, check_inputs, evaluate,
 };
@@ -136,16 +136,13 @@ impl EvalJob {
 
     /// [`EvalJob::run`] with a profile already resolved.
     pub fn run_with(&self, profile: &Profile) -> Result<PathBuf> {
-        if self.track_scale.is_some() && self.track.is_none() {
-            anyhow::bail!("track_scale: it scales a track, and no track is given");
-        }
-        let options = TaskOptions {
-            track: self
-                .track
-                .clone()
-                .map(|path| (path, self.track_scale.unwrap_or(1.0))),
-            ..TaskOptions::default()
-        };
+        let options = tmppi_envs::task::given([
+            (
+                "track",
+                self.track.as_ref().map(|p| p.display().to_string().into()),
+            ),
+            ("track_scale", self.track_scale.map(Into::into)),
+        ]);
         self.task
             .visit(&options, EvalVisitor { job: self, profile })?
     }

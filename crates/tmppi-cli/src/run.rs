@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use tmppi::{Controller, MppiConfig, Real};
 use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, StepRecord, run_episode};
-use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
+use tmppi_envs::task::{Task, TaskVisitor};
 use tmppi_learn::method::BoxedPolicy;
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 use tmppi_learn::train::{Labels, TrainedModel};
@@ -295,18 +295,22 @@ impl RunJob {
     /// Runs the episode (or the set) on the registered task `self.task`; returns the
     /// output folder.
     pub fn run(&self) -> Result<PathBuf> {
-        if self.track_scale.is_some() && self.track.is_none() {
-            anyhow::bail!("track_scale: it scales a track, and no track is given");
-        }
-        let options = TaskOptions {
-            moving_obstacles: self.dynamic,
-            predict_motion: self.predict_motion,
-            track: self
-                .track
-                .clone()
-                .map(|path| (path, self.track_scale.unwrap_or(1.0))),
-            heading_indicator: self.heading_indicator,
-        };
+        let options = tmppi_envs::task::given([
+            (
+                "moving_obstacles",
+                (self.dynamic > 0).then(|| self.dynamic.into()),
+            ),
+            ("predict_motion", self.predict_motion.then_some(true.into())),
+            (
+                "track",
+                self.track.as_ref().map(|p| p.display().to_string().into()),
+            ),
+            ("track_scale", self.track_scale.map(Into::into)),
+            (
+                "heading_indicator",
+                self.heading_indicator.then_some(true.into()),
+            ),
+        ]);
         self.task.visit(&options, RunVisitor { job: self })?
     }
 

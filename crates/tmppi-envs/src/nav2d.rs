@@ -14,7 +14,7 @@ use crate::episode::{Env, StepResult, Termination};
 use crate::obstacles::{
     Obstacles, Placement, ReachableDiscs, distance, distance_to, predicted_hits,
 };
-use crate::task::{MapView, Task, TaskOptions};
+use crate::task::{MapView, Task};
 use crate::{COLLISION_PENALTY, DT, EnvError};
 
 /// Half the side of the map (m).
@@ -157,22 +157,29 @@ impl Cost for NavCost {
     }
 }
 
+/// The navigation task's options.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NavOptions {
+    /// How many obstacles move (the first ones placed), as the files record it.
+    pub moving_obstacles: usize,
+    /// Predict moving obstacles at constant velocity inside the rollouts.
+    pub predict_motion: bool,
+}
+
 /// The navigation task in the registry ([`crate::task`]).
 #[derive(Debug, Clone)]
 pub struct NavTask {
-    options: TaskOptions,
+    options: NavOptions,
 }
 
 impl Task for NavTask {
     type Env = NavEnv;
+    type Options = NavOptions;
     const NAME: &'static str = "nav2d";
 
-    fn from_options(options: &TaskOptions) -> Result<Self, EnvError> {
-        TaskOptions::refuse(Self::NAME, "track", options.track.is_some())?;
-        TaskOptions::refuse(Self::NAME, "heading_indicator", options.heading_indicator)?;
-        Ok(Self {
-            options: options.clone(),
-        })
+    fn new(options: NavOptions) -> Result<Self, EnvError> {
+        Ok(Self { options })
     }
 
     fn episode(&self, seed: u64, moving_obstacles: usize) -> Result<NavEnv, EnvError> {

@@ -11,7 +11,7 @@ use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Num, Real, Stage};
 
 use crate::episode::{Env, StepResult, Termination};
 use crate::obstacles::{Obstacles, Placement};
-use crate::task::{MapView, Task, TaskOptions};
+use crate::task::{MapView, Task, refuse};
 use crate::{COLLISION_PENALTY, DT, EnvError};
 
 /// Half the side of the map (m).
@@ -151,19 +151,22 @@ impl Env for PointEnv {
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct PointTask;
 
+/// The point task's options: none.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointOptions {}
+
 impl Task for PointTask {
     type Env = PointEnv;
+    type Options = PointOptions;
     const NAME: &'static str = "point";
 
-    fn from_options(options: &TaskOptions) -> Result<Self, EnvError> {
-        TaskOptions::refuse(Self::NAME, "track", options.track.is_some())?;
-        TaskOptions::refuse(Self::NAME, "heading_indicator", options.heading_indicator)?;
-        TaskOptions::refuse(Self::NAME, "predict_motion", options.predict_motion)?;
-        TaskOptions::refuse(Self::NAME, "moving_obstacles", options.moving_obstacles > 0)?;
+    fn new(_options: PointOptions) -> Result<Self, EnvError> {
         Ok(Self)
     }
 
     fn episode(&self, _seed: u64, moving_obstacles: usize) -> Result<PointEnv, EnvError> {
+        refuse(Self::NAME, "moving_obstacles", moving_obstacles > 0)?;
         let none = Placement {
             count: 0,
             radius: 0.0,
@@ -201,7 +204,7 @@ mod tests {
 
     #[test]
     fn mppi_brings_the_point_to_the_goal() {
-        let task = PointTask::from_options(&TaskOptions::default()).unwrap();
+        let task = PointTask::new(PointOptions::default()).unwrap();
         let mut env = task.episode(0, 0).unwrap();
         let config = env.default_mppi();
         let mut mppi = Mppi::new(config, env.dynamics(), env.planning_cost(15)).unwrap();

@@ -16,6 +16,7 @@
 //! [`RacingConfig::heading_indicator`] offers a heading-error indicator instead
 //! (|wrap(θ − θr)| > 45° costs 5000), off by default.
 
+use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 
 use serde::{Deserialize, Serialize};
@@ -26,7 +27,7 @@ use crate::episode::{Env, StepResult, Termination};
 use crate::field::ClearanceField;
 use crate::nav2d::placement_stream;
 use crate::obstacles::{DISC_MARGIN, Obstacles, Placement, ReachableDiscs, predicted_hits};
-use crate::task::{MapView, Task, TaskOptions};
+use crate::task::{MapView, Task};
 use crate::track::{LANE_HALF_WIDTH, MAP_HALF_SIZE, Track};
 use crate::{COLLISION_PENALTY, DT, EnvError};
 
@@ -316,25 +317,51 @@ impl Cost for RacingCost {
 /// file, its lane field built once for every episode.
 #[derive(Debug, Clone)]
 pub struct RacingTask {
-    options: TaskOptions,
+    options: RacingOptions,
     circuit: Arc<Circuit>,
     source: String,
 }
 
+/// The racing task's options.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RacingOptions {
+    /// How many obstacles move (the first ones placed), as the files record it.
+    pub moving_obstacles: usize,
+    /// Predict moving obstacles at constant velocity inside the rollouts.
+    pub predict_motion: bool,
+    /// A track CSV (`x_m,y_m,w_tr_right_m,w_tr_left_m`) instead of the built-in track.
+    pub track: Option<PathBuf>,
+    /// The track file's scale (1 when absent; needs `track`).
+    pub track_scale: Option<Real>,
+    /// The heading-error indicator in the cost.
+    pub heading_indicator: bool,
+}
+
 impl Task for RacingTask {
     type Env = RacingEnv;
+    type Options = RacingOptions;
     const NAME: &'static str = "racing";
 
-    fn from_options(options: &TaskOptions) -> Result<Self, EnvError> {
-        let (circuit, source) = match &options.track {
-            Some((path, scale)) => (
-                Arc::new(Circuit::new(Track::from_csv_path(path, *scale)?)),
+    fn new(options: RacingOptions) -> Result<Self, EnvError> {
+        let (circuit, source) = match (&options.track, options.track_scale) {
+            (Some(path), scale) => (
+                Arc::new(Circuit::new(Track::from_csv_path(
+                    path,
+                    scale.unwrap_or(1.0),
+                )?)),
                 path.display().to_string(),
             ),
-            None => (Circuit::builtin(), "built-in".to_string()),
+            (None, Some(_)) => {
+                return Err(EnvError::InvalidConfig {
+                    field: "track_scale".into(),
+                    reason: "it scales a track, and no track is given".into(),
+                });
+            }
+            (None, None) => (Circuit::builtin(), "built-in".to_string()),
         };
         Ok(Self {
-            options: options.clone(),
+            options,
             circuit,
             source,
         })

@@ -19,7 +19,7 @@
 //!     }
 //! }
 //! let nav: TaskKind = "nav2d".parse()?;
-//! assert_eq!(nav.visit(&TaskOptions::default(), Budget)?, 150);
+//! assert_eq!(nav.visit(&TaskOptions::new(), Budget)?, 150);
 //! assert!("boat".parse::<TaskKind>().is_err());
 //! # Ok::<(), tmppi_envs::EnvError>(())
 //! ```
@@ -57,7 +57,10 @@ macro_rules! registry {
                 visitor: V,
             ) -> Result<V::Output, EnvError> {
                 match self {
-                    $(TaskKind::$variant => Ok(visitor.visit(<$task>::from_options(options)?)),)*
+                    $(TaskKind::$variant => {
+                        let options = crate::task::options::<$task>(options)?;
+                        Ok(visitor.visit(<$task>::new(options)?))
+                    })*
                 }
             }
         }
@@ -116,10 +119,7 @@ mod tests {
         }
         let err = "boat".parse::<TaskKind>().unwrap_err().to_string();
         assert!(err.contains("`boat` is not a task (nav2d, racing"), "{err}");
-        let track = TaskOptions {
-            track: Some(("t.csv".into(), 1.0)),
-            ..TaskOptions::default()
-        };
+        let track = TaskOptions::from_iter([("track".to_string(), "t.csv".into())]);
         struct Nothing;
         impl TaskVisitor for Nothing {
             type Output = ();

@@ -299,12 +299,19 @@ impl Env {
         if track.is_none() && track_scale.is_some() {
             return Err(error("track_scale needs a track"));
         }
-        let options = TaskOptions {
-            moving_obstacles,
-            predict_motion,
-            track: track.map(|t| (t, track_scale.unwrap_or(1.0))),
-            heading_indicator,
-        };
+        let options = tmppi_envs::task::given([
+            (
+                "moving_obstacles",
+                (moving_obstacles > 0).then(|| moving_obstacles.into()),
+            ),
+            ("predict_motion", predict_motion.then_some(true.into())),
+            ("track", track.map(|p| p.display().to_string().into())),
+            ("track_scale", track_scale.map(Into::into)),
+            (
+                "heading_indicator",
+                heading_indicator.then_some(true.into()),
+            ),
+        ]);
         let episode = Episode {
             seed,
             moving: moving_obstacles,

@@ -13,7 +13,7 @@ use pyo3::types::{PyBytes, PyDict};
 use tmppi::{ControlBounds, Controller, Dynamics, MppiConfig, Real, Solution, StateError};
 use tmppi_envs::episode::{Env as TaskEnv, EpisodeOutcome, Observer, StepRecord, Termination};
 use tmppi_envs::registry::TaskKind;
-use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
+use tmppi_envs::task::{Task, TaskVisitor};
 use tmppi_learn::features::FeatureLayout;
 use tmppi_learn::method::{BoxedPolicy, Method, MethodPolicy, Sampler};
 use tmppi_learn::train::TrainedModel;

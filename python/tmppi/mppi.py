@@ -60,7 +60,8 @@ class MPPI:
     `dynamics(x, u) -> next` and `running_cost(x, u) -> cost` are batched: x is (K, nx),
     u is (K, m), float32 (read-only); next is (K, nx), cost (K,) of the state reached.
     With `step_dependent_dynamics=True` both also receive the horizon step t.
-    `terminal_state_cost(x) -> (K,)` sees the last states. `noise_sigma` is the noise
+    `terminal_state_cost(x) -> (K,)` sees the last states. A single bound is mirrored as
+    pytorch_mppi mirrors it (`u_max` alone: [-u_max, u_max]). `noise_sigma` is the noise
     **covariance** (m, m), as in pytorch_mppi; it must be diagonal (tmppi draws
     independent noise per control). `lambda_` is the temperature. As pytorch_mppi does,
     `command` shifts the plan by one step first (appending `u_init`, zeros by default)
@@ -117,6 +118,11 @@ class MPPI:
                 raise ValueError(f"{name} has NaN: {b}")
             return [float(v) for v in b]
 
+        # pytorch_mppi mirrors a single-sided bound: u_max alone means [-u_max, u_max].
+        if u_min is None and u_max is not None:
+            u_min = -np.asarray(u_max, dtype=np.float64)
+        elif u_max is None and u_min is not None:
+            u_max = -np.asarray(u_min, dtype=np.float64)
         lower, upper = bound(u_min, -np.inf, "u_min"), bound(u_max, np.inf, "u_max")
         settings = {
             "samples": int(num_samples),

@@ -61,6 +61,16 @@ def test_the_plan_shifts_in_zeros_by_default_as_documented():
     assert given.config["u_init"] == [0.25]
 
 
+def test_a_single_sided_bound_is_mirrored_as_pytorch_mppi_mirrors_it():
+    for bounds in (dict(u_max=[1.5]), dict(u_min=[-1.5])):
+        mppi = tmppi.MPPI(lambda x, u: x + u * 0.1, lambda x, u: (x[:, 0] - 100.0) ** 2,
+                          nx=1, noise_sigma=[[25.0]], num_samples=64, horizon=5, **bounds)
+        mppi.command([0.0])
+        samples = mppi.perturbed_action
+        assert samples.min() >= -1.5 and samples.max() <= 1.5, bounds
+        assert samples.min() == -1.5 and samples.max() == 1.5, "both bounds are reached"
+
+
 def test_it_reaches_a_goal_and_reports_its_samples():
     goal = np.array([1.0, -0.5], dtype=np.float32)
     mppi = tmppi.MPPI(

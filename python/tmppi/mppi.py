@@ -189,8 +189,16 @@ class MPPI:
 
     @property
     def U(self) -> np.ndarray:
-        """The current plan, (T, m)."""
+        """The current plan, (T, m); settable, as in pytorch_mppi: the next command shifts
+        and refines the plan set (clamped to the bounds)."""
         return _floats(self.core.plan(), (self.T, self.nu))
+
+    @U.setter
+    def U(self, plan: Any) -> None:
+        p = np.asarray(plan, dtype=np.float32)
+        if p.shape != (self.T, self.nu):
+            raise ValueError(f"U must have shape ({self.T}, {self.nu}), not {p.shape}")
+        self.core.set_plan(np.ascontiguousarray(p).tobytes())
 
     @property
     def cost_total(self) -> np.ndarray:

@@ -71,6 +71,23 @@ def test_a_single_sided_bound_is_mirrored_as_pytorch_mppi_mirrors_it():
         assert samples.min() == -1.5 and samples.max() == 1.5, "both bounds are reached"
 
 
+def test_the_plan_is_settable_as_in_pytorch_mppi():
+    for compile in (True, False):
+        mppi = tmppi.MPPI(lambda x, u: x + u * 0.1, lambda x, u: (x[:, 0] - 1.0) ** 2, nx=1,
+                          noise_sigma=[[0.5]], num_samples=64, horizon=5, u_min=-1.0,
+                          u_max=1.0, compile=compile)
+        mppi.U = np.full((5, 1), 3.0)
+        assert mppi.U.tobytes() == np.ones((5, 1), np.float32).tobytes(), "clamped"
+        with pytest.raises(ValueError, match=r"shape \(5, 1\)"):
+            mppi.U = np.zeros(5)
+        with pytest.raises(ValueError, match="not finite"):
+            mppi.U = np.full((5, 1), np.nan)
+        assert mppi.U.tobytes() == np.ones((5, 1), np.float32).tobytes(), "kept"
+        # The next command starts from the plan set: its mean is that plan, shifted.
+        mppi.command([0.0])
+        assert mppi.solution["status"] == "planned"
+
+
 def test_it_reaches_a_goal_and_reports_its_samples():
     goal = np.array([1.0, -0.5], dtype=np.float32)
     mppi = tmppi.MPPI(

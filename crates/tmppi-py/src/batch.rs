@@ -121,6 +121,12 @@ impl Engine {
             Engine::Callbacks(m) => m.weights(),
         }
     }
+    fn set_plan(&mut self, plan: &[Real]) -> Result<(), tmppi::ConfigError> {
+        match self {
+            Engine::Compiled(m) => m.set_plan(plan),
+            Engine::Callbacks(m) => m.set_plan(plan),
+        }
+    }
     fn sample(&self, k: usize, out: &mut [Real]) {
         match self {
             Engine::Compiled(m) => m.sample(k, out),
@@ -254,6 +260,12 @@ impl ModelPlanner {
             }
             (Engine::Callbacks(_), None) => Err(error("a planner over callbacks needs them")),
         }
+    }
+
+    /// Replaces the plan (float32 bytes, H × m; clamped to the bounds).
+    fn set_plan(&self, plan: &[u8]) -> PyResult<()> {
+        let plan = floats(plan, "U")?;
+        self.lock()?.set_plan(&plan).map_err(error)
     }
 
     /// The plan (float32 bytes, H × m).

@@ -194,6 +194,11 @@ impl BatchMppi {
     pub fn bounds(&self) -> &ControlBounds {
         self.mppi.bounds()
     }
+
+    /// Replaces the plan ([`Mppi::set_plan`]).
+    pub fn set_plan(&mut self, plan: &[Real]) -> Result<(), ConfigError> {
+        self.mppi.set_plan(plan)
+    }
 }
 
 impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {

@@ -431,6 +431,29 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         &self.bounds
     }
 
+    /// Replaces the plan U* (H × m row-major, clamped to the bounds): the plan the
+    /// next step's warm start proposes from (pytorch_mppi's settable `U`). A plan of
+    /// another length or with a non-finite entry is refused, and the plan kept.
+    pub fn set_plan(&mut self, plan: &[Real]) -> Result<(), ConfigError> {
+        let hm = self.solution.plan.len();
+        if plan.len() != hm {
+            return Err(ConfigError::DimensionMismatch {
+                field: "plan".into(),
+                expected: hm,
+                found: plan.len(),
+            });
+        }
+        if let Some(i) = plan.iter().position(|x| !x.is_finite()) {
+            return Err(ConfigError::Invalid {
+                field: format!("plan[{i}]"),
+                reason: format!("{} is not finite", plan[i]),
+            });
+        }
+        self.solution.plan.copy_from_slice(plan);
+        self.bounds.clamp(&mut self.solution.plan);
+        Ok(())
+    }
+
     /// The mean U of the last iteration (H × m): the warm start's proposal after a
     /// one-iteration step.
     pub fn mean(&self) -> &[Real] {
@@ -824,6 +847,41 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Controller for Mppi<D, C, W> {
 mod tests {
     use super::*;
     use std::mem::size_of_val;
+
+    #[test]
+    fn a_plan_set_is_the_next_steps_proposal_clamped_and_a_bad_one_is_refused() {
+        let config = MppiConfig {
+            samples: 32,
+            horizon: 4,
+            warm_start: crate::WarmStartKind::Previous,
+            ..Default::default()
+        };
+        let mut mppi = Mppi::new(
+            config,
+            crate::demo::Unicycle,
+            crate::demo::RingDiscs::default(),
+        )
+        .unwrap();
+        let hm = mppi.solution().plan.len();
+        let plan: Vec<Real> = (0..hm).map(|i| i as Real - 3.0).collect();
+        mppi.set_plan(&plan).unwrap();
+        let mut clamped = plan.clone();
+        mppi.bounds().clamp(&mut clamped);
+        assert_eq!(mppi.solution().plan, clamped);
+        assert!(mppi.set_plan(&plan[1..]).is_err());
+        assert!(mppi.set_plan(&vec![Real::NAN; hm]).is_err());
+        assert_eq!(
+            mppi.solution().plan,
+            clamped,
+            "a refused plan leaves it as it was"
+        );
+        mppi.command(&crate::demo::START).unwrap();
+        assert_eq!(
+            mppi.mean(),
+            &clamped[..],
+            "the previous plan is the proposal"
+        );
+    }
 
     #[test]
     fn planning_memory_counts_every_buffer_of_the_step() {

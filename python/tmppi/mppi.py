@@ -10,6 +10,11 @@ import numpy as np
 
 from . import _tmppi
 from ._arrays import _floats, _vector
+
+
+def _vector_array(state: Any, n: int) -> np.ndarray:
+    """`state` as a float32 vector of n entries (as `command` takes it)."""
+    return np.frombuffer(_vector(state, n, "state"), dtype=np.float32).copy()
 from .trace import TraceError, trace_model
 
 __all__ = ["MPPI"]
@@ -97,8 +102,11 @@ class MPPI:
         step_dependent_dynamics: bool = False,
         seed: int = 0,
         compile: bool | str = "auto",
+        u_per_command: int = 1,
         **config: Any,
     ) -> None:
+        if int(u_per_command) < 1:
+            raise ValueError(f"u_per_command must be at least 1, not {u_per_command}")
         if compile not in ("auto", True, False):
             raise ValueError(f"compile must be 'auto', True or False, not {compile!r}")
         cov = np.atleast_2d(np.asarray(noise_sigma, dtype=np.float64))
@@ -138,34 +146,66 @@ class MPPI:
         u_init = np.zeros(m) if u_init is None else u_init
         settings["u_init"] = [float(v) for v in np.broadcast_to(np.asarray(u_init, np.float64), (m,))]
         settings.update(config)
+        self._model = (dynamics, running_cost, terminal_state_cost, step_dependent_dynamics)
+        self._bounds, self._compile = (lower, upper), compile
+        self.nx, self.nu = int(nx), m
+        self.u_per_command = int(u_per_command)
+        self.seed = seed
+        self._build(settings)
+
+    def _build(self, settings: dict[str, Any]) -> None:
+        """The planner of these settings: the model traced (or called back), reset."""
+        dynamics, running_cost, terminal_state_cost, step_dependent = self._model
+        compile, (lower, upper) = self._compile, self._bounds
         model = None
         if compile is not False:
             try:
                 model = json.dumps(trace_model(dynamics, running_cost, terminal_state_cost,
-                                               int(nx), m, int(settings["samples"]),
-                                               step_dependent_dynamics))
+                                               self.nx, self.nu, int(settings["samples"]),
+                                               step_dependent))
             except TraceError as e:
                 if compile is True:
                     raise
                 warnings.warn(f"{e}; tmppi.MPPI calls the model back instead (compile=False "
-                              "says so without this warning)", RuntimeWarning, stacklevel=2)
+                              "says so without this warning)", RuntimeWarning, stacklevel=3)
         try:
-            self.core = _tmppi.ModelPlanner(json.dumps(settings), int(nx), lower, upper, model)
+            self.core = _tmppi.ModelPlanner(json.dumps(settings), self.nx, lower, upper, model)
         except ValueError as e:
             if model is None or "the traced" not in str(e) or compile is True:
                 raise
             warnings.warn(f"{e}; tmppi.MPPI calls the model back instead", RuntimeWarning,
-                          stacklevel=2)
-            self.core = _tmppi.ModelPlanner(json.dumps(settings), int(nx), lower, upper)
+                          stacklevel=3)
+            self.core = _tmppi.ModelPlanner(json.dumps(settings), self.nx, lower, upper)
         self.config = json.loads(self.core.config)
         self._compiled = self.core.compiled
-        self.nx, self.nu = int(nx), m
         self.K, self.T = self.config["samples"], self.config["horizon"]
-        self._callbacks = _Callbacks(
-            dynamics, running_cost, terminal_state_cost, step_dependent_dynamics, self.K, self.nx, m
-        )
-        self.seed = seed
-        self.core.reset(seed)
+        self._callbacks = _Callbacks(dynamics, running_cost, terminal_state_cost,
+                                     step_dependent, self.K, self.nx, self.nu)
+        self.core.reset(self.seed)
+
+    def change_horizon(self, horizon: int) -> None:
+        """Plans over `horizon` steps from now on, as pytorch_mppi's `change_horizon`: the
+        plan is cut, or extended with `u_init`; the noise streams start again from the
+        seed."""
+        plan = self.U
+        self._build(dict(self.config, horizon=int(horizon)))
+        fill = np.asarray(self.config["u_init"], dtype=np.float32)
+        rows = [plan[t] if t < len(plan) else fill for t in range(self.T)]
+        self.U = np.stack(rows)
+
+    def get_rollouts(self, state, num_rollouts: int = 1) -> np.ndarray:
+        """The states (num_rollouts, T + 1, nx) the plan reaches from `state`, the first
+        being `state`, as pytorch_mppi's `get_rollouts` (the model's own numpy function,
+        called on real arrays: a deterministic model gives the same rollout each time)."""
+        dynamics, _, _, step_dependent = self._model
+        x = np.repeat(_vector_array(state, self.nx)[None], int(num_rollouts), axis=0)
+        states = [x]
+        for t, u in enumerate(self.U):
+            us = np.repeat(u[None], len(x), axis=0)
+            x = np.asarray(dynamics(x, us, t) if step_dependent else dynamics(x, us),
+                           dtype=np.float32)
+            states.append(x)
+        return np.stack(states, axis=1)
 
     @property
     def compiled(self) -> bool:
@@ -173,13 +213,16 @@ class MPPI:
         return self._compiled
 
     def command(self, state) -> np.ndarray:
-        """Shifts the plan, plans from `state` (nx,) and returns the first control (m,)."""
+        """Shifts the plan, plans from `state` (nx,) and returns the first control (m,),
+        or with `u_per_command` = n > 1 the plan's first n, (n, m)."""
         state = _vector(state, self.nx, "state")
         u = self.core.command(state) if self._compiled else self.core.command(state, self._callbacks)
         if not self.core.planned:
             warnings.warn("tmppi.MPPI: every rollout's cost was NaN or infinite, so the plan was "
                           "kept as it was (solution['status'] is 'nofinitecost')", RuntimeWarning,
                           stacklevel=2)
+        if self.u_per_command > 1:
+            return self.U[: self.u_per_command].copy()
         return np.frombuffer(bytearray(u), dtype=np.float32)
 
     def reset(self, seed: int | None = None) -> None:

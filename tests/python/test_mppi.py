@@ -88,6 +88,35 @@ def test_the_plan_is_settable_as_in_pytorch_mppi():
         assert mppi.solution["status"] == "planned"
 
 
+def test_pytorch_mppis_u_per_command_change_horizon_and_get_rollouts():
+    def line(**options):
+        return tmppi.MPPI(lambda x, u: x + u * 0.1, lambda x, u: (x[:, 0] - 1.0) ** 2, nx=1,
+                          noise_sigma=[[0.5]], num_samples=64, horizon=5, u_min=-1.0,
+                          u_max=1.0, **options)
+
+    three = line(u_per_command=3)
+    controls = three.command([0.0])
+    assert controls.shape == (3, 1) and controls.tobytes() == three.U[:3].tobytes()
+    with pytest.raises(ValueError, match="u_per_command"):
+        line(u_per_command=0)
+
+    mppi = line()
+    mppi.command([0.0])
+    plan = mppi.U.copy()
+    mppi.change_horizon(8)
+    assert mppi.T == 8 and mppi.U.shape == (8, 1) and mppi.compiled
+    assert mppi.U[:5].tobytes() == plan.tobytes() and not mppi.U[5:].any(), "u_init zeros"
+    assert mppi.command([0.0]).shape == (1,) and mppi.perturbed_action.shape == (64, 8, 1)
+    mppi.change_horizon(3)
+    assert mppi.U.shape == (3, 1)
+
+    rollouts = mppi.get_rollouts([0.25], num_rollouts=2)
+    assert rollouts.shape == (2, 4, 1) and rollouts[0, 0, 0] == np.float32(0.25)
+    want = np.float32(0.25) + np.cumsum(mppi.U[:, 0] * np.float32(0.1), dtype=np.float32)
+    np.testing.assert_allclose(rollouts[1, 1:, 0], want, rtol=1e-6)
+    assert rollouts[0].tobytes() == rollouts[1].tobytes()
+
+
 def test_it_reaches_a_goal_and_reports_its_samples():
     goal = np.array([1.0, -0.5], dtype=np.float32)
     mppi = tmppi.MPPI(

@@ -65,13 +65,14 @@ _BINARY = {
     np.add: "add", np.subtract: "sub", np.multiply: "mul", np.true_divide: "div",
     np.minimum: "min", np.maximum: "max", np.fmin: "min", np.fmax: "max",
     np.less: "lt", np.less_equal: "le", np.greater: "gt", np.greater_equal: "ge",
-    np.logical_and: "and", np.logical_or: "or",
+    np.logical_and: "and", np.logical_or: "or", np.arctan2: "atan2",
     # `&`, `|` and `~` of numpy code are on booleans (comparisons' results).
     np.bitwise_and: "and", np.bitwise_or: "or",
 }
 _UNARY = {
     np.negative: "neg", np.absolute: "abs", np.sqrt: "sqrt", np.floor: "floor",
-    np.sin: "sin", np.cos: "cos", np.logical_not: "not", np.invert: "not",
+    np.sin: "sin", np.cos: "cos", np.tan: "tan", np.exp: "exp", np.log: "ln",
+    np.tanh: "tanh", np.logical_not: "not", np.invert: "not",
 }
 # Folded at trace time when every operand is a constant (the same float32 rounding as
 # the planner's; the others, computed by polynomials in the planner, are not folded).

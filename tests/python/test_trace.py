@@ -44,6 +44,22 @@ def test_a_traced_model_plans_as_its_callbacks_do_within_rounding():
     assert traced.solution["status"] == "planned"
 
 
+def test_exp_log_tanh_tan_and_arctan2_trace_and_agree_with_numpy():
+    def dyn(x, u):
+        return np.stack([x[:, 0] + np.tanh(u[:, 0]) * DT,
+                         x[:, 1] + np.arctan2(x[:, 1], x[:, 0] + 2.0) * DT], axis=1)
+
+    def cost(x, u):
+        return np.exp(-x[:, 0] ** 2) + np.log(1.0 + x[:, 1] ** 2) + np.tan(0.1 * u[:, 0]) ** 2
+
+    traced, called = pendulum(dyn, cost), pendulum(dyn, cost, compile=False)
+    assert traced.compiled
+    for _ in range(5):
+        np.testing.assert_allclose(traced.command([0.3, -0.2]), called.command([0.3, -0.2]),
+                                   atol=1e-4)
+        np.testing.assert_allclose(traced.cost_total, called.cost_total, rtol=1e-5, atol=1e-5)
+
+
 def test_the_step_and_a_terminal_cost_are_traced():
     def step_dynamics(x, u, t):
         return x + u * DT * (1.0 + t * 0.01)
@@ -70,7 +86,7 @@ def untraceable(case):
         return x + u
 
     def unknown(x, u):
-        return np.exp(x) + u
+        return np.arcsin(x) + u
 
     def writes_input(x, u):
         x[:, 0] = 0.0
@@ -99,7 +115,7 @@ def untraceable(case):
 
     return {
         "branching": (branching, "Python branches on a traced value"),
-        "unknown": (unknown, "np.exp is not supported"),
+        "unknown": (unknown, "np.arcsin is not supported"),
         "writes_input": (writes_input, "writing into an input"),
         "batch_index": (batch_index, "only the state/control axis"),
         "concrete": (concrete, "turned into a concrete one"),
@@ -151,6 +167,7 @@ def test_a_program_too_large_falls_back_and_division_by_zero_is_no_finite_cost()
     for compile in (True, False):
         mppi = pendulum(dynamics, divides, compile=compile)
         assert mppi.compiled == compile
-        with pytest.warns(RuntimeWarning, match="every rollout's cost was NaN or infinite"):
+        with np.errstate(divide="ignore", invalid="ignore"), pytest.warns(
+                RuntimeWarning, match="every rollout's cost was NaN or infinite"):
             mppi.command([0.0, 0.0])
         assert mppi.solution["status"] == "nofinitecost"

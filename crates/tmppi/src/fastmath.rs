@@ -1,4 +1,6 @@
-//! Branch-free `sin_cos` and `wrap_angle` that the compiler can vectorise.
+//! Branch-free `sin_cos` and `wrap_angle` that the compiler can vectorise, and `exp`,
+//! `ln`, `tanh` and `atan2` in plain `f32` arithmetic (no libm call), so that a lane
+//! computes bit for bit what one sample does on every vector unit.
 //!
 //! The standard library's `f32::sin_cos` is a call into libm, one lane at a time, so a
 //! loop over samples that uses it cannot be vectorised. These versions are straight-line
@@ -98,6 +100,161 @@ pub fn wrap_angle(a: Real) -> Real {
     if w < -PI { w + TAU } else { w }
 }
 
+/// e^x: x = k ln 2 + r with |r| ≤ ln 2 / 2 (ln 2 in two parts), a degree-6 Taylor
+/// polynomial of e^r, scaled by 2^k through the exponent bits. Relative error below
+/// 4·10⁻⁷; x > 88.72 gives +∞, x < −87.33 gives 0 (no subnormals), NaN gives NaN.
+#[inline(always)]
+pub fn exp(x: Real) -> Real {
+    const LN2_HI: Real = 0.693_145_75;
+    const LN2_LO: Real = 1.428_606_8e-6;
+    if x.is_nan() {
+        return x;
+    }
+    if x > 88.72 {
+        return Real::INFINITY;
+    }
+    if x < -87.33 {
+        return 0.0;
+    }
+    let k = (x * std::f32::consts::LOG2_E + ROUNDING) - ROUNDING;
+    let r = k.mul_add(-LN2_LO, k.mul_add(-LN2_HI, x));
+    let p = r.mul_add(
+        r.mul_add(
+            r.mul_add(
+                r.mul_add(
+                    r.mul_add(r.mul_add(1.0 / 720.0, 1.0 / 120.0), 1.0 / 24.0),
+                    1.0 / 6.0,
+                ),
+                0.5,
+            ),
+            1.0,
+        ),
+        1.0,
+    );
+    // 2^k in two halves, so that k = 128 (x just below 88.72) stays finite in between.
+    let half = (k as i32) / 2;
+    let scale = |e: i32| Real::from_bits(((e + 127) as u32) << 23);
+    p * scale(half) * scale(k as i32 - half)
+}
+
+/// ln x: x = 2^e m with m in [√½, √2), ln m = 2 atanh s for s = (m − 1)/(m + 1) (odd
+/// series to s¹¹), plus e ln 2. Relative error below 4·10⁻⁷ away from x = 1, absolute
+/// below 2·10⁻⁸ near it; 0 gives −∞, a negative x or NaN gives NaN, +∞ gives +∞.
+#[inline(always)]
+pub fn ln(x: Real) -> Real {
+    if x.is_nan() || x < 0.0 {
+        return Real::NAN;
+    }
+    if x == 0.0 {
+        return Real::NEG_INFINITY;
+    }
+    if x == Real::INFINITY {
+        return x;
+    }
+    // Subnormals scaled up first, so that the exponent bits read right.
+    let (x, bias) = if x < Real::MIN_POSITIVE {
+        (x * 16_777_216.0, 24)
+    } else {
+        (x, 0)
+    };
+    let bits = x.to_bits();
+    let mut e = ((bits >> 23) & 0xff) as i32 - 127 - bias;
+    let mut m = Real::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    if m > std::f32::consts::SQRT_2 {
+        m *= 0.5;
+        e += 1;
+    }
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let series = s2.mul_add(
+        s2.mul_add(
+            s2.mul_add(
+                s2.mul_add(s2.mul_add(1.0 / 11.0, 1.0 / 9.0), 1.0 / 7.0),
+                1.0 / 5.0,
+            ),
+            1.0 / 3.0,
+        ),
+        1.0,
+    );
+    let ln_m = (s + s) * series;
+    (e as Real).mul_add(std::f32::consts::LN_2, ln_m)
+}
+
+/// tanh x: for |x| < 0.625 an odd minimax polynomial (Cephes' `tanhf`), else
+/// 1 − 2/(e^{2|x|} + 1) with the sign of x. Error below 4·10⁻⁷; ±∞ gives ±1.
+#[inline(always)]
+pub fn tanh(x: Real) -> Real {
+    let a = x.abs();
+    if a < 0.625 {
+        let z = x * x;
+        let p = z.mul_add(
+            z.mul_add(
+                z.mul_add(z.mul_add(-5.704_988_7e-3, 2.063_909e-2), -5.373_971_6e-2),
+                1.333_144_2e-1,
+            ),
+            -3.333_328e-1,
+        );
+        return (p * z).mul_add(x, x);
+    }
+    if a > 9.0 {
+        return Real::copysign(1.0, x);
+    }
+    Real::copysign(1.0 - 2.0 / (exp(a + a) + 1.0), x)
+}
+
+/// atan2(y, x) in (−π, π]: atan of the smaller ratio by Cephes' `atanf` reduction and
+/// polynomial, then the quadrant. Error below 4·10⁻⁷ rad; atan2(±0, ±0) follows libm.
+#[inline(always)]
+pub fn atan2(y: Real, x: Real) -> Real {
+    use std::f32::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+    if x.is_nan() || y.is_nan() {
+        return Real::NAN;
+    }
+    if y == 0.0 {
+        // ±0 by the signs, as libm: atan2(±0, +x) = ±0, atan2(±0, −x) = ±π.
+        return if x.is_sign_negative() {
+            Real::copysign(PI, y)
+        } else {
+            y
+        };
+    }
+    if x == 0.0 {
+        return Real::copysign(FRAC_PI_2, y);
+    }
+    if y.is_infinite() {
+        let angle = match (x.is_infinite(), x < 0.0) {
+            (true, true) => 3.0 * FRAC_PI_4,
+            (true, false) => FRAC_PI_4,
+            (false, _) => FRAC_PI_2,
+        };
+        return Real::copysign(angle, y);
+    }
+    if x.is_infinite() {
+        return if x < 0.0 {
+            Real::copysign(PI, y)
+        } else {
+            Real::copysign(0.0, y)
+        };
+    }
+    let t = (y / x).abs();
+    let (base, t) = if t > 2.414_213_6 {
+        (FRAC_PI_2, -1.0 / t)
+    } else if t > 0.414_213_57 {
+        (FRAC_PI_4, (t - 1.0) / (t + 1.0))
+    } else {
+        (0.0, t)
+    };
+    let z = t * t;
+    let p = z.mul_add(
+        z.mul_add(z.mul_add(8.053_744_5e-2, -1.387_768_6e-1), 1.997_771_1e-1),
+        -3.333_295e-1,
+    );
+    let atan = base + (p * z).mul_add(t, t);
+    // The angle of (|x|, |y|) placed in the quadrant of (x, y).
+    let folded = if x < 0.0 { PI - atan } else { atan };
+    Real::copysign(folded, y)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -140,5 +297,71 @@ mod tests {
             assert!((turns - turns.round()).abs() < 1e-4, "{a} -> {w}");
         }
         assert_eq!(wrap_angle(PI), -PI);
+    }
+
+    /// The largest relative error of `f` against `reference` (in f64) over `xs`, where
+    /// the reference's magnitude is at least `floor` (below it, the absolute error).
+    fn worst(
+        xs: impl Iterator<Item = Real>,
+        f: impl Fn(Real) -> Real,
+        reference: impl Fn(f64) -> f64,
+        floor: f64,
+    ) -> f64 {
+        xs.map(|x| {
+            let (got, want) = (f(x) as f64, reference(x as f64));
+            (got - want).abs() / want.abs().max(floor)
+        })
+        .fold(0.0, f64::max)
+    }
+
+    fn grid(lo: Real, hi: Real, n: usize) -> impl Iterator<Item = Real> {
+        (0..=n).map(move |i| lo + (hi - lo) * i as Real / n as Real)
+    }
+
+    #[test]
+    fn exp_ln_tanh_and_atan2_are_within_their_stated_error_of_libm() {
+        let e = worst(grid(-87.0, 88.0, 200_000), exp, f64::exp, 0.0);
+        assert!(e < 4e-7, "exp: {e:e}");
+        let l = worst(
+            grid(1e-30, 1e30, 200_000).chain(grid(1e-6, 10.0, 200_000)),
+            ln,
+            f64::ln,
+            1.0,
+        );
+        assert!(l < 4e-7, "ln: {l:e}");
+        let t = worst(grid(-12.0, 12.0, 200_000), tanh, f64::tanh, 1e-30);
+        assert!(t < 4e-7, "tanh: {t:e}");
+        let mut a: f64 = 0.0;
+        for i in 0..400 {
+            for j in 0..400 {
+                let (y, x) = (-20.0 + 0.1 * i as Real, -20.0 + 0.1 * j as Real + 0.05);
+                a = a.max((atan2(y, x) as f64 - (y as f64).atan2(x as f64)).abs());
+            }
+        }
+        assert!(a < 4e-7, "atan2: {a:e} rad");
+        // The edges, as libm has them.
+        assert_eq!((exp(Real::NEG_INFINITY), exp(100.0)), (0.0, Real::INFINITY));
+        assert!(exp(Real::NAN).is_nan() && ln(-1.0).is_nan() && ln(Real::NAN).is_nan());
+        assert_eq!(
+            (ln(0.0), ln(Real::INFINITY)),
+            (Real::NEG_INFINITY, Real::INFINITY)
+        );
+        assert_eq!(
+            (tanh(Real::INFINITY), tanh(Real::NEG_INFINITY), tanh(0.0)),
+            (1.0, -1.0, 0.0)
+        );
+        for (y, x) in [
+            (0.0, 1.0),
+            (-0.0, -1.0),
+            (1.0, 0.0),
+            (Real::INFINITY, -Real::INFINITY),
+            (-2.0, Real::INFINITY),
+        ] {
+            assert_eq!(
+                atan2(y, x).to_bits(),
+                y.atan2(x).to_bits(),
+                "atan2({y}, {x})"
+            );
+        }
     }
 }

@@ -162,6 +162,37 @@ pub trait Num:
     /// The angle in [−π, π) ([`fastmath::wrap_angle`]).
     fn wrap_angle(self) -> Self;
 
+    /// e^x ([`fastmath::exp`]), lane by lane.
+    #[inline(always)]
+    fn exp(self) -> Self {
+        self.map(fastmath::exp)
+    }
+
+    /// ln x ([`fastmath::ln`]), lane by lane.
+    #[inline(always)]
+    fn ln(self) -> Self {
+        self.map(fastmath::ln)
+    }
+
+    /// tanh x ([`fastmath::tanh`]), lane by lane.
+    #[inline(always)]
+    fn tanh(self) -> Self {
+        self.map(fastmath::tanh)
+    }
+
+    /// atan2(self, x): the angle of (x, self) ([`fastmath::atan2`]), lane by lane.
+    #[inline(always)]
+    fn atan2(self, x: Self) -> Self {
+        Self::from_fn(|l| fastmath::atan2(self.lane(l), x.lane(l)))
+    }
+
+    /// tan x = sin x / cos x ([`Num::sin_cos`]).
+    #[inline(always)]
+    fn tan(self) -> Self {
+        let (s, c) = self.sin_cos();
+        s / c
+    }
+
     /// sin x ([`Num::sin_cos`]).
     #[inline(always)]
     fn sin(self) -> Self {

@@ -157,3 +157,55 @@ fn a_program_plans_as_the_same_model_in_rust_on_one_and_two_threads() {
         }
     }
 }
+
+#[test]
+fn exp_ln_tanh_and_atan2_plan_the_same_bits_on_every_vector_unit_and_thread_count() {
+    use Op::*;
+    let dims = (2, 1, 0);
+    // x' = (x0 + tanh(u) dt, x1 + atan2(x1, x0) dt); cost exp(−x0²) + ln(1 + x1²).
+    let dynamics = Program::new(
+        vec![
+            State(0),
+            State(1),
+            Control(0),
+            Tanh(2),
+            Const(DT),
+            Mul(3, 4),
+            Add(0, 5),
+            Atan2(1, 0),
+            Mul(7, 4),
+            Add(1, 8),
+        ],
+        vec![6, 9],
+        dims,
+    )
+    .unwrap();
+    let stage = Program::new(
+        vec![
+            State(0),
+            State(1),
+            Mul(0, 0),
+            Neg(2),
+            Exp(3),
+            Mul(1, 1),
+            Const(1.0),
+            Add(5, 6),
+            Ln(7),
+            Add(4, 8),
+        ],
+        vec![9],
+        dims,
+    )
+    .unwrap();
+    let model = Model::new(dynamics, stage, None, Pendulum.control_bounds(), vec![]).unwrap();
+    let reference = closed_loop(model.clone(), model.clone(), 1, VectorUnit::Baseline);
+    for unit in [VectorUnit::Avx512, VectorUnit::Avx2, VectorUnit::Baseline] {
+        for threads in [1, 2] {
+            let bits = closed_loop(model.clone(), model.clone(), threads, unit);
+            assert!(
+                bits == reference,
+                "{unit}, {threads} threads: the plans differ"
+            );
+        }
+    }
+}

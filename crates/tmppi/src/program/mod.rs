@@ -87,6 +87,16 @@ pub enum Op {
     Sin(Reg),
     /// cos a.
     Cos(Reg),
+    /// tan a.
+    Tan(Reg),
+    /// e^a ([`crate::fastmath::exp`]).
+    Exp(Reg),
+    /// ln a ([`crate::fastmath::ln`]).
+    Ln(Reg),
+    /// tanh a ([`crate::fastmath::tanh`]).
+    Tanh(Reg),
+    /// atan2(a, b): the angle of (b, a) ([`crate::fastmath::atan2`]).
+    Atan2(Reg, Reg),
     /// The smaller of a and b.
     Min(Reg, Reg),
     /// The larger of a and b.
@@ -116,9 +126,16 @@ impl Op {
             Op::Const(_) | Op::State(_) | Op::Control(_) | Op::Param(_) | Op::Step => {
                 (None, None, None)
             }
-            Op::Neg(a) | Op::Abs(a) | Op::Sqrt(a) | Op::Floor(a) | Op::Sin(a) | Op::Cos(a) => {
-                (Some(a), None, None)
-            }
+            Op::Neg(a)
+            | Op::Abs(a)
+            | Op::Sqrt(a)
+            | Op::Floor(a)
+            | Op::Sin(a)
+            | Op::Cos(a)
+            | Op::Tan(a)
+            | Op::Exp(a)
+            | Op::Ln(a)
+            | Op::Tanh(a) => (Some(a), None, None),
             Op::Not(a) => (Some(a), None, None),
             Op::Add(a, b)
             | Op::Sub(a, b)
@@ -131,7 +148,8 @@ impl Op {
             | Op::Gt(a, b)
             | Op::Ge(a, b)
             | Op::And(a, b)
-            | Op::Or(a, b) => (Some(a), Some(b), None),
+            | Op::Or(a, b)
+            | Op::Atan2(a, b) => (Some(a), Some(b), None),
             Op::MulAdd(a, b, c) | Op::Select(a, b, c) => (Some(a), Some(b), Some(c)),
         };
         [a, b, c].into_iter().flatten()
@@ -434,6 +452,11 @@ mod tests {
             Or(19, 21),       // 24
             Not(19),          // 25
             Select(19, 3, 4), // 26
+            Tan(0),           // 27
+            Exp(0),           // 28
+            Ln(12),           // 29
+            Tanh(1),          // 30
+            Atan2(0, 1),      // 31
         ];
         let outputs = (6..ops.len() as Reg).collect();
         Program::new(ops, outputs, (2, 1, 1)).unwrap()
@@ -485,6 +508,11 @@ mod tests {
             1.0,
             0.0,
             0.25,
+            crate::fastmath::sin_cos(-1.5).0 / crate::fastmath::sin_cos(-1.5).1,
+            crate::fastmath::exp(-1.5),
+            crate::fastmath::ln(3.5),
+            crate::fastmath::tanh(2.0),
+            crate::fastmath::atan2(-1.5, 2.0),
         ];
         assert_eq!(out, want);
     }

@@ -1,6 +1,7 @@
 """`tmppi.MPPI` traces numpy models into programs the planner runs natively, and says
 plainly when it cannot."""
 
+import importlib.util
 import re
 import warnings
 
@@ -8,20 +9,14 @@ import numpy as np
 import pytest
 
 import tmppi
+from conftest import ROOT
 
-DT = 0.05
-
-
-def dynamics(x, u):
-    th, thdot = x[:, 0], x[:, 1]
-    u = np.clip(u[:, 0], -2.0, 2.0)
-    newthdot = np.clip(thdot + (15.0 * np.sin(th) + 3.0 * u) * DT, -8.0, 8.0)
-    return np.stack([th + newthdot * DT, newthdot], axis=1)
-
-
-def running_cost(x, u):
-    angle = ((x[:, 0] + np.pi) % (2 * np.pi)) - np.pi
-    return angle**2 + 0.1 * x[:, 1] ** 2 + 0.001 * u[:, 0] ** 2
+# The pendulum of examples/python/pendulum.py, as a user writes it: traced here.
+_spec = importlib.util.spec_from_file_location("pendulum_example",
+                                               ROOT / "examples" / "python" / "pendulum.py")
+_example = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_example)
+DT, dynamics, running_cost = _example.DT, _example.dynamics, _example.running_cost
 
 
 def pendulum(dyn=dynamics, cost=running_cost, **options):

@@ -274,20 +274,23 @@ def _first_traced(values: Any) -> Traced:
 
 
 def _power(base: Any, exponent: Any) -> Traced:
-    t = _first_traced([base, exponent])
-    if isinstance(exponent, Traced) or not isinstance(base, Traced):
-        raise t.program.fail("a traced exponent (only constant exponents are supported)")
-    e = float(exponent)
-    if e == 0.5:
-        return np.sqrt(base)
-    if e == int(e) and 1 <= e <= 8:
-        result = base
-        for _ in range(int(e) - 1):
-            result = result * base
-        return result
-    if e == -1:
-        return 1.0 / base
-    raise t.program.fail(f"x ** {exponent} (integer exponents 1 to 8, -1 and 0.5 are supported)")
+    """base ** exponent: repeated products for small integer exponents (exact, as numpy),
+    sqrt for 0.5, otherwise e^(exponent ln base), 1 where the exponent is 0 (numpy's
+    0 ** 0), NaN for a negative base (numpy's, for a non-integer exponent)."""
+    if not isinstance(exponent, Traced) and np.ndim(exponent) == 0:
+        e = float(exponent)
+        if e == 0.5:
+            return np.sqrt(base)
+        if e == int(e) and 1 <= e <= 8:
+            result = base
+            for _ in range(int(e) - 1):
+                result = result * base
+            return result
+        if e == -1:
+            return 1.0 / base
+        if e == 0:
+            return base * 0.0 + 1.0
+    return np.where(exponent == 0, 1.0, np.exp(exponent * np.log(base)))
 
 
 def _sign(x: Traced) -> Traced:

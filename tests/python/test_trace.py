@@ -45,7 +45,10 @@ def test_exp_log_tanh_tan_and_arctan2_trace_and_agree_with_numpy():
                          x[:, 1] + np.arctan2(x[:, 1], x[:, 0] + 2.0) * DT], axis=1)
 
     def cost(x, u):
-        return np.exp(-x[:, 0] ** 2) + np.log(1.0 + x[:, 1] ** 2) + np.tan(0.1 * u[:, 0]) ** 2
+        powers = ((1.0 + x[:, 1] ** 2) ** 1.5 + 2.0 ** x[:, 0]
+                  + (1.0 + np.abs(x[:, 0])) ** u[:, 0])
+        return (np.exp(-x[:, 0] ** 2) + np.log(1.0 + x[:, 1] ** 2) + np.tan(0.1 * u[:, 0]) ** 2
+                + 0.01 * powers)
 
     traced, called = pendulum(dyn, cost), pendulum(dyn, cost, compile=False)
     assert traced.compiled

@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["TraceError", "trace_model"]
+__all__ = ["TraceError", "fma", "trace_model"]
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -315,6 +315,30 @@ _LOWERED = {
     np.not_equal: lambda a, b: np.logical_not(_equal(a, b)),
     np.positive: lambda x: x,
 }
+
+
+def fma(a: Any, b: Any, c: Any) -> Any:
+    """a · b + c rounded once, in float32: a fused multiply-add, as Rust's `mul_add` (numpy
+    has none). Traced, the program's `mul_add`; on arrays (the callbacks, a model run
+    outside the planner), the same bits: the product is exact in float64, the sum is
+    rounded to odd there (TwoSum gives its error), and rounding that to float32 rounds
+    a · b + c once."""
+    traced = _first_traced([a, b, c])
+    if traced is not None:
+        return traced._apply("mul_add", [a, b, c])
+    a, b, c = (np.asarray(v, dtype=np.float32).astype(np.float64) for v in (a, b, c))
+    with np.errstate(invalid="ignore", over="ignore"):
+        p = a * b
+        s = p + c
+        back = s - p
+        error = (p - (s - back)) + (c - back)  # s + error = a·b + c exactly
+        odd = (s.view(np.int64) & 1) == 1
+        s = np.where((error != 0) & ~odd & np.isfinite(error),
+                     np.nextafter(s, np.where(error > 0, np.inf, -np.inf)), s)
+        return s.astype(np.float32)
+
+
+_FOLD["mul_add"] = fma
 
 
 def _where(condition: Any, yes: Any, no: Any) -> Traced:

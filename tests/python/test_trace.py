@@ -169,3 +169,41 @@ def test_a_program_too_large_falls_back_and_division_by_zero_is_no_finite_cost()
                 RuntimeWarning, match="every rollout's cost was NaN or infinite"):
             mppi.command([0.0, 0.0])
         assert mppi.solution["status"] == "nofinitecost"
+
+
+def test_fma_rounds_once_traced_and_on_arrays():
+    from fractions import Fraction
+
+    from tmppi.trace import fma
+
+    f32 = np.float32
+    # Rounding a·b + c to float64 and then to float32 rounds twice: here to 1 + 2⁻¹¹.
+    a, c = f32(1 + 2**-12), f32(2**-60)
+    assert fma(a, a, c) == f32(1 + 2**-11 + 2**-23)
+
+    def once(a, b, c):  # a·b + c rounded once to float32, ties to even
+        exact = Fraction(float(a)) * Fraction(float(b)) + Fraction(float(c))
+        f = f32(float(exact))
+        near = [f, np.nextafter(f, f32(np.inf)), np.nextafter(f, f32(-np.inf))]
+        return min(near, key=lambda v: (abs(Fraction(float(v)) - exact), int(v.view(np.int32)) & 1))
+
+    rng = np.random.default_rng(3)
+    a, b = (rng.uniform(-4, 4, 300).astype(f32) for _ in range(2))
+    for c in ((-(a.astype(np.float64) * b)).astype(f32), rng.uniform(-9, 9, 300).astype(f32)):
+        got = fma(a, b, c)
+        assert all(got[i] == once(a[i], b[i], c[i]) for i in range(len(a)))
+
+    # Traced, the planner's mul_add: the same bits as on arrays, and as the callbacks.
+    def dyn(x, u):
+        return x + u[:, :1] * 0.0
+
+    def cost(x, u):
+        return fma(u[:, 0], u[:, 1], 0.3) + fma(2.0, 3.0, x[:, 0])
+
+    options = dict(nx=1, noise_sigma=np.eye(2), num_samples=64, horizon=1, control_cost=False)
+    for compile in (True, False):
+        mppi = tmppi.MPPI(dyn, cost, compile=compile, **options)
+        assert mppi.compiled == compile
+        mppi.command(np.zeros(1))
+        v = mppi.perturbed_action[:, 0]
+        assert mppi.cost_total.tobytes() == (fma(v[:, 0], v[:, 1], 0.3) + f32(6.0)).tobytes()

@@ -81,6 +81,18 @@ pub struct MppiConfig {
     /// Add the control-cost (likelihood-ratio) term λ Σ_t U_tᵀ Σ⁻¹ ε_t to every
     /// sample's cost (off in the study).
     pub control_cost: bool,
+    /// With `control_cost`, the term takes the noise's magnitude, λ Σ_t U_tᵀ Σ⁻¹ |ε_t|
+    /// (pytorch_mppi's `noise_abs_cost`: no sample is favoured for noise that points
+    /// against the mean, so that equal costs do not pull the plan towards zero). Off by
+    /// default; refused without `control_cost`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub noise_abs_cost: bool,
+    /// Make one sample of every iteration the zero plan (clamped to the bounds), without
+    /// noise (pytorch_mppi's `sample_null_action`): sample 0, or the sample after the
+    /// warm start's mean and candidates when it offers some. Its control-cost term is
+    /// that of ε = 0 − U. Off by default.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub sample_null_action: bool,
     /// Savitzky–Golay smoothing of the plan (off in the study).
     pub smoothing: SmoothingConfig,
     /// MPPI iterations per control step (each refines the previous one's plan).
@@ -128,6 +140,8 @@ impl Default for MppiConfig {
             exploration: 0.2,
             warm_start: WarmStartKind::Previous,
             control_cost: false,
+            noise_abs_cost: false,
+            sample_null_action: false,
             smoothing: SmoothingConfig::default(),
             iterations: 1,
             chunk_size: 64,
@@ -164,6 +178,8 @@ impl MppiConfig {
             exploration: 0.0,
             warm_start: WarmStartKind::Shift,
             control_cost: true,
+            noise_abs_cost: false,
+            sample_null_action: false,
             smoothing: SmoothingConfig::default(),
             iterations: 1,
             chunk_size: 64,
@@ -239,6 +255,12 @@ impl MppiConfig {
             return Err(invalid(
                 "exploration",
                 format!("must lie in [0, 1], got {}", self.exploration),
+            ));
+        }
+        if self.noise_abs_cost && !self.control_cost {
+            return Err(invalid(
+                "noise_abs_cost",
+                "changes the control-cost term, so it needs control_cost",
             ));
         }
         if self.iterations == 0 {
@@ -433,6 +455,13 @@ mod tests {
                     ..Default::default()
                 },
                 "iterations",
+            ),
+            (
+                MppiConfig {
+                    noise_abs_cost: true,
+                    ..Default::default()
+                },
+                "noise_abs_cost",
             ),
             (
                 MppiConfig {

@@ -66,7 +66,9 @@ pub trait WarmStart: Send {
     /// noise, samples around the cheapest, and keeps all of them among the first
     /// iteration's samples, so that iteration's best sample is never worse than any of
     /// them. A candidate with a non-finite entry is skipped and counted
-    /// (`Solution::rejected_candidates`).
+    /// (`Solution::rejected_candidates`). A step for which none is offered uses the mean
+    /// as proposed, as with a warm start that has no candidates (nothing is scored or
+    /// pinned).
     fn candidates(&self) -> &[Real] {
         &[]
     }

@@ -1128,3 +1128,179 @@ fn every_sample_is_the_clamped_noise_around_its_centre_for_any_control_count() {
         }
     }
 }
+
+/// A cost of zero everywhere: a sample's cost is its control-cost term alone.
+struct Free;
+
+impl Cost for Free {
+    fn stage<R: Num>(&self, x: &[R], _: &[R], _: usize) -> Stage<R> {
+        Stage::new(x[0] * 0.0)
+    }
+}
+
+#[test]
+fn noise_abs_cost_puts_the_noises_magnitude_in_the_control_cost() {
+    // With nothing else to pay, S_k = λ Σ_t U_tᵀ Σ⁻¹ ε_t (signed), or with |ε_t|, ε the
+    // post-clamp noise V − U: checked in f64 from the planner's own samples.
+    let (mean, sigma, lambda): ([Real; 2], [Real; 2], Real) = ([1.5, -0.5], [0.5, 0.25], 2.0);
+    for abs in [false, true] {
+        let config = MppiConfig {
+            samples: 40,
+            horizon: 6,
+            temperature: lambda,
+            noise_sigma: sigma.to_vec(),
+            exploration: 0.0,
+            control_cost: true,
+            noise_abs_cost: abs,
+            ..Default::default()
+        };
+        let mut mppi = Mppi::new(config, Unicycle, Free)
+            .unwrap()
+            .with_warm_start(Box::new(Constant(mean.to_vec())));
+        mppi.reset(4);
+        mppi.command(&[0.0, 0.0, 0.0]).unwrap();
+        let mut v = vec![0.0; 12];
+        let mut signs = [0, 0];
+        for k in 0..40 {
+            mppi.sample(k, &mut v);
+            let mut want = 0.0f64;
+            for u in v.chunks_exact(2) {
+                for i in 0..2 {
+                    let noise = f64::from(u[i]) - f64::from(mean[i]);
+                    signs[usize::from(noise > 0.0)] += 1;
+                    let noise = if abs { noise.abs() } else { noise };
+                    want += f64::from(mean[i] / (sigma[i] * sigma[i])) * noise;
+                }
+            }
+            want *= f64::from(lambda);
+            let got = f64::from(mppi.costs()[k]);
+            assert!(
+                (got - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                "abs {abs}, sample {k}: {got} against {want}"
+            );
+        }
+        assert!(
+            signs[0] > 0 && signs[1] > 0,
+            "noise of both signs: {signs:?}"
+        );
+    }
+    let refused = MppiConfig {
+        noise_abs_cost: true,
+        control_cost: false,
+        noise_sigma: vec![1.0, 1.0],
+        ..Default::default()
+    };
+    let err = Mppi::new(refused, Unicycle, Free)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("noise_abs_cost"), "{err}");
+}
+
+#[test]
+fn sample_null_action_makes_a_sample_the_zero_plan_in_every_iteration() {
+    let x = [-9.0, -9.0, std::f32::consts::FRAC_PI_4];
+    let config = MppiConfig {
+        samples: 50,
+        iterations: 3,
+        sample_null_action: true,
+        ..Default::default()
+    };
+    let mut mppi = Mppi::new(config.clone(), Unicycle, Discs::new()).unwrap();
+    mppi.reset(3);
+    mppi.command(&x).unwrap();
+    let (hm, null) = (40, vec![0.0; 40]);
+    let mut v = vec![0.0; hm];
+    // The last iteration's sample 0 is the zero plan, its cost the plan's.
+    mppi.sample(0, &mut v);
+    assert_eq!(v, null);
+    let expected = plan_cost(x, &null);
+    assert!((mppi.costs()[0] - expected).abs() <= 1e-3 * expected.abs());
+    mppi.sample(1, &mut v);
+    assert_ne!(v, null);
+    // Without it, the same seed draws sample 0 around the mean.
+    let mut plain = Mppi::new(
+        MppiConfig {
+            sample_null_action: false,
+            ..config
+        },
+        Unicycle,
+        Discs::new(),
+    )
+    .unwrap();
+    plain.reset(3);
+    plain.command(&x).unwrap();
+    plain.sample(0, &mut v);
+    assert_ne!(v, null);
+    // With candidates it comes after the mean and the candidates.
+    let good: Vec<Real> = [2.0, 0.0].repeat(20);
+    let bad: Vec<Real> = [0.0, 1.0].repeat(20);
+    let config = MppiConfig {
+        samples: 50,
+        sample_null_action: true,
+        ..Default::default()
+    };
+    let mut mppi = Mppi::new(config, Unicycle, Discs::new())
+        .unwrap()
+        .with_warm_start(WithCandidate {
+            mean: bad.clone(),
+            candidate: good.clone(),
+        });
+    mppi.reset(3);
+    mppi.command(&x).unwrap();
+    assert_eq!(mppi.solution().chosen_candidate, 1);
+    for (k, plan) in [(0, &bad), (1, &good), (2, &null)] {
+        mppi.sample(k, &mut v);
+        assert_eq!(&v, plan, "sample {k}");
+    }
+}
+
+/// Proposes zeros and offers `plan` as a candidate on the steps it is given.
+struct Sometimes {
+    plan: Vec<Real>,
+    offer: bool,
+}
+
+impl WarmStart for Sometimes {
+    fn propose(&mut self, _: &[Real], _: &[Real], _: usize, mean: &mut [Real]) {
+        mean.fill(0.0);
+    }
+    fn max_candidates(&self) -> usize {
+        1
+    }
+    fn candidates(&self) -> &[Real] {
+        if self.offer { &self.plan } else { &[] }
+    }
+}
+
+#[test]
+fn a_step_without_candidates_plans_as_a_warm_start_without_them() {
+    let x = [-9.0, -9.0, 0.8];
+    let config = MppiConfig {
+        samples: 50,
+        ..Default::default()
+    };
+    let mut zero = Mppi::new(config.clone(), Unicycle, Discs::new())
+        .unwrap()
+        .with_warm_start(Box::new(Constant(vec![0.0])));
+    let mut sometimes = Mppi::new(config, Unicycle, Discs::new())
+        .unwrap()
+        .with_warm_start(Sometimes {
+            plan: [2.0, 0.0].repeat(20),
+            offer: false,
+        });
+    zero.reset(6);
+    sometimes.reset(6);
+    for step in 0..4 {
+        sometimes.warm_start_mut().offer = step == 2;
+        let u = zero.command(&x).unwrap().to_vec();
+        let v = sometimes.command(&x).unwrap().to_vec();
+        if step == 2 {
+            assert_eq!(sometimes.solution().chosen_candidate, 1);
+            continue;
+        }
+        assert_eq!(u, v, "step {step}");
+        assert_eq!(zero.costs(), sometimes.costs(), "step {step}");
+        assert_eq!(sometimes.solution().chosen_candidate, 0);
+    }
+}

@@ -6,7 +6,9 @@
 //! same noise streams, clamping, warm start, weights, weighted mean and smoothing, so a
 //! seed gives the same samples as the native planner, and a problem that computes what
 //! a native one computes (in the same float32 operations) gives the same plan. The
-//! problem runs on the calling thread.
+//! problem runs on the calling thread. A warm start with candidates
+//! ([`BatchMppi::with_warm_start`]) has them scored through the problem too, in calls
+//! of as many rows as there are plans to score.
 //!
 //! ```
 //! use tmppi::{BatchMppi, BatchProblem, ControlBounds, MppiConfig, Real};
@@ -36,15 +38,18 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-use super::PlanError;
 use super::reduce::{Shares, Weigh};
+use super::{Pass, PlanError};
 use crate::{
     ConfigError, ControlBounds, Controller, Cost, Dynamics, LANES, Lanes, Mppi, MppiConfig, Num,
     Real, Solution, Stage, WarmStart,
 };
 
 /// Dynamics and a cost evaluated for all K samples at once, one step of the horizon at a
-/// time. Arrays are row-major: states K × n, controls K × m, costs K.
+/// time. Arrays are row-major: states K × n, controls K × m, costs K; when a warm start's
+/// candidates are scored (without noise, before the samples), the rows are those plans
+/// instead, at most [`crate::MAX_CANDIDATES`] + 1 (the mean and each candidate), so the
+/// row count is the arrays' length over n, m or 1.
 pub trait BatchProblem {
     /// What a failed evaluation returns (it ends the planning step, which keeps the
     /// plan and the step counter as they were).
@@ -85,8 +90,8 @@ struct Buffers {
 }
 
 /// The dimensions and bounds of a batched problem, as the planner's own dynamics. Its
-/// rollouts never run: [`BatchMppi`] rolls out through the [`BatchProblem`] (and has no
-/// warm start with candidates, the one other path that rolls out).
+/// rollouts never run: [`BatchMppi`] rolls out, and scores its warm start's candidates,
+/// through the [`BatchProblem`].
 struct Shape {
     state_dim: usize,
     bounds: ControlBounds,
@@ -140,19 +145,36 @@ impl BatchMppi {
             bounds: bounds.clone(),
         };
         let mppi = Mppi::new(config, shape(), shape())?;
+        // Rows for the K samples, or for the mean and the candidates if more.
+        let rows = k.max(crate::MAX_CANDIDATES + 1);
         let buffers = Buffers {
-            states: vec![0.0; k * state_dim],
-            next: vec![0.0; k * state_dim],
-            controls: vec![0.0; k * m],
-            stage: vec![0.0; k],
+            states: vec![0.0; rows * state_dim],
+            next: vec![0.0; rows * state_dim],
+            controls: vec![0.0; rows * m],
+            stage: vec![0.0; rows],
             around_mean: vec![Lanes::ZERO; k.div_ceil(LANES)],
         };
         Ok(Self { mppi, buffers })
     }
 
+    /// Replaces the warm start ([`Mppi::with_warm_start`]); its candidates are scored
+    /// through the problem, in calls of one row per plan scored.
+    pub fn with_warm_start(self, warm_start: impl WarmStart + 'static) -> Self {
+        let warm_start: Box<dyn WarmStart> = Box::new(warm_start);
+        Self {
+            mppi: self.mppi.with_warm_start(warm_start),
+            buffers: self.buffers,
+        }
+    }
+
     /// Starts a new episode: forgets the plan and reseeds the sampling.
     pub fn reset(&mut self, seed: u64) {
         self.mppi.reset(seed);
+    }
+
+    /// The mean U of the last iteration (H × m; [`Mppi::mean`]).
+    pub fn mean(&self) -> &[Real] {
+        self.mppi.mean()
     }
 
     /// Plans from `state` with `problem` and returns the control to apply now. An error
@@ -212,9 +234,52 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         problem: &mut P,
         buffers: &mut Buffers,
     ) -> Result<&[Real], PlanError<P::Error>> {
-        self.plan(state, |mppi, iteration| {
-            mppi.roll_out_batched(iteration, problem, buffers)
+        self.plan(state, |mppi, pass| match pass {
+            Pass::Candidates(rows) => mppi.score_candidates_batched(rows, problem, buffers),
+            Pass::Samples(iteration) => mppi.roll_out_batched(iteration, problem, buffers),
         })
+    }
+
+    /// [`Self::score_candidates`] through a [`BatchProblem`]: the first `rows` pinned
+    /// plans rolled out without noise, one call per horizon step for all of them, their
+    /// costs (without the control-cost term) into `costs[..rows]`, summed in the order
+    /// the native kernel sums them.
+    fn score_candidates_batched<P: BatchProblem>(
+        &mut self,
+        rows: usize,
+        problem: &mut P,
+        buffers: &mut Buffers,
+    ) -> Result<(), P::Error> {
+        let (hm, m, n) = (self.mean.len(), self.control_dim, self.state_dim);
+        let mut states = &mut buffers.states[..rows * n];
+        let mut next = &mut buffers.next[..rows * n];
+        let controls = &mut buffers.controls[..rows * m];
+        let stage = &mut buffers.stage[..rows];
+        for x in states.chunks_exact_mut(n) {
+            x.copy_from_slice(&self.state);
+        }
+        let costs = &mut self.costs[..rows];
+        costs.fill(0.0);
+        for t in 0..hm / m {
+            for (u, plan) in controls
+                .chunks_exact_mut(m)
+                .zip(self.pinned.chunks_exact(hm))
+            {
+                u.copy_from_slice(&plan[t * m..(t + 1) * m]);
+            }
+            problem.step(t, states, controls, next)?;
+            problem.stage_costs(t, next, controls, stage)?;
+            for (total, &c) in costs.iter_mut().zip(stage.iter()) {
+                *total += c;
+            }
+            std::mem::swap(&mut states, &mut next);
+        }
+        if problem.terminal_costs(states, stage)? {
+            for (total, &c) in costs.iter_mut().zip(stage.iter()) {
+                *total += c;
+            }
+        }
+        Ok(())
     }
 
     /// [`Self::roll_out`] through a [`BatchProblem`]: every block of samples drawn,
@@ -238,6 +303,8 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             stage,
             around_mean,
         } = buffers;
+        let (mut states, mut next) = (&mut states[..k * n], &mut next[..k * n]);
+        let (controls, stage) = (&mut controls[..k * m], &mut stage[..k]);
         for (b, v) in samples.chunks_exact_mut(hm).enumerate() {
             around_mean[b] = rollout.draw(b * LANES, v);
         }
@@ -258,7 +325,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
                 for (total, &c) in costs[..k].iter_mut().zip(stage.iter()) {
                     *total += c;
                 }
-                std::mem::swap(states, next);
+                std::mem::swap(&mut states, &mut next);
             }
             if problem.terminal_costs(states, stage)? {
                 for (total, &c) in costs[..k].iter_mut().zip(stage.iter()) {
@@ -436,5 +503,68 @@ mod tests {
             ..config(1, false)
         };
         assert!(BatchMppi::new(recorded, 3, Unicycle.control_bounds()).is_err());
+    }
+    /// Zeros, with the previous plan offered as a candidate.
+    #[derive(Default)]
+    struct ZeroOrPrevious {
+        previous: Vec<Real>,
+    }
+
+    impl WarmStart for ZeroOrPrevious {
+        fn propose(&mut self, _: &[Real], previous: &[Real], _: usize, mean: &mut [Real]) {
+            mean.fill(0.0);
+            self.previous = previous.to_vec();
+        }
+        fn max_candidates(&self) -> usize {
+            1
+        }
+        fn candidates(&self) -> &[Real] {
+            &self.previous
+        }
+    }
+
+    #[test]
+    fn candidates_null_samples_and_the_abs_noise_cost_plan_the_native_plans_bit_for_bit() {
+        // The candidates scored through the problem (calls of two rows), the null plan
+        // pinned and |ε| in the control cost, against the native planner.
+        let config = MppiConfig {
+            sample_null_action: true,
+            noise_abs_cost: true,
+            ..config(1, true)
+        };
+        let mut native = Mppi::new(config.clone(), Unicycle, RingDiscs::default())
+            .unwrap()
+            .with_warm_start(ZeroOrPrevious::default());
+        let mut batched = BatchMppi::new(config, 3, Unicycle.control_bounds())
+            .unwrap()
+            .with_warm_start(ZeroOrPrevious::default());
+        native.reset(9);
+        batched.reset(9);
+        let mut problem = Scalar {
+            calls: 0,
+            fail_at: None,
+        };
+        let mut x = START.to_vec();
+        let mut chosen = [0; 2];
+        for _ in 0..8 {
+            let u = native.command(&x).unwrap().to_vec();
+            assert_eq!(batched.command(&x, &mut problem).unwrap(), &u[..]);
+            assert_eq!(batched.solution().plan, native.solution().plan);
+            assert_eq!(batched.costs(), native.costs());
+            assert_eq!(batched.weights(), native.weights());
+            let c = native.solution().chosen_candidate;
+            assert_eq!(batched.solution().chosen_candidate, c);
+            chosen[c] += 1;
+            let mut next = vec![0.0; 3];
+            Unicycle.step(&x, &u, 0, &mut next);
+            x = next;
+        }
+        let mut null = vec![0.0; 24];
+        batched.sample(2, &mut null);
+        assert!(null.iter().all(|&u| u == 0.0), "sample 2 is the null plan");
+        assert!(
+            chosen[0] > 0 && chosen[1] > 0,
+            "each plan chosen: {chosen:?}"
+        );
     }
 }

@@ -12,10 +12,14 @@
 //! 1. checks the state (length, finiteness) — the only way `command` fails;
 //! 2. asks the `WarmStart` for the mean U (a non-finite proposal is replaced by the
 //!    previous plan, status `WarmStartRejected`); if the warm start offers candidates
-//!    (`WarmStart::candidates`, at most `MAX_CANDIDATES` = 7), `choose_candidate` scores
-//!    the mean and each candidate without noise in one lane block (`Candidates`, which
-//!    writes the `pinned` plans into the block and calls `Rollout::roll`) and makes the cheapest the mean (`Solution::chosen_candidate`); the
-//!    first iteration's first samples are then those plans, exactly;
+//!    this step (`WarmStart::candidates`, at most `MAX_CANDIDATES` = 7),
+//!    `pin_candidates` writes the mean and each candidate into the `pinned` plans,
+//!    `score_candidates` scores them without noise in one lane block (`Candidates`,
+//!    which writes them into the block and calls `Rollout::roll`; `BatchMppi` through its
+//!    problem instead) and `pick_candidate` makes the cheapest the mean
+//!    (`Solution::chosen_candidate`); the first iteration's first samples are then those
+//!    plans, exactly. With `MppiConfig::sample_null_action` the next sample of every
+//!    iteration is the zero plan (clamped), pinned the same way;
 //! 3. per iteration, in parallel over chunks of `chunk_size` samples (rounded up to
 //!    blocks of `LANES` = 16): the samples of a block live in structure-of-arrays
 //!    layout (one `Lanes` = `[Real; 16]` per control entry and per state entry), so
@@ -129,6 +133,16 @@ const FOLDED: usize = LANES / 2;
 /// One entry of a block's weighted sum, in [`FOLDED`] lanes.
 type Folded = [Real; FOLDED];
 
+/// What a planning step asks of its rollouts ([`Mppi::plan`]'s `roll_out`).
+#[derive(Debug, Clone, Copy)]
+enum Pass {
+    /// The first n pinned plans (the mean and the warm start's candidates), without
+    /// noise or the control-cost term: their costs into `costs[..n]`.
+    Candidates(usize),
+    /// An iteration's samples, drawn, rolled out, scored and weighed.
+    Samples(u64),
+}
+
 /// Model predictive path integral control.
 ///
 /// Every buffer is allocated in [`Mppi::new`]; a planning step allocates nothing. The
@@ -193,9 +207,12 @@ pub struct Mppi<D, C, W = Box<dyn WarmStart>> {
     /// U of the current iteration, H × m.
     mean: Vec<Real>,
     /// The warm start's mean and candidates, clamped, H × m each (empty for a warm start
-    /// without candidates), and how many of them the current step scores.
+    /// without candidates), and how many of them the current step scores; with
+    /// `sample_null_action` one row more, the null plan's, after the scored ones.
     pinned: Vec<Real>,
     pinned_count: usize,
+    /// The zero plan clamped to the bounds (H × m) with `sample_null_action`, else empty.
+    null_plan: Vec<Real>,
     /// The clamped samples V in blocks of `LANES`: block b holds H × m lane vectors, entry
     /// (b, t·m + i, l) being control i at step t of sample b·LANES + l.
     samples: Vec<Lanes>,
@@ -275,6 +292,8 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             .smoothing
             .enabled
             .then(|| SavitzkyGolay::new(config.smoothing.window, config.smoothing.order));
+        let mut null_plan = vec![0.0; if config.sample_null_action { hm } else { 0 }];
+        bounds.clamp(&mut null_plan);
         Ok(Self {
             warm_start: config.warm_start.build(&config.u_init),
             mean_samples: config.mean_samples(),
@@ -288,6 +307,7 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
             mean: vec![0.0; hm],
             pinned: Vec::new(),
             pinned_count: 0,
+            null_plan,
             samples: vec![Lanes::ZERO; lane_blocks * hm],
             costs: vec![0.0; padded],
             collided: vec![false; padded],
@@ -323,13 +343,15 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             "a warm start may offer at most MAX_CANDIDATES = {} candidates, not {candidates}",
             crate::MAX_CANDIDATES
         );
+        let null_rows = usize::from(!self.null_plan.is_empty());
         let pinned = match candidates {
             0 => Vec::new(),
-            c => vec![0.0; (1 + c) * self.mean.len()],
+            c => vec![0.0; (1 + c + null_rows) * self.mean.len()],
         };
         Mppi {
             pinned,
             pinned_count: 0,
+            null_plan: self.null_plan,
             config: self.config,
             dynamics: self.dynamics,
             cost: self.cost,
@@ -540,11 +562,13 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     }
 
     /// What the rollouts of `iteration` read; the first iteration's first samples are the
-    /// pinned plans.
+    /// pinned plans, and with `sample_null_action` every iteration's next one is the null
+    /// plan.
     fn rollout(&self, iteration: u64) -> Rollout<'_, D, C> {
-        let pinned = match iteration {
-            0 => &self.pinned[..self.pinned_count * self.mean.len()],
-            _ => &[],
+        let null_rows = usize::from(!self.null_plan.is_empty());
+        let pinned = match (iteration, self.pinned_count) {
+            (0, rows) if rows > 0 => &self.pinned[..(rows + null_rows) * self.mean.len()],
+            _ => &self.null_plan[..],
         };
         Rollout {
             dynamics: &self.dynamics,
@@ -552,7 +576,10 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             bounds: &self.bounds,
             sigma: &self.config.noise_sigma,
             inverse_variance: &self.inverse_variance,
-            control_cost: self.config.control_cost.then_some(self.config.temperature),
+            control_cost: self
+                .config
+                .control_cost
+                .then_some((self.config.temperature, self.config.noise_abs_cost)),
             mean: &self.mean,
             pinned,
             state: &self.state,
@@ -564,30 +591,35 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         }
     }
 
-    /// Scores the warm start's mean and candidates without noise and makes the cheapest
-    /// the mean (ties and non-finite costs keep the earlier one); returns its index.
-    fn choose_candidate(&mut self) -> usize {
+    /// Writes the warm start's mean and candidates, clamped, into the pinned rows (a
+    /// candidate that is not finite repeats the mean's row and is rejected: it is never
+    /// a sample, since a NaN would reach the plan through a zero weight, nor chosen, and
+    /// it is counted), and with `sample_null_action` the null plan after them; returns
+    /// how many rows are scored and which are rejected, or `None` when the warm start has
+    /// no candidates or offers none this step (the mean is then used as proposed).
+    fn pin_candidates(&mut self) -> Option<(usize, [bool; crate::MAX_CANDIDATES + 1])> {
         let hm = self.mean.len();
         self.pinned_count = 0;
+        self.solution.rejected_candidates = 0;
         if self.pinned.is_empty() {
-            return 0;
+            return None;
         }
         let offered = self.warm_start.candidates();
-        let capacity = self.pinned.len() / hm - 1;
+        let null_rows = usize::from(!self.null_plan.is_empty());
+        let capacity = self.pinned.len() / hm - 1 - null_rows;
         assert!(
             offered.len().is_multiple_of(hm) && offered.len() / hm <= capacity,
             "the warm start offered {} values: candidates must be whole plans of H × m = {hm}, \
              at most its max_candidates() = {capacity}",
             offered.len()
         );
+        if offered.is_empty() {
+            return None;
+        }
         let rows = 1 + offered.len() / hm;
         self.pinned[..hm].copy_from_slice(&self.mean);
         self.bounds.clamp(&mut self.pinned[..hm]);
-        // A candidate that is not finite is never a sample (a NaN would reach the plan
-        // through a zero weight): its row repeats the mean's, it is not chosen, and it is
-        // counted.
         let mut rejected = [false; crate::MAX_CANDIDATES + 1];
-        self.solution.rejected_candidates = 0;
         for (i, candidate) in offered.chunks_exact(hm).enumerate() {
             let (mean, rest) = self.pinned.split_at_mut(hm);
             let row = &mut rest[i * hm..(i + 1) * hm];
@@ -600,10 +632,20 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
                 self.solution.rejected_candidates += 1;
             }
         }
+        if null_rows > 0 {
+            self.pinned[rows * hm..(rows + 1) * hm].copy_from_slice(&self.null_plan);
+        }
         self.pinned_count = rows;
-        // One block of samples holds them all; its buffers are free until `iterate`. The
-        // plans are compared on their cost alone, without the control-cost term (which
-        // depends on their offset from the mean).
+        Some((rows, rejected))
+    }
+
+    /// Rolls the first `rows` pinned plans out without noise, in one lane block
+    /// (`Candidates`), and writes their costs into `costs[..rows]`. The plans are compared
+    /// on their cost alone, without the control-cost term (which depends on their offset
+    /// from the mean).
+    fn score_candidates(&mut self, rows: usize) {
+        let hm = self.mean.len();
+        // One block of samples holds them all; its buffers are free until the rollouts.
         let (mut v, mut scratch) = (
             std::mem::take(&mut self.samples),
             std::mem::take(&mut self.rollout_states),
@@ -619,8 +661,17 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             states: &mut scratch[..self.scratch_per_block],
         });
         (self.samples, self.rollout_states) = (v, scratch);
+        self.costs[..rows].copy_from_slice(&costs.0[..rows]);
+    }
+
+    /// Makes the cheapest of the `rows` scored pinned plans (their costs in
+    /// `costs[..rows]`) the mean (ties and non-finite costs keep the earlier one, a
+    /// rejected candidate is never chosen); returns its index.
+    fn pick_candidate(&mut self, rows: usize, rejected: &[bool]) -> usize {
+        let hm = self.mean.len();
+        let costs = &self.costs[..rows];
         let mut best = 0;
-        for (i, &c) in costs.iter().enumerate().take(rows) {
+        for (i, &c) in costs.iter().enumerate() {
             if !rejected[i] && c.is_finite() && (!costs[best].is_finite() || c < costs[best]) {
                 best = i;
             }
@@ -632,15 +683,16 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         best
     }
 
-    /// One planning step from `state`: the warm start's mean (or the cheapest candidate),
-    /// then per iteration `roll_out` (the samples drawn, rolled out and scored) and the
-    /// weighted average. An error of `roll_out` ends the step and keeps the plan and the
-    /// step counter as they were (so the next step draws the noise the failed one drew);
-    /// the samples, costs and weights are the failed step's.
+    /// One planning step from `state`: the warm start's mean (or the cheapest candidate,
+    /// scored by `roll_out`'s [`Pass::Candidates`]), then per iteration `roll_out`'s
+    /// [`Pass::Samples`] (the samples drawn, rolled out and scored) and the weighted
+    /// average. An error of `roll_out` ends the step and keeps the plan and the step
+    /// counter as they were (so the next step draws the noise the failed one drew); the
+    /// samples, costs and weights are the failed step's.
     fn plan<E>(
         &mut self,
         state: &[Real],
-        mut roll_out: impl FnMut(&mut Self, u64) -> Result<(), E>,
+        mut roll_out: impl FnMut(&mut Self, Pass) -> Result<(), E>,
     ) -> Result<&[Real], PlanError<E>> {
         self.check_state(state).map_err(PlanError::State)?;
         let started = Instant::now();
@@ -653,7 +705,13 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             self.mean.copy_from_slice(&self.solution.plan);
             status = Status::WarmStartRejected;
         }
-        self.solution.chosen_candidate = self.choose_candidate();
+        self.solution.chosen_candidate = match self.pin_candidates() {
+            None => 0,
+            Some((rows, rejected)) => {
+                roll_out(self, Pass::Candidates(rows)).map_err(PlanError::Problem)?;
+                self.pick_candidate(rows, &rejected)
+            }
+        };
         self.backup.copy_from_slice(&self.solution.plan);
         self.solution.phases = PhaseTimes::default();
         (self.solution.pool_sections, self.solution.helped_sections) = (0, 0);
@@ -662,7 +720,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
                 self.mean.copy_from_slice(&self.solution.plan);
             }
             let rolling = Instant::now();
-            let rolled = roll_out(self, iteration as u64);
+            let rolled = roll_out(self, Pass::Samples(iteration as u64));
             self.solution.phases.roll_out += rolling.elapsed();
             if let Err(e) = rolled {
                 self.solution.plan.copy_from_slice(&self.backup);
@@ -828,8 +886,11 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Controller for Mppi<D, C, W> {
     }
 
     fn command(&mut self, state: &[Real]) -> Result<&[Real], StateError> {
-        let native = |mppi: &mut Self, iteration| {
-            mppi.roll_out(iteration);
+        let native = |mppi: &mut Self, pass| {
+            match pass {
+                Pass::Candidates(rows) => mppi.score_candidates(rows),
+                Pass::Samples(iteration) => mppi.roll_out(iteration),
+            }
             Ok::<(), std::convert::Infallible>(())
         };
         self.plan(state, native).map_err(|e| match e {

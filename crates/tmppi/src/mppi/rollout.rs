@@ -18,8 +18,8 @@ pub(super) struct Rollout<'a, D, C> {
     pub(super) bounds: &'a ControlBounds,
     pub(super) sigma: &'a [Real],
     pub(super) inverse_variance: &'a [Real],
-    /// λ, when the control-cost term is on.
-    pub(super) control_cost: Option<Real>,
+    /// λ, when the control-cost term is on, and whether it takes |ε| (`noise_abs_cost`).
+    pub(super) control_cost: Option<(Real, bool)>,
     pub(super) mean: &'a [Real],
     /// Plans (H × m each) that replace the first samples, without noise.
     pub(super) pinned: &'a [Real],
@@ -90,10 +90,10 @@ impl<D, C> Rollout<'_, D, C> {
     }
 
     /// Adds the control-cost term λ Σ_t U_tᵀ Σ⁻¹ ε_t (ε the effective, post-clamp noise
-    /// V − centre) of the block `v` to `total`, if it is on.
+    /// V − centre; |ε| with `noise_abs_cost`) of the block `v` to `total`, if it is on.
     #[inline(always)]
     pub(super) fn add_control_cost(&self, v: &[Lanes], around_mean: &Lanes, total: &mut Lanes) {
-        let Some(lambda) = self.control_cost else {
+        let Some((lambda, abs)) = self.control_cost else {
             return;
         };
         let m = self.control_dim;
@@ -102,7 +102,8 @@ impl<D, C> Rollout<'_, D, C> {
             for i in 0..m {
                 let scale = mean_t[i] * self.inverse_variance[i];
                 for l in 0..LANES {
-                    term[l] = scale.mul_add(u_t[i][l] - around_mean[l] * mean_t[i], term[l]);
+                    let noise = u_t[i][l] - around_mean[l] * mean_t[i];
+                    term[l] = scale.mul_add(if abs { noise.abs() } else { noise }, term[l]);
                 }
             }
         }
@@ -187,7 +188,7 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
     }
 }
 
-/// The warm start's candidates ([`Mppi::choose_candidate`]), rolled out in one lane
+/// The warm start's candidates (`Mppi::score_candidates`), rolled out in one lane
 /// block without noise: lane l holds pinned row l, the lanes past the `rows` rows repeat
 /// the last (their costs are not read). Nothing is drawn, since every lane read is a
 /// pinned row, and the control-cost term is off here, so no lane is "around the mean".

@@ -1,18 +1,20 @@
 #!/usr/bin/env python3
-"""Peer benchmark: tmppi's two planning problems in pytorch_mppi and in numpy.
+"""Peer benchmark: tmppi's two planning problems in pytorch_mppi, numpy and JAX.
 
     peers.py --export DIR [--ours DIR/ours.json] [--json-out FILE] [--quick]
 
 DIR is written by `tmppi bench --export DIR`. The script
 
 1. cross-checks, on tmppi's own fixed clamped samples V of each task, the sample costs
-   of the numpy rollout and of pytorch_mppi's own rollout path
-   (`MPPI._compute_rollout_costs`) against tmppi's costs, and the weighted mean
+   of the numpy rollout, of pytorch_mppi's own rollout path
+   (`MPPI._compute_rollout_costs`) and of the jitted JAX rollout against tmppi's
+   costs (and the collision flags), and the weighted mean
    Σ w_k V_k against tmppi's plan (exits non-zero when a check fails);
 2. times one full planning step (noise, rollout, cost, weights, update) from the
    exported state with the exported mean as the initial plan: pytorch_mppi
    `MPPI.command` with 1 and 2 torch threads and compiled with torch.compile
-   (2 threads), and the numpy MPPI (1 thread);
+   (2 threads), the numpy MPPI (1 thread) and the JAX MPPI under jax.jit (1 thread;
+   its first call, which compiles, timed apart);
 3. prints one markdown table, with tmppi's own timings (`tmppi bench --json`) beside
    the peers' when --ours is given.
 """
@@ -48,6 +50,8 @@ import torch  # noqa: E402
 import pytorch_mppi  # noqa: E402
 from torch._dynamo.utils import counters  # noqa: E402
 
+from jax_mppi import JaxMPPI, jax_rollout  # noqa: E402  (sets XLA_FLAGS, pins XLA to one CPU)
+import jax  # noqa: E402  (after jax_mppi)
 from numpy_mppi import NumpyMPPI  # noqa: E402
 from problems import load_task, numpy_rollout, torch_problem  # noqa: E402
 
@@ -146,7 +150,7 @@ def compare_costs(task, peer_costs, peer_plan):
 
 
 def crosscheck(task):
-    """Costs of tmppi's fixed samples by the numpy rollout and by pytorch_mppi."""
+    """Costs of tmppi's fixed samples by the numpy rollout, by pytorch_mppi and by JAX."""
     v = task.controls  # (K, H, m)
     in_bounds = bool(((v >= task.lower) & (v <= task.upper)).all())
 
@@ -165,6 +169,10 @@ def crosscheck(task):
     # the cost by ≥ half the penalty, compare_costs counts those).
     torch_report["collision_flag_differs"] = torch_report["collision_flips"]
 
+    jax_costs, jax_hit = jax_rollout(task, task.state, np.ascontiguousarray(v.transpose(1, 2, 0)))
+    jax_report = compare_costs(task, jax_costs, weighted_plan(jax_costs, v, task.temperature))
+    jax_report["collision_flag_differs"] = int((jax_hit != task.collided).sum())
+
     return {
         "task": task.name,
         "samples": task.samples,
@@ -173,7 +181,8 @@ def crosscheck(task):
         "tmppi_collided": int(task.collided.sum()),
         "numpy": numpy_report,
         "pytorch_mppi": torch_report,
-        "passed": in_bounds and numpy_report["passed"] and torch_report["passed"],
+        "jax": jax_report,
+        "passed": in_bounds and numpy_report["passed"] and torch_report["passed"] and jax_report["passed"],
     }
 
 
@@ -184,7 +193,7 @@ def print_crosscheck(result):
         f"{result['tmppi_collided']} of tmppi's samples collide, "
         f"samples within bounds: {result['samples_in_bounds']}"
     )
-    for peer in ("numpy", "pytorch_mppi"):
+    for peer in ("numpy", "pytorch_mppi", "jax"):
         r = result[peer]
         flips = f"{r['collision_flips']} collision flips"
         if r["flipped_samples"]:
@@ -273,6 +282,18 @@ def time_numpy(task, samples, warmup, calls):
     return time_calls(lambda: mppi.command(task.state), warmup, calls)
 
 
+def time_jax(task, samples, warmup, calls):
+    """One timing row of the JAX MPPI (one CPU): median, p90, others' share, and the
+    first call's time (s), which traces and compiles."""
+    mppi = JaxMPPI(task, samples)
+    state = jax.device_put(task.state)  # on the device once, as the torch rows' tensor
+    start = time.perf_counter()
+    mppi.command(state)
+    compile_s = time.perf_counter() - start
+    median, p90, others = time_calls(lambda: mppi.command(state), warmup, calls)
+    return median, p90, others, compile_s
+
+
 def time_tmppi(binary, task, samples):
     """tmppi's median and p90 ms per thread count at K = `samples`, and the longer of the
     round trips between two spinning threads it timed before and after (ns; None from a
@@ -344,6 +365,8 @@ def run_timings(tasks, quick, warmup, calls, compile_variant, tmppi=None):
                 rows.append(timing_row(task, k, name, threads, median, p90, compile_s, others))
             median, p90, others = time_numpy(task, k, warmup, calls)
             rows.append(timing_row(task, k, "numpy", 1, median, p90, None, others))
+            median, p90, others, compile_s = time_jax(task, k, warmup, calls)
+            rows.append(timing_row(task, k, "JAX (jit)", 1, median, p90, compile_s, others))
             torch.set_num_threads(1)
             if tmppi:
                 rows += tmppi_beside(task, k, before, time_tmppi(tmppi, task, k))
@@ -368,7 +391,7 @@ def timing_row(task, samples, name, threads, median, p90, compile_s, others):
     }
     if compile_s is not None:
         row["compile_s"] = compile_s
-    extra = f", first call (compile) {compile_s:.1f} s" if compile_s is not None else ""
+    extra = f", first call (compile) {compile_s:.2f} s" if compile_s is not None else ""
     print(
         f"  {task.name} K={samples} {name} {threads}t: median {median:.3f} ms, p90 {p90:.3f} ms{extra}, "
         f"other processes {100 * others:.0f}% of the CPUs",
@@ -408,11 +431,11 @@ def markdown_table(peer_rows, tmppi_rows):
     """One table: every problem, K, implementation and thread count.
 
     "× vs tmppi, same threads" is the peer's median over tmppi's median at the same
-    thread count (numpy, single-threaded, against tmppi on 1 thread); "× vs tmppi best"
+    thread count (numpy and JAX, single-threaded, against tmppi on 1 thread); "× vs tmppi best"
     is over tmppi's fastest thread count.
     """
     ours = {(r["problem"], r["samples"], r["threads"]): r["median_ms"] for r in tmppi_rows}
-    order = {"tmppi": 0, "pytorch_mppi": 1, "pytorch_mppi+compile": 2, "numpy": 3}
+    order = {"tmppi": 0, "pytorch_mppi": 1, "pytorch_mppi+compile": 2, "numpy": 3, "JAX (jit)": 4}
     # The (problem, K) pairs the peers were timed at; all of tmppi's when none were.
     measured = peer_rows or tmppi_rows
     keys = sorted({(r["problem"], r["samples"]) for r in measured}, key=lambda x: (TASKS.index(x[0]), x[1]))
@@ -436,7 +459,7 @@ def markdown_table(peer_rows, tmppi_rows):
             name = r["implementation"]
             others = f"{100 * r['others_cpu_share']:.0f}%" if "others_cpu_share" in r else "—"
             if "compile_s" in r:
-                name += f" (compile {r['compile_s']:.0f} s)"
+                name += f" (compile {r['compile_s']:.1f} s)"
             lines.append(
                 f"| {problem} | {k} | {r['horizon']} | {name} | {r['threads']} | {r['median_ms']:.3f} "
                 f"| {r['p90_ms']:.3f} | {r['ns_per_sample_step']:.1f} | {same} | {ratio} | {others} |"
@@ -497,6 +520,7 @@ def machine_info():
         "torch": torch.__version__,
         "numpy": np.__version__,
         "pytorch_mppi": metadata.version("pytorch_mppi"),
+        "jax": jax.__version__,
         "commit": commit,
     }
 
@@ -524,7 +548,7 @@ def main():
     print(
         f"machine: {info['cpu']}, {info['cores']} cores, load {info['load_average'][0]:.2f}; "
         f"Python {info['python']}, torch {info['torch']}, numpy {info['numpy']}, "
-        f"pytorch_mppi {info['pytorch_mppi']}; commit {info['commit']}\n"
+        f"pytorch_mppi {info['pytorch_mppi']}, jax {info['jax']}; commit {info['commit']}\n"
     )
     names = [n for n in args.tasks.split(",") if n]
     tasks = [load_task(args.export, n) for n in names]
@@ -552,7 +576,7 @@ def main():
             print(note)
         print(
             "\n× = the peer's median over tmppi's: same threads compares equal thread counts "
-            "(numpy is single-threaded: against tmppi on 1 thread); best is tmppi's fastest. "
+            "(numpy and JAX are single-threaded: against tmppi on 1 thread); best is tmppi's fastest. "
             "others' CPU: the share of the cores that other processes used while the row was "
             "timed (over a few % spoils it, above all the 2-thread rows)."
             + (

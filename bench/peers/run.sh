@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The one command of the peer benchmark: tmppi and its peers (pytorch_mppi, numpy) on
+# The one command of the peer benchmark: tmppi and its peers (pytorch_mppi, numpy, JAX) on
 # the same two planning problems, in one run, on this machine.
 #
 #   bench/peers/run.sh [DIR] [peers.py options, e.g. --quick]
@@ -23,7 +23,7 @@ bash bench/peers/setup.sh
 cargo build --release --bin tmppi
 
 {
-    echo "# tmppi vs pytorch_mppi and numpy MPPI"
+    echo "# tmppi vs pytorch_mppi, numpy MPPI and JAX MPPI"
     echo
     echo "commit $(git describe --always --dirty), $(date -u +%Y-%m-%dT%H:%M:%SZ)"
     echo "command: bench/peers/run.sh $dir $*"

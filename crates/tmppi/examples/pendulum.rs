@@ -13,10 +13,13 @@
 //! pytorch_mppi from the same starts and compares the two (see the README).
 
 use std::f32::consts::PI;
+use std::time::Instant;
 
 use tmppi::{ControlBounds, Controller, Cost, Dynamics, Mppi, MppiConfig, Num, Real, Stage};
 
 const DT: Real = 0.05;
+/// The first commands of an episode that its ms per command leaves out.
+const UNTIMED: usize = 5;
 
 /// The pendulum: x = [θ, θ̇], u = [torque].
 struct Pendulum;
@@ -50,31 +53,40 @@ impl Cost for Upright {
     }
 }
 
-/// One closed-loop episode of 200 steps from `start` with seed `seed`: the summed cost
-/// wrap(θ)² + 0.1 θ̇² + 0.001 u² of every reached state and applied torque, whether the
-/// last 20 states are all within 0.1 rad of upright, and the last state.
+/// One closed-loop episode of `steps` steps from `start` with seed `seed`: the summed
+/// cost wrap(θ)² + 0.1 θ̇² + 0.001 u² of every reached state and applied torque, whether
+/// the last 20 states are all within 0.1 rad of upright, the last state, and the mean
+/// wall time of `command` in ms after the first `UNTIMED` commands.
 fn episode(
     mppi: &mut Mppi<Pendulum, Upright>,
     start: [Real; 2],
     seed: u64,
+    steps: usize,
     mut report: impl FnMut(usize, &[Real; 2], &Mppi<Pendulum, Upright>),
-) -> Result<(Real, bool, [Real; 2]), tmppi::StateError> {
+) -> Result<(Real, bool, [Real; 2], f64), tmppi::StateError> {
     mppi.reset(seed);
     let (mut x, mut next, mut cost, mut upright) = (start, [0.0; 2], 0.0, true);
-    for step in 0..200 {
+    let mut command_s = 0.0;
+    for step in 0..steps {
+        let started = Instant::now();
         let u = mppi.command(&x)?[0];
+        if step >= UNTIMED {
+            command_s += started.elapsed().as_secs_f64();
+        }
         Pendulum.step(&x, &[u], 0, &mut next);
         cost += Upright.stage(&next, &[u], 0).cost + 0.001 * u * u;
         x = next;
         report(step, &x, mppi);
-        upright &= step < 180 || x[0].wrap_angle().abs() < 0.1;
+        upright &= step + 20 < steps || x[0].wrap_angle().abs() < 0.1;
     }
-    Ok((cost, upright, x))
+    let timed = steps.saturating_sub(UNTIMED).max(1);
+    Ok((cost, upright, x, command_s * 1e3 / timed as f64))
 }
 
 /// `pendulum [K]`: one episode from hanging down, printed; `pendulum K --starts FILE
-/// --seeds N`: every start of FILE (lines "θ,θ̇") with seeds 0..N, one CSV line each
-/// (`bench/peers/pendulum.py` compares them with pytorch_mppi's).
+/// --seeds N [--steps S]`: every start of FILE (lines "θ,θ̇") with seeds 0..N, episodes of
+/// S steps (200), one CSV line each with the ms per command (`bench/peers/pendulum.py`
+/// compares them with pytorch_mppi's, and times them).
 fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let samples = match args.first() {
@@ -104,8 +116,9 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let mut mppi = Mppi::new(config, Pendulum, Upright)?;
     if let Some(file) = option("--starts") {
         let seeds: u64 = option("--seeds").unwrap_or("5".into()).parse()?;
+        let steps: usize = option("--steps").unwrap_or("200".into()).parse()?;
         let text = std::fs::read_to_string(&file).map_err(|e| format!("{file}: {e}"))?;
-        println!("start,seed,cost,upright");
+        println!("start,seed,cost,upright,ms_per_command");
         for (i, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
             let values: Vec<Real> = line
                 .split(',')
@@ -116,15 +129,16 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
                 return Err(format!("{file} line {}: expected θ,θ̇, got {line:?}", i + 1).into());
             };
             for seed in 0..seeds {
-                let (cost, upright, _) = episode(&mut mppi, [theta, omega], seed, |_, _, _| {})?;
-                println!("{i},{seed},{cost},{}", u8::from(upright));
+                let (cost, upright, _, ms) =
+                    episode(&mut mppi, [theta, omega], seed, steps, |_, _, _| {})?;
+                println!("{i},{seed},{cost},{},{ms}", u8::from(upright));
             }
         }
         return Ok(());
     }
     // Hanging down, swinging: pytorch_mppi's start.
     let mut planning_ms = 0.0;
-    let (cost, upright, x) = episode(&mut mppi, [PI, 1.0], 0, |step, x, mppi| {
+    let (cost, upright, x, _) = episode(&mut mppi, [PI, 1.0], 0, 200, |step, x, mppi| {
         let s = mppi.solution();
         planning_ms += s.planning_time.as_secs_f64() * 1e3 / 200.0;
         if step % 20 == 0 {

@@ -2,61 +2,240 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import warnings
-from typing import Any
+from collections.abc import MutableMapping
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
 from . import _tmppi
 from ._arrays import _floats, _vector
-
-
-def _vector_array(state: Any, n: int) -> np.ndarray:
-    """`state` as a float32 vector of n entries (as `command` takes it)."""
-    return np.frombuffer(_vector(state, n, "state"), dtype=np.float32).copy()
 from .trace import TraceError, trace_model
 
 __all__ = ["MPPI"]
 
+_POSITIONAL = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+
+
+def _signature(function: Callable) -> inspect.Signature | None:
+    try:
+        return inspect.signature(function)
+    except (TypeError, ValueError):  # a builtin or an object without one
+        return None
+
+
+def _takes_trajectory(function: Callable, params: dict[str, Any]) -> bool:
+    """Whether a terminal cost is pytorch_mppi's `terminal_state_cost(states, actions)`:
+    two or more positional parameters without a default, the parameters' names aside
+    (else it is tmppi's `terminal_state_cost(x)`)."""
+    sig = _signature(function)
+    if sig is None:
+        return False
+    required = [p for p in sig.parameters.values()
+                if p.kind in _POSITIONAL and p.default is p.empty and p.name not in params]
+    return len(required) >= 2
+
+
+def _keywords(function: Callable | None, params: dict[str, Any], taken: int, what: str) -> list[str]:
+    """The parameters `function` takes as keyword arguments: those it names (all of
+    them with **kwargs); a parameter named as one of its first `taken` positional
+    arguments is an error."""
+    sig = None if function is None or not params else _signature(function)
+    if sig is None:
+        return []
+    ps = sig.parameters
+    if any(p.kind is p.VAR_KEYWORD for p in ps.values()):
+        names = list(params)
+    else:
+        names = [n for n in params if n in ps and ps[n].kind is not inspect.Parameter.POSITIONAL_ONLY
+                 and ps[n].kind is not inspect.Parameter.VAR_POSITIONAL]
+    positional = [p.name for p in ps.values() if p.kind in _POSITIONAL][:taken]
+    for n in names:
+        if n in positional:
+            raise ValueError(f"the parameter {n!r} is also {what}'s argument "
+                             f"{positional.index(n) + 1}; give it another name")
+    return names
+
+
+def _parameter_values(params: Any) -> dict[str, np.ndarray]:
+    """The parameters as read-only float32 arrays (scalars, vectors or tables), checked."""
+    if params is None:
+        return {}
+    if not isinstance(params, dict):
+        raise TypeError(f"params must be a dict of names to arrays, not {type(params).__name__}")
+    values = {}
+    for name, value in params.items():
+        if not (isinstance(name, str) and name.isidentifier()):
+            raise ValueError(f"a parameter's name must be a Python identifier, not {name!r}")
+        values[name] = _parameter(name, value, None)
+    return values
+
+
+def _parameter(name: str, value: Any, shape: tuple[int, ...] | None) -> np.ndarray:
+    a = np.array(value, dtype=np.float32)
+    if shape is not None and a.shape != shape:
+        raise ValueError(f"the parameter {name!r} has shape {shape}, not {a.shape}: its "
+                         "program was traced for that shape")
+    if a.ndim > 2 or a.size == 0:
+        raise ValueError(f"the parameter {name!r} must be a scalar, a vector or a table (N, j), "
+                         f"not shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"the parameter {name!r} has a non-finite entry: {a}")
+    a.setflags(write=False)
+    return a
+
+
+class _Model:
+    """The user's functions as tmppi.MPPI calls them on real arrays (the callbacks and
+    `get_rollouts`): with the step t (`step_dependent_dynamics`), the controls scaled by
+    `u_scale`, the parameters each names as keyword arguments, and the terminal cost in
+    its form (tmppi's `(x)` or pytorch_mppi's `(states, actions)`)."""
+
+    def __init__(self, dynamics, running_cost, terminal_state_cost, step_dependent: bool,
+                 u_scale: float, params: dict[str, np.ndarray]) -> None:
+        self.dynamics_fn, self.running_cost_fn = dynamics, running_cost
+        self.terminal_fn, self.step_dependent = terminal_state_cost, step_dependent
+        self.u_scale, self.params = float(u_scale), params
+        self.trajectory = terminal_state_cost is not None and _takes_trajectory(
+            terminal_state_cost, params)
+        taken = 3 if step_dependent else 2
+        self.uses = {
+            "dynamics": _keywords(dynamics, params, taken, "dynamics"),
+            "stage": _keywords(running_cost, params, taken, "running_cost"),
+            "terminal": _keywords(terminal_state_cost, params, 2 if self.trajectory else 1,
+                                  "terminal_state_cost"),
+        }
+
+    def scaled(self, u: np.ndarray) -> np.ndarray:
+        """The controls the functions see: u_scale · u (as pytorch_mppi: the samples and
+        the bounds are in the unscaled controls)."""
+        if self.u_scale == 1.0:
+            return u
+        u = u * np.float32(self.u_scale)
+        u.setflags(write=False)
+        return u
+
+    def _kw(self, part: str) -> dict[str, np.ndarray]:
+        return {name: self.params[name] for name in self.uses[part]}
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray, t: int) -> Any:
+        args = (x, u, t) if self.step_dependent else (x, u)
+        return self.dynamics_fn(*args, **self._kw("dynamics"))
+
+    def running_cost(self, x: np.ndarray, u: np.ndarray, t: int) -> Any:
+        args = (x, u, t) if self.step_dependent else (x, u)
+        return self.running_cost_fn(*args, **self._kw("stage"))
+
+    def terminal(self, *args: np.ndarray) -> Any:
+        return self.terminal_fn(*args, **self._kw("terminal"))
+
+
+def _checked(value: Any, shape: tuple[int, ...], name: str) -> tuple[bytes, np.ndarray]:
+    """A function's result as float32 bytes and a read-only array of `shape` over them, or
+    an error naming it (the user's own array is left as it is)."""
+    a = np.asarray(value)
+    if a.dtype.kind not in "fiub":
+        raise TypeError(f"{name} returned {a.dtype} values; it must return numbers")
+    if a.shape != shape:
+        raise ValueError(f"{name} returned shape {a.shape}; it must return {shape}")
+    raw = np.ascontiguousarray(a, dtype=np.float32).tobytes()
+    return raw, np.frombuffer(raw, dtype=np.float32).reshape(shape)
+
 
 class _Callbacks:
-    """What the Rust planner calls to roll out all K samples one horizon step at a time:
-    the user's functions, with their results checked and named."""
+    """What the Rust planner calls to roll out the samples (or, before them, the mean and
+    the candidates) one horizon step at a time, all rows at once: the user's functions,
+    with their results checked and named. With M = `rollout_samples` > 1 each row is
+    rolled out M times (the dynamics get M·rows rows, pytorch_mppi's M-major order) and
+    the costs averaged, as pytorch_mppi does, with its variance term."""
 
-    def __init__(self, dynamics, running_cost, terminal_state_cost, step_dependent, k, n, m):
-        self.dynamics, self.running_cost = dynamics, running_cost
-        self.terminal_state_cost = terminal_state_cost
-        self.step_dependent = step_dependent
-        self.k, self.n, self.m = k, n, m
-
-    def _result(self, value, shape, name):
-        a = np.asarray(value)
-        if a.dtype.kind not in "fiub":
-            raise TypeError(f"{name} returned {a.dtype} values; it must return numbers")
-        if a.shape != shape:
-            raise ValueError(f"{name} returned shape {a.shape}; it must return {shape}")
-        return np.ascontiguousarray(a, dtype=np.float32).tobytes()
-
-    def _inputs(self, x, u):
-        x = np.frombuffer(x, dtype=np.float32).reshape(self.k, self.n)
-        return x, np.frombuffer(u, dtype=np.float32).reshape(self.k, self.m)
+    def __init__(self, model: _Model, n: int, m: int, rollouts: int, var_cost: float,
+                 var_discount: float) -> None:
+        self.model, self.n, self.m = model, n, m
+        self.rollouts, self.var_cost, self.var_discount = rollouts, var_cost, var_discount
+        self.states = self.controls = None
+        self.path: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
 
     def step(self, t, x, u):
-        x, u = self._inputs(x, u)
-        nxt = self.dynamics(x, u, t) if self.step_dependent else self.dynamics(x, u)
-        return self._result(nxt, (self.k, self.n), "dynamics")
+        x = np.frombuffer(x, dtype=np.float32).reshape(-1, self.n)
+        u = self.model.scaled(np.frombuffer(u, dtype=np.float32).reshape(-1, self.m))
+        rows, M = len(x), self.rollouts
+        if M > 1:
+            if t == 0:
+                self.states = np.tile(x, (M, 1))
+                self.states.setflags(write=False)
+            x, u = self.states, np.tile(u, (M, 1))
+            u.setflags(write=False)
+        raw, nxt = _checked(self.model.dynamics(x, u, t), (M * rows, self.n), "dynamics")
+        self.states, self.controls = nxt, u
+        if self.model.trajectory:
+            if t == 0:
+                self.path, self.actions = [], []
+            self.path.append(nxt.reshape(M, rows, self.n))
+            self.actions.append(u.reshape(M, rows, self.m))
+        return raw if M == 1 else raw[: rows * self.n * 4]
 
     def stage_costs(self, t, x, u):
-        x, u = self._inputs(x, u)
-        c = self.running_cost(x, u, t) if self.step_dependent else self.running_cost(x, u)
-        return self._result(c, (self.k,), "running_cost")
+        # The states and controls of this step's `step` (the same values the planner
+        # hands back: the states it returned, its own controls).
+        M = self.rollouts
+        rows = len(self.states) // M
+        raw, c = _checked(self.model.running_cost(self.states, self.controls, t), (M * rows,),
+                          "running_cost")
+        if M == 1:
+            return raw
+        c = c.reshape(M, rows)
+        spread = c.var(axis=0, ddof=1) * np.float32(self.var_discount ** t)
+        return (c.mean(axis=0) + np.float32(self.var_cost) * spread).astype(np.float32).tobytes()
 
     def terminal_costs(self, x):
-        if self.terminal_state_cost is None:
+        if self.model.terminal_fn is None:
             return None
-        x = np.frombuffer(x, dtype=np.float32).reshape(self.k, self.n)
-        return self._result(self.terminal_state_cost(x), (self.k,), "terminal_state_cost")
+        M = self.rollouts
+        rows = len(self.states) // M
+        if not self.model.trajectory:
+            raw, c = _checked(self.model.terminal(self.states), (M * rows,), "terminal_state_cost")
+            return raw if M == 1 else c.reshape(M, rows).mean(axis=0).astype(np.float32).tobytes()
+        states, actions = np.stack(self.path, axis=2), np.stack(self.actions, axis=2)
+        states.setflags(write=False)
+        actions.setflags(write=False)
+        c = np.asarray(self.model.terminal(states, actions))
+        if c.dtype.kind not in "fiub":
+            raise TypeError(f"terminal_state_cost returned {c.dtype} values; it must return numbers")
+        if c.ndim > 2 or c.shape not in ((), (rows,), (1, rows), (M, rows)):
+            raise ValueError(f"terminal_state_cost returned shape {c.shape}; it must return "
+                             f"({rows},), (1, {rows}) or ({M}, {rows})")
+        c = np.broadcast_to(c.astype(np.float32), (M, rows))
+        return c.mean(axis=0).astype(np.float32).tobytes()
+
+
+class _Params(MutableMapping):
+    """`mppi.params`: the parameters by name, read-only arrays; setting one updates the
+    planner from the next command on, without tracing again."""
+
+    def __init__(self, owner: MPPI) -> None:
+        self._owner = owner
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self._owner._params[name]
+
+    def __setitem__(self, name: str, value: Any) -> None:
+        self._owner.set_params(**{name: value})
+
+    def __delitem__(self, name: str) -> None:
+        raise TypeError("a parameter cannot be removed: the programs read it")
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._owner._params)
+
+    def __len__(self) -> int:
+        return len(self._owner._params)
+
+    def __repr__(self) -> str:
+        return repr(dict(self._owner._params))
 
 
 class MPPI:
@@ -64,10 +243,14 @@ class MPPI:
 
     `dynamics(x, u) -> next` and `running_cost(x, u) -> cost` are batched: x is (K, nx),
     u is (K, m), float32 (read-only); next is (K, nx), cost (K,) of the state reached.
-    With `step_dependent_dynamics=True` both also receive the horizon step t.
-    `terminal_state_cost(x) -> (K,)` sees the last states. A single bound is mirrored as
-    pytorch_mppi mirrors it (`u_max` alone: [-u_max, u_max]). `noise_sigma` is the noise
-    **covariance** (m, m), as in pytorch_mppi; it must be diagonal (tmppi draws
+    With `step_dependent_dynamics=True` both also receive the horizon step t. The
+    terminal cost takes either form, told apart by its signature: tmppi's
+    `terminal_state_cost(x) -> (K,)` sees the last states; pytorch_mppi's
+    `terminal_state_cost(states, actions)` (two positional parameters without a
+    default) gets the trajectories, (M, K, T, nx) and (M, K, T, m) with M =
+    `rollout_samples`, and returns (K,), (1, K) or (M, K). A single bound is mirrored
+    as pytorch_mppi mirrors it (`u_max` alone: [-u_max, u_max]). `noise_sigma` is the
+    noise **covariance** (m, m), as in pytorch_mppi; it must be diagonal (tmppi draws
     independent noise per control). `lambda_` is the temperature. As pytorch_mppi does,
     `command` shifts the plan by one step first (appending `u_init`, zeros by default)
     and adds the control cost lambda * U^T Sigma^-1 eps to every sample.
@@ -79,6 +262,17 @@ class MPPI:
     value, a function it does not know) falls back to the callbacks, with one warning
     saying why. `True` raises `tmppi.TraceError` instead; `False` always calls back.
     `compiled` says which path runs.
+
+    pytorch_mppi's options: `sample_null_action` (one sample is the zero plan),
+    `noise_abs_cost` (|eps| in the control cost), `rollout_samples` M with
+    `rollout_var_cost` and `rollout_var_discount` (each sample rolled out M times,
+    for stochastic dynamics; a traced model is deterministic, so it is rolled out
+    once), `u_scale`, `U_init`, `u_per_command`; `noise_mu` must be zero, `device` is
+    ignored, and there is no `specific_action_sampler`: `propose(state)` (or
+    `command(state, candidate=...)`) offers plans as candidates beside the mean
+    instead. `params={"goal": ...}` are named inputs that each function takes as a
+    keyword argument of that name (traced as the program's parameters), set between
+    commands by `mppi.params["goal"] = ...` or `set_params(goal=...)`.
 
     The sampling, weights and mean run in Rust (the same noise streams as the built-in
     planner: a model equal to a built-in one gives its plan); the callbacks run on the
@@ -94,21 +288,42 @@ class MPPI:
         noise_sigma,
         num_samples: int = 100,
         horizon: int = 15,
+        device: Any = "cpu",
+        terminal_state_cost=None,
         lambda_: float = 1.0,
+        noise_mu=None,
         u_min=None,
         u_max=None,
         u_init=None,
-        terminal_state_cost=None,
+        U_init=None,
+        u_scale: float = 1.0,
+        u_per_command: int = 1,
         step_dependent_dynamics: bool = False,
+        rollout_samples: int = 1,
+        rollout_var_cost: float = 0.0,
+        rollout_var_discount: float = 0.95,
+        sample_null_action: bool = False,
+        specific_action_sampler=None,
+        noise_abs_cost: bool = False,
+        *,
         seed: int = 0,
         compile: bool | str = "auto",
-        u_per_command: int = 1,
+        params: dict[str, Any] | None = None,
+        propose: Callable | None = None,
         **config: Any,
     ) -> None:
         if int(u_per_command) < 1:
             raise ValueError(f"u_per_command must be at least 1, not {u_per_command}")
+        if int(rollout_samples) < 1:
+            raise ValueError(f"rollout_samples must be at least 1, not {rollout_samples}")
         if compile not in ("auto", True, False):
             raise ValueError(f"compile must be 'auto', True or False, not {compile!r}")
+        if specific_action_sampler is not None:
+            raise ValueError("tmppi.MPPI has no specific_action_sampler: propose=f, f(state) "
+                             "returning plans (T, m) or (c, T, m), offers them as candidates "
+                             "beside the mean (they are samples too)")
+        if not np.isfinite(u_scale) or u_scale == 0:
+            raise ValueError(f"u_scale must be finite and not 0, not {u_scale}")
         cov = np.atleast_2d(np.asarray(noise_sigma, dtype=np.float64))
         m = cov.shape[0]
         if cov.shape != (m, m):
@@ -117,6 +332,9 @@ class MPPI:
             raise ValueError("noise_sigma must be diagonal: tmppi draws independent noise per control")
         if np.any(~np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
             raise ValueError(f"noise_sigma's diagonal must be positive and finite, not {np.diag(cov)}")
+        if noise_mu is not None and np.any(np.asarray(noise_mu, dtype=np.float64) != 0):
+            raise ValueError("noise_mu must be zero (or None): tmppi's noise has mean zero; "
+                             "bias the plan through U, U_init or u_init instead")
 
         def bound(b, fill, name):
             if b is None:
@@ -142,34 +360,59 @@ class MPPI:
             "control_cost": True,
             "threads": 1,
         }
+        if sample_null_action:
+            settings["sample_null_action"] = True
+        if noise_abs_cost:
+            settings["noise_abs_cost"] = True
         # pytorch_mppi's default: zeros appended when the plan shifts.
         u_init = np.zeros(m) if u_init is None else u_init
         settings["u_init"] = [float(v) for v in np.broadcast_to(np.asarray(u_init, np.float64), (m,))]
         settings.update(config)
-        self._model = (dynamics, running_cost, terminal_state_cost, step_dependent_dynamics)
-        self._bounds, self._compile = (lower, upper), compile
+        self._params = _parameter_values(params)
+        self._model = _Model(dynamics, running_cost, terminal_state_cost,
+                             bool(step_dependent_dynamics), u_scale, self._params)
+        self._bounds, self._compile, self._propose = (lower, upper), compile, propose
         self.nx, self.nu = int(nx), m
         self.u_per_command = int(u_per_command)
+        self.M, self.rollout_var_cost = int(rollout_samples), float(rollout_var_cost)
+        self.rollout_var_discount = float(rollout_var_discount)
         self.seed = seed
+        # pytorch_mppi's attributes, for code that reads them.
+        self.F, self.running_cost, self.terminal_state_cost = dynamics, running_cost, terminal_state_cost
+        self.step_dependency, self.u_scale = bool(step_dependent_dynamics), float(u_scale)
+        self.lambda_, self.d = float(lambda_), device
+        self.noise_sigma, self.noise_sigma_inv = cov, np.diag(1.0 / np.diag(cov))
+        self.noise_mu = np.zeros(m)
+        self.u_min, self.u_max = np.asarray(lower), np.asarray(upper)
+        self.sample_null_action, self.noise_abs_cost = bool(sample_null_action), bool(noise_abs_cost)
+        self.state = self.info = None
         self._build(settings)
+        self.u_init = np.asarray(self.config["u_init"], dtype=np.float32)
+        if U_init is not None:
+            self.U = U_init
 
     def _build(self, settings: dict[str, Any]) -> None:
         """The planner of these settings: the model traced (or called back), reset."""
-        dynamics, running_cost, terminal_state_cost, step_dependent = self._model
+        model, fns = None, self._model
         compile, (lower, upper) = self._compile, self._bounds
-        model = None
         if compile is not False:
             try:
-                model = json.dumps(trace_model(dynamics, running_cost, terminal_state_cost,
-                                               self.nx, self.nu, int(settings["samples"]),
-                                               step_dependent))
+                traced = trace_model(
+                    fns.dynamics_fn, fns.running_cost_fn, fns.terminal_fn, self.nx, self.nu,
+                    int(settings["samples"]), fns.step_dependent,
+                    params={name: v.shape for name, v in self._params.items()}, uses=fns.uses,
+                    trajectory=fns.trajectory, horizon=int(settings["horizon"]),
+                    u_scale=fns.u_scale)
+                model = json.dumps(traced)
             except TraceError as e:
                 if compile is True:
                     raise
                 warnings.warn(f"{e}; tmppi.MPPI calls the model back instead (compile=False "
                               "says so without this warning)", RuntimeWarning, stacklevel=3)
+        values = [float(v) for a in self._params.values() for v in a.ravel()]
         try:
-            self.core = _tmppi.ModelPlanner(json.dumps(settings), self.nx, lower, upper, model)
+            self.core = _tmppi.ModelPlanner(json.dumps(settings), self.nx, lower, upper, model,
+                                            values)
         except ValueError as e:
             if model is None or "the traced" not in str(e) or compile is True:
                 raise
@@ -179,31 +422,50 @@ class MPPI:
         self.config = json.loads(self.core.config)
         self._compiled = self.core.compiled
         self.K, self.T = self.config["samples"], self.config["horizon"]
-        self._callbacks = _Callbacks(dynamics, running_cost, terminal_state_cost,
-                                     step_dependent, self.K, self.nx, self.nu)
+        self._callbacks = _Callbacks(fns, self.nx, self.nu, self.M, self.rollout_var_cost,
+                                     self.rollout_var_discount)
         self.core.reset(self.seed)
+
+    def _rebuild(self, **changes: Any) -> None:
+        """The planner built again with `changes` to its settings, the plan kept (cut, or
+        extended with `u_init`, to the new horizon); the noise streams start again."""
+        plan = self.U
+        self._build(dict(self.config, **changes))
+        fill = np.asarray(self.config["u_init"], dtype=np.float32)
+        rows = [plan[t] if t < len(plan) else fill for t in range(self.T)]
+        self.U = np.stack(rows)
 
     def change_horizon(self, horizon: int) -> None:
         """Plans over `horizon` steps from now on, as pytorch_mppi's `change_horizon`: the
         plan is cut, or extended with `u_init`; the noise streams start again from the
         seed."""
-        plan = self.U
-        self._build(dict(self.config, horizon=int(horizon)))
-        fill = np.asarray(self.config["u_init"], dtype=np.float32)
-        rows = [plan[t] if t < len(plan) else fill for t in range(self.T)]
-        self.U = np.stack(rows)
+        self._rebuild(horizon=int(horizon))
 
-    def get_rollouts(self, state, num_rollouts: int = 1) -> np.ndarray:
-        """The states (num_rollouts, T + 1, nx) the plan reaches from `state`, the first
-        being `state`, as pytorch_mppi's `get_rollouts` (the model's own numpy function,
-        called on real arrays: a deterministic model gives the same rollout each time)."""
-        dynamics, _, _, step_dependent = self._model
-        x = np.repeat(_vector_array(state, self.nx)[None], int(num_rollouts), axis=0)
-        states = [x]
-        for t, u in enumerate(self.U):
-            us = np.repeat(u[None], len(x), axis=0)
-            x = np.asarray(dynamics(x, us, t) if step_dependent else dynamics(x, us),
-                           dtype=np.float32)
+    def compile(self, **kwargs: Any) -> None:
+        """pytorch_mppi's `compile` (torch.compile of the hot path): here the model is
+        traced already unless it cannot be, so this traces a model that runs on the
+        callbacks, keeping the plan, or raises `tmppi.TraceError` saying why it cannot."""
+        if self._compiled:
+            return
+        self._compile = True
+        self._rebuild()
+
+    def get_rollouts(self, state, num_rollouts: int = 1, U=None) -> np.ndarray:
+        """The states (num_rollouts, T, nx) the plan (or `U`, (T, m)) reaches from `state`
+        ((nx,), or (num_rollouts, nx) start states), after each control, as
+        pytorch_mppi's `get_rollouts`: the model's own numpy function, called on real
+        arrays (a deterministic model gives the same rollout each time)."""
+        a = np.asarray(state, dtype=np.float32).reshape(-1, self.nx)
+        if len(a) == 1:
+            a = np.repeat(a, int(num_rollouts), axis=0)
+        x = np.array(a)
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"state has a non-finite entry: {state}")
+        plan = self.U if U is None else np.asarray(U, dtype=np.float32).reshape(-1, self.nu)
+        states = []
+        for t, u in enumerate(plan):
+            us = self._model.scaled(np.repeat(u[None], len(x), axis=0))
+            x = np.asarray(self._model.dynamics(x, us, t), dtype=np.float32)[:, :self.nx]
             states.append(x)
         return np.stack(states, axis=1)
 
@@ -212,11 +474,44 @@ class MPPI:
         """Whether the traced programs run (else the callbacks)."""
         return self._compiled
 
-    def command(self, state) -> np.ndarray:
+    def _candidates(self, plans: Any, what: str) -> np.ndarray:
+        a = np.asarray(plans, dtype=np.float32)
+        if a.shape == (self.T, self.nu):
+            return a[None]
+        if a.ndim != 3 or a.shape[1:] != (self.T, self.nu):
+            raise ValueError(f"{what} must be a plan ({self.T}, {self.nu}) or plans "
+                             f"(c, {self.T}, {self.nu}), not shape {a.shape}")
+        return a
+
+    def command(self, state, shift_nominal_trajectory: bool = True, info: Any = None,
+                candidate: Any = None) -> np.ndarray:
         """Shifts the plan, plans from `state` (nx,) and returns the first control (m,),
-        or with `u_per_command` = n > 1 the plan's first n, (n, m)."""
-        state = _vector(state, self.nx, "state")
-        u = self.core.command(state) if self._compiled else self.core.command(state, self._callbacks)
+        or with `u_per_command` = n > 1 the plan's first n, (n, m).
+
+        `shift_nominal_trajectory=False` refines the plan as it is, without shifting it
+        (pytorch_mppi's). `candidate`, a plan (T, m) from this state or plans (c, T, m),
+        is offered beside the mean, with what `propose(state)` returns: the engine's
+        candidate rule rolls the mean and each candidate out without noise, samples
+        around the cheapest (`solution["chosen_candidate"]`: 0 the mean, i the i-th
+        candidate) and keeps them all among the samples; at most 7 a command, clamped
+        to the bounds, one with a non-finite entry skipped
+        (`solution["rejected_candidates"]`). `info` is kept as `mppi.info`."""
+        self.info = info
+        x = _vector(state, self.nx, "state")
+        self.state = np.frombuffer(x, dtype=np.float32).copy()
+        plans = []
+        if self._propose is not None:
+            proposed = self._propose(self.state.copy())
+            if proposed is not None:
+                plans.append(self._candidates(proposed, "what propose returned"))
+        if candidate is not None:
+            plans.append(self._candidates(candidate, "candidate"))
+        options = dict(candidates=np.concatenate(plans).tobytes() if plans else None,
+                       shift=bool(shift_nominal_trajectory))
+        if self._compiled:
+            u = self.core.command(x, **options)
+        else:
+            u = self.core.command(x, self._callbacks, **options)
         if not self.core.planned:
             warnings.warn("tmppi.MPPI: every rollout's cost was NaN or infinite, so the plan was "
                           "kept as it was (solution['status'] is 'nofinitecost')", RuntimeWarning,
@@ -231,6 +526,25 @@ class MPPI:
         self.core.reset(self.seed)
 
     @property
+    def params(self) -> MutableMapping:
+        """The parameters by name (read-only arrays); `mppi.params["goal"] = ...` sets one
+        (same shape, finite) from the next command on, without tracing again."""
+        return _Params(self)
+
+    def set_params(self, **values: Any) -> None:
+        """Sets parameters by name (`set_params(goal=[1, 2])`): same shapes, finite; the
+        traced programs and the callbacks see them from the next command on."""
+        for name in values:
+            if name not in self._params:
+                raise KeyError(f"no parameter {name!r}; the parameters are {list(self._params)}")
+        new = {name: _parameter(name, v, self._params[name].shape) for name, v in values.items()}
+        if self._compiled:
+            merged = dict(self._params, **new)
+            flat = np.concatenate([a.ravel() for a in merged.values()]).astype(np.float32)
+            self.core.set_params(flat.tobytes())
+        self._params.update(new)
+
+    @property
     def U(self) -> np.ndarray:
         """The current plan, (T, m); settable, as in pytorch_mppi: the next command shifts
         and refines the plan set (clamped to the bounds)."""
@@ -243,10 +557,31 @@ class MPPI:
             raise ValueError(f"U must have shape ({self.T}, {self.nu}), not {p.shape}")
         self.core.set_plan(np.ascontiguousarray(p).tobytes())
 
+    def get_action_sequence(self) -> np.ndarray:
+        """The plan (T, m), as pytorch_mppi's."""
+        return self.U
+
+    def shift_nominal_trajectory(self) -> None:
+        """Shifts the plan one step earlier, `u_init` appended, as pytorch_mppi's (for a
+        command with `shift_nominal_trajectory=False` after it)."""
+        plan = self.U
+        self.U = np.concatenate([plan[1:], self.u_init[None]])
+
+    def get_params(self) -> str:
+        """The settings in a line, as pytorch_mppi's."""
+        return (f"K={self.K} T={self.T} M={self.M} lambda={self.lambda_} "
+                f"noise_mu={self.noise_mu} noise_sigma={self.noise_sigma}").replace("\n", ",")
+
     @property
     def cost_total(self) -> np.ndarray:
         """The last step's sample costs, (K,)."""
         return _floats(self.core.costs(), (self.K,))
+
+    @property
+    def cost_total_non_zero(self) -> np.ndarray:
+        """exp(-(S_k - min S) / lambda), the weights before their normalisation, (K,)."""
+        s = self.cost_total
+        return np.exp(-(s - s.min()) / np.float32(self.lambda_)).astype(np.float32)
 
     @property
     def omega(self) -> np.ndarray:
@@ -259,9 +594,17 @@ class MPPI:
         return _floats(self.core.samples(), (self.K, self.T, self.nu))
 
     @property
+    def noise(self) -> np.ndarray:
+        """The last step's noise after the clamp, the samples less the mean U they were
+        drawn around (the pinned ones too), (K, T, m), as pytorch_mppi's."""
+        mean = _floats(self.core.mean(), (self.T, self.nu))
+        return self.perturbed_action - mean[None]
+
+    @property
     def solution(self) -> dict[str, Any]:
-        """The last step: plan (T, m), status, min and mean cost, ESS, finite samples and
-        the planning time (ms, the callbacks' included)."""
+        """The last step: plan (T, m), status, min and mean cost, ESS, finite samples, the
+        chosen and rejected candidates and the planning time (ms, the callbacks'
+        included)."""
         s = self.core.solution()
         s["plan"] = _floats(s["plan"], (-1, s["control_dim"]))
         return s

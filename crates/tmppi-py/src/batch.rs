@@ -2,15 +2,18 @@
 //! traced into programs ([`tmppi::program`]) that the planner's lane kernels run, or
 //! evaluated by Python callbacks, one call per horizon step for every sample at once
 //! (the engine's [`BatchMppi`]). `tmppi.MPPI` wraps it with pytorch_mppi's signature.
+//! Both take plans the caller proposes per command as candidates ([`Hook`]), and
+//! commands that refine the plan without shifting it.
 
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use serde::Deserialize;
 use tmppi::program::{Model, Op, Program, Reg};
 use tmppi::{
-    BatchMppi, BatchProblem, ControlBounds, Controller, Mppi, MppiConfig, PlanError, Real, Solution,
+    BatchMppi, BatchProblem, ControlBounds, Controller, MAX_CANDIDATES, Mppi, MppiConfig,
+    PlanError, Real, Solution, WarmStart,
 };
 
 use crate::env::{merged_config, solution_dict};
@@ -76,6 +79,49 @@ impl BatchProblem for Callbacks<'_, '_> {
     }
 }
 
+/// What the next command's warm start does, set by [`ModelPlanner::command`].
+#[derive(Default)]
+struct Next {
+    /// Refine the plan as it is (pytorch_mppi's `shift_nominal_trajectory=False`).
+    keep: bool,
+    /// The caller's candidates, whole plans (H × m each), at most [`MAX_CANDIDATES`].
+    candidates: Vec<Real>,
+}
+
+/// The planner's warm start (the config's, `shift` with `u_init` for `tmppi.MPPI`), or
+/// the plan as it is when the command says so, with the caller's candidates offered
+/// beside it: the engine's candidate rule scores them and the mean without noise and
+/// samples around the cheapest. A command without candidates plans as the warm start
+/// alone would.
+struct Hook {
+    inner: Box<dyn WarmStart>,
+    next: Arc<Mutex<Next>>,
+    candidates: Vec<Real>,
+}
+
+impl WarmStart for Hook {
+    fn propose(&mut self, state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
+        // Only `ModelPlanner::command` holds it, before the step.
+        let next = self.next.lock().unwrap_or_else(|e| e.into_inner());
+        if next.keep {
+            mean.copy_from_slice(previous);
+        } else {
+            self.inner.propose(state, previous, m, mean);
+        }
+        self.candidates.clear();
+        self.candidates.extend_from_slice(&next.candidates);
+    }
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+    fn max_candidates(&self) -> usize {
+        MAX_CANDIDATES
+    }
+    fn candidates(&self) -> &[Real] {
+        &self.candidates
+    }
+}
+
 /// How a [`ModelPlanner`] evaluates the rollouts.
 enum Engine {
     /// The traced programs, in the native kernels.
@@ -133,6 +179,12 @@ impl Engine {
             Engine::Callbacks(m) => m.sample(k, out),
         }
     }
+    fn mean(&self) -> &[Real] {
+        match self {
+            Engine::Compiled(m) => m.mean(),
+            Engine::Callbacks(m) => m.mean(),
+        }
+    }
 }
 
 /// A program as the tracer writes it (`python/tmppi/trace.py`), before validation.
@@ -153,9 +205,10 @@ struct TracedModel {
 }
 
 impl TracedModel {
-    /// The validated model, for states of `n` entries and controls within `bounds`.
-    fn build(self, n: usize, bounds: ControlBounds) -> Result<Model, String> {
-        let dims = (n, bounds.dim(), 0);
+    /// The validated model, for states of `n` entries, controls within `bounds` and
+    /// these parameters (their values now; `Op::Param(i)` reads entry i).
+    fn build(self, n: usize, bounds: ControlBounds, params: Vec<Real>) -> Result<Model, String> {
+        let dims = (n, bounds.dim(), params.len());
         let program = |p: TracedProgram, what: &str| {
             Program::new(p.ops, p.outputs, dims).map_err(|e| format!("the traced {what}: {e}"))
         };
@@ -165,7 +218,7 @@ impl TracedModel {
             .terminal
             .map(|t| program(t, "terminal_state_cost"))
             .transpose()?;
-        Model::new(dynamics, stage, terminal, bounds, Vec::new())
+        Model::new(dynamics, stage, terminal, bounds, params)
             .map_err(|e| format!("the traced model: {e}"))
     }
 }
@@ -175,23 +228,30 @@ impl TracedModel {
 #[pyclass(module = "tmppi._tmppi")]
 pub struct ModelPlanner {
     inner: Mutex<Engine>,
+    /// The next command's warm start settings, shared with the engine's [`Hook`].
+    next: Arc<Mutex<Next>>,
     state_dim: usize,
+    /// The traced model's parameter count (0 on the callbacks, which get their values
+    /// from Python).
+    params: usize,
 }
 
 #[pymethods]
 impl ModelPlanner {
     /// The planner for states of `state_dim` entries and controls within
     /// [`lower`, `upper`], with `config` (JSON: fields of `MppiConfig` over its
-    /// defaults); with `model` (JSON, the tracer's programs) it runs them natively, and
-    /// without it through the callbacks each `command` is given.
+    /// defaults); with `model` (JSON, the tracer's programs) it runs them natively, its
+    /// parameters `params` (`Op::Param(i)` reads entry i), and without it through the
+    /// callbacks each `command` is given.
     #[new]
-    #[pyo3(signature = (config, state_dim, lower, upper, model=None))]
+    #[pyo3(signature = (config, state_dim, lower, upper, model=None, params=Vec::new()))]
     fn new(
         config: &str,
         state_dim: usize,
         lower: Vec<Real>,
         upper: Vec<Real>,
         model: Option<&str>,
+        params: Vec<Real>,
     ) -> PyResult<Self> {
         if lower.len() != upper.len() {
             return Err(error(format!(
@@ -200,24 +260,68 @@ impl ModelPlanner {
                 upper.len()
             )));
         }
+        if let Some(i) = params.iter().position(|p| !p.is_finite()) {
+            return Err(error(format!(
+                "parameter {i} is {}: it must be finite",
+                params[i]
+            )));
+        }
         let bounds = ControlBounds { lower, upper };
         let config = merged_config(MppiConfig::default(), config)?;
-        let engine = match model {
+        let next = Arc::new(Mutex::new(Next::default()));
+        let hook = Hook {
+            inner: config.warm_start.build(&config.u_init),
+            next: Arc::clone(&next),
+            candidates: Vec::new(),
+        };
+        let count = params.len();
+        let (engine, params) = match model {
             Some(text) => {
                 let traced: TracedModel = serde_json::from_str(text)
                     .map_err(|e| error(format!("the traced model: {e}")))?;
-                let model = traced.build(state_dim, bounds).map_err(error)?;
+                let model = traced.build(state_dim, bounds, params).map_err(error)?;
                 let mppi = Mppi::new(config, model.clone(), model).map_err(error)?;
-                Engine::Compiled(Box::new(mppi))
+                let hook: Box<dyn WarmStart> = Box::new(hook);
+                (
+                    Engine::Compiled(Box::new(mppi.with_warm_start(hook))),
+                    count,
+                )
             }
-            None => Engine::Callbacks(Box::new(
-                BatchMppi::new(config, state_dim, bounds).map_err(error)?,
-            )),
+            None => {
+                let mppi = BatchMppi::new(config, state_dim, bounds).map_err(error)?;
+                (Engine::Callbacks(Box::new(mppi.with_warm_start(hook))), 0)
+            }
         };
         Ok(Self {
             inner: Mutex::new(engine),
+            next,
             state_dim,
+            params,
         })
+    }
+
+    /// Sets the traced model's parameters (float32 bytes, as many as it was made with;
+    /// finite), from the next command on. A planner over callbacks has none here.
+    fn set_params(&self, values: &[u8]) -> PyResult<()> {
+        let values = floats(values, "params")?;
+        if values.len() != self.params {
+            return Err(error(format!(
+                "{} parameter values where the traced model has {}",
+                values.len(),
+                self.params
+            )));
+        }
+        if let Some(i) = values.iter().position(|p| !p.is_finite()) {
+            return Err(error(format!(
+                "parameter {i} is {}: it must be finite",
+                values[i]
+            )));
+        }
+        if let Engine::Compiled(mppi) = &mut *self.lock()? {
+            mppi.dynamics_mut().params_mut().copy_from_slice(&values);
+            mppi.cost_mut().params_mut().copy_from_slice(&values);
+        }
+        Ok(())
     }
 
     /// Whether the traced programs run (else the callbacks).
@@ -234,32 +338,46 @@ impl ModelPlanner {
 
     /// Plans from `state` (float32 bytes) and returns the control (float32 bytes): with
     /// the traced programs (the GIL released), or with `callbacks` evaluating the
-    /// rollouts. An exception of a callback propagates; the plan and the step counter
-    /// stay as they were.
-    #[pyo3(signature = (state, callbacks=None))]
+    /// rollouts. `candidates` (float32 bytes, whole plans of H × m, at most
+    /// `MAX_CANDIDATES`) are offered beside the mean under the engine's candidate rule;
+    /// `shift=False` refines the plan as it is instead of shifting it first. An
+    /// exception of a callback propagates; the plan and the step counter stay as they
+    /// were.
+    #[pyo3(signature = (state, callbacks=None, candidates=None, shift=true))]
     fn command<'py>(
         &self,
         py: Python<'py>,
         state: &[u8],
         callbacks: Option<&Bound<'py, PyAny>>,
+        candidates: Option<&[u8]>,
+        shift: bool,
     ) -> PyResult<Bound<'py, PyBytes>> {
         let state = floats(state, "state")?;
         let mut inner = self.lock()?;
-        match (&mut *inner, callbacks) {
-            (Engine::Compiled(mppi), _) => {
-                let planned = py.detach(|| mppi.command(&state).map(<[Real]>::to_vec));
-                Ok(bytes(py, &planned.map_err(error)?))
-            }
-            (Engine::Callbacks(mppi), Some(object)) => {
-                let mut problem = Callbacks { py, object };
-                match mppi.command(&state, &mut problem) {
-                    Ok(u) => Ok(bytes(py, u)),
-                    Err(PlanError::State(e)) => Err(error(e)),
-                    Err(PlanError::Problem(e)) => Err(e),
-                }
-            }
-            (Engine::Callbacks(_), None) => Err(error("a planner over callbacks needs them")),
+        let candidates = match candidates {
+            Some(raw) => floats(raw, "candidates")?,
+            None => Vec::new(),
+        };
+        let hm = inner.solution().plan.len();
+        if !candidates.len().is_multiple_of(hm) || candidates.len() / hm > MAX_CANDIDATES {
+            return Err(error(format!(
+                "candidates: {} values are not whole plans of H x m = {hm}, at most \
+                 {MAX_CANDIDATES} of them",
+                candidates.len()
+            )));
         }
+        *lock(&self.next, "planner")? = Next {
+            keep: !shift,
+            candidates,
+        };
+        let planned = command_with(py, &mut inner, &state, callbacks);
+        *lock(&self.next, "planner")? = Next::default();
+        planned
+    }
+
+    /// The mean the last iteration sampled around (float32 bytes, H x m).
+    fn mean<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        Ok(bytes(py, self.lock()?.mean()))
     }
 
     /// Replaces the plan (float32 bytes, H × m; clamped to the bounds).
@@ -322,5 +440,29 @@ impl ModelPlanner {
 impl ModelPlanner {
     fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, Engine>> {
         lock(&self.inner, "planner")
+    }
+}
+
+/// One planning step of the locked engine (see [`ModelPlanner::command`]).
+fn command_with<'py>(
+    py: Python<'py>,
+    inner: &mut Engine,
+    state: &[Real],
+    callbacks: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyBytes>> {
+    match (inner, callbacks) {
+        (Engine::Compiled(mppi), _) => {
+            let planned = py.detach(|| mppi.command(state).map(<[Real]>::to_vec));
+            Ok(bytes(py, &planned.map_err(error)?))
+        }
+        (Engine::Callbacks(mppi), Some(object)) => {
+            let mut problem = Callbacks { py, object };
+            match mppi.command(state, &mut problem) {
+                Ok(u) => Ok(bytes(py, u)),
+                Err(PlanError::State(e)) => Err(error(e)),
+                Err(PlanError::Problem(e)) => Err(e),
+            }
+        }
+        (Engine::Callbacks(_), None) => Err(error("a planner over callbacks needs them")),
     }
 }

@@ -561,6 +561,7 @@ pub(crate) fn solution_dict<'py>(py: Python<'py>, s: &Solution) -> PyResult<Boun
     d.set_item("collision_share", s.collision_share)?;
     d.set_item("finite_samples", s.finite_samples)?;
     d.set_item("chosen_candidate", s.chosen_candidate)?;
+    d.set_item("rejected_candidates", s.rejected_candidates)?;
     d.set_item("planning_ms", s.planning_time.as_secs_f64() * 1e3)?;
     d.set_item("pool_sections", s.pool_sections)?;
     d.set_item("helped_sections", s.helped_sections)?;

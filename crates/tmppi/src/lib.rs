@@ -89,7 +89,7 @@ pub use mppi::{
     available_memory, planning_memory,
 };
 pub use num::{Flags, LANES, Lanes, Mask, Num, Stage};
-pub use problem::{ControlBounds, Cost, Dynamics, LaneMismatch, check_lanes};
+pub use problem::{ControlBounds, Cost, Dynamics, LaneMismatch, MAX_BLOCKS_TOGETHER, check_lanes};
 pub use simd::VectorUnit;
 pub use warm_start::{
     MAX_CANDIDATES, Previous, PreviousOrShift, Shift, ShiftFill, WarmStart, Zero,

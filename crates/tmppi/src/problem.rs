@@ -2,7 +2,7 @@
 //! [`Num`] for one sample and for [`LANES`] samples at once.
 
 use crate::Real;
-use crate::num::{Flags, LANES, Lanes, Num, Stage};
+use crate::num::{Flags, LANES, Lanes, Mask, Num, Stage};
 use crate::simd::{Dispatch, Kernel, VectorUnit};
 
 /// Lower and upper bounds of each control dimension (inclusive).
@@ -117,7 +117,37 @@ pub trait Dynamics: Sync {
     fn step_lanes(&self, state: &[Lanes], control: &[Lanes], t: usize, next: &mut [Lanes]) {
         self.step(state, control, t, next)
     }
+
+    /// How many blocks of [`LANES`] samples the planner steps side by side through
+    /// [`Dynamics::step_blocks`] and [`Cost::stage_blocks`] (at most
+    /// [`MAX_BLOCKS_TOGETHER`]). 1, the default, steps one block at a time through
+    /// [`Dynamics::step_lanes`]. A model whose every operation carries a fixed cost of its
+    /// own, such as an interpreter ([`crate::program`]) or a network, pays it once for
+    /// many blocks. Rollouts whose states are recorded go one block at a time.
+    fn blocks_together(&self) -> usize {
+        1
+    }
+
+    /// [`Dynamics::step_lanes`] on blocks side by side: block b's state is
+    /// `state[b n .. (b + 1) n]`, its control `control[b m .. (b + 1) m]` and its next
+    /// state `next[b n .. (b + 1) n]`. It must give what `step_lanes` gives each block
+    /// (the default calls it on each).
+    #[inline(always)]
+    fn step_blocks(&self, state: &[Lanes], control: &[Lanes], t: usize, next: &mut [Lanes]) {
+        let (n, m) = (self.state_dim(), self.control_dim());
+        for ((x, u), y) in state
+            .chunks_exact(n)
+            .zip(control.chunks_exact(m))
+            .zip(next.chunks_exact_mut(n))
+        {
+            self.step_lanes(x, u, t, y);
+        }
+    }
 }
+
+/// The most blocks of samples the planner steps side by side
+/// ([`Dynamics::blocks_together`]).
+pub const MAX_BLOCKS_TOGETHER: usize = 16;
 
 /// The cost of one rolled-out sample: S = Σ_t c(x_{t+1}, u_t, t) + φ(x_H), the planner
 /// adding up the stages.
@@ -167,6 +197,39 @@ pub trait Cost: Sync {
     fn terminal_lanes(&self, last: &[Lanes]) -> Lanes {
         self.terminal(last)
     }
+
+    /// [`Cost::stage_lanes`] on blocks side by side ([`Dynamics::blocks_together`]),
+    /// added up: block b's state is `next[b n .. (b + 1) n]` and its control
+    /// `control[b m .. (b + 1) m]`, for n = `next.len() / costs.len()`; its stage cost is
+    /// added to `costs[b]` and its collisions to `collided[b]`. It must give what
+    /// `stage_lanes` gives each block (the default calls it on each).
+    #[inline(always)]
+    fn stage_blocks(
+        &self,
+        next: &[Lanes],
+        control: &[Lanes],
+        t: usize,
+        costs: &mut [Lanes],
+        collided: &mut [Mask],
+    ) {
+        let (n, m) = (next.len() / costs.len(), control.len() / costs.len());
+        let blocks = next.chunks_exact(n).zip(control.chunks_exact(m));
+        for ((x, u), (cost, hit)) in blocks.zip(costs.iter_mut().zip(collided)) {
+            let stage = self.stage_lanes(x, u, t);
+            *cost += stage.cost;
+            *hit |= stage.collided;
+        }
+    }
+
+    /// [`Cost::terminal_lanes`] on blocks side by side, as [`Cost::stage_blocks`]: block
+    /// b's cost goes to `costs[b]`.
+    #[inline(always)]
+    fn terminal_blocks(&self, last: &[Lanes], costs: &mut [Lanes]) {
+        let n = last.len() / costs.len();
+        for (x, cost) in last.chunks_exact(n).zip(costs) {
+            *cost = self.terminal_lanes(x);
+        }
+    }
 }
 
 impl<T: Dynamics + ?Sized> Dynamics for &T {
@@ -187,6 +250,13 @@ impl<T: Dynamics + ?Sized> Dynamics for &T {
     fn step_lanes(&self, state: &[Lanes], control: &[Lanes], t: usize, next: &mut [Lanes]) {
         (**self).step_lanes(state, control, t, next)
     }
+    fn blocks_together(&self) -> usize {
+        (**self).blocks_together()
+    }
+    #[inline(always)]
+    fn step_blocks(&self, state: &[Lanes], control: &[Lanes], t: usize, next: &mut [Lanes]) {
+        (**self).step_blocks(state, control, t, next)
+    }
 }
 
 impl<T: Cost + ?Sized> Cost for &T {
@@ -205,6 +275,21 @@ impl<T: Cost + ?Sized> Cost for &T {
     #[inline(always)]
     fn terminal_lanes(&self, last: &[Lanes]) -> Lanes {
         (**self).terminal_lanes(last)
+    }
+    #[inline(always)]
+    fn stage_blocks(
+        &self,
+        next: &[Lanes],
+        control: &[Lanes],
+        t: usize,
+        costs: &mut [Lanes],
+        collided: &mut [Mask],
+    ) {
+        (**self).stage_blocks(next, control, t, costs, collided)
+    }
+    #[inline(always)]
+    fn terminal_blocks(&self, last: &[Lanes], costs: &mut [Lanes]) {
+        (**self).terminal_blocks(last, costs)
     }
 }
 

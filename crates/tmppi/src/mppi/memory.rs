@@ -14,7 +14,7 @@ pub fn planning_memory(config: &MppiConfig, m: usize, n: usize) -> Option<u64> {
     // sample, and H × n more with recorded rollouts), per block of samples its share of
     // the weighting and its weighted sum (H × m folded entries), and the plan's sum over
     // the blocks (H × m folded entries).
-    let states = scratch_per_block(config, n) as u64;
+    let states = scratch_per_block(config, n, m) as u64;
     let hm = (h as u64).checked_mul(m as u64)?;
     let per_sample = hm.checked_add(3 + states)?;
     let share = (std::mem::size_of::<BlockShare>() as u64).div_ceil(real);
@@ -37,9 +37,11 @@ pub fn available_memory() -> Option<u64> {
 }
 
 /// Lane vectors of rollout scratch per block of samples: two states for the rollout,
-/// and the H reached states with recorded rollouts.
-pub(super) fn scratch_per_block(config: &MppiConfig, n: usize) -> usize {
+/// the H reached states with recorded rollouts, and a control (blocks rolled out side
+/// by side gather their controls at step t there).
+pub(super) fn scratch_per_block(config: &MppiConfig, n: usize, m: usize) -> usize {
     2 * n
+        + m
         + if config.record_rollouts {
             config.horizon * n
         } else {

@@ -117,7 +117,8 @@ use crate::smoothing::SavitzkyGolay;
 use crate::threads::Threads;
 use crate::weights::{BlockShare, combine};
 use crate::{
-    ConfigError, ControlBounds, Cost, Dynamics, LANES, Lanes, MppiConfig, Real, WarmStart,
+    ConfigError, ControlBounds, Cost, Dynamics, LANES, Lanes, MAX_BLOCKS_TOGETHER, MppiConfig,
+    Real, WarmStart,
 };
 use memory::{check_memory, scratch_per_block};
 use reduce::{PlanSum, Shares};
@@ -285,7 +286,7 @@ impl<D: Dynamics, C: Cost> Mppi<D, C> {
         check_memory(&config, m, n)?;
         let hm = h * m;
         let lane_blocks = k.div_ceil(LANES);
-        let scratch_per_block = scratch_per_block(&config, n);
+        let scratch_per_block = scratch_per_block(&config, n, m);
         let padded = lane_blocks * LANES;
         let half_window = config.smoothing.window / 2;
         let smoother = config
@@ -520,8 +521,8 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             return false;
         }
         let per_block = self.scratch_per_block;
-        let record =
-            &self.rollout_states[k / LANES * per_block + 2 * n..(k / LANES + 1) * per_block];
+        let first = k / LANES * per_block + 2 * n;
+        let record = &self.rollout_states[first..first + self.config.horizon * n];
         for (o, lanes) in out.iter_mut().zip(record) {
             *o = lanes[k % LANES];
         }
@@ -588,6 +589,13 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             step: self.step,
             iteration,
             control_dim: self.control_dim,
+            together: match self.config.record_rollouts {
+                true => 1,
+                false => self
+                    .dynamics
+                    .blocks_together()
+                    .clamp(1, MAX_BLOCKS_TOGETHER),
+            },
         }
     }
 

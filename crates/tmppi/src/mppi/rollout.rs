@@ -9,7 +9,7 @@ use crate::noise::{fill_normal_lanes, stream_key};
 use crate::num::{Mask, Num, each};
 use crate::simd::{Dispatch, Kernel};
 use crate::threads::Parts;
-use crate::{ControlBounds, Cost, Dynamics, Flags, LANES, Lanes, Real};
+use crate::{ControlBounds, Cost, Dynamics, Flags, LANES, Lanes, MAX_BLOCKS_TOGETHER, Real};
 
 /// Everything one sample's rollout reads, shared by the parallel workers.
 pub(super) struct Rollout<'a, D, C> {
@@ -29,6 +29,9 @@ pub(super) struct Rollout<'a, D, C> {
     pub(super) step: u64,
     pub(super) iteration: u64,
     pub(super) control_dim: usize,
+    /// Blocks stepped side by side ([`Dynamics::blocks_together`]; 1 while rollouts
+    /// are recorded).
+    pub(super) together: usize,
 }
 
 impl<D, C> Rollout<'_, D, C> {
@@ -165,7 +168,10 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
     ) -> (Lanes, [bool; LANES]) {
         let m = self.control_dim;
         let n = self.state.len();
-        let (pair, record) = scratch.split_at_mut(2 * n);
+        // [current n][next n][the recorded states (H n), or none][m, unused here]
+        let (pair, rest) = scratch.split_at_mut(2 * n);
+        let recorded = rest.len() - m;
+        let record = &mut rest[..recorded];
         let (mut current, mut next) = pair.split_at_mut(n);
         for (lanes, &x) in current.iter_mut().zip(self.state) {
             *lanes = Lanes::splat(x);
@@ -185,6 +191,49 @@ impl<D: Dynamics, C: Cost> Rollout<'_, D, C> {
         total += self.cost.terminal_lanes(current);
         self.add_control_cost(v, around_mean, &mut total);
         (total, collided.to_bools())
+    }
+
+    /// [`Rollout::roll`] on blocks side by side (`v` holds their H × m lane vectors one
+    /// after the other, `around_mean` one per block) through [`Dynamics::step_blocks`]
+    /// and [`Cost::stage_blocks`], the same bits block by block; their costs and
+    /// collision flags go to `costs` and `collided`. `scratch` is the blocks' rollout
+    /// scratch, used as [current states][next states][controls at step t].
+    #[inline(always)]
+    fn roll_together(
+        &self,
+        v: &[Lanes],
+        around_mean: &[Lanes],
+        scratch: &mut [Lanes],
+        costs: &mut [Real],
+        collided: &mut [bool],
+    ) {
+        let (m, n, blocks) = (self.control_dim, self.state.len(), around_mean.len());
+        let hm = v.len() / blocks;
+        let (mut current, rest) = scratch.split_at_mut(blocks * n);
+        let (mut next, rest) = rest.split_at_mut(blocks * n);
+        let controls = &mut rest[..blocks * m];
+        for (lanes, &x) in current.iter_mut().zip(self.state.iter().cycle()) {
+            *lanes = Lanes::splat(x);
+        }
+        let mut total = [Lanes::ZERO; MAX_BLOCKS_TOGETHER];
+        let mut hit = [Mask::splat(false); MAX_BLOCKS_TOGETHER];
+        let (total, hit) = (&mut total[..blocks], &mut hit[..blocks]);
+        for t in 0..hm / m {
+            for (u, block) in controls.chunks_exact_mut(m).zip(v.chunks_exact(hm)) {
+                u.copy_from_slice(&block[t * m..(t + 1) * m]);
+            }
+            self.dynamics.step_blocks(current, controls, t, next);
+            self.cost.stage_blocks(next, controls, t, total, hit);
+            std::mem::swap(&mut current, &mut next);
+        }
+        let mut terminal = [Lanes::ZERO; MAX_BLOCKS_TOGETHER];
+        self.cost.terminal_blocks(current, &mut terminal[..blocks]);
+        for (b, block) in v.chunks_exact(hm).enumerate() {
+            total[b] += terminal[b];
+            self.add_control_cost(block, &around_mean[b], &mut total[b]);
+            costs[b * LANES..(b + 1) * LANES].copy_from_slice(&total[b].0);
+            collided[b * LANES..(b + 1) * LANES].copy_from_slice(&hit[b].to_bools());
+        }
     }
 }
 
@@ -232,6 +281,27 @@ impl<D: Dynamics, C: Cost> Kernel for &mut Blocks<'_, '_, D, C> {
     #[inline(always)]
     fn run(self) {
         let hm = self.rollout.mean.len();
+        let together = self.rollout.together;
+        if together > 1 {
+            let mut around_mean = [Lanes::ZERO; MAX_BLOCKS_TOGETHER];
+            for (g, (((v, costs), hits), scratch)) in self
+                .samples
+                .chunks_mut(together * hm)
+                .zip(self.costs.chunks_mut(together * LANES))
+                .zip(self.collided.chunks_mut(together * LANES))
+                .zip(self.states.chunks_mut(together * self.per_block))
+                .enumerate()
+            {
+                let first = self.first + g * together;
+                for (b, block) in v.chunks_exact_mut(hm).enumerate() {
+                    around_mean[b] = self.rollout.draw((first + b) * LANES, block);
+                }
+                let blocks = v.len() / hm;
+                self.rollout
+                    .roll_together(v, &around_mean[..blocks], scratch, costs, hits);
+            }
+            return;
+        }
         for (b, (((v, cost), hit), scratch)) in self
             .samples
             .chunks_exact_mut(hm)

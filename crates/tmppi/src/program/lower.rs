@@ -5,6 +5,8 @@
 //! instruction on one sample, whose bits every lane shares, so a lowered program
 //! computes what its operations say, bit for bit.
 
+use std::cell::Cell;
+
 use super::{Op, Reg};
 use crate::{Num, Real};
 
@@ -69,7 +71,28 @@ struct Instr {
     k: Real,
 }
 
-/// Where an input goes: register i holds input `inputs[i]`.
+impl Kind {
+    /// How many registers it reads (a, then b, then c).
+    fn arity(self) -> usize {
+        use Kind as K;
+        match self {
+            K::Splat | K::Step | K::Param => 0,
+            K::Add | K::Sub | K::Mul | K::Div | K::Atan2 | K::Min | K::Max => 2,
+            K::Lt | K::Le | K::Gt | K::Ge | K::And | K::Or => 2,
+            K::MulAdd | K::Select => 3,
+            _ => 1,
+        }
+    }
+}
+
+impl Instr {
+    /// The registers it reads.
+    fn operands(&self) -> impl Iterator<Item = u16> {
+        [self.a, self.b, self.c].into_iter().take(self.kind.arity())
+    }
+}
+
+/// An input of the program, copied into its register before the instructions run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Input {
     State(usize),
@@ -86,7 +109,8 @@ enum Val {
 /// A lowered program (see the module).
 #[derive(Debug, Clone, PartialEq)]
 pub(super) struct Code {
-    inputs: Vec<Input>,
+    /// Each input and its register.
+    inputs: Vec<(Input, u16)>,
     instrs: Vec<Instr>,
     outputs: Vec<Val>,
     registers: usize,
@@ -110,7 +134,76 @@ impl Code {
             vals.push(v);
         }
         code.outputs = outputs.iter().map(|&r| vals[r as usize]).collect();
+        code.reuse_registers();
         code
+    }
+
+    /// Drops the instructions whose results are never read and gives each result a
+    /// register that an earlier one no longer needs, the lowest free, so that the
+    /// registers a program touches stay few (and in the core's first cache) however
+    /// long it is. A register is freed after the instruction that reads it last; the
+    /// instruction may write it again, since each lane of an operand is read before the
+    /// same lane of the result is written.
+    fn reuse_registers(&mut self) {
+        let mut live = vec![false; self.registers];
+        for v in &self.outputs {
+            if let Val::Reg(r) = *v {
+                live[r as usize] = true;
+            }
+        }
+        for ins in self.instrs.iter().rev() {
+            if live[ins.dst as usize] {
+                for r in ins.operands() {
+                    live[r as usize] = true;
+                }
+            }
+        }
+        self.instrs.retain(|ins| live[ins.dst as usize]);
+        self.inputs.retain(|&(_, r)| live[r as usize]);
+        let end = self.instrs.len();
+        let mut last_use = vec![0; self.registers];
+        for (i, ins) in self.instrs.iter().enumerate() {
+            for r in ins.operands() {
+                last_use[r as usize] = i;
+            }
+        }
+        for v in &self.outputs {
+            if let Val::Reg(r) = *v {
+                last_use[r as usize] = end;
+            }
+        }
+        let mut free = std::collections::BTreeSet::new();
+        let mut renamed = vec![0u16; self.registers];
+        let mut registers = 0;
+        let mut take = |free: &mut std::collections::BTreeSet<u16>| {
+            free.pop_first().unwrap_or_else(|| {
+                registers += 1;
+                registers - 1
+            })
+        };
+        for (_, r) in &mut self.inputs {
+            let new = take(&mut free);
+            renamed[*r as usize] = new;
+            *r = new;
+        }
+        for (i, ins) in self.instrs.iter_mut().enumerate() {
+            let count = ins.kind.arity();
+            for slot in [&mut ins.a, &mut ins.b, &mut ins.c].into_iter().take(count) {
+                let old = *slot;
+                *slot = renamed[old as usize];
+                if last_use[old as usize] == i {
+                    free.insert(*slot);
+                }
+            }
+            renamed[ins.dst as usize] = take(&mut free);
+            ins.dst = renamed[ins.dst as usize];
+        }
+        for v in &mut self.outputs {
+            if let Val::Reg(r) = v {
+                *r = renamed[*r as usize];
+            }
+        }
+        self.registers = registers as usize;
     }
 
     fn register(&mut self) -> u16 {
@@ -150,8 +243,9 @@ impl Code {
     fn lower_op(&mut self, op: &Op, vals: &[Val]) -> Val {
         let v = |r: Reg| vals[r as usize];
         let input = |code: &mut Self, input| {
-            code.inputs.push(input);
-            Val::Reg(code.register())
+            let r = code.register();
+            code.inputs.push((input, r));
+            Val::Reg(r)
         };
         // A binary operation: both constant folds, one constant rides along.
         let binary = |code: &mut Self, a: Reg, b: Reg, plain: Kind, right: Kind, left: Kind| match (
@@ -230,32 +324,44 @@ impl Code {
         self.registers
     }
 
-    /// Evaluates into `r` (N ≥ [`Code::registers`], a power of two) and writes the
-    /// outputs.
+    /// Evaluates `blocks` inputs side by side in `r` (at least
+    /// [`Code::registers`] × `blocks` values, register i of input b at `r[i blocks + b]`)
+    /// and hands each output to `emit(b, o, value)` (input b's output o): input b's
+    /// state is `x[b n ..]` and its control `u[b m ..]`, for n and m the lengths per
+    /// input.
     #[inline(always)]
-    pub(super) fn run<R: Num, const N: usize>(
+    pub(super) fn run<R: Num>(
         &self,
-        r: &mut [R; N],
-        x: &[R],
-        u: &[R],
+        r: &mut [R],
+        blocks: usize,
+        (x, u): (&[R], &[R]),
         t: usize,
         p: &[Real],
-        out: &mut [R],
+        mut emit: impl FnMut(usize, usize, R),
     ) {
-        for (slot, input) in r.iter_mut().zip(&self.inputs) {
-            *slot = match *input {
-                Input::State(i) => x[i],
-                Input::Control(i) => u[i],
+        let (n, m) = (x.len() / blocks, u.len() / blocks);
+        for &(input, i) in &self.inputs {
+            let slot = &mut r[i as usize * blocks..(i as usize + 1) * blocks];
+            let (from, dim, e) = match input {
+                Input::State(e) => (x, n, e),
+                Input::Control(e) => (u, m, e),
             };
+            for (value, block) in slot.iter_mut().zip(from.chunks_exact(dim)) {
+                *value = block[e];
+            }
         }
+        let r = Cell::from_mut(r).as_slice_of_cells();
         for ins in &self.instrs {
-            exec::<R, N>(ins, r, t, p);
+            exec(ins, r, blocks, t, p);
         }
-        for (o, v) in out.iter_mut().zip(&self.outputs) {
-            *o = match *v {
-                Val::Reg(k) => r[k as usize],
-                Val::Const(k) => R::splat(k),
-            };
+        for (o, v) in self.outputs.iter().enumerate() {
+            for b in 0..blocks {
+                let value = match *v {
+                    Val::Reg(i) => r[i as usize * blocks + b].get(),
+                    Val::Const(c) => R::splat(c),
+                };
+                emit(b, o, value);
+            }
         }
     }
 }
@@ -271,63 +377,106 @@ fn fold(kind: Kind, args: [Real; 3], k: Real) -> Real {
         c: 2,
         k,
     };
-    exec::<Real, 4>(&ins, &mut r, 0, &[]);
+    exec::<Real>(
+        &ins,
+        Cell::from_mut(&mut r[..]).as_slice_of_cells(),
+        1,
+        0,
+        &[],
+    );
     r[3]
 }
 
-/// One instruction (see [`Kind`]; comparisons and logic give 1.0 or 0.0, false is 0
-/// alone). The registers are N, a power of two above every register a validated
-/// program names, so the masks below change no index and spare the bounds checks.
+/// `d[i] = f(a[i])` for each of the blocks.
 #[inline(always)]
-fn exec<R: Num, const N: usize>(ins: &Instr, r: &mut [R; N], t: usize, p: &[Real]) {
+fn unary<R: Copy>(d: &[Cell<R>], a: &[Cell<R>], f: impl Fn(R) -> R) {
+    for (d, a) in d.iter().zip(a) {
+        d.set(f(a.get()));
+    }
+}
+
+/// `d[i] = f(a[i], b[i])` for each of the blocks.
+#[inline(always)]
+fn binary<R: Copy>(d: &[Cell<R>], a: &[Cell<R>], b: &[Cell<R>], f: impl Fn(R, R) -> R) {
+    for ((d, a), b) in d.iter().zip(a).zip(b) {
+        d.set(f(a.get(), b.get()));
+    }
+}
+
+/// One instruction (see [`Kind`]; comparisons and logic give 1.0 or 0.0, false is 0
+/// alone) on `blocks` inputs side by side, register i of input b at `r[i blocks + b]`;
+/// the dispatch is paid once for all the blocks. The register it writes may be one it
+/// reads: each input's operands are read before its result is written.
+#[inline(always)]
+fn exec<R: Num>(ins: &Instr, r: &[Cell<R>], blocks: usize, t: usize, p: &[Real]) {
     let flag = |b: R::Mask| R::select(b, 1.0, 0.0);
     let is_zero = |a: R| a.ge(0.0) & a.le(0.0);
-    let mask = |i: u16| i as usize & (N - 1);
-    let (a, b, c, k) = (mask(ins.a), mask(ins.b), mask(ins.c), ins.k);
-    let value = match ins.kind {
-        Kind::Splat => R::splat(k),
-        Kind::Step => R::splat(t as Real),
-        Kind::Param => R::splat(p[ins.a as usize]),
-        Kind::Add => r[a] + r[b],
-        Kind::AddC => r[a] + k,
-        Kind::Sub => r[a] - r[b],
-        Kind::SubC => r[a] - k,
-        Kind::RSubC => R::splat(k) - r[a],
-        Kind::Mul => r[a] * r[b],
-        Kind::MulC => r[a] * k,
-        Kind::Div => r[a] / r[b],
-        Kind::DivC => r[a] / k,
-        Kind::RDivC => R::splat(k) / r[a],
-        Kind::MulAdd => r[a].mul_add(r[b], r[c]),
-        Kind::Neg => -r[a],
-        Kind::Abs => r[a].abs(),
-        Kind::Sqrt => r[a].sqrt(),
-        Kind::Floor => r[a].floor(),
-        Kind::Sin => r[a].sin(),
-        Kind::Cos => r[a].cos(),
-        Kind::Tan => r[a].tan(),
-        Kind::Exp => r[a].exp(),
-        Kind::Ln => r[a].ln(),
-        Kind::Tanh => r[a].tanh(),
-        Kind::Atan2 => r[a].atan2(r[b]),
-        Kind::Min => r[a].min(r[b]),
-        Kind::MinC => r[a].min(k),
-        Kind::RMinC => R::splat(k).min(r[a]),
-        Kind::Max => r[a].max(r[b]),
-        Kind::MaxC => r[a].max(k),
-        Kind::RMaxC => R::splat(k).max(r[a]),
-        Kind::Lt => flag(r[a].lt(r[b])),
-        Kind::LtC => flag(r[a].lt(k)),
-        Kind::Le => flag(r[a].le(r[b])),
-        Kind::LeC => flag(r[a].le(k)),
-        Kind::Gt => flag(r[a].gt(r[b])),
-        Kind::GtC => flag(r[a].gt(k)),
-        Kind::Ge => flag(r[a].ge(r[b])),
-        Kind::GeC => flag(r[a].ge(k)),
-        Kind::And => flag(!is_zero(r[a]) & !is_zero(r[b])),
-        Kind::Or => flag(!is_zero(r[a]) | !is_zero(r[b])),
-        Kind::Not => flag(is_zero(r[a])),
-        Kind::Select => R::select(!is_zero(r[a]), r[b], r[c]),
-    };
-    r[mask(ins.dst)] = value;
+    let reg = |i: u16| &r[i as usize * blocks..(i as usize + 1) * blocks];
+    let d = reg(ins.dst);
+    let k = ins.k;
+    macro_rules! un {
+        ($f:expr) => {
+            unary(d, reg(ins.a), $f)
+        };
+    }
+    macro_rules! bin {
+        ($f:expr) => {
+            binary(d, reg(ins.a), reg(ins.b), $f)
+        };
+    }
+    match ins.kind {
+        Kind::Splat => d.iter().for_each(|d| d.set(R::splat(k))),
+        Kind::Step => d.iter().for_each(|d| d.set(R::splat(t as Real))),
+        Kind::Param => d.iter().for_each(|d| d.set(R::splat(p[ins.a as usize]))),
+        Kind::Add => bin!(|a, b| a + b),
+        Kind::AddC => un!(|a| a + k),
+        Kind::Sub => bin!(|a, b| a - b),
+        Kind::SubC => un!(|a| a - k),
+        Kind::RSubC => un!(|a| R::splat(k) - a),
+        Kind::Mul => bin!(|a, b| a * b),
+        Kind::MulC => un!(|a| a * k),
+        Kind::Div => bin!(|a, b| a / b),
+        Kind::DivC => un!(|a| a / k),
+        Kind::RDivC => un!(|a| R::splat(k) / a),
+        Kind::MulAdd => {
+            let (a, b, c) = (reg(ins.a), reg(ins.b), reg(ins.c));
+            for (((d, a), b), c) in d.iter().zip(a).zip(b).zip(c) {
+                d.set(a.get().mul_add(b.get(), c.get()));
+            }
+        }
+        Kind::Neg => un!(|a: R| -a),
+        Kind::Abs => un!(|a: R| a.abs()),
+        Kind::Sqrt => un!(|a: R| a.sqrt()),
+        Kind::Floor => un!(|a: R| a.floor()),
+        Kind::Sin => un!(|a: R| a.sin()),
+        Kind::Cos => un!(|a: R| a.cos()),
+        Kind::Tan => un!(|a: R| a.tan()),
+        Kind::Exp => un!(|a: R| a.exp()),
+        Kind::Ln => un!(|a: R| a.ln()),
+        Kind::Tanh => un!(|a: R| a.tanh()),
+        Kind::Atan2 => bin!(|a: R, b| a.atan2(b)),
+        Kind::Min => bin!(|a: R, b| a.min(b)),
+        Kind::MinC => un!(|a: R| a.min(k)),
+        Kind::RMinC => un!(|a| R::splat(k).min(a)),
+        Kind::Max => bin!(|a: R, b| a.max(b)),
+        Kind::MaxC => un!(|a: R| a.max(k)),
+        Kind::RMaxC => un!(|a| R::splat(k).max(a)),
+        Kind::Lt => bin!(|a: R, b| flag(a.lt(b))),
+        Kind::LtC => un!(|a: R| flag(a.lt(k))),
+        Kind::Le => bin!(|a: R, b| flag(a.le(b))),
+        Kind::LeC => un!(|a: R| flag(a.le(k))),
+        Kind::Gt => bin!(|a: R, b| flag(a.gt(b))),
+        Kind::GtC => un!(|a: R| flag(a.gt(k))),
+        Kind::Ge => bin!(|a: R, b| flag(a.ge(b))),
+        Kind::GeC => un!(|a: R| flag(a.ge(k))),
+        Kind::And => bin!(|a, b| flag(!is_zero(a) & !is_zero(b))),
+        Kind::Or => bin!(|a, b| flag(!is_zero(a) | !is_zero(b))),
+        Kind::Not => un!(|a| flag(is_zero(a))),
+        Kind::Select => {
+            let (c, yes, no) = (reg(ins.a), reg(ins.b), reg(ins.c));
+            for (((d, c), yes), no) in d.iter().zip(c).zip(yes).zip(no) {
+                d.set(R::select(!is_zero(c.get()), yes.get(), no.get()));
+            }
+        }
+    }
 }

@@ -39,9 +39,17 @@
 
 mod lower;
 
+use std::cell::Cell;
+
 use serde::{Deserialize, Serialize};
 
-use crate::{ControlBounds, Cost, Dynamics, Num, Real, Stage};
+use crate::{ControlBounds, Cost, Dynamics, Lanes, Mask, Num, Real, Stage};
+
+/// The blocks of lanes a [`Model`] steps side by side ([`Dynamics::blocks_together`]),
+/// 256 samples: each instruction's dispatch is paid once for them all, and with the
+/// registers reused, a program of a few dozen live values stays in the core's first
+/// cache.
+pub const BLOCKS_TOGETHER: usize = crate::MAX_BLOCKS_TOGETHER;
 
 /// A register: the index of the operation that writes it.
 pub type Reg = u32;
@@ -274,14 +282,44 @@ impl Program {
     pub fn eval<R: Num>(&self, x: &[R], u: &[R], t: usize, p: &[Real], out: &mut [R]) {
         // The registers on the stack, sized to the program in steps, so that a small
         // program clears little (a program has at most as many as operations).
+        let (io, emit) = ((x, u), |_, o, v| out[o] = v);
         match self.code.registers() {
-            0..=16 => self.code.run(&mut [R::splat(0.0); 16], x, u, t, p, out),
-            17..=64 => self.code.run(&mut [R::splat(0.0); 64], x, u, t, p, out),
+            0..=16 => self.code.run(&mut [R::splat(0.0); 16], 1, io, t, p, emit),
+            17..=64 => self.code.run(&mut [R::splat(0.0); 64], 1, io, t, p, emit),
             _ => self
                 .code
-                .run(&mut [R::splat(0.0); MAX_OPERATIONS], x, u, t, p, out),
+                .run(&mut [R::splat(0.0); MAX_OPERATIONS], 1, io, t, p, emit),
         }
     }
+
+    /// [`Program::eval`] on blocks of lanes side by side,
+    /// each instruction once over all of them: block b's state is `x[b n ..]` and its
+    /// control `u[b m ..]` (n, m the lengths per block); output o of block b goes to
+    /// `emit(b, o, value)`. The registers live in a buffer of the thread's, grown once
+    /// to the largest program, and are not cleared (each is written before it is read).
+    #[inline(always)]
+    pub fn eval_blocks(
+        &self,
+        blocks: usize,
+        (x, u): (&[Lanes], &[Lanes]),
+        t: usize,
+        p: &[Real],
+        emit: impl FnMut(usize, usize, Lanes),
+    ) {
+        let need = self.code.registers() * blocks;
+        let mut registers = REGISTERS.take();
+        if registers.len() < need {
+            registers.resize(need, Lanes::ZERO);
+        }
+        self.code
+            .run(&mut registers[..need], blocks, (x, u), t, p, emit);
+        REGISTERS.set(registers);
+    }
+}
+
+thread_local! {
+    /// The registers of [`Program::eval_blocks`] on this thread.
+    static REGISTERS: Cell<Vec<Lanes>> = const { Cell::new(Vec::new()) };
 }
 
 /// A model of three programs (see the module): the dynamics, the stage cost and an
@@ -397,6 +435,16 @@ impl Dynamics for Model {
     fn step<R: Num>(&self, state: &[R], control: &[R], t: usize, next: &mut [R]) {
         self.dynamics.eval(state, control, t, &self.params, next);
     }
+    fn blocks_together(&self) -> usize {
+        BLOCKS_TOGETHER
+    }
+    #[inline(always)]
+    fn step_blocks(&self, state: &[Lanes], control: &[Lanes], t: usize, next: &mut [Lanes]) {
+        let (n, blocks) = (self.state_dim, state.len() / self.state_dim);
+        let emit = |b, o, v| next[b * n + o] = v;
+        self.dynamics
+            .eval_blocks(blocks, (state, control), t, &self.params, emit);
+    }
 }
 
 impl Cost for Model {
@@ -413,6 +461,31 @@ impl Cost for Model {
             t.eval(last, &[], 0, &self.params, &mut cost);
         }
         cost[0]
+    }
+    #[inline(always)]
+    fn stage_blocks(
+        &self,
+        next: &[Lanes],
+        control: &[Lanes],
+        t: usize,
+        costs: &mut [Lanes],
+        _collided: &mut [Mask],
+    ) {
+        let blocks = costs.len();
+        let emit = |b: usize, _, v| costs[b] += v;
+        self.stage
+            .eval_blocks(blocks, (next, control), t, &self.params, emit);
+    }
+    #[inline(always)]
+    fn terminal_blocks(&self, last: &[Lanes], costs: &mut [Lanes]) {
+        match &self.terminal {
+            Some(t) => {
+                let blocks = costs.len();
+                let emit = |b: usize, _, v| costs[b] = v;
+                t.eval_blocks(blocks, (last, &[]), 0, &self.params, emit)
+            }
+            None => costs.fill(Lanes::ZERO),
+        }
     }
 }
 
@@ -539,6 +612,68 @@ mod tests {
             let bits = |v: &[Real]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&got), bits(&want), "{constants:?}");
         }
+    }
+
+    #[test]
+    fn blocks_side_by_side_give_each_block_what_it_gives_alone() {
+        let program = every_op();
+        let k = program.outputs().len();
+        for blocks in 1..=BLOCKS_TOGETHER {
+            let x: Vec<Lanes> = (0..2 * blocks)
+                .map(|i| Lanes::from_fn(|l| (i * 16 + l) as Real * 0.37 - 9.0))
+                .collect();
+            let u: Vec<Lanes> = (0..blocks).map(|b| Lanes::splat(b as Real - 1.5)).collect();
+            let mut together = vec![Lanes::ZERO; blocks * k];
+            program.eval_blocks(blocks, (&x, &u), 3, &[0.25], |b, o, v| {
+                together[b * k + o] = v
+            });
+            for b in 0..blocks {
+                let mut alone = vec![Lanes::ZERO; k];
+                program.eval(&x[2 * b..2 * b + 2], &u[b..b + 1], 3, &[0.25], &mut alone);
+                for (o, (one, all)) in alone.iter().zip(&together[b * k..]).enumerate() {
+                    let bits = |v: &Lanes| v.0.map(Real::to_bits);
+                    assert_eq!(
+                        bits(one),
+                        bits(all),
+                        "{blocks} blocks: block {b}, output {o}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn registers_are_reused_and_unread_results_dropped() {
+        // x ← sin(x) · 0.5 + u, 200 times, beside a result nobody reads.
+        let mut ops = vec![Op::State(0), Op::Control(0), Op::Const(0.5), Op::Exp(0)];
+        for _ in 0..200 {
+            let x = ops.len() as Reg - 1;
+            ops.extend([Op::Sin(x), Op::MulAdd(x + 1, 2, 1)]);
+        }
+        let last = ops.len() as Reg - 1;
+        let program = Program::new(ops.clone(), vec![last], (1, 1, 0)).unwrap();
+        assert!(
+            program.code.registers() <= 3,
+            "{} registers",
+            program.code.registers()
+        );
+        let mut x: Real = 0.3;
+        for _ in 0..200 {
+            x = (x.sin_cos().0).mul_add(0.5, -0.7);
+        }
+        let mut out = [0.0];
+        program.eval(&[0.3], &[-0.7], 0, &[], &mut out);
+        assert_eq!(out[0].to_bits(), x.to_bits());
+    }
+
+    #[test]
+    fn inputs_read_after_instructions_reach_their_registers() {
+        // sin x + u, the control read after the sine.
+        let ops = vec![Op::State(0), Op::Sin(0), Op::Control(0), Op::Add(1, 2)];
+        let program = Program::new(ops, vec![3], (1, 1, 0)).unwrap();
+        let mut out = [0.0];
+        program.eval(&[0.5], &[2.0], 0, &[], &mut out);
+        assert_eq!(out[0], crate::fastmath::sin_cos(0.5).0 + 2.0);
     }
 
     #[test]

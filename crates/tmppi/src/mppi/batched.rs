@@ -39,6 +39,7 @@
 //! ```
 
 use super::reduce::{Shares, Weigh};
+use super::rollout::{ControlCosts, Draws};
 use super::{Pass, PlanError};
 use crate::{
     ConfigError, ControlBounds, Controller, Cost, Dynamics, LANES, Lanes, Mppi, MppiConfig, Num,
@@ -305,9 +306,12 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         } = buffers;
         let (mut states, mut next) = (&mut states[..k * n], &mut next[..k * n]);
         let (controls, stage) = (&mut controls[..k * m], &mut stage[..k]);
-        for (b, v) in samples.chunks_exact_mut(hm).enumerate() {
-            around_mean[b] = rollout.draw(b * LANES, v);
-        }
+        // Drawn, and their control costs added below, in code for the vector unit.
+        self.simd.run(Draws {
+            rollout: &rollout,
+            samples: &mut samples,
+            around_mean,
+        });
         for x in states.chunks_exact_mut(n) {
             x.copy_from_slice(rollout.state);
         }
@@ -335,13 +339,12 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             Ok(())
         })();
         if result.is_ok() && rollout.control_cost.is_some() {
-            for (b, v) in samples.chunks_exact(hm).enumerate() {
-                let mut term = Lanes::ZERO;
-                rollout.add_control_cost(v, &around_mean[b], &mut term);
-                for (l, total) in costs[b * LANES..(b + 1) * LANES].iter_mut().enumerate() {
-                    *total += term[l];
-                }
-            }
+            self.simd.run(ControlCosts {
+                rollout: &rollout,
+                samples: &samples,
+                around_mean,
+                costs: &mut costs,
+            });
         }
         if result.is_ok() {
             self.simd.run(Weigh {

@@ -864,6 +864,7 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
     /// [`PhaseTimes::roll_out`], for `tmppi bench`'s split of a step. Changes nothing.
     pub fn time_noise(&self) -> Duration {
         let mut samples = vec![Lanes::ZERO; self.samples.len()];
+        let mut around_mean = vec![Lanes::ZERO; self.costs.len() / LANES];
         let mut rollout = self.rollout(self.config.iterations as u64 - 1);
         // The step counter has moved on to the next step.
         rollout.step = self.step.saturating_sub(1);
@@ -871,11 +872,13 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         self.simd.run(Draws {
             rollout: &rollout,
             samples: &mut samples,
+            around_mean: &mut around_mean,
         });
         let started = Instant::now();
         self.simd.run(Draws {
             rollout: &rollout,
             samples: &mut samples,
+            around_mean: &mut around_mean,
         });
         let elapsed = started.elapsed();
         std::hint::black_box(&samples);

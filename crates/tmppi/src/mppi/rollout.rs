@@ -392,9 +392,12 @@ impl<D: Dynamics, C: Cost> Parts for Chunks<'_, '_, D, C> {
     }
 }
 
+/// Every block of samples drawn (a kernel): `samples` gets them, `around_mean` each
+/// block's lanes sampled around the mean ([`Rollout::draw`]).
 pub(super) struct Draws<'a, 'r, D, C> {
     pub(super) rollout: &'a Rollout<'r, D, C>,
     pub(super) samples: &'a mut [Lanes],
+    pub(super) around_mean: &'a mut [Lanes],
 }
 
 impl<D, C> Kernel for Draws<'_, '_, D, C> {
@@ -402,8 +405,37 @@ impl<D, C> Kernel for Draws<'_, '_, D, C> {
     #[inline(always)]
     fn run(self) {
         let hm = self.rollout.mean.len();
-        for (b, v) in self.samples.chunks_exact_mut(hm).enumerate() {
-            std::hint::black_box(self.rollout.draw(b * LANES, v));
+        let blocks = self
+            .samples
+            .chunks_exact_mut(hm)
+            .zip(self.around_mean.iter_mut());
+        for (b, (v, around_mean)) in blocks.enumerate() {
+            *around_mean = self.rollout.draw(b * LANES, v);
+        }
+    }
+}
+
+/// The control-cost term of every block of drawn samples added to their costs (a
+/// kernel; [`Rollout::add_control_cost`]).
+pub(super) struct ControlCosts<'a, 'r, D, C> {
+    pub(super) rollout: &'a Rollout<'r, D, C>,
+    pub(super) samples: &'a [Lanes],
+    pub(super) around_mean: &'a [Lanes],
+    pub(super) costs: &'a mut [Real],
+}
+
+impl<D, C> Kernel for ControlCosts<'_, '_, D, C> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let hm = self.rollout.mean.len();
+        let blocks = self.samples.chunks_exact(hm).zip(self.around_mean);
+        for ((v, around_mean), costs) in blocks.zip(self.costs.chunks_exact_mut(LANES)) {
+            let mut term = Lanes::ZERO;
+            self.rollout.add_control_cost(v, around_mean, &mut term);
+            for (total, term) in costs.iter_mut().zip(term.0) {
+                *total += term;
+            }
         }
     }
 }

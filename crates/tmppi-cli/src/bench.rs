@@ -620,7 +620,7 @@ impl TaskVisitor for TimeTask<'_> {
                 Ok(StepSample::of(mppi))
             })?;
             let planners = runs.iter().map(|(_, m)| m);
-            out.extend(rows(T::NAME, k, self.threads, planners, times));
+            out.extend(rows(task.name(), k, self.threads, planners, times));
         }
         Ok(out)
     }
@@ -636,12 +636,12 @@ impl TaskVisitor for ProfileModels<'_> {
     type Output = Result<Vec<(String, TransformerConfig)>>;
 
     fn visit<T: tmppi_envs::task::Task>(self, task: T) -> Self::Output {
-        let Ok(settings) = self.profile.task(T::NAME) else {
+        let Ok(settings) = self.profile.task(task.name()) else {
             return Ok(Vec::new());
         };
         let env = task.episode(EVALUATION_SEED_BASE, 0)?;
         let (horizon, m) = (env.default_mppi().horizon, env.dynamics().control_dim());
-        let name = |what: &str| format!("{} {} {what}", self.profile.name, T::NAME);
+        let name = |what: &str| format!("{} {} {what}", self.profile.name, task.name());
         let mut models = vec![(
             name("study"),
             settings.train.model(env.feature_dim(), HISTORY, horizon, m),

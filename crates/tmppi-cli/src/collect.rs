@@ -119,7 +119,7 @@ impl CollectJob {
             ("samples", self.samples),
             ("round", self.round),
         ])?;
-        let task_name = T::NAME;
+        let task_name = task.name();
         let mut settings = profile
             .task(task_name)?
             .collect_settings(self.teacher)?

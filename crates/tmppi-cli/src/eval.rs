@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use tmppi::Real;
 use tmppi_envs::episode::Env;
@@ -156,7 +156,8 @@ impl EvalJob {
         task: T,
         profile: &Profile,
     ) -> Result<PathBuf> {
-        let name = T::NAME;
+        let name = task.name();
+        let description = task.describe();
         let settings = self.settings(profile, name)?;
         let out = self
             .out
@@ -165,13 +166,7 @@ impl EvalJob {
         let load = |dir: &Path| -> Result<TrainedModel> {
             let model = TrainedModel::load(dir)
                 .with_context(|| format!("cannot load the model {}", dir.display()))?;
-            if model.card.task != name {
-                bail!(
-                    "the model in {} was trained for `{}`, not `{name}`",
-                    dir.display(),
-                    model.card.task,
-                );
-            }
+            model.check_task(name, &description)?;
             Ok(model)
         };
         let study = load(&self.model)?;

@@ -325,7 +325,7 @@ impl RunJob {
                 .build_global()
                 .context("cannot set up the thread pool")?;
         }
-        let name = T::NAME;
+        let name = task.name();
         let out = self.out.clone().unwrap_or_else(|| match &self.seeds {
             Some(Seeds(s)) => {
                 PathBuf::from(format!("runs/run-{name}-s{}-{}", s[0], s[s.len() - 1]))
@@ -338,13 +338,15 @@ impl RunJob {
             Some((Labels::Teacher, _)) => self.teacher_model.as_ref(),
             None => None,
         };
+        let described = task.describe();
         let model = folder
-            .map(|dir| {
-                TrainedModel::load(dir)
-                    .with_context(|| format!("cannot load the model {}", dir.display()))
+            .map(|dir| -> Result<TrainedModel> {
+                let model = TrainedModel::load(dir)
+                    .with_context(|| format!("cannot load the model {}", dir.display()))?;
+                model.check_task(name, &described)?;
+                Ok(model)
             })
             .transpose()?;
-        let described = task.describe();
         let track = described.get("track").cloned();
         let map = task.map();
         let make = |seed| Ok(task.episode(seed, self.dynamic)?);

@@ -33,6 +33,7 @@ pub mod field;
 pub mod nav2d;
 pub mod obstacles;
 pub mod point;
+pub mod program;
 pub mod racing;
 pub mod registry;
 pub mod task;

@@ -67,8 +67,13 @@ pub trait Task: Send + Sync + Sized + 'static {
     /// Its options: every field has a default (the study's task), and a serialised
     /// default names every field ([`options`] refuses the others).
     type Options: serde::Serialize + serde::de::DeserializeOwned + Default;
-    /// Its name in the registry, on the command line and in files.
+    /// Its name in the registry and on the command line: the name of each of its
+    /// tasks unless [`Task::name`] says otherwise.
     const NAME: &'static str;
+    /// Its name in files and messages (a task made at run time names itself).
+    fn name(&self) -> &'static str {
+        Self::NAME
+    }
     /// The task for `options`.
     fn new(options: Self::Options) -> Result<Self, EnvError>;
     /// The episode of `seed`, with the first `moving_obstacles` obstacles moving.

@@ -9,6 +9,7 @@ use crate::features::FeatureLayout;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
+use tmppi_envs::program::IDENTITY;
 
 use super::{EpochReport, TrainOutcome, TrainRun, TrainSettings, TrainState, candle};
 use crate::LearnError;
@@ -90,6 +91,10 @@ pub struct ModelCard {
     pub format_version: u32,
     /// The task it was trained for.
     pub task: String,
+    /// The checksums of the task's programs, for a task made of programs (its dataset's
+    /// [`IDENTITY`] entry): a task of the same name with other programs is refused.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task_programs: Option<serde_json::Value>,
     /// Whose plans it was trained on.
     pub labels: Labels,
     /// Sizes and dimensions.
@@ -254,6 +259,7 @@ pub(super) fn write_card(
     let card = ModelCard {
         format_version: MODEL_FORMAT_VERSION,
         task: m.task.clone(),
+        task_programs: m.task_config.get(IDENTITY).cloned(),
         labels: Labels::of_dataset(m.teacher.is_some()),
         model: config,
         training: settings.clone(),
@@ -413,6 +419,49 @@ impl TrainedModel {
             dir: dir.to_path_buf(),
             config_sha256: crate::files::sha256_hex(text.as_bytes()),
         })
+    }
+
+    /// Checks that the model was trained on the task `name` described by `description`
+    /// ([`tmppi_envs::task::Task::describe`]): the same name, and for a task made of
+    /// programs the same programs; the error names both tasks, or the programs that
+    /// changed.
+    pub fn check_task(
+        &self,
+        name: &str,
+        description: &serde_json::Value,
+    ) -> Result<(), LearnError> {
+        let mismatch = |field: String, on_disk: String, requested: String| LearnError::Mismatch {
+            path: self.dir.join(CONFIG),
+            field,
+            on_disk,
+            requested,
+        };
+        if self.card.task != name {
+            return Err(mismatch(
+                "task".into(),
+                format!("a model of the task `{}`", self.card.task),
+                format!("the task `{name}`"),
+            ));
+        }
+        let wanted = description.get(IDENTITY);
+        if self.card.task_programs.as_ref() != wanted {
+            let none = serde_json::Value::Null;
+            let (trained, given) = (
+                self.card.task_programs.as_ref().unwrap_or(&none),
+                wanted.unwrap_or(&none),
+            );
+            let (field, on_disk, requested) = crate::first_difference(trained, given)
+                .unwrap_or_else(|| (String::new(), trained.to_string(), given.to_string()));
+            return Err(mismatch(
+                format!(
+                    "the programs of `{name}` ({IDENTITY}{}{field}): they changed since the model was trained",
+                    if field.is_empty() { "" } else { "." }
+                ),
+                on_disk,
+                requested,
+            ));
+        }
+        Ok(())
     }
 
     /// Checks that the model fits a task: its name and the feature, control and

@@ -414,6 +414,26 @@ impl Model {
         })
     }
 
+    /// The dynamics program.
+    pub fn dynamics_program(&self) -> &Program {
+        &self.dynamics
+    }
+
+    /// The stage-cost program.
+    pub fn stage_program(&self) -> &Program {
+        &self.stage
+    }
+
+    /// The terminal-cost program, if any.
+    pub fn terminal_program(&self) -> Option<&Program> {
+        self.terminal.as_ref()
+    }
+
+    /// The parameters' values.
+    pub fn params(&self) -> &[Real] {
+        &self.params
+    }
+
     /// The parameters, e.g. to move a goal between steps (the planner's
     /// [`crate::Mppi::cost_mut`] and [`crate::Mppi::dynamics_mut`] reach them).
     pub fn params_mut(&mut self) -> &mut [Real] {

@@ -141,22 +141,27 @@ impl ProgramTask {
 
     /// The checksums of its programs (SHA-256 of their operations and outputs as JSON).
     pub fn checksums(&self) -> serde_json::Value {
-        let sum =
-            |p: Option<&Program>| p.map(|p| sha256(&serde_json::to_vec(p).unwrap_or_default()));
-        let model = &self.spec.model;
-        json!({
-            "dynamics": sum(Some(model.dynamics_program())),
-            "stage": sum(Some(model.stage_program())),
-            "terminal": sum(model.terminal_program()),
-            "success": sum(self.spec.success.as_ref()),
-        })
+        let mut sums = model_checksums(&self.spec.model);
+        sums["success"] = json!(self.spec.success.as_ref().map(program_sha256));
+        sums
     }
 }
 
-/// The SHA-256 of `bytes`, in hex.
-fn sha256(bytes: &[u8]) -> String {
+/// The checksums of a model's programs, as a program task records them (its
+/// [`IDENTITY`] entry, but for the success program).
+pub fn model_checksums(model: &Model) -> serde_json::Value {
+    json!({
+        "dynamics": program_sha256(model.dynamics_program()),
+        "stage": program_sha256(model.stage_program()),
+        "terminal": model.terminal_program().map(program_sha256),
+    })
+}
+
+/// The SHA-256 of a program's operations and outputs as JSON, in hex.
+pub fn program_sha256(program: &Program) -> String {
     use sha2::Digest;
-    sha2::Sha256::digest(bytes)
+    let text = serde_json::to_vec(program).unwrap_or_default();
+    sha2::Sha256::digest(text)
         .iter()
         .map(|b| format!("{b:02x}"))
         .collect()

@@ -5,6 +5,7 @@
 //! Both take plans the caller proposes per command as candidates ([`Hook`]), and
 //! commands that refine the plan without shifting it.
 
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use pyo3::prelude::*;
@@ -12,9 +13,13 @@ use pyo3::types::{PyBytes, PyDict};
 use serde::Deserialize;
 use tmppi::program::{Model, Op, Program, Reg};
 use tmppi::{
-    BatchMppi, BatchProblem, ControlBounds, Controller, MAX_CANDIDATES, Mppi, MppiConfig,
+    BatchMppi, BatchProblem, ControlBounds, Controller, Dynamics, MAX_CANDIDATES, Mppi, MppiConfig,
     PlanError, Real, Solution, WarmStart,
 };
+
+use tmppi_envs::program::model_checksums;
+use tmppi_learn::train::TrainedModel;
+use tmppi_learn::warm_start::{LearnedWarmStart, Proposal};
 
 use crate::env::{merged_config, solution_dict};
 use crate::{bytes, error, floats, lock};
@@ -84,8 +89,11 @@ impl BatchProblem for Callbacks<'_, '_> {
 struct Next {
     /// Refine the plan as it is (pytorch_mppi's `shift_nominal_trajectory=False`).
     keep: bool,
-    /// The caller's candidates, whole plans (H × m each), at most [`MAX_CANDIDATES`].
+    /// The caller's candidates, whole plans (H × m each), at most [`MAX_CANDIDATES`]
+    /// with the learned warm start's.
     candidates: Vec<Real>,
+    /// The learned warm start's features of this instant: [state ‖ parameters].
+    features: Vec<Real>,
 }
 
 /// The planner's warm start (the config's, `shift` with `u_init` for `tmppi.MPPI`), or
@@ -95,6 +103,9 @@ struct Next {
 /// alone would.
 struct Hook {
     inner: Box<dyn WarmStart>,
+    /// A trained model's warm start, in place of `inner` (`tmppi.MPPI(model=...)`): it
+    /// sees [state ‖ parameters] each command, and proposes as its [`Proposal`] says.
+    learned: Option<LearnedWarmStart>,
     next: Arc<Mutex<Next>>,
     candidates: Vec<Real>,
 }
@@ -103,16 +114,27 @@ impl WarmStart for Hook {
     fn propose(&mut self, state: &[Real], previous: &[Real], m: usize, mean: &mut [Real]) {
         // Only `ModelPlanner::command` holds it, before the step.
         let next = self.next.lock().unwrap_or_else(|e| e.into_inner());
+        self.candidates.clear();
+        let warm_start: &mut dyn WarmStart = match &mut self.learned {
+            Some(learned) => {
+                learned.observe(&next.features);
+                learned
+            }
+            None => &mut *self.inner,
+        };
         if next.keep {
             mean.copy_from_slice(previous);
         } else {
-            self.inner.propose(state, previous, m, mean);
+            warm_start.propose(state, previous, m, mean);
+            self.candidates.extend_from_slice(warm_start.candidates());
         }
-        self.candidates.clear();
         self.candidates.extend_from_slice(&next.candidates);
     }
     fn reset(&mut self) {
         self.inner.reset();
+        if let Some(learned) = &mut self.learned {
+            learned.reset();
+        }
     }
     fn max_candidates(&self) -> usize {
         MAX_CANDIDATES
@@ -234,6 +256,10 @@ pub struct ModelPlanner {
     /// The traced model's parameter count (0 on the callbacks, which get their values
     /// from Python).
     params: usize,
+    /// Whether a learned warm start proposes the plans.
+    learned: bool,
+    /// The plans it offers beside the mean, which the caller's leave room for.
+    learned_candidates: usize,
 }
 
 #[pymethods]
@@ -242,9 +268,13 @@ impl ModelPlanner {
     /// [`lower`, `upper`], with `config` (JSON: fields of `MppiConfig` over its
     /// defaults); with `model` (JSON, the tracer's programs) it runs them natively, its
     /// parameters `params` (`Op::Param(i)` reads entry i), and without it through the
-    /// callbacks each `command` is given.
+    /// callbacks each `command` is given. With `learned`, a model folder of
+    /// `tmppi.train` on a task of these programs (`tmppi.Task`), its plan enters as
+    /// `proposal` says ("candidate" beside the plan and the plan shifted, or "replace"
+    /// as the mean), from the features [state ‖ parameters] of each command.
     #[new]
-    #[pyo3(signature = (config, state_dim, lower, upper, model=None, params=Vec::new()))]
+    #[pyo3(signature = (config, state_dim, lower, upper, model=None, params=Vec::new(), learned=None, proposal="candidate"))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         config: &str,
         state_dim: usize,
@@ -252,6 +282,8 @@ impl ModelPlanner {
         upper: Vec<Real>,
         model: Option<&str>,
         params: Vec<Real>,
+        learned: Option<PathBuf>,
+        proposal: &str,
     ) -> PyResult<Self> {
         if lower.len() != upper.len() {
             return Err(error(format!(
@@ -269,23 +301,37 @@ impl ModelPlanner {
         let bounds = ControlBounds { lower, upper };
         let config = merged_config(MppiConfig::default(), config)?;
         let next = Arc::new(Mutex::new(Next::default()));
-        let hook = Hook {
+        let mut hook = Hook {
             inner: config.warm_start.build(&config.u_init),
+            learned: None,
             next: Arc::clone(&next),
             candidates: Vec::new(),
         };
         let count = params.len();
+        let learned_candidates = learned.as_ref().map(|_| match proposal {
+            "candidate" => 2,
+            _ => 0,
+        });
         let (engine, params) = match model {
             Some(text) => {
                 let traced: TracedModel = serde_json::from_str(text)
                     .map_err(|e| error(format!("the traced model: {e}")))?;
                 let model = traced.build(state_dim, bounds, params).map_err(error)?;
+                if let Some(dir) = &learned {
+                    hook.learned = Some(learned_warm_start(dir, proposal, &model, config.horizon)?);
+                }
                 let mppi = Mppi::new(config, model.clone(), model).map_err(error)?;
                 let hook: Box<dyn WarmStart> = Box::new(hook);
                 (
                     Engine::Compiled(Box::new(mppi.with_warm_start(hook))),
                     count,
                 )
+            }
+            None if learned.is_some() => {
+                return Err(error(
+                    "model: a learned warm start needs the traced model (the callbacks' \
+                     parameters live in Python)",
+                ));
             }
             None => {
                 let mppi = BatchMppi::new(config, state_dim, bounds).map_err(error)?;
@@ -297,6 +343,8 @@ impl ModelPlanner {
             next,
             state_dim,
             params,
+            learned: learned_candidates.is_some(),
+            learned_candidates: learned_candidates.unwrap_or(0),
         })
     }
 
@@ -359,16 +407,24 @@ impl ModelPlanner {
             None => Vec::new(),
         };
         let hm = inner.solution().plan.len();
-        if !candidates.len().is_multiple_of(hm) || candidates.len() / hm > MAX_CANDIDATES {
+        let room = MAX_CANDIDATES - self.learned_candidates;
+        if !candidates.len().is_multiple_of(hm) || candidates.len() / hm > room {
             return Err(error(format!(
                 "candidates: {} values are not whole plans of H x m = {hm}, at most \
-                 {MAX_CANDIDATES} of them",
+                 {room} of them",
                 candidates.len()
             )));
         }
+        let features = match &*inner {
+            Engine::Compiled(mppi) if self.learned => {
+                [&state[..], mppi.dynamics().params()].concat()
+            }
+            _ => Vec::new(),
+        };
         *lock(&self.next, "planner")? = Next {
             keep: !shift,
             candidates,
+            features,
         };
         let planned = command_with(py, &mut inner, &state, callbacks);
         *lock(&self.next, "planner")? = Next::default();
@@ -465,4 +521,52 @@ fn command_with<'py>(
         }
         (Engine::Callbacks(_), None) => Err(error("a planner over callbacks needs them")),
     }
+}
+
+/// The warm start of the trained model in `dir` for a planner over `model` planning
+/// `horizon` steps: the model must have been trained on a task of these programs (its
+/// card's checksums), and see [state ‖ parameters].
+fn learned_warm_start(
+    dir: &Path,
+    proposal: &str,
+    model: &Model,
+    horizon: usize,
+) -> PyResult<LearnedWarmStart> {
+    let proposal = match proposal {
+        "candidate" => Proposal::Candidate,
+        "replace" => Proposal::Replace,
+        other => {
+            return Err(error(format!(
+                "proposal: \"candidate\" or \"replace\", not {other:?}"
+            )));
+        }
+    };
+    let trained = TrainedModel::load(dir).map_err(error)?;
+    let card = &trained.card;
+    let Some(trained_on) = &card.task_programs else {
+        return Err(error(format!(
+            "model: {} was trained on the built-in task `{}`, not on a tmppi.Task of this \
+             model's programs",
+            dir.display(),
+            card.task
+        )));
+    };
+    let ours = model_checksums(model);
+    for program in ["dynamics", "stage", "terminal"] {
+        if trained_on.get(program) != ours.get(program) {
+            return Err(error(format!(
+                "model: {} was trained on the task `{}`, whose {program} program differs \
+                 from this planner's ({} there, {} here)",
+                dir.display(),
+                card.task,
+                trained_on.get(program).unwrap_or(&serde_json::Value::Null),
+                ours[program]
+            )));
+        }
+    }
+    let dim = model.state_dim() + model.params().len();
+    trained
+        .check_fits(&card.task, dim, model.control_dim(), horizon)
+        .map_err(error)?;
+    LearnedWarmStart::new(&trained, model.control_bounds(), proposal).map_err(error)
 }

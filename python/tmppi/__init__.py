@@ -42,11 +42,13 @@ from .learn import (  # noqa: E402
 )
 from .mppi import MPPI, _Callbacks  # noqa: E402
 from .planner import _LEARNED, Planner, methods, run_episode  # noqa: E402
+from .task import Task  # noqa: E402
 from .trace import TraceError  # noqa: E402
 
 __all__ = [
     "make",
     "MPPI",
+    "Task",
     "TaskEnv",
     "Planner",
     "Episode",

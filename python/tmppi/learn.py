@@ -11,7 +11,9 @@ from typing import Any
 import numpy as np
 
 from . import _tmppi
+from . import task as _task
 from ._arrays import _floats
+from .task import Task
 
 __all__ = ["Dataset", "Model", "Evaluation", "collect", "train", "evaluate"]
 
@@ -57,8 +59,19 @@ class Model:
         self.path: pathlib.Path | None = None
 
     @staticmethod
-    def load(path: Any) -> "Model":
-        model = Model(_tmppi.Model.load(str(path)))
+    def load(path: Any, task: Any = None) -> "Model":
+        """The model in `path`, every file checked. Its predictions are clamped to its
+        task's control bounds: `task`'s (a tmppi.Task) when given, else a registered
+        task's or, for a tmppi.Task's model, those its dataset recorded."""
+        bounds = None
+        if task is not None:
+            if not isinstance(task, Task):
+                raise TypeError(f"task must be a tmppi.Task, not {type(task).__name__}")
+            bounds = ([float(v) for v in task.u_min], [float(v) for v in task.u_max])
+        model = Model(_tmppi.Model.load(str(path), bounds))
+        if task is not None and model.task != task.name:
+            raise ValueError(f"task: {path} is a model of the task {model.task!r}, not of "
+                             f"{task.name!r}")
         model.path = pathlib.Path(path)
         return model
 
@@ -96,21 +109,48 @@ def _folder(path: Any) -> Any:
     return path.path if isinstance(path, (Dataset, Model)) else path
 
 
+def _settings(task: Any, profile: Any, what: str, **overrides: Any) -> tuple[Any, str, Any]:
+    """The task, profile name and settings (JSON) a job's binding takes: a registered
+    task's name with its profile (`quick` unless given), or a tmppi.Task (its core) with
+    its settings made from the keyword arguments (`tmppi.task.section`)."""
+    if isinstance(task, Task):
+        if profile is not None:
+            raise ValueError(f"profile: the task {task.name!r} is a tmppi.Task: its settings are "
+                             f"{what}'s keyword arguments, not a profile (profiles name the "
+                             "registered tasks)")
+        given = {k: v for k, v in overrides.items() if v is not None}
+        return task.core, _task.PROFILE, json.dumps(task.section(**given))
+    unused = sorted(k for k, v in overrides.items() if v is not None)
+    if unused:
+        raise ValueError(f"{unused[0]}: only a tmppi.Task takes it; a registered task's settings "
+                         "are its profile's")
+    return task, str("quick" if profile is None else profile), None
+
+
 def collect(
-    task: str,
+    task: Any,
     *,
     out: Any = None,
-    profile: Any = "quick",
+    profile: Any = None,
     maps: int | None = None,
     samples: int | None = None,
     teacher: bool = False,
+    teacher_samples: int | None = None,
+    teacher_iterations: int | None = None,
 ) -> Dataset:
-    """`tmppi collect`: MPPI on the profile's training maps, recording the feature
-    history and plan of every step, into `out` (default runs/data-TASK-PROFILE). An
-    unfinished folder resumes; a finished one is verified and returned. Ctrl-C stops it
-    at the next map, ready to resume. Returns the dataset, opened and verified."""
-    path = _tmppi.collect(task, out=out, profile=str(profile), maps=maps, samples=samples,
-                          teacher=teacher)
+    """`tmppi collect`: MPPI on the training maps (seeds 100000, 100001, …), recording the
+    feature history and plan of every step, into `out` (default
+    runs/data-TASK-PROFILE). `task` is a registered task's name, with its `profile`
+    (`quick` unless given), or a `tmppi.Task`, whose settings are the keyword arguments
+    (40 maps at the task's K unless given; `teacher=True`: its states labelled by a
+    teacher at K = `teacher_samples`, 4 × K unless given, with `teacher_iterations`, 2
+    unless given). An unfinished folder resumes; a finished one is verified and
+    returned; a folder of another task's programs is refused. Ctrl-C stops it at the
+    next map, ready to resume. Returns the dataset, opened and verified."""
+    core, profile, section = _settings(task, profile, "collect", teacher_samples=teacher_samples,
+                                       teacher_iterations=teacher_iterations)
+    path = _tmppi.collect(core, out=out, profile=profile, maps=maps, samples=samples,
+                          teacher=teacher, section=section)
     return Dataset.open(path)
 
 
@@ -118,24 +158,40 @@ def train(
     data: Any,
     *,
     out: Any = None,
-    profile: Any = "quick",
+    profile: Any = None,
     epochs: int | None = None,
+    architecture: str | None = None,
 ) -> Model:
     """`tmppi train` on a dataset folder (or several, a list, as DAgger rounds), into
-    `out` (default runs/model-TASK-PROFILE). An unfinished folder resumes from its last
-    epoch; Ctrl-C stops it at the next batch. Returns the model, loaded and verified."""
+    `out` (default runs/model-TASK-PROFILE). `architecture` is `"mlp"` (a one-pass
+    network) or `"transformer"` (the study's), the profile's unless given. The settings
+    are the profile's (`quick` unless given); a dataset of a tmppi.Task takes no profile:
+    its model is the one-pass MLP of two hidden layers of 128, trained with L1, for at
+    most `epochs` (60 unless given). An unfinished folder resumes from its last epoch;
+    Ctrl-C stops it at the next batch. Returns the model, loaded and verified."""
     folders = data if isinstance(data, (list, tuple)) else [data]
-    path = _tmppi.train([_folder(d) for d in folders], out=out, profile=str(profile),
-                        epochs=epochs)
+    folders = [_folder(d) for d in folders]
+    section = None
+    if folders and _tmppi.is_program_dataset(str(folders[0])):
+        if profile is not None:
+            raise ValueError("profile: the dataset is of a tmppi.Task: its settings are train's "
+                             "keyword arguments (epochs, architecture), not a profile")
+        manifest = json.loads((pathlib.Path(folders[0]) / "manifest.json").read_text())
+        mppi = manifest["mppi"]
+        section = json.dumps(_task.section(int(mppi["samples"]), float(mppi["temperature"]),
+                                           architecture=architecture))
+        profile = _task.PROFILE
+    path = _tmppi.train(folders, out=out, profile=str("quick" if profile is None else profile),
+                        epochs=epochs, architecture=architecture, section=section)
     return Model.load(path)
 
 
 def evaluate(
-    task: str,
+    task: Any,
     model: Any,
     *,
     out: Any = None,
-    profile: Any = "quick",
+    profile: Any = None,
     teacher_model: Any = None,
     episodes: int | None = None,
     samples: list[int] | None = None,
@@ -143,13 +199,23 @@ def evaluate(
     first_seed: int | None = None,
     track: Any = None,
     track_scale: float | None = None,
+    front_samples: list[int] | None = None,
+    baseline_ladder: list[int] | None = None,
 ) -> Evaluation:
     """`tmppi eval`: every method on the same held-out maps, the compute-matched
     baselines, the CSVs, pictures and report, into `out` (default
-    runs/eval-TASK-PROFILE). A finished folder of the same evaluation is verified and
-    returned; Ctrl-C stops it at the next episode. Returns the evaluation."""
-    path = _tmppi.evaluate(task, _folder(model), out=out, profile=str(profile),
+    runs/eval-TASK-PROFILE). `task` is a registered task's name, with its `profile`
+    (`quick` unless given), or a `tmppi.Task`, whose settings are the keyword arguments
+    (100 held-out starts from seed 1000000 at K = 50, 100, 200 and 500 unless given; the
+    cost-time front adds every method at K = `front_samples`, 10 and 20 unless given,
+    and MPPI and MPPI+shift at `baseline_ladder`). A model of another task, or of this
+    task's programs before they changed, is refused, naming both. A finished folder of
+    the same evaluation is verified and returned; Ctrl-C stops it at the next episode.
+    Returns the evaluation."""
+    core, profile, section = _settings(task, profile, "evaluate", front_samples=front_samples,
+                                       baseline_ladder=baseline_ladder)
+    path = _tmppi.evaluate(core, _folder(model), out=out, profile=profile,
                            teacher_model=_folder(teacher_model), episodes=episodes,
                            samples=samples, moving=moving, first_seed=first_seed,
-                           track=track, track_scale=track_scale)
+                           track=track, track_scale=track_scale, section=section)
     return Evaluation(path)

@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["TraceError", "fma", "trace_model"]
+__all__ = ["TraceError", "fma", "trace_model", "trace_state_function"]
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -732,3 +732,29 @@ def _trace_once(dynamics: Callable, running_cost: Callable, terminal_state_cost:
         model["terminal"] = _trace(terminal_state_cost, terminal_inputs, shapes,
                                    "terminal_state_cost")
     return model
+
+
+def trace_state_function(function: Callable, nx: int, k: int, name: str, *,
+                         params: dict[str, tuple[int, ...]] | None = None,
+                         uses: list[str] | None = None) -> dict[str, Any]:
+    """The program of `function(x, **params) -> (K,)` over the states alone (no control,
+    no step), as a task's success test (`tmppi.Task(success=...)`): its one output,
+    anything but 0 where it holds. `params` are the parameters' shapes in order, `uses`
+    the ones it takes by name. A `TraceError` names `name` and says what could not be
+    traced; traced twice, as `trace_model` is, to refuse a function that depends on
+    more than its inputs."""
+    params = params or {}
+    offsets, first = {}, 0
+    for param, shape in params.items():
+        offsets[param] = first
+        first += int(np.prod(shape, dtype=int))
+
+    def inputs(p: _Program) -> tuple[list[Any], dict[str, Any]]:
+        x = Traced(p, [p.emit({"state": i}) for i in range(nx)], True, k, writable=False)
+        return [x], {n: _parameter(p, k, offsets[n], params[n]) for n in uses or []}
+
+    first_trace = _trace(function, inputs, ((k,),), name)
+    if _trace(function, inputs, ((k,),), name) != first_trace:
+        raise _Program(function).fail("it computes something else on a second call (it "
+                                      "depends on more than its inputs)")
+    return first_trace

@@ -3,11 +3,18 @@
 //! same checks, locks, checksums, resumption and files, and no command line (a bad
 //! argument's error names the Python argument).
 //!
+//! The task is a registered task's name, with a profile (`quick`, `paper`, a TOML
+//! file), or a task defined in Python ([`ProgramTask`], `tmppi.Task`), with its settings
+//! given as a profile's section (`section`, JSON: collect, train, eval and teacher, as
+//! `[TASK.collect]`, … of a profile file; the Python side makes it from its keyword
+//! arguments): a profile of that one section, named after the task, made in code.
+//!
 //! A job runs on a thread of its own while the calling thread waits with the GIL
 //! released and looks at Python's signals every 50 ms: on Ctrl-C it asks the command to
 //! stop ([`tmppi_learn::interrupt`]), waits for it to stop at its next check (a map, a
 //! batch, an episode), and raises `KeyboardInterrupt`. What the command leaves is what a
-//! killed run leaves: the same call resumes it.
+//! killed run leaves: the same call resumes it. A task defined in Python takes the GIL
+//! on the job's threads for its `reset`, once an episode.
 
 use std::path::PathBuf;
 use std::sync::mpsc;
@@ -15,25 +22,63 @@ use std::sync::mpsc;
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use tmppi_cli::jobs::{CollectJob, EvalJob, TrainJob};
+use tmppi_envs::program::{IDENTITY, ProgramTask as Program};
 use tmppi_envs::registry::TaskKind;
+use tmppi_envs::task::Task as _;
+use tmppi_learn::dataset::Manifest;
 use tmppi_learn::interrupt;
+use tmppi_learn::model::Architecture;
+use tmppi_learn::profile::{Profile, TaskProfile};
 
+use crate::task::ProgramTask;
 use crate::{SIGNAL_POLL, error};
+
+/// The task of a job: a registered one by name, or one defined in Python.
+enum TaskArg {
+    Registered(TaskKind),
+    Program(Program),
+}
+
+/// `task` (a registered task's name or a `ProgramTask`), or an error naming the
+/// argument.
+fn task_arg(task: &Bound<'_, PyAny>) -> PyResult<TaskArg> {
+    if let Ok(program) = task.cast::<ProgramTask>() {
+        return Ok(TaskArg::Program(program.get().inner.clone()));
+    }
+    let name: String = task.extract().map_err(|_| {
+        error("task: give a registered task's name (tmppi.tasks()) or a tmppi.Task")
+    })?;
+    registered(&name).map(TaskArg::Registered)
+}
+
+/// The profile of a task defined in Python: `section` (JSON, a profile's section) under
+/// the task's name, the profile named `name`.
+fn program_profile(task: &str, name: &str, section: Option<&str>) -> PyResult<Profile> {
+    let section =
+        section.ok_or_else(|| error(format!("section: the task `{task}` needs its settings")))?;
+    let settings: TaskProfile = serde_json::from_str(section)
+        .map_err(|e| error(format!("the settings of the task `{task}`: {e}")))?;
+    Ok(Profile {
+        name: name.into(),
+        tasks: [(task.to_string(), settings)].into(),
+    })
+}
 
 /// `tmppi.collect`: the [`CollectJob`] of these arguments; returns the dataset folder.
 #[pyfunction]
-#[pyo3(signature = (task, *, out=None, profile="quick".to_string(), maps=None, samples=None, teacher=false))]
+#[pyo3(signature = (task, *, out=None, profile="quick".to_string(), maps=None, samples=None, teacher=false, section=None))]
+#[allow(clippy::too_many_arguments)]
 pub fn collect(
     py: Python<'_>,
-    task: &str,
+    task: &Bound<'_, PyAny>,
     out: Option<PathBuf>,
     profile: String,
     maps: Option<usize>,
     samples: Option<usize>,
     teacher: bool,
+    section: Option<String>,
 ) -> PyResult<PathBuf> {
-    let job = CollectJob {
-        task: registered(task)?,
+    let mut job = CollectJob {
         profile,
         maps,
         samples,
@@ -41,35 +86,79 @@ pub fn collect(
         teacher,
         ..CollectJob::default()
     };
-    run_interruptibly(py, || job.run())
+    match task_arg(task)? {
+        TaskArg::Registered(kind) => {
+            job.task = kind;
+            run_interruptibly(py, || job.run())
+        }
+        TaskArg::Program(task) => {
+            let profile = program_profile(task.name(), &job.profile, section.as_deref())?;
+            run_interruptibly(py, || job.run_task(task, &profile))
+        }
+    }
 }
 
-/// `tmppi.train`: the [`TrainJob`] of these arguments; returns the model folder.
+/// `tmppi.train`: the [`TrainJob`] of these arguments; returns the model folder. With
+/// `section` (the datasets are of a task defined in Python) the profile is that
+/// section under the first dataset's task; `architecture` (`mlp`, `transformer`)
+/// overrides the profile's.
 #[pyfunction]
-#[pyo3(signature = (data, *, out=None, profile="quick".to_string(), epochs=None))]
+#[pyo3(signature = (data, *, out=None, profile="quick".to_string(), epochs=None, architecture=None, section=None))]
 pub fn train(
     py: Python<'_>,
     data: Vec<PathBuf>,
     out: Option<PathBuf>,
     profile: String,
     epochs: Option<usize>,
+    architecture: Option<String>,
+    section: Option<String>,
 ) -> PyResult<PathBuf> {
+    let architecture = architecture
+        .map(|a| {
+            serde_json::from_value::<Architecture>(serde_json::Value::String(a.clone()))
+                .map_err(|_| error(format!("architecture: `{a}` is not `mlp` or `transformer`")))
+        })
+        .transpose()?;
+    let mut settings = match (&section, data.first()) {
+        (Some(section), Some(first)) => {
+            let manifest = Manifest::load(first)
+                .map_err(|e| error(format!("cannot open the dataset {}: {e}", first.display())))?;
+            program_profile(&manifest.task, &profile, Some(section))?
+        }
+        _ => Profile::resolve(&profile).map_err(error)?,
+    };
+    if let Some(architecture) = architecture {
+        for task in settings.tasks.values_mut() {
+            task.train.architecture = architecture;
+            if let Some(teacher) = &mut task.teacher {
+                teacher.train.architecture = architecture;
+            }
+        }
+    }
     let job = TrainJob {
         data,
         profile,
         epochs,
         out,
     };
-    run_interruptibly(py, || job.run())
+    run_interruptibly(py, || job.run_with(&settings))
+}
+
+/// Whether the dataset in `dir` is of a task made of programs (a task defined in
+/// Python): its manifest's task description holds their checksums. False where it
+/// does not load (the job says why).
+#[pyfunction]
+pub fn is_program_dataset(dir: PathBuf) -> bool {
+    Manifest::load(&dir).is_ok_and(|m| m.task_config.get(IDENTITY).is_some())
 }
 
 /// `tmppi.evaluate`: the [`EvalJob`] of these arguments; returns the evaluation folder.
 #[pyfunction]
-#[pyo3(signature = (task, model, *, out=None, profile="quick".to_string(), teacher_model=None, episodes=None, samples=None, moving=None, first_seed=None, track=None, track_scale=None))]
+#[pyo3(signature = (task, model, *, out=None, profile="quick".to_string(), teacher_model=None, episodes=None, samples=None, moving=None, first_seed=None, track=None, track_scale=None, section=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     py: Python<'_>,
-    task: &str,
+    task: &Bound<'_, PyAny>,
     model: PathBuf,
     out: Option<PathBuf>,
     profile: String,
@@ -80,9 +169,9 @@ pub fn evaluate(
     first_seed: Option<u64>,
     track: Option<PathBuf>,
     track_scale: Option<f32>,
+    section: Option<String>,
 ) -> PyResult<PathBuf> {
-    let job = EvalJob {
-        task: registered(task)?,
+    let mut job = EvalJob {
         model,
         teacher_model,
         profile,
@@ -93,8 +182,24 @@ pub fn evaluate(
         track_scale,
         first_seed,
         out,
+        ..EvalJob::default()
     };
-    run_interruptibly(py, || job.run())
+    match task_arg(task)? {
+        TaskArg::Registered(kind) => {
+            job.task = kind;
+            run_interruptibly(py, || job.run())
+        }
+        TaskArg::Program(task) => {
+            if job.track.is_some() || job.track_scale.is_some() {
+                return Err(error(format!(
+                    "track: the task `{}` has no track (racing's option)",
+                    task.name()
+                )));
+            }
+            let profile = program_profile(task.name(), &job.profile, section.as_deref())?;
+            run_interruptibly(py, || job.run_task(task, &profile))
+        }
+    }
 }
 
 /// The registered task of a name, or an error naming the argument.

@@ -7,10 +7,11 @@ use std::sync::Mutex;
 
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
-use tmppi::{ControlBounds, Dynamics};
+use tmppi::{ControlBounds, Dynamics, Real};
 use tmppi_envs::episode::Env as _;
 use tmppi_envs::registry::TaskKind;
 use tmppi_envs::task::{Task, TaskOptions, TaskVisitor};
+use tmppi_learn::dataset::Manifest;
 use tmppi_learn::train::TrainedModel;
 use tmppi_learn::warm_start::{LearnedWarmStart, Proposal};
 
@@ -82,6 +83,49 @@ impl Dataset {
     }
 }
 
+/// The control bounds of a model's task: a registered task's, or those the manifest of
+/// the dataset it was trained on records (a task made of programs, which only its
+/// maker can build again).
+fn bounds_of(trained: &TrainedModel) -> Result<ControlBounds, String> {
+    let task = &trained.card.task;
+    if let Ok(kind) = task.parse::<TaskKind>() {
+        return kind
+            .visit(&TaskOptions::default(), Bounds)
+            .map_err(|e| e.to_string())?;
+    }
+    let recorded = Manifest::load(std::path::Path::new(&trained.card.dataset))
+        .ok()
+        .and_then(|m| {
+            let [lower, upper] = m.task_config.get("control_bounds")?.as_array()?.as_slice() else {
+                return None;
+            };
+            // JSON has no infinity: an unbounded side is written as null.
+            let side = |v: &serde_json::Value, fill: Real| -> Option<Vec<Real>> {
+                v.as_array()?
+                    .iter()
+                    .map(|b| {
+                        if b.is_null() {
+                            Some(fill)
+                        } else {
+                            b.as_f64().map(|b| b as Real)
+                        }
+                    })
+                    .collect()
+            };
+            Some(ControlBounds {
+                lower: side(lower, Real::NEG_INFINITY)?,
+                upper: side(upper, Real::INFINITY)?,
+            })
+        });
+    recorded.ok_or_else(|| {
+        format!(
+            "the model is of the task `{task}`, not a registered one, and its dataset {} is \
+             gone: load it with its task, tmppi.Model.load(dir, task=...)",
+            trained.card.dataset
+        )
+    })
+}
+
 /// A trained model of `tmppi train`, with the proposal pipeline of the planner.
 #[pyclass(module = "tmppi._tmppi")]
 pub struct Model {
@@ -110,16 +154,24 @@ impl TaskVisitor for Bounds {
 
 #[pymethods]
 impl Model {
-    /// Loads a model folder, checking every file against the checksums of its card.
+    /// Loads a model folder, checking every file against the checksums of its card. Its
+    /// predictions are clamped to its task's control bounds: `bounds` (lower, upper) when
+    /// given, a registered task's, or for a task defined in Python (`tmppi.Task`) those
+    /// its dataset's manifest records.
     #[staticmethod]
-    fn load(py: Python<'_>, dir: PathBuf) -> PyResult<Self> {
+    #[pyo3(signature = (dir, bounds=None))]
+    fn load(
+        py: Python<'_>,
+        dir: PathBuf,
+        bounds: Option<(Vec<Real>, Vec<Real>)>,
+    ) -> PyResult<Self> {
         let (trained, pipeline) = py
             .detach(|| -> Result<_, String> {
                 let trained = TrainedModel::load(&dir).map_err(|e| e.to_string())?;
-                let kind: TaskKind = trained.card.task.parse().map_err(|e| format!("{e}"))?;
-                let bounds = kind
-                    .visit(&TaskOptions::default(), Bounds)
-                    .map_err(|e| e.to_string())??;
+                let bounds = match bounds {
+                    Some((lower, upper)) => ControlBounds { lower, upper },
+                    None => bounds_of(&trained)?,
+                };
                 let pipeline = LearnedWarmStart::new(&trained, bounds, Proposal::Replace)
                     .map_err(|e| e.to_string())?;
                 Ok((trained, pipeline))

@@ -18,6 +18,7 @@ mod batch;
 mod commands;
 mod env;
 mod learn;
+mod task;
 
 /// How often a long call (a command, a whole episode) looks at Python's signals, so
 /// that Ctrl-C stops it.
@@ -88,10 +89,12 @@ fn _tmppi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<batch::ModelPlanner>()?;
     m.add_class::<learn::Dataset>()?;
     m.add_class::<learn::Model>()?;
+    m.add_class::<task::ProgramTask>()?;
     m.add_function(wrap_pyfunction!(env::run_episode, m)?)?;
     m.add_function(wrap_pyfunction!(commands::collect, m)?)?;
     m.add_function(wrap_pyfunction!(commands::train, m)?)?;
     m.add_function(wrap_pyfunction!(commands::evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(commands::is_program_dataset, m)?)?;
     m.add_function(wrap_pyfunction!(env::tasks, m)?)?;
     m.add_function(wrap_pyfunction!(vector_unit, m)?)?;
     m.add_function(wrap_pyfunction!(slow_baseline_warning, m)?)?;

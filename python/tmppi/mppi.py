@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 import json
 import warnings
 from collections.abc import MutableMapping
@@ -12,80 +11,10 @@ import numpy as np
 
 from . import _tmppi
 from ._arrays import _floats, _vector
+from ._params import keywords, parameter, parameter_values, takes_trajectory
 from .trace import TraceError, trace_model
 
 __all__ = ["MPPI"]
-
-_POSITIONAL = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
-
-
-def _signature(function: Callable) -> inspect.Signature | None:
-    try:
-        return inspect.signature(function)
-    except (TypeError, ValueError):  # a builtin or an object without one
-        return None
-
-
-def _takes_trajectory(function: Callable, params: dict[str, Any]) -> bool:
-    """Whether a terminal cost is pytorch_mppi's `terminal_state_cost(states, actions)`:
-    two or more positional parameters without a default, the parameters' names aside
-    (else it is tmppi's `terminal_state_cost(x)`)."""
-    sig = _signature(function)
-    if sig is None:
-        return False
-    required = [p for p in sig.parameters.values()
-                if p.kind in _POSITIONAL and p.default is p.empty and p.name not in params]
-    return len(required) >= 2
-
-
-def _keywords(function: Callable | None, params: dict[str, Any], taken: int, what: str) -> list[str]:
-    """The parameters `function` takes as keyword arguments: those it names (all of
-    them with **kwargs); a parameter named as one of its first `taken` positional
-    arguments is an error."""
-    sig = None if function is None or not params else _signature(function)
-    if sig is None:
-        return []
-    ps = sig.parameters
-    if any(p.kind is p.VAR_KEYWORD for p in ps.values()):
-        names = list(params)
-    else:
-        names = [n for n in params if n in ps and ps[n].kind is not inspect.Parameter.POSITIONAL_ONLY
-                 and ps[n].kind is not inspect.Parameter.VAR_POSITIONAL]
-    positional = [p.name for p in ps.values() if p.kind in _POSITIONAL][:taken]
-    for n in names:
-        if n in positional:
-            raise ValueError(f"the parameter {n!r} is also {what}'s argument "
-                             f"{positional.index(n) + 1}; give it another name")
-    return names
-
-
-def _parameter_values(params: Any) -> dict[str, np.ndarray]:
-    """The parameters as read-only float32 arrays (scalars, vectors or tables), checked."""
-    if params is None:
-        return {}
-    if not isinstance(params, dict):
-        raise TypeError(f"params must be a dict of names to arrays, not {type(params).__name__}")
-    values = {}
-    for name, value in params.items():
-        if not (isinstance(name, str) and name.isidentifier()):
-            raise ValueError(f"a parameter's name must be a Python identifier, not {name!r}")
-        values[name] = _parameter(name, value, None)
-    return values
-
-
-def _parameter(name: str, value: Any, shape: tuple[int, ...] | None) -> np.ndarray:
-    a = np.array(value, dtype=np.float32)
-    if shape is not None and a.shape != shape:
-        raise ValueError(f"the parameter {name!r} has shape {shape}, not {a.shape}: its "
-                         "program was traced for that shape")
-    if a.ndim > 2 or a.size == 0:
-        raise ValueError(f"the parameter {name!r} must be a scalar, a vector or a table (N, j), "
-                         f"not shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"the parameter {name!r} has a non-finite entry: {a}")
-    a.setflags(write=False)
-    return a
-
 
 class _Model:
     """The user's functions as tmppi.MPPI calls them on real arrays (the callbacks and
@@ -98,13 +27,13 @@ class _Model:
         self.dynamics_fn, self.running_cost_fn = dynamics, running_cost
         self.terminal_fn, self.step_dependent = terminal_state_cost, step_dependent
         self.u_scale, self.params = float(u_scale), params
-        self.trajectory = terminal_state_cost is not None and _takes_trajectory(
+        self.trajectory = terminal_state_cost is not None and takes_trajectory(
             terminal_state_cost, params)
         taken = 3 if step_dependent else 2
         self.uses = {
-            "dynamics": _keywords(dynamics, params, taken, "dynamics"),
-            "stage": _keywords(running_cost, params, taken, "running_cost"),
-            "terminal": _keywords(terminal_state_cost, params, 2 if self.trajectory else 1,
+            "dynamics": keywords(dynamics, params, taken, "dynamics"),
+            "stage": keywords(running_cost, params, taken, "running_cost"),
+            "terminal": keywords(terminal_state_cost, params, 2 if self.trajectory else 1,
                                   "terminal_state_cost"),
         }
 
@@ -274,6 +203,24 @@ class MPPI:
     keyword argument of that name (traced as the program's parameters), set between
     commands by `mppi.params["goal"] = ...` or `set_params(goal=...)`.
 
+    `model` (what `tmppi.train` returns on a `tmppi.Task` of these functions, or its
+    folder) adds the
+    learned warm start: each command, the network reads [state ‖ params] (its history
+    the recent ones) and proposes a plan that enters as `proposal` says: "candidate"
+    (the default) beside the plan and the plan shifted, under the engine's candidate
+    rule (`solution["chosen_candidate"]` says which won), or "replace" as the mean. A
+    model of another task, or of these functions changed since it was trained, is
+    refused, naming the program that differs; the model must trace.
+
+    `**config` takes the engine's other settings by name (`iterations`, `smoothing`,
+    `exploration`, `warm_start`, `control_cost`, `threads`, `chunk_size`,
+    `vector_unit`; docs/python.md says what each does); `mppi.config` is every setting
+    in effect.
+
+    `seed` (0 unless given) seeds tmppi's own noise streams: two planners made alike
+    give the same plans, run after run (pytorch_mppi draws from torch's global
+    generator instead); give each independent run its own seed.
+
     The sampling, weights and mean run in Rust (the same noise streams as the built-in
     planner: a model equal to a built-in one gives its plan); the callbacks run on the
     calling thread, two calls per horizon step. An exception in a callback propagates;
@@ -310,6 +257,8 @@ class MPPI:
         compile: bool | str = "auto",
         params: dict[str, Any] | None = None,
         propose: Callable | None = None,
+        model: Any = None,
+        proposal: str = "candidate",
         **config: Any,
     ) -> None:
         if int(u_per_command) < 1:
@@ -322,6 +271,11 @@ class MPPI:
             raise ValueError("tmppi.MPPI has no specific_action_sampler: propose=f, f(state) "
                              "returning plans (T, m) or (c, T, m), offers them as candidates "
                              "beside the mean (they are samples too)")
+        if config.get("record_rollouts"):
+            raise ValueError("tmppi.MPPI keeps no sampled trajectories (pytorch_mppi's "
+                             "`states`): mppi.get_rollouts(state, U=mppi.perturbed_action) "
+                             "rolls the last step's samples out through your model, "
+                             "(K, T, nx)")
         if not np.isfinite(u_scale) or u_scale == 0:
             raise ValueError(f"u_scale must be finite and not 0, not {u_scale}")
         cov = np.atleast_2d(np.asarray(noise_sigma, dtype=np.float64))
@@ -368,9 +322,16 @@ class MPPI:
         u_init = np.zeros(m) if u_init is None else u_init
         settings["u_init"] = [float(v) for v in np.broadcast_to(np.asarray(u_init, np.float64), (m,))]
         settings.update(config)
-        self._params = _parameter_values(params)
+        self._params = parameter_values(params)
         self._model = _Model(dynamics, running_cost, terminal_state_cost,
                              bool(step_dependent_dynamics), u_scale, self._params)
+        if proposal not in ("candidate", "replace"):
+            raise ValueError(f"proposal must be 'candidate' or 'replace', not {proposal!r}")
+        if model is not None and compile is False:
+            raise ValueError("model: a learned warm start needs the traced model, not compile=False")
+        # A model folder, or a tmppi.Model loaded from one.
+        folder = getattr(model, "path", model)
+        self._learned = None if model is None else (str(folder), proposal)
         self._bounds, self._compile, self._propose = (lower, upper), compile, propose
         self.nx, self.nu = int(nx), m
         self.u_per_command = int(u_per_command)
@@ -405,16 +366,17 @@ class MPPI:
                     u_scale=fns.u_scale)
                 model = json.dumps(traced)
             except TraceError as e:
-                if compile is True:
+                if compile is True or self._learned is not None:
                     raise
                 warnings.warn(f"{e}; tmppi.MPPI calls the model back instead (compile=False "
                               "says so without this warning)", RuntimeWarning, stacklevel=3)
         values = [float(v) for a in self._params.values() for v in a.ravel()]
         try:
+            learned, proposal = self._learned or (None, "candidate")
             self.core = _tmppi.ModelPlanner(json.dumps(settings), self.nx, lower, upper, model,
-                                            values)
+                                            values, learned, proposal)
         except ValueError as e:
-            if model is None or "the traced" not in str(e) or compile is True:
+            if model is None or "the traced" not in str(e) or compile is True or learned:
                 raise
             warnings.warn(f"{e}; tmppi.MPPI calls the model back instead", RuntimeWarning,
                           stacklevel=3)
@@ -454,17 +416,28 @@ class MPPI:
         """The states (num_rollouts, T, nx) the plan (or `U`, (T, m)) reaches from `state`
         ((nx,), or (num_rollouts, nx) start states), after each control, as
         pytorch_mppi's `get_rollouts`: the model's own numpy function, called on real
-        arrays (a deterministic model gives the same rollout each time)."""
+        arrays (a deterministic model gives the same rollout each time). `U` may also be
+        one plan per rollout, (n, T, m), e.g. `mppi.perturbed_action`: the states
+        (n, T, nx) each reaches (from `state`, or from its own start state)."""
         a = np.asarray(state, dtype=np.float32).reshape(-1, self.nx)
+        plans = self.U[None] if U is None else np.asarray(U, dtype=np.float32)
+        if plans.ndim != 3:
+            plans = plans.reshape(1, -1, self.nu)
+        elif plans.shape[2] != self.nu:
+            raise ValueError(f"U must be a plan (T, {self.nu}) or plans (n, T, {self.nu}), "
+                             f"not shape {plans.shape}")
+        n = len(plans) if len(plans) > 1 else int(num_rollouts) if len(a) == 1 else len(a)
         if len(a) == 1:
-            a = np.repeat(a, int(num_rollouts), axis=0)
+            a = np.repeat(a, n, axis=0)
+        if len(a) != n:
+            raise ValueError(f"{len(a)} start states for {n} plans")
         x = np.array(a)
         if not np.all(np.isfinite(x)):
             raise ValueError(f"state has a non-finite entry: {state}")
-        plan = self.U if U is None else np.asarray(U, dtype=np.float32).reshape(-1, self.nu)
+        plans = np.broadcast_to(plans, (n,) + plans.shape[1:])
         states = []
-        for t, u in enumerate(plan):
-            us = self._model.scaled(np.repeat(u[None], len(x), axis=0))
+        for t in range(plans.shape[1]):
+            us = self._model.scaled(np.array(plans[:, t]))
             x = np.asarray(self._model.dynamics(x, us, t), dtype=np.float32)[:, :self.nx]
             states.append(x)
         return np.stack(states, axis=1)
@@ -537,7 +510,7 @@ class MPPI:
         for name in values:
             if name not in self._params:
                 raise KeyError(f"no parameter {name!r}; the parameters are {list(self._params)}")
-        new = {name: _parameter(name, v, self._params[name].shape) for name, v in values.items()}
+        new = {name: parameter(name, v, self._params[name].shape) for name, v in values.items()}
         if self._compiled:
             merged = dict(self._params, **new)
             flat = np.concatenate([a.ravel() for a in merged.values()]).astype(np.float32)

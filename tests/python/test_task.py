@@ -275,3 +275,48 @@ def test_the_docs_task_example_runs_as_written(tmp_path, capsys):
     assert code != block
     exec(compile(code, "docs/python.md", "exec"), {})
     assert "**Verdict:**" in capsys.readouterr().out
+
+
+def line_planner(model=None, weight=1.0, **kwargs):
+    """tmppi.MPPI over the line task's own functions, with its settings."""
+    return tmppi.MPPI(line_dynamics, line_cost(weight), 1, [[0.25]], num_samples=64, horizon=8,
+                      u_min=-1.0, u_max=1.0, params={"goal": 1.4}, model=model, **kwargs)
+
+
+def test_mppi_plans_with_a_tasks_learned_warm_start_in_ones_own_loop(trained):
+    _, _, model = trained
+    plain, learned = line_planner(), line_planner(model)
+    replaced = line_planner(model, proposal="replace")
+    x = np.zeros(1, np.float32)
+    chosen = set()
+    for _ in range(30):
+        u = learned.command(x)
+        chosen.add(learned.solution["chosen_candidate"])
+        replaced.command(x)
+        plain.command(x)
+        x = line_dynamics(x[None], u[None])[0].astype(np.float32)
+    # The learned plan is one of the candidates (0 the plan, 1 it shifted, 2 the network's),
+    # and the planners with it plan otherwise than without.
+    assert chosen <= {0, 1, 2} and chosen & {1, 2}, chosen
+    assert not np.array_equal(replaced.U, plain.U)
+    assert 0.3 < x[0] < 1.6, x  # on its way to the goal 1.4
+    # reset forgets the history: the same episode again gives the same controls.
+    learned.reset()
+    again = line_planner(model)
+    assert np.array_equal(learned.command(np.zeros(1, np.float32)),
+                          again.command(np.zeros(1, np.float32)))
+
+
+def test_mppi_refuses_a_model_of_other_functions_or_settings_naming_them(trained):
+    _, _, model = trained
+    with pytest.raises(ValueError, match="stage program differs"):
+        line_planner(model, weight=2.0)
+    with pytest.raises(ValueError, match="horizon"):
+        tmppi.MPPI(line_dynamics, line_cost(), 1, [[0.25]], num_samples=64, horizon=9,
+                   u_min=-1.0, u_max=1.0, params={"goal": 1.4}, model=model)
+    with pytest.raises(ValueError, match="compile=False"):
+        line_planner(model, compile=False)
+    with pytest.raises(ValueError, match="proposal"):
+        line_planner(model, proposal="mean")
+    with pytest.raises(ValueError, match="candidates"):
+        line_planner(model).command(np.zeros(1, np.float32), candidate=np.zeros((6, 8, 1)))

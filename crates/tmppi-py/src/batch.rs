@@ -212,33 +212,45 @@ impl Engine {
 /// A program as the tracer writes it (`python/tmppi/trace.py`), before validation.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct TracedProgram {
+pub(crate) struct TracedProgram {
     ops: Vec<Op>,
     outputs: Vec<Reg>,
 }
 
-/// A model as the tracer writes it.
+impl TracedProgram {
+    /// The validated program `what`, for inputs of dimensions `(n, m, parameters)`.
+    pub(crate) fn build(self, what: &str, dims: (usize, usize, usize)) -> Result<Program, String> {
+        Program::new(self.ops, self.outputs, dims).map_err(|e| format!("the traced {what}: {e}"))
+    }
+}
+
+/// A model as the tracer writes it, and a task's success test (`tmppi.Task`'s, over
+/// the state and the parameters).
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct TracedModel {
+pub(crate) struct TracedModel {
     dynamics: TracedProgram,
     stage: TracedProgram,
     terminal: Option<TracedProgram>,
+    pub(crate) success: Option<TracedProgram>,
 }
 
 impl TracedModel {
     /// The validated model, for states of `n` entries, controls within `bounds` and
-    /// these parameters (their values now; `Op::Param(i)` reads entry i).
-    fn build(self, n: usize, bounds: ControlBounds, params: Vec<Real>) -> Result<Model, String> {
+    /// these parameters (their values now; `Op::Param(i)` reads entry i); the success
+    /// test is not read.
+    pub(crate) fn build(
+        self,
+        n: usize,
+        bounds: ControlBounds,
+        params: Vec<Real>,
+    ) -> Result<Model, String> {
         let dims = (n, bounds.dim(), params.len());
-        let program = |p: TracedProgram, what: &str| {
-            Program::new(p.ops, p.outputs, dims).map_err(|e| format!("the traced {what}: {e}"))
-        };
-        let dynamics = program(self.dynamics, "dynamics")?;
-        let stage = program(self.stage, "running_cost")?;
+        let dynamics = self.dynamics.build("dynamics", dims)?;
+        let stage = self.stage.build("running_cost", dims)?;
         let terminal = self
             .terminal
-            .map(|t| program(t, "terminal_state_cost"))
+            .map(|t| t.build("terminal_state_cost", dims))
             .transpose()?;
         Model::new(dynamics, stage, terminal, bounds, params)
             .map_err(|e| format!("the traced model: {e}"))

@@ -7,34 +7,14 @@
 
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
-use serde::Deserialize;
-use tmppi::program::{Model, Op, Program, Reg};
 use tmppi::{ControlBounds, MppiConfig, Real};
 use tmppi_envs::EnvError;
 use tmppi_envs::program::{self, ProgramSpec, Starts};
 use tmppi_envs::task::Task as _;
 
+use crate::batch::TracedModel;
 use crate::env::merged_config;
 use crate::{error, floats};
-
-/// A program as the tracer writes it, before validation.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct TracedProgram {
-    ops: Vec<Op>,
-    outputs: Vec<Reg>,
-}
-
-/// A task's programs as `tmppi.Task` writes them: the tracer's model and the success
-/// test (over the state and the parameters; no control).
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct TracedTask {
-    dynamics: TracedProgram,
-    stage: TracedProgram,
-    terminal: Option<TracedProgram>,
-    success: Option<TracedProgram>,
-}
 
 /// The starts of a task defined in Python: `reset(seed)`, through the Python side's
 /// checks (`tmppi.task._Starts`: the state's shape, the parameters' names and shapes
@@ -118,27 +98,17 @@ impl ProgramTask {
             )));
         }
         let m = lower.len();
-        let traced: TracedTask = serde_json::from_str(programs)
+        let mut traced: TracedModel = serde_json::from_str(programs)
             .map_err(|e| error(format!("the traced programs of `{name}`: {e}")))?;
-        let p = values.len();
-        let program = |t: TracedProgram, what: &str, dims| {
-            Program::new(t.ops, t.outputs, dims)
-                .map_err(|e| error(format!("the traced {what} of `{name}`: {e}")))
-        };
-        let full = (state_dim, m, p);
-        let dynamics = program(traced.dynamics, "dynamics", full)?;
-        let stage = program(traced.stage, "running_cost", full)?;
-        let terminal = traced
-            .terminal
-            .map(|t| program(t, "terminal_state_cost", full))
-            .transpose()?;
+        let in_task = |e: String| error(format!("{e} (the task `{name}`)"));
         let success = traced
             .success
-            .map(|t| program(t, "success", (state_dim, 0, p)))
-            .transpose()?;
+            .take()
+            .map(|t| t.build("success", (state_dim, 0, values.len())))
+            .transpose()
+            .map_err(in_task)?;
         let bounds = ControlBounds { lower, upper };
-        let model = Model::new(dynamics, stage, terminal, bounds, values)
-            .map_err(|e| error(format!("the traced model of `{name}`: {e}")))?;
+        let model = traced.build(state_dim, bounds, values).map_err(in_task)?;
         let mppi = merged_config(MppiConfig::plain(&vec![1.0; m]), config)?;
         let inner = program::ProgramTask::from_spec(ProgramSpec {
             name,

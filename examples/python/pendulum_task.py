@@ -11,7 +11,8 @@ The task: gym's Pendulum-v1 (g = 10, m = l = 1, dt = 0.05, |θ̇| ≤ 8, |u| ≤
 step so that the network sees one angle for one pose. An episode starts at θ ~ U[−π, π],
 θ̇ ~ U[−1, 1] (numpy's Generator of the episode's seed) and ends as a success when the
 pendulum is upright and nearly still, |θ| < 0.1 and |θ̇| < 0.5, or after 200 steps (10 s).
-Its MPPI is pytorch_mppi's pendulum example's: noise covariance 10, λ = 1, horizon 15.
+Its MPPI: pytorch_mppi's pendulum example's noise covariance 10, λ = 1 and horizon 15, over
+the study's planner settings (the plan kept, a fifth of the samples pure noise).
 
 `tmppi.collect` records MPPI's plans (K = --collect-samples) on --maps training starts
 (seeds 100000, …), and a strong teacher's labels of the states it visits (K = 4 × that,

@@ -164,9 +164,12 @@ class Task:
 
     `u_min`, `u_max` (one alone is mirrored, as in `tmppi.MPPI`), `noise_sigma` (the
     noise covariance, diagonal), `horizon`, `samples` (K) and `lambda_` are the task's
-    MPPI: pytorch_mppi's as `tmppi.MPPI` runs it (the plan shifted with zeros appended,
-    the control cost on, every sample around the mean); `**config` sets the engine's
-    other settings by name (`iterations`, `exploration`, `warm_start`, `smoothing`, …).
+    MPPI, over the study's settings as the built-in tasks have them (the plan kept for
+    the next step, a fifth of the samples pure noise, no control-cost term), so that
+    the evaluation's "MPPI" and "MPPI+shift" are the study's two baselines; `**config`
+    sets the engine's other settings by name (`warm_start="shift"`,
+    `control_cost=True` and `exploration=0` are pytorch_mppi's; `iterations`,
+    `smoothing`, …).
     The learned warm start sees the state and the parameters, [x ‖ p], over its recent
     history.
 

@@ -71,7 +71,7 @@ impl ProgramTask {
     /// success programs), states of `state_dim` entries, controls within [`lower`,
     /// `upper`], the parameters' names and sizes `params` in the programs' order with
     /// reset(0)'s values `values`, a budget of `steps`, `config` (JSON: fields of
-    /// `MppiConfig` over pytorch_mppi's defaults, `MppiConfig::plain`), the entries'
+    /// `MppiConfig` over the study's defaults, `MppiConfig::default()`), the entries'
     /// names, and `starts(seed) -> (state bytes, parameter bytes)`.
     #[new]
     #[pyo3(signature = (name, programs, state_dim, lower, upper, params, values, steps, config, state_names, control_names, starts))]
@@ -109,7 +109,11 @@ impl ProgramTask {
             .map_err(in_task)?;
         let bounds = ControlBounds { lower, upper };
         let model = traced.build(state_dim, bounds, values).map_err(in_task)?;
-        let mppi = merged_config(MppiConfig::plain(&vec![1.0; m]), config)?;
+        let base = MppiConfig {
+            noise_sigma: vec![1.0; m],
+            ..MppiConfig::default()
+        };
+        let mppi = merged_config(base, config)?;
         let inner = program::ProgramTask::from_spec(ProgramSpec {
             name,
             model,

@@ -194,8 +194,10 @@ def test_a_reset_that_raises_is_named(tmp_path):
 
 def test_a_model_of_another_task_is_refused_naming_both(trained, tmp_path):
     _, _, model = trained
-    with pytest.raises(ValueError, match=r"`line`.*`other`|`other`.*`line`"):
+    with pytest.raises(ValueError, match=r"`line`.*`other`|`other`.*`line`") as refused:
         tmppi.evaluate(line("other"), model, out=tmp_path / "eval", **EVAL)
+    # An input model is refused; another output folder is not the way out.
+    assert "output folder" not in str(refused.value), refused.value
 
 
 def test_a_task_whose_programs_changed_is_refused_naming_the_program(trained, tmp_path):

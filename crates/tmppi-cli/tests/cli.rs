@@ -806,7 +806,11 @@ fn reproduce_runs_every_stage_and_resumes() {
         out.join("e").to_str().unwrap(),
     ]);
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("trained for `nav2d`"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("a model of the task `nav2d`, not of the task `racing`"),
+        "{err}"
+    );
 }
 
 #[test]

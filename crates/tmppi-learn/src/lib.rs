@@ -152,6 +152,15 @@ pub enum LearnError {
         /// What is wrong.
         reason: String,
     },
+    /// An input (a model, a dataset) does not fit what it is used for: another folder
+    /// or other arguments are the way out, never the output folder.
+    #[error("{}: {reason}", .path.display())]
+    Unfit {
+        /// The input's file that says so.
+        path: PathBuf,
+        /// What does not fit, naming both sides.
+        reason: String,
+    },
     /// An existing folder was made with other settings.
     #[error(
         "{}: `{field}` is {on_disk} on disk but {requested} was asked for; use another output folder or the same arguments",

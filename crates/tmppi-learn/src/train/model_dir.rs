@@ -430,18 +430,15 @@ impl TrainedModel {
         name: &str,
         description: &serde_json::Value,
     ) -> Result<(), LearnError> {
-        let mismatch = |field: String, on_disk: String, requested: String| LearnError::Mismatch {
+        let unfit = |reason: String| LearnError::Unfit {
             path: self.dir.join(CONFIG),
-            field,
-            on_disk,
-            requested,
+            reason,
         };
         if self.card.task != name {
-            return Err(mismatch(
-                "task".into(),
-                format!("a model of the task `{}`", self.card.task),
-                format!("the task `{name}`"),
-            ));
+            return Err(unfit(format!(
+                "a model of the task `{}`, not of the task `{name}`: give a model trained on `{name}`",
+                self.card.task
+            )));
         }
         let wanted = description.get(IDENTITY);
         if self.card.task_programs.as_ref() != wanted {
@@ -452,14 +449,12 @@ impl TrainedModel {
             );
             let (field, on_disk, requested) = crate::first_difference(trained, given)
                 .unwrap_or_else(|| (String::new(), trained.to_string(), given.to_string()));
-            return Err(mismatch(
-                format!(
-                    "the programs of `{name}` ({IDENTITY}{}{field}): they changed since the model was trained",
-                    if field.is_empty() { "" } else { "." }
-                ),
-                on_disk,
-                requested,
-            ));
+            let dot = if field.is_empty() { "" } else { "." };
+            return Err(unfit(format!(
+                "the programs of `{name}` changed since the model was trained \
+                 ({IDENTITY}{dot}{field}: {on_disk} in the model, {requested} now): train \
+                 it again on data of these programs"
+            )));
         }
         Ok(())
     }

@@ -5,7 +5,10 @@ and evaluate it against MPPI on held-out maps. Each cell is one command of the `
 binary, run in-process with its guarantees: run the script again and every finished
 folder is verified and reused; Ctrl-C stops a stage, and the next run resumes it.
 
-    python examples/python/learn.py [--out runs/python-learn]   # about a minute
+    python examples/python/learn.py [--out runs/python-learn]   # about 2 s; 0.2 s again
+
+(1.6-2.4 s on an AMD EPYC with AVX-512, 2 cores, 2026-12-25; `tmppi.collect` etc. with
+the `quick` profile, as docs/python.md shows them, take about 40 s there.)
 
 The profile below is far smaller than the study's (`quick`): its model does not beat
 MPPI, it shows the path. `tmppi reproduce --task nav2d` runs the study itself.

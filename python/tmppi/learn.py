@@ -96,11 +96,44 @@ class Evaluation:
         self.report = (self.path / "report.md").read_text()
         self.episodes = self.table("episodes")
 
-    def table(self, name: str) -> list[dict[str, str]]:
-        """The rows of NAME.csv (e.g. `paired`, `front`, `predicted_vs_mppi`), as
-        written: one dict of strings per row."""
+    def table(self, name: str, *, strings: bool = False) -> list[dict[str, Any]]:
+        """The rows of NAME.csv (e.g. `by_samples`, `paired`, `front`,
+        `predicted_vs_mppi`): one dict per row, the values typed by column. A column
+        whose cells are all whole numbers gives ints (seeds, counts), one of numbers
+        floats (`NaN` included), one of `true`/`false` bools, any other strings (method
+        names, verdicts); an empty cell is None. `strings=True` gives the text as
+        written instead."""
         with open(self.path / f"{name}.csv", newline="") as f:
-            return list(csv.DictReader(f))
+            rows = list(csv.DictReader(f))
+        if strings or not rows:
+            return rows
+        kinds = {column: _column_type([row[column] for row in rows]) for column in rows[0]}
+        return [{column: None if text == "" else kinds[column](text)
+                 for column, text in row.items()} for row in rows]
+
+
+def _is(kind: Any, text: str) -> bool:
+    try:
+        kind(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _bool(text: str) -> bool:
+    if text not in ("true", "false"):
+        raise ValueError(text)
+    return text == "true"
+
+
+def _column_type(cells: list[str]) -> Any:
+    """What a CSV column's text is read as: int, float or bool where every non-empty
+    cell is one (ints before floats: `3` and `2.5` together are floats), else str."""
+    filled = [c for c in cells if c != ""]
+    for kind in (int, float, _bool):
+        if filled and all(_is(kind, c) for c in filled):
+            return kind
+    return str
 
 
 def _folder(path: Any) -> Any:

@@ -42,6 +42,12 @@ def test_the_prediction_of_an_evaluation_is_the_models(tiny, profile, tmp_path):
         profile=profile,
     )
     assert "MPPI" in ev.report and {r["method"] for r in ev.episodes} >= {"MPPI", "TransformerMPPI"}
+    # The tables come typed: numbers as numbers, flags as bools.
+    episode = ev.episodes[0]
+    assert type(episode["seed"]) is int and type(episode["cost"]) is float
+    assert type(episode["success"]) is bool
+    for row in ev.table("by_samples"):
+        assert type(row["samples"]) is int and type(row["success_rate"]) is float
     # The evaluation's prediction is the teacher's (it has one), for the window it wrote.
     teacher = tmppi.Model.load(tiny["teacher_model"])
     window = np.zeros((teacher.history, teacher.feature_dim), dtype=np.float32)
@@ -55,12 +61,21 @@ def test_the_prediction_of_an_evaluation_is_the_models(tiny, profile, tmp_path):
 
 
 def test_bad_arguments_are_value_errors_naming_them(tiny, profile, tmp_path):
-    with pytest.raises(ValueError, match="nav3d"):
+    errors = []
+    with pytest.raises(ValueError, match="nav3d") as e:
         tmppi.collect("nav3d", out=tmp_path / "x")
-    with pytest.raises(ValueError, match="maps"):
+    errors.append(e)
+    with pytest.raises(ValueError, match="maps") as e:
         tmppi.collect("nav2d", out=tmp_path / "x", maps=0)
+    errors.append(e)
+    with pytest.raises(ValueError, match="samples") as e:
+        tmppi.evaluate("nav2d", tiny["model"], out=tmp_path / "e", profile=profile, samples=[])
+    errors.append(e)
     with pytest.raises(ValueError, match="nothing"):
         tmppi.train(tmp_path / "nothing", out=tmp_path / "m")
+    # No command line is parsed: no flag or usage text in the messages.
+    for e in errors:
+        assert "--" not in str(e.value) and "help" not in str(e.value), str(e.value)
     # A dataset folder is not an evaluation's.
     with pytest.raises(ValueError, match="dataset"):
         tmppi.evaluate("nav2d", tiny["model"], out=tiny["data"], profile=profile)

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import time
 
 from conftest import ROOT
 
@@ -14,7 +15,11 @@ def run(script, *args):
 
 
 def test_the_learning_example_collects_trains_drives_and_evaluates(tmp_path):
+    started = time.monotonic()
     out = run("learn.py", "--out", tmp_path)
+    # Its docstring, the README and docs/python.md say about 2 s (on 2 cores); a loose
+    # bound, for loaded machines, that still catches a profile grown to minutes.
+    assert time.monotonic() - started < 60, "the stated time no longer holds"
     assert "dataset:" in out and "model:" in out and "report:" in out
     assert (tmp_path / "eval" / "report.md").is_file()
     # Run again: every stage finds its finished folder and verifies it.

@@ -87,3 +87,24 @@ def test_a_damaged_model_is_refused(tiny, tmp_path):
     (copy / "config.json").write_text(json.dumps(card))
     with pytest.raises(ValueError):
         tmppi.Model.load(copy)
+
+
+def test_an_evaluations_tables_are_typed_by_column(tmp_path):
+    (tmp_path / "report.md").write_text("# report\n")
+    (tmp_path / "episodes.csv").write_text(
+        "seed,episode,method,success,steps,cost,note\n"
+        "18446744073709551615,0,MPPI,true,150,2180.453,\n"
+        "1000001,1,TransformerMPPI,false,90,NaN,x\n"
+    )
+    (tmp_path / "front.csv").write_text("method,samples,ms_per_step\nMPPI,10,3\nMPPI,20,2.5\n")
+    ev = tmppi.Evaluation(tmp_path)
+    first, second = ev.episodes
+    assert first == {"seed": 2**64 - 1, "episode": 0, "method": "MPPI", "success": True,
+                     "steps": 150, "cost": 2180.453, "note": None}
+    assert type(first["seed"]) is int and type(first["cost"]) is float
+    assert second["success"] is False and np.isnan(second["cost"]) and second["note"] == "x"
+    # By column: a whole number among decimals is a float like them.
+    assert [type(r["ms_per_step"]) for r in ev.table("front")] == [float, float]
+    assert [r["samples"] for r in ev.table("front")] == [10, 20]
+    assert ev.table("front", strings=True)[0] == {"method": "MPPI", "samples": "10",
+                                                  "ms_per_step": "3"}

@@ -507,3 +507,45 @@ def test_pytorch_mppis_other_names():
         untraced.compile()
     mppi.compile()  # traced already: nothing to do
     assert mppi.compiled
+
+
+@pytest.mark.parametrize("compile", [True, False])
+def test_the_sampled_trajectories_come_from_get_rollouts_not_record_rollouts(compile):
+    with pytest.raises(ValueError, match=r"get_rollouts\(state, U=mppi.perturbed_action\)"):
+        line(compile, record_rollouts=True)
+    mppi = line(compile)
+    mppi.command([0.25])
+    samples = mppi.perturbed_action
+    states = mppi.get_rollouts([0.25], U=samples)
+    assert states.shape == (64, 5, 1)
+    np.testing.assert_allclose(states[:, :, 0], rolled(0.25, samples), rtol=1e-6)
+    # A start state per plan, and the plans' count must match the states'.
+    starts = np.linspace(0.0, 1.0, 64, dtype=np.float32)[:, None]
+    np.testing.assert_allclose(mppi.get_rollouts(starts, U=samples)[:, -1, 0],
+                               rolled(0.0, samples)[:, -1] + starts[:, 0], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="3 start states for 64 plans"):
+        mppi.get_rollouts(np.zeros((3, 1)), U=samples)
+
+
+def test_the_docs_list_every_other_setting_and_each_is_taken():
+    import ast
+    import pathlib
+    import re
+
+    docs = (pathlib.Path(__file__).resolve().parents[2] / "docs" / "python.md").read_text()
+    section = docs.split("### Other settings (`**config`)", 1)[1].split("\n#", 1)[0]
+    rows = dict(re.findall(r"^\| `(\w+)` \| ([^|]+) \|", section, flags=re.M))
+    listed = set(rows)
+    mppi = line()
+    # The defaults the table gives are those in effect (the unset ones are skipped).
+    unset = {"vector_unit": "avx512", "record_rollouts": False}
+    for field, default in rows.items():
+        assert ast.literal_eval(default.strip().strip("`")) == mppi.config.get(
+            field, unset.get(field)), field
+    # The settings that tmppi.MPPI's own arguments set (num_samples, lambda_, ...).
+    named = {"samples", "horizon", "temperature", "noise_sigma", "u_init",
+             "sample_null_action", "noise_abs_cost"}
+    assert set(mppi.config) - named <= listed, set(mppi.config) - named - listed
+    for field in listed - {"record_rollouts"}:
+        value = mppi.config.get(field, unset.get(field))
+        assert line(**{field: value}).config.get(field) == mppi.config.get(field), field

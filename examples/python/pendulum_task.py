@@ -23,13 +23,10 @@ Every folder is verified and reused when the script runs again; Ctrl-C stops a s
 and the next run resumes it.
 """
 
-import argparse
-import pathlib
-import time
-
 import numpy as np
 
 import tmppi
+from task_pipeline import main
 
 DT, MAX_SPEED, MAX_TORQUE = 0.05, 8.0, 2.0
 
@@ -69,46 +66,5 @@ def task(samples: int = 1000) -> tmppi.Task:
                       state_names=["theta", "theta_dot"], control_names=["torque"])
 
 
-def verdicts(report: str) -> list[str]:
-    """The report's verdict lines."""
-    return [line for line in report.splitlines() if "Verdict" in line]
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/pendulum-task"))
-    parser.add_argument("--maps", type=int, default=200, help="training starts")
-    parser.add_argument("--episodes", type=int, default=100, help="held-out starts")
-    parser.add_argument("--samples", type=int, nargs="+", default=[50, 100, 200],
-                        help="K of the evaluation")
-    parser.add_argument("--collect-samples", type=int, default=1000, help="K of the collection")
-    parser.add_argument("--epochs", type=int, default=None, help="at most (60 unless given)")
-    parser.add_argument("--no-teacher", action="store_true",
-                        help="without the strong teacher's labels and model")
-    args = parser.parse_args()
-
-    pendulum = task(args.collect_samples)
-    started = time.time()
-    data = tmppi.collect(pendulum, out=args.out / "data", maps=args.maps)
-    print(f"dataset: {data.path} ({len(data)} examples of {args.maps} starts)")
-    model = tmppi.train(data, out=args.out / "model", epochs=args.epochs)
-    print(f"model: {model.path} (best validation loss {model.card['best_validation_loss']:.4f}"
-          f" against {model.card['mean_baseline_loss']:.4f} for the mean)")
-    teacher_model = None
-    if not args.no_teacher:
-        teacher_data = tmppi.collect(pendulum, out=args.out / "data-teacher", maps=args.maps,
-                                     teacher=True)
-        print(f"teacher's dataset: {teacher_data.path} ({len(teacher_data)} examples)")
-        teacher_model = tmppi.train(teacher_data, out=args.out / "model-teacher",
-                                    epochs=args.epochs)
-        print(f"teacher's model: {teacher_model.path} (best validation loss "
-              f"{teacher_model.card['best_validation_loss']:.4f})")
-    ev = tmppi.evaluate(pendulum, model, teacher_model=teacher_model, out=args.out / "eval",
-                        episodes=args.episodes, samples=args.samples)
-    print(f"report: {ev.path / 'report.md'} ({time.time() - started:.0f} s in all)")
-    for line in verdicts(ev.report):
-        print(line)
-
-
 if __name__ == "__main__":
-    main()
+    main(task, __doc__, "pendulum-task", 1000)

@@ -275,8 +275,14 @@ def test_the_docs_task_example_runs_as_written(tmp_path, capsys):
     code = block.replace('"runs/pendulum/', f'"{tmp_path}/').replace("maps=200", "maps=2")
     code = code.replace("samples=[50, 100, 200])", "samples=[16], episodes=2)")
     assert code != block
-    exec(compile(code, "docs/python.md", "exec"), {})
+    namespace = {}
+    exec(compile(code, "docs/python.md", "exec"), namespace)
     assert "**Verdict:**" in capsys.readouterr().out
+    # Then its closed-loop use, on the model just trained.
+    (loop,) = [b for b in blocks if "model=model" in b]
+    namespace["x"] = np.array([np.pi, 0.0], np.float32)
+    exec(compile(loop, "docs/python.md", "exec"), namespace)
+    assert namespace["u"].shape == (1,) and namespace["mppi"].solution["chosen_candidate"] in (0, 1, 2)
 
 
 def line_planner(model=None, weight=1.0, **kwargs):

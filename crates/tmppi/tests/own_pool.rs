@@ -39,8 +39,14 @@ fn dropping_a_planner_stops_its_threads() {
             std::thread::yield_now();
         }
         assert_eq!(planner_threads(), 2, "episode {episode}: t − 1 helpers");
-        // Dropping the planner joins its threads.
+        // Dropping the planner joins its threads. A joined thread's entry in /proc can
+        // outlive the join by a moment (the kernel wakes the joiner before it removes
+        // the task), so wait for it up to a second; a leaked thread stays.
         drop(mppi);
+        let dropped = std::time::Instant::now();
+        while planner_threads() > 0 && dropped.elapsed().as_millis() < 1000 {
+            std::thread::yield_now();
+        }
         assert_eq!(
             planner_threads(),
             0,

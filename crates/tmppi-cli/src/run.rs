@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use tmppi::{Controller, MppiConfig, Real};
 use tmppi_envs::episode::{Env, EpisodeOutcome, Observer, StepRecord, run_episode};
 use tmppi_envs::task::{Task, TaskVisitor};
-use tmppi_learn::method::BoxedPolicy;
+use tmppi_learn::method::{BoxedPolicy, Method};
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 use tmppi_learn::train::{Labels, TrainedModel};
 
@@ -314,6 +314,34 @@ impl RunJob {
         self.task.visit(&options, RunVisitor { job: self })?
     }
 
+    /// Refuses a model the method does not use (it would be ignored), naming the
+    /// methods that would use it.
+    fn check_models_used(&self) -> Result<()> {
+        for (given, flag, labels) in [
+            (self.model.is_some(), "--model", Labels::Collector),
+            (
+                self.teacher_model.is_some(),
+                "--teacher-model",
+                Labels::Teacher,
+            ),
+        ] {
+            let users: Vec<&str> = Method::ALL
+                .into_iter()
+                .filter(|m| m.learned().is_some_and(|(l, _)| l == labels))
+                .map(Method::name)
+                .collect();
+            if given && !users.contains(&self.method.name()) {
+                anyhow::bail!(
+                    "{flag} is given, but the method {} does not use it: give --method {} \
+                     (which use {flag}), or leave {flag} out",
+                    self.method.name(),
+                    users.join(" or ")
+                );
+            }
+        }
+        Ok(())
+    }
+
     /// Runs the episode (or the set) on `task`, any [`Task`] (`self.task` and the task
     /// options `predict_motion`, `track`, `track_scale` and `heading_indicator` are not
     /// read: the task is given; `dynamic` is); returns the output folder.
@@ -332,6 +360,7 @@ impl RunJob {
             }
             None => PathBuf::from(format!("runs/run-{name}-s{}", self.seed)),
         });
+        self.check_models_used()?;
         // The model of the method's role (the study's or the teacher's), if it is learned.
         let folder = match self.method.learned() {
             Some((Labels::Collector, _)) => self.model.as_ref(),

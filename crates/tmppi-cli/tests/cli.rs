@@ -438,6 +438,25 @@ fn hostile_options_are_named_errors() {
             1,
             "--snapshots 100000",
         ),
+        (
+            vec!["run", "--task", "nav2d", "--model", "runs/no-such-model"],
+            1,
+            "--model is given, but the method MPPI does not use it: give --method \
+             TransformerMPPI or TransformerMPPI+candidate",
+        ),
+        (
+            vec![
+                "run",
+                "--task",
+                "nav2d",
+                "--method",
+                "TransformerMPPI",
+                "--teacher-model",
+                "runs/no-such-model",
+            ],
+            1,
+            "--teacher-model is given, but the method TransformerMPPI does not use it",
+        ),
         (vec!["bench", "--steps", "0"], 2, "--steps"),
         (vec!["bench", "--threads", "0"], 2, "thread count"),
     ] {

@@ -252,35 +252,25 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         buffers: &mut Buffers,
     ) -> Result<(), P::Error> {
         let (hm, m, n) = (self.mean.len(), self.control_dim, self.state_dim);
-        let mut states = &mut buffers.states[..rows * n];
-        let mut next = &mut buffers.next[..rows * n];
-        let controls = &mut buffers.controls[..rows * m];
-        let stage = &mut buffers.stage[..rows];
-        for x in states.chunks_exact_mut(n) {
-            x.copy_from_slice(&self.state);
-        }
-        let costs = &mut self.costs[..rows];
-        costs.fill(0.0);
-        for t in 0..hm / m {
-            for (u, plan) in controls
-                .chunks_exact_mut(m)
-                .zip(self.pinned.chunks_exact(hm))
-            {
-                u.copy_from_slice(&plan[t * m..(t + 1) * m]);
-            }
-            problem.step(t, states, controls, next)?;
-            problem.stage_costs(t, next, controls, stage)?;
-            for (total, &c) in costs.iter_mut().zip(stage.iter()) {
-                *total += c;
-            }
-            std::mem::swap(&mut states, &mut next);
-        }
-        if problem.terminal_costs(states, stage)? {
-            for (total, &c) in costs.iter_mut().zip(stage.iter()) {
-                *total += c;
-            }
-        }
-        Ok(())
+        let rows_of = (
+            &mut buffers.states[..rows * n],
+            &mut buffers.next[..rows * n],
+            &mut buffers.controls[..rows * m],
+            &mut buffers.stage[..rows],
+        );
+        let pinned = &self.pinned;
+        roll_rows(
+            problem,
+            &self.state,
+            hm / m,
+            rows_of,
+            &mut self.costs[..rows],
+            |t, controls| {
+                for (u, plan) in controls.chunks_exact_mut(m).zip(pinned.chunks_exact(hm)) {
+                    u.copy_from_slice(&plan[t * m..(t + 1) * m]);
+                }
+            },
+        )
     }
 
     /// [`Self::roll_out`] through a [`BatchProblem`]: every block of samples drawn,
@@ -304,40 +294,35 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
             stage,
             around_mean,
         } = buffers;
-        let (mut states, mut next) = (&mut states[..k * n], &mut next[..k * n]);
-        let (controls, stage) = (&mut controls[..k * m], &mut stage[..k]);
+        let rows = (
+            &mut states[..k * n],
+            &mut next[..k * n],
+            &mut controls[..k * m],
+            &mut stage[..k],
+        );
         // Drawn, and their control costs added below, in code for the vector unit.
         self.simd.run(Draws {
             rollout: &rollout,
             samples: &mut samples,
             around_mean,
         });
-        for x in states.chunks_exact_mut(n) {
-            x.copy_from_slice(rollout.state);
-        }
-        costs.fill(0.0);
-        let result = (|| {
-            for t in 0..hm / m {
+        // The padding past K stays at 0, as the native kernel leaves it.
+        costs[k..].fill(0.0);
+        let result = roll_rows(
+            problem,
+            rollout.state,
+            hm / m,
+            rows,
+            &mut costs[..k],
+            |t, controls| {
                 for (j, u) in controls.chunks_exact_mut(m).enumerate() {
                     let block = &samples[(j / LANES) * hm..];
                     for (i, u_i) in u.iter_mut().enumerate() {
                         *u_i = block[t * m + i][j % LANES];
                     }
                 }
-                problem.step(t, states, controls, next)?;
-                problem.stage_costs(t, next, controls, stage)?;
-                for (total, &c) in costs[..k].iter_mut().zip(stage.iter()) {
-                    *total += c;
-                }
-                std::mem::swap(&mut states, &mut next);
-            }
-            if problem.terminal_costs(states, stage)? {
-                for (total, &c) in costs[..k].iter_mut().zip(stage.iter()) {
-                    *total += c;
-                }
-            }
-            Ok(())
-        })();
+            },
+        );
         if result.is_ok() && rollout.control_cost.is_some() {
             self.simd.run(ControlCosts {
                 rollout: &rollout,
@@ -364,6 +349,39 @@ impl<D: Dynamics, C: Cost, W: WarmStart> Mppi<D, C, W> {
         self.collided.fill(false);
         result
     }
+}
+
+/// Rolls rows of states, each from `start`, out through `problem` over `horizon` steps,
+/// `controls_at(t, controls)` writing the rows' controls of step t, and writes each
+/// row's summed stage and terminal costs into `costs`, in the order the native kernel
+/// sums them. `(states, next, controls, stage)` are the rows' buffers.
+fn roll_rows<P: BatchProblem>(
+    problem: &mut P,
+    start: &[Real],
+    horizon: usize,
+    (mut states, mut next, controls, stage): (&mut [Real], &mut [Real], &mut [Real], &mut [Real]),
+    costs: &mut [Real],
+    mut controls_at: impl FnMut(usize, &mut [Real]),
+) -> Result<(), P::Error> {
+    for x in states.chunks_exact_mut(start.len()) {
+        x.copy_from_slice(start);
+    }
+    costs.fill(0.0);
+    for t in 0..horizon {
+        controls_at(t, controls);
+        problem.step(t, states, controls, next)?;
+        problem.stage_costs(t, next, controls, stage)?;
+        for (total, &c) in costs.iter_mut().zip(stage.iter()) {
+            *total += c;
+        }
+        std::mem::swap(&mut states, &mut next);
+    }
+    if problem.terminal_costs(states, stage)? {
+        for (total, &c) in costs.iter_mut().zip(stage.iter()) {
+            *total += c;
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -15,9 +15,13 @@
 //! batch, an episode), and raises `KeyboardInterrupt`. What the command leaves is what a
 //! killed run leaves: the same call resumes it. A task defined in Python takes the GIL
 //! on the job's threads for its `reset`, once an episode.
+//!
+//! A job's parallel work runs on a rayon pool of this process ([`process_pool`]), not on
+//! rayon's global pool: a pool's threads do not survive `os.fork`, so a forked child
+//! builds a pool of its own, and its commands run as in any process.
 
 use std::path::PathBuf;
-use std::sync::mpsc;
+use std::sync::{Arc, Mutex, mpsc};
 
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
@@ -215,10 +219,11 @@ fn run_interruptibly<E: std::fmt::Display>(
     job: impl FnOnce() -> Result<PathBuf, E> + Send,
 ) -> PyResult<PathBuf> {
     interrupt::clear();
+    let pool = process_pool()?;
     std::thread::scope(|scope| {
         let (done, mut finished) = mpsc::channel();
         let worker = scope.spawn(move || {
-            let result = job().map_err(|e| format!("{e:#}"));
+            let result = pool.install(|| job().map_err(|e| format!("{e:#}")));
             // The receiver waits until this arrives (or the thread ends).
             let _ = done.send(());
             result
@@ -251,4 +256,28 @@ fn run_interruptibly<E: std::fmt::Display>(
             )),
         }
     })
+}
+
+/// The rayon pool the commands of this process run on, built on first use, and again in
+/// a forked child: the threads of a pool built before `os.fork` exist only in the
+/// parent, and work handed to them would wait forever. The parent's pool is left as it
+/// is in the child (dropping it would signal threads that are not there).
+fn process_pool() -> PyResult<Arc<rayon::ThreadPool>> {
+    static POOL: Mutex<Option<(u32, Arc<rayon::ThreadPool>)>> = Mutex::new(None);
+    let me = std::process::id();
+    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    match pool.take() {
+        Some((process, built)) if process == me => {
+            *pool = Some((process, built));
+        }
+        inherited => {
+            std::mem::forget(inherited);
+            let built = rayon::ThreadPoolBuilder::new()
+                .thread_name(|i| format!("tmppi-command-{i}"))
+                .build()
+                .map_err(|e| error(format!("cannot start the command threads: {e}")))?;
+            *pool = Some((me, Arc::new(built)));
+        }
+    }
+    Ok(pool.as_ref().expect("just set").1.clone())
 }

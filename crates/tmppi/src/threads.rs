@@ -29,11 +29,19 @@
 //! onto fewer, they would wait on each other in every section); a refused call leaves
 //! them where they were, until the caller next moves (the plans do not depend on it). A
 //! section of a single part runs on the caller and is not counted.
+//!
+//! **After a fork** only the forking thread exists in the child: an own pool started
+//! before the fork, and rayon's global pool if this process's planners started it
+//! before the fork, have no threads there, and a section handed to them would wait
+//! forever. So a planner notices the fork (the process id differs from the one its
+//! pool was started in) and runs its sections on the calling thread: the same plans,
+//! bit for bit, on one thread. A planner made in the child, or called inside a rayon
+//! pool built in the child, runs in parallel as usual.
 
 use std::any::Any;
 use std::cell::Cell;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
@@ -91,7 +99,27 @@ pub(crate) enum Threads {
     Own {
         pool: micropool::ThreadPool,
         placement: Arc<Placement>,
+        /// The process the pool was started in (see the module's note on forks).
+        process: u32,
     },
+}
+
+/// The process in which a planner first handed a section to rayon's global pool (0:
+/// none yet): that pool's threads exist only there, not in a forked child.
+static GLOBAL_POOL_PROCESS: AtomicU32 = AtomicU32::new(0);
+
+/// Whether a section may go to rayon: inside a rayon pool's work (whose threads run
+/// this one), or to the global pool if it was not started in another process (before
+/// a fork). Outside any pool, this process's use of the global pool is noted.
+fn rayon_usable() -> bool {
+    if rayon::current_thread_index().is_some() {
+        return true;
+    }
+    let me = std::process::id();
+    match GLOBAL_POOL_PROCESS.compare_exchange(0, me, Ordering::Relaxed, Ordering::Relaxed) {
+        Ok(_) => true,
+        Err(first) => first == me,
+    }
 }
 
 impl Threads {
@@ -125,7 +153,11 @@ impl Threads {
         // The pool's builder takes no error from the spawn handler, so the refusal comes
         // back as a panic.
         catch_unwind(build)
-            .map(|pool| Self::Own { pool, placement })
+            .map(|pool| Self::Own {
+                pool,
+                placement,
+                process: std::process::id(),
+            })
             .map_err(|_| ConfigError::Invalid {
                 field: "threads".into(),
                 reason: format!("cannot start {t} threads"),
@@ -144,16 +176,21 @@ impl Threads {
                 work(parts);
                 None
             }
-            Self::Rayon => {
+            Self::Rayon if rayon_usable() => {
                 let n = parts.count();
                 split_join(Joiner::Rayon, parts, work, n);
                 None
             }
-            Self::Own { .. } if parts.count() <= 1 => {
+            Self::Own { process, .. } if parts.count() <= 1 || *process != std::process::id() => {
                 work(parts);
                 None
             }
-            Self::Own { pool, placement } => {
+            // rayon's global pool was started before a fork: the calling thread alone.
+            Self::Rayon => {
+                work(parts);
+                None
+            }
+            Self::Own { pool, placement, .. } => {
                 placement.follow_caller();
                 let helped = AtomicBool::new(false);
                 let panicked: Mutex<Option<Box<dyn Any + Send>>> = Mutex::new(None);

@@ -178,7 +178,7 @@ enum StageState {
 
 fn stage_state(folder: &Path, sha256: &str) -> StageState {
     let path = folder.join(FINGERPRINT);
-    let recorded = std::fs::read_to_string(&path)
+    let recorded = tmppi_learn::files::read_text_capped(&path, tmppi_learn::files::cap::RECORD)
         .ok()
         .and_then(|t| serde_json::from_str::<Fingerprint>(&t).ok());
     match recorded {

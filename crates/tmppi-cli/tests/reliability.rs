@@ -653,3 +653,109 @@ fn run_drives_an_episode_with_a_learned_method() {
     let err = fails(&tmppi(&eval));
     assert!(err.contains("track"), "{err}");
 }
+
+/// `dir/name` made a symbolic link to `/dev/zero` (a file that never ends).
+fn link_to_dev_zero(dir: &Path, name: &str) {
+    let path = dir.join(name);
+    let _ = std::fs::remove_file(&path);
+    std::os::unix::fs::symlink("/dev/zero", &path).unwrap();
+}
+
+#[test]
+fn every_kind_of_file_linked_to_dev_zero_is_refused_by_name() {
+    let f = fixture();
+    let root = scratch("dev-zero");
+    let p = s(&f.profile);
+    let refused = |o: &Output, name: &str| {
+        let err = fails(o);
+        assert!(
+            err.contains(name) && err.contains("not a regular file"),
+            "{name}: {err}"
+        );
+    };
+    // The dataset's files, read by train.
+    for name in [
+        "manifest.json",
+        "normaliser.json",
+        "shard-00000.safetensors",
+    ] {
+        let data = root.join(format!("data-{name}"));
+        copy(&f.data, &data);
+        link_to_dev_zero(&data, name);
+        let out = root.join(format!("model-from-{name}"));
+        refused(
+            &tmppi(&[
+                "train",
+                "--data",
+                s(&data),
+                "--profile",
+                p,
+                "--out",
+                s(&out),
+            ]),
+            name,
+        );
+    }
+    // The model's files, read by eval.
+    for name in [
+        "config.json",
+        "model.safetensors",
+        "normaliser.json",
+        "history.csv",
+    ] {
+        let model = root.join(format!("model-{name}"));
+        copy(&f.model, &model);
+        link_to_dev_zero(&model, name);
+        let out = root.join(format!("eval-of-{name}"));
+        refused(&tmppi(&eval_args(f, &model, None, &out)), name);
+    }
+    // A training state, read when a killed training resumes.
+    let killed = root.join("killed-training");
+    std::fs::create_dir_all(&killed).unwrap();
+    std::fs::copy(f.model.join(".made-by.json"), killed.join(".made-by.json")).unwrap();
+    link_to_dev_zero(&killed, "train_state.json");
+    refused(
+        &tmppi(&[
+            "train",
+            "--data",
+            s(&f.data),
+            "--profile",
+            p,
+            "--out",
+            s(&killed),
+        ]),
+        "train_state.json",
+    );
+    // A finished evaluation's record, a file it lists, and a folder's marker.
+    for name in ["finished.json", "report.md", ".made-by.json"] {
+        let eval = root.join(format!("eval-{name}"));
+        copy(&f.eval, &eval);
+        link_to_dev_zero(&eval, name);
+        refused(
+            &tmppi(&eval_args(f, &f.model, Some(&f.teacher), &eval)),
+            name,
+        );
+    }
+    // A profile and a track file.
+    link_to_dev_zero(&root, "profile.toml");
+    let profile = root.join("profile.toml");
+    refused(
+        &tmppi(&["collect", "--task", "nav2d", "--profile", s(&profile)]),
+        "profile.toml",
+    );
+    link_to_dev_zero(&root, "track.csv");
+    let track = root.join("track.csv");
+    let out = root.join("run-on-dev-zero");
+    refused(
+        &tmppi(&[
+            "run",
+            "--task",
+            "racing",
+            "--track",
+            s(&track),
+            "--out",
+            s(&out),
+        ]),
+        "track.csv",
+    );
+}

@@ -21,7 +21,7 @@ use crate::dataset::{
     TRAINING_SEED_BASE, write_shard,
 };
 pub use crate::dataset::{DriverRecord, TeacherStats};
-use crate::files::{FolderKind, claim_folder, read_verified};
+use crate::files::{FolderKind, claim_folder, verify_file};
 use crate::history::FeatureHistory;
 use crate::train::{Labels, TrainedModel};
 use crate::warm_start::{LearnedMppi, Proposal};
@@ -380,7 +380,7 @@ fn drop_damaged_shards(
     let mut damaged = Vec::new();
     let mut other = None;
     manifest.shards.retain(
-        |entry| match read_verified(&out.join(&entry.file), &entry.sha256) {
+        |entry| match verify_file(&out.join(&entry.file), &entry.sha256) {
             Ok(_) => true,
             Err(e @ LearnError::Corrupt { .. }) => {
                 damaged.push(e.to_string());

@@ -23,7 +23,7 @@ use tmppi::noise::mix64;
 use tmppi::{MppiConfig, Real};
 
 use crate::LearnError;
-use crate::files::{read_verified, sha256_hex, write_atomic};
+use crate::files::{cap, read_verified, sha256_hex, write_atomic};
 use crate::normalise::QuantileNormaliser;
 
 /// Version of the on-disk format; a folder of another version is refused.
@@ -191,6 +191,17 @@ impl Manifest {
         self.map_seeds.len().div_ceil(self.maps_per_shard)
     }
 
+    /// The most bytes the shard `entry` can hold: its examples' tensors (features, plans,
+    /// map seeds, steps) and a safetensors header of at most 64 KiB; a shard is read no
+    /// further ([`crate::files::read_capped`]).
+    pub fn shard_cap(&self, entry: &ShardEntry) -> u64 {
+        let per_example =
+            4 * (self.history * self.feature_dim + self.horizon * self.control_dim) + 16;
+        (entry.examples as u64)
+            .saturating_mul(per_example as u64)
+            .saturating_add(64 << 10)
+    }
+
     /// The maps of shard `index`.
     pub fn shard_maps(&self, index: usize) -> &[u64] {
         let start = index * self.maps_per_shard;
@@ -254,7 +265,7 @@ impl Manifest {
     /// Reads and checks `DIR/manifest.json`.
     pub fn load(dir: &Path) -> Result<Self, LearnError> {
         let path = dir.join(MANIFEST);
-        let text = std::fs::read_to_string(&path).map_err(|e| LearnError::io(&path, e))?;
+        let text = crate::files::read_text_capped(&path, cap::RECORD)?;
         crate::check_format_version(&text, &path, FORMAT_VERSION, "dataset")?;
         let manifest: Manifest = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
             source_name: path.display().to_string(),
@@ -410,7 +421,7 @@ pub fn read_shard(
 ) -> Result<Examples, LearnError> {
     let path = &dir.join(&entry.file);
     let expected = entry.examples;
-    let bytes = read_verified(path, &entry.sha256)?;
+    let bytes = read_verified(path, &entry.sha256, manifest.shard_cap(entry))?;
     let corrupt = |reason: String| LearnError::Corrupt {
         path: path.to_path_buf(),
         reason,
@@ -575,7 +586,7 @@ impl Dataset {
         let path = dir.join(NORMALISERS);
         let sha256 = manifest.normalisers_sha256.as_deref().unwrap_or_default();
         let normalisers = Normalisers::parse(
-            &read_verified(&path, sha256)?,
+            &read_verified(&path, sha256, cap::NORMALISERS)?,
             &path,
             manifest.feature_dim,
             manifest.control_dim,

@@ -356,20 +356,86 @@ impl FolderLock {
     }
 }
 
-/// Reads `path` whole if it holds at most `cap` bytes; a larger file (or an endless one
-/// such as `/dev/zero`) is an error naming it, read no further than the cap.
+/// The most bytes tmppi reads of one file, by kind: more than such a file can hold, so
+/// that no file (a huge one, or one that never ends) makes a command use more memory. A
+/// dataset's shard is capped by what its manifest entry holds ([`crate::dataset`]).
+pub mod cap {
+    /// JSON records: manifests, model cards (`config.json`), `finished.json`, training
+    /// state, folder markers, reproduction records.
+    pub const RECORD: u64 = 16 << 20;
+    /// A model's weights, or a training checkpoint.
+    pub const WEIGHTS: u64 = 1 << 30;
+    /// A dataset's or model's normalisers.
+    pub const NORMALISERS: u64 = 64 << 20;
+    /// A table (CSV) read back: a training history.
+    pub const TABLE: u64 = 256 << 20;
+}
+
+/// Opens `path` for reading if it is a regular file (a symbolic link is followed):
+/// a device (`/dev/zero`), FIFO, socket or folder is refused by name before it is
+/// opened (opening a FIFO would wait for a writer), and again once open (in case it
+/// was replaced meanwhile). Returns the file and its length.
+pub fn open_regular(path: &Path) -> Result<(std::fs::File, u64), LearnError> {
+    let not_regular = |kind: &str| LearnError::Corrupt {
+        path: path.to_path_buf(),
+        reason: format!("is {kind}, not a regular file: tmppi reads only regular files"),
+    };
+    let meta = std::fs::metadata(path).map_err(|e| LearnError::io(path, e))?;
+    if !meta.is_file() {
+        return Err(not_regular(describe_file_type(&meta.file_type())));
+    }
+    let file = std::fs::File::open(path).map_err(|e| LearnError::io(path, e))?;
+    let meta = file.metadata().map_err(|e| LearnError::io(path, e))?;
+    if !meta.is_file() {
+        return Err(not_regular(describe_file_type(&meta.file_type())));
+    }
+    Ok((file, meta.len()))
+}
+
+/// What a file that is not a regular one is, for the error.
+fn describe_file_type(kind: &std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if kind.is_char_device() {
+            return "a character device";
+        }
+        if kind.is_block_device() {
+            return "a block device";
+        }
+        if kind.is_fifo() {
+            return "a FIFO (named pipe)";
+        }
+        if kind.is_socket() {
+            return "a socket";
+        }
+    }
+    if kind.is_dir() {
+        "a folder"
+    } else {
+        "not a plain file"
+    }
+}
+
+/// Reads `path` whole if it is a regular file ([`open_regular`]) of at most `cap`
+/// bytes; a larger one is an error naming it, refused before it is read (and read no
+/// further than the cap, should it grow meanwhile).
 pub fn read_capped(path: &Path, cap: u64) -> Result<Vec<u8>, LearnError> {
     use std::io::Read;
-    let file = std::fs::File::open(path).map_err(|e| LearnError::io(path, e))?;
-    let mut bytes = Vec::new();
+    let too_large = || LearnError::Corrupt {
+        path: path.to_path_buf(),
+        reason: format!("is larger than {cap} bytes, more than such a file can hold"),
+    };
+    let (file, len) = open_regular(path)?;
+    if len > cap {
+        return Err(too_large());
+    }
+    let mut bytes = Vec::with_capacity(len as usize);
     file.take(cap + 1)
         .read_to_end(&mut bytes)
         .map_err(|e| LearnError::io(path, e))?;
     if bytes.len() as u64 > cap {
-        return Err(LearnError::Corrupt {
-            path: path.to_path_buf(),
-            reason: format!("is larger than {cap} bytes, more than such a file can hold"),
-        });
+        return Err(too_large());
     }
     Ok(bytes)
 }
@@ -428,7 +494,7 @@ pub fn finished_state(dir: &Path, request: &serde_json::Value) -> Result<FolderS
 /// checksum; returns the request it records.
 pub fn verify_finished_files(dir: &Path) -> Result<serde_json::Value, LearnError> {
     let path = dir.join(FINISHED);
-    let text = read_capped(&path, 1 << 20)?;
+    let text = read_capped(&path, cap::RECORD)?;
     let record: Finished = serde_json::from_slice(&text).map_err(|e| LearnError::Parse {
         source_name: path.display().to_string(),
         message: e.to_string(),
@@ -440,7 +506,7 @@ pub fn verify_finished_files(dir: &Path) -> Result<serde_json::Value, LearnError
                 reason: format!("lists `{name}`, which is not a file of this folder"),
             });
         }
-        read_verified(&dir.join(name), sha256)?;
+        verify_file(&dir.join(name), sha256)?;
     }
     Ok(record.request)
 }
@@ -479,17 +545,42 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     format!("{:x}", Sha256::digest(bytes))
 }
 
-/// The SHA-256 of the file at `path`.
+/// The SHA-256 of the regular file at `path` ([`open_regular`]), read in pieces: any
+/// size in constant memory.
 pub fn sha256_of_file(path: &Path) -> Result<String, LearnError> {
-    let bytes = std::fs::read(path).map_err(|e| LearnError::io(path, e))?;
-    Ok(sha256_hex(&bytes))
+    use std::io::Read;
+    let (mut file, _) = open_regular(path)?;
+    let mut hasher = Sha256::new();
+    let mut buffer = vec![0u8; 1 << 16];
+    loop {
+        let n = file
+            .read(&mut buffer)
+            .map_err(|e| LearnError::io(path, e))?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buffer[..n]);
+    }
+    Ok(format!("{:x}", hasher.finalize()))
 }
 
-/// Reads `path` whole and checks it against the SHA-256 `expected` recorded when it
-/// was written; a mismatch is an error naming the file.
-pub fn read_verified(path: &Path, expected: &str) -> Result<Vec<u8>, LearnError> {
-    let bytes = std::fs::read(path).map_err(|e| LearnError::io(path, e))?;
-    let found = sha256_hex(&bytes);
+/// Checks the file at `path` against the SHA-256 `expected` recorded when it was
+/// written, in constant memory ([`sha256_of_file`]); a mismatch is an error naming it.
+pub fn verify_file(path: &Path, expected: &str) -> Result<(), LearnError> {
+    check_sha256(path, &sha256_of_file(path)?, expected)
+}
+
+/// Reads `path` whole, at most `cap` bytes ([`read_capped`]), and checks it against the
+/// SHA-256 `expected` recorded when it was written; a mismatch is an error naming the
+/// file.
+pub fn read_verified(path: &Path, expected: &str, cap: u64) -> Result<Vec<u8>, LearnError> {
+    let bytes = read_capped(path, cap)?;
+    check_sha256(path, &sha256_hex(&bytes), expected)?;
+    Ok(bytes)
+}
+
+/// An error naming `path` unless its checksum `found` is the one `expected`.
+fn check_sha256(path: &Path, found: &str, expected: &str) -> Result<(), LearnError> {
     if found != expected {
         return Err(LearnError::Corrupt {
             path: path.to_path_buf(),
@@ -499,7 +590,7 @@ pub fn read_verified(path: &Path, expected: &str) -> Result<Vec<u8>, LearnError>
             ),
         });
     }
-    Ok(bytes)
+    Ok(())
 }
 
 #[cfg(test)]
@@ -692,8 +783,23 @@ mod tests {
             "{err}"
         );
         if Path::new("/dev/zero").exists() {
-            assert!(read_capped(Path::new("/dev/zero"), 1 << 20).is_err());
+            let err = read_capped(Path::new("/dev/zero"), 1 << 20).unwrap_err();
+            assert!(err.to_string().contains("character device"), "{err}");
+            assert!(sha256_of_file(Path::new("/dev/zero")).is_err());
         }
+        // A FIFO is refused without opening it (the open would wait for a writer).
+        #[cfg(unix)]
+        {
+            let fifo = dir.join("fifo");
+            let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+            if made.is_ok_and(|s| s.success()) {
+                let err = read_capped(&fifo, 1 << 20).unwrap_err().to_string();
+                assert!(err.contains("FIFO") && err.contains("fifo"), "{err}");
+            }
+        }
+        // A folder is named as one.
+        let err = read_capped(&dir, 1 << 20).unwrap_err().to_string();
+        assert!(err.contains("a folder, not a regular file"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -709,9 +815,9 @@ mod tests {
         let path = dir.join("shard.bin");
         write_atomic(&path, b"some bytes").unwrap();
         let sum = sha256_of_file(&path).unwrap();
-        assert_eq!(read_verified(&path, &sum).unwrap(), b"some bytes");
+        assert_eq!(read_verified(&path, &sum, 64).unwrap(), b"some bytes");
         std::fs::write(&path, b"some bytez").unwrap();
-        let err = read_verified(&path, &sum).unwrap_err().to_string();
+        let err = read_verified(&path, &sum, 64).unwrap_err().to_string();
         assert!(
             err.contains("shard.bin") && err.contains("SHA-256"),
             "{err}"

@@ -474,7 +474,7 @@ mod tests {
         if Path::new("/dev/zero").exists() {
             let err = Profile::resolve("/dev/zero").unwrap_err().to_string();
             assert!(
-                err.contains("/dev/zero") && err.contains("larger than"),
+                err.contains("/dev/zero") && err.contains("not a regular file"),
                 "{err}"
             );
         }

@@ -190,7 +190,9 @@ impl Threads {
                 work(parts);
                 None
             }
-            Self::Own { pool, placement, .. } => {
+            Self::Own {
+                pool, placement, ..
+            } => {
                 placement.follow_caller();
                 let helped = AtomicBool::new(false);
                 let panicked: Mutex<Option<Box<dyn Any + Send>>> = Mutex::new(None);

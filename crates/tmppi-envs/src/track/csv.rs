@@ -16,6 +16,14 @@ impl Track {
             path: path.to_path_buf(),
             error,
         };
+        // Only a regular file: a FIFO would block the open, a device never end.
+        let regular = std::fs::metadata(path).map_err(io)?;
+        if !regular.is_file() {
+            return Err(io(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "not a regular file (a device, FIFO, socket or folder): give a track CSV file",
+            )));
+        }
         let mut bytes = Vec::new();
         std::fs::File::open(path)
             .and_then(|f| f.take(MAX_FILE_BYTES + 1).read_to_end(&mut bytes))

@@ -431,10 +431,10 @@ mod tests {
             long.contains("m long after scaling; the map holds at most"),
             "{long}"
         );
-        // A file that never ends is read up to the cap.
+        // A file that never ends (a device) is refused before it is read.
         if Path::new("/dev/zero").exists() {
             let e = Track::from_csv_path(Path::new("/dev/zero"), 1.0).unwrap_err();
-            assert!(e.to_string().contains("larger than"), "{e}");
+            assert!(e.to_string().contains("not a regular file"), "{e}");
         }
     }
 

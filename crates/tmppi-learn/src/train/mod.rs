@@ -16,7 +16,7 @@ use tmppi::noise::Stream;
 
 use crate::LearnError;
 use crate::dataset::{Dataset, Normalisers, VALIDATION_SHARE};
-use crate::files::{FolderKind, claim_folder, read_verified, write_json};
+use crate::files::{FolderKind, cap, claim_folder, read_verified, write_json};
 use crate::model::{Architecture, Network, TransformerConfig, huber_loss};
 
 mod adam;
@@ -377,7 +377,7 @@ fn load_state(
     if !state_path.exists() {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(state_path).map_err(|e| LearnError::io(state_path, e))?;
+    let text = crate::files::read_text_capped(state_path, cap::RECORD)?;
     let old: TrainState = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
         source_name: state_path.display().to_string(),
         message: e.to_string(),
@@ -396,7 +396,7 @@ fn load_state(
     }
     if let Some((file, sha256)) = &old.checkpoint {
         let checkpoint = out.join(file);
-        let bytes = read_verified(&checkpoint, sha256)?;
+        let bytes = read_verified(&checkpoint, sha256, cap::WEIGHTS)?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
             .map_err(|e| candle(&checkpoint, e))?;
         adam.restore(&tensors, &checkpoint)?;
@@ -692,7 +692,7 @@ impl<'a> Training<'a> {
         let weights = self.out.join(WEIGHTS);
         let recorded = self.state.best_weights.as_deref().unwrap_or_default();
         let tensors = candle_core::safetensors::load_buffer(
-            &read_verified(&weights, recorded)?,
+            &read_verified(&weights, recorded, cap::WEIGHTS)?,
             &Device::Cpu,
         )
         .map_err(|e| candle(&weights, e))?;

@@ -14,7 +14,7 @@ use tmppi_envs::program::IDENTITY;
 use super::{EpochReport, TrainOutcome, TrainRun, TrainSettings, TrainState, candle};
 use crate::LearnError;
 use crate::dataset::{Dataset, NORMALISERS, Normalisers};
-use crate::files::{read_verified, sha256_hex, sha256_of_file, write_atomic};
+use crate::files::{cap, read_verified, sha256_hex, sha256_of_file, verify_file, write_atomic};
 use crate::model::{Network, TransformerConfig};
 
 /// Version of the model folder's format.
@@ -334,7 +334,7 @@ pub(super) fn finished_model(
         .get(HISTORY_CSV)
         .map(String::as_str)
         .unwrap_or_default();
-    let history = parse_history(&read_verified(&path, recorded)?, &path)?;
+    let history = parse_history(&read_verified(&path, recorded, cap::TABLE)?, &path)?;
     Ok(TrainOutcome {
         card,
         history,
@@ -362,7 +362,7 @@ impl TrainedModel {
     /// Loads a model folder, checking every file.
     pub fn load(dir: &Path) -> Result<Self, LearnError> {
         let config_path = dir.join(CONFIG);
-        let text = crate::files::read_text_capped(&config_path, 1 << 20)?;
+        let text = crate::files::read_text_capped(&config_path, crate::files::cap::RECORD)?;
         crate::check_format_version(&text, &config_path, MODEL_FORMAT_VERSION, "model")?;
         let card: ModelCard = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
             source_name: config_path.display().to_string(),
@@ -376,10 +376,10 @@ impl TrainedModel {
             })
         };
         let weights = dir.join(WEIGHTS);
-        let bytes = read_verified(&weights, recorded(WEIGHTS)?)?;
+        let bytes = read_verified(&weights, recorded(WEIGHTS)?, cap::WEIGHTS)?;
         let normalisers_path = dir.join(NORMALISERS);
         let normalisers = Normalisers::parse(
-            &read_verified(&normalisers_path, recorded(NORMALISERS)?)?,
+            &read_verified(&normalisers_path, recorded(NORMALISERS)?, cap::NORMALISERS)?,
             &normalisers_path,
             card.model.feature_dim,
             card.model.control_dim,
@@ -387,7 +387,7 @@ impl TrainedModel {
         for (name, sha256) in &card.files {
             match name.as_str() {
                 WEIGHTS | NORMALISERS => {}
-                HISTORY_CSV => drop(read_verified(&dir.join(name), sha256)?),
+                HISTORY_CSV => verify_file(&dir.join(name), sha256)?,
                 _ => {
                     return Err(LearnError::Corrupt {
                         path: config_path.clone(),

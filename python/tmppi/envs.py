@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _tmppi
+from . import _args, _tmppi
 from ._arrays import _floats, _vector
 from ._tmppi import tasks
 
@@ -43,13 +43,13 @@ class TaskEnv(_EnvBase):
         heading_indicator: bool = False,
     ) -> None:
         self.core = _tmppi.Env(
-            task,
+            _args.text(task, "task"),
             0,
-            moving_obstacles,
-            predict_motion,
-            None if track is None else str(track),
-            track_scale,
-            heading_indicator,
+            _args.integer(moving_obstacles, "moving_obstacles"),
+            _args.flag(predict_motion, "predict_motion"),
+            _args.optional(_args.path, track, "track"),
+            _args.optional(_args.number, track_scale, "track_scale", positive=True),
+            _args.flag(heading_indicator, "heading_indicator"),
         )
         self.task = task
         self.map_seed = 0
@@ -92,7 +92,7 @@ class TaskEnv(_EnvBase):
 
     def features(self, layout: str = "study") -> np.ndarray:
         """The feature vector the learned warm start sees (`study` or `robot-frame`)."""
-        return _floats(self.core.features(layout), (-1,))
+        return _floats(self.core.features(_args.text(layout, "layout")), (-1,))
 
     def _info(self) -> dict[str, Any]:
         return {"steps": self.core.steps, "map_seed": self.map_seed}
@@ -100,8 +100,8 @@ class TaskEnv(_EnvBase):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Starts the episode of map `seed` (a random map from the env's generator
         without one); returns (observation, info)."""
-        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
-            raise ValueError(f"seed {seed!r}: map seeds are whole numbers >= 0")
+        if seed is not None:
+            seed = _args.seed(seed)
         if _gym is not None:
             super().reset(seed=seed)
         if seed is None:

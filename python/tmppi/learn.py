@@ -4,15 +4,18 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
+import os
 import pathlib
 from typing import Any
 
 import numpy as np
 
-from . import _tmppi
+from . import _args, _tmppi
 from . import task as _task
 from ._arrays import _floats
+from ._files import read_text
 from .task import Task
 
 __all__ = ["Dataset", "Model", "Evaluation", "collect", "train", "evaluate"]
@@ -33,7 +36,7 @@ class Dataset:
 
     @staticmethod
     def open(path: Any) -> "Dataset":
-        ds = Dataset(_tmppi.Dataset.open(str(path)))
+        ds = Dataset(_tmppi.Dataset.open(_args.path(path, "path")))
         ds.path = pathlib.Path(path)
         return ds
 
@@ -42,7 +45,7 @@ class Dataset:
 
     def split(self, validation: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
         """Training and validation indices, split by map as `tmppi train` splits."""
-        train, val = self.core.split(validation)
+        train, val = self.core.split(_args.number(validation, "validation", minimum=0.0))
         return np.asarray(train, dtype=np.int64), np.asarray(val, dtype=np.int64)
 
 
@@ -68,7 +71,7 @@ class Model:
             if not isinstance(task, Task):
                 raise TypeError(f"task must be a tmppi.Task, not {type(task).__name__}")
             bounds = ([float(v) for v in task.u_min], [float(v) for v in task.u_max])
-        model = Model(_tmppi.Model.load(str(path), bounds))
+        model = Model(_tmppi.Model.load(_args.path(path, "path"), bounds))
         if task is not None and model.task != task.name:
             raise ValueError(f"task: {path} is a model of the task {model.task!r}, not of "
                              f"{task.name!r}")
@@ -89,11 +92,13 @@ class Model:
 
 class Evaluation:
     """A finished folder of `tmppi eval`: `report` (report.md), `episodes` (every
-    episode, from episodes.csv), and every other CSV by name with `table`."""
+    episode, from episodes.csv), and every other CSV by name with `table`. Each file is
+    read bounded (`tmppi._files`): one that is not a regular file, or is larger than
+    256 MiB, is a ValueError naming it."""
 
     def __init__(self, path: Any) -> None:
-        self.path = pathlib.Path(path)
-        self.report = (self.path / "report.md").read_text()
+        self.path = pathlib.Path(_args.path(path, "path"))
+        self.report = read_text(self.path / "report.md")
         self.episodes = self.table("episodes")
 
     def table(self, name: str, *, strings: bool = False) -> list[dict[str, Any]]:
@@ -103,8 +108,13 @@ class Evaluation:
         floats (`NaN` included), one of `true`/`false` bools, any other strings (method
         names, verdicts); an empty cell is None. `strings=True` gives the text as
         written instead."""
-        with open(self.path / f"{name}.csv", newline="") as f:
-            rows = list(csv.DictReader(f))
+        _args.text(name, "name")
+        strings = _args.flag(strings, "strings")
+        if not name or name in (".", "..") or any(sep in name for sep in ("/", "\\", os.sep)):
+            raise ValueError(f"name: a table's name (a CSV of the folder, without .csv), "
+                             f"not {name!r}")
+        text = read_text(self.path / f"{name}.csv")
+        rows = list(csv.DictReader(io.StringIO(text, newline="")))
         if strings or not rows:
             return rows
         kinds = {column: _column_type([row[column] for row in rows]) for column in rows[0]}
@@ -152,12 +162,12 @@ def _settings(task: Any, profile: Any, what: str, **overrides: Any) -> tuple[Any
                              f"{what}'s keyword arguments, not a profile (profiles name the "
                              "registered tasks)")
         given = {k: v for k, v in overrides.items() if v is not None}
-        return task.core, _task.PROFILE, json.dumps(task.section(**given))
+        return task.core, _task.PROFILE, _args.dumps(task.section(**given))
     unused = sorted(k for k, v in overrides.items() if v is not None)
     if unused:
         raise ValueError(f"{unused[0]}: only a tmppi.Task takes it; a registered task's settings "
                          "are its profile's")
-    return task, str("quick" if profile is None else profile), None
+    return task, "quick" if profile is None else _args.path(profile, "profile"), None
 
 
 def collect(
@@ -180,10 +190,15 @@ def collect(
     unless given). An unfinished folder resumes; a finished one is verified and
     returned; a folder of another task's programs is refused. Ctrl-C stops it at the
     next map, ready to resume. Returns the dataset, opened and verified."""
+    maps = _args.optional(_args.count, maps, "maps")
+    samples = _args.optional(_args.count, samples, "samples")
+    teacher = _args.flag(teacher, "teacher")
+    teacher_samples = _args.optional(_args.count, teacher_samples, "teacher_samples")
+    teacher_iterations = _args.optional(_args.count, teacher_iterations, "teacher_iterations")
     core, profile, section = _settings(task, profile, "collect", teacher_samples=teacher_samples,
                                        teacher_iterations=teacher_iterations)
-    path = _tmppi.collect(core, out=out, profile=profile, maps=maps, samples=samples,
-                          teacher=teacher, section=section)
+    path = _tmppi.collect(core, out=_args.optional(_args.path, out, "out"), profile=profile,
+                          maps=maps, samples=samples, teacher=teacher, section=section)
     return Dataset.open(path)
 
 
@@ -202,19 +217,26 @@ def train(
     its model is the one-pass MLP of two hidden layers of 128, trained with L1, for at
     most `epochs` (60 unless given). An unfinished folder resumes from its last epoch;
     Ctrl-C stops it at the next batch. Returns the model, loaded and verified."""
-    folders = data if isinstance(data, (list, tuple)) else [data]
-    folders = [_folder(d) for d in folders]
+    many = isinstance(data, (list, tuple))
+    folders = [_args.path(_folder(d), f"data[{i}]" if many else "data")
+               for i, d in enumerate(data if many else [data])]
+    epochs = _args.optional(_args.count, epochs, "epochs")
+    architecture = _args.optional(_args.text, architecture, "architecture")
     section = None
-    if folders and _tmppi.is_program_dataset(str(folders[0])):
+    manifest_path = pathlib.Path(folders[0]) / "manifest.json" if folders else None
+    # Read bounded here first: the check below reads it too.
+    manifest = (read_text(manifest_path) if manifest_path is not None
+                and os.path.exists(manifest_path) else None)
+    if manifest is not None and _tmppi.is_program_dataset(folders[0]):
         if profile is not None:
             raise ValueError("profile: the dataset is of a tmppi.Task: its settings are train's "
                              "keyword arguments (epochs, architecture), not a profile")
-        manifest = json.loads((pathlib.Path(folders[0]) / "manifest.json").read_text())
-        mppi = manifest["mppi"]
-        section = json.dumps(_task.section(int(mppi["samples"]), float(mppi["temperature"]),
-                                           architecture=architecture))
+        mppi = json.loads(manifest)["mppi"]
+        section = _args.dumps(_task.section(int(mppi["samples"]), float(mppi["temperature"]),
+                                            architecture=architecture))
         profile = _task.PROFILE
-    path = _tmppi.train(folders, out=out, profile=str("quick" if profile is None else profile),
+    path = _tmppi.train(folders, out=_args.optional(_args.path, out, "out"),
+                        profile="quick" if profile is None else _args.path(profile, "profile"),
                         epochs=epochs, architecture=architecture, section=section)
     return Model.load(path)
 
@@ -245,10 +267,21 @@ def evaluate(
     task's programs before they changed, is refused, naming both. A finished folder of
     the same evaluation is verified and returned; Ctrl-C stops it at the next episode.
     Returns the evaluation."""
+    episodes = _args.optional(_args.count, episodes, "episodes")
+    samples = _args.optional(_args.integers, samples, "samples", empty=False)
+    moving = _args.optional(_args.integers, moving, "moving", minimum=0, empty=False)
+    first_seed = _args.optional(_args.seed, first_seed, "first_seed")
+    track = _args.optional(_args.path, track, "track")
+    track_scale = _args.optional(_args.number, track_scale, "track_scale", positive=True)
+    front_samples = _args.optional(_args.integers, front_samples, "front_samples")
+    baseline_ladder = _args.optional(_args.integers, baseline_ladder, "baseline_ladder")
     core, profile, section = _settings(task, profile, "evaluate", front_samples=front_samples,
                                        baseline_ladder=baseline_ladder)
-    path = _tmppi.evaluate(core, _folder(model), out=out, profile=profile,
-                           teacher_model=_folder(teacher_model), episodes=episodes,
-                           samples=samples, moving=moving, first_seed=first_seed,
-                           track=track, track_scale=track_scale, section=section)
+    path = _tmppi.evaluate(core, _args.path(_folder(model), "model"),
+                           out=_args.optional(_args.path, out, "out"), profile=profile,
+                           teacher_model=_args.optional(_args.path, _folder(teacher_model),
+                                                        "teacher_model"),
+                           episodes=episodes, samples=samples, moving=moving,
+                           first_seed=first_seed, track=track, track_scale=track_scale,
+                           section=section)
     return Evaluation(path)

@@ -9,7 +9,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from . import _tmppi
+from . import _args, _tmppi
 from ._arrays import _floats, _vector
 from ._params import keywords, parameter, parameter_values, takes_trajectory
 from .trace import TraceError, trace_model
@@ -261,12 +261,30 @@ class MPPI:
         proposal: str = "candidate",
         **config: Any,
     ) -> None:
-        if int(u_per_command) < 1:
-            raise ValueError(f"u_per_command must be at least 1, not {u_per_command}")
-        if int(rollout_samples) < 1:
-            raise ValueError(f"rollout_samples must be at least 1, not {rollout_samples}")
-        if compile not in ("auto", True, False):
-            raise ValueError(f"compile must be 'auto', True or False, not {compile!r}")
+        nx = _args.count(nx, "nx")
+        num_samples = _args.count(num_samples, "num_samples")
+        horizon = _args.count(horizon, "horizon")
+        lambda_ = _args.number(lambda_, "lambda_", positive=True)
+        u_scale = _args.number(u_scale, "u_scale", nonzero=True)
+        u_per_command = _args.count(u_per_command, "u_per_command")
+        rollout_samples = _args.count(rollout_samples, "rollout_samples")
+        rollout_var_cost = _args.number(rollout_var_cost, "rollout_var_cost", float32=False)
+        rollout_var_discount = _args.number(rollout_var_discount, "rollout_var_discount",
+                                            float32=False)
+        step_dependent_dynamics = _args.flag(step_dependent_dynamics, "step_dependent_dynamics")
+        sample_null_action = _args.flag(sample_null_action, "sample_null_action")
+        noise_abs_cost = _args.flag(noise_abs_cost, "noise_abs_cost")
+        seed = _args.seed(seed)
+        if isinstance(compile, str):
+            _args.text(compile, "compile", ("auto",))
+        else:
+            try:
+                compile = _args.flag(compile, "compile")
+            except TypeError:
+                raise TypeError(f"compile: expected 'auto', True or False, got {compile!r} "
+                                f"({type(compile).__name__})") from None
+        proposal = _args.text(proposal, "proposal", ("candidate", "replace"))
+        config = _args.settings(config)
         if specific_action_sampler is not None:
             raise ValueError("tmppi.MPPI has no specific_action_sampler: propose=f, f(state) "
                              "returning plans (T, m) or (c, T, m), offers them as candidates "
@@ -276,9 +294,7 @@ class MPPI:
                              "`states`): mppi.get_rollouts(state, U=mppi.perturbed_action) "
                              "rolls the last step's samples out through your model, "
                              "(K, T, nx)")
-        if not np.isfinite(u_scale) or u_scale == 0:
-            raise ValueError(f"u_scale must be finite and not 0, not {u_scale}")
-        cov = np.atleast_2d(np.asarray(noise_sigma, dtype=np.float64))
+        cov = np.atleast_2d(_args.array(noise_sigma, "noise_sigma"))
         m = cov.shape[0]
         if cov.shape != (m, m):
             raise ValueError(f"noise_sigma must be a square covariance, not shape {cov.shape}")
@@ -286,28 +302,32 @@ class MPPI:
             raise ValueError("noise_sigma must be diagonal: tmppi draws independent noise per control")
         if np.any(~np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
             raise ValueError(f"noise_sigma's diagonal must be positive and finite, not {np.diag(cov)}")
-        if noise_mu is not None and np.any(np.asarray(noise_mu, dtype=np.float64) != 0):
+        if noise_mu is not None and np.any(_args.array(noise_mu, "noise_mu") != 0):
             raise ValueError("noise_mu must be zero (or None): tmppi's noise has mean zero; "
                              "bias the plan through U, U_init or u_init instead")
 
         def bound(b, fill, name):
             if b is None:
                 return [fill] * m
-            b = np.broadcast_to(np.asarray(b, dtype=np.float64), (m,))
+            if b.size not in (1, m):
+                raise ValueError(f"{name} has {b.size} entries for {m} controls")
+            b = np.broadcast_to(b.ravel(), (m,))
             if np.any(np.isnan(b)):
                 raise ValueError(f"{name} has NaN: {b}")
             return [float(v) for v in b]
 
         # pytorch_mppi mirrors a single-sided bound: u_max alone means [-u_max, u_max].
+        u_min = None if u_min is None else _args.array(u_min, "u_min")
+        u_max = None if u_max is None else _args.array(u_max, "u_max")
         if u_min is None and u_max is not None:
-            u_min = -np.asarray(u_max, dtype=np.float64)
+            u_min = -u_max
         elif u_max is None and u_min is not None:
-            u_max = -np.asarray(u_min, dtype=np.float64)
+            u_max = -u_min
         lower, upper = bound(u_min, -np.inf, "u_min"), bound(u_max, np.inf, "u_max")
         settings = {
-            "samples": int(num_samples),
-            "horizon": int(horizon),
-            "temperature": float(lambda_),
+            "samples": num_samples,
+            "horizon": horizon,
+            "temperature": lambda_,
             "noise_sigma": [float(s) for s in np.sqrt(np.diag(cov))],
             "exploration": 0.0,
             "warm_start": "shift",
@@ -319,33 +339,33 @@ class MPPI:
         if noise_abs_cost:
             settings["noise_abs_cost"] = True
         # pytorch_mppi's default: zeros appended when the plan shifts.
-        u_init = np.zeros(m) if u_init is None else u_init
-        settings["u_init"] = [float(v) for v in np.broadcast_to(np.asarray(u_init, np.float64), (m,))]
+        u_init = np.zeros(m) if u_init is None else _args.array(u_init, "u_init").ravel()
+        if u_init.size not in (1, m):
+            raise ValueError(f"u_init has {u_init.size} entries for {m} controls")
+        settings["u_init"] = _args.floats(np.broadcast_to(u_init, (m,)), "u_init")
         settings.update(config)
         self._params = parameter_values(params)
         self._model = _Model(dynamics, running_cost, terminal_state_cost,
-                             bool(step_dependent_dynamics), u_scale, self._params)
-        if proposal not in ("candidate", "replace"):
-            raise ValueError(f"proposal must be 'candidate' or 'replace', not {proposal!r}")
+                             step_dependent_dynamics, u_scale, self._params)
         if model is not None and compile is False:
             raise ValueError("model: a learned warm start needs the traced model, not compile=False")
         # A model folder, or a tmppi.Model loaded from one.
         folder = getattr(model, "path", model)
         self._learned = None if model is None else (str(folder), proposal)
         self._bounds, self._compile, self._propose = (lower, upper), compile, propose
-        self.nx, self.nu = int(nx), m
-        self.u_per_command = int(u_per_command)
-        self.M, self.rollout_var_cost = int(rollout_samples), float(rollout_var_cost)
-        self.rollout_var_discount = float(rollout_var_discount)
+        self.nx, self.nu = nx, m
+        self.u_per_command = u_per_command
+        self.M, self.rollout_var_cost = rollout_samples, rollout_var_cost
+        self.rollout_var_discount = rollout_var_discount
         self.seed = seed
         # pytorch_mppi's attributes, for code that reads them.
         self.F, self.running_cost, self.terminal_state_cost = dynamics, running_cost, terminal_state_cost
-        self.step_dependency, self.u_scale = bool(step_dependent_dynamics), float(u_scale)
-        self.lambda_, self.d = float(lambda_), device
+        self.step_dependency, self.u_scale = step_dependent_dynamics, u_scale
+        self.lambda_, self.d = lambda_, device
         self.noise_sigma, self.noise_sigma_inv = cov, np.diag(1.0 / np.diag(cov))
         self.noise_mu = np.zeros(m)
         self.u_min, self.u_max = np.asarray(lower), np.asarray(upper)
-        self.sample_null_action, self.noise_abs_cost = bool(sample_null_action), bool(noise_abs_cost)
+        self.sample_null_action, self.noise_abs_cost = sample_null_action, noise_abs_cost
         self.state = self.info = None
         self._build(settings)
         self.u_init = np.asarray(self.config["u_init"], dtype=np.float32)
@@ -373,14 +393,14 @@ class MPPI:
         values = [float(v) for a in self._params.values() for v in a.ravel()]
         try:
             learned, proposal = self._learned or (None, "candidate")
-            self.core = _tmppi.ModelPlanner(json.dumps(settings), self.nx, lower, upper, model,
+            self.core = _tmppi.ModelPlanner(_args.dumps(settings), self.nx, lower, upper, model,
                                             values, learned, proposal)
         except ValueError as e:
             if model is None or "the traced" not in str(e) or compile is True or learned:
                 raise
             warnings.warn(f"{e}; tmppi.MPPI calls the model back instead", RuntimeWarning,
                           stacklevel=3)
-            self.core = _tmppi.ModelPlanner(json.dumps(settings), self.nx, lower, upper)
+            self.core = _tmppi.ModelPlanner(_args.dumps(settings), self.nx, lower, upper)
         self.config = json.loads(self.core.config)
         self._compiled = self.core.compiled
         self.K, self.T = self.config["samples"], self.config["horizon"]
@@ -401,7 +421,7 @@ class MPPI:
         """Plans over `horizon` steps from now on, as pytorch_mppi's `change_horizon`: the
         plan is cut, or extended with `u_init`; the noise streams start again from the
         seed."""
-        self._rebuild(horizon=int(horizon))
+        self._rebuild(horizon=_args.count(horizon, "horizon"))
 
     def compile(self, **kwargs: Any) -> None:
         """pytorch_mppi's `compile` (torch.compile of the hot path): here the model is
@@ -426,7 +446,8 @@ class MPPI:
         elif plans.shape[2] != self.nu:
             raise ValueError(f"U must be a plan (T, {self.nu}) or plans (n, T, {self.nu}), "
                              f"not shape {plans.shape}")
-        n = len(plans) if len(plans) > 1 else int(num_rollouts) if len(a) == 1 else len(a)
+        num_rollouts = _args.count(num_rollouts, "num_rollouts")
+        n = len(plans) if len(plans) > 1 else num_rollouts if len(a) == 1 else len(a)
         if len(a) == 1:
             a = np.repeat(a, n, axis=0)
         if len(a) != n:
@@ -480,7 +501,7 @@ class MPPI:
         if candidate is not None:
             plans.append(self._candidates(candidate, "candidate"))
         options = dict(candidates=np.concatenate(plans).tobytes() if plans else None,
-                       shift=bool(shift_nominal_trajectory))
+                       shift=_args.flag(shift_nominal_trajectory, "shift_nominal_trajectory"))
         if self._compiled:
             u = self.core.command(x, **options)
         else:
@@ -495,7 +516,7 @@ class MPPI:
 
     def reset(self, seed: int | None = None) -> None:
         """Forgets the plan (zeros) and reseeds the noise (the same seed without one)."""
-        self.seed = self.seed if seed is None else seed
+        self.seed = self.seed if seed is None else _args.seed(seed)
         self.core.reset(self.seed)
 
     @property

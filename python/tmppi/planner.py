@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _tmppi
+from . import _args, _tmppi
 from ._arrays import _F32, _floats
 from ._tmppi import methods
 from .envs import Episode, _core
@@ -56,10 +56,14 @@ class Planner:
         ]:
             if value is not None:
                 changes[field] = value
-        if noise_std is not None:
-            changes["noise_sigma"] = [float(s) for s in np.atleast_1d(noise_std)]
         changes["threads"] = threads
-        changes["record_rollouts"] = bool(record_rollouts)
+        changes["record_rollouts"] = record_rollouts
+        # Each checked by the kind of its MppiConfig field and named by it.
+        changes = _args.settings(changes)
+        if noise_std is not None:
+            changes["noise_sigma"] = _args.floats(noise_std, "noise_std", positive=True)
+        proposal = _args.optional(_args.text, proposal, "proposal")
+        method = _args.optional(_args.text, method, "method")
         if model is not None:
             learned = _LEARNED.get((model.labels, proposal or "replace"))
             if learned is None:
@@ -73,7 +77,7 @@ class Planner:
         self.core = _tmppi.Planner(
             _core(env),
             method or "MPPI",
-            json.dumps(changes),
+            _args.dumps(changes),
             None if model is None else model.core,
         )
         self.config = json.loads(self.core.config)
@@ -83,7 +87,7 @@ class Planner:
 
     def reset(self, seed: int) -> None:
         """Forgets the plan and reseeds the noise (as `tmppi run --seed` does)."""
-        self.core.reset(seed)
+        self.core.reset(_args.seed(seed))
 
     def command(self, env: Any = None) -> np.ndarray:
         """Brings the cost to `env`'s instant, plans, and returns the control, (m,)."""
@@ -127,7 +131,10 @@ def run_episode(env: Any, planner: Planner, seed: int | None = None) -> Episode:
     (it must not have stepped) with the planner as it is. Ctrl-C stops it within 50 ms
     with `KeyboardInterrupt`; the env is left mid-episode (run it again with a seed)."""
     core = _core(env)
+    if not isinstance(planner, Planner):
+        raise TypeError(f"planner: expected a tmppi.Planner, got {type(planner).__name__}")
     if seed is not None:
+        seed = _args.seed(seed)
         if hasattr(env, "reset") and env is not core:
             env.reset(seed=seed)
         else:

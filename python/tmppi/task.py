@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import _tmppi
+from . import _args, _tmppi
 from ._params import keywords, parameter, takes_trajectory
 from .trace import TraceError, trace_model, trace_state_function
 
@@ -43,30 +43,35 @@ def section(samples: int, temperature: float, *, maps: int = 40, teacher_samples
     data): collection of `maps` episodes at K = `samples`, the teacher at K =
     `teacher_samples` (4 × samples unless given) with `teacher_iterations`, the model
     (`architecture`, "mlp" unless given), and the evaluation of `episodes` held-out
-    starts at `eval_samples` (50, 100, 200, 500 unless given)."""
+    starts at `eval_samples` (50, 100, 200, 500 unless given). Every value is checked
+    as `tmppi._args` checks arguments, named by its keyword."""
+    samples = _args.count(samples, "samples")
+    temperature = _args.number(temperature, "temperature", positive=True)
     train = dict(_TRAIN)
     if architecture is not None:
-        if architecture not in ("mlp", "transformer"):
-            raise ValueError(f"architecture must be 'mlp' or 'transformer', not {architecture!r}")
-        train["architecture"] = architecture
+        train["architecture"] = _args.text(architecture, "architecture", ("mlp", "transformer"))
     if epochs is not None:
-        train["epochs"] = int(epochs)
-    collect = {"maps": int(maps), "samples": int(samples), "maps_per_shard": 4}
+        train["epochs"] = _args.count(epochs, "epochs")
+    collect = {"maps": _args.count(maps, "maps"), "samples": samples, "maps_per_shard": 4}
     teacher = dict(collect, teacher={
-        "samples": int(teacher_samples if teacher_samples is not None else 4 * samples),
-        "iterations": int(teacher_iterations), "temperature": float(temperature),
+        "samples": (_args.count(teacher_samples, "teacher_samples")
+                    if teacher_samples is not None else 4 * samples),
+        "iterations": _args.count(teacher_iterations, "teacher_iterations"),
+        "temperature": temperature,
         "repeat_every": 4,
     })
     return {
         "collect": collect,
         "train": train,
         "eval": {
-            "episodes": int(episodes),
-            "samples": [int(k) for k in (eval_samples or [50, 100, 200, 500])],
+            "episodes": _args.count(episodes, "episodes"),
+            "samples": (_args.integers(eval_samples, "eval_samples", empty=False)
+                        if eval_samples is not None else [50, 100, 200, 500]),
             "moving_obstacles": [0],
-            "front_samples": [int(k) for k in (front_samples if front_samples is not None
-                                               else [10, 20])],
-            "baseline_ladder": [int(k) for k in (baseline_ladder or [])],
+            "front_samples": (_args.integers(front_samples, "front_samples")
+                              if front_samples is not None else [10, 20]),
+            "baseline_ladder": (_args.integers(baseline_ladder, "baseline_ladder")
+                                if baseline_ladder is not None else []),
         },
         "teacher": {"collect": teacher, "train": dict(train)},
     }
@@ -210,10 +215,12 @@ class Task:
                              "own (its files and models are told apart by it)")
         if not callable(reset):
             raise TypeError(f"reset must be a function reset(seed), not {type(reset).__name__}")
-        nx, steps, horizon, samples = int(nx), int(steps), int(horizon), int(samples)
-        if nx < 1:
-            raise ValueError(f"nx must be at least 1, not {nx}")
-        cov = np.atleast_2d(np.asarray(noise_sigma, dtype=np.float64))
+        nx, steps = _args.count(nx, "nx"), _args.count(steps, "steps")
+        horizon, samples = _args.count(horizon, "horizon"), _args.count(samples, "samples")
+        lambda_ = _args.number(lambda_, "lambda_", positive=True)
+        step_dependent_dynamics = _args.flag(step_dependent_dynamics, "step_dependent_dynamics")
+        config = _args.settings(config)
+        cov = np.atleast_2d(_args.array(noise_sigma, "noise_sigma"))
         m = cov.shape[0]
         if cov.shape != (m, m):
             raise ValueError(f"noise_sigma must be a square covariance, not shape {cov.shape}")
@@ -225,7 +232,7 @@ class Task:
                              f"{np.diag(cov)}")
         lower, upper = _bounds(u_min, u_max, m)
         self.name, self.nx, self.nu, self.steps = name, nx, m, steps
-        self.horizon, self.samples, self.lambda_ = horizon, samples, float(lambda_)
+        self.horizon, self.samples, self.lambda_ = horizon, samples, lambda_
         self.noise_sigma = cov
         self.u_min, self.u_max = np.asarray(lower), np.asarray(upper)
         self.state_names = _names(state_names, nx, "x", "state_names")
@@ -250,7 +257,7 @@ class Task:
 
         self.dynamics, self.running_cost = dynamics, running_cost
         self.terminal_state_cost, self.success = terminal_state_cost, success
-        self.step_dependent_dynamics = bool(step_dependent_dynamics)
+        self.step_dependent_dynamics = step_dependent_dynamics
         taken = 3 if self.step_dependent_dynamics else 2
         trajectory = terminal_state_cost is not None and takes_trajectory(terminal_state_cost, shapes)
         uses = {
@@ -274,7 +281,7 @@ class Task:
         settings = {
             "samples": samples,
             "horizon": horizon,
-            "temperature": float(lambda_),
+            "temperature": lambda_,
             "noise_sigma": [float(s) for s in np.sqrt(np.diag(cov))],
         }
         settings.update(config)
@@ -282,7 +289,7 @@ class Task:
         self.core = _tmppi.ProgramTask(
             name, json.dumps(programs), nx, lower, upper,
             [(key, int(np.prod(shape, dtype=int))) for key, shape in shapes.items()], values,
-            steps, json.dumps(settings), self.state_names, self.control_names, starts)
+            steps, _args.dumps(settings), self.state_names, self.control_names, starts)
         self.config = json.loads(self.core.config)
 
     @property
@@ -294,8 +301,9 @@ class Task:
     def start(self, seed: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """The start state and parameters of episode `seed`, as the jobs see them
         (checked, float32)."""
-        x, params = self._starts.split(int(seed), self._starts.reset(int(seed)))
-        values = self._starts.check(int(seed), x, params)
+        seed = _args.seed(seed)
+        x, params = self._starts.split(seed, self._starts.reset(seed))
+        values = self._starts.check(seed, x, params)
         return x, dict(zip(self.params, values))
 
     def section(self, **overrides: Any) -> dict[str, Any]:
@@ -310,15 +318,16 @@ class Task:
 def _bounds(u_min: Any, u_max: Any, m: int) -> tuple[list[float], list[float]]:
     """The bounds as tmppi.MPPI takes them: one alone is mirrored (u_max alone means
     [-u_max, u_max]); neither is unbounded."""
+    u_min = None if u_min is None else _args.array(u_min, "u_min")
+    u_max = None if u_max is None else _args.array(u_max, "u_max")
     if u_min is None and u_max is not None:
-        u_min = -np.asarray(u_max, dtype=np.float64)
+        u_min = -u_max
     elif u_max is None and u_min is not None:
-        u_max = -np.asarray(u_min, dtype=np.float64)
+        u_max = -u_min
 
     def bound(b: Any, fill: float, name: str) -> list[float]:
         if b is None:
             return [fill] * m
-        b = np.asarray(b, dtype=np.float64)
         if b.size not in (1, m):
             raise ValueError(f"{name} has {b.size} entries for {m} controls")
         b = np.broadcast_to(b.ravel(), (m,))

@@ -3,6 +3,9 @@ whatever the parent ran before the fork (issue 38: a forked child's `collect` hu
 
 import multiprocessing
 import os
+import pathlib
+import subprocess
+import sys
 import signal
 import time
 import traceback
@@ -69,15 +72,47 @@ def test_a_forked_childs_collect_finishes(parent):
     assert tmppi.Dataset.open(out).plans.tobytes() == tmppi.Dataset.open(parent["data"]).plans.tobytes()
 
 
-def test_a_forked_childs_train_finishes(parent):
-    out = parent["root"] / "child-model"
-    in_forked_child(lambda: tmppi.train(parent["data"], out=out, profile=parent["profile"]))
-    assert tmppi.Model.load(out).history > 0
+def test_a_forked_childs_train_finishes(tmp_path):
+    """In a fresh process that collected (its pools started) but never trained."""
+    script = f"""
+import os, sys, time
+sys.path.insert(0, {str(pathlib.Path(__file__).parent)!r})
+import tmppi, test_fork
+from conftest import tiny_profile
+root = pathlib.Path({str(tmp_path)!r})
+profile = root / "tiny.toml"
+profile.write_text(tiny_profile())
+data = tmppi.collect("nav2d", out=root / "data", profile=profile).path
+test_fork.in_forked_child(lambda: tmppi.train(data, out=root / "model", profile=profile))
+assert tmppi.Model.load(root / "model").history > 0
+"""
+    done = subprocess.run([sys.executable, "-c", "import pathlib\n" + script],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+
+
+def test_a_forked_childs_train_after_the_parent_trained_fails_at_once(parent):
+    """The tensor library's pools, started by the parent's training, are gone in the
+    child: a clear error at once, naming the way out, and no folder written."""
+    tmppi.train(parent["data"], out=parent["root"] / "parent-model", profile=parent["profile"])
+    out = parent["root"] / "child-model-after-training"
+    message = parent["root"] / "child-error.txt"
+
+    def train():
+        try:
+            tmppi.train(parent["data"], out=out, profile=parent["profile"])
+        except ValueError as e:
+            message.write_text(str(e))
+
+    in_forked_child(train)
+    assert "fork" in message.read_text() and "spawn" in message.read_text()
+    assert not out.exists()
 
 
 def test_a_forked_childs_evaluate_finishes(parent):
     model = parent["root"] / "model"
     tmppi.train(parent["data"], out=model, profile=parent["profile"])
+    # The child loads and runs the model (its planners need no tensor library's pools).
     out = parent["root"] / "child-eval"
     in_forked_child(
         lambda: tmppi.evaluate("nav2d", model, out=out, profile=parent["profile"], episodes=2)

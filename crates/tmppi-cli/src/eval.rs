@@ -175,17 +175,15 @@ impl EvalJob {
             study: &study,
             teacher: teacher.as_ref(),
         };
-        // What the folder's finished record must match: the settings and the models.
-        let track = self
-            .track
-            .as_ref()
-            .map(|path| (path.display().to_string(), self.track_scale.unwrap_or(1.0)));
+        // What the folder's finished record must match, each input by its content: the
+        // task's description (a track file's or programs' SHA-256 among it), the
+        // settings, and the models (their cards, which hold their files' SHA-256).
         let request = serde_json::json!({
             "task": name,
+            "task_config": &description,
             "settings": &settings,
             "model": study.config_sha256,
             "teacher_model": teacher.as_ref().map(|t| &t.config_sha256),
-            "track": track,
         });
         let bar = ProgressBar::new(0).with_style(
             ProgressStyle::with_template(&format!(

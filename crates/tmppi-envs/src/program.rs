@@ -159,12 +159,13 @@ pub fn model_checksums(model: &Model) -> serde_json::Value {
 
 /// The SHA-256 of a program's operations and outputs as JSON, in hex.
 pub fn program_sha256(program: &Program) -> String {
+    sha256_hex(&serde_json::to_vec(program).unwrap_or_default())
+}
+
+/// The SHA-256 of `bytes`, as 64 lowercase hex digits.
+pub fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::Digest;
-    let text = serde_json::to_vec(program).unwrap_or_default();
-    sha2::Sha256::digest(text)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    format!("{:x}", sha2::Sha256::digest(bytes))
 }
 
 impl Task for ProgramTask {

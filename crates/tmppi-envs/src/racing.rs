@@ -320,6 +320,9 @@ pub struct RacingTask {
     options: RacingOptions,
     circuit: Arc<Circuit>,
     source: String,
+    /// The SHA-256 of the track file (none for the built-in track): what the task is
+    /// recorded by, so that an edited file is never taken for the one a result used.
+    track_sha256: Option<String>,
 }
 
 /// The racing task's options.
@@ -344,26 +347,27 @@ impl Task for RacingTask {
     const NAME: &'static str = "racing";
 
     fn new(options: RacingOptions) -> Result<Self, EnvError> {
-        let (circuit, source) = match (&options.track, options.track_scale) {
-            (Some(path), scale) => (
-                Arc::new(Circuit::new(Track::from_csv_path(
-                    path,
-                    scale.unwrap_or(1.0),
-                )?)),
-                path.display().to_string(),
-            ),
+        let (circuit, source, track_sha256) = match (&options.track, options.track_scale) {
+            (Some(path), scale) => {
+                let text = crate::track::read_csv_file(path)?;
+                let source = path.display().to_string();
+                let track = Track::from_csv_str(&text, scale.unwrap_or(1.0), &source)?;
+                let sha256 = crate::program::sha256_hex(text.as_bytes());
+                (Arc::new(Circuit::new(track)), source, Some(sha256))
+            }
             (None, Some(_)) => {
                 return Err(EnvError::InvalidConfig {
                     field: "track_scale".into(),
                     reason: "it scales a track, and no track is given".into(),
                 });
             }
-            (None, None) => (Circuit::builtin(), "built-in".to_string()),
+            (None, None) => (Circuit::builtin(), "built-in".to_string(), None),
         };
         Ok(Self {
             options,
             circuit,
             source,
+            track_sha256,
         })
     }
 
@@ -378,7 +382,7 @@ impl Task for RacingTask {
 
     fn describe(&self) -> serde_json::Value {
         let track = self.circuit.track();
-        serde_json::json!({
+        let mut description = serde_json::json!({
             "moving_obstacles": self.options.moving_obstacles,
             "predict_motion": self.options.predict_motion,
             "heading_indicator": self.options.heading_indicator,
@@ -387,7 +391,14 @@ impl Task for RacingTask {
                 "length_m": track.length(),
                 "points": track.len(),
             },
-        })
+        });
+        // A track file by its content and scale (the built-in track's description is
+        // the study's, unchanged).
+        if let Some(sha256) = &self.track_sha256 {
+            description["track"]["sha256"] = sha256.clone().into();
+            description["track"]["scale"] = self.options.track_scale.unwrap_or(1.0).into();
+        }
+        description
     }
 
     fn map(&self) -> MapView {

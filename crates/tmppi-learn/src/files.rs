@@ -540,10 +540,7 @@ pub fn mark_finished(
     )
 }
 
-/// The SHA-256 of `bytes`, as 64 lowercase hex digits.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    format!("{:x}", Sha256::digest(bytes))
-}
+pub use tmppi_envs::program::sha256_hex;
 
 /// The SHA-256 of the regular file at `path` ([`open_regular`]), read in pieces: any
 /// size in constant memory.

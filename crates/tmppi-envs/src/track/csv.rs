@@ -11,35 +11,7 @@ impl Track {
     /// Loads a track from a CSV file (see [`Track::from_csv_str`] for the format), of
     /// at most [`MAX_FILE_BYTES`].
     pub fn from_csv_path(path: &Path, scale: Real) -> Result<Track, TrackError> {
-        use std::io::Read;
-        let io = |error| TrackError::Io {
-            path: path.to_path_buf(),
-            error,
-        };
-        // Only a regular file: a FIFO would block the open, a device never end.
-        let regular = std::fs::metadata(path).map_err(io)?;
-        if !regular.is_file() {
-            return Err(io(std::io::Error::new(
-                std::io::ErrorKind::InvalidInput,
-                "not a regular file (a device, FIFO, socket or folder): give a track CSV file",
-            )));
-        }
-        let mut bytes = Vec::new();
-        std::fs::File::open(path)
-            .and_then(|f| f.take(MAX_FILE_BYTES + 1).read_to_end(&mut bytes))
-            .map_err(io)?;
-        if bytes.len() as u64 > MAX_FILE_BYTES {
-            return Err(TrackError::FileTooLarge {
-                path: path.to_path_buf(),
-                limit: MAX_FILE_BYTES,
-            });
-        }
-        let text = String::from_utf8(bytes).map_err(|e| {
-            io(std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!("not UTF-8 text: {e}"),
-            ))
-        })?;
+        let text = read_csv_file(path)?;
         Track::from_csv_str(&text, scale, &path.display().to_string())
     }
 
@@ -52,6 +24,40 @@ impl Track {
         check_scale(scale, source)?;
         checked(&parse_csv(text, source)?, scale, source)
     }
+}
+
+/// The text of the track CSV at `path`: a regular file of at most [`MAX_FILE_BYTES`],
+/// UTF-8.
+pub(crate) fn read_csv_file(path: &Path) -> Result<String, TrackError> {
+    use std::io::Read;
+    let io = |error| TrackError::Io {
+        path: path.to_path_buf(),
+        error,
+    };
+    // Only a regular file: a FIFO would block the open, a device never end.
+    let regular = std::fs::metadata(path).map_err(io)?;
+    if !regular.is_file() {
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file (a device, FIFO, socket or folder): give a track CSV file",
+        )));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_FILE_BYTES + 1).read_to_end(&mut bytes))
+        .map_err(io)?;
+    if bytes.len() as u64 > MAX_FILE_BYTES {
+        return Err(TrackError::FileTooLarge {
+            path: path.to_path_buf(),
+            limit: MAX_FILE_BYTES,
+        });
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        io(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("not UTF-8 text: {e}"),
+        ))
+    })
 }
 
 /// The centre-line points of a track CSV, checked row by row (see

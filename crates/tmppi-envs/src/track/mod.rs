@@ -22,6 +22,7 @@ use crate::Real;
 mod build;
 mod builtin;
 mod csv;
+pub(crate) use csv::read_csv_file;
 mod error;
 
 pub use error::TrackError;

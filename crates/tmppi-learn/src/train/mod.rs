@@ -453,6 +453,28 @@ pub fn train(
     train_with_hook(data, settings, out, progress, &mut |_, _| {})
 }
 
+/// An error if this process is a fork of one that trained: candle's thread pools, started
+/// by the first training, have no threads in a forked child, and its tensor operations
+/// would wait on them forever. A child of a process that never trained trains as usual.
+fn check_not_forked_after_training() -> Result<(), LearnError> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    /// The process that trained first (0: none yet).
+    static TRAINED_IN: AtomicU32 = AtomicU32::new(0);
+    let me = std::process::id();
+    match TRAINED_IN.compare_exchange(0, me, Ordering::Relaxed, Ordering::Relaxed) {
+        Err(parent) if parent != me => Err(LearnError::InvalidConfig {
+            field: "process".into(),
+            reason: format!(
+                "this process is a fork of process {parent}, which trained a model: the tensor \
+                 library's thread pools do not survive a fork, so training here would never \
+                 finish; train in a fresh process (Python: multiprocessing's `spawn` start \
+                 method), or fork before the first training"
+            ),
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// 0 … n − 1 in the order of a Fisher–Yates shuffle drawn from `rng`.
 fn shuffled(n: usize, rng: &mut Stream) -> Vec<u32> {
     let mut order: Vec<u32> = (0..n as u32).collect();
@@ -472,6 +494,7 @@ pub fn train_with_hook(
     progress: &mut dyn FnMut(TrainEvent),
     after_write: &mut dyn FnMut(usize, WritePoint),
 ) -> Result<TrainOutcome, LearnError> {
+    check_not_forked_after_training()?;
     settings.validate()?;
     let m = &data.manifest;
     let config = settings.model(m.feature_dim, m.history, m.horizon, m.control_dim);

@@ -186,6 +186,46 @@ fn in_profile(source: &str, text: &str, prefix: &str, e: LearnError) -> LearnErr
     }
 }
 
+/// Checks that `name` is a plain name, as a profile's must be: the default output
+/// folders are named after it (`runs/data-TASK-NAME`, …), so it holds only letters,
+/// digits, `-`, `_` and `.`, and is not `.` or `..` (never a path); says what is wrong.
+pub fn check_plain_name(name: &str) -> Result<(), String> {
+    let rule = "a profile's name names its output folders (runs/data-TASK-NAME, …), so it \
+                may hold only letters, digits, `-`, `_` and `.`, and is not `.` or `..`";
+    if name.is_empty() {
+        return Err(format!("is empty; {rule}"));
+    }
+    if name == "." || name == ".." {
+        return Err(format!("`{name}` is not a plain name; {rule}"));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| !(c.is_alphanumeric() || matches!(c, '-' | '_' | '.')))
+    {
+        return Err(format!(
+            "`{name}` is not a plain name (it holds {c:?}); {rule}"
+        ));
+    }
+    Ok(())
+}
+
+/// The line (1-based) of the top-level `key = …` of a TOML text (before any section).
+fn top_level_line(text: &str, key: &str) -> Option<usize> {
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.starts_with('[') {
+            return None;
+        }
+        if line
+            .strip_prefix(key)
+            .is_some_and(|rest| rest.trim_start().starts_with('='))
+        {
+            return Some(i + 1);
+        }
+    }
+    None
+}
+
 /// The built-in profiles, by name.
 const BUILT_IN: [(&str, &str); 2] = [
     ("quick", include_str!("../../../experiments/quick.toml")),
@@ -215,6 +255,13 @@ impl Profile {
             profile.name = path
                 .file_stem()
                 .map_or("profile".into(), |s| s.to_string_lossy().into_owned());
+            check_plain_name(&profile.name).map_err(|reason| LearnError::Parse {
+                source_name: path.display().to_string(),
+                message: format!(
+                    "gives no `name`, and its file's name {reason}: add a top-level \
+                     `name = \"…\"` of letters, digits, `-`, `_` and `.`"
+                ),
+            })?;
         }
         Ok(profile)
     }
@@ -225,6 +272,25 @@ impl Profile {
             source_name: source.into(),
             message: e.to_string(),
         })?;
+        // A name given is a plain name (absent, a file's stem stands in for it).
+        if !profile.name.is_empty() {
+            check_plain_name(&profile.name).map_err(|reason| LearnError::Parse {
+                source_name: source.into(),
+                message: format!(
+                    "{}invalid `name`: {reason}",
+                    top_level_line(text, "name").map_or(String::new(), |l| format!("line {l}: "))
+                ),
+            })?;
+        }
+        profile.check(text, source)?;
+        Ok(profile)
+    }
+
+    /// Checks every setting of the profile, as [`Profile::parse`] does: an error names
+    /// `source`, the section and the field, and the line where `text` (the profile's
+    /// TOML, empty for a profile made in code) writes it.
+    pub fn check(&self, text: &str, source: &str) -> Result<(), LearnError> {
+        let profile = self;
         if profile.tasks.is_empty() {
             return Err(LearnError::Parse {
                 source_name: source.into(),
@@ -281,7 +347,7 @@ impl Profile {
                 }
             }
         }
-        Ok(profile)
+        Ok(())
     }
 
     /// The settings of task `task`; an unknown task, or one the profile leaves out, is
@@ -374,6 +440,41 @@ mod tests {
             assert_eq!(t.train.huber_delta, 0.0);
             assert_eq!(t.collect.features, FeatureLayout::RobotFrame);
         }
+    }
+
+    #[test]
+    fn model_sizes_are_checked_when_the_profile_is_read() {
+        let quick = include_str!("../../../experiments/quick.toml");
+        let no_heads = quick.replacen("heads = 8", "heads = 0", 1);
+        let err = Profile::parse(&no_heads, "mine.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("mine.toml: section `[nav2d.train]`, line 11: invalid `heads`"),
+            "{err}"
+        );
+        // 8 heads do not divide d_model = 100.
+        let indivisible = quick.replacen("d_model = 128", "d_model = 100", 1);
+        let err = Profile::parse(&indivisible, "mine.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("section `[nav2d.train]`, line 11: invalid `heads`")
+                && err.contains("8 heads do not divide d_model = 100"),
+            "{err}"
+        );
+        // The teacher's section too.
+        let teacher = quick.find("[nav2d.teacher.train]").unwrap();
+        let bad = format!(
+            "{}{}",
+            &quick[..teacher],
+            quick[teacher..].replacen("heads = 4", "heads = 0", 1)
+        );
+        let err = Profile::parse(&bad, "mine.toml").unwrap_err().to_string();
+        assert!(
+            err.contains("mine.toml: section `[nav2d.teacher.train]`, line 48: invalid `heads`"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -485,6 +586,44 @@ mod tests {
         std::fs::write(&path, quick.replacen("name = \"quick\"", "", 1)).unwrap();
         let profile = Profile::resolve(path.to_str().unwrap()).unwrap();
         assert_eq!(profile.name, "mine");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Issue 38, "a profile name used as a path": `name = "../../escaped"` sent the
+    /// default output folders outside `runs/`.
+    #[test]
+    fn a_profile_name_used_as_a_path_is_refused_naming_the_file_and_field() {
+        let quick = include_str!("../../../experiments/quick.toml");
+        let line = quick
+            .lines()
+            .position(|l| l.starts_with("name = "))
+            .unwrap()
+            + 1;
+        for bad in ["../../escaped", "a/b", "..", ".", "a\\b", "a b", "/abs"] {
+            let text = quick.replacen("name = \"quick\"", &format!("name = {bad:?}"), 1);
+            let err = Profile::parse(&text, "mine.toml").unwrap_err().to_string();
+            assert!(
+                err.contains(&format!("mine.toml: line {line}: invalid `name`"))
+                    && err.contains("plain name"),
+                "{bad}: {err}"
+            );
+        }
+        for good in ["my-profile_2.v1", "quick", "étude"] {
+            let text = quick.replacen("name = \"quick\"", &format!("name = {good:?}"), 1);
+            assert_eq!(Profile::parse(&text, "mine.toml").unwrap().name, good);
+        }
+        // A file without a name whose own name is not plain says so.
+        let dir = std::env::temp_dir().join(format!("tmppi-profile-name-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("my profile.toml");
+        std::fs::write(&path, quick.replacen("name = \"quick\"", "", 1)).unwrap();
+        let err = Profile::resolve(path.to_str().unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("my profile.toml") && err.contains("gives no `name`"),
+            "{err}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -62,10 +62,14 @@ fn program_profile(task: &str, name: &str, section: Option<&str>) -> PyResult<Pr
         section.ok_or_else(|| error(format!("section: the task `{task}` needs its settings")))?;
     let settings: TaskProfile = serde_json::from_str(section)
         .map_err(|e| error(format!("the settings of the task `{task}`: {e}")))?;
-    Ok(Profile {
+    let profile = Profile {
         name: name.into(),
         tasks: [(task.to_string(), settings)].into(),
-    })
+    };
+    profile
+        .check("", &format!("the settings of the task `{task}`"))
+        .map_err(error)?;
+    Ok(profile)
 }
 
 /// `tmppi.collect`: the [`CollectJob`] of these arguments; returns the dataset folder.

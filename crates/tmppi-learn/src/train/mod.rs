@@ -140,7 +140,15 @@ impl TrainSettings {
                 format!("must be finite and > 0, got {}", self.learning_rate),
             );
         }
-        Ok(())
+        // The model's sizes, checked with the settings (a profile's, when it is read):
+        // the dataset's dimensions come later, and any of at least 1 fits them.
+        self.model(1, 1, 1, 1).validate().map_err(|e| match e {
+            LearnError::InvalidConfig { field, reason } => LearnError::InvalidConfig {
+                field: field.replacen("model.", "train.", 1),
+                reason,
+            },
+            e => e,
+        })
     }
 
     /// The model these settings build for a dataset's dimensions.

@@ -759,3 +759,114 @@ fn every_kind_of_file_linked_to_dev_zero_is_refused_by_name() {
         "track.csv",
     );
 }
+
+/// A circle of radius 20 m as a track CSV, its points starting `offset` of 120 along.
+fn circle_track(offset: usize) -> String {
+    let mut csv = String::from("# x_m,y_m,w_tr_right_m,w_tr_left_m\n");
+    for i in 0..120 {
+        let a = ((i + offset) % 120) as f64 / 120.0 * std::f64::consts::TAU;
+        csv.push_str(&format!("{},{},2.6,2.6\n", 20.0 * a.cos(), 20.0 * a.sin()));
+    }
+    csv
+}
+
+#[test]
+fn an_edited_track_profile_or_model_is_never_already_done() {
+    let f = fixture();
+    let root = scratch("edited-inputs");
+    // A track: a racing model on the built-in track, evaluated on a track file; the file
+    // then edited so that only its content differs (the same circle, started elsewhere:
+    // the same length and number of points).
+    let racing = root.join("racing.toml");
+    std::fs::write(&racing, study_only().replace("[nav2d.", "[racing.")).unwrap();
+    let (data, model) = (root.join("racing-data"), root.join("racing-model"));
+    let r = s(&racing);
+    ok(&tmppi(&[
+        "collect",
+        "--task",
+        "racing",
+        "--profile",
+        r,
+        "--out",
+        s(&data),
+    ]));
+    ok(&tmppi(&[
+        "train",
+        "--data",
+        s(&data),
+        "--profile",
+        r,
+        "--out",
+        s(&model),
+    ]));
+    let track = root.join("circle.csv");
+    std::fs::write(&track, circle_track(0)).unwrap();
+    let eval = root.join("racing-eval");
+    let args = [
+        "eval",
+        "--task",
+        "racing",
+        "--profile",
+        r,
+        "--model",
+        s(&model),
+        "--track",
+        s(&track),
+        "--out",
+        s(&eval),
+        "--episodes",
+        "1",
+        "--samples",
+        "8",
+        "--moving",
+        "0",
+    ];
+    ok(&tmppi(&args));
+    assert!(ok(&tmppi(&args)).contains("already done"));
+    std::fs::write(&track, circle_track(30)).unwrap();
+    let err = fails(&tmppi(&args));
+    assert!(
+        err.contains("never rewritten") && err.contains("sha256"),
+        "{err}"
+    );
+    // A profile: a setting of the file changed, the same command.
+    let profile = root.join("edited.toml");
+    std::fs::write(&profile, PROFILE).unwrap();
+    let eval = root.join("nav-eval");
+    let mut args = eval_args(f, &f.model, None, &eval);
+    args[4] = s(&profile);
+    ok(&tmppi(&args));
+    std::fs::write(
+        &profile,
+        PROFILE.replacen("[nav2d.eval]\n", "[nav2d.eval]\nfirst_seed = 1000007\n", 1),
+    )
+    .unwrap();
+    let err = fails(&tmppi(&args));
+    assert!(
+        err.contains("never rewritten") && err.contains("first_seed"),
+        "{err}"
+    );
+    // A model: its folder's files replaced by another model's (trained with another seed).
+    let model = root.join("model");
+    copy(&f.model, &model);
+    let eval = root.join("model-eval");
+    ok(&tmppi(&eval_args(f, &model, None, &eval)));
+    let other = root.join("other-model");
+    let reseeded = root.join("reseeded.toml");
+    std::fs::write(&reseeded, PROFILE.replacen("seed = 0", "seed = 1", 1)).unwrap();
+    ok(&tmppi(&[
+        "train",
+        "--data",
+        s(&f.data),
+        "--profile",
+        s(&reseeded),
+        "--out",
+        s(&other),
+    ]));
+    copy(&other, &model);
+    let err = fails(&tmppi(&eval_args(f, &model, None, &eval)));
+    assert!(
+        err.contains("never rewritten") && err.contains("model"),
+        "{err}"
+    );
+}

@@ -188,8 +188,9 @@ def collect(
     (40 maps at the task's K unless given; `teacher=True`: its states labelled by a
     teacher at K = `teacher_samples`, 4 × K unless given, with `teacher_iterations`, 2
     unless given). An unfinished folder resumes; a finished one is verified and
-    returned; a folder of another task's programs is refused. Ctrl-C stops it at the
-    next map, ready to resume. Returns the dataset, opened and verified."""
+    returned; a folder of another task's programs is refused. Ctrl-C stops it within
+    half a second (at the next step), ready to resume. Returns the dataset, opened and
+    verified."""
     maps = _args.optional(_args.count, maps, "maps")
     samples = _args.optional(_args.count, samples, "samples")
     teacher = _args.flag(teacher, "teacher")
@@ -216,7 +217,8 @@ def train(
     are the profile's (`quick` unless given); a dataset of a tmppi.Task takes no profile:
     its model is the one-pass MLP of two hidden layers of 128, trained with L1, for at
     most `epochs` (60 unless given). An unfinished folder resumes from its last epoch;
-    Ctrl-C stops it at the next batch. Returns the model, loaded and verified."""
+    Ctrl-C stops it within half a second (at the next batch, or step of a validation
+    pass), ready to resume. Returns the model, loaded and verified."""
     many = isinstance(data, (list, tuple))
     folders = [_args.path(_folder(d), f"data[{i}]" if many else "data")
                for i, d in enumerate(data if many else [data])]
@@ -265,8 +267,9 @@ def evaluate(
     cost-time front adds every method at K = `front_samples`, 10 and 20 unless given,
     and MPPI and MPPI+shift at `baseline_ladder`). A model of another task, or of this
     task's programs before they changed, is refused, naming both. A finished folder of
-    the same evaluation is verified and returned; Ctrl-C stops it at the next episode.
-    Returns the evaluation."""
+    the same evaluation is verified and returned; Ctrl-C stops it within half a second
+    (at the next step of an episode or of a timing, or the next picture). Returns the
+    evaluation."""
     episodes = _args.optional(_args.count, episodes, "episodes")
     samples = _args.optional(_args.integers, samples, "samples", empty=False)
     moving = _args.optional(_args.integers, moving, "moving", minimum=0, empty=False)

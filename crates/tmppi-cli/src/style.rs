@@ -51,11 +51,14 @@ pub fn colour_of(name: &str, position: usize) -> RGBColor {
     }
 }
 
-/// Writes `stem.png` and `stem.svg` with `draw(area, args…)`.
+/// Writes `stem.png` and `stem.svg` with `draw(area, args…)`; a stop request
+/// ([`tmppi_learn::interrupt`], the Python module's Ctrl-C) is answered before each file
+/// (a picture takes a tenth of a second, an evaluation draws a dozen).
 macro_rules! render {
     ($stem:expr, $size:expr, $draw:ident ( $($arg:expr),* )) => {{
         $crate::style::register_font();
         for extension in ["png", "svg"] {
+            tmppi_learn::interrupt::check()?;
             let path = $stem.with_extension(extension);
             let tmp = tmppi_learn::files::temporary_picture_path(&$stem, extension);
             let drawn = if extension == "svg" {

@@ -108,6 +108,14 @@ fn train_with(args: &TrainJob, profile: &Profile) -> Result<PathBuf> {
     bar.finish();
     let card = &outcome.card;
     if outcome.run == TrainRun::AlreadyDone {
+        // A call stopped once the card was written (Ctrl-C in Python, a kill) can leave
+        // the pictures undrawn: drawn now, as that call would have.
+        if ["png", "svg"]
+            .iter()
+            .any(|e| !out.join("loss").with_extension(e).exists())
+        {
+            draw_loss(&out, &outcome)?;
+        }
         eprintln!(
             "{}: already done: the model is finished (best validation loss {:.5} at epoch {}), every file verified",
             out.display(),

@@ -257,6 +257,9 @@ impl<E: Env, P: Policy<E>> Observer<E, P> for Recorder<E> {
         self.examples.map_seed.push(self.seed);
         self.examples.step.push(index as i64);
     }
+    fn stop(&mut self) -> bool {
+        crate::interrupt::requested()
+    }
 }
 
 /// One map's collection: its examples, whether the episode succeeded, and what the
@@ -317,6 +320,8 @@ pub fn collect_map<E: Env>(
             run_episode(&mut env, &mut planner, &mut [&mut recorder])?
         }
     };
+    // Stopped on request ([`Recorder`] asks after every step): not a map's examples.
+    crate::interrupt::check()?;
     let teacher = match recorder.teacher {
         Some(Teacher {
             failure: Some(e), ..

@@ -439,15 +439,24 @@ impl Transformer {
     /// prefix at every step (the reference the cached path is tested against):
     /// `src` B × k × F → B × H × m.
     pub fn predict(&self, src: &Tensor) -> Result<Tensor> {
+        Ok(self.predict_unless(src, &|| false)?.expect("never stopped"))
+    }
+
+    /// [`Transformer::predict`], asking `stop` before each decoding step: `None` once it
+    /// says stop (a long validation pass answers Ctrl-C between steps).
+    pub fn predict_unless(&self, src: &Tensor, stop: &dyn Fn() -> bool) -> Result<Option<Tensor>> {
         let b = src.dim(0)?;
         let m = self.config.control_dim;
         let memory = self.encode(src, &mut None)?;
         let mut tgt = Tensor::zeros((b, 1, m), DType::F32, src.device())?;
         for t in 0..self.config.horizon {
+            if stop() {
+                return Ok(None);
+            }
             let out = self.decode(&tgt, &memory, &mut None)?;
             let next = out.narrow(1, t, 1)?;
             if t + 1 == self.config.horizon {
-                return Tensor::cat(&[tgt.narrow(1, 1, t)?, next], 1);
+                return Tensor::cat(&[tgt.narrow(1, 1, t)?, next], 1).map(Some);
             }
             tgt = Tensor::cat(&[tgt, next], 1)?;
         }
@@ -537,6 +546,15 @@ impl Network {
         match self {
             Network::Transformer(t) => t.predict(src),
             Network::Mlp(m) => m.forward(src, &mut None),
+        }
+    }
+
+    /// [`Network::predict`], asking `stop` before each of the transformer's decoding
+    /// steps ([`Transformer::predict_unless`]): `None` once it says stop.
+    pub fn predict_unless(&self, src: &Tensor, stop: &dyn Fn() -> bool) -> Result<Option<Tensor>> {
+        match self {
+            Network::Transformer(t) => t.predict_unless(src, stop),
+            Network::Mlp(m) => m.forward(src, &mut None).map(Some),
         }
     }
 }

@@ -11,8 +11,9 @@
 //!
 //! A job runs on a thread of its own while the calling thread waits with the GIL
 //! released and looks at Python's signals every 50 ms: on Ctrl-C it asks the command to
-//! stop ([`tmppi_learn::interrupt`]), waits for it to stop at its next check (a map, a
-//! batch, an episode), and raises `KeyboardInterrupt`. What the command leaves is what a
+//! stop ([`tmppi_learn::interrupt`]), waits for it to stop at its next check (a step of
+//! an episode or of a timing, a batch, a decoding step, a picture: within half a second),
+//! and raises `KeyboardInterrupt`. What the command leaves is what a
 //! killed run leaves: the same call resumes it. A task defined in Python takes the GIL
 //! on the job's threads for its `reset`, once an episode.
 //!

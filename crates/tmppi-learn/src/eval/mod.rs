@@ -243,6 +243,9 @@ impl<E: Env> Observer<E, BoxedPolicy<E>> for EpisodeTrace {
     fn on_step(&mut self, _record: &StepRecord<'_>, env: &E) {
         self.path.push(env.position());
     }
+    fn stop(&mut self) -> bool {
+        crate::interrupt::requested()
+    }
 }
 
 /// A job of the evaluation.
@@ -281,6 +284,8 @@ fn run_policy<E: Env>(
     };
     policy.reset(seed);
     let outcome: EpisodeOutcome = run_episode(env, &mut policy, &mut [&mut trace])?;
+    // Stopped on request ([`EpisodeTrace`] asks after every step): not a result.
+    crate::interrupt::check()?;
     let steps = outcome.steps.max(1) as f64;
     let inference_ms = trace.inference.as_secs_f64() * 1e3 / steps;
     let result = EpisodeResult {
@@ -335,7 +340,9 @@ fn run_job<E: Env>(
 }
 
 /// The mean time of `policy`'s decisions ([`Policy::act`]) over up to [`TIMING_STEPS`]
-/// steps of the episode of `seed` in `env`, the first (cold) one left out (ms).
+/// steps of the episode of `seed` in `env`, the first (cold) one left out (ms); a stop
+/// request ([`crate::interrupt`]) is answered before every decision, outside the timed
+/// span.
 fn time_decisions<E: Env>(
     seed: u64,
     env: &mut E,
@@ -345,6 +352,7 @@ fn time_decisions<E: Env>(
     let (mut total, mut timed) = (Duration::ZERO, 0u32);
     let mut control = Vec::new();
     for step in 0..TIMING_STEPS {
+        crate::interrupt::check()?;
         let started = std::time::Instant::now();
         control.clear();
         control.extend_from_slice(policy.act(env)?);
@@ -579,6 +587,9 @@ pub const TIMING_REPEATS: usize = 3;
 /// The most steps a timing runs.
 pub const TIMING_STEPS: usize = 60;
 
+/// The name of the thread the timings of the cost–time front run on, while they run.
+pub const TIMING_THREAD: &str = "tmppi-timing";
+
 /// The most samples the compute-matched MPPI is given.
 const MAX_MATCHED_SAMPLES: usize = 1 << 17;
 
@@ -682,6 +693,8 @@ fn time_steps<E: Env>(
 ) -> Result<(Vec<StepTime>, ComputeMatch), LearnError> {
     let one_thread = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
+        // Named, so that `top -H` (and the Python tests' Ctrl-C) can tell the phase.
+        .thread_name(|_| TIMING_THREAD.into())
         .build()
         .map_err(|e| LearnError::InvalidConfig {
             field: "threads".into(),

@@ -319,25 +319,41 @@ enum Decoding {
     Autoregressive,
 }
 
-/// Mean loss over `split` in evaluation mode, in batches.
+/// Mean loss over `split` in evaluation mode, in batches; a stop request
+/// ([`crate::interrupt`]) is answered before every batch and, decoding autoregressively,
+/// before every decoding step (a batch of 512 decoded step by step takes seconds).
 fn evaluate(
     model: &Network,
     split: &Split,
     batch: usize,
     delta: f32,
     decoding: Decoding,
-) -> candle_core::Result<f64> {
-    let n = split.src.dim(0)?;
+) -> Result<f64, LearnError> {
+    let n = split.src.dim(0).map_err(compute)?;
     let mut total = 0.0;
     for start in (0..n).step_by(batch) {
+        crate::interrupt::check()?;
         let len = batch.min(n - start);
-        let src = split.src.narrow(0, start, len)?;
-        let tgt = split.tgt.narrow(0, start, len)?;
-        let out = match decoding {
-            Decoding::TeacherForced => model.forward(&src, &tgt, &mut None)?,
-            Decoding::Autoregressive => model.predict(&src)?,
+        let loss = || -> candle_core::Result<Option<f64>> {
+            let src = split.src.narrow(0, start, len)?;
+            let tgt = split.tgt.narrow(0, start, len)?;
+            let out = match decoding {
+                Decoding::TeacherForced => model.forward(&src, &tgt, &mut None)?,
+                Decoding::Autoregressive => {
+                    match model.predict_unless(&src, &crate::interrupt::requested)? {
+                        Some(out) => out,
+                        None => return Ok(None),
+                    }
+                }
+            };
+            Ok(Some(
+                huber_loss(&out, &tgt, delta)?.to_scalar::<f32>()? as f64
+            ))
         };
-        total += huber_loss(&out, &tgt, delta)?.to_scalar::<f32>()? as f64 * len as f64;
+        match loss().map_err(compute)? {
+            Some(loss) => total += loss * len as f64,
+            None => return Err(LearnError::Interrupted),
+        }
     }
     Ok(total / n.max(1) as f64)
 }
@@ -661,8 +677,7 @@ impl<'a> Training<'a> {
             512,
             settings.huber_delta,
             Decoding::TeacherForced,
-        )
-        .map_err(compute)?;
+        )?;
         if !(train_loss.is_finite() && validation_loss.is_finite()) {
             return Err(LearnError::InvalidConfig {
                 field: "train.learning_rate".into(),
@@ -740,8 +755,9 @@ impl<'a> Training<'a> {
             512,
             self.settings.huber_delta,
             Decoding::Autoregressive,
-        )
-        .map_err(compute)?;
+        )?;
+        // The last check before the card: once it is written the model is finished.
+        crate::interrupt::check()?;
         let card = write_card(
             self.data,
             self.settings,

@@ -521,6 +521,9 @@ struct FrontRow {
     method: &'static str,
     samples: usize,
     ms_per_step: f64,
+    /// The fastest and the slowest of the timing rounds whose median `ms_per_step` is.
+    fastest_round_ms: f64,
+    slowest_round_ms: f64,
     episodes: usize,
     successes: usize,
     mean_cost: f64,
@@ -620,6 +623,8 @@ fn write_csvs(ev: &Evaluation, out: &Path) -> Result<()> {
             method: p.method.name(),
             samples: p.samples,
             ms_per_step: p.ms,
+            fastest_round_ms: p.spread_ms[0],
+            slowest_round_ms: p.spread_ms[1],
             episodes: p.summary.rate.n,
             successes: p.summary.rate.successes,
             mean_cost: p.summary.cost.mean,
@@ -1151,19 +1156,31 @@ fn report_verdicts(r: &mut String, ev: &Evaluation) {
 fn report_wall_clock(r: &mut String, ev: &Evaluation) {
     let small = ev.settings.smallest_samples();
     let c = &ev.compute_match;
+    let fit = |name: &str, m: &tmppi_learn::eval::MatchedK| {
+        if m.fits {
+            format!("{name} fits K = {} ({:.4} ms)", m.samples, m.ms)
+        } else {
+            format!(
+                "**no K of {name} fits**: even K = {} takes {:.4} ms, so it runs there, slower \
+                 than the learned step",
+                m.samples, m.ms
+            )
+        }
+    };
     let _ = writeln!(
         r,
         "## At equal wall-clock
 
-{} takes {:.4} ms per step at K = {small} (the whole decision: features, proposal, planning; one thread, undisturbed, the fastest of {} timings of up to {} steps on the first map). In that time MPPI fits K = {} ({:.4} ms) and MPPI+shift K = {} ({:.4} ms); each runs on the same maps as `{}` and `{}`.\n",
+{} takes {:.4} ms per step at K = {small} (the whole decision: features, proposal, planning; one thread, undisturbed; the median of its timings of up to {} steps on the first map, in {} or more rounds interleaved with the others', which ranged {:.4}–{:.4} ms). In that time {} and {}, each the median of {} rounds timed in turn with the learned method's; each runs on the same maps as `{}` and `{}`.\n",
         c.method.name(),
         c.method_ms,
-        tmppi_learn::eval::TIMING_REPEATS,
         tmppi_learn::eval::TIMING_STEPS,
-        c.mppi.samples,
-        c.mppi.ms,
-        c.shift.samples,
-        c.shift.ms,
+        tmppi_learn::eval::TIMING_ROUNDS,
+        c.method_spread_ms[0],
+        c.method_spread_ms[1],
+        fit("MPPI", &c.mppi),
+        fit("MPPI+shift", &c.shift),
+        tmppi_learn::eval::TIMING_ROUNDS,
         Method::MppiMatched.name(),
         Method::MppiShiftMatched.name(),
     );

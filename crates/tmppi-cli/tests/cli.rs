@@ -737,10 +737,14 @@ fn reproduce_runs_every_stage_and_resumes() {
     // matched baselines at their own K.
     let front = csv_rows(
         &eval.join("front.csv"),
-        "method,samples,ms_per_step,episodes,successes,mean_cost,cost_ci_half",
+        "method,samples,ms_per_step,fastest_round_ms,slowest_round_ms,episodes,successes,mean_cost,cost_ci_half",
     );
     assert_eq!(front.len(), 6 * 2 + 2);
-    assert!(front.iter().all(|r| r[2].parse::<f64>().unwrap() > 0.0));
+    // Each time is the median of its rounds, within their spread.
+    for r in &front {
+        let [ms, fastest, slowest] = [2, 3, 4].map(|i| r[i].parse::<f64>().unwrap());
+        assert!(0.0 < fastest && fastest <= ms && ms <= slowest, "{r:?}");
+    }
     assert!(report.contains("At equal wall-clock") && report.contains("**Verdict:**"));
     assert!(report.contains("gap closed"));
     for image in images {

@@ -22,8 +22,10 @@ use crate::train::{Labels, TrainedModel};
 use crate::warm_start::{LearnedWarmStart, Proposal};
 
 mod summary;
+mod timing;
 
 pub use summary::{FrontPoint, GapClosed, SettingSummary};
+pub use timing::{TIMING_ROUNDS, TIMING_STEPS, TIMING_THREAD, median};
 
 /// The models an evaluation compares: the study's, and optionally the teacher's.
 pub struct Models<'a> {
@@ -367,33 +369,6 @@ fn time_decisions<E: Env>(
     Ok(total.as_secs_f64() * 1e3 / f64::from(timed.max(1)))
 }
 
-/// The time per decision of `method` at K = `samples` (ms): the fastest of
-/// [`TIMING_REPEATS`] timings on the first map without moving obstacles, on the calling
-/// thread (the evaluation runs it on a one-thread pool, undisturbed by its episodes).
-fn time_per_step<E: Env>(
-    settings: &EvalSettings,
-    method: Method,
-    samples: usize,
-    make_env: &impl EnvFactory<E>,
-    mppi: &MppiConfig,
-    models: &Models<'_>,
-) -> Result<f64, LearnError> {
-    let job = Job {
-        samples,
-        moving: 0,
-        episode: 0,
-        method,
-        planner_samples: samples,
-        seed: settings.first_seed,
-    };
-    let mut best = f64::INFINITY;
-    for _ in 0..TIMING_REPEATS {
-        let (mut env, policy) = job_policy(job, make_env, mppi, models)?;
-        best = best.min(time_decisions(job.seed, &mut env, policy)?);
-    }
-    Ok(best)
-}
-
 /// Everything an evaluation produces.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Evaluation {
@@ -433,8 +408,12 @@ pub struct Evaluation {
 pub struct ComputeMatch {
     /// The learned method whose time the baselines are given.
     pub method: Method,
-    /// Its time per step (ms, the whole decision) at the smallest K.
+    /// Its time per step (ms, the whole decision) at the smallest K: the median of its
+    /// rounds ([`timing`]).
     pub method_ms: f64,
+    /// The fastest and the slowest of those rounds (ms).
+    #[serde(default)]
+    pub method_spread_ms: [f64; 2],
     /// MPPI's matched K (`MPPI-compute-matched`).
     pub mppi: MatchedK,
     /// MPPI+shift's matched K (`MPPI+shift-compute-matched`).
@@ -444,10 +423,22 @@ pub struct ComputeMatch {
 /// The largest K whose time per step fits a budget, and that time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MatchedK {
-    /// K.
+    /// K (the smallest of the sweeps where none fits).
     pub samples: usize,
-    /// Its time per step (ms).
+    /// Its time per step (ms, the median of its rounds).
     pub ms: f64,
+    /// The fastest and the slowest of those rounds (ms).
+    #[serde(default)]
+    pub spread_ms: [f64; 2],
+    /// Whether it fits the budget: false when not even the smallest K does, and the
+    /// baseline then runs slower than the learned method.
+    #[serde(default = "fits_by_default")]
+    pub fits: bool,
+}
+
+/// Evaluations written before [`MatchedK::fits`] floored the K to one that fit.
+fn fits_by_default() -> bool {
+    true
 }
 
 /// The time per step of a method at one K, without moving obstacles (one thread,
@@ -458,8 +449,14 @@ pub struct StepTime {
     pub method: Method,
     /// K.
     pub samples: usize,
-    /// Milliseconds per step.
+    /// Milliseconds per step: the median of its rounds ([`timing`]).
     pub ms: f64,
+    /// The fastest and the slowest of its rounds (ms).
+    #[serde(default)]
+    pub spread_ms: [f64; 2],
+    /// How many rounds it was timed in.
+    #[serde(default)]
+    pub rounds: usize,
 }
 
 /// The jobs of `methods` in every setting of the sweeps, at the front's further K, and
@@ -518,81 +515,6 @@ fn run_jobs<E: Env>(
         .collect()
 }
 
-/// The compute-matched K of MPPI and of MPPI+shift: the best learned method's time per
-/// step at the smallest K ([`time_per_step`]), then each baseline's K growing by a
-/// quarter until two rungs in a row are slower (one slower rung is taken for noise),
-/// then a bisection between the last rung that fits and the next, so that the matched
-/// K is within 1/64 of a rung of the largest that fits.
-fn compute_match<E: Env>(
-    settings: &EvalSettings,
-    make_env: &impl EnvFactory<E>,
-    mppi: &MppiConfig,
-    models: &Models<'_>,
-    timed: &[StepTime],
-) -> Result<ComputeMatch, LearnError> {
-    let smallest = settings.smallest_samples();
-    let method = models.best();
-    // A (method, K) the front already timed is not timed again.
-    let time = |method, samples| match timed
-        .iter()
-        .find(|t| (t.method, t.samples) == (method, samples))
-    {
-        Some(t) => Ok(t.ms),
-        None => time_per_step(settings, method, samples, make_env, mppi, models),
-    };
-    let method_ms = time(method, smallest)?;
-    let matched = |baseline: Method| -> Result<MatchedK, LearnError> {
-        let mut fit = MatchedK {
-            samples: smallest,
-            ms: time(baseline, smallest)?,
-        };
-        let (mut next, mut slower, mut too_many) = (smallest, 0, None);
-        while next < MAX_MATCHED_SAMPLES && slower < 2 {
-            next += next.div_ceil(4);
-            let ms = time(baseline, next)?;
-            if ms > method_ms {
-                slower += 1;
-                too_many.get_or_insert(next);
-            } else {
-                (fit, slower, too_many) = (MatchedK { samples: next, ms }, 0, None);
-            }
-        }
-        if let Some(mut high) = too_many {
-            for _ in 0..6 {
-                let mid = fit.samples + (high - fit.samples) / 2;
-                if mid == fit.samples {
-                    break;
-                }
-                let ms = time(baseline, mid)?;
-                if ms > method_ms {
-                    high = mid;
-                } else {
-                    fit = MatchedK { samples: mid, ms };
-                }
-            }
-        }
-        Ok(fit)
-    };
-    Ok(ComputeMatch {
-        method,
-        method_ms,
-        mppi: matched(Method::Mppi)?,
-        shift: matched(Method::MppiShift)?,
-    })
-}
-
-/// Timings each time per step is the fastest of.
-pub const TIMING_REPEATS: usize = 3;
-
-/// The most steps a timing runs.
-pub const TIMING_STEPS: usize = 60;
-
-/// The name of the thread the timings of the cost–time front run on, while they run.
-pub const TIMING_THREAD: &str = "tmppi-timing";
-
-/// The most samples the compute-matched MPPI is given.
-const MAX_MATCHED_SAMPLES: usize = 1 << 17;
-
 /// Checks everything an evaluation needs before it starts, so that a command can do so
 /// before it writes anything: the settings, the models' roles, an episode of every
 /// setting (enough obstacles to move), and that each model fits the task.
@@ -638,7 +560,16 @@ pub fn evaluate<E: Env>(
     let done = AtomicUsize::new(0);
     progress(0, total);
     let mut results = run_jobs(&jobs, &make_env, mppi, models, (&done, total), progress)?;
-    let (step_times, compute_match) = time_steps(settings, &jobs, &make_env, mppi, models)?;
+    // The front: every (method, K) run without moving obstacles.
+    let mut front: Vec<(Method, usize)> = jobs
+        .iter()
+        .filter(|j| j.moving == 0)
+        .map(|j| (j.method, j.samples))
+        .collect();
+    front.sort();
+    front.dedup();
+    let (step_times, compute_match) =
+        timing::time_steps(settings, &front, &make_env, mppi, models)?;
     let matched = matched_jobs(settings, &compute_match);
     results.extend(run_jobs(
         &matched,
@@ -675,52 +606,6 @@ pub fn evaluate<E: Env>(
         feature_dim: c.feature_dim,
         compute_match,
         step_times,
-    })
-}
-
-/// The time per step of every (method, K) of `jobs` without moving obstacles
-/// ([`time_per_step`]), and the compute-matched K ([`compute_match`]).
-///
-/// Timed on one thread, as the evaluation's episodes run (each on one worker), one
-/// timing at a time: on a pool of several, a small K's step would mostly time the
-/// workers' wake-ups, and beside the episodes it would time their contention.
-fn time_steps<E: Env>(
-    settings: &EvalSettings,
-    jobs: &[Job],
-    make_env: &impl EnvFactory<E>,
-    mppi: &MppiConfig,
-    models: &Models<'_>,
-) -> Result<(Vec<StepTime>, ComputeMatch), LearnError> {
-    let one_thread = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        // Named, so that `top -H` (and the Python tests' Ctrl-C) can tell the phase.
-        .thread_name(|_| TIMING_THREAD.into())
-        .build()
-        .map_err(|e| LearnError::InvalidConfig {
-            field: "threads".into(),
-            reason: format!("cannot build a one-thread pool to time the steps: {e}"),
-        })?;
-    let mut timed: Vec<(Method, usize)> = jobs
-        .iter()
-        .filter(|j| j.moving == 0)
-        .map(|j| (j.method, j.samples))
-        .collect();
-    timed.sort();
-    timed.dedup();
-    one_thread.install(|| -> Result<_, LearnError> {
-        let times = timed
-            .iter()
-            .map(|&(method, samples)| {
-                let ms = time_per_step(settings, method, samples, make_env, mppi, models)?;
-                Ok(StepTime {
-                    method,
-                    samples,
-                    ms,
-                })
-            })
-            .collect::<Result<Vec<_>, LearnError>>()?;
-        let matched = compute_match(settings, make_env, mppi, models, &times)?;
-        Ok((times, matched))
     })
 }
 

@@ -142,8 +142,11 @@ pub struct FrontPoint {
     pub method: Method,
     /// K (a matched baseline's own K).
     pub samples: usize,
-    /// Its time per step (ms; one thread, undisturbed, the whole decision).
+    /// Its time per step (ms; one thread, undisturbed, the whole decision; the median
+    /// of its timing rounds).
     pub ms: f64,
+    /// The fastest and the slowest of those rounds (ms).
+    pub spread_ms: [f64; 2],
     /// Its results over the held-out maps.
     pub summary: SettingSummary,
 }
@@ -160,6 +163,7 @@ impl Evaluation {
                 method: t.method,
                 samples: t.samples,
                 ms: t.ms,
+                spread_ms: t.spread_ms,
                 summary: self.summary(t.method, t.samples, 0),
             })
             .collect();
@@ -172,6 +176,7 @@ impl Evaluation {
                     method,
                     samples: m.samples,
                     ms: m.ms,
+                    spread_ms: m.spread_ms,
                     summary: self.summary(method, smallest, 0),
                 });
             }

@@ -66,7 +66,7 @@ pub struct EvalJob {
     pub track_scale: Option<f32>,
     /// The first held-out map's seed (default 1000000): the maps are S, S + 1, …; they
     /// must not reach the training maps (100000 to 999999).
-    #[arg(long, value_parser = crate::parse_seed)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse_seed)]
     pub first_seed: Option<u64>,
     /// Output folder (default: runs/eval-TASK-PROFILE).
     #[arg(long)]
@@ -125,6 +125,8 @@ impl EvalJob {
         if let Some(seed) = self.first_seed {
             s.first_seed = seed;
         }
+        // The overrides are checked now, before any model is read.
+        s.validate()?;
         Ok(s)
     }
 

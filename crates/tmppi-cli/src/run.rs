@@ -175,15 +175,20 @@ pub struct Seeds(pub Vec<u64>);
 /// The most episodes one `--seeds` may ask for.
 const MAX_SEEDS: u64 = 100_000;
 
-/// Parses `A-B`, `1,5,9` or a mix (`0-9,20`) into distinct seeds.
+/// Parses `A-B`, `1,5,9` or a mix (`0-9,20`) into distinct seeds. A negative seed
+/// (`-1-3`, `2--1`) is named as negative, not taken for a range's dash.
 pub fn parse_seeds(text: &str) -> Result<Seeds, String> {
-    let number = |t: &str| {
-        t.trim()
-            .parse::<u64>()
-            .map_err(|_| format!("`{t}` is not a seed (a whole number ≥ 0)"))
-    };
+    let number = |t: &str| crate::parse_seed(t.trim());
     let mut seeds = Vec::new();
     for part in text.split(',') {
+        if let Some(rest) = part.trim_start().strip_prefix('-') {
+            // `-1-3`: the first seed is negative.
+            let first = rest.split('-').next().unwrap_or_default();
+            return Err(number(&format!("-{first}")).err().map_or_else(
+                || format!("`{part}` is not a seed or a range A-B"),
+                |e| format!("{e}, in `{part}`"),
+            ));
+        }
         let (first, last) = match part.split_once('-') {
             Some((a, b)) => (number(a)?, number(b)?),
             None => (number(part)?, number(part)?),
@@ -225,7 +230,7 @@ pub struct RunJob {
     /// Run a set of episodes in parallel instead of one: a range `A-B` (inclusive), a
     /// list `1,5,9`, or both (`0-9,20`). Each episode gets its folder `seed-N` in the
     /// output folder, with `summary.csv` / `summary.json` of the set beside them.
-    #[arg(long, value_parser = parse_seeds)]
+    #[arg(long, allow_hyphen_values = true, value_parser = parse_seeds)]
     pub seeds: Option<Seeds>,
     /// How many obstacles move.
     #[arg(long, default_value_t = 0, allow_hyphen_values = true, value_parser = crate::parse_count)]

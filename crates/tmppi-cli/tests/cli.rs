@@ -904,3 +904,84 @@ fn bench_times_a_registered_task_and_the_user_problem_as_json_rows() {
     let o = tmppi(&["bench", "--task", "boat"]);
     assert!(!o.status.success());
 }
+
+/// Issue 38, "`--first-seed` at the edges": 2^64 − 1 with two episodes was reported as
+/// overlapping the training maps (it is an overflow), and `--first-seed -1` gave clap's
+/// "unexpected argument". Both are named, before any model is read or folder written.
+#[test]
+fn first_seed_at_the_edges_overflow_and_negatives_are_named() {
+    let out = scratch("first-seed-edges").join("eval");
+    let eval = |more: &[&str]| {
+        let mut args = vec!["eval", "--task", "nav2d", "--model", "/no/such/model"];
+        args.extend(["--out", out.to_str().unwrap()]);
+        args.extend(more);
+        tmppi(&args)
+    };
+    let o = eval(&["--first-seed", "18446744073709551615", "--episodes", "2"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("eval.first_seed")
+            && err.contains("18446744073709551615 with 2 episodes overflows")
+            && err.contains("must fit in u64")
+            && err.contains("at most 18446744073709551614")
+            && !err.contains("training maps"),
+        "{err}"
+    );
+    // One episode at 2^64 − 1 fits: the next error is the missing model.
+    let o = eval(&["--first-seed", "18446744073709551615", "--episodes", "1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("/no/such/model") && !err.contains("overflows"),
+        "{err}"
+    );
+    for (seed, says) in [
+        ("-1", "`-1` is not a seed: it is negative"),
+        ("-18446744073709551616", "it is negative"),
+        ("18446744073709551616", "it is too large"),
+        ("1e6", "not a whole number"),
+    ] {
+        let o = eval(&["--first-seed", seed]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{seed}: {err}");
+        assert!(
+            err.contains("--first-seed") && err.contains(says) && !err.contains("unexpected"),
+            "{seed}: {err}"
+        );
+    }
+    assert!(!out.exists());
+}
+
+/// Issue 38, "`--seeds -1-3` reaches clap": a negative seed in a set is named by
+/// `--seeds`' own parser, whichever way it is written.
+#[test]
+fn negative_seed_ranges_are_named_not_left_to_clap() {
+    let out = scratch("negative-seeds").join("run");
+    for (seeds, says) in [
+        (
+            "-1-3",
+            "`-1` is not a seed: it is negative (from 0 to 2^64 - 1), in `-1-3`",
+        ),
+        ("-1", "`-1` is not a seed: it is negative"),
+        ("3--1", "`-1` is not a seed: it is negative"),
+        ("0,-2", "`-2` is not a seed: it is negative"),
+        ("-x-3", "`-x` is not a seed"),
+    ] {
+        let o = tmppi(&[
+            "run",
+            "--task",
+            "nav2d",
+            "--seeds",
+            seeds,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{seeds}: {err}");
+        assert!(
+            err.contains("--seeds") && err.contains(says) && !err.contains("unexpected"),
+            "{seeds}: {err}"
+        );
+    }
+    assert!(!out.exists());
+}

@@ -150,9 +150,22 @@ impl EvalSettings {
         }
         let training = crate::dataset::TRAINING_SEED_BASE
             ..crate::dataset::TRAINING_SEED_BASE + crate::dataset::MAX_TRAINING_MAPS as u64;
-        let last = self.first_seed.checked_add(self.episodes as u64 - 1);
+        let episodes = self.episodes as u64;
+        let Some(last) = self.first_seed.checked_add(episodes - 1) else {
+            return Err(LearnError::InvalidConfig {
+                field: "eval.first_seed".into(),
+                reason: format!(
+                    "{} with {episodes} episodes overflows: the held-out maps' seeds \
+                     first_seed .. first_seed + episodes - 1 must fit in u64 (at most \
+                     2^64 - 1 = {}); with {episodes} episodes choose a first seed of at most {}",
+                    self.first_seed,
+                    u64::MAX,
+                    u64::MAX - (episodes - 1)
+                ),
+            });
+        };
         match last {
-            Some(last) if last < training.start || self.first_seed >= training.end => Ok(()),
+            last if last < training.start || self.first_seed >= training.end => Ok(()),
             _ => Err(LearnError::InvalidConfig {
                 field: "eval.first_seed".into(),
                 reason: format!(

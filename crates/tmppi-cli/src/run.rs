@@ -1,7 +1,9 @@
 //! `tmppi run`: one episode with MPPI, its trajectory, summary and picture.
 
 use std::fmt::Write as _;
+use std::io::IsTerminal as _;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -127,21 +129,72 @@ impl<E: Env> Observer<E, BoxedPolicy<E>> for Recorder {
     }
 }
 
-/// A progress bar over the step budget.
-struct Progressbar(ProgressBar);
+/// Every how long a plain progress line is written where stderr is not a terminal.
+const PLAIN_EVERY: Duration = Duration::from_secs(10);
+
+/// Progress as plain lines on stderr, for where it is not a terminal (a log, a pipe),
+/// which a progress bar leaves blank: the first one at once, then one every
+/// [`PLAIN_EVERY`], so a run of seconds per step still says how far it is.
+struct PlainLines {
+    label: String,
+    total: usize,
+    unit: &'static str,
+    started: Instant,
+    last: Option<Instant>,
+}
+
+impl PlainLines {
+    /// Lines for `total` `unit`s of `label`, or None where stderr is a terminal (the bar
+    /// shows it there).
+    fn new(label: String, total: usize, unit: &'static str) -> Option<Self> {
+        (!std::io::stderr().is_terminal()).then(|| Self {
+            label,
+            total,
+            unit,
+            started: Instant::now(),
+            last: None,
+        })
+    }
+
+    /// Says `done` of the total (and `more`) if a line is due.
+    fn tick(&mut self, done: usize, more: &str) {
+        let now = Instant::now();
+        if self.last.is_some_and(|t| now - t < PLAIN_EVERY) {
+            return;
+        }
+        self.last = Some(now);
+        eprintln!(
+            "{}: {done}/{} {}{more}, {:.0} s",
+            self.label,
+            self.total,
+            self.unit,
+            (now - self.started).as_secs_f64()
+        );
+    }
+}
+
+/// A progress bar over the step budget (plain lines where stderr is not a terminal).
+struct Progressbar {
+    bar: ProgressBar,
+    lines: Option<PlainLines>,
+}
 
 impl<E: Env, P> Observer<E, P> for Progressbar {
     fn on_step(&mut self, record: &StepRecord<'_>, _env: &E) {
-        self.0.inc(1);
+        self.bar.inc(1);
+        let ms = record.planning_time.as_secs_f64() * 1e3;
         if record.index.is_multiple_of(10) {
-            self.0.set_message(format!(
-                "{:.2} ms/step",
-                record.planning_time.as_secs_f64() * 1e3
-            ));
+            self.bar.set_message(format!("{ms:.2} ms/step"));
+        }
+        if let Some(lines) = &mut self.lines {
+            lines.tick(
+                record.index + 1,
+                &format!(", {ms:.2} ms planning the last one"),
+            );
         }
     }
     fn on_end(&mut self, outcome: &EpisodeOutcome, _env: &E) {
-        self.0.finish_with_message(format!(
+        self.bar.finish_with_message(format!(
             "{:?} after {} steps, cost {:.1}",
             outcome.termination, outcome.steps, outcome.cost
         ));
@@ -451,6 +504,12 @@ where
     let probe = make(args.seeds.as_ref().map_or(args.seed, |s| s.0[0]))?;
     let name = probe.name();
     let config = mppi_config(args, &probe);
+    // The planners that run at once: one per episode, as many episodes as threads.
+    let at_once = args
+        .seeds
+        .as_ref()
+        .map_or(1, |s| s.0.len().min(rayon::current_num_threads()));
+    check_planning_memory(&config, &probe, at_once)?;
     args.method
         .policy(&probe, config.clone(), model)
         .with_context(|| format!("cannot plan with {}", args.method.name()))?;
@@ -498,6 +557,9 @@ where
         ))
         .expect("valid template"),
     );
+    let lines =
+        PlainLines::new(name.to_string(), seeds.len(), "episodes").map(std::sync::Mutex::new);
+    let done = std::sync::atomic::AtomicUsize::new(0);
     let outcomes: Vec<(u64, EpisodeOutcome)> = seeds
         .par_iter()
         .map(|&seed| {
@@ -518,6 +580,13 @@ where
             )
             .with_context(|| format!("episode {seed}"))?;
             bar.inc(1);
+            let finished = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if let Some(lines) = &lines {
+                lines
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .tick(finished, "");
+            }
             Ok((seed, outcome))
         })
         .collect::<Result<_>>()?;
@@ -663,6 +732,67 @@ fn set_table(task: &str, samples: usize, n: usize, s: &OutcomeSummary) -> String
     )
 }
 
+/// Refuses `--samples` (with `--horizon`) whose planning buffers, for `at_once`
+/// planners running together, need more than the machine's available memory: an error
+/// naming `--samples`, the memory it needs and the largest K that fits, before any work
+/// (the planner itself would refuse only once it is made). Planning buffers of a GiB or
+/// more are said on stderr.
+fn check_planning_memory<E: Env>(config: &MppiConfig, env: &E, at_once: usize) -> Result<()> {
+    let (m, n) = (env.control_names().len(), env.state().len());
+    let (k, h) = (config.samples, config.horizon);
+    let need = |samples: usize| {
+        let config = MppiConfig {
+            samples,
+            ..config.clone()
+        };
+        tmppi::planning_memory(&config, m, n).and_then(|b| b.checked_mul(at_once as u64))
+    };
+    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+    let planners = if at_once > 1 {
+        format!(" for the {at_once} episodes planning at once")
+    } else {
+        String::new()
+    };
+    let Some(bytes) = need(k) else {
+        anyhow::bail!(
+            "--samples {k}: K = {k} and H = {h} give planning buffers too large to count; \
+             give a smaller --samples or --horizon"
+        );
+    };
+    if let Some(have) = tmppi::available_memory()
+        && bytes > have
+    {
+        // The largest K whose buffers fit (they grow with K).
+        let (mut fits, mut over) = (0, k);
+        while over - fits > 1 {
+            let mid = fits + (over - fits) / 2;
+            if need(mid).is_some_and(|b| b <= have) {
+                fits = mid;
+            } else {
+                over = mid;
+            }
+        }
+        let way_out = match (fits, at_once) {
+            (0, _) => "give a smaller --horizon".to_string(),
+            (_, 1) => format!("give --samples {fits} or fewer"),
+            _ => format!("give --samples {fits} or fewer (or fewer --threads)"),
+        };
+        anyhow::bail!(
+            "--samples {k}: K = {k} with H = {h} needs {:.1} GiB of planning buffers{planners}, \
+             but the machine has {:.1} GiB available; {way_out}",
+            gib(bytes),
+            gib(have),
+        );
+    }
+    if bytes >= 1 << 30 {
+        eprintln!(
+            "note: --samples {k}: K = {k} with H = {h} takes {:.1} GiB of planning buffers{planners}",
+            gib(bytes)
+        );
+    }
+    Ok(())
+}
+
 /// The task's MPPI settings with `--samples` and `--horizon` applied.
 fn mppi_config<E: Env>(args: &RunJob, env: &E) -> MppiConfig {
     let defaults = env.default_mppi();
@@ -707,7 +837,10 @@ fn run_one<E: Env, C: serde::Serialize>(
     } else {
         ProgressBar::hidden()
     };
-    let mut progress = Progressbar(bar);
+    let lines = show_steps
+        .then(|| PlainLines::new(format!("{} seed {seed}", env.name()), budget, "steps"))
+        .flatten();
+    let mut progress = Progressbar { bar, lines };
     let initial_scene = scene(&env);
     let mut policy = args.method.policy(&env, config.clone(), model)?;
     policy.reset(seed);

@@ -985,3 +985,92 @@ fn negative_seed_ranges_are_named_not_left_to_clap() {
     }
     assert!(!out.exists());
 }
+
+/// Issue 38, "`--samples 10000000` accepted, with 2.7 GB and no progress line when
+/// stderr is not a terminal": K is checked against the available memory before any
+/// work (an error naming --samples, the memory it needs and the largest K that fits;
+/// a set counts the planners that run at once), and where stderr is not a terminal
+/// (here, a pipe) the progress is plain lines.
+#[test]
+fn huge_samples_are_refused_before_any_work_and_progress_is_plain_lines_off_a_terminal() {
+    let root = scratch("huge-samples");
+    let out = root.join("run");
+    for more in [&[][..], &["--seeds", "0-3", "--threads", "2"][..]] {
+        let mut args = vec!["run", "--task", "nav2d", "--samples", "2000000000"];
+        args.extend(["--horizon", "1000", "--out", out.to_str().unwrap()]);
+        args.extend(more);
+        let o = tmppi(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(
+            err.contains("--samples 2000000000: K = 2000000000 with H = 1000 needs")
+                && err.contains("GiB of planning buffers")
+                && err.contains("GiB available; give --samples "),
+            "{err}"
+        );
+        if !more.is_empty() {
+            assert!(
+                err.contains("for the 2 episodes planning at once")
+                    && err.contains("or fewer --threads"),
+                "{err}"
+            );
+        }
+        assert!(!out.exists(), "{err}");
+    }
+    // The largest K it names fits.
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "2000000000",
+        "--horizon",
+        "1000",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    let fits: u64 = err
+        .split("give --samples ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|k| k.parse().ok())
+        .unwrap_or_else(|| panic!("{err}"));
+    assert!(fits < 2_000_000_000, "{err}");
+    // Plain progress lines: the steps of an episode, the episodes of a set.
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "8",
+        "--horizon",
+        "4",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.lines()
+            .any(|l| l.starts_with("nav2d seed 0: 1/") && l.contains(" steps, ")),
+        "{err}"
+    );
+    let set = root.join("set");
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "8",
+        "--horizon",
+        "4",
+        "--seeds",
+        "0-1",
+        "--out",
+        set.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("nav2d: 1/2 episodes, "), "{err}");
+}

@@ -15,7 +15,7 @@ use tmppi_learn::method::{BoxedPolicy, Method};
 use tmppi_learn::stats::{MeanCi, OutcomeSummary, Rate};
 use tmppi_learn::train::{Labels, TrainedModel};
 
-use tmppi_learn::files::{FolderKind, claim_episode_folder, claim_folder};
+use tmppi_learn::files::{FOLDER_MARKER, FolderKind, LOCK, claim_episode_folder, claim_folder};
 
 use crate::check_counts;
 use crate::collect::print_stdout;
@@ -526,9 +526,13 @@ where
         FolderKind::Run
     };
     let _claim = claim_folder(out, kind)?;
-    // A run into an existing folder is unfinished until its summary is written again
-    // (last), so a killed run never leaves files of two runs that look finished.
-    remove_summaries(out)?;
+    // A run into an existing folder starts from an empty one (its summary, written
+    // last, goes first): a killed run never leaves files of two runs, nor one that
+    // looks finished.
+    match &args.seeds {
+        Some(Seeds(seeds)) => remove_old_set(out, seeds)?,
+        None => remove_old_run(out)?,
+    }
     let Some(Seeds(seeds)) = &args.seeds else {
         let outcome = run_one(
             args,
@@ -565,7 +569,7 @@ where
         .map(|&seed| {
             let folder = out.join(format!("seed-{seed}"));
             let _claim = claim_episode_folder(&folder)?;
-            remove_summaries(&folder)?;
+            remove_old_run(&folder)?;
             let env = make(seed)?;
             let outcome = run_one(
                 args,
@@ -681,17 +685,85 @@ fn write_episode_tables<E: Env>(out: &Path, env: &E, recorder: &Recorder) -> Res
     Ok(())
 }
 
-/// Removes a run folder's (or run set's) summaries, which are written last: until they
-/// are there again, the folder is an unfinished run.
-fn remove_summaries(out: &Path) -> Result<()> {
-    for name in ["summary.json", "summary.csv"] {
-        let path = out.join(name);
-        match std::fs::remove_file(&path) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                return Err(e).with_context(|| format!("cannot remove {}", path.display()));
-            }
-            _ => {}
+/// A run set's summaries, written last: until they are there, the set is unfinished.
+const SET_SUMMARIES: [&str; 2] = ["summary.json", "summary.csv"];
+
+/// The files a run writes, its summary (written last: until it is there, the folder
+/// is an unfinished run) first.
+const RUN_FILES: [&str; 6] = [
+    "summary.json",
+    "config.json",
+    "trajectory.csv",
+    "obstacles.csv",
+    "picture.png",
+    "picture.svg",
+];
+
+/// Removes `path`; one already gone is fine.
+fn remove_if_there(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(e).with_context(|| format!("cannot remove {}", path.display()))
         }
+        _ => Ok(()),
+    }
+}
+
+/// Removes what an earlier run left in the run folder `out`, its summary first, before
+/// anything new is written: a run killed at any point leaves an unfinished folder of
+/// its own files only, never the old `config.json` (or picture) beside new files.
+fn remove_old_run(out: &Path) -> Result<()> {
+    RUN_FILES
+        .iter()
+        .try_for_each(|name| remove_if_there(&out.join(name)))
+}
+
+/// Removes what an earlier set left in the run-set folder `out` that this set of
+/// `seeds` would not write again: its summaries first, then the episode folders of
+/// seeds it does not have (a set made with other seeds), each claimed and emptied of
+/// a run's files. One that holds anything else is an error naming it; the folders of
+/// this set's seeds are made again by their episodes. So the folder never mixes the
+/// episodes of two sets.
+fn remove_old_set(out: &Path, seeds: &[u64]) -> Result<()> {
+    SET_SUMMARIES
+        .iter()
+        .try_for_each(|name| remove_if_there(&out.join(name)))?;
+    let keep: std::collections::HashSet<String> =
+        seeds.iter().map(|s| format!("seed-{s}")).collect();
+    let entries =
+        std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?;
+    for entry in entries {
+        let entry = entry.with_context(|| format!("cannot read {}", out.display()))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let episode = name
+            .strip_prefix("seed-")
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+        if !episode || keep.contains(&name) || !entry.file_type().is_ok_and(|t| t.is_dir()) {
+            continue;
+        }
+        let folder = entry.path();
+        {
+            let _claim = claim_episode_folder(&folder)?;
+            let listing = std::fs::read_dir(&folder)
+                .with_context(|| format!("cannot read {}", folder.display()))?;
+            let foreign = listing.flatten().map(|e| e.file_name()).find(|name| {
+                name != FOLDER_MARKER && name != LOCK && !RUN_FILES.iter().any(|f| name == *f)
+            });
+            if let Some(name) = foreign {
+                anyhow::bail!(
+                    "{} is an episode folder of an earlier set with other seeds, and holds \
+                     `{}`, which no run wrote: move it away to make the set {} again",
+                    folder.display(),
+                    name.to_string_lossy(),
+                    out.display()
+                );
+            }
+            remove_old_run(&folder)?;
+            remove_if_there(&folder.join(FOLDER_MARKER))?;
+        }
+        remove_if_there(&folder.join(LOCK))?;
+        std::fs::remove_dir(&folder)
+            .with_context(|| format!("cannot remove {}", folder.display()))?;
     }
     Ok(())
 }

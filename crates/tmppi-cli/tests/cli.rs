@@ -1074,3 +1074,68 @@ fn huge_samples_are_refused_before_any_work_and_progress_is_plain_lines_off_a_te
     assert!(o.status.success(), "{err}");
     assert!(err.contains("nav2d: 1/2 episodes, "), "{err}");
 }
+
+/// Issue 38, "a run-set folder reused with other seeds": the folder kept the earlier
+/// set's episode folders beside the new ones. Now the set is made again cleanly: the
+/// episode folders of seeds it does not have go (only if they hold nothing but a
+/// run's files), and its summaries list its own seeds only.
+#[test]
+fn a_run_set_folder_reused_with_other_seeds_is_made_again_cleanly() {
+    let out = scratch("set-reused").join("set");
+    let set = |seeds: &str| {
+        tmppi(&[
+            "run",
+            "--task",
+            "nav2d",
+            "--samples",
+            "8",
+            "--horizon",
+            "4",
+            "--seeds",
+            seeds,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let folders = || {
+        let mut names: Vec<String> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .filter(|n| n.starts_with("seed-"))
+            .collect();
+        names.sort();
+        names
+    };
+    assert!(set("0-2").status.success());
+    assert_eq!(folders(), ["seed-0", "seed-1", "seed-2"]);
+    let o = set("2,5");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(folders(), ["seed-2", "seed-5"]);
+    let csv = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+    let seeds: Vec<&str> = csv.lines().skip(1).map(|l| &l[..1]).collect();
+    assert_eq!(seeds, ["2", "5"]);
+    // The same set again, from a seed-2 folder whose files are another run's: made anew.
+    std::fs::write(out.join("seed-2/picture.svg"), "old").unwrap();
+    assert!(set("2,5").status.success());
+    assert_ne!(
+        std::fs::read_to_string(out.join("seed-2/picture.svg")).unwrap(),
+        "old"
+    );
+    // An old episode folder that holds something no run wrote: named, and nothing of
+    // it lost.
+    std::fs::write(out.join("seed-5/notes.txt"), "mine").unwrap();
+    let o = set("7");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("seed-5 is an episode folder of an earlier set with other seeds")
+            && err.contains("holds `notes.txt`, which no run wrote"),
+        "{err}"
+    );
+    assert!(out.join("seed-5/.made-by.json").exists());
+    assert_eq!(
+        std::fs::read_to_string(out.join("seed-5/notes.txt")).unwrap(),
+        "mine"
+    );
+    assert!(!out.join("summary.json").exists());
+}

@@ -474,8 +474,11 @@ fn a_damaged_stage_of_a_finished_reproduction_is_named() {
     );
 }
 
+/// Issue 38, "a killed `run` into an old folder leaves the old `config.json`": a run
+/// into an existing folder removes the old run's files (its summary first) before it
+/// writes any, so a killed one leaves neither a summary nor any old file.
 #[test]
-fn a_killed_run_into_an_old_folder_is_unfinished_until_its_summary() {
+fn a_killed_run_into_an_old_folder_leaves_no_file_of_the_old_run() {
     let out = scratch("rerun").join("run");
     let quick = [
         "run",
@@ -503,11 +506,23 @@ fn a_killed_run_into_an_old_folder_is_unfinished_until_its_summary() {
         "--out",
         s(&out),
     ];
+    let old = [
+        "trajectory.csv",
+        "obstacles.csv",
+        "picture.png",
+        "picture.svg",
+    ];
     let mut child = spawn(&slow);
     let start = Instant::now();
-    while out.join("summary.json").exists() {
-        assert!(start.elapsed() < Duration::from_secs(60));
-        std::thread::sleep(Duration::from_millis(10));
+    // The new config is written once every old file is gone (the summary first): it
+    // is never seen beside one.
+    loop {
+        let config = std::fs::read_to_string(out.join("config.json")).unwrap_or_default();
+        if config.contains("\"samples\": 60000") {
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "no new config");
+        std::thread::sleep(Duration::from_millis(2));
     }
     child.kill().unwrap();
     let _ = child.wait();
@@ -515,6 +530,9 @@ fn a_killed_run_into_an_old_folder_is_unfinished_until_its_summary() {
         !out.join("summary.json").exists(),
         "a killed run left a summary"
     );
+    for name in old {
+        assert!(!out.join(name).exists(), "the old {name} is still there");
+    }
 }
 
 #[test]

@@ -1139,3 +1139,48 @@ fn a_run_set_folder_reused_with_other_seeds_is_made_again_cleanly() {
     );
     assert!(!out.join("summary.json").exists());
 }
+
+/// Issue 38, "`reproduce --out` a task subfolder is refused for the wrong reason": it
+/// was called a folder "not made by this version of tmppi"; it is part of a
+/// reproduction, which is named, with the way to resume it.
+#[test]
+fn reproduce_into_a_task_subfolder_names_the_reproduction_it_is_part_of() {
+    let root = scratch("repro-sub");
+    let reproduction = root.join("repro");
+    std::fs::create_dir_all(reproduction.join("nav2d/data")).unwrap();
+    std::fs::write(
+        reproduction.join(".made-by.json"),
+        "{\"kind\": \"reproduction\"}",
+    )
+    .unwrap();
+    std::fs::write(
+        reproduction.join("nav2d/data/.made-by.json"),
+        "{\"kind\": \"dataset\"}",
+    )
+    .unwrap();
+    let profile = root.join("tiny.toml");
+    std::fs::write(&profile, TINY_PROFILE).unwrap();
+    for sub in ["nav2d", "racing"] {
+        let folder = reproduction.join(sub);
+        let o = tmppi(&[
+            "reproduce",
+            "--task",
+            "nav2d",
+            "--profile",
+            profile.to_str().unwrap(),
+            "--out",
+            folder.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(
+            err.contains(&format!(
+                "is inside {}, a reproduction folder (`tmppi reproduce`)",
+                reproduction.display()
+            )) && err.contains("to resume that reproduction give its folder")
+                && !err.contains("not made by this version"),
+            "{err}"
+        );
+    }
+    assert!(!reproduction.join("racing").exists());
+}

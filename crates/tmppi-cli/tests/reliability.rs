@@ -535,6 +535,65 @@ fn a_killed_run_into_an_old_folder_leaves_no_file_of_the_old_run() {
     }
 }
 
+/// Issue 38, "a forged `.made-by.json` of kind `run` lets a run overwrite a model's
+/// `config.json`": a claim looks at what the folder holds, whatever its marker says.
+#[test]
+fn a_forged_marker_never_lets_a_command_into_another_kinds_folder() {
+    let f = fixture();
+    let root = scratch("forged");
+    let model = root.join("model");
+    copy(&f.model, &model);
+    let card = std::fs::read(model.join("config.json")).unwrap();
+    std::fs::write(model.join(".made-by.json"), "{\"kind\": \"run\"}").unwrap();
+    let err = fails(&tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "8",
+        "--out",
+        s(&model),
+    ]));
+    assert!(
+        err.contains(".safetensors`, which only a model folder (`tmppi train`) holds")
+            && err.contains("whatever its `.made-by.json` says"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(model.join("config.json")).unwrap(), card);
+    // A dataset marked as a model, for train; an evaluation marked as a run set.
+    let data = root.join("data");
+    copy(&f.data, &data);
+    std::fs::write(data.join(".made-by.json"), "{\"kind\": \"model\"}").unwrap();
+    let err = fails(&tmppi(&[
+        "train",
+        "--data",
+        s(&f.data),
+        "--profile",
+        s(&f.profile),
+        "--out",
+        s(&data),
+    ]));
+    assert!(err.contains("holds `manifest.json`"), "{err}");
+    let eval = root.join("eval");
+    copy(&f.eval, &eval);
+    std::fs::write(eval.join(".made-by.json"), "{\"kind\": \"run-set\"}").unwrap();
+    let err = fails(&tmppi(&[
+        "run",
+        "--task",
+        "nav2d",
+        "--samples",
+        "8",
+        "--seeds",
+        "0-1",
+        "--out",
+        s(&eval),
+    ]));
+    assert!(
+        err.contains("which only an evaluation folder (`tmppi eval`) holds"),
+        "{err}"
+    );
+}
+
 #[test]
 fn candle_errors_carry_no_backtrace() {
     let f = fixture();

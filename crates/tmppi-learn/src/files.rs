@@ -169,7 +169,52 @@ pub fn claim_folder(dir: &Path, kind: FolderKind) -> Result<FolderClaim, LearnEr
     if kind == FolderKind::Run {
         refuse_inside_run_set(dir)?;
     }
+    refuse_inside_reproduction(dir, kind)?;
     claim_folder_unchecked(dir, kind)
+}
+
+/// Refuses a reproduction's task folder (`R/nav2d`) as any command's output folder, and
+/// any folder inside a reproduction as another reproduction's: they are that
+/// reproduction's, which makes its stages' folders there itself.
+fn refuse_inside_reproduction(dir: &Path, kind: FolderKind) -> Result<(), LearnError> {
+    let Ok(absolute) = std::path::absolute(dir) else {
+        return Ok(());
+    };
+    let mut ancestors = absolute.ancestors().skip(1);
+    let is_reproduction = |p: &Path| {
+        read_marker(p)
+            .ok()
+            .flatten()
+            .is_some_and(|k| k == FolderKind::Reproduction)
+    };
+    let task_folder = ancestors.next().is_some_and(is_reproduction);
+    let found = if task_folder {
+        absolute.parent()
+    } else if kind == FolderKind::Reproduction {
+        ancestors.find(|p| is_reproduction(p))
+    } else {
+        None
+    };
+    let Some(reproduction) = found else {
+        return Ok(());
+    };
+    let resume = if kind == FolderKind::Reproduction {
+        format!(
+            "to resume that reproduction give its folder, {}; else ",
+            reproduction.display()
+        )
+    } else {
+        String::new()
+    };
+    Err(LearnError::Folder {
+        path: dir.to_path_buf(),
+        reason: format!(
+            "is inside {}, {}, whose task folders hold its stages, which only it writes: \
+             {resume}choose an output folder outside it",
+            reproduction.display(),
+            FolderKind::Reproduction.describe(),
+        ),
+    })
 }
 
 /// [`claim_folder`] for the episode folders a run set makes inside itself.
@@ -230,7 +275,11 @@ fn claim_folder_unchecked(dir: &Path, kind: FolderKind) -> Result<FolderClaim, L
     };
     remove_stray_temporaries(dir)?;
     match read_marker(dir)? {
-        Some(found) if found == kind => return Ok(claim),
+        Some(found) if found == kind => {
+            // A marker is only a file: what the folder holds must agree with it.
+            refuse_other_kinds_files(dir, kind)?;
+            return Ok(claim);
+        }
         Some(found) => {
             return Err(refuse(format!(
                 "is {}, not {}; choose another output folder",
@@ -251,6 +300,63 @@ fn claim_folder_unchecked(dir: &Path, kind: FolderKind) -> Result<FolderClaim, L
     claim.wrote_marker = true;
     write_json(&dir.join(FOLDER_MARKER), &Marker { kind })?;
     Ok(claim)
+}
+
+/// The kind of output folder that alone writes an entry named `name` (a folder if
+/// `is_dir`): its signature files, which no other command's folder holds. Names that
+/// two kinds share (`config.json`, `summary.json`, `normaliser.json`, `report.md`,
+/// `fingerprint.json`, …) are nobody's signature.
+fn signature_of(name: &str, is_dir: bool) -> Option<FolderKind> {
+    let numbered = |prefix: &str, suffix: &str| {
+        name.strip_prefix(prefix)
+            .and_then(|rest| rest.strip_suffix(suffix))
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+    };
+    if is_dir {
+        return numbered("seed-", "").then_some(FolderKind::RunSet);
+    }
+    Some(match name {
+        "manifest.json" => FolderKind::Dataset,
+        _ if numbered("shard-", ".safetensors") => FolderKind::Dataset,
+        "model.safetensors" | "train_state.json" | "history.csv" => FolderKind::Model,
+        _ if numbered("checkpoint-", ".safetensors") => FolderKind::Model,
+        "finished.json" | "settings.json" | "episodes.csv" => FolderKind::Evaluation,
+        "stage_times.json" => FolderKind::Reproduction,
+        "trajectory.csv" | "obstacles.csv" => FolderKind::Run,
+        "summary.csv" => FolderKind::RunSet,
+        _ if name.ends_with(".f32") => FolderKind::BenchExport,
+        _ => return None,
+    })
+}
+
+/// Refuses `dir`, marked as of `kind`, if it holds a signature file of another kind
+/// ([`signature_of`]): a marker copied or forged into another command's folder never
+/// lets this command write over that command's files.
+fn refuse_other_kinds_files(dir: &Path, kind: FolderKind) -> Result<(), LearnError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| LearnError::io(dir, e))?;
+    let mut foreign: Vec<(String, FolderKind)> = entries
+        .flatten()
+        .filter_map(|entry| {
+            let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+            let name = entry.file_name().into_string().ok()?;
+            let owner = signature_of(&name, is_dir).filter(|&owner| owner != kind)?;
+            Some((name, owner))
+        })
+        .collect();
+    // The first by name, so that the message is the same every time.
+    foreign.sort_by(|a, b| a.0.cmp(&b.0));
+    match foreign.first() {
+        Some((name, owner)) => Err(LearnError::Folder {
+            path: dir.to_path_buf(),
+            reason: format!(
+                "holds `{name}`, which only {} holds, so it is not {} whatever its \
+                 `{FOLDER_MARKER}` says; choose another output folder",
+                owner.describe(),
+                kind.describe()
+            ),
+        }),
+        None => Ok(()),
+    }
 }
 
 /// Whether `name` is a temporary file of [`temporary_path`] (or of a picture's
@@ -683,6 +789,126 @@ mod tests {
             err.contains("inside") && err.contains("run-set folder"),
             "{err}"
         );
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    /// Issue 38, "a forged `.made-by.json`": a model folder with a marker of kind
+    /// `run` let `tmppi run` overwrite its `config.json`.
+    #[test]
+    fn a_forged_marker_never_opens_another_kinds_folder() {
+        let root = std::env::temp_dir().join(format!("tmppi-forged-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        for (kind, signature, other) in [
+            (FolderKind::Model, "model.safetensors", FolderKind::Run),
+            (
+                FolderKind::Model,
+                "checkpoint-00003.safetensors",
+                FolderKind::Run,
+            ),
+            (FolderKind::Dataset, "manifest.json", FolderKind::Model),
+            (
+                FolderKind::Dataset,
+                "shard-00000.safetensors",
+                FolderKind::Run,
+            ),
+            (FolderKind::Evaluation, "finished.json", FolderKind::RunSet),
+            (FolderKind::Run, "trajectory.csv", FolderKind::Evaluation),
+            (FolderKind::RunSet, "summary.csv", FolderKind::Run),
+            (
+                FolderKind::Reproduction,
+                "stage_times.json",
+                FolderKind::Dataset,
+            ),
+            (
+                FolderKind::BenchExport,
+                "nav2d-samples.f32",
+                FolderKind::Run,
+            ),
+        ] {
+            let dir = root.join(signature);
+            let claim = claim_folder(&dir, kind).unwrap();
+            std::fs::write(dir.join(signature), "theirs").unwrap();
+            std::fs::write(dir.join("config.json"), "theirs").unwrap();
+            drop(claim);
+            // Its own command still claims it.
+            drop(claim_folder(&dir, kind).unwrap());
+            // The marker forged to name another kind.
+            write_json(&dir.join(FOLDER_MARKER), &Marker { kind: other }).unwrap();
+            let err = claim_folder(&dir, other).unwrap_err().to_string();
+            assert!(
+                err.contains(&format!(
+                    "holds `{signature}`, which only {}",
+                    kind.describe()
+                )) && err.contains("whatever its `.made-by.json` says"),
+                "{signature}: {err}"
+            );
+            assert_eq!(std::fs::read(dir.join("config.json")).unwrap(), b"theirs");
+        }
+        // A run set's episode folders are its signature: a forged `run` marker on a set
+        // is refused too.
+        let set = root.join("set");
+        let claim = claim_folder(&set, FolderKind::RunSet).unwrap();
+        std::fs::create_dir_all(set.join("seed-4")).unwrap();
+        drop(claim);
+        write_json(
+            &set.join(FOLDER_MARKER),
+            &Marker {
+                kind: FolderKind::Run,
+            },
+        )
+        .unwrap();
+        let err = claim_folder(&set, FolderKind::Run).unwrap_err().to_string();
+        assert!(err.contains("holds `seed-4`"), "{err}");
+        // Shared names (config.json, summary.json, report.md) are nobody's signature.
+        for name in [
+            "config.json",
+            "summary.json",
+            "report.md",
+            "normaliser.json",
+        ] {
+            assert_eq!(signature_of(name, false), None, "{name}");
+        }
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    /// Issue 38, "`reproduce --out` a task subfolder is refused for the wrong reason":
+    /// it was called a folder "not made by this version of tmppi".
+    #[test]
+    fn a_reproductions_task_folder_is_refused_as_part_of_it() {
+        let root = std::env::temp_dir().join(format!("tmppi-repro-sub-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let reproduction = root.join("repro");
+        let claim = claim_folder(&reproduction, FolderKind::Reproduction).unwrap();
+        let stage = claim_folder(&reproduction.join("nav2d/data"), FolderKind::Dataset).unwrap();
+        std::fs::write(reproduction.join("nav2d/data/manifest.json"), "{}").unwrap();
+        drop(stage);
+        drop(claim);
+        for (dir, kind) in [
+            ("nav2d", FolderKind::Reproduction),
+            ("racing", FolderKind::Reproduction),
+            ("nav2d/other", FolderKind::Reproduction),
+            ("nav2d", FolderKind::Run),
+            ("nav2d", FolderKind::Dataset),
+        ] {
+            let err = claim_folder(&reproduction.join(dir), kind)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains(&format!("is inside {}", reproduction.display()))
+                    && err.contains("a reproduction folder (`tmppi reproduce`)")
+                    && !err.contains("not made by this version"),
+                "{dir}: {err}"
+            );
+            assert_eq!(
+                err.contains("to resume that reproduction give its folder"),
+                kind == FolderKind::Reproduction,
+                "{err}"
+            );
+        }
+        assert!(!reproduction.join("racing").exists());
+        // Its stage folders stay their commands', and the reproduction its own.
+        drop(claim_folder(&reproduction.join("nav2d/data"), FolderKind::Dataset).unwrap());
+        drop(claim_folder(&reproduction, FolderKind::Reproduction).unwrap());
         std::fs::remove_dir_all(&root).unwrap();
     }
 

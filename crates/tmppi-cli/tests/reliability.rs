@@ -594,6 +594,33 @@ fn a_forged_marker_never_lets_a_command_into_another_kinds_folder() {
     );
 }
 
+/// Issue 38, "a wrong hint": an input dataset that does not fit was refused with the
+/// output folder's hint ("use another output folder or the same arguments").
+#[test]
+fn an_input_dataset_that_does_not_fit_gets_an_inputs_hint() {
+    let f = fixture();
+    let model = scratch("input-hint").join("model");
+    let err = fails(&tmppi(&[
+        "train",
+        "--data",
+        s(&f.data),
+        "--data",
+        s(&f.root.join("data-teacher")),
+        "--profile",
+        s(&f.profile),
+        "--out",
+        s(&model),
+    ]));
+    assert!(
+        err.contains("data-teacher/manifest.json: the dataset")
+            && err.contains("was collected with `")
+            && err.contains("or train each on its own")
+            && !err.contains("output folder"),
+        "{err}"
+    );
+    assert!(!model.exists());
+}
+
 #[test]
 fn candle_errors_carry_no_backtrace() {
     let f = fixture();

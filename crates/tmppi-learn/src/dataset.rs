@@ -539,17 +539,32 @@ impl Dataset {
                 normalisers_sha256: None,
                 ..m.clone()
             };
-            let differs = match (&b.task, &a.task) {
-                (x, y) if x != y => Some(("task".to_string(), x.clone(), y.clone())),
-                _ => crate::first_difference(&alike(b), &alike(a)),
+            // An input that does not fit: the way out is other inputs, never another
+            // output folder.
+            let unfit = |reason: String| LearnError::Unfit {
+                path: part.dir.join(MANIFEST),
+                reason,
             };
-            if let Some((field, on_disk, wanted)) = differs {
-                return Err(LearnError::Mismatch {
-                    path: part.dir.join(MANIFEST),
-                    field,
-                    on_disk,
-                    requested: format!("{wanted} (as in {})", all.dir.display()),
-                });
+            if b.task != a.task {
+                return Err(unfit(format!(
+                    "the dataset {} was collected for `{}`, but {} for `{}`: datasets trained \
+                     together are of one task; train each on its own, or collect one for `{}`",
+                    part.dir.display(),
+                    b.task,
+                    all.dir.display(),
+                    a.task,
+                    a.task
+                )));
+            }
+            if let Some((field, here, there)) = crate::first_difference(&alike(b), &alike(a)) {
+                return Err(unfit(format!(
+                    "the dataset {} was collected with `{field}` = {here}, but {} with {there}: \
+                     datasets trained together differ only in their maps; collect it again \
+                     with the settings of {}, or train each on its own",
+                    part.dir.display(),
+                    all.dir.display(),
+                    all.dir.display()
+                )));
             }
             if let Some(s) = b.map_seeds.iter().find(|s| seeds.contains(s)) {
                 return Err(LearnError::InvalidConfig {

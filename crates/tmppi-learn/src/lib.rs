@@ -161,7 +161,8 @@ pub enum LearnError {
         /// What does not fit, naming both sides.
         reason: String,
     },
-    /// An existing folder was made with other settings.
+    /// An existing output folder was made with other settings (for an input that does
+    /// not fit, [`LearnError::Unfit`]).
     #[error(
         "{}: `{field}` is {on_disk} on disk but {requested} was asked for; use another output folder or the same arguments",
         .path.display()

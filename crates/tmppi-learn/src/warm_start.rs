@@ -66,11 +66,14 @@ impl LearnedWarmStart {
     ) -> Result<Self, LearnError> {
         let c = &model.card.model;
         if bounds.dim() != c.control_dim {
-            return Err(LearnError::Mismatch {
+            return Err(LearnError::Unfit {
                 path: model.dir.clone(),
-                field: "control_dim".into(),
-                on_disk: c.control_dim.to_string(),
-                requested: bounds.dim().to_string(),
+                reason: format!(
+                    "the model plans {} controls, but the controls' bounds here have {}: \
+                     give a model trained on this task",
+                    c.control_dim,
+                    bounds.dim()
+                ),
             });
         }
         let hm = c.horizon * c.control_dim;

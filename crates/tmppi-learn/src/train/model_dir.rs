@@ -460,7 +460,8 @@ impl TrainedModel {
     }
 
     /// Checks that the model fits a task: its name and the feature, control and
-    /// horizon sizes; says what does not match.
+    /// horizon sizes; says what does not match, and that another model (or the
+    /// model's own settings) is the way out: the model is an input.
     pub fn check_fits(
         &self,
         task: &str,
@@ -485,11 +486,25 @@ impl TrainedModel {
         ];
         for (field, model, wanted) in checks {
             if model != wanted {
-                return Err(LearnError::Mismatch {
+                let reason = if field == "task" {
+                    format!(
+                        "a model of the task `{model}`, not of the task `{wanted}`: give a \
+                         model trained on `{wanted}`"
+                    )
+                } else {
+                    format!(
+                        "the model was trained with `{field}` = {model}, but {wanted} is \
+                         needed here: give a model trained with {field} {wanted}{}",
+                        if field == "horizon" {
+                            format!(", or plan with the model's horizon, {model}")
+                        } else {
+                            String::new()
+                        }
+                    )
+                };
+                return Err(LearnError::Unfit {
                     path: self.dir.join(CONFIG),
-                    field: field.into(),
-                    on_disk: model,
-                    requested: wanted,
+                    reason,
                 });
             }
         }

@@ -373,3 +373,40 @@ fn datasets_on_disjoint_maps_aggregate_and_others_are_refused() {
     let err = Dataset::aggregate(mixed).unwrap_err().to_string();
     assert!(err.contains("teacher"), "{err}");
 }
+
+/// Issue 38, "a wrong hint": an input dataset that does not fit was refused with the
+/// output folder's hint ("use another output folder or the same arguments"); the way
+/// out is other inputs.
+#[test]
+fn a_wrong_hint_input_datasets_that_do_not_fit_name_other_inputs() {
+    let (a, c) = (scratch("hint-a"), scratch("hint-c"));
+    run(&a, &request(None)).unwrap();
+    let mut other = request(None);
+    other.first_map = 5;
+    other.settings.samples = 24;
+    run(&c, &other).unwrap();
+    // Another task's dataset.
+    let mut racing = Dataset::open(&c).unwrap();
+    racing.manifest.task = "racing".into();
+    let refused = |parts: Vec<Dataset>| match Dataset::aggregate(parts) {
+        Ok(_) => panic!("aggregated"),
+        Err(e) => e.to_string(),
+    };
+    let err = refused(vec![Dataset::open(&a).unwrap(), racing]);
+    assert!(
+        err.contains(&format!(
+            "the dataset {} was collected for `racing`, but {} for `nav2d`",
+            c.display(),
+            a.display()
+        )) && err.contains("train each on its own, or collect one for `nav2d`")
+            && !err.contains("output folder"),
+        "{err}"
+    );
+    // Other settings.
+    let err = refused(vec![Dataset::open(&a).unwrap(), Dataset::open(&c).unwrap()]);
+    assert!(
+        err.contains("`mppi.samples` = 24") && err.contains("collect it again"),
+        "{err}"
+    );
+    assert!(!err.contains("output folder"), "{err}");
+}

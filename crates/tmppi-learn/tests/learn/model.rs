@@ -286,6 +286,11 @@ fn training_learns_resumes_and_round_trips() {
     assert!(err.contains("task") && err.contains("racing"), "{err}");
     let err = a.check_fits("synthetic", 5, 2, 20).unwrap_err().to_string();
     assert!(err.contains("horizon") && err.contains("20"), "{err}");
+    // An input model: the hint names other models, never another output folder.
+    assert!(
+        err.contains("give a model trained with horizon 20") && !err.contains("output folder"),
+        "{err}"
+    );
 
     // The warm start: history → normalise → predict → inverse → clamp, as by hand.
     let bounds = ControlBounds::new(&[(-0.2, 0.9), (-0.5, 0.3)]);

@@ -159,6 +159,13 @@ fn eval_args<'a>(
     args
 }
 
+/// Writes the record `text` (a manifest or a card, edited) to `path` sealed with the
+/// checksum of its new content, as a deliberate edit would.
+fn reseal(path: &Path, text: &str) {
+    let value: serde_json::Value = serde_json::from_str(text).unwrap();
+    std::fs::write(path, tmppi_learn::record::seal(&value, "test").unwrap()).unwrap();
+}
+
 /// A copy of a folder (to damage without touching the fixture).
 fn copy(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
@@ -594,6 +601,66 @@ fn a_forged_marker_never_lets_a_command_into_another_kinds_folder() {
     );
 }
 
+/// Issue 38, "the manifest's and the card's metadata are not checksummed": an edited
+/// `samples`, `successes`, `epochs_run` or `best_validation_loss` was believed. Each
+/// record carries the SHA-256 of its content; an edit is named by every command that
+/// reads it.
+#[test]
+fn edited_metadata_of_a_manifest_or_a_card_is_never_believed() {
+    let f = fixture();
+    let root = scratch("metadata");
+    for (field, from, to) in [
+        ("successes", "\"successes\": ", "\"successes\": 99"),
+        ("samples", "\"samples\": ", "\"samples\": 99"),
+    ] {
+        let data = root.join(format!("data-{field}"));
+        copy(&f.data, &data);
+        let manifest = data.join("manifest.json");
+        let text = std::fs::read_to_string(&manifest).unwrap();
+        let at = text.find(from).unwrap();
+        let end = at + text[at..].find([',', '\n']).unwrap();
+        std::fs::write(&manifest, format!("{}{to}{}", &text[..at], &text[end..])).unwrap();
+        let model = root.join(format!("model-{field}"));
+        for args in [
+            vec!["dataset", "info", s(&data)],
+            vec![
+                "train",
+                "--data",
+                s(&data),
+                "--profile",
+                s(&f.profile),
+                "--out",
+                s(&model),
+            ],
+        ] {
+            let err = fails(&tmppi(&args));
+            assert!(
+                err.contains("manifest.json")
+                    && err.contains("does not match the SHA-256 it records"),
+                "{field} {args:?}: {err}"
+            );
+        }
+        assert!(!model.exists());
+    }
+    for (field, value) in [("epochs_run", "1000"), ("best_validation_loss", "1e-9")] {
+        let model = root.join(format!("model-{field}"));
+        copy(&f.model, &model);
+        let config = model.join("config.json");
+        let text = std::fs::read_to_string(&config).unwrap();
+        let key = format!("\"{field}\": ");
+        let at = text.find(&key).unwrap() + key.len();
+        let end = at + text[at..].find([',', '\n']).unwrap();
+        std::fs::write(&config, format!("{}{value}{}", &text[..at], &text[end..])).unwrap();
+        let eval = root.join(format!("eval-{field}"));
+        let err = fails(&tmppi(&eval_args(f, &model, None, &eval)));
+        assert!(
+            err.contains("config.json") && err.contains("does not match the SHA-256 it records"),
+            "{field}: {err}"
+        );
+        assert!(!eval.exists());
+    }
+}
+
 /// Issue 38, "a wrong hint": an input dataset that does not fit was refused with the
 /// output folder's hint ("use another output folder or the same arguments").
 #[test]
@@ -628,7 +695,9 @@ fn candle_errors_carry_no_backtrace() {
     copy(&f.model, &model);
     let config = model.join("config.json");
     let text = std::fs::read_to_string(&config).unwrap();
-    std::fs::write(&config, text.replace("\"d_model\": 16", "\"d_model\": 32")).unwrap();
+    // Sealed again after the edit, so the card is believed and candle meets weights of
+    // the wrong shape.
+    reseal(&config, &text.replace("\"d_model\": 16", "\"d_model\": 32"));
     let out = model.with_extension("eval");
     let o = Command::new(env!("CARGO_BIN_EXE_tmppi"))
         .args(eval_args(f, &model, None, &out))

@@ -26,8 +26,9 @@ use crate::LearnError;
 use crate::files::{cap, read_verified, sha256_hex, write_atomic};
 use crate::normalise::QuantileNormaliser;
 
-/// Version of the on-disk format; a folder of another version is refused.
-pub const FORMAT_VERSION: u32 = 3;
+/// Version of the on-disk format; a folder of another version is refused. (4: the
+/// manifest carries the SHA-256 of its own content, [`crate::record`].)
+pub const FORMAT_VERSION: u32 = 4;
 /// File name of the manifest.
 pub const MANIFEST: &str = "manifest.json";
 /// File name of the normalisers fitted on the training split.
@@ -267,10 +268,11 @@ impl Manifest {
         let path = dir.join(MANIFEST);
         let text = crate::files::read_text_capped(&path, cap::RECORD)?;
         crate::check_format_version(&text, &path, FORMAT_VERSION, "dataset")?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
-            source_name: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+        let manifest: Manifest = crate::record::open(
+            &text,
+            &path,
+            "collect the dataset again (into a new folder)",
+        )?;
         if manifest.maps_per_shard == 0 || manifest.history == 0 || manifest.horizon == 0 {
             return Err(LearnError::Corrupt {
                 path,
@@ -321,11 +323,12 @@ impl Manifest {
         Ok(())
     }
 
-    /// Writes `DIR/manifest.json` atomically.
+    /// Writes `DIR/manifest.json` atomically, sealed with the SHA-256 of its content
+    /// ([`crate::record`]).
     pub fn save(&self, dir: &Path) -> Result<(), LearnError> {
-        let mut text = serde_json::to_string_pretty(self).expect("a manifest serialises");
-        text.push('\n');
-        write_atomic(&dir.join(MANIFEST), text.as_bytes())
+        let path = dir.join(MANIFEST);
+        let text = crate::record::seal(self, &path.display().to_string())?;
+        write_atomic(&path, text.as_bytes())
     }
 }
 

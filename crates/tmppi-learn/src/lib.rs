@@ -23,7 +23,8 @@
 //! - [`eval`] and [`stats`]: the evaluation jobs and their statistics;
 //! - [`interrupt`]: a process-wide stop request, checked per map, batch and episode;
 //! - [`profile`]: the study's `quick` and `paper` settings as data; [`files`]: the
-//!   atomic writer, checksums, folder markers and locks.
+//!   atomic writer, checksums, folder markers and locks; [`record`]: the manifests and
+//!   model cards that carry the checksum of their own content.
 //!
 //! ```
 //! use tmppi_learn::history::FeatureHistory;
@@ -48,6 +49,7 @@ pub mod method;
 pub mod model;
 pub mod normalise;
 pub mod profile;
+pub mod record;
 pub mod stats;
 pub mod train;
 pub mod warm_start;

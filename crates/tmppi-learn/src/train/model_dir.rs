@@ -17,8 +17,9 @@ use crate::dataset::{Dataset, NORMALISERS, Normalisers};
 use crate::files::{cap, read_verified, sha256_hex, sha256_of_file, verify_file, write_atomic};
 use crate::model::{Network, TransformerConfig};
 
-/// Version of the model folder's format.
-pub const MODEL_FORMAT_VERSION: u32 = 4;
+/// Version of the model folder's format. (5: the card carries the SHA-256 of its own
+/// content, [`crate::record`].)
+pub const MODEL_FORMAT_VERSION: u32 = 5;
 /// The best weights.
 pub const WEIGHTS: &str = "model.safetensors";
 /// The model's config and results.
@@ -276,9 +277,9 @@ pub(super) fn write_card(
             / state.history.len().max(1) as f64,
         files,
     };
-    let mut text = serde_json::to_string_pretty(&card).expect("card serialises");
-    text.push('\n');
-    write_atomic(&out.join(CONFIG), text.as_bytes())?;
+    let path = out.join(CONFIG);
+    let text = crate::record::seal(&card, &path.display().to_string())?;
+    write_atomic(&path, text.as_bytes())?;
     Ok(card)
 }
 
@@ -364,10 +365,11 @@ impl TrainedModel {
         let config_path = dir.join(CONFIG);
         let text = crate::files::read_text_capped(&config_path, crate::files::cap::RECORD)?;
         crate::check_format_version(&text, &config_path, MODEL_FORMAT_VERSION, "model")?;
-        let card: ModelCard = serde_json::from_str(&text).map_err(|e| LearnError::Parse {
-            source_name: config_path.display().to_string(),
-            message: e.to_string(),
-        })?;
+        let card: ModelCard = crate::record::open(
+            &text,
+            &config_path,
+            "train the model again (into a new folder)",
+        )?;
         card.model.validate()?;
         let recorded = |name: &str| {
             card.files.get(name).ok_or_else(|| LearnError::Corrupt {

@@ -14,6 +14,7 @@ use tmppi_learn::dataset::{
 };
 use tmppi_learn::features::FeatureLayout;
 use tmppi_learn::profile::CollectSettings;
+use tmppi_learn::record::seal;
 
 fn request(stop_after_shards: Option<usize>) -> CollectRequest {
     let mppi = MppiConfig {
@@ -254,13 +255,18 @@ fn damaged_folders_give_clear_errors() {
     assert_eq!(std::fs::read(&shard).unwrap(), flipped);
     // In an unfinished one, `collect` takes the damaged shard off the manifest, says
     // so, and collects it again: the folder is as an uninterrupted run left it.
+    // (Edited by hand, the manifest is believed only once sealed again.)
     let path = out.join("manifest.json");
     let text = std::fs::read_to_string(&path).unwrap();
-    std::fs::write(
-        &path,
-        text.replace("\"complete\": true", "\"complete\": false"),
-    )
-    .unwrap();
+    let unfinished = text.replace("\"complete\": true", "\"complete\": false");
+    std::fs::write(&path, &unfinished).unwrap();
+    let err = run(&out, &request(None)).unwrap_err().to_string();
+    assert!(
+        err.contains("manifest.json") && err.contains("does not match the SHA-256"),
+        "{err}"
+    );
+    let value: serde_json::Value = serde_json::from_str(&unfinished).unwrap();
+    std::fs::write(&path, seal(&value, "manifest").unwrap()).unwrap();
     let notices = std::sync::Mutex::new(Vec::new());
     let repaired = collect(
         &request(None),
@@ -284,11 +290,9 @@ fn damaged_folders_give_clear_errors() {
     let err = run(&out, &request(None)).unwrap_err().to_string();
     assert!(err.contains("shard-00001.safetensors"), "{err}");
     let text = std::fs::read_to_string(&path).unwrap();
-    std::fs::write(
-        &path,
-        text.replace("\"complete\": true", "\"complete\": false"),
-    )
-    .unwrap();
+    let value: serde_json::Value =
+        serde_json::from_str(&text.replace("\"complete\": true", "\"complete\": false")).unwrap();
+    std::fs::write(&path, seal(&value, "manifest").unwrap()).unwrap();
     assert_eq!(run(&out, &request(None)).unwrap(), manifest);
     assert_eq!(std::fs::read(&shard).unwrap(), bytes);
     // Another task's request for the folder is named by its task first.
@@ -372,6 +376,55 @@ fn datasets_on_disjoint_maps_aggregate_and_others_are_refused() {
     let mixed = vec![Dataset::open(&a).unwrap(), Dataset::open(&c).unwrap()];
     let err = Dataset::aggregate(mixed).unwrap_err().to_string();
     assert!(err.contains("teacher"), "{err}");
+}
+
+/// Issue 38, "the manifest's metadata is not checksummed": an edited `samples`,
+/// `successes` or `examples` was believed; the manifest carries the SHA-256 of its
+/// content, checked whenever it is read.
+#[test]
+fn the_manifests_metadata_is_covered_by_its_checksum() {
+    let out = scratch("sealed");
+    run(&out, &request(None)).unwrap();
+    Dataset::open(&out).unwrap();
+    let path = out.join("manifest.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let manifest: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert!(manifest["content_sha256"].is_string(), "{text}");
+    type Edit = fn(&mut serde_json::Value);
+    let edits: [(&str, Edit); 4] = [
+        ("samples", |m| m["mppi"]["samples"] = 1000.into()),
+        ("successes", |m| m["shards"][0]["successes"] = 2.into()),
+        ("examples", |m| m["shards"][1]["examples"] = 1.into()),
+        ("profile", |m| m["profile"] = "paper".into()),
+    ];
+    for (what, edit) in edits {
+        let mut edited = manifest.clone();
+        edit(&mut edited);
+        std::fs::write(&path, serde_json::to_string_pretty(&edited).unwrap()).unwrap();
+        for err in [
+            Dataset::open(&out).err().map(|e| e.to_string()),
+            run(&out, &request(None)).err().map(|e| e.to_string()),
+        ] {
+            let err = err.unwrap_or_else(|| panic!("{what}: an edited manifest was believed"));
+            assert!(
+                err.contains("manifest.json")
+                    && err.contains("does not match the SHA-256 it records"),
+                "{what}: {err}"
+            );
+        }
+    }
+    // The checksum taken away: refused too.
+    let mut bare = manifest.clone();
+    bare.as_object_mut().unwrap().remove("content_sha256");
+    std::fs::write(&path, serde_json::to_string_pretty(&bare).unwrap()).unwrap();
+    let err = Dataset::open(&out).err().unwrap().to_string();
+    assert!(
+        err.contains("records no SHA-256 of its own content"),
+        "{err}"
+    );
+    // Laid out otherwise but saying the same: read.
+    std::fs::write(&path, serde_json::to_string(&manifest).unwrap()).unwrap();
+    Dataset::open(&out).unwrap();
 }
 
 /// Issue 38, "a wrong hint": an input dataset that does not fit was refused with the

@@ -479,7 +479,33 @@ fn training_learns_resumes_and_round_trips() {
     TrainedModel::load(&whole).unwrap();
     let config = whole.join("config.json");
     let text = std::fs::read_to_string(&config).unwrap();
-    std::fs::write(&config, text.replace("\"d_model\": 32", "\"d_model\": 48")).unwrap();
+    // Issue 38: the card's metadata is covered by its checksum; an edited
+    // `epochs_run` or `best_validation_loss` is not believed.
+    let card: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for (field, value) in [
+        ("epochs_run", serde_json::json!(1000)),
+        ("best_validation_loss", serde_json::json!(1e-9)),
+        ("best_epoch", serde_json::json!(1)),
+    ] {
+        let mut edited = card.clone();
+        edited[field] = value;
+        std::fs::write(&config, serde_json::to_string_pretty(&edited).unwrap()).unwrap();
+        let err = TrainedModel::load(&whole).unwrap_err().to_string();
+        assert!(
+            err.contains("config.json") && err.contains("does not match the SHA-256"),
+            "{field}: {err}"
+        );
+    }
+    let edited = text.replace("\"d_model\": 32", "\"d_model\": 48");
+    std::fs::write(&config, &edited).unwrap();
+    let err = TrainedModel::load(&whole).unwrap_err().to_string();
+    assert!(
+        err.contains("config.json") && err.contains("does not match the SHA-256"),
+        "{err}"
+    );
+    // Sealed again (a deliberate edit), the card is read and the weights do not fit it.
+    let value: serde_json::Value = serde_json::from_str(&edited).unwrap();
+    std::fs::write(&config, tmppi_learn::record::seal(&value, "card").unwrap()).unwrap();
     let err = TrainedModel::load(&whole).unwrap_err().to_string();
     assert!(
         err.contains("model.safetensors") && err.contains("shape"),

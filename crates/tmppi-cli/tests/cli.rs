@@ -1075,6 +1075,57 @@ fn huge_samples_are_refused_before_any_work_and_progress_is_plain_lines_off_a_te
     assert!(err.contains("nav2d: 1/2 episodes, "), "{err}");
 }
 
+/// Issue 38, "a profile name used as a path": `name = "../../escaped"` sent the
+/// default output folder outside `runs/`. The name is checked when the profile is
+/// read, by every command, naming the file and the field.
+#[test]
+fn a_profile_name_used_as_a_path_is_refused_naming_the_file_and_field() {
+    let root = scratch("profile-name");
+    let work = root.join("work");
+    std::fs::create_dir_all(&work).unwrap();
+    let profile = root.join("escape.toml");
+    std::fs::write(
+        &profile,
+        TINY_PROFILE.replacen("name = \"tiny\"", "name = \"../../escaped\"", 1),
+    )
+    .unwrap();
+    let p = profile.to_str().unwrap();
+    for args in [
+        vec!["collect", "--task", "nav2d", "--profile", p],
+        vec!["train", "--data", "nowhere", "--profile", p],
+        vec![
+            "eval",
+            "--task",
+            "nav2d",
+            "--model",
+            "nowhere",
+            "--profile",
+            p,
+        ],
+        vec!["reproduce", "--task", "nav2d", "--profile", p],
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_tmppi"))
+            .args(&args)
+            .current_dir(&work)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert!(
+            err.contains(&format!(
+                "{p}: line 3: invalid `name`: `../../escaped` is not a plain name"
+            )),
+            "{args:?}: {err}"
+        );
+    }
+    let made: Vec<_> = std::fs::read_dir(&root)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(made.len(), 2, "{made:?}");
+    assert_eq!(std::fs::read_dir(&work).unwrap().count(), 0);
+}
+
 /// Issue 38, "a run-set folder reused with other seeds": the folder kept the earlier
 /// set's episode folders beside the new ones. Now the set is made again cleanly: the
 /// episode folders of seeds it does not have go (only if they hold nothing but a

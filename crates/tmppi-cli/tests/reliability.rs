@@ -1043,3 +1043,37 @@ fn an_edited_track_profile_or_model_is_never_already_done() {
         "{err}"
     );
 }
+
+#[test]
+fn a_dataset_made_again_with_other_content_is_never_already_done() {
+    let f = fixture();
+    let root = scratch("edited-dataset");
+    let (data, model) = (root.join("data"), root.join("model"));
+    copy(&f.data, &data);
+    let args = [
+        "train",
+        "--data",
+        s(&data),
+        "--profile",
+        s(&f.profile),
+        "--out",
+        s(&model),
+    ];
+    ok(&tmppi(&args));
+    assert!(ok(&tmppi(&args)).contains("already done"));
+    // Other content of the same shape: a value of a shard changed, its checksum in the
+    // manifest updated and the manifest sealed again (a dataset made again elsewhere
+    // and copied in: the same maps and examples, other plans).
+    let shard = data.join("shard-00000.safetensors");
+    let mut bytes = std::fs::read(&shard).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 1;
+    std::fs::write(&shard, &bytes).unwrap();
+    let manifest = data.join("manifest.json");
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    let old = tmppi_learn::files::sha256_of_file(&f.data.join("shard-00000.safetensors")).unwrap();
+    let new = tmppi_learn::files::sha256_hex(&bytes);
+    reseal(&manifest, &text.replace(&old, &new));
+    let err = fails(&tmppi(&args));
+    assert!(err.contains("datasets_sha256"), "{err}");
+}

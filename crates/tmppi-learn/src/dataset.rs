@@ -513,6 +513,10 @@ pub struct Dataset {
     pub normalisers: Normalisers,
     /// The further folders of an aggregate ([`Dataset::aggregate`]).
     pub more: Vec<PathBuf>,
+    /// The identity of each folder's manifest ([`crate::record::identity`]), the first
+    /// one's first: the content a model trained on them records (the manifest lists
+    /// every shard's and the normalisers' SHA-256).
+    pub manifests_sha256: Vec<String>,
 }
 
 impl Dataset {
@@ -582,6 +586,7 @@ impl Dataset {
             all.manifest.map_seeds.extend(b.map_seeds.iter().copied());
             all.examples.extend(&part.examples);
             all.more.push(part.dir);
+            all.manifests_sha256.extend(part.manifests_sha256);
         }
         Ok(all)
     }
@@ -610,6 +615,7 @@ impl Dataset {
             manifest.control_dim,
         )?;
         Ok(Self {
+            manifests_sha256: vec![crate::record::identity(&manifest)],
             manifest,
             examples,
             dir: dir.to_path_buf(),
@@ -632,6 +638,7 @@ impl Dataset {
             dir: dir.to_path_buf(),
             normalisers,
             more: Vec::new(),
+            manifests_sha256: Vec::new(),
         };
         let sha256 = data.normalisers.save(&dir.join(NORMALISERS))?;
         data.manifest.normalisers_sha256 = Some(sha256);
@@ -643,6 +650,7 @@ impl Dataset {
                 reason,
             })?;
         data.manifest.save(dir)?;
+        data.manifests_sha256 = vec![crate::record::identity(&data.manifest)];
         Ok(data)
     }
 

@@ -69,6 +69,23 @@ fn content_sha256(value: &Value) -> String {
     sha256_hex(&bytes)
 }
 
+/// The identity of `record`: the SHA-256 of its canonical content (as [`seal`] records
+/// it, without a [`CONTENT_SHA256`] of its own), so that what was made from it can name
+/// exactly which record it was.
+pub fn identity(record: &impl Serialize) -> String {
+    let value = serde_json::to_string(record)
+        .and_then(|text| serde_json::from_str::<Value>(&text))
+        .unwrap_or(Value::Null);
+    let value = match value {
+        Value::Object(mut map) => {
+            map.remove(CONTENT_SHA256);
+            Value::Object(map)
+        }
+        other => other,
+    };
+    content_sha256(&value)
+}
+
 /// `record` (which serialises as a JSON object) as the text of a sealed record, pretty
 /// JSON with a final newline and its [`CONTENT_SHA256`]; `source` names it in errors.
 pub fn seal(record: &impl Serialize, source: &str) -> Result<String, LearnError> {

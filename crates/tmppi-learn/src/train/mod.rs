@@ -218,6 +218,9 @@ struct TrainState {
     model: TransformerConfig,
     training: TrainSettings,
     dataset_examples: [usize; 2],
+    /// The datasets' identities ([`Dataset::manifests_sha256`]): a killed training
+    /// resumes only on the same data.
+    datasets_sha256: Vec<String>,
     history: Vec<EpochReport>,
     best_epoch: usize,
     best_validation_loss: f64,
@@ -396,6 +399,7 @@ fn load_state(
     config: &TransformerConfig,
     settings: &TrainSettings,
     examples: [usize; 2],
+    datasets: &[String],
     adam: &mut Adam,
 ) -> Result<Option<TrainState>, LearnError> {
     if !state_path.exists() {
@@ -406,10 +410,15 @@ fn load_state(
         source_name: state_path.display().to_string(),
         message: e.to_string(),
     })?;
-    let made = |m: &TransformerConfig, t: &TrainSettings, e: [usize; 2]| serde_json::json!({ "model": m, "training": t, "dataset_examples": e });
+    let made = |m: &TransformerConfig, t: &TrainSettings, e: [usize; 2], d: &[String]| serde_json::json!({ "model": m, "training": t, "dataset_examples": e, "datasets_sha256": d });
     if let Some((field, on_disk, requested)) = crate::first_difference(
-        &made(&old.model, &old.training, old.dataset_examples),
-        &made(config, settings, examples),
+        &made(
+            &old.model,
+            &old.training,
+            old.dataset_examples,
+            &old.datasets_sha256,
+        ),
+        &made(config, settings, examples, datasets),
     ) {
         return Err(LearnError::Mismatch {
             path: state_path.to_path_buf(),
@@ -603,6 +612,7 @@ impl<'a> Training<'a> {
             model: config.clone(),
             training: settings.clone(),
             dataset_examples: examples,
+            datasets_sha256: data.manifests_sha256.clone(),
             history: Vec::new(),
             best_epoch: 0,
             best_validation_loss: f64::INFINITY,
@@ -613,7 +623,15 @@ impl<'a> Training<'a> {
             best_weights: None,
         };
         let state_path = out.join(STATE);
-        let run = match load_state(&state_path, out, &config, settings, examples, &mut adam)? {
+        let run = match load_state(
+            &state_path,
+            out,
+            &config,
+            settings,
+            examples,
+            &data.manifests_sha256,
+            &mut adam,
+        )? {
             Some(old) => {
                 state = old;
                 TrainRun::Resumed

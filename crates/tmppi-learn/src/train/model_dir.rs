@@ -107,6 +107,10 @@ pub struct ModelCard {
     /// Further dataset folders it was trained on (DAgger rounds).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub more_datasets: Vec<String>,
+    /// The identity of each dataset's manifest, the first one's first
+    /// ([`Dataset::manifests_sha256`]): the content it was trained on, not only its
+    /// folders.
+    pub datasets_sha256: Vec<String>,
     /// The feature layout it reads (the dataset's).
     #[serde(default, skip_serializing_if = "FeatureLayout::is_absolute")]
     pub features: FeatureLayout,
@@ -266,6 +270,7 @@ pub(super) fn write_card(
         training: settings.clone(),
         dataset: data.dir.display().to_string(),
         more_datasets: data.more.iter().map(|d| d.display().to_string()).collect(),
+        datasets_sha256: data.manifests_sha256.clone(),
         features: m.features,
         examples: state.dataset_examples,
         best_epoch: state.best_epoch,
@@ -316,6 +321,10 @@ pub(super) fn finished_model(
         settings,
         examples,
     );
+    // And the data, by content.
+    let (mut on_disk, mut asked) = (on_disk, asked);
+    on_disk["datasets_sha256"] = serde_json::json!(card.datasets_sha256);
+    asked["datasets_sha256"] = serde_json::json!(data.manifests_sha256);
     let first = |(field, on_disk, requested)| LearnError::Mismatch {
         path: out.join(CONFIG),
         field,

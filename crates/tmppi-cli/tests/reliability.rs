@@ -1077,3 +1077,18 @@ fn a_dataset_made_again_with_other_content_is_never_already_done() {
     let err = fails(&tmppi(&args));
     assert!(err.contains("datasets_sha256"), "{err}");
 }
+
+#[test]
+fn huge_eval_samples_are_refused_before_any_work() {
+    let f = fixture();
+    let out = scratch("huge-eval").join("eval");
+    let mut args = eval_args(f, &f.model, None, &out);
+    let samples = args.iter().position(|a| *a == "--samples").unwrap() + 1;
+    args[samples] = "200000000";
+    let err = fails(&tmppi(&args));
+    assert!(
+        err.contains("eval.samples") && err.contains("GiB of planning buffers"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}

@@ -539,6 +539,7 @@ pub fn check_inputs<E: Env>(
 ) -> Result<(), LearnError> {
     settings.validate()?;
     models.check_roles()?;
+    check_planning_memory(settings, mppi, &make_env(settings.first_seed, 0)?)?;
     let mut moving = settings.moving_obstacles.clone();
     moving.push(0);
     for n in moving {
@@ -549,6 +550,50 @@ pub fn check_inputs<E: Env>(
         }
     }
     Ok(())
+}
+
+/// Refuses sample counts whose planning buffers, for the episodes planning at once (one
+/// per thread of the pool the evaluation runs on), need more than the machine's
+/// available memory: an error naming the setting and the GiB, before any work.
+fn check_planning_memory<E: Env>(
+    settings: &EvalSettings,
+    mppi: &MppiConfig,
+    env: &E,
+) -> Result<(), LearnError> {
+    let largest = settings
+        .samples
+        .iter()
+        .chain(&settings.front_samples)
+        .chain(&settings.baseline_ladder)
+        .copied()
+        .max()
+        .unwrap_or(0);
+    let at_once = rayon::current_num_threads() as u64;
+    let config = MppiConfig {
+        samples: largest,
+        ..mppi.clone()
+    };
+    let (m, n) = (env.dynamics().control_dim(), env.state().len());
+    let need = tmppi::planning_memory(&config, m, n).and_then(|b| b.checked_mul(at_once));
+    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+    match (need, tmppi::available_memory()) {
+        (None, _) => Err(LearnError::InvalidConfig {
+            field: "eval.samples".into(),
+            reason: format!("K = {largest} gives planning buffers too large to count"),
+        }),
+        (Some(bytes), Some(have)) if bytes > have => Err(LearnError::InvalidConfig {
+            field: "eval.samples".into(),
+            reason: format!(
+                "K = {largest} with H = {} needs {:.1} GiB of planning buffers for the \
+                 {at_once} episodes planning at once, but the machine has {:.1} GiB \
+                 available: give smaller sample counts",
+                mppi.horizon,
+                gib(bytes),
+                gib(have)
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// Runs the evaluation of every method `models` allow; `progress(done, total)` after

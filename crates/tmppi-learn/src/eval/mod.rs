@@ -422,7 +422,7 @@ pub struct ComputeMatch {
     /// The learned method whose time the baselines are given.
     pub method: Method,
     /// Its time per step (ms, the whole decision) at the smallest K: the median of its
-    /// rounds ([`timing`]).
+    /// rounds ([`TIMING_ROUNDS`]).
     pub method_ms: f64,
     /// The fastest and the slowest of those rounds (ms).
     #[serde(default)]
@@ -462,7 +462,7 @@ pub struct StepTime {
     pub method: Method,
     /// K.
     pub samples: usize,
-    /// Milliseconds per step: the median of its rounds ([`timing`]).
+    /// Milliseconds per step: the median of its rounds ([`TIMING_ROUNDS`]).
     pub ms: f64,
     /// The fastest and the slowest of its rounds (ms).
     #[serde(default)]

@@ -812,50 +812,34 @@ fn set_table(task: &str, samples: usize, n: usize, s: &OutcomeSummary) -> String
 fn check_planning_memory<E: Env>(config: &MppiConfig, env: &E, at_once: usize) -> Result<()> {
     let (m, n) = (env.control_names().len(), env.state().len());
     let (k, h) = (config.samples, config.horizon);
-    let need = |samples: usize| {
-        let config = MppiConfig {
-            samples,
-            ..config.clone()
-        };
-        tmppi::planning_memory(&config, m, n).and_then(|b| b.checked_mul(at_once as u64))
-    };
     let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
     let planners = if at_once > 1 {
         format!(" for the {at_once} episodes planning at once")
     } else {
         String::new()
     };
-    let Some(bytes) = need(k) else {
-        anyhow::bail!(
-            "--samples {k}: K = {k} and H = {h} give planning buffers too large to count; \
-             give a smaller --samples or --horizon"
-        );
-    };
-    if let Some(have) = tmppi::available_memory()
-        && bytes > have
-    {
-        // The largest K whose buffers fit (they grow with K).
-        let (mut fits, mut over) = (0, k);
-        while over - fits > 1 {
-            let mid = fits + (over - fits) / 2;
-            if need(mid).is_some_and(|b| b <= have) {
-                fits = mid;
-            } else {
-                over = mid;
-            }
-        }
-        let way_out = match (fits, at_once) {
+    if let Some(short) = tmppi::memory_shortfall(config, m, n, at_once) {
+        let Some(need) = short.need else {
+            anyhow::bail!(
+                "--samples {k}: K = {k} and H = {h} give planning buffers too large to count; \
+                 give a smaller --samples or --horizon"
+            );
+        };
+        let way_out = match (short.fits, at_once) {
             (0, _) => "give a smaller --horizon".to_string(),
-            (_, 1) => format!("give --samples {fits} or fewer"),
-            _ => format!("give --samples {fits} or fewer (or fewer --threads)"),
+            (fits, 1) => format!("give --samples {fits} or fewer"),
+            (fits, _) => format!("give --samples {fits} or fewer (or fewer --threads)"),
         };
         anyhow::bail!(
             "--samples {k}: K = {k} with H = {h} needs {:.1} GiB of planning buffers{planners}, \
              but the machine has {:.1} GiB available; {way_out}",
-            gib(bytes),
-            gib(have),
+            gib(need),
+            gib(short.available),
         );
     }
+    let bytes = tmppi::planning_memory(config, m, n)
+        .and_then(|b| b.checked_mul(at_once as u64))
+        .unwrap_or(0);
     if bytes >= 1 << 30 {
         eprintln!(
             "note: --samples {k}: K = {k} with H = {h} takes {:.1} GiB of planning buffers{planners}",

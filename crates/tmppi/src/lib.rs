@@ -85,8 +85,8 @@ pub mod weights;
 
 pub use config::{ConfigError, MppiConfig, SmoothingConfig, WarmStartKind};
 pub use mppi::{
-    BatchMppi, BatchProblem, Controller, Mppi, PhaseTimes, PlanError, Solution, StateError, Status,
-    available_memory, planning_memory,
+    BatchMppi, BatchProblem, Controller, MemoryShortfall, Mppi, PhaseTimes, PlanError, Solution,
+    StateError, Status, available_memory, memory_shortfall, planning_memory,
 };
 pub use num::{Flags, LANES, Lanes, Mask, Num, Stage};
 pub use problem::{ControlBounds, Cost, Dynamics, LaneMismatch, MAX_BLOCKS_TOGETHER, check_lanes};

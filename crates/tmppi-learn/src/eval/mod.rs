@@ -568,32 +568,31 @@ fn check_planning_memory<E: Env>(
         .copied()
         .max()
         .unwrap_or(0);
-    let at_once = rayon::current_num_threads() as u64;
+    let at_once = rayon::current_num_threads();
     let config = MppiConfig {
         samples: largest,
         ..mppi.clone()
     };
     let (m, n) = (env.dynamics().control_dim(), env.state().len());
-    let need = tmppi::planning_memory(&config, m, n).and_then(|b| b.checked_mul(at_once));
+    let Some(short) = tmppi::memory_shortfall(&config, m, n, at_once) else {
+        return Ok(());
+    };
     let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
-    match (need, tmppi::available_memory()) {
-        (None, _) => Err(LearnError::InvalidConfig {
-            field: "eval.samples".into(),
-            reason: format!("K = {largest} gives planning buffers too large to count"),
-        }),
-        (Some(bytes), Some(have)) if bytes > have => Err(LearnError::InvalidConfig {
-            field: "eval.samples".into(),
-            reason: format!(
+    Err(LearnError::InvalidConfig {
+        field: "eval.samples".into(),
+        reason: match short.need {
+            None => format!("K = {largest} gives planning buffers too large to count"),
+            Some(need) => format!(
                 "K = {largest} with H = {} needs {:.1} GiB of planning buffers for the \
                  {at_once} episodes planning at once, but the machine has {:.1} GiB \
-                 available: give smaller sample counts",
+                 available: give sample counts of at most {}",
                 mppi.horizon,
-                gib(bytes),
-                gib(have)
+                gib(need),
+                gib(short.available),
+                short.fits
             ),
-        }),
-        _ => Ok(()),
-    }
+        },
+    })
 }
 
 /// Runs the evaluation of every method `models` allow; `progress(done, total)` after

@@ -27,6 +27,57 @@ pub fn planning_memory(config: &MppiConfig, m: usize, n: usize) -> Option<u64> {
         .checked_mul(real)
 }
 
+/// Planning buffers that do not fit the machine's available memory
+/// ([`memory_shortfall`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MemoryShortfall {
+    /// What the planners' buffers need (bytes; None: too large to count).
+    pub need: Option<u64>,
+    /// What the machine has available (bytes).
+    pub available: u64,
+    /// The largest K whose buffers would fit, the rest of the config the same (0: none).
+    pub fits: usize,
+}
+
+/// Whether the buffers of `planners` planners of `config` (m controls, n states)
+/// planning at once fit the machine's available memory: None if they do (or the
+/// memory cannot be read), else what they need, what there is, and the largest K that
+/// would fit.
+pub fn memory_shortfall(
+    config: &MppiConfig,
+    m: usize,
+    n: usize,
+    planners: usize,
+) -> Option<MemoryShortfall> {
+    let need = |samples: usize| {
+        let config = MppiConfig {
+            samples,
+            ..config.clone()
+        };
+        planning_memory(&config, m, n).and_then(|b| b.checked_mul(planners as u64))
+    };
+    let available = available_memory()?;
+    let wanted = need(config.samples);
+    if wanted.is_some_and(|b| b <= available) {
+        return None;
+    }
+    // The largest K whose buffers fit (they grow with K).
+    let (mut fits, mut over) = (0, config.samples);
+    while over - fits > 1 {
+        let mid = fits + (over - fits) / 2;
+        if need(mid).is_some_and(|b| b <= available) {
+            fits = mid;
+        } else {
+            over = mid;
+        }
+    }
+    Some(MemoryShortfall {
+        need: wanted,
+        available,
+        fits,
+    })
+}
+
 /// The machine's available memory in bytes (Linux: `MemAvailable` in /proc/meminfo),
 /// or None where it cannot be read.
 pub fn available_memory() -> Option<u64> {

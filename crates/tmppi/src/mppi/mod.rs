@@ -107,7 +107,7 @@ mod rollout;
 mod solution;
 
 pub use batched::{BatchMppi, BatchProblem};
-pub use memory::{available_memory, planning_memory};
+pub use memory::{MemoryShortfall, available_memory, memory_shortfall, planning_memory};
 pub use solution::{Controller, PhaseTimes, PlanError, Solution, StateError, Status};
 
 use std::time::{Duration, Instant};

@@ -1,6 +1,7 @@
 """A forked child's commands and planners: they finish (or fail cleanly) within seconds,
 whatever the parent ran before the fork (issue 38: a forked child's `collect` hung)."""
 
+import gc
 import multiprocessing
 import os
 import pathlib
@@ -124,17 +125,21 @@ def test_a_forked_childs_evaluate_finishes(parent):
 def test_a_forked_childs_planners_made_before_the_fork_plan_the_same(parent, threads):
     """A planner whose threads were started before the fork plans on the calling thread in
     the child: the same plans, bit for bit."""
-    env, planner = parent["env"], parent["planners"][threads]
+    env, planners = parent["env"], parent["planners"]
     env.reset(seed=3)
-    planner.reset(3)
-    expected = planner.command(env).tobytes()
+    planners[threads].reset(3)
+    expected = planners[threads].command(env).tobytes()
     result = parent["root"] / f"child-plan-{threads}.bin"
 
     def plan():
+        planner = planners[threads]
         env.reset(seed=3)
         planner.reset(3)
         result.write_bytes(planner.command(env).tobytes())
         tmppi.run_episode(env, planner, seed=4)
+        # Dropped in the child (its pool's helpers are not there to be joined).
+        del planner, planners[threads]
+        gc.collect()
 
     in_forked_child(plan)
     assert result.read_bytes() == expected

@@ -97,7 +97,9 @@ pub(crate) enum Threads {
     Rayon,
     /// The planner's own pool: helpers and the calling thread.
     Own {
-        pool: micropool::ThreadPool,
+        /// Always there; taken only when the pool is left undropped in a forked child
+        /// ([`Threads`]'s `Drop`).
+        pool: Option<micropool::ThreadPool>,
         placement: Arc<Placement>,
         /// The process the pool was started in (see the module's note on forks).
         process: u32,
@@ -154,7 +156,7 @@ impl Threads {
         // back as a panic.
         catch_unwind(build)
             .map(|pool| Self::Own {
-                pool,
+                pool: Some(pool),
                 placement,
                 process: std::process::id(),
             })
@@ -181,17 +183,19 @@ impl Threads {
                 split_join(Joiner::Rayon, parts, work, n);
                 None
             }
+            // rayon's global pool was started before a fork: the calling thread alone.
+            Self::Rayon | Self::Own { pool: None, .. } => {
+                work(parts);
+                None
+            }
             Self::Own { process, .. } if parts.count() <= 1 || *process != std::process::id() => {
                 work(parts);
                 None
             }
-            // rayon's global pool was started before a fork: the calling thread alone.
-            Self::Rayon => {
-                work(parts);
-                None
-            }
             Self::Own {
-                pool, placement, ..
+                pool: Some(pool),
+                placement,
+                ..
             } => {
                 placement.follow_caller();
                 let helped = AtomicBool::new(false);
@@ -211,6 +215,19 @@ impl Threads {
                 }
                 Some(helped.into_inner())
             }
+        }
+    }
+}
+
+/// The own pool is joined (its helpers stopped) in the process that started it; in a
+/// forked child its helpers do not exist, and joining them would wait forever, so it is
+/// left as it is.
+impl Drop for Threads {
+    fn drop(&mut self) {
+        if let Self::Own { pool, process, .. } = self
+            && *process != std::process::id()
+        {
+            std::mem::forget(pool.take());
         }
     }
 }

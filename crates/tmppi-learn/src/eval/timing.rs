@@ -84,9 +84,7 @@ pub(super) fn time_steps<E: Env>(
         let mut rounds: Rounds = front.iter().map(|&key| (key, Vec::new())).collect();
         for round in 0..TIMING_ROUNDS {
             for i in 0..front.len() {
-                let key = front[(i + round) % front.len()];
-                let ms = timer.once(key)?;
-                rounds.entry(key).or_default().push(ms);
+                timer.round(front[(i + round) % front.len()], &mut rounds)?;
             }
         }
         let matched = timer.compute_match(&mut rounds)?;
@@ -149,9 +147,13 @@ struct Timer<'a, F> {
 }
 
 impl<F> Timer<'_, F> {
-    /// One timing of `method` at K = `samples` (ms per decision), from a fresh env and
-    /// policy.
-    fn once<E: Env>(&self, (method, samples): (Method, usize)) -> Result<f64, LearnError>
+    /// One round of `key`: a timing of `method` at K = `samples` (ms per decision), from a
+    /// fresh env and policy, added to its rounds.
+    fn round<E: Env>(
+        &self,
+        key @ (method, samples): (Method, usize),
+        rounds: &mut Rounds,
+    ) -> Result<(), LearnError>
     where
         F: EnvFactory<E>,
     {
@@ -164,7 +166,9 @@ impl<F> Timer<'_, F> {
             seed: self.settings.first_seed,
         };
         let (mut env, policy) = job_policy(job, self.make_env, self.mppi, self.models)?;
-        time_decisions(job.seed, &mut env, policy)
+        let ms = time_decisions(job.seed, &mut env, policy)?;
+        rounds.entry(key).or_default().push(ms);
+        Ok(())
     }
 
     /// The compute-matched K of MPPI and of MPPI+shift against the best learned
@@ -180,8 +184,7 @@ impl<F> Timer<'_, F> {
         let learned = (self.models.best(), smallest);
         if rounds.get(&learned).is_none_or(Vec::is_empty) {
             for _ in 0..TIMING_ROUNDS {
-                let ms = self.once(learned)?;
-                rounds.entry(learned).or_default().push(ms);
+                self.round(learned, rounds)?;
             }
         }
         for baseline in [Method::Mppi, Method::MppiShift] {
@@ -253,10 +256,8 @@ impl<F> Timer<'_, F> {
         let key = (baseline, samples);
         if rounds.get(&key).is_none_or(Vec::is_empty) {
             for _ in 0..TIMING_ROUNDS {
-                let ms = self.once(learned)?;
-                rounds.entry(learned).or_default().push(ms);
-                let ms = self.once(key)?;
-                rounds.entry(key).or_default().push(ms);
+                self.round(learned, rounds)?;
+                self.round(key, rounds)?;
             }
         }
         Ok(median(&rounds[&key]) <= median(&rounds[&learned]))

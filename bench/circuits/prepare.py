@@ -1,40 +1,90 @@
 #!/usr/bin/env python3
-"""Real circuits for the racing task: scale a racetrack-database centre-line to the
-80 m map and round its corners, so that the car's 5.2 m lane can follow it.
+"""Real circuits for the racing task: TUMFTM/racetrack-database's centre-lines as tmppi
+track files, changed only by resampling.
 
-    python3 bench/circuits/prepare.py RACETRACK_DATABASE/tracks OUT_DIR [--sigma 1.5]
+    python3 bench/circuits/prepare.py RACETRACK_DATABASE OUT_DIR [--spacing 0.5]
 
-For each tracks/NAME.csv (TUMFTM/racetrack-database, header
-x_m,y_m,w_tr_right_m,w_tr_left_m; not committed here) it writes OUT_DIR/NAME.csv in the
-same convention: centred, scaled so that the centre-line plus the lane half-width fits
-[-40, 40] m with `--margin` to spare, resampled every 0.5 m and smoothed by a circular
-Gaussian of `--sigma` metres along the track (the widths are kept as given; tmppi reads
-but does not use them). The circuits are changed by this: the scale is printed, and a
-circuit whose hairpins are still tighter than the lane allows is refused by `tmppi`'s
-track checks, which name the place. Pure Python, no packages.
+RACETRACK_DATABASE is a checkout of https://github.com/TUMFTM/racetrack-database (its
+tracks/NAME.csv files, header x_m,y_m,w_tr_right_m,w_tr_left_m; not committed here).
+Each circuit is written to OUT_DIR/NAME.csv in the same convention: a closing point
+equal to the first dropped, then resampled at equal arc length about `--spacing` metres
+apart along the closed centripetal Catmull-Rom spline through every given point (the
+widths interpolated linearly), in metres as given. The spline passes through the data;
+it only spreads the kinks of the 1 m polylines (up to 26° at one point, which a lane
+field cannot follow) over the spans beside them. No scaling and no smoothing: `tmppi`
+races a track file at the smallest scale at which its
+tightest corner fits the lane (it prints the scale; `--track-scale` overrides it), on a
+map fitted to it. A circuit that cannot be read is named and the others are written.
+Pure Python, no packages.
+
+    for f in OUT_DIR/*.csv; do tmppi run --task racing --track "$f"; done
 """
 
 import argparse
 import csv
 import math
+import os
 import pathlib
+import sys
+import tempfile
 
-MAP_HALF_SIZE = 40.0
-LANE_HALF_WIDTH = 2.6
+HEADER = ["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"]
 
 
 def read(path):
+    """The rows of a racetrack-database CSV: four finite numbers each."""
     with open(path, newline="") as f:
         rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
-    return [(float(r[0]), float(r[1]), float(r[2]), float(r[3])) for r in rows]
+    points = []
+    for line, r in enumerate(rows, 2):
+        if len(r) != 4:
+            raise ValueError(f"{path}: row {line}: {len(r)} cells, expected 4")
+        values = [float(x) for x in r]
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"{path}: row {line}: not finite: {r}")
+        points.append(values)
+    if len(points) >= 2 and points[0][:2] == points[-1][:2]:
+        points.pop()
+    if len(points) < 4:
+        raise ValueError(f"{path}: {len(points)} points, at least 4 needed")
+    return points
+
+
+def catmull_rom(points, per_segment=20):
+    """The closed centripetal Catmull-Rom spline through every point (x, y; the widths
+    linear), `per_segment` points on each span: it passes through the data and spreads
+    a kink between two points over the spans beside it."""
+    n = len(points)
+    out = []
+    for i in range(n):
+        p0, p1, p2, p3 = (points[(i + k) % n] for k in (-1, 0, 1, 2))
+        # Knot intervals: the square root of the chords (centripetal).
+        d = [max(math.dist(a[:2], b[:2]) ** 0.5, 1e-9) for a, b in ((p0, p1), (p1, p2), (p2, p3))]
+        t0, t1 = 0.0, d[0]
+        t2, t3 = t1 + d[1], t1 + d[1] + d[2]
+        for j in range(per_segment):
+            u = j / per_segment
+            t = t1 + u * (t2 - t1)
+
+            def lerp(a, b, ta, tb):
+                w = (t - ta) / (tb - ta)
+                return [a[k] + w * (b[k] - a[k]) for k in range(2)]
+
+            a1, a2, a3 = lerp(p0, p1, t0, t1), lerp(p1, p2, t1, t2), lerp(p2, p3, t2, t3)
+            b1, b2 = lerp(a1, a2, t0, t2), lerp(a2, a3, t1, t3)
+            c = lerp(b1, b2, t1, t2)
+            widths = [p1[k] + u * (p2[k] - p1[k]) for k in (2, 3)]
+            out.append(c + widths)
+    return out
 
 
 def resample(points, spacing):
-    """The closed polyline `points` at equal arc length, about `spacing` apart."""
+    """The closed polyline at equal arc length, about `spacing` apart (all columns
+    interpolated linearly); point 0 stays the first given point."""
     n = len(points)
     seg = [math.dist(points[i][:2], points[(i + 1) % n][:2]) for i in range(n)]
     total = sum(seg)
-    count = max(8, round(total / spacing))
+    count = max(4, round(total / spacing))
     out, i, walked = [], 0, 0.0
     for j in range(count):
         target = total * j / count
@@ -43,51 +93,50 @@ def resample(points, spacing):
             i += 1
         t = (target - walked) / seg[i] if seg[i] > 0 else 0.0
         a, b = points[i], points[(i + 1) % n]
-        out.append(tuple(a[k] + t * (b[k] - a[k]) for k in range(4)))
-    return out, total / count
+        out.append([a[k] + t * (b[k] - a[k]) for k in range(4)])
+    return out, total
 
 
-def smooth(points, sigma_points):
-    """A circular Gaussian moving average of `sigma_points` points."""
-    if sigma_points <= 0:
-        return points
-    half = int(math.ceil(3 * sigma_points))
-    kernel = [math.exp(-0.5 * (d / sigma_points) ** 2) for d in range(-half, half + 1)]
-    norm = sum(kernel)
-    n = len(points)
-    return [
-        tuple(
-            sum(w * points[(i + d) % n][k] for w, d in zip(kernel, range(-half, half + 1))) / norm
-            for k in range(4)
-        )
-        for i in range(n)
-    ]
+def write(path, points):
+    """Writes the track file through a temporary file in the same folder, renamed."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write("# " + ",".join(HEADER) + "\n")
+            for p in points:
+                f.write(",".join(f"{v:.4f}" for v in p) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("tracks", type=pathlib.Path, help="racetrack-database's tracks/ folder")
-    p.add_argument("out", type=pathlib.Path)
-    p.add_argument("--sigma", type=float, default=1.5, help="smoothing (m, after scaling)")
-    p.add_argument("--margin", type=float, default=1.0, help="room left at the map's edge (m)")
+    p.add_argument("database", type=pathlib.Path, help="a racetrack-database checkout")
+    p.add_argument("out", type=pathlib.Path, help="the folder for the track files")
+    p.add_argument("--spacing", type=float, default=0.5, help="resampling (m, default 0.5)")
     args = p.parse_args()
+    if not (math.isfinite(args.spacing) and args.spacing > 0):
+        p.error(f"--spacing must be a positive number of metres, not {args.spacing}")
+    tracks = args.database / "tracks"
+    sources = sorted(tracks.glob("*.csv"))
+    if not sources:
+        p.error(f"{tracks} holds no NAME.csv: give a checkout of TUMFTM/racetrack-database")
     args.out.mkdir(parents=True, exist_ok=True)
-    for path in sorted(args.tracks.glob("*.csv")):
-        raw = read(path)
-        cx = sum(q[0] for q in raw) / len(raw)
-        cy = sum(q[1] for q in raw) / len(raw)
-        reach = max(max(abs(q[0] - cx), abs(q[1] - cy)) for q in raw)
-        scale = (MAP_HALF_SIZE - LANE_HALF_WIDTH - args.margin) / reach
-        scaled = [((q[0] - cx) * scale, (q[1] - cy) * scale, q[2] * scale, q[3] * scale) for q in raw]
-        even, spacing = resample(scaled, 0.5)
-        smoothed = smooth(even, args.sigma / spacing)
-        with open(args.out / path.name, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"])
-            w.writerows([f"{v:.4f}" for v in q] for q in smoothed)
-        length = sum(math.dist(smoothed[i][:2], smoothed[(i + 1) % len(smoothed)][:2]) for i in range(len(smoothed)))
-        print(f"{path.stem}: scale {scale:.4f}, {length:.0f} m of centre-line")
+    failed = 0
+    for source in sources:
+        try:
+            points, length = resample(catmull_rom(read(source)), args.spacing)
+        except (OSError, ValueError) as e:
+            print(f"skipped {source.name}: {e}", file=sys.stderr)
+            failed += 1
+            continue
+        write(args.out / source.name, points)
+        print(f"{source.stem:16s} {length:7.0f} m, {len(points)} points")
+    print(f"{len(sources) - failed} of {len(sources)} circuits in {args.out}")
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

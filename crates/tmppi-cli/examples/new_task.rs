@@ -192,7 +192,7 @@ impl Task for ParkTask {
 
     fn map(&self) -> MapView {
         MapView {
-            half_size: HALF_SIZE,
+            bounds: tmppi_envs::bounds::Bounds::square(HALF_SIZE),
             goal: None,
             lane: None,
         }

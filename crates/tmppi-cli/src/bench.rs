@@ -554,6 +554,9 @@ fn describe_racing(
     horizon: usize,
 ) -> (serde_json::Value, Vec<(String, Vec<u8>)>) {
     let lane = cost.circuit().lane();
+    // The built-in track's field: a square from −half to half.
+    let [n, ny] = lane.nodes();
+    debug_assert_eq!(n, ny);
     let file = format!("{name}-lane.i8");
     let fields = serde_json::json!({
         "references": cost.references(),
@@ -564,7 +567,7 @@ fn describe_racing(
         "heading_indicator": false,
         "discs": describe_discs(cost.discs(), racing::OBSTACLE_RADIUS, horizon),
         "lane": {
-            "half_size": lane.half_size(),
+            "half_size": -lane.bounds().lo[0],
             "cell": tmppi_envs::field::CELL,
             "nodes": lane.nodes(),
             "step": tmppi_envs::field::STEP,
@@ -572,7 +575,6 @@ fn describe_racing(
             "file": file,
         },
     });
-    let n = lane.nodes();
     let bytes = (0..n * n)
         .map(|k| lane.quantised(k % n, k / n) as u8)
         .collect();

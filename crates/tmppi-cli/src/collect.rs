@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use tmppi::Real;
 use tmppi_envs::episode::Env;
-use tmppi_envs::task::{TaskOptions, TaskVisitor};
+use tmppi_envs::task::TaskVisitor;
 use tmppi_learn::collect::{CollectProgress, CollectRequest, Driver, collect};
 use tmppi_learn::dataset::Dataset;
 use tmppi_learn::profile::Profile;
@@ -45,6 +45,14 @@ pub struct CollectJob {
     /// Output folder (default: runs/data-TASK-PROFILE). An existing one is resumed.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Racing: collect on this track CSV, on a map fitted to it, instead of the built-in
+    /// track; repeat it for a set of circuits (map i on track i mod n).
+    #[arg(long)]
+    pub track: Vec<PathBuf>,
+    /// Racing: scale a single track file by this factor (default: the smallest scale at
+    /// which its tightest corner fits the lane, printed).
+    #[arg(long, requires = "track")]
+    pub track_scale: Option<f32>,
     /// Collect the teacher's dataset (the profile's `[TASK.teacher]` settings): a strong
     /// offline MPPI labels the states the collecting MPPI visits.
     #[arg(long)]
@@ -72,6 +80,8 @@ impl Default for CollectJob {
             maps: None,
             samples: None,
             out: None,
+            track: Vec::new(),
+            track_scale: None,
             teacher: false,
             driver: None,
             round: None,
@@ -94,8 +104,9 @@ impl CollectJob {
     /// names; returns the dataset folder.
     pub fn run(&self) -> Result<PathBuf> {
         let profile = Profile::resolve(&self.profile)?;
+        let options = tmppi_envs::task::given(crate::track_options(&self.track, self.track_scale));
         self.task.visit(
-            &TaskOptions::default(),
+            &options,
             CollectVisitor {
                 job: self,
                 profile: &profile,
@@ -120,6 +131,7 @@ impl CollectJob {
             ("round", self.round),
         ])?;
         let task_name = task.name();
+        crate::note_tracks(&task.describe());
         let mut settings = profile
             .task(task_name)?
             .collect_settings(self.teacher)?

@@ -57,11 +57,13 @@ pub struct EvalJob {
     /// Numbers of moving obstacles to sweep, comma-separated (default: the profile's).
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = crate::parse_count)]
     pub moving: Option<Vec<usize>>,
-    /// Racing: evaluate on this track CSV (`x_m,y_m,w_tr_right_m,w_tr_left_m`) instead of
-    /// the built-in track the models were trained on.
+    /// Racing: evaluate on this track CSV (`x_m,y_m,w_tr_right_m,w_tr_left_m`), on a map
+    /// fitted to it, instead of the built-in track; repeat it for a set (map i on track
+    /// i mod n).
     #[arg(long)]
-    pub track: Option<PathBuf>,
-    /// Racing: scale the track by this factor (needs --track).
+    pub track: Vec<PathBuf>,
+    /// Racing: scale a single track file by this factor (default: the smallest scale at
+    /// which its tightest corner fits the lane, printed).
     #[arg(long, requires = "track")]
     pub track_scale: Option<f32>,
     /// The first held-out map's seed (default 1000000): the maps are S, S + 1, …; they
@@ -83,7 +85,7 @@ impl Default for EvalJob {
             episodes: None,
             samples: None,
             moving: None,
-            track: None,
+            track: Vec::new(),
             track_scale: None,
             first_seed: None,
             out: None,
@@ -138,13 +140,7 @@ impl EvalJob {
 
     /// [`EvalJob::run`] with a profile already resolved.
     pub fn run_with(&self, profile: &Profile) -> Result<PathBuf> {
-        let options = tmppi_envs::task::given([
-            (
-                "track",
-                self.track.as_ref().map(|p| p.display().to_string().into()),
-            ),
-            ("track_scale", self.track_scale.map(Into::into)),
-        ]);
+        let options = tmppi_envs::task::given(crate::track_options(&self.track, self.track_scale));
         self.task
             .visit(&options, EvalVisitor { job: self, profile })?
     }
@@ -160,6 +156,7 @@ impl EvalJob {
     ) -> Result<PathBuf> {
         let name = task.name();
         let description = task.describe();
+        crate::note_tracks(&description);
         let settings = self.settings(profile, name)?;
         let out = self
             .out

@@ -165,6 +165,52 @@ pub(crate) fn parse_positive(text: &str) -> Result<usize, String> {
     }
 }
 
+/// The racing task's options for the track files of a command line (none: the
+/// built-in track; several: a list).
+pub(crate) fn track_options(
+    track: &[PathBuf],
+    scale: Option<f32>,
+) -> [(&'static str, Option<serde_json::Value>); 2] {
+    let path = |p: &PathBuf| serde_json::Value::from(p.display().to_string());
+    let track = match track {
+        [] => None,
+        [one] => Some(path(one)),
+        many => Some(many.iter().map(path).collect()),
+    };
+    [("track", track), ("track_scale", scale.map(Into::into))]
+}
+
+/// Says, on stderr, how each track file of a task's description is raced: its scale
+/// (and whether the rule chose it), lap, map, obstacles and step budget.
+pub(crate) fn note_tracks(description: &serde_json::Value) {
+    let tracks = match description.get("track") {
+        Some(serde_json::Value::Array(many)) => many.iter().collect(),
+        Some(one) => vec![one],
+        None => Vec::new(),
+    };
+    for t in tracks.iter().filter(|t| t.get("scale").is_some()) {
+        let number = |key: &str| t[key].as_f64().unwrap_or(f64::NAN);
+        let (lo, hi) = (&t["map"]["lo"], &t["map"]["hi"]);
+        let side =
+            |d: usize| hi[d].as_f64().unwrap_or(f64::NAN) - lo[d].as_f64().unwrap_or(f64::NAN);
+        let rule = if t["scale_rule"] == "fitted" {
+            " (the smallest at which its tightest corner has the lane's 2.9 m radius; --track-scale overrides it)"
+        } else {
+            " (given)"
+        };
+        eprintln!(
+            "track {}: scale {}{rule}; lap {:.0} m, map {:.0} × {:.0} m, {} obstacles, {} steps",
+            t["source"].as_str().unwrap_or("?"),
+            number("scale") as f32,
+            number("length_m"),
+            side(0),
+            side(1),
+            t["obstacles"],
+            t["step_budget"],
+        );
+    }
+}
+
 /// Runs a parsed command; returns the folder it wrote, for the commands that write one.
 fn dispatch(command: Command) -> Result<Option<PathBuf>> {
     Ok(match command {

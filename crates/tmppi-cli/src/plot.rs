@@ -27,7 +27,8 @@ pub struct Snapshot {
 /// Everything on a map picture.
 #[derive(Debug, Clone, Default)]
 pub struct Scene {
-    half_size: Real,
+    /// The square shown: the map's, or the smallest square around it.
+    view: tmppi_envs::bounds::Bounds,
     obstacle_radius: Real,
     obstacles: Vec<[Real; 2]>,
     /// Paths of the moving obstacles (the first ones).
@@ -44,10 +45,11 @@ pub struct Scene {
 }
 
 impl Scene {
-    /// An empty map [−half, half]² with obstacles of `radius`.
-    pub fn new(half_size: Real, obstacle_radius: Real) -> Self {
+    /// An empty map, shown as the smallest square around it, with obstacles of
+    /// `radius`.
+    pub fn new(map: tmppi_envs::bounds::Bounds, obstacle_radius: Real) -> Self {
         Self {
-            half_size,
+            view: map.square_around(),
             obstacle_radius,
             ..Default::default()
         }
@@ -56,7 +58,7 @@ impl Scene {
     /// The scene of a task's map: its size, goal and lane, with discs of
     /// `obstacle_radius`.
     pub fn of_map(map: &tmppi_envs::task::MapView, obstacle_radius: Real) -> Self {
-        let mut scene = Self::new(map.half_size, obstacle_radius);
+        let mut scene = Self::new(map.bounds, obstacle_radius);
         if let Some((goal, tolerance)) = map.goal {
             scene = scene.with_goal(goal, tolerance);
         }
@@ -355,18 +357,21 @@ where
 {
     let err = drawing_error::<DB::ErrorType>;
     area.fill(&WHITE).map_err(err)?;
-    let h = scene.half_size as f64;
+    let (lo, hi) = (scene.view.lo.map(f64::from), scene.view.hi.map(f64::from));
+    // Half the side of the square shown, and the top of the legend strip above it.
+    let h = (hi[0] - lo[0]) / 2.0;
+    let top = (lo[1] + hi[1]) / 2.0 + h * (1.0 + LEGEND_STRIP);
     let mut chart = ChartBuilder::on(area)
         .caption(&scene.title, (FAMILY, 22))
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(55)
-        .build_cartesian_2d(-h..h, -h..h * (1.0 + LEGEND_STRIP))
+        .build_cartesian_2d(lo[0]..hi[0], lo[1]..top)
         .map_err(err)?;
     chart
         .configure_mesh()
         .y_label_formatter(&|y| {
-            if *y > h {
+            if *y > hi[1] {
                 String::new()
             } else {
                 format!("{y:.0}")
@@ -383,13 +388,13 @@ where
     // The legend strip: blank, and the map's edge below it.
     chart
         .draw_series(std::iter::once(Rectangle::new(
-            [(-h, h), (h, h * (1.0 + LEGEND_STRIP))],
+            [(lo[0], hi[1]), (hi[0], top)],
             WHITE.filled(),
         )))
         .map_err(err)?;
     chart
         .draw_series(std::iter::once(PathElement::new(
-            vec![(-h, h), (h, h)],
+            vec![(lo[0], hi[1]), (hi[0], hi[1])],
             BLACK.stroke_width(1),
         )))
         .map_err(err)?;

@@ -292,11 +292,12 @@ pub struct RunJob {
     #[arg(long)]
     pub predict_motion: bool,
     /// Racing: a track CSV (`x_m,y_m,w_tr_right_m,w_tr_left_m`) instead of the built-in
-    /// track.
+    /// track, on a map fitted to it; repeat it for a set (the episode of seed s on
+    /// track s mod n).
     #[arg(long)]
-    pub track: Option<PathBuf>,
-    /// Racing: scale the track by this factor (to fit a real circuit into the map;
-    /// needs --track).
+    pub track: Vec<PathBuf>,
+    /// Racing: scale a single track file by this factor (default: the smallest scale at
+    /// which its tightest corner fits the lane, printed).
     #[arg(long, requires = "track")]
     pub track_scale: Option<f32>,
     /// Racing: add the heading-error indicator to the cost.
@@ -336,7 +337,7 @@ impl Default for RunJob {
             seeds: None,
             dynamic: 0,
             predict_motion: false,
-            track: None,
+            track: Vec::new(),
             track_scale: None,
             heading_indicator: false,
             snapshots: None,
@@ -353,17 +354,15 @@ impl RunJob {
     /// Runs the episode (or the set) on the registered task `self.task`; returns the
     /// output folder.
     pub fn run(&self) -> Result<PathBuf> {
+        let [track, track_scale] = crate::track_options(&self.track, self.track_scale);
         let options = tmppi_envs::task::given([
             (
                 "moving_obstacles",
                 (self.dynamic > 0).then(|| self.dynamic.into()),
             ),
             ("predict_motion", self.predict_motion.then_some(true.into())),
-            (
-                "track",
-                self.track.as_ref().map(|p| p.display().to_string().into()),
-            ),
-            ("track_scale", self.track_scale.map(Into::into)),
+            track,
+            track_scale,
             (
                 "heading_indicator",
                 self.heading_indicator.then_some(true.into()),
@@ -426,6 +425,7 @@ impl RunJob {
             None => None,
         };
         let described = task.describe();
+        crate::note_tracks(&described);
         let model = folder
             .map(|dir| -> Result<TrainedModel> {
                 let model = TrainedModel::load(dir)

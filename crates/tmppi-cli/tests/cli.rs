@@ -290,11 +290,42 @@ fn run_racing_on_a_csv_track_writes_every_file() {
         run_out.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Raced at the smallest scale at which its 20 m radius fits the lane's 2.9 m, on a
+    // map fitted to it, and told so.
+    let told = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        told.contains("scale 0.15 (the smallest") && told.contains("--track-scale overrides"),
+        "{told}"
+    );
     let summary = check_run_folder(&run_out, 4, 2);
+    assert_eq!(summary["track"]["scale_rule"], "fitted");
     let length = summary["track"]["length_m"].as_f64().unwrap();
     assert!(
-        (length - 40.0 * std::f64::consts::PI).abs() < 0.5,
+        (length - 0.15 * 40.0 * std::f64::consts::PI).abs() < 0.1,
         "length {length}"
+    );
+    // 50 obstacles per 306.5 m, 500 steps per 306.5 m.
+    assert_eq!(summary["track"]["obstacles"], 3);
+    assert_eq!(summary["track"]["step_budget"], 31);
+    // Several tracks take no single scale.
+    let o = tmppi(&[
+        "run",
+        "--task",
+        "racing",
+        "--track",
+        track.to_str().unwrap(),
+        "--track",
+        track.to_str().unwrap(),
+        "--track-scale",
+        "1",
+        "--out",
+        run_out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("track_scale") && err.contains("single track"),
+        "{err}"
     );
 }
 

@@ -22,6 +22,7 @@
 //! outside F up to [`CLAMP`] − h√2.
 
 use crate::Real;
+use crate::bounds::Bounds;
 use tmppi::{Flags, LANES, Lanes, Mask};
 
 /// Node spacing h (m).
@@ -36,93 +37,113 @@ pub const MARGIN: Real = 0.01;
 /// it, within half a step (1 mm) of the exact clearance.
 pub const STEP: Real = CLAMP / 127.0;
 
-/// A clamped clearance field over the square [−half_size, half_size]²; points outside
-/// the square, and NaN points, have clearance −[`CLAMP`] (blocked).
+/// A clamped clearance field over a rectangle of whole cells from its lower corner;
+/// points outside it, and NaN points, have clearance −[`CLAMP`] (blocked).
 ///
 /// Storage: one `u32` per cell holding its four corners as i8 multiples of [`STEP`]
 /// (bytes f₀₀, f₁₀, f₀₁, f₁₁), so that a point costs one load: the loads, not the
-/// arithmetic, bound the test's speed. Past the cells every entry is blocked, and the
+/// arithmetic, bound the test's speed. Past the cells one entry is blocked, and the
 /// off-field index points there.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ClearanceField {
-    half_size: Real,
-    /// Cells per side.
-    cells: usize,
-    /// `cells` as a float, for the location arithmetic.
-    cells_real: Real,
-    /// The index of points off the field: cells², past the cells.
+    /// The lower corner of the cells.
+    lo: [Real; 2],
+    /// Cells along x and along y.
+    cells: [usize; 2],
+    /// `cells` as floats, for the location arithmetic.
+    cells_real: [Real; 2],
+    /// The index of points off the field: cells_x · cells_y, past the cells.
     off_field: u32,
-    corners: Box<[u32; TABLE]>,
+    corners: Box<[u32]>,
 }
 
-/// Entries of the storage: a fixed power of two, so that an index masked with
-/// `TABLE − 1` needs no bounds check. It bounds the field to fewer than 2²⁰ cells
-/// (1023 per side: ±51 m at 0.1 m).
-const TABLE: usize = 1 << 20;
+/// The most cells a field may have (512 MiB of storage): a map of about 1.16 km square
+/// at 0.1 m. Indices stay far below 2³².
+pub const MAX_CELLS: usize = 1 << 27;
 
 /// The quantised −[`CLAMP`] at every corner: the entry for points off the field.
 const BLOCKED_CELL: u32 = 0x8181_8181;
 
 impl ClearanceField {
+    /// The number of cells of a field over `bounds` (x, y): its sides in cells,
+    /// rounded.
+    pub fn cells_of(bounds: &Bounds) -> [usize; 2] {
+        let [w, h] = bounds.size();
+        [(w / CELL).round() as usize, (h / CELL).round() as usize]
+    }
+
     /// The field of the union of the capsules of radius `half_width` around the
     /// `segments` a–b (the clearance of a node is the largest half_width − distance to
-    /// a segment), over [−half_size, half_size]².
+    /// a segment), over `bounds` (its sides rounded to whole cells from `bounds.lo`),
+    /// of at most [`MAX_CELLS`] cells.
     pub fn of_capsules(
-        half_size: Real,
+        bounds: Bounds,
         half_width: Real,
         segments: impl IntoIterator<Item = ([Real; 2], [Real; 2])>,
     ) -> Self {
-        let cells = (2.0 * half_size / CELL).round() as usize;
+        let cells = Self::cells_of(&bounds);
+        let [cx, cy] = cells;
         assert!(
-            cells * cells < TABLE,
-            "a clearance field of {cells}² cells is larger than its table"
+            cx >= 1 && cy >= 1 && cx * cy <= MAX_CELLS,
+            "a clearance field of {cx} × {cy} cells: at least one, at most {MAX_CELLS}"
         );
-        let nodes = cells + 1;
-        let mut values = vec![-CLAMP; nodes * nodes];
+        let nodes = [cx + 1, cy + 1];
+        let mut values = vec![-CLAMP; nodes[0] * nodes[1]];
         for (a, b) in segments {
-            raise_capsule(&mut values, nodes, half_size, a, b, half_width);
+            raise_capsule(&mut values, nodes, bounds.lo, a, b, half_width);
         }
         let q = |i: usize, j: usize| {
-            let v = (values[j * nodes + i] / STEP).round().clamp(-127.0, 127.0);
+            let v = (values[j * nodes[0] + i] / STEP)
+                .round()
+                .clamp(-127.0, 127.0);
             u32::from(v as i8 as u8)
         };
-        let mut corners: Box<[u32; TABLE]> = vec![BLOCKED_CELL; TABLE]
-            .into_boxed_slice()
-            .try_into()
-            .expect("the table has TABLE entries");
-        for j in 0..cells {
-            for i in 0..cells {
-                corners[j * cells + i] =
+        let mut corners = vec![BLOCKED_CELL; cx * cy + 1].into_boxed_slice();
+        for j in 0..cy {
+            for i in 0..cx {
+                corners[j * cx + i] =
                     q(i, j) | q(i + 1, j) << 8 | q(i, j + 1) << 16 | q(i + 1, j + 1) << 24;
             }
         }
         Self {
-            half_size,
+            lo: bounds.lo,
             cells,
-            cells_real: cells as Real,
-            off_field: (cells * cells) as u32,
+            cells_real: [cx as Real, cy as Real],
+            off_field: (cx * cy) as u32,
             corners,
         }
     }
 
-    /// Nodes per side (cells per side + 1).
-    pub fn nodes(&self) -> usize {
-        self.cells + 1
+    /// Nodes along x and along y (cells + 1).
+    pub fn nodes(&self) -> [usize; 2] {
+        [self.cells[0] + 1, self.cells[1] + 1]
     }
 
-    /// Half the side of the covered square (m).
-    pub fn half_size(&self) -> Real {
-        self.half_size
+    /// The rectangle the cells cover (m).
+    pub fn bounds(&self) -> Bounds {
+        let [cx, cy] = self.cells;
+        Bounds {
+            lo: self.lo,
+            hi: [
+                self.lo[0] + cx as Real * CELL,
+                self.lo[1] + cy as Real * CELL,
+            ],
+        }
     }
 
-    /// The stored clearance of node (i, j), at (−half + i h, −half + j h), in units of
-    /// [`STEP`].
+    /// The bytes of its storage.
+    pub fn bytes(&self) -> usize {
+        self.corners.len() * size_of::<u32>()
+    }
+
+    /// The stored clearance of node (i, j), at lo + (i h, j h), in units of [`STEP`].
     pub fn quantised(&self, i: usize, j: usize) -> i8 {
         // The node is corner (i − ci, j − cj) of cell (ci, cj), the last cell at the
         // field's top and right edges.
-        let (ci, cj) = (i.min(self.cells - 1), j.min(self.cells - 1));
+        let [cx, cy] = self.cells;
+        let (ci, cj) = (i.min(cx - 1), j.min(cy - 1));
         let corner = 2 * (j - cj) + (i - ci);
-        (self.corners[cj * self.cells + ci] >> (8 * corner)) as u8 as i8
+        (self.corners[cj * cx + ci] >> (8 * corner)) as u8 as i8
     }
 
     /// The stored clearance of node (i, j) (m).
@@ -147,30 +168,29 @@ impl ClearanceField {
     /// (α, β) inside the cell. Branch-free (masks, not bools), so it vectorises.
     #[inline(always)]
     fn locate_lanes(&self, x: Lanes, y: Lanes) -> ([u32; LANES], Lanes, Lanes) {
-        let half = self.half_size;
-        let (cells, off_field) = (self.cells_real, self.off_field);
+        let (ox, oy) = (-self.lo[0] * (1.0 / CELL), -self.lo[1] * (1.0 / CELL));
+        let ([cx, cy], off_field) = (self.cells_real, self.off_field);
+        let row = self.cells[0] as u32;
         let mut k = [0; LANES];
         let (mut alpha, mut beta) = (Lanes::ZERO, Lanes::ZERO);
         for l in 0..LANES {
-            let u = x[l].mul_add(1.0 / CELL, half * (1.0 / CELL));
-            let v = y[l].mul_add(1.0 / CELL, half * (1.0 / CELL));
+            let u = x[l].mul_add(1.0 / CELL, ox);
+            let v = y[l].mul_add(1.0 / CELL, oy);
             // All ones on the field, else 0; the comparisons are false for NaN, so a NaN
             // point is off the field. (Bit masks, not bools: with bools the compiler
             // turns the selects below into branches.)
             let inside = 0u32.wrapping_sub(
-                u32::from(u >= 0.0)
-                    & u32::from(u < cells)
-                    & u32::from(v >= 0.0)
-                    & u32::from(v < cells),
+                u32::from(u >= 0.0) & u32::from(u < cx) & u32::from(v >= 0.0) & u32::from(v < cy),
             );
             // Off the field (NaN and infinities included) the position is 0, so the
             // interpolation of the −CLAMP corners stays −CLAMP instead of NaN.
             let u = Real::from_bits(u.to_bits() & inside);
             let v = Real::from_bits(v.to_bits() & inside);
             let (fu, fv) = (u.floor(), v.floor());
-            // On the field, ⌊v⌋·cells + ⌊u⌋ < cells² < 2²³ is exact in f32, and adding
-            // 2²³ puts it in the mantissa bits (an `as` cast would not vectorise).
-            let index = fv.mul_add(cells, fu + 8_388_608.0).to_bits() - 0x4B00_0000;
+            // On the field ⌊u⌋ and ⌊v⌋ are whole numbers below 2²³, and adding 2²³ puts
+            // them in the mantissa bits (an `as` cast would not vectorise).
+            let whole = |f: Real| (f + 8_388_608.0).to_bits() - 0x4B00_0000;
+            let index = whole(fv).wrapping_mul(row).wrapping_add(whole(fu));
             k[l] = (index & inside) | (off_field & !inside);
             alpha[l] = u - fu;
             beta[l] = v - fv;
@@ -185,9 +205,8 @@ impl ClearanceField {
         let (k, alpha, beta) = self.locate_lanes(x, y);
         let mut cell = [0u32; LANES];
         for l in 0..LANES {
-            // The index is below TABLE (see `of_capsules`); the mask only tells the
-            // compiler so.
-            cell[l] = self.corners[k[l] as usize & (TABLE - 1)];
+            // The index is at most `off_field`, the storage's last entry.
+            cell[l] = self.corners[k[l] as usize];
         }
         // Byte b of the cell, sign-extended, in units of STEP (shifts on the 32-bit
         // word, so the unpacking stays in vector registers).
@@ -220,26 +239,27 @@ impl ClearanceField {
 /// half_width − distance to the segment, clamped.
 fn raise_capsule(
     values: &mut [Real],
-    nodes: usize,
-    half_size: Real,
+    nodes: [usize; 2],
+    lo: [Real; 2],
     a: [Real; 2],
     b: [Real; 2],
     half_width: Real,
 ) {
     let reach = half_width + CLAMP;
-    let to_node = |v: Real| {
-        ((v + half_size) / CELL)
+    let to_node = |v: Real, d: usize| {
+        ((v - lo[d]) / CELL)
             .round()
-            .clamp(0.0, nodes as Real - 1.0)
+            .clamp(0.0, nodes[d] as Real - 1.0)
     };
-    let range = |lo: Real, hi: Real| to_node(lo) as usize..=to_node(hi) as usize;
+    let range =
+        |from: Real, to: Real, d: usize| to_node(from, d) as usize..=to_node(to, d) as usize;
     let ab = [b[0] - a[0], b[1] - a[1]];
     let len_sq = ab[0] * ab[0] + ab[1] * ab[1];
-    for j in range(a[1].min(b[1]) - reach, a[1].max(b[1]) + reach) {
-        let y = -half_size + j as Real * CELL;
-        let row = &mut values[j * nodes..(j + 1) * nodes];
-        for i in range(a[0].min(b[0]) - reach, a[0].max(b[0]) + reach) {
-            let x = -half_size + i as Real * CELL;
+    for j in range(a[1].min(b[1]) - reach, a[1].max(b[1]) + reach, 1) {
+        let y = lo[1] + j as Real * CELL;
+        let row = &mut values[j * nodes[0]..(j + 1) * nodes[0]];
+        for i in range(a[0].min(b[0]) - reach, a[0].max(b[0]) + reach, 0) {
+            let x = lo[0] + i as Real * CELL;
             let ap = [x - a[0], y - a[1]];
             let t = if len_sq > 0.0 {
                 ((ap[0] * ab[0] + ap[1] * ab[1]) / len_sq).clamp(0.0, 1.0)
@@ -264,7 +284,11 @@ mod tests {
             let a = i as f64 / n as f64 * std::f64::consts::TAU;
             [(8.0 * a.cos()) as Real, (8.0 * a.sin()) as Real]
         };
-        ClearanceField::of_capsules(12.0, 2.6, (0..n).map(|i| (at(i), at((i + 1) % n))))
+        ClearanceField::of_capsules(
+            Bounds::square(12.0),
+            2.6,
+            (0..n).map(|i| (at(i), at((i + 1) % n))),
+        )
     }
 
     #[test]
@@ -327,9 +351,9 @@ mod tests {
     #[test]
     fn the_field_is_clamped_and_lipschitz() {
         let field = ring();
-        let n = field.nodes();
-        for j in 0..n - 1 {
-            for i in 0..n - 1 {
+        let [nx, ny] = field.nodes();
+        for j in 0..ny - 1 {
+            for i in 0..nx - 1 {
                 let here = field.node(i, j);
                 assert!(here.abs() <= CLAMP);
                 assert!((field.node(i + 1, j) - here).abs() <= CELL + STEP);
@@ -338,8 +362,8 @@ mod tests {
         }
         // Every cell's corners agree with its neighbours' (each node is stored up to
         // four times).
-        let c = field.cells;
-        for j in 1..c {
+        let c = field.cells[0];
+        for j in 1..field.cells[1] {
             for i in 1..c {
                 let w = field.corners[j * c + i];
                 assert_eq!(w & 0xFF, field.corners[j * c + i - 1] >> 8 & 0xFF);

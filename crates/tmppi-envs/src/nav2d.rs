@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use tmppi::noise::{Stream, mix64};
 use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Num, Real, Stage};
 
+use crate::bounds::Bounds;
 use crate::episode::{Env, StepResult, Termination};
 use crate::obstacles::{
     Obstacles, Placement, ReachableDiscs, distance, distance_to, predicted_hits,
@@ -47,7 +48,7 @@ pub const ROBOT_FRAME_FEATURE_DIM: usize = 3 + 2 * ROBOT_FRAME_OBSTACLES;
 pub const PLACEMENT: Placement = Placement {
     count: OBSTACLES,
     radius: OBSTACLE_RADIUS,
-    region_half_size: 7.5,
+    region: Bounds::square(7.5),
     max_tries: 2000,
     keep_clear: None,
 };
@@ -199,7 +200,7 @@ impl Task for NavTask {
 
     fn map(&self) -> MapView {
         MapView {
-            half_size: MAP_HALF_SIZE,
+            bounds: Bounds::square(MAP_HALF_SIZE),
             goal: Some((GOAL, GOAL_TOLERANCE)),
             lane: None,
         }
@@ -227,8 +228,9 @@ impl NavEnv {
         let obstacles = Obstacles::place(
             &PLACEMENT,
             config.moving_obstacles,
-            MAP_HALF_SIZE,
+            Bounds::square(MAP_HALF_SIZE),
             &mut placement_stream(seed),
+            |_| true,
         )?;
         Ok(Self {
             config,

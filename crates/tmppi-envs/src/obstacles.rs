@@ -3,6 +3,7 @@
 
 use tmppi::noise::Stream;
 
+use crate::bounds::Bounds;
 use crate::{DT, EnvError, Real};
 use tmppi::{Flags, Num};
 
@@ -13,8 +14,8 @@ pub struct Placement {
     pub count: usize,
     /// Radius of every disc (m).
     pub radius: Real,
-    /// Centres are uniform in [−half, half]² (m).
-    pub region_half_size: Real,
+    /// Centres are uniform in this rectangle (m).
+    pub region: Bounds,
     /// Candidates tried per disc before giving up.
     pub max_tries: usize,
     /// A candidate whose disc contains this point is rejected (the racing start pose).
@@ -26,7 +27,7 @@ pub struct Placement {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Obstacles {
     radius: Real,
-    map_half_size: Real,
+    map: Bounds,
     centres: Vec<[Real; 2]>,
     velocities: Vec<[Real; 2]>,
 }
@@ -34,7 +35,7 @@ pub struct Obstacles {
 /// The obstacles of a task without any ([`Obstacles::none`]).
 static NONE: Obstacles = Obstacles {
     radius: 0.0,
-    map_half_size: 0.0,
+    map: Bounds::square(0.0),
     centres: Vec::new(),
     velocities: Vec::new(),
 };
@@ -46,15 +47,17 @@ impl Obstacles {
     }
 
     /// Places `placement.count` discs from `rng`: a candidate centre is rejected when it
-    /// lies within 2r (inclusive) of an accepted centre, or when its disc contains
-    /// `keep_clear`. Each of the first `moving` discs draws its speed U(0.1, 0.5) m/s
-    /// and heading U(0, 2π) right after it is accepted. Moving discs bounce inside
-    /// [−map_half_size, map_half_size]².
+    /// lies within 2r (inclusive) of an accepted centre, when its disc contains
+    /// `keep_clear`, or when `admits` says no (the racing map's band along its track;
+    /// a rejection draws nothing more, so an `admits` that is always true changes no
+    /// draw). Each of the first `moving` discs draws its speed U(0.1, 0.5) m/s and
+    /// heading U(0, 2π) right after it is accepted. Moving discs bounce inside `map`.
     pub fn place(
         placement: &Placement,
         moving: usize,
-        map_half_size: Real,
+        map: Bounds,
         rng: &mut Stream,
+        admits: impl Fn([Real; 2]) -> bool,
     ) -> Result<Self, EnvError> {
         if moving > placement.count {
             return Err(EnvError::InvalidConfig {
@@ -62,7 +65,7 @@ impl Obstacles {
                 reason: format!("{moving} requested but the task has {}", placement.count),
             });
         }
-        let half = placement.region_half_size as f64;
+        let (lo, hi) = (placement.region.lo, placement.region.hi);
         let min_distance = 2.0 * placement.radius;
         let mut centres: Vec<[Real; 2]> = Vec::with_capacity(placement.count);
         let mut velocities = Vec::with_capacity(moving);
@@ -70,14 +73,14 @@ impl Obstacles {
             let mut accepted = None;
             for _ in 0..placement.max_tries {
                 let c = [
-                    rng.uniform(-half, half) as Real,
-                    rng.uniform(-half, half) as Real,
+                    rng.uniform(lo[0].into(), hi[0].into()) as Real,
+                    rng.uniform(lo[1].into(), hi[1].into()) as Real,
                 ];
                 let overlaps = centres.iter().any(|o| distance(*o, c) <= min_distance);
                 let blocks_start = placement
                     .keep_clear
                     .is_some_and(|p| distance(p, c) <= placement.radius);
-                if !overlaps && !blocks_start {
+                if !overlaps && !blocks_start && admits(c) {
                     accepted = Some(c);
                     break;
                 }
@@ -101,7 +104,7 @@ impl Obstacles {
         }
         Ok(Self {
             radius: placement.radius,
-            map_half_size,
+            map,
             centres,
             velocities,
         })
@@ -135,13 +138,14 @@ impl Obstacles {
     /// Advances the moving discs by `dt`: a velocity component flips when the next
     /// centre would leave the map, and centres are clipped to the map.
     pub fn advance(&mut self, dt: Real) {
-        let half = self.map_half_size;
+        let (lo, hi) = (self.map.lo, self.map.hi);
         for (c, v) in self.centres.iter_mut().zip(self.velocities.iter_mut()) {
             for d in 0..2 {
-                if (c[d] + v[d] * dt).abs() > half {
+                let next = c[d] + v[d] * dt;
+                if next > hi[d] || next < lo[d] {
                     v[d] = -v[d];
                 }
-                c[d] = (c[d] + v[d] * dt).clamp(-half, half);
+                c[d] = (c[d] + v[d] * dt).clamp(lo[d], hi[d]);
             }
         }
     }
@@ -310,7 +314,7 @@ mod tests {
         Placement {
             count: 15,
             radius: 1.0,
-            region_half_size: 7.5,
+            region: Bounds::square(7.5),
             max_tries: 2000,
             keep_clear: None,
         }
@@ -319,8 +323,22 @@ mod tests {
     #[test]
     fn placement_never_overlaps_and_is_reproducible() {
         for seed in 0..50 {
-            let a = Obstacles::place(&nav_like(), 5, 10.0, &mut Stream::new(seed)).unwrap();
-            let b = Obstacles::place(&nav_like(), 5, 10.0, &mut Stream::new(seed)).unwrap();
+            let a = Obstacles::place(
+                &nav_like(),
+                5,
+                Bounds::square(10.0),
+                &mut Stream::new(seed),
+                |_| true,
+            )
+            .unwrap();
+            let b = Obstacles::place(
+                &nav_like(),
+                5,
+                Bounds::square(10.0),
+                &mut Stream::new(seed),
+                |_| true,
+            )
+            .unwrap();
             assert_eq!(a, b);
             let c = a.centres();
             assert_eq!(c.len(), 15);
@@ -338,8 +356,22 @@ mod tests {
                 assert!((0.1..=0.5).contains(&speed), "speed {speed}");
             }
         }
-        let a = Obstacles::place(&nav_like(), 0, 10.0, &mut Stream::new(1)).unwrap();
-        let b = Obstacles::place(&nav_like(), 0, 10.0, &mut Stream::new(2)).unwrap();
+        let a = Obstacles::place(
+            &nav_like(),
+            0,
+            Bounds::square(10.0),
+            &mut Stream::new(1),
+            |_| true,
+        )
+        .unwrap();
+        let b = Obstacles::place(
+            &nav_like(),
+            0,
+            Bounds::square(10.0),
+            &mut Stream::new(2),
+            |_| true,
+        )
+        .unwrap();
         assert_ne!(a.centres(), b.centres());
     }
 
@@ -348,12 +380,19 @@ mod tests {
         let placement = Placement {
             count: 5,
             radius: 2.0,
-            region_half_size: 5.0,
+            region: Bounds::square(5.0),
             max_tries: 4000,
             keep_clear: Some([0.0, 0.0]),
         };
         for seed in 0..10 {
-            let o = Obstacles::place(&placement, 0, 40.0, &mut Stream::new(seed)).unwrap();
+            let o = Obstacles::place(
+                &placement,
+                0,
+                Bounds::square(40.0),
+                &mut Stream::new(seed),
+                |_| true,
+            )
+            .unwrap();
             assert!(!o.contains([0.0, 0.0]));
         }
     }
@@ -364,15 +403,36 @@ mod tests {
             count: 200,
             ..nav_like()
         };
-        let err = Obstacles::place(&placement, 0, 10.0, &mut Stream::new(0)).unwrap_err();
+        let err = Obstacles::place(
+            &placement,
+            0,
+            Bounds::square(10.0),
+            &mut Stream::new(0),
+            |_| true,
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("2000 tries"), "{err}");
-        let err = Obstacles::place(&nav_like(), 16, 10.0, &mut Stream::new(0)).unwrap_err();
+        let err = Obstacles::place(
+            &nav_like(),
+            16,
+            Bounds::square(10.0),
+            &mut Stream::new(0),
+            |_| true,
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("moving_obstacles"), "{err}");
     }
 
     #[test]
     fn moving_discs_bounce_inside_the_map() {
-        let mut o = Obstacles::place(&nav_like(), 15, 10.0, &mut Stream::new(3)).unwrap();
+        let mut o = Obstacles::place(
+            &nav_like(),
+            15,
+            Bounds::square(10.0),
+            &mut Stream::new(3),
+            |_| true,
+        )
+        .unwrap();
         let speeds: Vec<[Real; 2]> = o.velocities().to_vec();
         for _ in 0..5000 {
             o.advance(0.1);
@@ -390,7 +450,7 @@ mod tests {
         // A disc heading for the edge turns back.
         let mut one = Obstacles {
             radius: 1.0,
-            map_half_size: 10.0,
+            map: Bounds::square(10.0),
             centres: vec![[9.98, 0.0]],
             velocities: vec![[0.5, 0.0]],
         };

@@ -9,6 +9,7 @@ use serde::Serialize;
 use tmppi::noise::Stream;
 use tmppi::{ControlBounds, Cost, Dynamics, MppiConfig, Num, Real, Stage};
 
+use crate::bounds::Bounds;
 use crate::episode::{Env, StepResult, Termination};
 use crate::obstacles::{Obstacles, Placement};
 use crate::task::{MapView, Task, refuse};
@@ -170,11 +171,17 @@ impl Task for PointTask {
         let none = Placement {
             count: 0,
             radius: 0.0,
-            region_half_size: HALF_SIZE,
+            region: Bounds::square(HALF_SIZE),
             max_tries: 1,
             keep_clear: None,
         };
-        let obstacles = Obstacles::place(&none, moving_obstacles, HALF_SIZE, &mut Stream::new(0))?;
+        let obstacles = Obstacles::place(
+            &none,
+            moving_obstacles,
+            Bounds::square(HALF_SIZE),
+            &mut Stream::new(0),
+            |_| true,
+        )?;
         Ok(PointEnv {
             state: [0.0; 4],
             obstacles,
@@ -188,7 +195,7 @@ impl Task for PointTask {
 
     fn map(&self) -> MapView {
         MapView {
-            half_size: HALF_SIZE,
+            bounds: Bounds::square(HALF_SIZE),
             goal: Some((GOAL, TOLERANCE)),
             lane: None,
         }

@@ -238,7 +238,7 @@ impl Task for ProgramTask {
 
     fn map(&self) -> MapView {
         MapView {
-            half_size: 10.0,
+            bounds: crate::bounds::Bounds::square(10.0),
             goal: None,
             lane: None,
         }

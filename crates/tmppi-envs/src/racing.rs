@@ -2,7 +2,8 @@
 //!
 //! State x = [px, py, θ, v], control u = [a, δ] with a ∈ [−2, 2] m/s², δ ∈ [−0.25,
 //! 0.25] rad; px' = px + v cos θ dt, py' = py + v sin θ dt, θ' = wrap(θ + v tan δ / L dt)
-//! with wheelbase L = 1 m, v' = clamp(v + a dt, −8, 8), positions clamped to [−40, 40]².
+//! with wheelbase L = 1 m, v' = clamp(v + a dt, −8, 8), positions clamped to the map
+//! ([−40, 40]² for the built-in track).
 //!
 //! The reference of horizon step t is the centre-line point 3.0 + 0.85 (t + 1) m ahead
 //! of the progress index (the nearest centre-line point, searched only up to 20 m ahead
@@ -11,6 +12,11 @@
 //! c = 2 e_c² + 3 e_l² + 2 (v − 8)² + 10000 · collision, a collision being a point
 //! inside a disc or more than 2.6 m from the centre-line. Success: one lap (progress ≥
 //! lap − 1.5 m) within 500 steps with no collision.
+//!
+//! A track file gets a map fitted to it ([`Circuit::fitted`], an extension of the
+//! spec): its centre-line's bounding box and 10 m, obstacles at the built-in map's
+//! count per metre of track (50 per 306.5 m) within 8 m of the centre-line (its
+//! density per area), and a step budget in proportion to the lap (500 per 306.5 m).
 //!
 //! The study also names a drift-angle indicator; a kinematic bicycle cannot drift, so
 //! [`RacingConfig::heading_indicator`] offers a heading-error indicator instead
@@ -23,8 +29,9 @@ use serde::{Deserialize, Serialize};
 use tmppi::fastmath::sin_cos;
 use tmppi::{ControlBounds, Cost, Dynamics, Flags, MppiConfig, Num, Real, Stage};
 
+use crate::bounds::Bounds;
 use crate::episode::{Env, StepResult, Termination};
-use crate::field::ClearanceField;
+use crate::field::{CELL, ClearanceField};
 use crate::nav2d::placement_stream;
 use crate::obstacles::{DISC_MARGIN, Obstacles, Placement, ReachableDiscs, predicted_hits};
 use crate::task::{MapView, Task};
@@ -37,10 +44,14 @@ pub const WHEELBASE: Real = 1.0;
 pub const MAX_STEER: Real = 0.25;
 /// Speed limit (m/s), also the reference speed.
 pub const MAX_SPEED: Real = 8.0;
-/// Step budget.
+/// Step budget on the built-in track.
 pub const STEP_BUDGET: usize = 500;
-/// Number of obstacles.
+/// Number of obstacles on the built-in track, and in the absolute features on any.
 pub const OBSTACLES: usize = 50;
+/// On a fitted map, obstacle centres lie within this distance of the centre-line (m):
+/// 70² / (2 · 306.5), so that at the built-in map's count per metre of track the discs
+/// have its density per area (50 in [−35, 35]²).
+pub const NEAR_TRACK: Real = 8.0;
 /// Obstacle radius (m).
 pub const OBSTACLE_RADIUS: Real = 0.8;
 /// Distance of reference 1 minus the spacing of references (m): reference i lies
@@ -54,7 +65,8 @@ pub const PROGRESS_WINDOW: Real = 20.0;
 pub const LAP_TOLERANCE: Real = 1.5;
 /// Centre-line points in the context vector.
 pub const CONTEXT_POINTS: usize = 10;
-/// Feature size: state, 50 obstacle centres, 10 centre-line points (x, y, θ).
+/// Feature size: state, 50 obstacle centres (the 50 nearest the car on a map with more,
+/// in placement order), 10 centre-line points (x, y, θ).
 pub const FEATURE_DIM: usize = 4 + 2 * OBSTACLES + 3 * CONTEXT_POINTS;
 /// Obstacles in the robot-frame features.
 pub const ROBOT_FRAME_OBSTACLES: usize = 8;
@@ -79,49 +91,122 @@ pub struct RacingConfig {
 }
 
 impl RacingConfig {
-    /// Checks the fields.
+    /// Checks the fields (how many obstacles may move depends on the circuit: the
+    /// placement refuses more than it has).
     pub fn validate(&self) -> Result<(), EnvError> {
-        if self.moving_obstacles > OBSTACLES {
-            return Err(EnvError::InvalidConfig {
-                field: "moving_obstacles".into(),
-                reason: format!("must be at most {OBSTACLES}, got {}", self.moving_obstacles),
-            });
-        }
         Ok(())
     }
 }
 
-/// A track with its lane's clearance field, built once and shared by every episode on
-/// it.
+/// A track with its map, its obstacles' placement, its step budget and its lane's
+/// clearance field, built once and shared by every episode on it.
 #[derive(Debug)]
 pub struct Circuit {
     track: Track,
+    /// Where the car and the moving obstacles stay.
+    map: Bounds,
+    /// How many obstacles, and where their centres are drawn.
+    obstacles: usize,
+    region: Bounds,
+    /// Centres farther than this from the centre-line are rejected (a fitted map).
+    near_track: Option<Real>,
+    step_budget: usize,
     /// 2.6 m minus the distance to the centre-line, clamped (see [`crate::field`]). It
     /// covers the map and a cell beyond, so positions clamped to the map edge are on it.
     lane: ClearanceField,
 }
 
+/// The built-in track's length (m), the unit of a fitted map's obstacle count and step
+/// budget.
+fn builtin_length() -> f64 {
+    static LENGTH: OnceLock<f64> = OnceLock::new();
+    *LENGTH.get_or_init(|| f64::from(Track::builtin().length()))
+}
+
 impl Circuit {
-    /// Builds the lane's clearance field of `track`: the union of the capsules of
-    /// half-width 2.6 m around its segments.
-    pub fn new(track: Track) -> Self {
+    /// The built-in track on the spec's map: [−40, 40]², 50 discs with centres in
+    /// [−35, 35]², 500 steps. Built once per process and shared (its lane field is the
+    /// costliest part of a racing episode to build).
+    pub fn builtin() -> Arc<Self> {
+        static BUILTIN: OnceLock<Arc<Circuit>> = OnceLock::new();
+        BUILTIN
+            .get_or_init(|| {
+                Arc::new(Self::with_map(
+                    Track::builtin(),
+                    Bounds::square(MAP_HALF_SIZE),
+                    OBSTACLES,
+                    Bounds::square(35.0),
+                    None,
+                    STEP_BUDGET,
+                ))
+            })
+            .clone()
+    }
+
+    /// `track` on the map fitted to it ([`Track::fitted_map`]): round(50 L / L₀)
+    /// obstacles (at least one) with centres within [`NEAR_TRACK`] of the centre-line,
+    /// and round(500 L / L₀) steps, for a lap of L metres and the built-in track's L₀.
+    pub fn fitted(track: Track) -> Self {
+        let laps = f64::from(track.length()) / builtin_length();
+        let map = track.fitted_map();
+        let obstacles = ((OBSTACLES as f64 * laps).round() as usize).max(1);
+        let region = Bounds::around(track.points()).grown(NEAR_TRACK);
+        let budget = (STEP_BUDGET as f64 * laps).round() as usize;
+        Self::with_map(
+            track,
+            map,
+            obstacles,
+            region,
+            Some(NEAR_TRACK),
+            budget.max(1),
+        )
+    }
+
+    fn with_map(
+        track: Track,
+        map: Bounds,
+        obstacles: usize,
+        region: Bounds,
+        near_track: Option<Real>,
+        step_budget: usize,
+    ) -> Self {
         let points = track.points();
         let segments = (0..points.len()).map(|i| {
             let (a, b) = (points[i], points[(i + 1) % points.len()]);
             ([a[0], a[1]], [b[0], b[1]])
         });
-        let half_size = MAP_HALF_SIZE + crate::field::CELL;
-        let lane = ClearanceField::of_capsules(half_size, LANE_HALF_WIDTH, segments);
-        Self { track, lane }
+        let lane = ClearanceField::of_capsules(map.grown(CELL), LANE_HALF_WIDTH, segments);
+        Self {
+            track,
+            map,
+            obstacles,
+            region,
+            near_track,
+            step_budget,
+            lane,
+        }
     }
 
-    /// The built-in track's circuit, built once per process and shared (its lane field
-    /// is the costliest part of a racing episode to build, and the largest to hold).
-    pub fn builtin() -> Arc<Self> {
-        static BUILTIN: OnceLock<Arc<Circuit>> = OnceLock::new();
-        BUILTIN
-            .get_or_init(|| Arc::new(Self::new(Track::builtin())))
-            .clone()
+    /// The map: where the car and the moving obstacles stay.
+    pub fn map(&self) -> Bounds {
+        self.map
+    }
+
+    /// The number of obstacles.
+    pub fn obstacles(&self) -> usize {
+        self.obstacles
+    }
+
+    /// The step budget of a lap.
+    pub fn step_budget(&self) -> usize {
+        self.step_budget
+    }
+
+    /// Whether an obstacle centre may lie at `c`: anywhere in the region on the
+    /// built-in map, within [`NEAR_TRACK`] of the centre-line on a fitted one.
+    pub fn admits(&self, c: [Real; 2]) -> bool {
+        self.near_track
+            .is_none_or(|near| self.track.distance_to_centreline(c) <= near)
     }
 
     /// The lane's clearance field, the planner's lane test.
@@ -144,22 +229,35 @@ impl Circuit {
         self.track.point(0)
     }
 
-    /// Obstacle placement on this circuit: the start point kept clear.
+    /// Obstacle placement on this circuit: the start point kept clear (with
+    /// [`Circuit::admits`]).
     pub fn placement(&self) -> Placement {
         let s = self.start();
         Placement {
-            count: OBSTACLES,
+            count: self.obstacles,
             radius: OBSTACLE_RADIUS,
-            region_half_size: 35.0,
+            region: self.region,
             max_tries: 4000,
             keep_clear: Some([s[0], s[1]]),
         }
     }
 }
 
-/// The kinematic bicycle.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct RacingDynamics;
+/// The kinematic bicycle on a map (positions clamped to it).
+#[derive(Debug, Clone, Copy)]
+pub struct RacingDynamics {
+    /// The map the positions are clamped to.
+    pub map: Bounds,
+}
+
+impl Default for RacingDynamics {
+    /// On the built-in track's map, [−40, 40]².
+    fn default() -> Self {
+        Self {
+            map: Bounds::square(MAP_HALF_SIZE),
+        }
+    }
+}
 
 impl Dynamics for RacingDynamics {
     fn state_dim(&self) -> usize {
@@ -184,12 +282,9 @@ impl Dynamics for RacingDynamics {
             .mul_add(d2, 2.0 / 15.0)
             .mul_add(d2, 1.0 / 3.0);
         let tan = (d * d2).mul_add(series, d);
-        next[0] = (v * c)
-            .mul_add(DT, x[0])
-            .clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
-        next[1] = (v * s)
-            .mul_add(DT, x[1])
-            .clamp(-MAP_HALF_SIZE, MAP_HALF_SIZE);
+        let Bounds { lo, hi } = self.map;
+        next[0] = (v * c).mul_add(DT, x[0]).clamp(lo[0], hi[0]);
+        next[1] = (v * s).mul_add(DT, x[1]).clamp(lo[1], hi[1]);
         next[2] = (v * tan).mul_add(DT / WHEELBASE, th).wrap_angle();
         next[3] = u[0].mul_add(DT, v).clamp(-MAX_SPEED, MAX_SPEED);
     }
@@ -313,16 +408,17 @@ impl Cost for RacingCost {
     }
 }
 
-/// The racing task in the registry ([`crate::task`]): the built-in track or a track
-/// file, its lane field built once for every episode.
+/// The racing task in the registry ([`crate::task`]): the built-in track, or one or
+/// more track files (the episode of seed s on track s mod n), each circuit built once
+/// for every episode on it.
 #[derive(Debug, Clone)]
 pub struct RacingTask {
     options: RacingOptions,
-    circuit: Arc<Circuit>,
-    source: String,
-    /// The SHA-256 of the track file (none for the built-in track): what the task is
-    /// recorded by, so that an edited file is never taken for the one a result used.
-    track_sha256: Option<String>,
+    circuits: Vec<Arc<Circuit>>,
+    /// What each circuit is recorded by: for a file, its path, its SHA-256 (so that an
+    /// edited file is never taken for the one a result used), its scale and how it was
+    /// chosen, its map, obstacles and step budget.
+    described: Vec<serde_json::Value>,
 }
 
 /// The racing task's options.
@@ -333,12 +429,64 @@ pub struct RacingOptions {
     pub moving_obstacles: usize,
     /// Predict moving obstacles at constant velocity inside the rollouts.
     pub predict_motion: bool,
-    /// A track CSV (`x_m,y_m,w_tr_right_m,w_tr_left_m`) instead of the built-in track.
-    pub track: Option<PathBuf>,
-    /// The track file's scale (1 when absent; needs `track`).
+    /// Track CSVs (`x_m,y_m,w_tr_right_m,w_tr_left_m`) instead of the built-in track:
+    /// one path, or a list (the episode of seed s drives track s mod n).
+    #[serde(deserialize_with = "one_or_many")]
+    pub track: Vec<PathBuf>,
+    /// The scale of a single track file (when absent, [`Track::fitted_scale`]).
     pub track_scale: Option<Real>,
     /// The heading-error indicator in the cost.
     pub heading_indicator: bool,
+}
+
+/// A path or a list of paths.
+fn one_or_many<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<PathBuf>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Paths {
+        One(PathBuf),
+        Many(Vec<PathBuf>),
+    }
+    Ok(match Paths::deserialize(d)? {
+        Paths::One(p) => vec![p],
+        Paths::Many(v) => v,
+    })
+}
+
+/// A track file's circuit and its description: the track at `scale`, or at its fitted
+/// scale.
+fn circuit_of_file(
+    path: &std::path::Path,
+    scale: Option<Real>,
+) -> Result<(Arc<Circuit>, serde_json::Value), EnvError> {
+    let text = crate::track::read_csv_file(path)?;
+    let source = path.display().to_string();
+    let (scale, rule) = match scale {
+        Some(s) => (s, "given"),
+        None => (Track::fitted_scale(&text, &source)?, "fitted"),
+    };
+    let track = Track::from_csv_str(&text, scale, &source)?;
+    let circuit = Circuit::fitted(track);
+    let track = circuit.track();
+    let description = serde_json::json!({
+        "source": source,
+        "length_m": track.length(),
+        "points": track.len(),
+        "sha256": crate::program::sha256_hex(text.as_bytes()),
+        "scale": scale,
+        "scale_rule": rule,
+        "map": circuit.map(),
+        "obstacles": circuit.obstacles(),
+        "step_budget": circuit.step_budget(),
+    });
+    Ok((Arc::new(circuit), description))
+}
+
+impl RacingTask {
+    /// The circuits, in the order episodes cycle through them.
+    pub fn circuits(&self) -> &[Arc<Circuit>] {
+        &self.circuits
+    }
 }
 
 impl Task for RacingTask {
@@ -347,27 +495,37 @@ impl Task for RacingTask {
     const NAME: &'static str = "racing";
 
     fn new(options: RacingOptions) -> Result<Self, EnvError> {
-        let (circuit, source, track_sha256) = match (&options.track, options.track_scale) {
-            (Some(path), scale) => {
-                let text = crate::track::read_csv_file(path)?;
-                let source = path.display().to_string();
-                let track = Track::from_csv_str(&text, scale.unwrap_or(1.0), &source)?;
-                let sha256 = crate::program::sha256_hex(text.as_bytes());
-                (Arc::new(Circuit::new(track)), source, Some(sha256))
+        let invalid = |reason: &str| EnvError::InvalidConfig {
+            field: "track_scale".into(),
+            reason: reason.into(),
+        };
+        let (circuits, described) = match (options.track.as_slice(), options.track_scale) {
+            ([], Some(_)) => return Err(invalid("it scales a track, and no track is given")),
+            ([_, _, ..], Some(_)) => {
+                return Err(invalid(
+                    "it scales a single track; several are raced each at its fitted scale",
+                ));
             }
-            (None, Some(_)) => {
-                return Err(EnvError::InvalidConfig {
-                    field: "track_scale".into(),
-                    reason: "it scales a track, and no track is given".into(),
+            ([], None) => {
+                let track = Circuit::builtin();
+                let described = serde_json::json!({
+                    "source": "built-in",
+                    "length_m": track.track().length(),
+                    "points": track.track().len(),
                 });
+                (vec![track], vec![described])
             }
-            (None, None) => (Circuit::builtin(), "built-in".to_string(), None),
+            (paths, scale) => paths
+                .iter()
+                .map(|path| circuit_of_file(path, scale))
+                .collect::<Result<Vec<_>, _>>()?
+                .into_iter()
+                .unzip(),
         };
         Ok(Self {
             options,
-            circuit,
-            source,
-            track_sha256,
+            circuits,
+            described,
         })
     }
 
@@ -377,35 +535,32 @@ impl Task for RacingTask {
             predict_motion: self.options.predict_motion,
             heading_indicator: self.options.heading_indicator,
         };
-        RacingEnv::new(config, self.circuit.clone(), seed)
+        let circuit = &self.circuits[(seed % self.circuits.len() as u64) as usize];
+        RacingEnv::new(config, circuit.clone(), seed)
     }
 
+    /// The options and the track: the built-in track's description is the study's,
+    /// unchanged; a set of tracks is a list.
     fn describe(&self) -> serde_json::Value {
-        let track = self.circuit.track();
-        let mut description = serde_json::json!({
+        let track = match self.described.as_slice() {
+            [one] => one.clone(),
+            many => many.into(),
+        };
+        serde_json::json!({
             "moving_obstacles": self.options.moving_obstacles,
             "predict_motion": self.options.predict_motion,
             "heading_indicator": self.options.heading_indicator,
-            "track": {
-                "source": self.source,
-                "length_m": track.length(),
-                "points": track.len(),
-            },
-        });
-        // A track file by its content and scale (the built-in track's description is
-        // the study's, unchanged).
-        if let Some(sha256) = &self.track_sha256 {
-            description["track"]["sha256"] = sha256.clone().into();
-            description["track"]["scale"] = self.options.track_scale.unwrap_or(1.0).into();
-        }
-        description
+            "track": track,
+        })
     }
 
+    /// The first circuit's map (a set's pictures show its first track).
     fn map(&self) -> MapView {
+        let circuit = &self.circuits[0];
         MapView {
-            half_size: MAP_HALF_SIZE,
+            bounds: circuit.map(),
             goal: None,
-            lane: Some((self.circuit.track().points().to_vec(), LANE_HALF_WIDTH)),
+            lane: Some((circuit.track().points().to_vec(), LANE_HALF_WIDTH)),
         }
     }
 }
@@ -423,6 +578,11 @@ pub struct RacingEnv {
     progress: Real,
     /// Per obstacle, whether its disc touches the lane (kept up to date as it moves).
     touches_lane: Vec<bool>,
+    /// The obstacles in the absolute features: all of them when there are at most
+    /// [`OBSTACLES`], else the [`OBSTACLES`] nearest the car, in placement order.
+    featured: Vec<usize>,
+    /// (squared distance, index) of every obstacle, for choosing `featured`.
+    by_distance: Vec<(Real, usize)>,
 }
 
 impl RacingEnv {
@@ -432,10 +592,12 @@ impl RacingEnv {
         let obstacles = Obstacles::place(
             &circuit.placement(),
             config.moving_obstacles,
-            MAP_HALF_SIZE,
+            circuit.map(),
             &mut placement_stream(seed.wrapping_add(1000)),
+            |c| circuit.admits(c),
         )?;
         let s = circuit.start();
+        let count = obstacles.centres().len();
         let mut env = Self {
             config,
             state: [s[0], s[1], s[2], 0.0],
@@ -444,11 +606,37 @@ impl RacingEnv {
             progress_index: 0,
             progress: 0.0,
             circuit,
-            touches_lane: Vec::with_capacity(OBSTACLES),
+            touches_lane: Vec::new(),
+            featured: (0..count.min(OBSTACLES)).collect(),
+            by_distance: Vec::with_capacity(count),
         };
-        let count = env.obstacles.centres().len();
         env.touches_lane = (0..count).map(|i| env.disc_touches_lane(i)).collect();
+        env.choose_featured();
         Ok(env)
+    }
+
+    /// Chooses the obstacles of the absolute features: with more than [`OBSTACLES`],
+    /// the nearest the car (ties to the first placed), kept in placement order.
+    fn choose_featured(&mut self) {
+        let centres = self.obstacles.centres();
+        if centres.len() <= OBSTACLES {
+            return;
+        }
+        let p = [self.state[0], self.state[1]];
+        self.by_distance.clear();
+        self.by_distance
+            .extend(centres.iter().enumerate().map(|(i, &c)| {
+                let (dx, dy) = (c[0] - p[0], c[1] - p[1]);
+                (dx.mul_add(dx, dy * dy), i)
+            }));
+        self.by_distance
+            .select_nth_unstable_by(OBSTACLES - 1, |a, b| {
+                a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+            });
+        self.featured.clear();
+        self.featured
+            .extend(self.by_distance[..OBSTACLES].iter().map(|&(_, i)| i));
+        self.featured.sort_unstable();
     }
 
     /// Whether disc `i` reaches onto the lane (exact distance of its centre to the
@@ -511,10 +699,12 @@ impl Env for RacingEnv {
         self.steps
     }
     fn step_budget(&self) -> usize {
-        STEP_BUDGET
+        self.circuit.step_budget
     }
     fn dynamics(&self) -> RacingDynamics {
-        RacingDynamics
+        RacingDynamics {
+            map: self.circuit.map,
+        }
     }
 
     fn planning_cost(&self, horizon: usize) -> RacingCost {
@@ -522,8 +712,8 @@ impl Env for RacingEnv {
             circuit: self.circuit.clone(),
             references: vec![[0.0; 3]; horizon.max(1)],
             frames: vec![Frame::default(); horizon.max(1)],
-            discs: ReachableDiscs::new(OBSTACLE_RADIUS, OBSTACLES, horizon, MAX_SPEED),
-            predicted: Vec::with_capacity(OBSTACLES),
+            discs: ReachableDiscs::new(OBSTACLE_RADIUS, self.circuit.obstacles, horizon, MAX_SPEED),
+            predicted: Vec::with_capacity(self.circuit.obstacles),
             heading_indicator: self.config.heading_indicator,
         };
         self.update_planning_cost(&mut cost);
@@ -559,15 +749,17 @@ impl Env for RacingEnv {
 
     fn step(&mut self, control: &[Real]) -> StepResult {
         let mut u = [control[0], control[1]];
-        RacingDynamics.control_bounds().clamp(&mut u);
+        let dynamics = self.dynamics();
+        dynamics.control_bounds().clamp(&mut u);
         let mut next = [0.0; 4];
-        RacingDynamics.step(&self.state, &u, 0, &mut next);
+        dynamics.step(&self.state, &u, 0, &mut next);
         self.state = next;
         self.obstacles.advance(DT);
         for i in 0..self.obstacles.moving() {
             self.touches_lane[i] = self.disc_touches_lane(i);
         }
         self.steps += 1;
+        self.choose_featured();
 
         let track = self.circuit.track();
         let p = [next[0], next[1]];
@@ -584,7 +776,7 @@ impl Env for RacingEnv {
             Termination::Collision
         } else if self.progress >= track.length() - LAP_TOLERANCE {
             Termination::Success
-        } else if self.steps >= STEP_BUDGET {
+        } else if self.steps >= self.circuit.step_budget {
             Termination::Timeout
         } else {
             Termination::Running
@@ -602,11 +794,11 @@ impl Env for RacingEnv {
     fn features(&self, out: &mut [Real]) {
         out[..4].copy_from_slice(&self.state);
         let obstacles_end = 4 + 2 * OBSTACLES;
-        for (dst, c) in out[4..obstacles_end]
-            .chunks_exact_mut(2)
-            .zip(self.obstacles.centres())
-        {
-            dst.copy_from_slice(c);
+        // Padded with the last one, as the centre-line is (a map of fewer obstacles).
+        let centres = self.obstacles.centres();
+        let last = self.featured.last().map_or([0.0; 2], |&i| centres[i]);
+        for (k, dst) in out[4..obstacles_end].chunks_exact_mut(2).enumerate() {
+            dst.copy_from_slice(&self.featured.get(k).map_or(last, |&i| centres[i]));
         }
         let track = self.circuit.track();
         for (i, dst) in out[obstacles_end..].chunks_exact_mut(3).enumerate() {
@@ -664,23 +856,23 @@ mod tests {
     #[test]
     fn dynamics_match_a_hand_computed_step() {
         let mut next = [0.0; 4];
-        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[1.0, 0.2], 0, &mut next);
+        RacingDynamics::default().step(&[1.0, 2.0, 0.3, 5.0], &[1.0, 0.2], 0, &mut next);
         assert!((next[0] - (1.0 + 5.0 * 0.3f32.cos() * 0.1)).abs() < 1e-6);
         assert!((next[1] - (2.0 + 5.0 * 0.3f32.sin() * 0.1)).abs() < 1e-6);
         assert!((next[2] - (0.3 + 5.0 * 0.2f32.tan() * 0.1)).abs() < 1e-6);
         assert!((next[3] - 5.1).abs() < 1e-6);
         for i in -25..=25 {
             let delta = i as Real * 0.01;
-            RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, delta], 0, &mut next);
+            RacingDynamics::default().step(&[1.0, 2.0, 0.3, 5.0], &[0.0, delta], 0, &mut next);
             let exact = 0.3 + 5.0 * f64::from(delta).tan() * 0.1;
             assert!((f64::from(next[2]) - exact).abs() < 1e-6, "δ = {delta}");
         }
         // Steering beyond the limit is clamped to it.
         let mut limited = [0.0; 4];
-        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, 0.4], 0, &mut next);
-        RacingDynamics.step(&[1.0, 2.0, 0.3, 5.0], &[0.0, MAX_STEER], 0, &mut limited);
+        RacingDynamics::default().step(&[1.0, 2.0, 0.3, 5.0], &[0.0, 0.4], 0, &mut next);
+        RacingDynamics::default().step(&[1.0, 2.0, 0.3, 5.0], &[0.0, MAX_STEER], 0, &mut limited);
         assert_eq!(next, limited);
-        RacingDynamics.step(&[39.9, 0.0, 0.0, 8.0], &[2.0, 0.0], 0, &mut next);
+        RacingDynamics::default().step(&[39.9, 0.0, 0.0, 8.0], &[2.0, 0.0], 0, &mut next);
         assert_eq!(next[0], 40.0);
         assert_eq!(next[3], 8.0);
     }
@@ -708,7 +900,7 @@ mod tests {
             controls.extend([draw(-2.0, 2.0), draw(-0.25, 0.25)]);
         }
         for t in 0..25 {
-            tmppi::check_lanes(&RacingDynamics, &cost, &states, &controls, t).unwrap();
+            tmppi::check_lanes(&RacingDynamics::default(), &cost, &states, &controls, t).unwrap();
         }
     }
 
@@ -802,7 +994,8 @@ mod tests {
             count: 0,
             ..circuit.placement()
         };
-        env.obstacles = Obstacles::place(&no_discs, 0, MAP_HALF_SIZE, &mut Stream::new(0)).unwrap();
+        env.obstacles =
+            Obstacles::place(&no_discs, 0, circuit.map(), &mut Stream::new(0), |_| true).unwrap();
         let track = circuit.track();
         let mut last_progress = 0.0;
         // Drive the centre-line by teleporting along it, 1 m a step (the budget of 500
@@ -850,6 +1043,145 @@ mod tests {
         assert_eq!(f[4], env.obstacles().centres()[0][0]);
         assert_eq!(&f[104..107], &env.circuit().track().point(0));
         assert_eq!(&f[131..134], &env.circuit().track().point(9));
+    }
+
+    /// The stadium of 10 m hairpins at `scale`, on the map fitted to it.
+    fn stadium(scale: Real) -> Arc<Circuit> {
+        let track = Track::from_polyline(&crate::track::stadium(), scale).unwrap();
+        Arc::new(Circuit::fitted(track))
+    }
+
+    #[test]
+    fn the_builtin_circuit_keeps_the_specs_map() {
+        let c = circuit();
+        assert_eq!(c.map(), Bounds::square(40.0));
+        assert_eq!((c.obstacles(), c.step_budget()), (OBSTACLES, STEP_BUDGET));
+        assert_eq!(c.placement().region, Bounds::square(35.0));
+        assert!(c.admits([34.9, -34.9]));
+        assert_eq!(c.lane().bounds().lo, Bounds::square(40.0 + CELL).lo);
+        assert_eq!(c.lane().nodes(), [803, 803]);
+        let task = RacingTask::new(RacingOptions::default()).unwrap();
+        assert_eq!(
+            task.describe()["track"],
+            serde_json::json!({
+                "source": "built-in",
+                "length_m": c.track().length(),
+                "points": c.track().len(),
+            })
+        );
+    }
+
+    #[test]
+    fn a_fitted_map_has_the_builtin_obstacles_per_metre_near_the_track() {
+        // At scale 2 the lap is 525 m: more obstacles than the features hold.
+        let c = stadium(2.0);
+        let track = c.track();
+        let laps = f64::from(track.length()) / f64::from(Track::builtin().length());
+        assert_eq!(c.map(), track.fitted_map());
+        assert_eq!(c.obstacles(), (50.0 * laps).round() as usize);
+        assert!(c.obstacles() > OBSTACLES);
+        assert_eq!(c.step_budget(), (500.0 * laps).round() as usize);
+        // The band's half-width gives the built-in map's density per area.
+        let l0 = f64::from(Track::builtin().length());
+        assert!((f64::from(NEAR_TRACK) - 70.0 * 70.0 / (2.0 * l0)).abs() < 0.05);
+        for seed in 0..5 {
+            let env = RacingEnv::new(RacingConfig::default(), c.clone(), seed).unwrap();
+            let centres = env.obstacles().centres();
+            assert_eq!(centres.len(), c.obstacles());
+            for (i, &a) in centres.iter().enumerate() {
+                assert!(track.distance_to_centreline(a) <= NEAR_TRACK, "{a:?}");
+                assert!(
+                    centres[..i]
+                        .iter()
+                        .all(|&b| distance(a, b) > 2.0 * OBSTACLE_RADIUS)
+                );
+            }
+            let s = c.start();
+            assert!(!env.collides([s[0], s[1]]));
+        }
+    }
+
+    #[test]
+    fn the_absolute_features_keep_the_50_nearest_obstacles_in_placement_order() {
+        let c = stadium(2.0);
+        let mut env = RacingEnv::new(RacingConfig::default(), c.clone(), 1).unwrap();
+        let expected = |env: &RacingEnv| {
+            let p = [env.state[0], env.state[1]];
+            let centres = env.obstacles().centres();
+            let mut order: Vec<usize> = (0..centres.len()).collect();
+            order.sort_by(|&i, &j| {
+                distance(centres[i], p)
+                    .total_cmp(&distance(centres[j], p))
+                    .then(i.cmp(&j))
+            });
+            let mut kept = order[..OBSTACLES].to_vec();
+            kept.sort();
+            kept.iter().flat_map(|&i| centres[i]).collect::<Vec<Real>>()
+        };
+        let mut f = vec![0.0; env.feature_dim()];
+        for _ in 0..30 {
+            env.features(&mut f);
+            assert_eq!(f.len(), FEATURE_DIM);
+            assert_eq!(&f[4..4 + 2 * OBSTACLES], &expected(&env)[..]);
+            env.step(&[2.0, 0.1]);
+        }
+        // A map of fewer obstacles pads with the last one, as the centre-line is padded.
+        let small = RacingEnv::new(RacingConfig::default(), stadium(0.29), 1).unwrap();
+        let n = small.obstacles().centres().len();
+        assert!(n < OBSTACLES);
+        small.features(&mut f);
+        let last = small.obstacles().centres()[n - 1];
+        assert_eq!(&f[4 + 2 * (n - 1)..4 + 2 * n], &last);
+        assert_eq!(&f[4 + 2 * (OBSTACLES - 1)..4 + 2 * OBSTACLES], &last);
+    }
+
+    #[test]
+    fn the_car_stays_on_the_fitted_map() {
+        let c = stadium(0.29);
+        let env = RacingEnv::new(RacingConfig::default(), c.clone(), 0).unwrap();
+        let map = c.map();
+        let mut next = [0.0; 4];
+        env.dynamics().step(
+            &[map.hi[0] - 0.1, map.lo[1] + 0.1, -0.5, 8.0],
+            &[0.0, 0.0],
+            0,
+            &mut next,
+        );
+        assert_eq!((next[0], next[1]), (map.hi[0], map.lo[1]));
+        // The lane field covers the map and a cell beyond.
+        let lane = c.lane().bounds();
+        assert!(lane.lo[0] <= map.lo[0] && lane.hi[1] >= map.hi[1]);
+    }
+
+    #[test]
+    fn several_tracks_alternate_by_seed_and_a_scale_needs_a_single_track() {
+        let dir = std::env::temp_dir().join(format!("tmppi-racing-set-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut csv = String::from("x_m,y_m,w_tr_right_m,w_tr_left_m\n");
+        for p in crate::track::stadium() {
+            csv.push_str(&format!("{},{},3,3\n", p[0], p[1]));
+        }
+        let (a, b) = (dir.join("a.csv"), dir.join("b.csv"));
+        std::fs::write(&a, &csv).unwrap();
+        std::fs::write(&b, &csv).unwrap();
+        let options = |scale| RacingOptions {
+            track: vec![a.clone(), b.clone()],
+            track_scale: scale,
+            ..RacingOptions::default()
+        };
+        let task = RacingTask::new(options(None)).unwrap();
+        assert_eq!(task.circuits().len(), 2);
+        let described = task.describe();
+        assert_eq!(described["track"][1]["scale"], 0.29f32);
+        assert_eq!(described["track"][0]["scale_rule"], "fitted");
+        let err = RacingTask::new(options(Some(1.0))).unwrap_err().to_string();
+        assert!(
+            err.contains("track_scale") && err.contains("single track"),
+            "{err}"
+        );
+        let e3 = task.episode(3, 0).unwrap();
+        assert!(Arc::ptr_eq(&e3.circuit, &task.circuits()[1]));
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

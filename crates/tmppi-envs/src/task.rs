@@ -52,8 +52,8 @@ pub fn refuse(task: &str, option: &str, given: bool) -> Result<(), EnvError> {
 /// What a picture of a task's map needs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapView {
-    /// Half the side of the square map (m).
-    pub half_size: Real,
+    /// The map (m).
+    pub bounds: crate::bounds::Bounds,
     /// The goal and its tolerance, if the task has one.
     pub goal: Option<([Real; 2], Real)>,
     /// The lane's centre-line points (x, y, θ) and half-width, if the task has one.

@@ -187,7 +187,7 @@ pub fn evaluate(
         episodes,
         samples,
         moving,
-        track,
+        track: track.into_iter().collect(),
         track_scale,
         first_seed,
         out,
@@ -199,7 +199,7 @@ pub fn evaluate(
             run_interruptibly(py, || job.run())
         }
         TaskArg::Program(task) => {
-            if job.track.is_some() || job.track_scale.is_some() {
+            if !job.track.is_empty() || job.track_scale.is_some() {
                 return Err(error(format!(
                     "track: the task `{}` has no track (racing's option)",
                     task.name()

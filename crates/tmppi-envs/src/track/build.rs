@@ -2,10 +2,11 @@
 //! arc length with its headings, then checked to be a lane a car can follow.
 
 use super::{
-    LANE_HALF_WIDTH, MAP_HALF_SIZE, MAX_CORNER_DEG, MAX_LENGTH, MIN_DISTINCT_POINTS, MIN_RADIUS,
+    LANE_HALF_WIDTH, MAP_MARGIN, MAX_CORNER_DEG, MAX_LENGTH, MIN_DISTINCT_POINTS, MIN_RADIUS,
     MIN_SEPARATION, RESAMPLE_SPACING, Track, TrackError,
 };
 use crate::Real;
+use crate::field::{CELL, MAX_CELLS};
 
 /// The fewest points a resampled track may have.
 const MIN_RESAMPLED_POINTS: usize = 4;
@@ -13,7 +14,8 @@ const MIN_RESAMPLED_POINTS: usize = 4;
 impl Track {
     /// Builds a track from a closed centre-line polyline: drops a last point equal to the
     /// first, centres the points on their mean, multiplies them by `scale` (which must be
-    /// finite and positive), checks that the lane fits the map, resamples at equal arc
+    /// finite and positive), checks that a lane field can cover the map fitted to it
+    /// ([`Track::fitted_map`]), resamples at equal arc
     /// length (point 0 is the first given point), computes the headings, and checks
     /// that the car can follow it: every radius of curvature at least the lane's
     /// half-width, stretches that are not neighbours at least two half-widths apart.
@@ -120,18 +122,29 @@ fn centred_and_scaled(
         *p = [(p[0] - mx) * s, (p[1] - my) * s];
     }
 
-    // The polyline's extent is its vertices' extent.
-    let max_abs = points
-        .iter()
-        .map(|p| p[0].abs().max(p[1].abs()))
-        .fold(0.0, f64::max);
-    let room = f64::from(MAP_HALF_SIZE) - f64::from(LANE_HALF_WIDTH);
-    if max_abs > room {
+    // The polyline's extent is its vertices' extent; the fitted map (with a cell to
+    // spare for the lane field) must have at most MAX_CELLS cells.
+    let extent = |d: usize| {
+        let (lo, hi) = points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p[d]), hi.max(p[d]))
+            });
+        hi - lo + 2.0 * f64::from(MAP_MARGIN + CELL)
+    };
+    let (width, height) = (extent(0), extent(1));
+    let cells = width * height / f64::from(CELL * CELL);
+    if cells > MAX_CELLS as f64 {
+        // The margin does not scale: the suggestion shrinks the extent without it.
+        let margin = 2.0 * f64::from(MAP_MARGIN + CELL);
+        let room = (MAX_CELLS as f64).sqrt() * f64::from(CELL) - margin;
+        let shrink = room / (width - margin).max(height - margin);
         return Err(TrackError::TooLarge {
             file: file.to_owned(),
             scale,
-            max_abs,
-            suggested_scale: floor_two_digits(s * room / max_abs) as Real,
+            width,
+            height,
+            suggested_scale: floor_two_digits(s * shrink) as Real,
         });
     }
     Ok(points)
@@ -291,4 +304,70 @@ fn closest_non_neighbours(
         }
     }
     best
+}
+
+/// The smallest scale, rounded up to two significant digits, at which the closed
+/// polyline `input` is a track a car can follow ([`checked`]): its tightest corner has
+/// radius [`MIN_RADIUS`], its stretches [`MIN_SEPARATION`] between them (see
+/// [`Track::fitted_scale`]).
+pub(super) fn fitted_scale(input: &[[f64; 2]], file: &str) -> Result<Real, TrackError> {
+    let fits = |s: f64| checked(input, s as Real, file).map(|_| ());
+    // What a larger scale cures (a corner at one point is the same at any scale).
+    let too_small = |e: &TrackError| {
+        matches!(
+            e,
+            TrackError::TooTight { .. }
+                | TrackError::LanesTouch { .. }
+                | TrackError::TooShort { .. }
+        )
+    };
+    // A bracket: `lo` fails for being too small, `hi` fits. From 1, halved while the
+    // fitted map is too large.
+    let mut hi = 1.0;
+    let first = loop {
+        match fits(hi) {
+            Err(TrackError::TooLarge { .. }) if hi > 1e-9 => hi /= 2.0,
+            other => break other,
+        }
+    };
+    let mut lo = hi;
+    match first {
+        Ok(()) => {
+            while lo > 1e-9 && fits(lo).is_ok() {
+                lo /= 2.0;
+            }
+        }
+        Err(e) if too_small(&e) => loop {
+            hi *= 2.0;
+            match fits(hi) {
+                Ok(()) => break,
+                Err(e) if too_small(&e) => lo = hi,
+                // Too large before it is loose enough: no scale fits; the tight corner
+                // is what to fix.
+                Err(TrackError::TooLarge { .. }) => return Err(e),
+                Err(e) => return Err(e),
+            }
+        },
+        Err(e) => return Err(e),
+    }
+    // Bisection on the logarithm, to 0.1%.
+    while hi / lo > 1.001 {
+        let mid = (lo * hi).sqrt();
+        if fits(mid).is_ok() {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    // Rounded up to two significant digits, a step further while it fails (the checks
+    // need not be monotone in the scale).
+    let unit = 10_f64.powf(hi.log10().floor() - 1.0);
+    let mut scale = (hi / unit).ceil() * unit;
+    loop {
+        match fits(scale) {
+            Ok(()) => return Ok(scale as Real),
+            Err(e) if too_small(&e) => scale += unit,
+            Err(e) => return Err(e),
+        }
+    }
 }

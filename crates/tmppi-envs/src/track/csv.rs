@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use super::build::{check_scale, checked};
+use super::build::{check_scale, checked, fitted_scale};
 use super::{CSV_HEADER, MAX_FILE_BYTES, MAX_INPUT_POINTS, Track, TrackError};
 use crate::Real;
 
@@ -23,6 +23,16 @@ impl Track {
     pub fn from_csv_str(text: &str, scale: Real, source: &str) -> Result<Track, TrackError> {
         check_scale(scale, source)?;
         checked(&parse_csv(text, source)?, scale, source)
+    }
+
+    /// The scale a track CSV is raced at unless one is given: the smallest, rounded up
+    /// to two significant digits, at which the track passes every check of
+    /// [`Track::from_csv_str`]: no corner tighter than [`super::MIN_RADIUS`] (the lane's
+    /// half-width and 0.3 m), no two stretches closer than [`super::MIN_SEPARATION`].
+    /// Real circuits, whose hairpins are the tightest places, come out at 0.1–0.5
+    /// (laps of 0.3–2.5 km). Found by bisection on the scale's logarithm, to 0.1%.
+    pub fn fitted_scale(text: &str, source: &str) -> Result<Real, TrackError> {
+        fitted_scale(&parse_csv(text, source)?, source)
     }
 }
 

@@ -3,10 +3,9 @@
 
 use std::path::PathBuf;
 
-use super::{
-    CSV_HEADER, LANE_HALF_WIDTH, MAP_HALF_SIZE, MAX_CORNER_DEG, MIN_RADIUS, MIN_SEPARATION,
-};
+use super::{CSV_HEADER, LANE_HALF_WIDTH, MAX_CORNER_DEG, MIN_RADIUS, MIN_SEPARATION};
 use crate::Real;
+use crate::field::MAX_CELLS;
 
 /// Why a track could not be loaded or built.
 #[derive(Debug, thiserror::Error)]
@@ -104,22 +103,23 @@ pub enum TrackError {
         /// The shortest length accepted, in metres.
         min: f64,
     },
-    /// After centring and scaling, the lane does not fit inside the map.
+    /// After centring and scaling, the map fitted to the track is larger than a lane
+    /// field can cover.
     #[error(
-        "{file}: the track does not fit the map: after centring and scaling by {scale}, \
-         the centre-line reaches |coordinate| = {max_abs:.3} m, but the centre-line plus the \
-         lane half-width ({} m) must stay within [-{}, {}] m; try `scale = {suggested_scale}`",
-        LANE_HALF_WIDTH,
-        MAP_HALF_SIZE,
-        MAP_HALF_SIZE
+        "{file}: the track is too large: scaled by {scale}, the map fitted to it is \
+         {width:.0} × {height:.0} m, more than the {} million cells of 0.1 m a lane field \
+         holds; try `scale = {suggested_scale}`",
+        MAX_CELLS >> 20
     )]
     TooLarge {
         /// The source of the track.
         file: String,
         /// The scale that was used.
         scale: Real,
-        /// The largest |coordinate| of the centred and scaled centre-line, in metres.
-        max_abs: f64,
+        /// The fitted map's width (m).
+        width: f64,
+        /// The fitted map's height (m).
+        height: f64,
         /// A scale with which the track fits.
         suggested_scale: Real,
     },

@@ -1,15 +1,20 @@
 //! # The racing track
 //!
-//! The autonomous-racing task drives a car round a closed track on the square map
-//! [−[`MAP_HALF_SIZE`], [`MAP_HALF_SIZE`]]² (metres). A track is its centre-line, a closed
-//! polyline resampled at equal arc length (about [`RESAMPLE_SPACING`] apart); the car is
-//! on the track where its distance to the centre-line is at most [`LANE_HALF_WIDTH`].
+//! The autonomous-racing task drives a car round a closed track: the built-in track on
+//! the spec's square map [−[`MAP_HALF_SIZE`], [`MAP_HALF_SIZE`]]² (metres), a track file
+//! on the map fitted to it ([`Track::fitted_map`]: its bounding box and [`MAP_MARGIN`]).
+//! A track is its centre-line, a closed polyline resampled at equal arc length (about
+//! [`RESAMPLE_SPACING`] apart); the car is on the track where its distance to the
+//! centre-line is at most [`LANE_HALF_WIDTH`].
+//!
+//! A track file's scale, unless given, is the smallest at which a car can follow it
+//! ([`Track::fitted_scale`]): its tightest corner has radius [`MIN_RADIUS`].
 //!
 //! Tracks come from a CSV file in the racetrack-database convention (header
 //! `x_m,y_m,w_tr_right_m,w_tr_left_m`, one point a row; the widths are read but not
 //! used), or from [`Track::builtin`], a serpentine of straights and 8 m arcs generated
 //! in code. Every source goes through the same processing: the points are centred on
-//! their mean, multiplied by a `scale`, checked against the map and resampled.
+//! their mean, multiplied by a `scale`, resampled and checked to be drivable.
 //!
 //! ```text
 //! let track = Track::builtin();
@@ -31,8 +36,12 @@ pub use error::TrackError;
 /// its distance to the centre-line is at most this.
 pub const LANE_HALF_WIDTH: Real = 2.6;
 
-/// Half the side of the square map, in metres: the map is [−40, 40]².
+/// Half the side of the built-in track's square map, in metres: the map is [−40, 40]².
 pub const MAP_HALF_SIZE: Real = 40.0;
+
+/// A track file's map reaches this far beyond its centre-line's bounding box (m): the
+/// lane, the band of obstacles along it (8 m) and room to spare.
+pub const MAP_MARGIN: Real = 10.0;
 
 /// The arc length between resampled centre-line points, in metres (the actual spacing
 /// is the track length divided by the nearest whole number of such steps).
@@ -60,8 +69,8 @@ pub const MAX_CORNER_DEG: Real = 20.0;
 pub const MAX_FILE_BYTES: u64 = 64 << 20;
 /// The most centre-line points a track file may give.
 pub const MAX_INPUT_POINTS: usize = 1_000_000;
-/// The longest lap the map can hold (m): its area over the lane's width is about 1.1 km.
-pub const MAX_LENGTH: f64 = 2000.0;
+/// The longest lap (m): 100 000 centre-line points.
+pub const MAX_LENGTH: f64 = 10_000.0;
 
 /// A closed racing track: its centre-line resampled at equal arc length.
 ///
@@ -94,6 +103,13 @@ impl Track {
     /// Point `i` modulo N, `[x, y, θ]`.
     pub fn point(&self, i: usize) -> [Real; 3] {
         self.points[i % self.points.len()]
+    }
+
+    /// The map fitted to the track: its centre-line's bounding box grown by
+    /// [`MAP_MARGIN`] on every side (a track file's map; the built-in track keeps the
+    /// spec's square).
+    pub fn fitted_map(&self) -> crate::bounds::Bounds {
+        crate::bounds::Bounds::around(&self.points).grown(MAP_MARGIN)
     }
 
     /// The arc length between consecutive points, L / N (≈ [`RESAMPLE_SPACING`]).
@@ -243,6 +259,40 @@ impl Track {
         let (ex, ey) = (px - t * dx, py - t * dy);
         ex * ex + ey * ey
     }
+}
+
+/// A stadium: two 100 m straights 20 m apart joined by hairpins of radius 10 m (the
+/// tightest corners of real circuits at scale 1 are of this kind), every 0.5 m, run
+/// anticlockwise from the middle of the lower straight; for tests.
+#[cfg(test)]
+pub(crate) fn stadium() -> Vec<[f64; 2]> {
+    let (half, r, step) = (50.0, 10.0, 0.5);
+    let mut points = Vec::new();
+    let mut x = 0.0;
+    while x < half {
+        points.push([x, -r]);
+        x += step;
+    }
+    let arc = |centre: f64, from: f64, points: &mut Vec<[f64; 2]>| {
+        let n = (std::f64::consts::PI * r / step).round() as usize;
+        for k in 0..n {
+            let a = from + std::f64::consts::PI * k as f64 / n as f64;
+            points.push([centre + r * a.cos(), r * a.sin()]);
+        }
+    };
+    arc(half, -std::f64::consts::FRAC_PI_2, &mut points);
+    let mut x = half;
+    while x > -half {
+        points.push([x, r]);
+        x -= step;
+    }
+    arc(-half, std::f64::consts::FRAC_PI_2, &mut points);
+    let mut x = -half;
+    while x < 0.0 {
+        points.push([x, -r]);
+        x += step;
+    }
+    points
 }
 
 #[cfg(test)]
@@ -620,39 +670,91 @@ mod tests {
     }
 
     #[test]
+    fn the_fitted_scale_is_the_smallest_two_digit_one_at_which_the_hairpins_fit() {
+        let points = stadium();
+        // Radius 10 m: the lane needs 2.9 m, so 0.29 (0.2895 rounded up).
+        let scale = super::build::fitted_scale(&points, "stadium").unwrap();
+        assert_eq!(scale, 0.29);
+        let track = Track::from_polyline(&points, scale).unwrap();
+        let stride = (LANE_HALF_WIDTH / track.spacing()).round() as usize;
+        assert!(track.min_radius_of_curvature(stride) >= MIN_RADIUS * 0.999);
+        // One step lower on the two-digit grid the hairpins are too tight.
+        let err = Track::from_polyline(&points, 0.28).unwrap_err();
+        assert!(matches!(err, TrackError::TooTight { .. }), "{err:?}");
+        // The rule from above: a stadium 100 times larger (its fitted map at scale 1
+        // more cells than a field holds) comes out 100 times smaller.
+        let huge: Vec<[f64; 2]> = points
+            .iter()
+            .map(|p| [p[0] * 100.0, p[1] * 100.0])
+            .collect();
+        assert!(matches!(
+            Track::from_polyline(&huge, 1.0),
+            Err(TrackError::TooLarge { .. })
+        ));
+        assert_eq!(super::build::fitted_scale(&huge, "huge").unwrap(), 0.0029);
+        // The CSV entry point gives the same.
+        let mut csv = String::from("# x_m,y_m,w_tr_right_m,w_tr_left_m\n");
+        for p in &points {
+            csv.push_str(&format!("{},{},3,3\n", p[0], p[1]));
+        }
+        assert_eq!(Track::fitted_scale(&csv, "stadium.csv").unwrap(), 0.29);
+    }
+
+    #[test]
+    fn a_track_that_crosses_itself_has_no_scale_and_says_where() {
+        // A figure of eight (a lemniscate): its two stretches cross at the middle, as
+        // Suzuka's do under the bridge, at every scale.
+        let points: Vec<[f64; 2]> = (0..800)
+            .map(|i| {
+                let t = i as f64 / 800.0 * std::f64::consts::TAU;
+                let d = 1.0 + t.sin().powi(2);
+                [100.0 * t.cos() / d, 100.0 * t.sin() * t.cos() / d]
+            })
+            .collect();
+        let err = super::build::fitted_scale(&points, "eight").unwrap_err();
+        assert!(matches!(err, TrackError::LanesTouch { .. }), "{err:?}");
+        assert!(err.to_string().contains("eight"), "{err}");
+    }
+
+    #[test]
+    fn the_fitted_map_is_the_bounding_box_and_the_margin() {
+        let track = Track::from_polyline(&stadium(), 1.0).unwrap();
+        let map = track.fitted_map();
+        // The stadium spans 120 × 20 m about its mean (x is symmetric, y nearly so).
+        let [w, h] = map.size();
+        assert!((w - (120.0 + 2.0 * MAP_MARGIN)).abs() < 0.01, "{w}");
+        assert!((h - (20.0 + 2.0 * MAP_MARGIN)).abs() < 0.01, "{h}");
+        for p in track.points() {
+            assert!(p[0] - map.lo[0] >= MAP_MARGIN - 1e-3 && map.hi[0] - p[0] >= MAP_MARGIN - 1e-3);
+            assert!(p[1] - map.lo[1] >= MAP_MARGIN - 1e-3 && map.hi[1] - p[1] >= MAP_MARGIN - 1e-3);
+        }
+    }
+
+    #[test]
     fn error_too_large_suggests_a_scale_that_fits() {
-        let text = circle_csv("x_m,y_m,w_tr_right_m,w_tr_left_m", 50.0, 60, 100.0, 0.0);
+        // A 2 km circle: its fitted map (2.02 km square) is more cells than a lane field
+        // holds.
+        let text = circle_csv("x_m,y_m,w_tr_right_m,w_tr_left_m", 1000.0, 600, 100.0, 0.0);
         let err = Track::from_csv_str(&text, 1.0, "big.csv").unwrap_err();
         let msg = err.to_string();
         assert!(
-            msg.contains("scale") && msg.contains("big.csv") && msg.contains("50.000"),
+            msg.contains("scale") && msg.contains("big.csv") && msg.contains("2020 × 2020 m"),
             "{msg}"
         );
         let TrackError::TooLarge {
-            suggested_scale,
-            max_abs,
-            ..
+            suggested_scale, ..
         } = err
         else {
             panic!("{err:?}");
         };
-        assert!((max_abs - 50.0).abs() < 1e-9);
         assert!(
-            suggested_scale > 0.5 && suggested_scale < 0.75,
+            suggested_scale > 0.4 && suggested_scale < 0.6,
             "{suggested_scale}"
         );
         assert!(msg.contains(&suggested_scale.to_string()), "{msg}");
         let fitted = Track::from_csv_str(&text, suggested_scale, "big.csv").unwrap();
-        assert!(
-            fitted
-                .points()
-                .iter()
-                .all(|p| p[0].abs().max(p[1].abs()) + LANE_HALF_WIDTH <= MAP_HALF_SIZE)
-        );
-        // The lane half-width counts: radius 38 fits the centre-line but not the lane.
-        let text = circle_csv("x_m,y_m,w_tr_right_m,w_tr_left_m", 38.0, 60, 0.0, 0.0);
-        let err = Track::from_csv_str(&text, 1.0, "lane.csv").unwrap_err();
-        assert!(matches!(err, TrackError::TooLarge { .. }), "{err:?}");
+        let cells = crate::field::ClearanceField::cells_of(&fitted.fitted_map().grown(0.1));
+        assert!(cells[0] * cells[1] <= crate::field::MAX_CELLS, "{cells:?}");
     }
 
     #[test]

@@ -320,6 +320,13 @@ fn write_outputs(
         files.push(figure.file.replace(".png", ".svg"));
     }
     files.push("report.md".into());
+    // The equal-wall-clock comparison in numbers, for scripts (the report's verdict).
+    let verdict = serde_json::json!({
+        "compute_match": ev.compute_match,
+        "verdict": ev.verdict(),
+    });
+    write_json(&out.join("verdict.json"), &verdict)?;
+    files.push("verdict.json".into());
     Ok(files)
 }
 
@@ -1183,28 +1190,19 @@ fn report_wall_clock(r: &mut String, ev: &Evaluation) {
         Method::MppiMatched.name(),
         Method::MppiShiftMatched.name(),
     );
-    let better = ev.better_matched();
-    if !ev.select(better, small, 0).is_empty() {
-        let (a, b) = (
-            ev.summary(c.method, small, 0).rate,
-            ev.summary(better, small, 0).rate,
-        );
-        let cost = ev.paired(c.method, better, small, 0, |x| x.cost);
-        let wins = a.successes >= b.successes
-            && cost.difference.n >= 2
-            && cost.difference.mean + cost.difference.half_width < 0.0;
+    if let Some(v) = ev.verdict() {
         let _ = writeln!(
             r,
             "**Verdict:** against the better baseline, `{}`: {} at K = {small} has {}/{} successes against {}/{}, paired cost {} ({} pairs): {}.\n",
-            better.name(),
-            c.method.name(),
-            a.successes,
-            a.n,
-            b.successes,
-            b.n,
-            fmt_paired(&cost, 1),
-            cost.difference.n,
-            if wins {
+            v.baseline.name(),
+            v.method.name(),
+            v.learned.successes,
+            v.learned.n,
+            v.baseline_rate.successes,
+            v.baseline_rate.n,
+            fmt_paired(&v.cost, 1),
+            v.cost.difference.n,
+            if v.pays_for_itself {
                 "**it pays for itself: better at the same time per step**"
             } else {
                 "**it does not beat sampling more in the same time**"

@@ -42,7 +42,7 @@ pub const STEP: Real = CLAMP / 127.0;
 ///
 /// Storage: one `u32` per cell holding its four corners as i8 multiples of [`STEP`]
 /// (bytes f₀₀, f₁₀, f₀₁, f₁₁), so that a point costs one load: the loads, not the
-/// arithmetic, bound the test's speed. Past the cells one entry is blocked, and the
+/// arithmetic, bound the test's speed. Past the cells the entries are blocked, and the
 /// off-field index points there.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ClearanceField {
@@ -54,7 +54,29 @@ pub struct ClearanceField {
     cells_real: [Real; 2],
     /// The index of points off the field: cells_x · cells_y, past the cells.
     off_field: u32,
-    corners: Box<[u32]>,
+    corners: Corners,
+}
+
+/// The cells' entries: for a field of fewer than [`SMALL`] cells (the built-in map's)
+/// a table of that fixed size, whose masked index needs no bounds check, so that the
+/// loads can be one gather; a table of the field's size otherwise, whose bounds-checked
+/// loads cost about 5% of a racing planning step (`tmppi bench`, 2026-12-25).
+#[derive(Debug, Clone, PartialEq)]
+enum Corners {
+    Small(Box<[u32; SMALL]>),
+    Large(Box<[u32]>),
+}
+
+/// The entries of a small field's table: 2²⁰ (about 102 m square at 0.1 m).
+const SMALL: usize = 1 << 20;
+
+impl Corners {
+    fn table(&self) -> &[u32] {
+        match self {
+            Corners::Small(t) => &t[..],
+            Corners::Large(t) => t,
+        }
+    }
 }
 
 /// The most cells a field may have (512 MiB of storage): a map of about 1.16 km square
@@ -98,13 +120,17 @@ impl ClearanceField {
                 .clamp(-127.0, 127.0);
             u32::from(v as i8 as u8)
         };
-        let mut corners = vec![BLOCKED_CELL; cx * cy + 1].into_boxed_slice();
+        let mut corners = vec![BLOCKED_CELL; (cx * cy + 1).max(SMALL)];
         for j in 0..cy {
             for i in 0..cx {
                 corners[j * cx + i] =
                     q(i, j) | q(i + 1, j) << 8 | q(i, j + 1) << 16 | q(i + 1, j + 1) << 24;
             }
         }
+        let corners = match corners.into_boxed_slice().try_into() {
+            Ok(small) => Corners::Small(small),
+            Err(large) => Corners::Large(large),
+        };
         Self {
             lo: bounds.lo,
             cells,
@@ -131,11 +157,6 @@ impl ClearanceField {
         }
     }
 
-    /// The bytes of its storage.
-    pub fn bytes(&self) -> usize {
-        self.corners.len() * size_of::<u32>()
-    }
-
     /// The stored clearance of node (i, j), at lo + (i h, j h), in units of [`STEP`].
     pub fn quantised(&self, i: usize, j: usize) -> i8 {
         // The node is corner (i − ci, j − cj) of cell (ci, cj), the last cell at the
@@ -143,7 +164,7 @@ impl ClearanceField {
         let [cx, cy] = self.cells;
         let (ci, cj) = (i.min(cx - 1), j.min(cy - 1));
         let corner = 2 * (j - cj) + (i - ci);
-        (self.corners[cj * cx + ci] >> (8 * corner)) as u8 as i8
+        (self.corners.table()[cj * cx + ci] >> (8 * corner)) as u8 as i8
     }
 
     /// The stored clearance of node (i, j) (m).
@@ -204,9 +225,19 @@ impl ClearanceField {
     pub fn clearance_lanes(&self, x: Lanes, y: Lanes) -> Lanes {
         let (k, alpha, beta) = self.locate_lanes(x, y);
         let mut cell = [0u32; LANES];
-        for l in 0..LANES {
-            // The index is at most `off_field`, the storage's last entry.
-            cell[l] = self.corners[k[l] as usize];
+        // The index is at most `off_field`, within the table; for a small table the
+        // mask only tells the compiler so.
+        match &self.corners {
+            Corners::Small(table) => {
+                for l in 0..LANES {
+                    cell[l] = table[k[l] as usize & (SMALL - 1)];
+                }
+            }
+            Corners::Large(table) => {
+                for l in 0..LANES {
+                    cell[l] = table[k[l] as usize];
+                }
+            }
         }
         // Byte b of the cell, sign-extended, in units of STEP (shifts on the 32-bit
         // word, so the unpacking stays in vector registers).
@@ -333,6 +364,40 @@ mod tests {
     }
 
     #[test]
+    fn a_large_rectangle_gives_the_small_squares_clearance_on_the_same_lattice() {
+        // The ring's lane on a 120 × 100 m field (1.2 million cells: the table of the
+        // field's size) from the same lower corner as the 24 m square's (a fixed table).
+        let small = ring();
+        let n = 600;
+        let at = |i: usize| {
+            let a = i as f64 / n as f64 * std::f64::consts::TAU;
+            [(8.0 * a.cos()) as Real, (8.0 * a.sin()) as Real]
+        };
+        let bounds = Bounds {
+            lo: [-12.0, -12.0],
+            hi: [108.0, 88.0],
+        };
+        let large =
+            ClearanceField::of_capsules(bounds, 2.6, (0..n).map(|i| (at(i), at((i + 1) % n))));
+        assert!(matches!(large.corners, Corners::Large(_)));
+        assert!(matches!(small.corners, Corners::Small(_)));
+        assert_eq!(ClearanceField::cells_of(&bounds), [1200, 1000]);
+        let mut rng = Stream::new(5);
+        for _ in 0..100_000 {
+            let p = [
+                rng.uniform(-11.9, 11.9) as Real,
+                rng.uniform(-11.9, 11.9) as Real,
+            ];
+            assert_eq!(large.clearance(p), small.clearance(p), "{p:?}");
+        }
+        // Far corners of the rectangle: on it, blocked; past it, off the field.
+        for p in [[107.0, 87.0], [108.5, 0.0], [0.0, 88.5], [-12.5, 0.0]] {
+            assert!(large.is_blocked(p), "{p:?}");
+            assert_eq!(large.clearance(p), -CLAMP, "{p:?}");
+        }
+    }
+
+    #[test]
     fn off_field_and_nan_points_are_blocked() {
         let field = ring();
         assert!(!field.is_blocked([8.0, 0.0]));
@@ -365,9 +430,10 @@ mod tests {
         let c = field.cells[0];
         for j in 1..field.cells[1] {
             for i in 1..c {
-                let w = field.corners[j * c + i];
-                assert_eq!(w & 0xFF, field.corners[j * c + i - 1] >> 8 & 0xFF);
-                assert_eq!(w & 0xFF, field.corners[(j - 1) * c + i] >> 16 & 0xFF);
+                let t = field.corners.table();
+                let w = t[j * c + i];
+                assert_eq!(w & 0xFF, t[j * c + i - 1] >> 8 & 0xFF);
+                assert_eq!(w & 0xFF, t[(j - 1) * c + i] >> 16 & 0xFF);
             }
         }
     }

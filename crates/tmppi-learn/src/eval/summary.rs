@@ -72,6 +72,36 @@ impl Evaluation {
         }
     }
 
+    /// The verdict at equal wall-clock: the learned method of the compute match against
+    /// the better compute-matched baseline, at the smallest K without moving obstacles
+    /// (None when that baseline has no episodes). The rule, fixed before any result:
+    /// it pays for itself when it has at least as many successes and its paired cost is
+    /// lower, the 95% interval of the difference below zero over at least 2 pairs.
+    pub fn verdict(&self) -> Option<Verdict> {
+        let samples = self.settings.smallest_samples();
+        let (method, baseline) = (self.compute_match.method, self.better_matched());
+        if self.select(baseline, samples, 0).is_empty() {
+            return None;
+        }
+        let (learned, against) = (
+            self.summary(method, samples, 0).rate,
+            self.summary(baseline, samples, 0).rate,
+        );
+        let cost = self.paired(method, baseline, samples, 0, |r| r.cost);
+        let d = cost.difference;
+        Some(Verdict {
+            method,
+            baseline,
+            samples,
+            learned,
+            baseline_rate: against,
+            cost,
+            pays_for_itself: learned.successes >= against.successes
+                && d.n >= 2
+                && d.mean + d.half_width < 0.0,
+        })
+    }
+
     /// The time per step of `method` at K = `samples`, if it was timed (a matched
     /// baseline's is its matched K's).
     pub fn step_ms(&self, method: Method, samples: usize) -> Option<f64> {
@@ -132,6 +162,25 @@ impl Evaluation {
         };
         Paired::of(&side(method), &side(baseline))
     }
+}
+
+/// The verdict at equal wall-clock ([`Evaluation::verdict`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Verdict {
+    /// The learned method (the compute match's).
+    pub method: Method,
+    /// The better compute-matched baseline.
+    pub baseline: Method,
+    /// The K of the learned method.
+    pub samples: usize,
+    /// The learned method's successes.
+    pub learned: Rate,
+    /// The baseline's successes.
+    pub baseline_rate: Rate,
+    /// The paired cost, learned − baseline, over the maps both succeed on.
+    pub cost: Paired,
+    /// Whether it pays for itself: better at the same time per step.
+    pub pays_for_itself: bool,
 }
 
 /// A point of the cost–time front: a method at one K without moving obstacles, its

@@ -778,6 +778,23 @@ fn reproduce_runs_every_stage_and_resumes() {
     }
     assert!(report.contains("At equal wall-clock") && report.contains("**Verdict:**"));
     assert!(report.contains("gap closed"));
+    // The verdict in numbers says what the report says.
+    let verdict: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(eval.join("verdict.json")).unwrap()).unwrap();
+    let v = &verdict["verdict"];
+    let pays = v["pays_for_itself"].as_bool().unwrap();
+    assert_eq!(report.contains("**it pays for itself"), pays, "{v}");
+    let baseline = v["baseline"].as_str().unwrap();
+    assert!(
+        report.contains(&format!("against the better baseline, `{baseline}`")),
+        "{v}"
+    );
+    let learned = &v["learned"];
+    assert!(report.contains(&format!(
+        "has {}/{} successes",
+        learned["successes"], learned["n"]
+    )));
+    assert!(verdict["compute_match"]["mppi"]["fits"].is_boolean());
     for image in images {
         let png = std::fs::read(eval.join(image)).unwrap_or_else(|_| panic!("{image} is missing"));
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{image}");

@@ -82,20 +82,12 @@ pub const HEADING_LIMIT: Real = std::f32::consts::FRAC_PI_4;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct RacingConfig {
-    /// How many of the obstacles move (the first ones placed), 0..=50.
+    /// How many of the obstacles move (the first ones placed), at most the circuit's.
     pub moving_obstacles: usize,
     /// Predict moving obstacles at constant velocity inside the rollouts.
     pub predict_motion: bool,
     /// Add the heading-error indicator (5000 when |wrap(θ − θr)| > 45°) to the cost.
     pub heading_indicator: bool,
-}
-
-impl RacingConfig {
-    /// Checks the fields (how many obstacles may move depends on the circuit: the
-    /// placement refuses more than it has).
-    pub fn validate(&self) -> Result<(), EnvError> {
-        Ok(())
-    }
 }
 
 /// A track with its map, its obstacles' placement, its step budget and its lane's
@@ -116,6 +108,17 @@ pub struct Circuit {
     lane: ClearanceField,
 }
 
+/// The lane's clearance field of `track`: the union of the capsules of half-width
+/// 2.6 m around its segments, over `map` and a cell beyond.
+fn lane_field(track: &Track, map: Bounds) -> ClearanceField {
+    let points = track.points();
+    let segments = (0..points.len()).map(|i| {
+        let (a, b) = (points[i], points[(i + 1) % points.len()]);
+        ([a[0], a[1]], [b[0], b[1]])
+    });
+    ClearanceField::of_capsules(map.grown(CELL), LANE_HALF_WIDTH, segments)
+}
+
 /// The built-in track's length (m), the unit of a fitted map's obstacle count and step
 /// budget.
 fn builtin_length() -> f64 {
@@ -131,14 +134,16 @@ impl Circuit {
         static BUILTIN: OnceLock<Arc<Circuit>> = OnceLock::new();
         BUILTIN
             .get_or_init(|| {
-                Arc::new(Self::with_map(
-                    Track::builtin(),
-                    Bounds::square(MAP_HALF_SIZE),
-                    OBSTACLES,
-                    Bounds::square(35.0),
-                    None,
-                    STEP_BUDGET,
-                ))
+                let (track, map) = (Track::builtin(), Bounds::square(MAP_HALF_SIZE));
+                Arc::new(Self {
+                    lane: lane_field(&track, map),
+                    track,
+                    map,
+                    obstacles: OBSTACLES,
+                    region: Bounds::square(35.0),
+                    near_track: None,
+                    step_budget: STEP_BUDGET,
+                })
             })
             .clone()
     }
@@ -149,41 +154,14 @@ impl Circuit {
     pub fn fitted(track: Track) -> Self {
         let laps = f64::from(track.length()) / builtin_length();
         let map = track.fitted_map();
-        let obstacles = ((OBSTACLES as f64 * laps).round() as usize).max(1);
-        let region = Bounds::around(track.points()).grown(NEAR_TRACK);
-        let budget = (STEP_BUDGET as f64 * laps).round() as usize;
-        Self::with_map(
-            track,
-            map,
-            obstacles,
-            region,
-            Some(NEAR_TRACK),
-            budget.max(1),
-        )
-    }
-
-    fn with_map(
-        track: Track,
-        map: Bounds,
-        obstacles: usize,
-        region: Bounds,
-        near_track: Option<Real>,
-        step_budget: usize,
-    ) -> Self {
-        let points = track.points();
-        let segments = (0..points.len()).map(|i| {
-            let (a, b) = (points[i], points[(i + 1) % points.len()]);
-            ([a[0], a[1]], [b[0], b[1]])
-        });
-        let lane = ClearanceField::of_capsules(map.grown(CELL), LANE_HALF_WIDTH, segments);
         Self {
+            lane: lane_field(&track, map),
+            obstacles: ((OBSTACLES as f64 * laps).round() as usize).max(1),
+            region: Bounds::around(track.points()).grown(NEAR_TRACK),
+            near_track: Some(NEAR_TRACK),
+            step_budget: ((STEP_BUDGET as f64 * laps).round() as usize).max(1),
             track,
             map,
-            obstacles,
-            region,
-            near_track,
-            step_budget,
-            lane,
         }
     }
 
@@ -588,7 +566,8 @@ pub struct RacingEnv {
 impl RacingEnv {
     /// The episode of `seed` on `circuit`: obstacles placed from seed + 1000.
     pub fn new(config: RacingConfig, circuit: Arc<Circuit>, seed: u64) -> Result<Self, EnvError> {
-        config.validate()?;
+        // How many obstacles may move depends on the circuit: the placement refuses
+        // more than it has, naming `moving_obstacles`.
         let obstacles = Obstacles::place(
             &circuit.placement(),
             config.moving_obstacles,

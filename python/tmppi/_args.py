@@ -195,6 +195,16 @@ def text(value: Any, name: str, choices: tuple[str, ...] | None = None) -> str:
     return value
 
 
+def paths(value: Any, name: str) -> list[str]:
+    """One path or a list of them (each as `path` takes it, named `name[i]`), as a list
+    of at least one."""
+    if isinstance(value, (list, tuple)):
+        if not value:
+            raise ValueError(f"{name}: expected at least one path, got an empty list")
+        return [path(v, f"{name}[{i}]") for i, v in enumerate(value)]
+    return [path(value, name)]
+
+
 def path(value: Any, name: str) -> str:
     """A path: a str or an os.PathLike (pathlib.Path), as a str."""
     if isinstance(value, (str, os.PathLike)):

@@ -180,6 +180,8 @@ def collect(
     teacher: bool = False,
     teacher_samples: int | None = None,
     teacher_iterations: int | None = None,
+    track: Any = None,
+    track_scale: float | None = None,
 ) -> Dataset:
     """`tmppi collect`: MPPI on the training maps (seeds 100000, 100001, …), recording the
     feature history and plan of every step, into `out` (default
@@ -187,8 +189,11 @@ def collect(
     (`quick` unless given), or a `tmppi.Task`, whose settings are the keyword arguments
     (40 maps at the task's K unless given; `teacher=True`: its states labelled by a
     teacher at K = `teacher_samples`, 4 × K unless given, with `teacher_iterations`, 2
-    unless given). An unfinished folder resumes; a finished one is verified and
-    returned; a folder of another task's programs is refused. Ctrl-C stops it within
+    unless given). Racing: `track`, a track file or a list of them (map i on track i
+    mod n), each on a map fitted to it at the smallest scale its tightest corner fits
+    (`track_scale` overrides it for a single file). An unfinished folder resumes; a
+    finished one is verified and returned; a folder of another task's programs is
+    refused. Ctrl-C stops it within
     half a second (at the next step), ready to resume. Returns the dataset, opened and
     verified."""
     maps = _args.optional(_args.count, maps, "maps")
@@ -196,10 +201,13 @@ def collect(
     teacher = _args.flag(teacher, "teacher")
     teacher_samples = _args.optional(_args.count, teacher_samples, "teacher_samples")
     teacher_iterations = _args.optional(_args.count, teacher_iterations, "teacher_iterations")
+    track = _args.optional(_args.paths, track, "track") or []
+    track_scale = _args.optional(_args.number, track_scale, "track_scale", positive=True)
     core, profile, section = _settings(task, profile, "collect", teacher_samples=teacher_samples,
                                        teacher_iterations=teacher_iterations)
     path = _tmppi.collect(core, out=_args.optional(_args.path, out, "out"), profile=profile,
-                          maps=maps, samples=samples, teacher=teacher, section=section)
+                          maps=maps, samples=samples, teacher=teacher, track=track,
+                          track_scale=track_scale, section=section)
     return Dataset.open(path)
 
 
@@ -274,7 +282,7 @@ def evaluate(
     samples = _args.optional(_args.integers, samples, "samples", empty=False)
     moving = _args.optional(_args.integers, moving, "moving", minimum=0, empty=False)
     first_seed = _args.optional(_args.seed, first_seed, "first_seed")
-    track = _args.optional(_args.path, track, "track")
+    track = _args.optional(_args.paths, track, "track") or []
     track_scale = _args.optional(_args.number, track_scale, "track_scale", positive=True)
     front_samples = _args.optional(_args.integers, front_samples, "front_samples")
     baseline_ladder = _args.optional(_args.integers, baseline_ladder, "baseline_ladder")

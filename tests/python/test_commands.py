@@ -110,3 +110,31 @@ def test_ctrl_c_stops_training_and_the_same_call_resumes_it_exactly(profile, tmp
     assert resumed.card["epochs_run"] == whole.card["epochs_run"] == 100
     for window in ds.features[:5]:
         assert resumed.predict(window).tobytes() == whole.predict(window).tobytes()
+
+
+def _circle_track(path, radius=20.0):
+    """A circle as a track CSV (raced at scale 0.15: 2.9 m over its 20 m radius)."""
+    rows = ["# x_m,y_m,w_tr_right_m,w_tr_left_m"]
+    for i in range(120):
+        a = 2 * np.pi * i / 120
+        rows.append(f"{radius * np.cos(a)},{radius * np.sin(a)},2.6,2.6")
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_collect_races_a_set_of_track_files_each_at_its_fitted_scale(tmp_path):
+    racing = tmp_path / "racing.toml"
+    racing.write_text(tiny_profile().replace("[nav2d.", "[racing."))
+    a = _circle_track(tmp_path / "a.csv")
+    b = _circle_track(tmp_path / "b.csv", radius=30.0)
+    ds = tmppi.collect("racing", out=tmp_path / "data", profile=racing, maps=2, samples=8,
+                       track=[a, b])
+    tracks = ds.manifest["task_config"]["track"]
+    assert [t["source"] for t in tracks] == [str(a), str(b)]
+    assert [round(t["scale"], 3) for t in tracks] == [0.15, 0.097]
+    assert {t["scale_rule"] for t in tracks} == {"fitted"}
+    with pytest.raises(Exception, match="track_scale.*single track"):
+        tmppi.collect("racing", out=tmp_path / "other", profile=racing, maps=2, samples=8,
+                      track=[a, b], track_scale=1.0)
+    with pytest.raises(ValueError, match=r"^track: expected at least one path"):
+        tmppi.collect("racing", out=tmp_path / "other", profile=racing, track=[])

@@ -75,7 +75,7 @@ fn program_profile(task: &str, name: &str, section: Option<&str>) -> PyResult<Pr
 
 /// `tmppi.collect`: the [`CollectJob`] of these arguments; returns the dataset folder.
 #[pyfunction]
-#[pyo3(signature = (task, *, out=None, profile="quick".to_string(), maps=None, samples=None, teacher=false, section=None))]
+#[pyo3(signature = (task, *, out=None, profile="quick".to_string(), maps=None, samples=None, teacher=false, track=Vec::new(), track_scale=None, section=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn collect(
     py: Python<'_>,
@@ -85,6 +85,8 @@ pub fn collect(
     maps: Option<usize>,
     samples: Option<usize>,
     teacher: bool,
+    track: Vec<PathBuf>,
+    track_scale: Option<f32>,
     section: Option<String>,
 ) -> PyResult<PathBuf> {
     let mut job = CollectJob {
@@ -93,6 +95,8 @@ pub fn collect(
         samples,
         out,
         teacher,
+        track,
+        track_scale,
         ..CollectJob::default()
     };
     match task_arg(task)? {
@@ -101,6 +105,7 @@ pub fn collect(
             run_interruptibly(py, || job.run())
         }
         TaskArg::Program(task) => {
+            refuse_track(&task, &job.track, job.track_scale)?;
             let profile = program_profile(task.name(), &job.profile, section.as_deref())?;
             run_interruptibly(py, || job.run_task(task, &profile))
         }
@@ -163,7 +168,7 @@ pub fn is_program_dataset(dir: PathBuf) -> bool {
 
 /// `tmppi.evaluate`: the [`EvalJob`] of these arguments; returns the evaluation folder.
 #[pyfunction]
-#[pyo3(signature = (task, model, *, out=None, profile="quick".to_string(), teacher_model=None, episodes=None, samples=None, moving=None, first_seed=None, track=None, track_scale=None, section=None))]
+#[pyo3(signature = (task, model, *, out=None, profile="quick".to_string(), teacher_model=None, episodes=None, samples=None, moving=None, first_seed=None, track=Vec::new(), track_scale=None, section=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     py: Python<'_>,
@@ -176,7 +181,7 @@ pub fn evaluate(
     samples: Option<Vec<usize>>,
     moving: Option<Vec<usize>>,
     first_seed: Option<u64>,
-    track: Option<PathBuf>,
+    track: Vec<PathBuf>,
     track_scale: Option<f32>,
     section: Option<String>,
 ) -> PyResult<PathBuf> {
@@ -187,7 +192,7 @@ pub fn evaluate(
         episodes,
         samples,
         moving,
-        track: track.into_iter().collect(),
+        track,
         track_scale,
         first_seed,
         out,
@@ -199,16 +204,26 @@ pub fn evaluate(
             run_interruptibly(py, || job.run())
         }
         TaskArg::Program(task) => {
-            if !job.track.is_empty() || job.track_scale.is_some() {
-                return Err(error(format!(
-                    "track: the task `{}` has no track (racing's option)",
-                    task.name()
-                )));
-            }
+            refuse_track(&task, &job.track, job.track_scale)?;
             let profile = program_profile(task.name(), &job.profile, section.as_deref())?;
             run_interruptibly(py, || job.run_task(task, &profile))
         }
     }
+}
+
+/// An error when a track is given for a task defined in Python (racing's option).
+fn refuse_track(
+    task: &impl tmppi_envs::task::Task,
+    track: &[PathBuf],
+    scale: Option<f32>,
+) -> PyResult<()> {
+    if !track.is_empty() || scale.is_some() {
+        return Err(error(format!(
+            "track: the task `{}` has no track (racing's option)",
+            task.name()
+        )));
+    }
+    Ok(())
 }
 
 /// The registered task of a name, or an error naming the argument.

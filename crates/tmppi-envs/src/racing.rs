@@ -420,7 +420,7 @@ pub struct RacingOptions {
 /// A path or a list of paths.
 fn one_or_many<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<PathBuf>, D::Error> {
     #[derive(Deserialize)]
-    #[serde(untagged)]
+    #[serde(untagged, expecting = "a track file's path, or a list of them")]
     enum Paths {
         One(PathBuf),
         Many(Vec<PathBuf>),
@@ -1156,6 +1156,14 @@ mod tests {
         let err = RacingTask::new(options(Some(1.0))).unwrap_err().to_string();
         assert!(
             err.contains("track_scale") && err.contains("single track"),
+            "{err}"
+        );
+        // Anything but a path or a list of paths is named as such.
+        let err = serde_json::from_value::<RacingOptions>(serde_json::json!({"track": 5}))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("a track file's path, or a list of them"),
             "{err}"
         );
         let e3 = task.episode(3, 0).unwrap();

@@ -194,9 +194,13 @@ pub(crate) fn note_tracks(description: &serde_json::Value) {
         let side =
             |d: usize| hi[d].as_f64().unwrap_or(f64::NAN) - lo[d].as_f64().unwrap_or(f64::NAN);
         let rule = if t["scale_rule"] == "fitted" {
-            " (the smallest at which its tightest corner has the lane's 2.9 m radius; --track-scale overrides it)"
+            format!(
+                " (the smallest at which its tightest corner has the lane's {:.1} m radius; \
+                 --track-scale overrides it)",
+                tmppi_envs::track::MIN_RADIUS
+            )
         } else {
-            " (given)"
+            " (given)".to_string()
         };
         eprintln!(
             "track {}: scale {}{rule}; lap {:.0} m, map {:.0} × {:.0} m, {} obstacles, {} steps",

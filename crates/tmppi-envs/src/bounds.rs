@@ -21,8 +21,8 @@ impl Bounds {
         }
     }
 
-    /// The smallest rectangle holding `points` (x, y first).
-    pub fn around<'a>(points: impl IntoIterator<Item = &'a [Real; 3]>) -> Self {
+    /// The smallest rectangle holding `points` (x, y).
+    pub fn around(points: impl IntoIterator<Item = [Real; 2]>) -> Self {
         let (mut lo, mut hi) = ([Real::INFINITY; 2], [Real::NEG_INFINITY; 2]);
         for p in points {
             for d in 0..2 {
@@ -36,12 +36,6 @@ impl Bounds {
     /// The side lengths (x, y).
     pub fn size(&self) -> [Real; 2] {
         [self.hi[0] - self.lo[0], self.hi[1] - self.lo[1]]
-    }
-
-    /// The area (m²).
-    pub fn area(&self) -> f64 {
-        let [w, h] = self.size();
-        f64::from(w) * f64::from(h)
     }
 
     /// The same rectangle grown by `margin` on every side.

@@ -308,18 +308,20 @@ mod tests {
     use super::*;
     use tmppi::noise::Stream;
 
-    /// A ring lane around the origin: centre-line radius 8, half-width 2.6.
+    /// A ring lane around the origin: centre-line radius 8, half-width 2.6, over
+    /// [−12, 12]².
     fn ring() -> ClearanceField {
+        ring_on(Bounds::square(12.0))
+    }
+
+    /// The ring's lane over `bounds`.
+    fn ring_on(bounds: Bounds) -> ClearanceField {
         let n = 600;
         let at = |i: usize| {
             let a = i as f64 / n as f64 * std::f64::consts::TAU;
             [(8.0 * a.cos()) as Real, (8.0 * a.sin()) as Real]
         };
-        ClearanceField::of_capsules(
-            Bounds::square(12.0),
-            2.6,
-            (0..n).map(|i| (at(i), at((i + 1) % n))),
-        )
+        ClearanceField::of_capsules(bounds, 2.6, (0..n).map(|i| (at(i), at((i + 1) % n))))
     }
 
     #[test]
@@ -368,17 +370,11 @@ mod tests {
         // The ring's lane on a 120 × 100 m field (1.2 million cells: the table of the
         // field's size) from the same lower corner as the 24 m square's (a fixed table).
         let small = ring();
-        let n = 600;
-        let at = |i: usize| {
-            let a = i as f64 / n as f64 * std::f64::consts::TAU;
-            [(8.0 * a.cos()) as Real, (8.0 * a.sin()) as Real]
-        };
         let bounds = Bounds {
             lo: [-12.0, -12.0],
             hi: [108.0, 88.0],
         };
-        let large =
-            ClearanceField::of_capsules(bounds, 2.6, (0..n).map(|i| (at(i), at((i + 1) % n))));
+        let large = ring_on(bounds);
         assert!(matches!(large.corners, Corners::Large(_)));
         assert!(matches!(small.corners, Corners::Small(_)));
         assert_eq!(ClearanceField::cells_of(&bounds), [1200, 1000]);

@@ -320,25 +320,22 @@ mod tests {
         }
     }
 
+    /// The discs of `placement` on the map [−10, 10]², every centre admitted.
+    fn place(placement: &Placement, moving: usize, seed: u64) -> Result<Obstacles, EnvError> {
+        Obstacles::place(
+            placement,
+            moving,
+            Bounds::square(10.0),
+            &mut Stream::new(seed),
+            |_| true,
+        )
+    }
+
     #[test]
     fn placement_never_overlaps_and_is_reproducible() {
         for seed in 0..50 {
-            let a = Obstacles::place(
-                &nav_like(),
-                5,
-                Bounds::square(10.0),
-                &mut Stream::new(seed),
-                |_| true,
-            )
-            .unwrap();
-            let b = Obstacles::place(
-                &nav_like(),
-                5,
-                Bounds::square(10.0),
-                &mut Stream::new(seed),
-                |_| true,
-            )
-            .unwrap();
+            let a = place(&nav_like(), 5, seed).unwrap();
+            let b = place(&nav_like(), 5, seed).unwrap();
             assert_eq!(a, b);
             let c = a.centres();
             assert_eq!(c.len(), 15);
@@ -356,22 +353,8 @@ mod tests {
                 assert!((0.1..=0.5).contains(&speed), "speed {speed}");
             }
         }
-        let a = Obstacles::place(
-            &nav_like(),
-            0,
-            Bounds::square(10.0),
-            &mut Stream::new(1),
-            |_| true,
-        )
-        .unwrap();
-        let b = Obstacles::place(
-            &nav_like(),
-            0,
-            Bounds::square(10.0),
-            &mut Stream::new(2),
-            |_| true,
-        )
-        .unwrap();
+        let a = place(&nav_like(), 0, 1).unwrap();
+        let b = place(&nav_like(), 0, 2).unwrap();
         assert_ne!(a.centres(), b.centres());
     }
 
@@ -403,36 +386,15 @@ mod tests {
             count: 200,
             ..nav_like()
         };
-        let err = Obstacles::place(
-            &placement,
-            0,
-            Bounds::square(10.0),
-            &mut Stream::new(0),
-            |_| true,
-        )
-        .unwrap_err();
+        let err = place(&placement, 0, 0).unwrap_err();
         assert!(err.to_string().contains("2000 tries"), "{err}");
-        let err = Obstacles::place(
-            &nav_like(),
-            16,
-            Bounds::square(10.0),
-            &mut Stream::new(0),
-            |_| true,
-        )
-        .unwrap_err();
+        let err = place(&nav_like(), 16, 0).unwrap_err();
         assert!(err.to_string().contains("moving_obstacles"), "{err}");
     }
 
     #[test]
     fn moving_discs_bounce_inside_the_map() {
-        let mut o = Obstacles::place(
-            &nav_like(),
-            15,
-            Bounds::square(10.0),
-            &mut Stream::new(3),
-            |_| true,
-        )
-        .unwrap();
+        let mut o = place(&nav_like(), 15, 3).unwrap();
         let speeds: Vec<[Real; 2]> = o.velocities().to_vec();
         for _ in 0..5000 {
             o.advance(0.1);

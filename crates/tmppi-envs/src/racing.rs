@@ -157,7 +157,7 @@ impl Circuit {
         Self {
             lane: lane_field(&track, map),
             obstacles: ((OBSTACLES as f64 * laps).round() as usize).max(1),
-            region: Bounds::around(track.points()).grown(NEAR_TRACK),
+            region: Bounds::around(track.points().iter().map(|p| [p[0], p[1]])).grown(NEAR_TRACK),
             near_track: Some(NEAR_TRACK),
             step_budget: ((STEP_BUDGET as f64 * laps).round() as usize).max(1),
             track,

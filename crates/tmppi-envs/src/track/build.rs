@@ -6,7 +6,8 @@ use super::{
     MIN_SEPARATION, RESAMPLE_SPACING, Track, TrackError,
 };
 use crate::Real;
-use crate::field::{CELL, MAX_CELLS};
+use crate::bounds::Bounds;
+use crate::field::{CELL, ClearanceField, MAX_CELLS};
 
 /// The fewest points a resampled track may have.
 const MIN_RESAMPLED_POINTS: usize = 4;
@@ -122,19 +123,15 @@ fn centred_and_scaled(
         *p = [(p[0] - mx) * s, (p[1] - my) * s];
     }
 
-    // The polyline's extent is its vertices' extent; the fitted map (with a cell to
-    // spare for the lane field) must have at most MAX_CELLS cells.
-    let extent = |d: usize| {
-        let (lo, hi) = points
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-                (lo.min(p[d]), hi.max(p[d]))
-            });
-        hi - lo + 2.0 * f64::from(MAP_MARGIN + CELL)
-    };
-    let (width, height) = (extent(0), extent(1));
-    let cells = width * height / f64::from(CELL * CELL);
-    if cells > MAX_CELLS as f64 {
+    // The polyline's extent is its vertices' extent (the resampled points lie on it).
+    // The lane field over the fitted map and a cell beyond, counted as the field counts
+    // its cells, must have at most MAX_CELLS.
+    let field = Bounds::around(points.iter().map(|p| [p[0] as Real, p[1] as Real]))
+        .grown(MAP_MARGIN)
+        .grown(CELL);
+    let [cx, cy] = ClearanceField::cells_of(&field);
+    if cx * cy > MAX_CELLS {
+        let [width, height] = field.size().map(f64::from);
         // The margin does not scale: the suggestion shrinks the extent without it.
         let margin = 2.0 * f64::from(MAP_MARGIN + CELL);
         let room = (MAX_CELLS as f64).sqrt() * f64::from(CELL) - margin;

@@ -109,7 +109,7 @@ impl Track {
     /// [`MAP_MARGIN`] on every side (a track file's map; the built-in track keeps the
     /// spec's square).
     pub fn fitted_map(&self) -> crate::bounds::Bounds {
-        crate::bounds::Bounds::around(&self.points).grown(MAP_MARGIN)
+        crate::bounds::Bounds::around(self.points.iter().map(|p| [p[0], p[1]])).grown(MAP_MARGIN)
     }
 
     /// The arc length between consecutive points, L / N (≈ [`RESAMPLE_SPACING`]).
